@@ -1,0 +1,42 @@
+// The `piazza` program: one executable with a subcommand per task. Thin: it parses options
+// and calls the core; every subcommand has --help.
+
+#include <CLI/CLI.hpp>
+
+#include <cstdio>
+#include <exception>
+
+#include "app/commands.h"
+#include "core/util/file.h"
+#include "core/util/logging.h"
+#include "core/util/progress.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"Piazza: collaborative 3D reconstruction from phones", "piazza"};
+  std::string log_level = "info";
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
+      ->capture_default_str();
+  app.require_subcommand(0, 1);
+  piazza::app::RegisterVersionCommand(app);
+  piazza::app::RegisterInfoCommand(app);
+  piazza::app::RegisterConvertCommand(app);
+  piazza::app::RegisterSynthCommand(app);
+  piazza::app::RegisterDemoCommand(app);
+  app.parse_complete_callback([&] { piazza::InitLogging(log_level); });
+  try {
+    app.parse(argc, argv);
+    if (app.get_subcommands().empty()) return piazza::app::RunDefault();
+    return 0;
+  } catch (const CLI::ParseError& error) {
+    return app.exit(error);
+  } catch (const piazza::Cancelled& error) {
+    std::fprintf(stderr, "piazza: %s\n", error.what());
+    return 130;
+  } catch (const piazza::IoError& error) {
+    std::fprintf(stderr, "piazza: error: %s\n", error.what());
+    return 1;
+  } catch (const std::exception& error) {
+    std::fprintf(stderr, "piazza: error: %s\n", error.what());
+    return 1;
+  }
+}

@@ -1,0 +1,146 @@
+// piazza synth | demo, and the built-in default.
+
+#include <cstdio>
+#include <cstdlib>
+#include <iostream>
+
+#include "app/commands.h"
+#include "core/scene/colmap_io.h"
+#include "core/synthetic/dataset.h"
+#include "core/util/file.h"
+#include "core/util/progress.h"
+#include "core/util/timer.h"
+
+namespace piazza::app {
+namespace fs = std::filesystem;
+
+namespace {
+
+struct SynthArgs {
+  fs::path output;
+  std::string preset = "building";
+  int devices = 3;
+  int frames = 20;
+  uint32_t seed = 1;
+  double arc_degrees = 200.0;
+  bool blurred = false;
+  bool no_depth = false;
+  bool force = false;
+};
+
+bool IsNonEmptyDirectory(const fs::path& dir) {
+  return fs::is_directory(dir) && fs::directory_iterator(dir) != fs::directory_iterator();
+}
+
+void RunSynth(const SynthArgs& args) {
+  if (fs::exists(args.output) && !fs::is_directory(args.output)) {
+    throw IoError(args.output, "exists and is not a folder");
+  }
+  if (IsNonEmptyDirectory(args.output) && !args.force) {
+    throw IoError(args.output, "is not empty; choose a new folder or pass --force");
+  }
+  synthetic::SyntheticOptions options;
+  options.preset = args.preset;
+  options.seed = args.seed;
+  options.phones.num_phones = args.devices;
+  options.phones.frames_per_phone = args.frames;
+  options.phones.arc_degrees = args.arc_degrees;
+  options.write_blurred = args.blurred;
+  options.write_depth = !args.no_depth;
+
+  Timer timer;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const Progress progress(MakeConsoleProgress(), CancelToken());
+  const synthetic::WriteSummary summary =
+      synthetic::WriteSyntheticDataset(dataset, args.output, progress);
+
+  const ModelStatistics stats = dataset.truth.Statistics();
+  std::printf("synthetic scene '%s' (seed %u) written to %s\n", args.preset.c_str(), args.seed,
+              args.output.string().c_str());
+  for (const synthetic::VirtualPhone& phone : dataset.phones) {
+    const Camera& camera = phone.camera;
+    std::printf("  device %u: %s, %zux%zu, f=%.1f px, k1=%.3f, k2=%.3f, %zu frames\n",
+                phone.device.device_id, phone.device.DisplayName().c_str(), camera.width,
+                camera.height, camera.params[0], camera.params[3], camera.params[4],
+                phone.cams_from_world.size());
+  }
+  std::printf("  images/   %zu JPEG frames (%.2f s per frame to render)\n", summary.num_frames,
+              summary.render_seconds / std::max<size_t>(1, summary.num_frames));
+  if (options.write_depth) std::printf("  depth/    true depth maps (COLMAP .bin layout)\n");
+  if (options.write_blurred) std::printf("  blurred/  motion-blurred copies\n");
+  std::printf("  sparse/   true model: %zu cameras, %zu images, %zu points, %zu observations\n",
+              stats.num_cameras, stats.num_registered_images, stats.num_points3D,
+              stats.num_observations);
+  std::printf("  surface.ply  %zu true surface samples\n", summary.num_surface_points);
+  std::printf("done in %.1f s\n", timer.ElapsedSeconds());
+}
+
+}  // namespace
+
+void RegisterSynthCommand(CLI::App& app) {
+  CLI::App* command = app.add_subcommand(
+      "synth", "Render a synthetic scene filmed by virtual phones, with its true model");
+  auto args = std::make_shared<SynthArgs>();
+  command->add_option("--output", args->output, "Folder to write (new or empty)")->required();
+  command->add_option("--preset", args->preset, "Scene: building or object")
+      ->check(CLI::IsMember({"building", "object"}))
+      ->capture_default_str();
+  command->add_option("--devices", args->devices, "Number of virtual phones")
+      ->check(CLI::Range(1, 32))
+      ->capture_default_str();
+  command->add_option("--frames", args->frames, "Frames per phone")
+      ->check(CLI::Range(1, 10000))
+      ->capture_default_str();
+  command->add_option("--seed", args->seed, "Random seed")->capture_default_str();
+  command->add_option("--arc", args->arc_degrees, "Degrees walked around the subject per phone")
+      ->check(CLI::Range(1.0, 360.0))
+      ->capture_default_str();
+  command->add_flag("--blurred", args->blurred, "Also write motion-blurred frames");
+  command->add_flag("--no-depth", args->no_depth, "Do not write depth maps");
+  command->add_flag("--force", args->force, "Write into a non-empty folder");
+  command->callback([args] { RunSynth(*args); });
+}
+
+fs::path DefaultDataDir() {
+  if (const char* data = std::getenv("PIAZZA_DATA"); data && *data) return data;
+  if (const char* xdg = std::getenv("XDG_DATA_HOME"); xdg && *xdg) return fs::path(xdg) / "piazza";
+  if (const char* home = std::getenv("HOME"); home && *home) {
+    return fs::path(home) / ".local" / "share" / "piazza";
+  }
+  return fs::current_path() / "piazza-data";
+}
+
+namespace {
+
+int RunDemo(const fs::path& data_dir) {
+  const fs::path demo_dir = data_dir / "demo";
+  EnsureDirectory(data_dir);
+  std::printf("Piazza demo: three virtual phones film a building (data folder %s)\n",
+              data_dir.string().c_str());
+  if (fs::is_regular_file(demo_dir / "scene.json") && DetectModelFormat(demo_dir / "sparse")) {
+    std::printf("demo scene already present in %s\n", demo_dir.string().c_str());
+    const Reconstruction truth = ReadColmapModel(demo_dir / "sparse");
+    std::cout << FormatStatistics(truth.Statistics());
+    return 0;
+  }
+  SynthArgs args;
+  args.output = demo_dir;
+  args.force = true;  // The demo folder belongs to Piazza.
+  RunSynth(args);
+  return 0;
+}
+
+}  // namespace
+
+void RegisterDemoCommand(CLI::App& app) {
+  CLI::App* command =
+      app.add_subcommand("demo", "Generate the demo scene in the local data folder");
+  auto data = std::make_shared<fs::path>();
+  command->add_option("--data", *data,
+                      "Data folder (default: $PIAZZA_DATA or ~/.local/share/piazza)");
+  command->callback([data] { RunDemo(data->empty() ? DefaultDataDir() : *data); });
+}
+
+int RunDefault() { return RunDemo(DefaultDataDir()); }
+
+}  // namespace piazza::app

@@ -1,0 +1,20 @@
+# Compiler set-up shared by every Piazza target: ccache, sanitizers, warning flags.
+
+find_program(PIAZZA_CCACHE ccache)
+if(PIAZZA_CCACHE)
+  set(CMAKE_C_COMPILER_LAUNCHER "${PIAZZA_CCACHE}")
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${PIAZZA_CCACHE}")
+endif()
+
+if(PIAZZA_SANITIZE)
+  list(JOIN PIAZZA_SANITIZE "," _piazza_sanitizers)
+  add_compile_options(-fsanitize=${_piazza_sanitizers} -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=${_piazza_sanitizers})
+endif()
+
+# Warnings for Piazza's own code only; third-party headers come in as SYSTEM includes
+# through their imported targets.
+set(PIAZZA_WARNING_FLAGS -Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor)
+if(PIAZZA_WERROR)
+  list(APPEND PIAZZA_WARNING_FLAGS -Werror)
+endif()

@@ -1,0 +1,34 @@
+# Helpers that give every Piazza target the same shape.
+
+# piazza_add_library(<name> SOURCES ... [PUBLIC ...] [PRIVATE ...])
+# One static library per module; includes are from the repository root
+# (#include "core/util/check.h"); PUBLIC/PRIVATE links show the dependency ladder.
+function(piazza_add_library name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;PUBLIC;PRIVATE" ${ARGN})
+  add_library(${name} STATIC ${ARG_SOURCES})
+  target_include_directories(${name} PUBLIC "${PROJECT_SOURCE_DIR}")
+  target_compile_options(${name} PRIVATE ${PIAZZA_WARNING_FLAGS})
+  target_link_libraries(${name} PUBLIC ${ARG_PUBLIC} PRIVATE ${ARG_PRIVATE})
+  set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endfunction()
+
+# piazza_add_executable(<name> SOURCES ... [LIBS ...])
+function(piazza_add_executable name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_include_directories(${name} PRIVATE "${PROJECT_SOURCE_DIR}")
+  target_compile_options(${name} PRIVATE ${PIAZZA_WARNING_FLAGS})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS})
+endfunction()
+
+# piazza_add_gtest(<name> SOURCES ... [LIBS ...] [LABELS ...])
+# A GoogleTest executable whose tests are registered one by one with CTest. The
+# environment variable PIAZZA_DATASETS points tests at ../shared/datasets.
+function(piazza_add_gtest name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  piazza_add_executable(${name} SOURCES ${ARG_SOURCES} LIBS ${ARG_LIBS} GTest::gtest GTest::gtest_main)
+  gtest_discover_tests(${name}
+    DISCOVERY_TIMEOUT 60
+    PROPERTIES LABELS "${ARG_LABELS}"
+               ENVIRONMENT "PIAZZA_DATASETS=${PIAZZA_DATASETS_DIR};PIAZZA_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+endfunction()

@@ -1,0 +1,9 @@
+piazza_add_library(piazza_geometry
+  SOURCES
+    camera_models.cc
+    similarity.cc
+    triangulation.cc
+  PUBLIC
+    piazza_util
+    Eigen3::Eigen
+)

@@ -1,0 +1,15 @@
+piazza_add_library(piazza_scene
+  SOURCES
+    camera.cc
+    colmap_io.cc
+    device.cc
+    ply_io.cc
+    point_cloud.cc
+    reconstruction.cc
+  PUBLIC
+    piazza_geometry
+    piazza_util
+    Eigen3::Eigen
+  PRIVATE
+    nlohmann_json::nlohmann_json
+)

@@ -1,0 +1,39 @@
+#pragma once
+// A point cloud with optional normals, colours and any number of named per-point scalar
+// fields (e.g. "m3c2_distance", "reprojection_error"), as read from and written to PLY.
+
+#include <Eigen/Core>
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace piazza {
+
+struct ScalarField {
+  std::string name;
+  std::vector<float> values;  // One per point.
+};
+
+struct PointCloud {
+  std::vector<Eigen::Vector3d> points;
+  std::vector<Eigen::Vector3f> normals;        // Empty or one per point (unit length).
+  std::vector<std::array<uint8_t, 3>> colors;  // Empty or one per point (RGB).
+  std::vector<ScalarField> fields;             // Each with one value per point.
+
+  size_t size() const { return points.size(); }
+  bool empty() const { return points.empty(); }
+  bool HasNormals() const { return !normals.empty(); }
+  bool HasColors() const { return !colors.empty(); }
+
+  // nullptr when absent.
+  const ScalarField* FindField(const std::string& name) const;
+  // Adds a field filled with `fill`, or returns the existing one with that name.
+  ScalarField& AddField(const std::string& name, float fill = 0.0f);
+
+  // Throws CheckError if normals, colours or fields do not have one entry per point.
+  void CheckConsistent() const;
+};
+
+}  // namespace piazza

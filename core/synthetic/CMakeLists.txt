@@ -1,0 +1,16 @@
+piazza_add_library(piazza_synthetic
+  SOURCES
+    dataset.cc
+    phones.cc
+    renderer.cc
+    scene.cc
+    texture.cc
+  PUBLIC
+    piazza_scene
+    piazza_util
+    opencv_core
+  PRIVATE
+    opencv_imgproc
+    opencv_imgcodecs
+    nlohmann_json::nlohmann_json
+)

@@ -1,0 +1,11 @@
+piazza_add_library(piazza_util
+  SOURCES
+    check.cc
+    file.cc
+    logging.cc
+    progress.cc
+    thread_pool.cc
+  PUBLIC
+    spdlog::spdlog
+    Threads::Threads
+)

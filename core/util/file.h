@@ -1,0 +1,34 @@
+#pragma once
+// File helpers shared by the readers and writers.
+
+#include <filesystem>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+
+namespace piazza {
+
+// A file that cannot be read or written, or whose content is malformed. what() names the
+// file and what is wrong, e.g. "model/cameras.bin: truncated after 3 of 5 cameras".
+class IoError : public std::runtime_error {
+ public:
+  IoError(const std::filesystem::path& path, std::string_view message)
+      : std::runtime_error(path.string() + ": " + std::string(message)), path_(path) {}
+  const std::filesystem::path& path() const { return path_; }
+
+ private:
+  std::filesystem::path path_;
+};
+
+// Reads a whole file; throws IoError when it cannot be opened or read.
+std::string ReadFileToString(const std::filesystem::path& path);
+
+// Writes `contents` to a temporary file beside `path`, flushes it to disk (fsync) and
+// renames it over `path`, so readers see either the old or the new file, never a partial
+// one. Throws IoError on failure (the temporary is removed).
+void WriteFileAtomic(const std::filesystem::path& path, std::string_view contents);
+
+// Creates `dir` and its parents if needed; throws IoError if that fails or `dir` is a file.
+void EnsureDirectory(const std::filesystem::path& dir);
+
+}  // namespace piazza

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Installs every Debian 12 package Piazza needs to build, run and test.
+# Idempotent and non-interactive: when everything is present it only runs dpkg-query
+# and exits within a second. Run as root, or with sudo available.
+set -euo pipefail
+
+packages=(
+  # toolchain
+  build-essential cmake ninja-build ccache pkg-config git clang-format
+  # core libraries
+  libeigen3-dev libopencv-dev libceres-dev libpcl-dev libspdlog-dev libfmt-dev
+  nlohmann-json3-dev libcli11-dev libsqlite3-dev libsodium-dev libssl-dev
+  libcurl4-openssl-dev libqrencode-dev
+  # network
+  libboost-dev libboost-system-dev libboost-thread-dev
+  # GUI and rendering (Qt6 + VTK 9; VTK's CMake config wants MPI for C)
+  qt6-base-dev qt6-base-dev-tools libqt6opengl6-dev libgl-dev
+  libvtk9-dev libopenmpi-dev
+  # tests and benchmarks
+  libgtest-dev libgmock-dev libbenchmark-dev
+  # peers and test tools
+  colmap xvfb xauth openssl
+)
+
+missing=()
+for p in "${packages[@]}"; do
+  status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
+  [[ "$status" == "install ok installed" ]] || missing+=("$p")
+done
+
+if ((${#missing[@]} == 0)); then
+  echo "install-deps: all ${#packages[@]} packages present"
+  exit 0
+fi
+
+echo "install-deps: installing ${#missing[@]} missing package(s): ${missing[*]}"
+sudo_cmd=()
+if [[ $(id -u) -ne 0 ]]; then sudo_cmd=(sudo); fi
+export DEBIAN_FRONTEND=noninteractive
+"${sudo_cmd[@]}" apt-get update -qq
+"${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}"
+echo "install-deps: done"

@@ -1,0 +1,22 @@
+# Unit tests per module, the Qt6 + VTK + PCL link check and command-line tests.
+# Tests that read ../shared/datasets skip (GTEST_SKIP) when it is absent.
+
+piazza_add_gtest(util_test SOURCES util/util_test.cc LIBS piazza_util LABELS unit)
+piazza_add_gtest(geometry_test SOURCES geometry/geometry_test.cc LIBS piazza_geometry LABELS unit)
+piazza_add_gtest(scene_test
+  SOURCES
+    scene/colmap_io_test.cc
+    scene/ply_io_test.cc
+    scene/reconstruction_test.cc
+    scene/test_paths.h
+  LIBS piazza_scene
+  LABELS unit)
+target_compile_definitions(scene_test PRIVATE
+  PIAZZA_COLMAP_EXECUTABLE="${PIAZZA_COLMAP_EXECUTABLE}")
+piazza_add_gtest(synthetic_test
+  SOURCES synthetic/synthetic_test.cc
+  LIBS piazza_synthetic opencv_features2d opencv_imgcodecs
+  LABELS unit)
+
+add_subdirectory(link_check)
+add_subdirectory(cli)
