@@ -127,6 +127,8 @@ int RunDemo(const fs::path& data_dir) {
   args.output = demo_dir;
   args.force = true;  // The demo folder belongs to Piazza.
   RunSynth(args);
+  std::cout << "\nTrue model of the demo scene:\n"
+            << FormatStatistics(ReadColmapModel(demo_dir / "sparse").Statistics());
   return 0;
 }
 

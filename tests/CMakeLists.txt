@@ -18,5 +18,6 @@ piazza_add_gtest(synthetic_test
   LIBS piazza_synthetic opencv_features2d opencv_imgcodecs
   LABELS unit)
 
+add_subdirectory(bench)
 add_subdirectory(link_check)
 add_subdirectory(cli)

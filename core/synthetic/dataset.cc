@@ -53,7 +53,7 @@ std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3f>> SampleRandomSurfacePoin
 std::array<uint8_t, 3> ToRgb8(const Eigen::Vector3f& color) {
   std::array<uint8_t, 3> rgb{};
   for (int c = 0; c < 3; ++c) {
-    rgb[c] = static_cast<uint8_t>(std::lround(255.0f * std::pow(color[c], 1.0f / 2.2f)));
+    rgb[c] = static_cast<uint8_t>(std::lround(255.0f * std::clamp(color[c], 0.0f, 1.0f)));
   }
   return rgb;
 }

@@ -83,7 +83,7 @@ std::vector<VirtualPhone> MakePhones(const Scene& scene, const PhoneOptions& opt
     // slow change of distance and eye height, the gaze wandering over the subject.
     const double fov_factor = focal / static_cast<double>(std::min(model.width, model.height));
     const double radius =
-        std::max(2.2 * scene.subject_radius, 1.25 * scene.subject_radius * fov_factor) *
+        std::max(1.9 * scene.subject_radius, 1.1 * scene.subject_radius * fov_factor) *
         (0.95 + 0.1 * uniform(rng));
     const double start = 2.0 * M_PI * i / options.num_phones + 0.2 * (uniform(rng) - 0.5);
     const double span = options.arc_degrees * M_PI / 180.0;

@@ -130,8 +130,7 @@ RenderedFrame Renderer::Render(const Camera& camera, const Rigid3d& cam_from_wor
     }
     color /= static_cast<double>(options.blur_samples);
   }
-  // Display gamma, then 8 bits (with optional sensor noise before quantisation).
-  cv::pow(color, 1.0 / 2.2, color);
+  // Colours are display-referred already; to 8 bits (with optional sensor noise first).
   color *= 255.0;
   if (options.noise_sigma > 0) {
     cv::Mat noise(color.size(), color.type());

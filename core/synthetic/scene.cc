@@ -168,7 +168,7 @@ Eigen::Vector3f Scene::Shade(const RayHit& hit, double footprint) const {
   const Eigen::Vector3f albedo = textures[quad.texture].Evaluate(hit.s, hit.t, footprint);
   const double cos_sun = std::max(0.0, quad.Normal().dot(sun_direction));
   const double sun = cos_sun > 0 && IsLit(HitPoint(hit)) ? cos_sun : 0.0;
-  const float light = static_cast<float>(0.32 + 0.62 * sun);
+  const float light = static_cast<float>(0.4 + 0.7 * sun);
   return albedo * light;
 }
 

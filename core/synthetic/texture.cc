@@ -1,6 +1,7 @@
 #include "core/synthetic/texture.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 namespace piazza::synthetic {
@@ -23,29 +24,36 @@ float SoftStep(double distance, double footprint) {
 
 uint32_t CellIndex(double x) { return static_cast<uint32_t>(static_cast<int64_t>(std::floor(x))); }
 
+// Sparse round spots (dirt, chips, rivets) of random size and contrast, at most one per
+// square cell of `cell` metres and never crossing its border: distinct blobs for detectors.
+// Returns a multiplicative tone around 1.
+float Spots(double s, double t, double cell, double footprint, uint32_t seed) {
+  if (BandWeight(2.0 / cell, footprint) <= 0.0f) return 1.0f;  // Spots would be sub-pixel.
+  const double cs = std::floor(s / cell);
+  const double ct = std::floor(t / cell);
+  const uint32_t id = Hash(CellIndex(cs), CellIndex(ct), 31, seed);
+  if (HashUnit(id, 1, 0, seed) > 0.45f) return 1.0f;
+  const double radius = cell * (0.12 + 0.25 * HashUnit(id, 2, 0, seed));
+  const double cx =
+      (cs + 0.5) * cell + (cell * 0.5 - radius) * (2.0 * HashUnit(id, 3, 0, seed) - 1.0);
+  const double cy =
+      (ct + 0.5) * cell + (cell * 0.5 - radius) * (2.0 * HashUnit(id, 4, 0, seed) - 1.0);
+  const float inside = SoftStep(radius - std::hypot(s - cx, t - cy), footprint);
+  const float contrast = 0.55f * (2.0f * HashUnit(id, 5, 0, seed) - 1.0f);
+  return 1.0f + BandWeight(2.0 / cell, footprint) * contrast * inside;
+}
+
 }  // namespace
 
 uint32_t Hash(uint32_t a, uint32_t b, uint32_t c, uint32_t seed) {
-  // Bob Jenkins' final mix of lookup3, applied to the four inputs.
-  auto rot = [](uint32_t x, int k) { return (x << k) | (x >> (32 - k)); };
-  a += 0x9e3779b9u + seed;
-  b += 0x85ebca6bu ^ seed;
-  c += 0xc2b2ae35u;
-  c ^= b;
-  c -= rot(b, 14);
-  a ^= c;
-  a -= rot(c, 11);
-  b ^= a;
-  b -= rot(a, 25);
-  c ^= b;
-  c -= rot(b, 16);
-  a ^= c;
-  a -= rot(c, 4);
-  b ^= a;
-  b -= rot(a, 14);
-  c ^= b;
-  c -= rot(b, 24);
-  return c;
+  // Multiplicative combination of the inputs, then MurmurHash3's 32-bit finaliser.
+  uint32_t h = seed ^ (a * 0x8da6b343u) ^ (b * 0xd8163841u) ^ (c * 0xcb1ab31fu);
+  h ^= h >> 16;
+  h *= 0x85ebca6bu;
+  h ^= h >> 13;
+  h *= 0xc2b2ae35u;
+  h ^= h >> 16;
+  return h;
 }
 
 float HashUnit(uint32_t a, uint32_t b, uint32_t c, uint32_t seed) {
@@ -69,17 +77,28 @@ float ValueNoise(double x, double y, uint32_t seed) {
 
 float FractalNoise(double x, double y, double wavelength, int octaves, double footprint,
                    uint32_t seed, float gain) {
+  // Each octave is rotated and offset so the lattices of different octaves do not align.
+  struct OctaveFrame {
+    double cos_a, sin_a, offset_u, offset_v;
+  };
+  static const std::array<OctaveFrame, 16> kFrames = [] {
+    std::array<OctaveFrame, 16> frames{};
+    for (int i = 0; i < 16; ++i) {
+      const double angle = 0.9 * i + 0.3;
+      frames[i] = {std::cos(angle), std::sin(angle), 17.3 * i, -9.1 * i};
+    }
+    return frames;
+  }();
   float sum = 0.0f;
   float amplitude = 1.0f;
   float norm = 0.0f;
   double frequency = 1.0 / wavelength;
-  for (int octave = 0; octave < octaves; ++octave) {
+  for (int octave = 0; octave < std::min(octaves, 16); ++octave) {
     const float weight = BandWeight(frequency, footprint);
     if (weight <= 0.0f) break;
-    // Each octave is rotated and offset so lattices of different octaves do not align.
-    const double angle = 0.9 * octave + 0.3;
-    const double u = (std::cos(angle) * x - std::sin(angle) * y) * frequency + 17.3 * octave;
-    const double v = (std::sin(angle) * x + std::cos(angle) * y) * frequency - 9.1 * octave;
+    const OctaveFrame& f = kFrames[octave];
+    const double u = (f.cos_a * x - f.sin_a * y) * frequency + f.offset_u;
+    const double v = (f.sin_a * x + f.cos_a * y) * frequency + f.offset_v;
     sum += weight * amplitude * ValueNoise(u, v, seed + 7919u * static_cast<uint32_t>(octave));
     norm += amplitude;
     amplitude *= gain;
@@ -91,10 +110,12 @@ float FractalNoise(double x, double y, double wavelength, int octaves, double fo
 Eigen::Vector3f Texture::Evaluate(double s, double t, double footprint) const {
   const double cell = cell_size;
   // Multi-scale grain common to every pattern: from a cell down to millimetres.
-  const float grain = FractalNoise(s, t, cell, 9, footprint, seed);
+  const float grain = FractalNoise(s, t, cell, 9, footprint, seed, 0.72f);
   const float stains = FractalNoise(s, t, 4.0 * cell, 3, footprint, seed ^ 0xabcdu);
   float mix = std::clamp(0.5f + 0.45f * grain, 0.0f, 1.0f);
-  float tone = (1.0f + 0.25f * stains) * (1.0f + 0.22f * grain);
+  float tone = (1.0f + 0.25f * stains) * (1.0f + 0.5f * grain) *
+               Spots(s, t, 0.3 * cell, footprint, seed) *
+               Spots(s, t, 0.07 * cell, footprint, seed ^ 0x9e37u);
 
   switch (pattern) {
     case Pattern::kStone: {

@@ -19,7 +19,7 @@ enum class Pattern {
 
 struct Texture {
   Pattern pattern = Pattern::kMottled;
-  Eigen::Vector3f base_color{0.7f, 0.6f, 0.5f};     // Linear RGB in [0, 1].
+  Eigen::Vector3f base_color{0.7f, 0.6f, 0.5f};     // Display RGB in [0, 1].
   Eigen::Vector3f accent_color{0.3f, 0.3f, 0.35f};  // Second colour mixed in by the noise.
   float cell_size = 0.5f;  // Metres: block, tile or window spacing; noise base wavelength.
   uint32_t seed = 1;
@@ -35,7 +35,7 @@ float ValueNoise(double x, double y, uint32_t seed);
 // wavelength and `gain` times the amplitude, band-limited by `footprint`. Result ~[-1, 1].
 float FractalNoise(double x, double y, double wavelength, int octaves, double footprint,
                    uint32_t seed, float gain = 0.55f);
-// 32-bit integer hash (avalanching), used for lattice values and per-cell randomness.
+// 32-bit integer hash (well mixed), used for lattice values and per-cell randomness.
 uint32_t Hash(uint32_t a, uint32_t b, uint32_t c, uint32_t seed);
 // Hash mapped to [0, 1).
 float HashUnit(uint32_t a, uint32_t b, uint32_t c, uint32_t seed);

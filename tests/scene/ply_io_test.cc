@@ -175,7 +175,14 @@ TEST(PlyIoTest, FloatCoordinatesRoundTrip) {
     WritePly(path, cloud, format, /*float_coordinates=*/true);
     EXPECT_NE(ReadFileToString(path).find("property float x\n"), std::string::npos);
     PointCloud expected = cloud;
-    for (Eigen::Vector3d& p : expected.points) p = p.cast<float>().cast<double>();
+    // Rounded through a volatile float: GCC 12 at -O2 folds the double -> float -> double
+    // round trip of these values away (seen with both Eigen's cast and static_cast).
+    for (Eigen::Vector3d& p : expected.points) {
+      for (int k = 0; k < 3; ++k) {
+        const volatile float rounded = static_cast<float>(p[k]);
+        p[k] = rounded;
+      }
+    }
     ExpectSameCloud(expected, ReadPly(path));
     fs::remove(path);
   }

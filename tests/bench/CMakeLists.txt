@@ -1,0 +1,9 @@
+# Benchmarks (Google Benchmark). Not part of ctest: speed is measured here and recorded in
+# docs/benchmarks.md, never asserted by unit tests.
+if(NOT benchmark_FOUND)
+  message(STATUS "Google Benchmark not found: benchmarks are not built")
+  return()
+endif()
+piazza_add_executable(bench_foundation
+  SOURCES bench_foundation.cc
+  LIBS piazza_synthetic piazza_scene benchmark::benchmark)
