@@ -117,6 +117,7 @@ int RunDemo(const fs::path& data_dir) {
   EnsureDirectory(data_dir);
   std::printf("Piazza demo: three virtual phones film a building (data folder %s)\n",
               data_dir.string().c_str());
+  std::fflush(stdout);  // Before the progress lines on stderr.
   if (fs::is_regular_file(demo_dir / "scene.json") && DetectModelFormat(demo_dir / "sparse")) {
     std::printf("demo scene already present in %s\n", demo_dir.string().c_str());
     const Reconstruction truth = ReadColmapModel(demo_dir / "sparse");
