@@ -14,6 +14,7 @@ void RegisterInfoCommand(CLI::App& app);
 void RegisterConvertCommand(CLI::App& app);
 void RegisterSynthCommand(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
+void RegisterReconstructCommand(CLI::App& app);
 
 // Runs the built-in default (the demo) when `piazza` is started without a subcommand.
 int RunDefault();

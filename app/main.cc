@@ -22,6 +22,7 @@ int main(int argc, char** argv) {
   piazza::app::RegisterConvertCommand(app);
   piazza::app::RegisterSynthCommand(app);
   piazza::app::RegisterDemoCommand(app);
+  piazza::app::RegisterReconstructCommand(app);
   app.parse_complete_callback([&] { piazza::InitLogging(log_level); });
   try {
     app.parse(argc, argv);

@@ -2,4 +2,6 @@
 add_subdirectory(util)
 add_subdirectory(geometry)
 add_subdirectory(scene)
+add_subdirectory(features)
 add_subdirectory(synthetic)
+add_subdirectory(sfm)

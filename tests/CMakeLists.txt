@@ -17,6 +17,15 @@ piazza_add_gtest(synthetic_test
   SOURCES synthetic/synthetic_test.cc
   LIBS piazza_synthetic opencv_features2d opencv_imgcodecs
   LABELS unit)
+piazza_add_gtest(features_test
+  SOURCES features/features_test.cc
+  LIBS piazza_features piazza_synthetic
+  LABELS unit)
+
+piazza_add_gtest(sfm_test
+  SOURCES sfm/sfm_test.cc sfm/sfm_test_util.h
+  LIBS piazza_sfm piazza_synthetic opencv_imgcodecs
+  LABELS sfm)
 
 add_subdirectory(bench)
 add_subdirectory(link_check)

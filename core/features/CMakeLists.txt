@@ -1,0 +1,17 @@
+piazza_add_library(piazza_features
+  SOURCES
+    extraction.cc
+    matching.cc
+    retrieval.cc
+    two_view_geometry.cc
+  PUBLIC
+    piazza_scene
+    piazza_geometry
+    piazza_util
+    opencv_core
+    Eigen3::Eigen
+  PRIVATE
+    opencv_features2d
+    opencv_imgproc
+    opencv_calib3d
+)

@@ -1,0 +1,15 @@
+piazza_add_library(piazza_sfm
+  SOURCES
+    bundle_adjustment.cc
+    correspondence_graph.cc
+    incremental_mapper.cc
+    streaming_reconstructor.cc
+  PUBLIC
+    piazza_features
+    piazza_scene
+    piazza_util
+    opencv_core
+  PRIVATE
+    Ceres::ceres
+    opencv_calib3d
+)

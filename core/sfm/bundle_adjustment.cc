@@ -1,0 +1,224 @@
+#include "core/sfm/bundle_adjustment.h"
+
+#include <ceres/ceres.h>
+#include <ceres/rotation.h>
+
+#include <map>
+#include <thread>
+
+#include "core/util/check.h"
+#include "core/util/timer.h"
+
+namespace piazza {
+namespace {
+
+// Residual of one observation: projected minus observed pixel. Parameter blocks: the
+// rotation as an Eigen quaternion (x, y, z, w), the translation, the point and the camera
+// parameters in the model's order.
+template <typename CameraModel>
+struct ReprojectionCost {
+  explicit ReprojectionCost(const Eigen::Vector2d& observed) : observed_(observed) {}
+
+  template <typename T>
+  bool operator()(const T* rotation, const T* translation, const T* point, const T* params,
+                  T* residuals) const {
+    const Eigen::Map<const Eigen::Quaternion<T>> q(rotation);
+    const Eigen::Map<const Eigen::Matrix<T, 3, 1>> t(translation);
+    const Eigen::Map<const Eigen::Matrix<T, 3, 1>> x(point);
+    const Eigen::Matrix<T, 3, 1> in_cam = q * x + t;
+    T px, py;
+    CameraModel::ImgFromCam(params, in_cam[0] / in_cam[2], in_cam[1] / in_cam[2], &px, &py);
+    residuals[0] = px - T(observed_.x());
+    residuals[1] = py - T(observed_.y());
+    return true;
+  }
+
+  static ceres::CostFunction* Create(const Eigen::Vector2d& observed) {
+    return new ceres::AutoDiffCostFunction<ReprojectionCost, 2, 4, 3, 3, CameraModel::kNumParams>(
+        new ReprojectionCost(observed));
+  }
+
+ private:
+  Eigen::Vector2d observed_;
+};
+
+ceres::CostFunction* CreateReprojectionCost(CameraModelId model, const Eigen::Vector2d& xy) {
+  return VisitCameraModel(model, [&](auto camera_model) -> ceres::CostFunction* {
+    return ReprojectionCost<decltype(camera_model)>::Create(xy);
+  });
+}
+
+ceres::LossFunction* CreateLoss(const BundleAdjustmentOptions& options) {
+  switch (options.loss) {
+    case BundleAdjustmentOptions::Loss::kTrivial:
+      return nullptr;
+    case BundleAdjustmentOptions::Loss::kHuber:
+      return new ceres::HuberLoss(options.loss_scale_px);
+    case BundleAdjustmentOptions::Loss::kCauchy:
+      return new ceres::CauchyLoss(options.loss_scale_px);
+  }
+  return nullptr;
+}
+
+}  // namespace
+
+bool BundleAdjustmentOptions::Check() const {
+  return loss_scale_px > 0 && max_num_iterations > 0 && function_tolerance >= 0 &&
+         min_images_to_refine_intrinsics >= 1;
+}
+
+BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& options,
+                                            const BundleAdjustmentConfig& config,
+                                            Reconstruction* reconstruction) {
+  PZ_CHECK(options.Check()) << "invalid bundle adjustment options";
+  const Timer timer;
+  ceres::Problem::Options problem_options;
+  problem_options.loss_function_ownership = ceres::TAKE_OWNERSHIP;
+  problem_options.manifold_ownership = ceres::TAKE_OWNERSHIP;
+  ceres::Problem problem(problem_options);
+
+  std::set<image_t> images_in_problem;
+  std::set<point3D_t> points_in_problem;
+  std::map<camera_t, int> camera_image_count;
+  int num_residuals = 0;
+
+  auto add_observation = [&](image_t image_id, point2D_t idx, point3D_t point3D_id) {
+    Image& image = reconstruction->GetImage(image_id);
+    Camera& camera = reconstruction->GetCamera(image.camera_id);
+    Point3D& point = reconstruction->GetPoint3D(point3D_id);
+    problem.AddResidualBlock(CreateReprojectionCost(camera.model_id, image.points2D[idx].xy),
+                             CreateLoss(options), image.cam_from_world.rotation.coeffs().data(),
+                             image.cam_from_world.translation.data(), point.xyz.data(),
+                             camera.params.data());
+    ++num_residuals;
+    if (images_in_problem.insert(image_id).second) camera_image_count[image.camera_id]++;
+    points_in_problem.insert(point3D_id);
+  };
+
+  // Observations of the listed images.
+  for (image_t image_id : config.images()) {
+    const Image& image = reconstruction->GetImage(image_id);
+    PZ_CHECK(image.registered) << "bundle adjustment of unregistered image " << image_id;
+    for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+      if (image.points2D[idx].HasPoint3D())
+        add_observation(image_id, idx, image.points2D[idx].point3D_id);
+    }
+  }
+  // Variable points bring their observations in other images (with constant poses); a
+  // constant point's other observations would constrain nothing.
+  std::set<image_t> extra_images;
+  for (point3D_t point3D_id : config.variable_points()) {
+    for (const TrackElement& element : reconstruction->GetPoint3D(point3D_id).track) {
+      if (config.images().count(element.image_id)) continue;
+      add_observation(element.image_id, element.point2D_idx, point3D_id);
+      extra_images.insert(element.image_id);
+    }
+  }
+  if (num_residuals == 0) {
+    BundleAdjustmentSummary summary;
+    summary.message = "no observations";
+    return summary;
+  }
+
+  // Poses.
+  for (image_t image_id : images_in_problem) {
+    Image& image = reconstruction->GetImage(image_id);
+    double* rotation = image.cam_from_world.rotation.coeffs().data();
+    double* translation = image.cam_from_world.translation.data();
+    problem.SetManifold(rotation, new ceres::EigenQuaternionManifold);
+    if (extra_images.count(image_id) || config.constant_poses().count(image_id) ||
+        image_id == config.gauge().first) {
+      problem.SetParameterBlockConstant(rotation);
+      problem.SetParameterBlockConstant(translation);
+    } else if (image_id == config.gauge().second) {
+      int largest = 0;
+      image.cam_from_world.translation.cwiseAbs().maxCoeff(&largest);
+      problem.SetManifold(translation, new ceres::SubsetManifold(3, {largest}));
+    }
+  }
+  // Points.
+  for (point3D_t point3D_id : config.constant_points()) {
+    if (points_in_problem.count(point3D_id)) {
+      problem.SetParameterBlockConstant(reconstruction->GetPoint3D(point3D_id).xyz.data());
+    }
+  }
+  // Intrinsics: shared by every image of a calibration group (camera).
+  for (const auto& [camera_id, count] : camera_image_count) {
+    Camera& camera = reconstruction->GetCamera(camera_id);
+    std::vector<int> constant;
+    const bool refine = count >= options.min_images_to_refine_intrinsics &&
+                        !config.constant_intrinsics().count(camera_id);
+    if (!refine || !options.refine_focal_length) {
+      for (int idx : CameraModelFocalIdxs(camera.model_id)) constant.push_back(idx);
+    }
+    if (!refine || !options.refine_principal_point) {
+      for (int idx : CameraModelPrincipalPointIdxs(camera.model_id)) constant.push_back(idx);
+    }
+    if (!refine || !options.refine_extra_params) {
+      for (int idx : CameraModelExtraIdxs(camera.model_id)) constant.push_back(idx);
+    }
+    if (constant.size() == camera.params.size()) {
+      problem.SetParameterBlockConstant(camera.params.data());
+    } else if (!constant.empty()) {
+      problem.SetManifold(
+          camera.params.data(),
+          new ceres::SubsetManifold(static_cast<int>(camera.params.size()), constant));
+    }
+  }
+
+  ceres::Solver::Options solver_options;
+  solver_options.max_num_iterations = options.max_num_iterations;
+  solver_options.function_tolerance = options.function_tolerance;
+  solver_options.gradient_tolerance = options.gradient_tolerance;
+  solver_options.parameter_tolerance = options.parameter_tolerance;
+  solver_options.num_threads =
+      options.num_threads > 0 ? options.num_threads
+                              : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  // Solver by problem size: dense Schur for small problems, sparse Schur (SuiteSparse or
+  // Eigen) for medium ones, iterative Schur for large ones.
+  const size_t num_images = images_in_problem.size();
+  if (num_images <= 50) {
+    solver_options.linear_solver_type = ceres::DENSE_SCHUR;
+  } else if (num_images <= 1000 &&
+             (ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE) ||
+              ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::EIGEN_SPARSE))) {
+    solver_options.linear_solver_type = ceres::SPARSE_SCHUR;
+    solver_options.sparse_linear_algebra_library_type =
+        ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE) ? ceres::SUITE_SPARSE
+                                                                              : ceres::EIGEN_SPARSE;
+  } else {
+    solver_options.linear_solver_type = ceres::ITERATIVE_SCHUR;
+    solver_options.preconditioner_type = ceres::SCHUR_JACOBI;
+  }
+  solver_options.logging_type = ceres::SILENT;
+  solver_options.minimizer_progress_to_stdout = false;
+
+  ceres::Solver::Summary ceres_summary;
+  ceres::Solve(solver_options, &problem, &ceres_summary);
+  for (image_t image_id : images_in_problem) {
+    reconstruction->GetImage(image_id).cam_from_world.rotation.normalize();
+  }
+
+  BundleAdjustmentSummary summary;
+  summary.usable = ceres_summary.IsSolutionUsable();
+  summary.message = ceres_summary.message;
+  summary.num_residual_blocks = num_residuals;
+  summary.num_iterations = static_cast<int>(ceres_summary.iterations.size());
+  const double n = 2.0 * num_residuals;
+  summary.initial_rms_px = std::sqrt(2.0 * ceres_summary.initial_cost / n);
+  summary.final_rms_px = std::sqrt(2.0 * ceres_summary.final_cost / n);
+  summary.seconds = timer.ElapsedSeconds();
+
+  // Update the errors of the adjusted points.
+  for (point3D_t point3D_id : points_in_problem) {
+    Point3D& point = reconstruction->GetPoint3D(point3D_id);
+    double sum = 0.0;
+    for (const TrackElement& element : point.track) {
+      sum += reconstruction->ReprojectionError(point3D_id, element);
+    }
+    point.error = sum / static_cast<double>(point.track.size());
+  }
+  return summary;
+}
+
+}  // namespace piazza

@@ -1,0 +1,75 @@
+#pragma once
+// Bundle adjustment with Ceres: joint refinement of camera poses, shared intrinsics
+// (calibration groups = cameras) and 3D points by minimising robustified reprojection errors
+// (Triggs et al., "Bundle Adjustment — A Modern Synthesis", 1999).
+
+#include <set>
+#include <string>
+
+#include "core/scene/reconstruction.h"
+
+namespace piazza {
+
+struct BundleAdjustmentOptions {
+  enum class Loss { kTrivial, kHuber, kCauchy };
+  Loss loss = Loss::kCauchy;   // Robust loss on each reprojection residual.
+  double loss_scale_px = 1.0;  // Pixels at which the robust loss starts to down-weight.
+  bool refine_focal_length = true;
+  bool refine_principal_point = false;
+  bool refine_extra_params = true;  // Distortion terms.
+  // Cameras with fewer registered images in the problem than this keep their intrinsics.
+  int min_images_to_refine_intrinsics = 3;
+  int max_num_iterations = 100;
+  double function_tolerance = 1e-6;
+  double gradient_tolerance = 1e-10;
+  double parameter_tolerance = 1e-8;
+  int num_threads = -1;  // <= 0: one per hardware core.
+  bool Check() const;
+};
+
+// What the problem contains. Every observation of a listed image is a residual (its point
+// is variable unless listed as constant); variable points listed explicitly also bring
+// their observations in other images, whose poses are then held constant.
+class BundleAdjustmentConfig {
+ public:
+  void AddImage(image_t image_id) { images_.insert(image_id); }
+  void SetConstantPose(image_t image_id) { constant_poses_.insert(image_id); }
+  void SetConstantIntrinsics(camera_t camera_id) { constant_intrinsics_.insert(camera_id); }
+  void AddVariablePoint(point3D_t point3D_id) { variable_points_.insert(point3D_id); }
+  void AddConstantPoint(point3D_t point3D_id) { constant_points_.insert(point3D_id); }
+  // Fixes the gauge (similarity freedom) of a problem where every pose is variable: the
+  // pose of `first` and the largest translation coordinate of `second` are held constant.
+  void FixGauge(image_t first, image_t second) { gauge_ = {first, second}; }
+
+  const std::set<image_t>& images() const { return images_; }
+  const std::set<image_t>& constant_poses() const { return constant_poses_; }
+  const std::set<camera_t>& constant_intrinsics() const { return constant_intrinsics_; }
+  const std::set<point3D_t>& variable_points() const { return variable_points_; }
+  const std::set<point3D_t>& constant_points() const { return constant_points_; }
+  const std::pair<image_t, image_t>& gauge() const { return gauge_; }
+
+ private:
+  std::set<image_t> images_;
+  std::set<image_t> constant_poses_;
+  std::set<camera_t> constant_intrinsics_;
+  std::set<point3D_t> variable_points_;
+  std::set<point3D_t> constant_points_;
+  std::pair<image_t, image_t> gauge_{kInvalidImageId, kInvalidImageId};
+};
+
+struct BundleAdjustmentSummary {
+  bool usable = false;  // Ceres reported a usable solution (converged or hit a limit).
+  std::string message;  // Ceres' termination message.
+  int num_residual_blocks = 0;
+  int num_iterations = 0;
+  double initial_rms_px = 0.0;  // Root mean square reprojection error before and after
+  double final_rms_px = 0.0;    // (of the robustified problem's residuals), pixels.
+  double seconds = 0.0;
+};
+
+// Refines `reconstruction` in place. Point errors of the adjusted points are updated.
+BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& options,
+                                            const BundleAdjustmentConfig& config,
+                                            Reconstruction* reconstruction);
+
+}  // namespace piazza

@@ -1,0 +1,474 @@
+#include "core/sfm/incremental_mapper.h"
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core/eigen.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+
+#include "core/geometry/triangulation.h"
+#include "core/util/check.h"
+
+namespace piazza {
+namespace {
+
+constexpr double kDegToRad = M_PI / 180.0;
+
+std::vector<Eigen::Vector2d> Keypoints(const Image& image) {
+  std::vector<Eigen::Vector2d> keypoints;
+  keypoints.reserve(image.points2D.size());
+  for (const Point2D& point : image.points2D) keypoints.push_back(point.xy);
+  return keypoints;
+}
+
+// Reprojection error of a world point in an image, pixels (+inf behind the camera).
+double ReprojectionErrorPx(const Image& image, const Camera& camera, const Eigen::Vector3d& xyz,
+                           const Eigen::Vector2d& observed) {
+  const Eigen::Vector3d in_cam = image.cam_from_world * xyz;
+  if (in_cam.z() <= std::numeric_limits<double>::epsilon()) {
+    return std::numeric_limits<double>::infinity();
+  }
+  return (camera.ImgFromCam(in_cam.hnormalized()) - observed).norm();
+}
+
+}  // namespace
+
+bool MapperOptions::Check() const {
+  return init_min_num_inliers > 0 && init_min_tri_angle_deg > 0 && abs_pose_max_error_px > 0 &&
+         abs_pose_min_num_inliers >= 4 && tri_min_angle_deg > 0 && tri_max_error_px > 0 &&
+         filter_max_error_px > 0 && local_ba_num_images >= 1;
+}
+
+size_t IncrementalMapper::NumRegisteredImages() const {
+  size_t count = 0;
+  for (const auto& [id, image] : reconstruction_->Images()) count += image.registered ? 1 : 0;
+  return count;
+}
+
+std::optional<std::pair<image_t, image_t>> IncrementalMapper::FindInitialPair(
+    const MapperOptions& options, const TwoViewOptions& two_view_options,
+    const std::set<image_t>& candidates) const {
+  auto pairs = graph_->Pairs();
+  std::sort(pairs.begin(), pairs.end(),
+            [](const auto& a, const auto& b) { return a.second > b.second; });
+  int tried = 0;
+  std::optional<std::pair<image_t, image_t>> best;
+  double best_score = 0.0;
+  for (const auto& [key, num_matches] : pairs) {
+    if (static_cast<int>(num_matches) < options.init_min_num_inliers) break;
+    if (!candidates.count(key.first) || !candidates.count(key.second)) continue;
+    const Image& image1 = reconstruction_->GetImage(key.first);
+    const Image& image2 = reconstruction_->GetImage(key.second);
+    if (image1.registered || image2.registered) continue;
+    if (++tried > options.init_max_pairs_tried) break;
+    const TwoViewGeometry geometry =
+        EstimateTwoViewGeometry(reconstruction_->GetCamera(image1.camera_id), Keypoints(image1),
+                                reconstruction_->GetCamera(image2.camera_id), Keypoints(image2),
+                                graph_->Matches(key.first, key.second), true, two_view_options);
+    // Planar pairs (one facade) are not used: the essential matrix of a plane has a
+    // two-fold ambiguity that can start the model from a wrong relative pose.
+    if (geometry.config != TwoViewGeometry::Config::kCalibrated) continue;
+    if (static_cast<int>(geometry.inlier_matches.size()) < options.init_min_num_inliers) continue;
+    // Well off a plane: a pair mostly explained by a homography starts ambiguous models.
+    if (geometry.num_homography_inliers >
+        options.init_max_homography_ratio * geometry.inlier_matches.size()) {
+      continue;
+    }
+    if (geometry.median_triangulation_angle_deg < options.init_min_tri_angle_deg) continue;
+    // Many inliers and a wide baseline both make a stable start.
+    const double score = static_cast<double>(geometry.inlier_matches.size()) *
+                         std::min(geometry.median_triangulation_angle_deg, 15.0);
+    if (score > best_score) {
+      best_score = score;
+      best = key;
+    }
+  }
+  return best;
+}
+
+bool IncrementalMapper::InitializeFromPair(image_t image1_id, image_t image2_id,
+                                           const MapperOptions& options,
+                                           const TwoViewOptions& two_view_options) {
+  Image& image1 = reconstruction_->GetImage(image1_id);
+  Image& image2 = reconstruction_->GetImage(image2_id);
+  PZ_CHECK(!image1.registered && !image2.registered);
+  const Camera& camera1 = reconstruction_->GetCamera(image1.camera_id);
+  const Camera& camera2 = reconstruction_->GetCamera(image2.camera_id);
+  const TwoViewGeometry geometry =
+      EstimateTwoViewGeometry(camera1, Keypoints(image1), camera2, Keypoints(image2),
+                              graph_->Matches(image1_id, image2_id), true, two_view_options);
+  if (geometry.config != TwoViewGeometry::Config::kCalibrated ||
+      geometry.median_triangulation_angle_deg < options.init_min_tri_angle_deg) {
+    return false;
+  }
+
+  image1.cam_from_world = Rigid3d();
+  image2.cam_from_world = geometry.cam2_from_cam1;
+  const Matrix3x4d pose1 = image1.cam_from_world.ToMatrix();
+  const Matrix3x4d pose2 = image2.cam_from_world.ToMatrix();
+  const Eigen::Vector3d center1 = image1.ProjectionCenter();
+  const Eigen::Vector3d center2 = image2.ProjectionCenter();
+  std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> points;
+  for (const FeatureMatch& match : geometry.inlier_matches) {
+    const Eigen::Vector2d& xy1 = image1.points2D[match.idx1].xy;
+    const Eigen::Vector2d& xy2 = image2.points2D[match.idx2].xy;
+    const std::optional<Eigen::Vector3d> xyz =
+        TriangulatePoint(pose1, pose2, camera1.CamFromImg(xy1), camera2.CamFromImg(xy2));
+    if (!xyz || !HasPositiveDepth(pose1, *xyz) || !HasPositiveDepth(pose2, *xyz)) continue;
+    if (TriangulationAngle(center1, center2, *xyz) < options.tri_min_angle_deg * kDegToRad)
+      continue;
+    if (ReprojectionErrorPx(image1, camera1, *xyz, xy1) > options.tri_max_error_px ||
+        ReprojectionErrorPx(image2, camera2, *xyz, xy2) > options.tri_max_error_px) {
+      continue;
+    }
+    points.emplace_back(*xyz, match);
+  }
+  if (static_cast<int>(points.size()) < options.init_min_num_inliers / 2) return false;
+  image1.registered = true;
+  image2.registered = true;
+  for (const auto& [xyz, match] : points) {
+    reconstruction_->AddPoint3D(xyz, {{image1_id, match.idx1}, {image2_id, match.idx2}});
+  }
+  first_image_ = image1_id;
+  second_image_ = image2_id;
+  return true;
+}
+
+size_t IncrementalMapper::NumVisibleCorrespondences(image_t image_id) const {
+  const Image& image = reconstruction_->GetImage(image_id);
+  size_t count = 0;
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
+      const Image& other = reconstruction_->GetImage(c.image_id);
+      if (other.registered && other.points2D[c.point2D_idx].HasPoint3D()) {
+        ++count;
+        break;
+      }
+    }
+  }
+  return count;
+}
+
+RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const MapperOptions& options,
+                                                    const BundleAdjustmentOptions& ba_options) {
+  RegistrationResult result;
+  Image& image = reconstruction_->GetImage(image_id);
+  PZ_CHECK(!image.registered) << "image " << image_id << " is already registered";
+  Camera& camera = reconstruction_->GetCamera(image.camera_id);
+
+  // 2D-3D correspondences through the verified matches to registered images.
+  std::vector<std::pair<point2D_t, point3D_t>> pairs;
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    std::map<point3D_t, int> votes;
+    for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
+      const Image& other = reconstruction_->GetImage(c.image_id);
+      if (!other.registered) continue;
+      const point3D_t point3D_id = other.points2D[c.point2D_idx].point3D_id;
+      if (point3D_id != kInvalidPoint3DId) votes[point3D_id]++;
+    }
+    for (const auto& [point3D_id, count] : votes) pairs.emplace_back(idx, point3D_id);
+  }
+  result.num_correspondences = pairs.size();
+  if (static_cast<int>(pairs.size()) < options.abs_pose_min_num_inliers) {
+    result.reason = "too few 2D-3D correspondences (" + std::to_string(pairs.size()) + ")";
+    return result;
+  }
+
+  // PnP in RANSAC on normalised coordinates (the current intrinsics undistort).
+  std::vector<cv::Point3d> object_points;
+  std::vector<cv::Point2d> image_points;
+  for (const auto& [idx, point3D_id] : pairs) {
+    const Eigen::Vector3d& xyz = reconstruction_->GetPoint3D(point3D_id).xyz;
+    const Eigen::Vector2d uv = camera.CamFromImg(image.points2D[idx].xy);
+    object_points.emplace_back(xyz.x(), xyz.y(), xyz.z());
+    image_points.emplace_back(uv.x(), uv.y());
+  }
+  cv::setRNGSeed(static_cast<int>(image_id));
+  cv::Mat rvec, tvec;
+  std::vector<int> inliers;
+  const bool solved = cv::solvePnPRansac(object_points, image_points, cv::Mat::eye(3, 3, CV_64F),
+                                         cv::noArray(), rvec, tvec, false, 2000,
+                                         options.abs_pose_max_error_px / camera.MeanFocalLength(),
+                                         0.9999, inliers, cv::SOLVEPNP_AP3P);
+  if (!solved || static_cast<int>(inliers.size()) < options.abs_pose_min_num_inliers ||
+      inliers.size() < options.abs_pose_min_inlier_ratio * pairs.size()) {
+    result.reason = "PnP found " + std::to_string(inliers.size()) + " inliers of " +
+                    std::to_string(pairs.size());
+    return result;
+  }
+  cv::Mat rotation_cv;
+  cv::Rodrigues(rvec, rotation_cv);
+  Eigen::Matrix3d rotation;
+  cv::cv2eigen(rotation_cv, rotation);
+  image.cam_from_world.rotation = Eigen::Quaterniond(rotation).normalized();
+  image.cam_from_world.translation =
+      Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2));
+
+  // Keep the inlier observations (one per 3D point) and register.
+  std::map<point3D_t, std::pair<double, point2D_t>> best_per_point;
+  image.registered = true;
+  for (int i : inliers) {
+    const auto [idx, point3D_id] = pairs[i];
+    const double error = ReprojectionErrorPx(
+        image, camera, reconstruction_->GetPoint3D(point3D_id).xyz, image.points2D[idx].xy);
+    auto it = best_per_point.find(point3D_id);
+    if (it == best_per_point.end() || error < it->second.first) {
+      best_per_point[point3D_id] = {error, idx};
+    }
+  }
+  std::set<point2D_t> used;
+  for (const auto& [point3D_id, entry] : best_per_point) {
+    if (!used.insert(entry.second).second) continue;
+    // The point may already be seen in this image through another keypoint.
+    bool seen = false;
+    for (const TrackElement& e : reconstruction_->GetPoint3D(point3D_id).track) {
+      seen |= e.image_id == image_id;
+    }
+    if (!seen) reconstruction_->AddObservation(point3D_id, {image_id, entry.second});
+  }
+
+  // Refine the pose with the points and intrinsics fixed: refining intrinsics here is
+  // ill-posed (focal length and distance trade off, the "dolly zoom"); bundle adjustment
+  // refines them over several images.
+  BundleAdjustmentConfig pose_only;
+  pose_only.AddImage(image_id);
+  pose_only.SetConstantIntrinsics(camera.camera_id);
+  for (const auto& [point3D_id, entry] : best_per_point) pose_only.AddConstantPoint(point3D_id);
+  RunBundleAdjustment(ba_options, pose_only, reconstruction_);
+
+  // Drop observations that the refined pose does not explain.
+  size_t kept = 0;
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    if (!image.points2D[idx].HasPoint3D()) continue;
+    const point3D_t point3D_id = image.points2D[idx].point3D_id;
+    const double error = ReprojectionErrorPx(
+        image, camera, reconstruction_->GetPoint3D(point3D_id).xyz, image.points2D[idx].xy);
+    if (error > options.abs_pose_max_error_px) {
+      reconstruction_->DeleteObservation(image_id, idx);
+    } else {
+      ++kept;
+    }
+  }
+  result.num_inliers = kept;
+  std::string rejection;
+  if (static_cast<int>(kept) < options.abs_pose_min_num_inliers) {
+    rejection = "only " + std::to_string(kept) + " inliers after refinement";
+  } else {
+    // Agreement with the two-view relative rotations of registered neighbours.
+    std::vector<double> disagreements;
+    for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
+      const Image& other = reconstruction_->GetImage(other_id);
+      if (!other.registered) continue;
+      const std::optional<Rigid3d> relative = graph_->RelativePose(other_id, image_id);
+      if (!relative) continue;
+      const Eigen::Quaterniond from_poses =
+          image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();
+      disagreements.push_back(RotationAngleDeg(from_poses, relative->rotation));
+    }
+    // One pair's essential matrix can be wrong (repeated structure); judge on two or more.
+    if (disagreements.size() >= 2) {
+      std::nth_element(disagreements.begin(), disagreements.begin() + disagreements.size() / 2,
+                       disagreements.end());
+      const double median = disagreements[disagreements.size() / 2];
+      if (median > options.abs_pose_max_relative_rotation_deg) {
+        rejection =
+            "pose disagrees with the two-view rotations by " + std::to_string(median) + " deg";
+      }
+    }
+  }
+  if (!rejection.empty()) {
+    for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+      if (image.points2D[idx].HasPoint3D()) reconstruction_->DeleteObservation(image_id, idx);
+    }
+    image.registered = false;
+    result.reason = rejection;
+    return result;
+  }
+  result.success = true;
+  return result;
+}
+
+size_t IncrementalMapper::TriangulateImage(image_t image_id, const MapperOptions& options) {
+  const Image& image = reconstruction_->GetImage(image_id);
+  PZ_CHECK(image.registered);
+  const Camera& camera = reconstruction_->GetCamera(image.camera_id);
+  size_t added = 0;
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    if (reconstruction_->GetImage(image_id).points2D[idx].HasPoint3D()) continue;
+    const Eigen::Vector2d xy = image.points2D[idx].xy;
+    std::vector<Correspondence> fresh;  // Registered keypoints without a point.
+    std::set<point3D_t> candidates;     // Points seen by corresponding keypoints.
+    for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
+      const Image& other = reconstruction_->GetImage(c.image_id);
+      if (!other.registered) continue;
+      const point3D_t point3D_id = other.points2D[c.point2D_idx].point3D_id;
+      if (point3D_id == kInvalidPoint3DId) {
+        fresh.push_back(c);
+      } else {
+        candidates.insert(point3D_id);
+      }
+    }
+    // Continue an existing track when the point reprojects onto this keypoint.
+    bool continued = false;
+    for (point3D_t point3D_id : candidates) {
+      const Point3D& point = reconstruction_->GetPoint3D(point3D_id);
+      bool seen = false;
+      for (const TrackElement& e : point.track) seen |= e.image_id == image_id;
+      if (seen) continue;
+      if (ReprojectionErrorPx(image, camera, point.xyz, xy) <= options.tri_max_error_px) {
+        reconstruction_->AddObservation(point3D_id, {image_id, idx});
+        ++added;
+        continued = true;
+        break;
+      }
+    }
+    if (continued || fresh.empty()) continue;
+
+    // A new track: this keypoint and its registered correspondences without points.
+    std::vector<Matrix3x4d> poses{image.cam_from_world.ToMatrix()};
+    std::vector<Eigen::Vector2d> uvs{camera.CamFromImg(xy)};
+    std::vector<TrackElement> track{{image_id, idx}};
+    std::set<image_t> track_images{image_id};
+    for (const Correspondence& c : fresh) {
+      if (!track_images.insert(c.image_id).second) continue;  // One keypoint per image.
+      const Image& other = reconstruction_->GetImage(c.image_id);
+      const Camera& other_camera = reconstruction_->GetCamera(other.camera_id);
+      poses.push_back(other.cam_from_world.ToMatrix());
+      uvs.push_back(other_camera.CamFromImg(other.points2D[c.point2D_idx].xy));
+      track.push_back({c.image_id, c.point2D_idx});
+    }
+    const std::optional<Eigen::Vector3d> xyz = TriangulateMultiViewPoint(poses, uvs);
+    if (!xyz) continue;
+    bool good = true;
+    double max_angle = 0.0;
+    for (size_t i = 0; i < track.size() && good; ++i) {
+      const Image& view = reconstruction_->GetImage(track[i].image_id);
+      good =
+          ReprojectionErrorPx(view, reconstruction_->GetCamera(view.camera_id), *xyz,
+                              view.points2D[track[i].point2D_idx].xy) <= options.tri_max_error_px;
+      if (i > 0) {
+        max_angle = std::max(
+            max_angle, TriangulationAngle(image.ProjectionCenter(), view.ProjectionCenter(), *xyz));
+      }
+    }
+    if (!good || max_angle < options.tri_min_angle_deg * kDegToRad) continue;
+    reconstruction_->AddPoint3D(*xyz, track);
+    added += track.size();
+  }
+  return added;
+}
+
+BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
+    image_t image_id, const MapperOptions& options, const BundleAdjustmentOptions& ba_options) {
+  // The most connected registered images: those sharing the most points with this one.
+  std::map<image_t, size_t> shared;
+  const Image& image = reconstruction_->GetImage(image_id);
+  for (const Point2D& point2D : image.points2D) {
+    if (!point2D.HasPoint3D()) continue;
+    for (const TrackElement& e : reconstruction_->GetPoint3D(point2D.point3D_id).track) {
+      if (e.image_id != image_id) shared[e.image_id]++;
+    }
+  }
+  std::vector<std::pair<size_t, image_t>> ranked;
+  for (const auto& [other, count] : shared) ranked.emplace_back(count, other);
+  std::sort(ranked.rbegin(), ranked.rend());
+
+  BundleAdjustmentConfig config;
+  config.AddImage(image_id);
+  std::set<image_t> local{image_id};
+  for (size_t i = 0;
+       i < ranked.size() && static_cast<int>(local.size()) < options.local_ba_num_images; ++i) {
+    config.AddImage(ranked[i].second);
+    local.insert(ranked[i].second);
+  }
+  // Variable points: those of the new image (their other observations come in with
+  // constant poses when outside the local set).
+  for (const Point2D& point2D : image.points2D) {
+    if (point2D.HasPoint3D()) config.AddVariablePoint(point2D.point3D_id);
+  }
+  // Gauge: with every registered image variable, fix the first two.
+  if (local.size() == NumRegisteredImages()) {
+    const image_t first = local.count(first_image_) ? first_image_ : *local.begin();
+    image_t second =
+        local.count(second_image_) && second_image_ != first ? second_image_ : kInvalidImageId;
+    if (second == kInvalidImageId) {
+      for (image_t id : local) {
+        if (id != first) {
+          second = id;
+          break;
+        }
+      }
+    }
+    config.FixGauge(first, second);
+  }
+  return RunBundleAdjustment(ba_options, config, reconstruction_);
+}
+
+BundleAdjustmentSummary IncrementalMapper::AdjustGlobalBundle(
+    const BundleAdjustmentOptions& ba_options) {
+  BundleAdjustmentConfig config;
+  std::vector<image_t> registered;
+  for (const auto& [id, image] : reconstruction_->Images()) {
+    if (image.registered) {
+      config.AddImage(id);
+      registered.push_back(id);
+    }
+  }
+  if (registered.size() < 2) return {};
+  const bool has_first = reconstruction_->ExistsImage(first_image_) &&
+                         reconstruction_->GetImage(first_image_).registered;
+  const bool has_second = reconstruction_->ExistsImage(second_image_) &&
+                          reconstruction_->GetImage(second_image_).registered;
+  const image_t first = has_first ? first_image_ : registered[0];
+  const image_t second = has_second && second_image_ != first
+                             ? second_image_
+                             : (registered[0] != first ? registered[0] : registered[1]);
+  config.FixGauge(first, second);
+  return RunBundleAdjustment(ba_options, config, reconstruction_);
+}
+
+double IncrementalMapper::MaxTriangulationAngleDeg(const Point3D& point) const {
+  std::vector<Eigen::Vector3d> centers;
+  for (const TrackElement& e : point.track) {
+    centers.push_back(reconstruction_->GetImage(e.image_id).ProjectionCenter());
+  }
+  double max_angle = 0.0;
+  for (size_t i = 0; i < centers.size(); ++i) {
+    for (size_t j = i + 1; j < centers.size(); ++j) {
+      max_angle = std::max(max_angle, TriangulationAngle(centers[i], centers[j], point.xyz));
+    }
+  }
+  return max_angle / kDegToRad;
+}
+
+size_t IncrementalMapper::FilterPoints(const MapperOptions& options,
+                                       const std::set<point3D_t>& point3D_ids) {
+  std::vector<point3D_t> ids;
+  if (point3D_ids.empty()) {
+    for (const auto& [id, point] : reconstruction_->Points3D()) ids.push_back(id);
+  } else {
+    ids.assign(point3D_ids.begin(), point3D_ids.end());
+  }
+  size_t removed = 0;
+  for (point3D_t id : ids) {
+    if (!reconstruction_->ExistsPoint3D(id)) continue;
+    const std::vector<TrackElement> track = reconstruction_->GetPoint3D(id).track;
+    for (const TrackElement& e : track) {
+      if (!reconstruction_->ExistsPoint3D(id)) break;
+      if (reconstruction_->ReprojectionError(id, e) > options.filter_max_error_px) {
+        reconstruction_->DeleteObservation(e.image_id, e.point2D_idx);
+        ++removed;
+      }
+    }
+    if (!reconstruction_->ExistsPoint3D(id)) continue;
+    const Point3D& point = reconstruction_->GetPoint3D(id);
+    if (MaxTriangulationAngleDeg(point) < options.filter_min_tri_angle_deg) {
+      removed += point.track.size();
+      reconstruction_->DeletePoint3D(id);
+    }
+  }
+  return removed;
+}
+
+}  // namespace piazza

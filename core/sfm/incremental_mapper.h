@@ -1,0 +1,98 @@
+#pragma once
+// The incremental mapper: the stateful engine of structure from motion. It knows nothing of
+// threads or policy; its verbs are called by a pipeline (StreamingReconstructor) that decides
+// when to initialise, register, triangulate, adjust and filter.
+//
+// The reconstruction holds every known image (registered or not) with its keypoints; the
+// correspondence graph holds the verified matches between them.
+
+#include <optional>
+#include <set>
+#include <string>
+#include <utility>
+
+#include "core/features/two_view_geometry.h"
+#include "core/scene/reconstruction.h"
+#include "core/sfm/bundle_adjustment.h"
+#include "core/sfm/correspondence_graph.h"
+
+namespace piazza {
+
+struct MapperOptions {
+  // Initial pair.
+  int init_min_num_inliers = 80;           // Verified matches of the pair.
+  double init_min_tri_angle_deg = 3.0;     // Median triangulation angle of its points.
+  int init_max_pairs_tried = 30;           // Best pairs evaluated per attempt.
+  double init_max_homography_ratio = 0.9;  // Homography inliers / essential inliers, at most.
+  // Registration (absolute pose).
+  double abs_pose_max_error_px = 6.0;  // RANSAC threshold.
+  int abs_pose_min_num_inliers = 20;
+  double abs_pose_min_inlier_ratio = 0.2;
+  // A registered pose must agree with the relative rotations that the essential matrices of
+  // its verified pairs give (median over registered neighbours): guards against wrong poses
+  // from repeated structure (windows, bricks).
+  double abs_pose_max_relative_rotation_deg = 10.0;
+  // Triangulation.
+  double tri_min_angle_deg = 1.5;
+  double tri_max_error_px = 4.0;  // Reprojection error to create or extend a track.
+  // Filtering after adjustment.
+  double filter_max_error_px = 4.0;
+  double filter_min_tri_angle_deg = 1.0;
+  // Local bundle adjustment: the new image and its most connected registered images.
+  int local_ba_num_images = 6;
+  bool Check() const;
+};
+
+struct RegistrationResult {
+  bool success = false;
+  std::string reason;              // Why it failed, for reports.
+  size_t num_correspondences = 0;  // 2D-3D candidates.
+  size_t num_inliers = 0;
+};
+
+class IncrementalMapper {
+ public:
+  IncrementalMapper(Reconstruction* reconstruction, const CorrespondenceGraph* graph)
+      : reconstruction_(reconstruction), graph_(graph) {}
+
+  // The best unregistered pair among `candidates` for initialisation, if any passes the
+  // checks (inliers, triangulation angle, not planar or a pure rotation).
+  std::optional<std::pair<image_t, image_t>> FindInitialPair(
+      const MapperOptions& options, const TwoViewOptions& two_view_options,
+      const std::set<image_t>& candidates) const;
+  // Registers the two images (the first at the origin, the second at unit distance) and
+  // triangulates their matches. False (and nothing changed) if too few points survive.
+  bool InitializeFromPair(image_t image1, image_t image2, const MapperOptions& options,
+                          const TwoViewOptions& two_view_options);
+
+  // Estimates the pose of an unregistered image from its 2D-3D correspondences (PnP in
+  // RANSAC, then refinement; intrinsics are refined too when the image's camera has no
+  // other registered image) and adds its inlier observations.
+  RegistrationResult RegisterImage(image_t image_id, const MapperOptions& options,
+                                   const BundleAdjustmentOptions& ba_options);
+  // Extends tracks into the image and triangulates new points with its registered
+  // neighbours. Returns the number of observations added.
+  size_t TriangulateImage(image_t image_id, const MapperOptions& options);
+
+  BundleAdjustmentSummary AdjustLocalBundle(image_t image_id, const MapperOptions& options,
+                                            const BundleAdjustmentOptions& ba_options);
+  BundleAdjustmentSummary AdjustGlobalBundle(const BundleAdjustmentOptions& ba_options);
+
+  // Removes observations with large reprojection errors and points with small triangulation
+  // angles among `point3D_ids` (all points when empty). Returns observations removed.
+  size_t FilterPoints(const MapperOptions& options, const std::set<point3D_t>& point3D_ids = {});
+
+  // Number of 2D-3D correspondences an unregistered image has (to order registrations).
+  size_t NumVisibleCorrespondences(image_t image_id) const;
+  size_t NumRegisteredImages() const;
+
+ private:
+  double MaxTriangulationAngleDeg(const Point3D& point) const;
+
+  Reconstruction* reconstruction_;
+  const CorrespondenceGraph* graph_;
+  image_t first_image_ = kInvalidImageId;
+  image_t second_image_ = kInvalidImageId;
+};
+
+}  // namespace piazza

@@ -1,0 +1,423 @@
+#include "core/sfm/streaming_reconstructor.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+
+#include "core/util/check.h"
+#include "core/util/thread_pool.h"
+#include "core/util/timer.h"
+
+namespace piazza {
+
+bool StreamingOptions::Check() const {
+  return features.Check() && matching.Check() && two_view.Check() && retrieval.Check() &&
+         mapper.Check() && bundle_adjustment.Check() && default_focal_factor > 0 &&
+         num_retrieved_images >= 1 && num_sequential_images >= 0 && global_ba_growth > 1.0 &&
+         global_ba_min_images >= 2 && max_rematched_per_frame >= 0 &&
+         rematch_after_new_images >= 1 && local_ba_max_iterations >= 1 &&
+         global_ba_max_iterations >= 1 && global_ba_function_tolerance >= 0;
+}
+
+StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
+    : options_(options),
+      mapper_(&reconstruction_, &graph_),
+      retrieval_(options.retrieval),
+      groups_(options.calibration) {
+  PZ_CHECK(options_.Check()) << "invalid streaming reconstruction options";
+  PublishSnapshot();
+}
+
+device_t StreamingReconstructor::DeviceFor(const Device& device) {
+  const std::string key = device.StableKey();
+  for (const auto& [id, known] : reconstruction_.Devices()) {
+    if (known.StableKey() == key) return id;
+  }
+  Device added = device;
+  added.device_id = reconstruction_.NextDeviceId();
+  reconstruction_.AddDevice(added);
+  return added.device_id;
+}
+
+camera_t StreamingReconstructor::CameraFor(const FrameInput& frame, device_t device_id) {
+  const size_t width = static_cast<size_t>(frame.image.cols);
+  const size_t height = static_cast<size_t>(frame.image.rows);
+  const camera_t existing = groups_.Find(device_id, frame.session);
+  if (existing != kInvalidCameraId) {
+    const Camera& camera = reconstruction_.GetCamera(existing);
+    if (camera.width == width && camera.height == height) return existing;
+  }
+  Camera camera;
+  if (frame.camera) {
+    camera = *frame.camera;
+    PZ_CHECK(camera.width == width && camera.height == height)
+        << "camera of frame " << frame.name << " does not match the image size";
+  } else {
+    const double focal = frame.focal_px.value_or(options_.default_focal_factor *
+                                                 static_cast<double>(std::max(width, height)));
+    camera = Camera::Create(0, options_.camera_model, focal, width, height);
+  }
+  camera.camera_id = reconstruction_.NextCameraId();
+  reconstruction_.AddCamera(camera);
+  groups_.Assign(device_id, frame.session, camera.camera_id);
+  return camera.camera_id;
+}
+
+FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Progress& progress) {
+  PZ_CHECK(!frame.image.empty()) << "frame " << frame.name << " has no pixels";
+  PZ_CHECK(names_.count(frame.name) == 0) << "frame " << frame.name << " was already added";
+  const Timer frame_timer;
+  FrameResult result;
+  progress.ThrowIfCancelled();
+
+  // Features.
+  Timer timer;
+  const FeatureSet features = ExtractSiftFeatures(frame.image, options_.features);
+  times_.extraction += timer.ElapsedSeconds();
+  result.num_features = features.size();
+
+  const device_t device_id = DeviceFor(frame.device);
+  Image image;
+  image.image_id = reconstruction_.NextImageId();
+  image.name = frame.name;
+  image.camera_id = CameraFor(frame, device_id);
+  image.device_id = device_id;
+  image.session_id = frame.session;
+  image.capture_time = frame.capture_time;
+  image.points2D.reserve(features.size());
+  std::vector<std::array<uint8_t, 3>> colors;
+  colors.reserve(features.size());
+  for (const Eigen::Vector2d& xy : features.keypoints) {
+    image.points2D.push_back({xy, kInvalidPoint3DId});
+    const int x = std::clamp(static_cast<int>(xy.x()), 0, frame.image.cols - 1);
+    const int y = std::clamp(static_cast<int>(xy.y()), 0, frame.image.rows - 1);
+    if (frame.image.channels() == 3) {
+      const cv::Vec3b bgr = frame.image.at<cv::Vec3b>(y, x);
+      colors.push_back({bgr[2], bgr[1], bgr[0]});
+    } else {
+      const uint8_t grey = frame.image.at<uint8_t>(y, x);
+      colors.push_back({grey, grey, grey});
+    }
+  }
+  const image_t image_id = image.image_id;
+  result.image_id = image_id;
+  reconstruction_.AddImage(std::move(image));
+  graph_.AddImage(image_id, features.size());
+  names_[frame.name] = image_id;
+  descriptors_[image_id] = features.descriptors;
+  colors_[image_id] = std::move(colors);
+  camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
+
+  // Candidates: the most similar images of the job, whatever device took them, plus the
+  // same device's latest frames. Small jobs match everything.
+  timer.Restart();
+  std::set<image_t> candidates;
+  if (static_cast<int>(retrieval_.size()) <
+      std::max(options_.retrieval.min_training_images, options_.num_retrieved_images)) {
+    for (const auto& [other, descriptors] : descriptors_) {
+      if (other != image_id) candidates.insert(other);
+    }
+  } else {
+    for (const auto& [other, score] :
+         retrieval_.Query(features.descriptors, options_.num_retrieved_images)) {
+      candidates.insert(other);
+    }
+  }
+  std::vector<image_t>& own = device_frames_[device_id];
+  for (size_t i = own.size() > static_cast<size_t>(options_.num_sequential_images)
+                      ? own.size() - options_.num_sequential_images
+                      : 0;
+       i < own.size(); ++i) {
+    candidates.insert(own[i]);
+  }
+  own.push_back(image_id);
+  retrieval_.Add(image_id, features.descriptors);
+  times_.retrieval += timer.ElapsedSeconds();
+  progress.ThrowIfCancelled();
+
+  MatchAgainst(image_id, std::vector<image_t>(candidates.begin(), candidates.end()));
+  result.num_verified_pairs = graph_.Neighbours(image_id).size();
+  progress.ThrowIfCancelled();
+
+  // Register, or initialise, or defer.
+  if (initialised_) {
+    result.registered = TryRegister(image_id);
+    result.status = result.registered ? "registered" : "deferred: " + pending_[image_id];
+    if (result.registered) RetryPending();
+    if (RematchPending()) RetryPending();
+  } else {
+    pending_[image_id] = "no model yet";
+    if (TryInitialise()) {
+      result.registered = reconstruction_.GetImage(image_id).registered;
+      result.status = result.registered ? "initialised" : "deferred: " + pending_[image_id];
+    } else {
+      result.status = "deferred: no initial pair yet";
+    }
+  }
+  PublishSnapshot();
+  result.seconds = frame_timer.ElapsedSeconds();
+  return result;
+}
+
+size_t StreamingReconstructor::MatchAgainst(image_t image_id,
+                                            const std::vector<image_t>& candidates) {
+  struct PairResult {
+    std::vector<FeatureMatch> matches;
+    TwoViewGeometry geometry;
+    double match_seconds = 0, verify_seconds = 0;
+  };
+  std::vector<PairResult> results(candidates.size());
+  const Image& image = reconstruction_.GetImage(image_id);
+  std::vector<Eigen::Vector2d> keypoints;
+  for (const Point2D& p : image.points2D) keypoints.push_back(p.xy);
+  ThreadPool::Shared().ParallelFor(0, candidates.size(), [&](size_t i) {
+    const image_t other_id = candidates[i];
+    Timer timer;
+    results[i].matches =
+        MatchFeatures(descriptors_.at(image_id), descriptors_.at(other_id), options_.matching);
+    results[i].match_seconds = timer.ElapsedSeconds();
+    if (static_cast<int>(results[i].matches.size()) < options_.two_view.min_num_inliers) return;
+    timer.Restart();
+    const Image& other = reconstruction_.GetImage(other_id);
+    std::vector<Eigen::Vector2d> other_keypoints;
+    for (const Point2D& p : other.points2D) other_keypoints.push_back(p.xy);
+    const bool calibrated = camera_known_.at(image_id) && camera_known_.at(other_id);
+    results[i].geometry =
+        EstimateTwoViewGeometry(reconstruction_.GetCamera(image.camera_id), keypoints,
+                                reconstruction_.GetCamera(other.camera_id), other_keypoints,
+                                results[i].matches, calibrated, options_.two_view);
+    results[i].verify_seconds = timer.ElapsedSeconds();
+  });
+  size_t verified = 0;
+  for (size_t i = 0; i < candidates.size(); ++i) {
+    // Summed over pairs: CPU time of the stage, not wall time.
+    times_.matching += results[i].match_seconds;
+    times_.verification += results[i].verify_seconds;
+    matched_[image_id].insert(candidates[i]);
+    matched_[candidates[i]].insert(image_id);
+    const TwoViewGeometry& geometry = results[i].geometry;
+    if (geometry.IsValid()) {
+      // The relative pose is kept for calibrated pairs with parallax (for pose checks).
+      std::optional<Rigid3d> relative;
+      if (geometry.config == TwoViewGeometry::Config::kCalibrated &&
+          geometry.median_triangulation_angle_deg > 1.0) {
+        relative = geometry.cam2_from_cam1;
+      }
+      graph_.AddPair(image_id, candidates[i], geometry.inlier_matches, relative);
+      ++verified;
+    }
+  }
+  return verified;
+}
+
+bool StreamingReconstructor::RematchImage(image_t image_id) {
+  rematched_at_[image_id] = mapper_.NumRegisteredImages();
+  const std::set<image_t>& tried = matched_[image_id];
+  std::vector<image_t> exclude(tried.begin(), tried.end());
+  exclude.push_back(image_id);
+  std::vector<image_t> candidates;
+  for (const auto& [other, score] :
+       retrieval_.Query(descriptors_.at(image_id), options_.num_retrieved_images, exclude)) {
+    if (reconstruction_.GetImage(other).registered) candidates.push_back(other);
+  }
+  return !candidates.empty() && MatchAgainst(image_id, candidates) > 0;
+}
+
+bool StreamingReconstructor::RematchPending() {
+  if (pending_.empty() || !initialised_) return false;
+  const size_t registered = mapper_.NumRegisteredImages();
+  std::vector<image_t> due;
+  for (const auto& [id, reason] : pending_) {
+    const auto it = rematched_at_.find(id);
+    const size_t last = it == rematched_at_.end() ? 0 : it->second;
+    if (registered >= last + static_cast<size_t>(options_.rematch_after_new_images)) {
+      due.push_back(id);
+    }
+  }
+  bool gained = false;
+  const size_t count = std::min<size_t>(options_.max_rematched_per_frame, due.size());
+  for (size_t n = 0; n < count; ++n)
+    gained |= RematchImage(due[(rematch_cursor_ + n) % due.size()]);
+  rematch_cursor_ += count;
+  return gained;
+}
+
+bool StreamingReconstructor::TryRegister(image_t image_id) {
+  Timer timer;
+  const RegistrationResult registration =
+      mapper_.RegisterImage(image_id, options_.mapper, options_.bundle_adjustment);
+  times_.registration += timer.ElapsedSeconds();
+  if (!registration.success) {
+    pending_[image_id] = registration.reason;
+    return false;
+  }
+  pending_.erase(image_id);
+  AfterRegistration(image_id);
+  return true;
+}
+
+void StreamingReconstructor::AfterRegistration(image_t image_id) {
+  Timer timer;
+  mapper_.TriangulateImage(image_id, options_.mapper);
+  times_.triangulation += timer.ElapsedSeconds();
+  timer.Restart();
+  BundleAdjustmentOptions local_options = options_.bundle_adjustment;
+  local_options.max_num_iterations = options_.local_ba_max_iterations;
+  mapper_.AdjustLocalBundle(image_id, options_.mapper, local_options);
+  times_.local_ba += timer.ElapsedSeconds();
+  timer.Restart();
+  std::set<point3D_t> local_points;
+  for (const Point2D& p : reconstruction_.GetImage(image_id).points2D) {
+    if (p.HasPoint3D()) local_points.insert(p.point3D_id);
+  }
+  mapper_.FilterPoints(options_.mapper, local_points);
+  times_.filtering += timer.ElapsedSeconds();
+  MaybeGlobalAdjust(false);
+}
+
+bool StreamingReconstructor::TryInitialise() {
+  std::set<image_t> candidates;
+  for (const auto& [id, image] : reconstruction_.Images()) candidates.insert(id);
+  Timer timer;
+  const auto pair = mapper_.FindInitialPair(options_.mapper, options_.two_view, candidates);
+  if (!pair ||
+      !mapper_.InitializeFromPair(pair->first, pair->second, options_.mapper, options_.two_view)) {
+    times_.registration += timer.ElapsedSeconds();
+    return false;
+  }
+  times_.registration += timer.ElapsedSeconds();
+  spdlog::debug("initialised from images {} and {}", pair->first, pair->second);
+  pending_.erase(pair->first);
+  pending_.erase(pair->second);
+  initialised_ = true;
+  timer.Restart();
+  mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
+  times_.global_ba += timer.ElapsedSeconds();
+  mapper_.FilterPoints(options_.mapper);
+  images_at_last_global_ba_ = 2;
+  RetryPending();
+  return true;
+}
+
+void StreamingReconstructor::RetryPending() {
+  bool progress = true;
+  while (progress && !pending_.empty()) {
+    progress = false;
+    std::vector<std::pair<size_t, image_t>> ranked;
+    for (const auto& [id, reason] : pending_) {
+      const size_t visible = mapper_.NumVisibleCorrespondences(id);
+      if (static_cast<int>(visible) >= options_.mapper.abs_pose_min_num_inliers) {
+        ranked.emplace_back(visible, id);
+      }
+    }
+    std::sort(ranked.rbegin(), ranked.rend());
+    for (const auto& [visible, id] : ranked) {
+      if (TryRegister(id)) {
+        progress = true;
+        break;  // The model changed: re-rank the rest.
+      }
+    }
+  }
+}
+
+void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
+  const size_t registered = mapper_.NumRegisteredImages();
+  if (!force && (static_cast<int>(registered) < options_.global_ba_min_images ||
+                 static_cast<double>(registered) <
+                     options_.global_ba_growth * static_cast<double>(images_at_last_global_ba_))) {
+    return;
+  }
+  Timer timer;
+  BundleAdjustmentOptions growing = options_.bundle_adjustment;
+  growing.max_num_iterations = options_.global_ba_max_iterations;
+  growing.function_tolerance = options_.global_ba_function_tolerance;
+  mapper_.AdjustGlobalBundle(growing);
+  times_.global_ba += timer.ElapsedSeconds();
+  timer.Restart();
+  mapper_.FilterPoints(options_.mapper);
+  times_.filtering += timer.ElapsedSeconds();
+  // Retriangulate: keypoints that failed earlier checks may pass with refined poses.
+  timer.Restart();
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    if (image.registered) mapper_.TriangulateImage(id, options_.mapper);
+  }
+  times_.triangulation += timer.ElapsedSeconds();
+  images_at_last_global_ba_ = registered;
+}
+
+void StreamingReconstructor::Finish(const Progress& progress) {
+  progress.BeginStage("final adjustment", 3);
+  if (!initialised_) TryInitialise();
+  RetryPending();
+  // Last chance for deferred frames: re-match each against the images it has not seen,
+  // while that keeps registering frames.
+  for (bool gained = initialised_; gained;) {
+    gained = false;
+    for (const auto& [id, reason] : std::map<image_t, std::string>(pending_)) {
+      if (pending_.count(id) && RematchImage(id)) {
+        RetryPending();
+        gained |= !pending_.count(id);
+      }
+    }
+  }
+  progress.Advance();
+  if (initialised_) {
+    MaybeGlobalAdjust(true);
+    progress.Advance();
+    Timer timer;
+    mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
+    times_.global_ba += timer.ElapsedSeconds();
+    mapper_.FilterPoints(options_.mapper);
+  }
+  for (const auto& [id, point] : reconstruction_.Points3D()) {
+    reconstruction_.GetPoint3D(id).color = ColorOf(point);
+  }
+  progress.EndStage();
+  PublishSnapshot();
+}
+
+std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) const {
+  // Mean colour of the keypoints observing the point.
+  std::array<int, 3> sum = {0, 0, 0};
+  for (const TrackElement& e : point.track) {
+    const auto& color = colors_.at(e.image_id).at(e.point2D_idx);
+    for (int c = 0; c < 3; ++c) sum[c] += color[c];
+  }
+  const int n = static_cast<int>(point.track.size());
+  return {static_cast<uint8_t>(sum[0] / n), static_cast<uint8_t>(sum[1] / n),
+          static_cast<uint8_t>(sum[2] / n)};
+}
+
+std::shared_ptr<const ModelSnapshot> StreamingReconstructor::LatestSnapshot() const {
+  std::lock_guard lock(snapshot_mutex_);
+  return snapshot_;
+}
+
+void StreamingReconstructor::PublishSnapshot() {
+  auto snapshot = std::make_shared<ModelSnapshot>();
+  snapshot->version = ++version_;
+  snapshot->devices = reconstruction_.Devices();
+  snapshot->num_frames = reconstruction_.Images().size();
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    if (!image.registered) continue;
+    snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
+                                 image.cam_from_world, reconstruction_.GetCamera(image.camera_id)});
+  }
+  snapshot->points.reserve(reconstruction_.Points3D().size());
+  for (auto& [id, point] : reconstruction_.Points3D()) {
+    ModelSnapshot::PointView view;
+    view.xyz = point.xyz;
+    view.error = static_cast<float>(point.error);
+    view.color = ColorOf(point);
+    for (const TrackElement& e : point.track) {
+      view.devices.push_back(reconstruction_.GetImage(e.image_id).device_id);
+    }
+    std::sort(view.devices.begin(), view.devices.end());
+    view.devices.erase(std::unique(view.devices.begin(), view.devices.end()), view.devices.end());
+    snapshot->points.push_back(std::move(view));
+  }
+  std::lock_guard lock(snapshot_mutex_);
+  snapshot_ = std::move(snapshot);
+}
+
+}  // namespace piazza

@@ -1,0 +1,170 @@
+#pragma once
+// The streaming reconstruction pipeline: frames arrive one at a time, from any device and
+// session, and each is merged into the model as soon as it arrives. The same object runs
+// synchronously in tests and in `piazza reconstruct`, and on a job thread in the hub.
+//
+// Policy lives here (which images to match, when to initialise, when to run global bundle
+// adjustment, when to retry deferred frames); the algorithms live in IncrementalMapper and
+// core/features. Not thread-safe: one thread calls AddFrame/Finish; any thread may call
+// LatestSnapshot().
+
+#include <opencv2/core.hpp>
+
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "core/features/extraction.h"
+#include "core/features/matching.h"
+#include "core/features/retrieval.h"
+#include "core/features/two_view_geometry.h"
+#include "core/scene/device.h"
+#include "core/scene/reconstruction.h"
+#include "core/sfm/bundle_adjustment.h"
+#include "core/sfm/correspondence_graph.h"
+#include "core/sfm/incremental_mapper.h"
+#include "core/util/progress.h"
+
+namespace piazza {
+
+struct StreamingOptions {
+  FeatureOptions features;
+  MatchOptions matching;
+  TwoViewOptions two_view;
+  RetrievalOptions retrieval;
+  MapperOptions mapper;
+  BundleAdjustmentOptions bundle_adjustment;
+  CameraModelId camera_model = CameraModelId::kRadial;  // Model of new calibration groups.
+  CalibrationPolicy calibration = CalibrationPolicy::kPerDeviceSession;
+  // Focal length prior, in units of the longer image side, when a frame brings none.
+  double default_focal_factor = 1.2;
+  int num_retrieved_images = 8;   // Most similar images (any device) matched per frame.
+  int num_sequential_images = 3;  // Latest frames of the same device matched per frame.
+  // Global bundle adjustment after the model grew by this factor since the last one.
+  double global_ba_growth = 1.3;
+  // Deferred frames re-matched per incoming frame against images they were not matched
+  // with yet (most similar first), so a frame that arrived before its neighbours joins later.
+  int max_rematched_per_frame = 2;
+  int rematch_after_new_images = 4;  // ... once this many images registered since its last try.
+  int local_ba_max_iterations = 30;
+  // Global adjustments while the model grows stop earlier than the final one.
+  int global_ba_max_iterations = 50;
+  double global_ba_function_tolerance = 1e-5;
+  int global_ba_min_images = 5;
+  bool Check() const;
+};
+
+// One frame as it arrives from a phone or a folder.
+struct FrameInput {
+  std::string name;  // Unique within the job, e.g. "phone1/frame_0003.jpg".
+  cv::Mat image;     // 8-bit BGR or grey.
+  Device device;     // device_id is ignored: devices are keyed by StableKey().
+  session_t session = 1;
+  double capture_time = 0.0;
+  std::optional<double> focal_px;  // From EXIF or the device registry.
+  // Full intrinsics when known (e.g. a calibrated camera); overrides focal_px.
+  std::optional<Camera> camera;
+};
+
+struct FrameResult {
+  image_t image_id = kInvalidImageId;
+  bool registered = false;  // Registered on arrival (it may still register later).
+  std::string status;       // "registered", "initialised", "deferred: ..."
+  size_t num_features = 0;
+  size_t num_verified_pairs = 0;
+  double seconds = 0.0;
+};
+
+// A compact, immutable view of the model for readers (GUI, web, phones).
+struct ModelSnapshot {
+  struct CameraView {
+    image_t image_id;
+    std::string name;
+    device_t device_id;
+    session_t session_id;
+    Rigid3d cam_from_world;
+    Camera camera;
+  };
+  struct PointView {
+    Eigen::Vector3d xyz;
+    std::array<uint8_t, 3> color;
+    std::vector<device_t> devices;  // Distinct devices observing the point, sorted.
+    float error;
+  };
+  uint64_t version = 0;
+  std::vector<CameraView> cameras;  // Registered images.
+  std::vector<PointView> points;
+  std::map<device_t, Device> devices;
+  size_t num_frames = 0;  // Frames received.
+};
+
+// Per-stage wall time, seconds.
+struct StageTimes {
+  double extraction = 0, retrieval = 0, matching = 0, verification = 0, registration = 0,
+         triangulation = 0, local_ba = 0, global_ba = 0, filtering = 0;
+};
+
+class StreamingReconstructor {
+ public:
+  explicit StreamingReconstructor(const StreamingOptions& options = {});
+
+  // Processes one frame: features, retrieval, matching and verification, then initialise or
+  // register (or defer), triangulate, adjust; retries deferred frames after a change and
+  // publishes a snapshot. Throws CheckError for an empty image or a duplicate name.
+  FrameResult AddFrame(const FrameInput& frame, const Progress& progress = {});
+  // Final global adjustment, a last retry of deferred frames, filtering.
+  void Finish(const Progress& progress = {});
+
+  std::shared_ptr<const ModelSnapshot> LatestSnapshot() const;
+  const Reconstruction& reconstruction() const { return reconstruction_; }
+  const StageTimes& stage_times() const { return times_; }
+  // Frames not registered (yet), with the last reason.
+  std::map<image_t, std::string> PendingFrames() const { return pending_; }
+
+ private:
+  device_t DeviceFor(const Device& device);
+  camera_t CameraFor(const FrameInput& frame, device_t device_id);
+  // Matches and verifies the image against the candidates; returns the pairs verified.
+  size_t MatchAgainst(image_t image_id, const std::vector<image_t>& candidates);
+  // Re-matches a few deferred frames; true if any gained a verified pair.
+  bool RematchPending();
+  // Matches one frame with the most similar registered images it was not matched with.
+  bool RematchImage(image_t image_id);
+  bool TryRegister(image_t image_id);
+  void AfterRegistration(image_t image_id);
+  bool TryInitialise();
+  void RetryPending();
+  void MaybeGlobalAdjust(bool force);
+  void PublishSnapshot();
+  std::array<uint8_t, 3> ColorOf(const Point3D& point) const;
+
+  StreamingOptions options_;
+  Reconstruction reconstruction_;
+  CorrespondenceGraph graph_;
+  IncrementalMapper mapper_;
+  ImageRetrieval retrieval_;
+  CalibrationGroups groups_;
+  std::map<image_t, cv::Mat> descriptors_;
+  std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
+  std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
+  std::map<device_t, std::vector<image_t>> device_frames_;
+  std::map<std::string, image_t> names_;
+  std::map<image_t, std::string> pending_;
+  std::map<image_t, std::set<image_t>> matched_;  // Pairs already tried, both ways.
+  // Registered images when a deferred frame was last re-matched.
+  std::map<image_t, size_t> rematched_at_;
+  size_t rematch_cursor_ = 0;
+  bool initialised_ = false;
+  size_t images_at_last_global_ba_ = 0;
+  StageTimes times_;
+
+  mutable std::mutex snapshot_mutex_;
+  std::shared_ptr<const ModelSnapshot> snapshot_;
+  uint64_t version_ = 0;
+};
+
+}  // namespace piazza
