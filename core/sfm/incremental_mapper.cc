@@ -3,6 +3,8 @@
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
 
+#include <Eigen/Eigenvalues>
+
 #include <algorithm>
 #include <cmath>
 #include <map>
@@ -196,6 +198,43 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
     result.reason = "PnP found " + std::to_string(inliers.size()) + " inliers of " +
                     std::to_string(pairs.size());
     return result;
+  }
+  // Points on one plane (a facade) admit two poses that explain them almost equally well
+  // (the planar pose ambiguity; Schweighofer & Pinz, PAMI 2006). Solve with IPPE (Collins &
+  // Bartoli 2014), which returns both, keep the better, and defer when they are too close.
+  {
+    std::vector<cv::Point3d> inlier_objects;
+    std::vector<cv::Point2d> inlier_images;
+    Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+    for (int i : inliers) {
+      inlier_objects.push_back(object_points[i]);
+      inlier_images.push_back(image_points[i]);
+      mean += Eigen::Vector3d(object_points[i].x, object_points[i].y, object_points[i].z);
+    }
+    mean /= static_cast<double>(inliers.size());
+    Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+    for (const cv::Point3d& p : inlier_objects) {
+      const Eigen::Vector3d d = Eigen::Vector3d(p.x, p.y, p.z) - mean;
+      covariance += d * d.transpose();
+    }
+    const Eigen::Vector3d eigenvalues =
+        Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(covariance).eigenvalues();
+    if (eigenvalues(0) < options.abs_pose_planarity * eigenvalues(2)) {
+      std::vector<cv::Mat> rvecs, tvecs;
+      cv::Mat errors;
+      const int found = cv::solvePnPGeneric(
+          inlier_objects, inlier_images, cv::Mat::eye(3, 3, CV_64F), cv::noArray(), rvecs, tvecs,
+          false, cv::SOLVEPNP_IPPE, cv::noArray(), cv::noArray(), errors);
+      if (found >= 1) {
+        rvec = rvecs[0];
+        tvec = tvecs[0];
+      }
+      if (found >= 2 &&
+          errors.at<double>(1) < options.abs_pose_planar_ambiguity_ratio * errors.at<double>(0)) {
+        result.reason = "ambiguous pose: its points lie on one plane";
+        return result;
+      }
+    }
   }
   cv::Mat rotation_cv;
   cv::Rodrigues(rvec, rotation_cv);

@@ -32,6 +32,11 @@ struct MapperOptions {
   // its verified pairs give (median over registered neighbours): guards against wrong poses
   // from repeated structure (windows, bricks).
   double abs_pose_max_relative_rotation_deg = 10.0;
+  // Inlier points whose spread across their thinnest direction is below this fraction of
+  // the widest are treated as planar; their two IPPE poses must differ in reprojection error
+  // by at least this ratio, else the frame is deferred.
+  double abs_pose_planarity = 0.01;
+  double abs_pose_planar_ambiguity_ratio = 1.5;
   // Triangulation.
   double tri_min_angle_deg = 1.5;
   double tri_max_error_px = 4.0;  // Reprojection error to create or extend a track.

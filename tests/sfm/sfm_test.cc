@@ -149,10 +149,10 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
 }
 
 // The issue's accuracy target: three phones with different intrinsics and distortion, about
-// 60 frames, noise-free rendering, into one model. DISABLED: it does not pass yet. With
-// frames of the three phones interleaved, a run of frames that see one flat facade registers
-// with mirrored rotations (the planar pose ambiguity) and part of the third phone stays
-// unregistered; see the note on the engine issue.
+// 60 frames, noise-free rendering, into one model. DISABLED: it does not pass yet. All 66
+// frames register (0.15 px), but a block of phone 3's frames (12-21) is attached with one
+// common rotation error of about 77 degrees: a cluster joined through wrong, mutually
+// consistent correspondences (repeated facade structure). See the note on the engine issue.
 TEST(StreamingReconstructorTest, DISABLED_ThreePhonesIntoOneAccurateModel) {
   synthetic::SyntheticOptions options;
   options.preset = "building";
