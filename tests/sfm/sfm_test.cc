@@ -3,6 +3,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <fstream>
+#include <memory>
 #include <random>
 #include <sstream>
 
@@ -112,23 +113,37 @@ RenderedDataset RenderDataset(const synthetic::SyntheticOptions& options, double
   return rendered;
 }
 
-// One phone with known intrinsics walking 150 degrees around the building: every frame
-// registers and the poses match the truth after a similarity alignment.
-TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
+// The building walked by `num_phones` phones, 22 frames over 150 degrees each (about 7
+// degrees apart, as a frame selector keeping about two thirds overlap would pick);
+// neighbouring phones overlap by 30 degrees.
+synthetic::SyntheticOptions BuildingWalk(int num_phones) {
   synthetic::SyntheticOptions options;
   options.preset = "building";
   options.seed = 2;
-  options.phones.num_phones = 1;
+  options.phones.num_phones = num_phones;
   options.phones.frames_per_phone = 22;
   options.phones.arc_degrees = 150.0;
-  const RenderedDataset rendered = RenderDataset(options, 0.0, /*known_cameras=*/true);
+  return options;
+}
+
+// Streams every frame (with its true intrinsics, held fixed) and finishes.
+std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
+    const RenderedDataset& rendered) {
   StreamingOptions streaming;
   streaming.bundle_adjustment.refine_focal_length = false;
   streaming.bundle_adjustment.refine_extra_params = false;
-  StreamingReconstructor reconstructor(streaming);
-  for (const FrameInput& frame : rendered.frames) reconstructor.AddFrame(frame);
-  reconstructor.Finish();
-  const Reconstruction& model = reconstructor.reconstruction();
+  auto reconstructor = std::make_unique<StreamingReconstructor>(streaming);
+  for (const FrameInput& frame : rendered.frames) reconstructor->AddFrame(frame);
+  reconstructor->Finish();
+  return reconstructor;
+}
+
+// One phone with known intrinsics walking 150 degrees around the building: every frame
+// registers and the poses match the truth after a similarity alignment.
+TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  const auto reconstructor = ReconstructWithKnownCameras(rendered);
+  const Reconstruction& model = reconstructor->reconstruction();
   const ModelStatistics stats = model.Statistics();
   const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
   const double scene_size = rendered.dataset.scene.size;
@@ -143,7 +158,7 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_LT(errors.max_rotation_deg, 0.5);
   EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
   // The snapshot mirrors the model.
-  const auto snapshot = reconstructor.LatestSnapshot();
+  const auto snapshot = reconstructor->LatestSnapshot();
   EXPECT_EQ(snapshot->cameras.size(), stats.num_registered_images);
   EXPECT_EQ(snapshot->points.size(), stats.num_points3D);
 }
@@ -154,23 +169,9 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
 // common rotation error of about 77 degrees: a cluster joined through wrong, mutually
 // consistent correspondences (repeated facade structure). See the note on the engine issue.
 TEST(StreamingReconstructorTest, DISABLED_ThreePhonesIntoOneAccurateModel) {
-  synthetic::SyntheticOptions options;
-  options.preset = "building";
-  options.seed = 2;
-  options.phones.num_phones = 3;
-  // 22 frames over 150 degrees each (about 7 degrees apart, as a frame selector keeping
-  // about two thirds overlap would pick); neighbouring phones overlap by 30 degrees.
-  options.phones.frames_per_phone = 22;
-  options.phones.arc_degrees = 150.0;
-  const RenderedDataset rendered = RenderDataset(options, 0.0, /*known_cameras=*/true);
-
-  StreamingOptions streaming;
-  streaming.bundle_adjustment.refine_focal_length = false;
-  streaming.bundle_adjustment.refine_extra_params = false;
-  StreamingReconstructor reconstructor(streaming);
-  for (const FrameInput& frame : rendered.frames) reconstructor.AddFrame(frame);
-  reconstructor.Finish();
-  const Reconstruction& model = reconstructor.reconstruction();
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(3), 0.0, /*known_cameras=*/true);
+  const auto reconstructor = ReconstructWithKnownCameras(rendered);
+  const Reconstruction& model = reconstructor->reconstruction();
   const ModelStatistics stats = model.Statistics();
   EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
   EXPECT_EQ(model.Devices().size(), 3u);
@@ -180,7 +181,7 @@ TEST(StreamingReconstructorTest, DISABLED_ThreePhonesIntoOneAccurateModel) {
   const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
   for (const auto& [error, name] : errors.worst)
     std::printf("  %s: %.4f deg\n", name.c_str(), error);
-  for (const auto& [id, reason] : reconstructor.PendingFrames()) {
+  for (const auto& [id, reason] : reconstructor->PendingFrames()) {
     std::printf("  unregistered %s: %s\n", model.GetImage(id).name.c_str(), reason.c_str());
   }
   const double scene_size = rendered.dataset.scene.size;
