@@ -39,6 +39,8 @@ struct Image {
     return cam_from_world.rotation.conjugate() * Eigen::Vector3d::UnitZ();
   }
   size_t NumPoints3D() const;
+  // Pixel positions of all keypoints, in keypoint order.
+  std::vector<Eigen::Vector2d> KeypointPositions() const;
 };
 
 }  // namespace piazza

@@ -15,6 +15,13 @@ size_t Image::NumPoints3D() const {
   return count;
 }
 
+std::vector<Eigen::Vector2d> Image::KeypointPositions() const {
+  std::vector<Eigen::Vector2d> positions;
+  positions.reserve(points2D.size());
+  for (const Point2D& point : points2D) positions.push_back(point.xy);
+  return positions;
+}
+
 std::string FormatStatistics(const ModelStatistics& stats) {
   std::ostringstream out;
   out.setf(std::ios::fixed);

@@ -17,13 +17,6 @@ namespace {
 
 constexpr double kDegToRad = M_PI / 180.0;
 
-std::vector<Eigen::Vector2d> Keypoints(const Image& image) {
-  std::vector<Eigen::Vector2d> keypoints;
-  keypoints.reserve(image.points2D.size());
-  for (const Point2D& point : image.points2D) keypoints.push_back(point.xy);
-  return keypoints;
-}
-
 // Reprojection error of a world point in an image, pixels (+inf behind the camera).
 double ReprojectionErrorPx(const Image& image, const Camera& camera, const Eigen::Vector3d& xyz,
                            const Eigen::Vector2d& observed) {
@@ -64,10 +57,10 @@ std::optional<std::pair<image_t, image_t>> IncrementalMapper::FindInitialPair(
     const Image& image2 = reconstruction_->GetImage(key.second);
     if (image1.registered || image2.registered) continue;
     if (++tried > options.init_max_pairs_tried) break;
-    const TwoViewGeometry geometry =
-        EstimateTwoViewGeometry(reconstruction_->GetCamera(image1.camera_id), Keypoints(image1),
-                                reconstruction_->GetCamera(image2.camera_id), Keypoints(image2),
-                                graph_->Matches(key.first, key.second), true, two_view_options);
+    const TwoViewGeometry geometry = EstimateTwoViewGeometry(
+        reconstruction_->GetCamera(image1.camera_id), image1.KeypointPositions(),
+        reconstruction_->GetCamera(image2.camera_id), image2.KeypointPositions(),
+        graph_->Matches(key.first, key.second), true, two_view_options);
     // Planar pairs (one facade) are not used: the essential matrix of a plane has a
     // two-fold ambiguity that can start the model from a wrong relative pose.
     if (geometry.config != TwoViewGeometry::Config::kCalibrated) continue;
@@ -97,9 +90,9 @@ bool IncrementalMapper::InitializeFromPair(image_t image1_id, image_t image2_id,
   PZ_CHECK(!image1.registered && !image2.registered);
   const Camera& camera1 = reconstruction_->GetCamera(image1.camera_id);
   const Camera& camera2 = reconstruction_->GetCamera(image2.camera_id);
-  const TwoViewGeometry geometry =
-      EstimateTwoViewGeometry(camera1, Keypoints(image1), camera2, Keypoints(image2),
-                              graph_->Matches(image1_id, image2_id), true, two_view_options);
+  const TwoViewGeometry geometry = EstimateTwoViewGeometry(
+      camera1, image1.KeypointPositions(), camera2, image2.KeypointPositions(),
+      graph_->Matches(image1_id, image2_id), true, two_view_options);
   if (geometry.config != TwoViewGeometry::Config::kCalibrated ||
       geometry.median_triangulation_angle_deg < options.init_min_tri_angle_deg) {
     return false;

@@ -168,8 +168,7 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
   };
   std::vector<PairResult> results(candidates.size());
   const Image& image = reconstruction_.GetImage(image_id);
-  std::vector<Eigen::Vector2d> keypoints;
-  for (const Point2D& p : image.points2D) keypoints.push_back(p.xy);
+  const std::vector<Eigen::Vector2d> keypoints = image.KeypointPositions();
   ThreadPool::Shared().ParallelFor(0, candidates.size(), [&](size_t i) {
     const image_t other_id = candidates[i];
     Timer timer;
@@ -179,13 +178,11 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
     if (static_cast<int>(results[i].matches.size()) < options_.two_view.min_num_inliers) return;
     timer.Restart();
     const Image& other = reconstruction_.GetImage(other_id);
-    std::vector<Eigen::Vector2d> other_keypoints;
-    for (const Point2D& p : other.points2D) other_keypoints.push_back(p.xy);
     const bool calibrated = camera_known_.at(image_id) && camera_known_.at(other_id);
-    results[i].geometry =
-        EstimateTwoViewGeometry(reconstruction_.GetCamera(image.camera_id), keypoints,
-                                reconstruction_.GetCamera(other.camera_id), other_keypoints,
-                                results[i].matches, calibrated, options_.two_view);
+    results[i].geometry = EstimateTwoViewGeometry(
+        reconstruction_.GetCamera(image.camera_id), keypoints,
+        reconstruction_.GetCamera(other.camera_id), other.KeypointPositions(), results[i].matches,
+        calibrated, options_.two_view);
     results[i].verify_seconds = timer.ElapsedSeconds();
   });
   size_t verified = 0;

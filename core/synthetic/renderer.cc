@@ -24,9 +24,7 @@ Renderer::Renderer(Scene scene) : scene_(std::move(scene)) {}
 
 std::shared_ptr<const Renderer::RayMap> Renderer::RaysFor(const Camera& camera,
                                                           int supersampling) const {
-  const auto key = std::make_pair(
-      camera.params, std::make_pair(camera.width * 100003 + camera.height,
-                                    supersampling + 16 * static_cast<int>(camera.model_id)));
+  const RayKey key{camera.model_id, camera.width, camera.height, supersampling, camera.params};
   {
     std::lock_guard lock(cache_mutex_);
     const auto it = ray_cache_.find(key);

@@ -9,6 +9,8 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <tuple>
+#include <vector>
 
 #include "core/geometry/rigid3.h"
 #include "core/scene/camera.h"
@@ -52,9 +54,9 @@ class Renderer {
 
   Scene scene_;
   mutable std::mutex cache_mutex_;
-  mutable std::map<std::pair<std::vector<double>, std::pair<size_t, int>>,
-                   std::shared_ptr<const RayMap>>
-      ray_cache_;
+  // What determines the rays: model, size, supersampling and parameters.
+  using RayKey = std::tuple<CameraModelId, size_t, size_t, int, std::vector<double>>;
+  mutable std::map<RayKey, std::shared_ptr<const RayMap>> ray_cache_;
 };
 
 }  // namespace piazza::synthetic
