@@ -149,11 +149,30 @@ void RunReconstruct(const ReconstructArgs& args) {
   }
   reconstructor.Finish(Progress(MakeConsoleProgress(), CancelToken()));
 
-  const Reconstruction& model_out = reconstructor.reconstruction();
+  // The largest model goes to sparse/; models that could not be merged with it (frames with
+  // no overlap) to sparse_extra/1, 2, ... in their own frames.
+  const size_t num_models = reconstructor.NumModels();
+  const Reconstruction model_out = num_models > 0 ? reconstructor.Model(0) : Reconstruction();
   WriteColmapModel(model_out, args.output / "sparse", ModelFormat::kBinary);
+  std::filesystem::remove_all(args.output / "sparse_extra");  // From an earlier (--force) run.
+  nlohmann::json extra_models = nlohmann::json::array();
+  for (size_t rank = 1; rank < num_models; ++rank) {
+    const Reconstruction extra = reconstructor.Model(rank);
+    const std::filesystem::path path = args.output / "sparse_extra" / std::to_string(rank);
+    EnsureDirectory(path);
+    WriteColmapModel(extra, path, ModelFormat::kBinary);
+    extra_models.push_back({{"path", path.string()},
+                            {"images_registered", extra.Statistics().num_registered_images}});
+  }
   const ModelStatistics stats = model_out.Statistics();
+  for (const auto& [id, image] : reconstructor.reconstruction().Images()) {
+    if (image.registered && !model_out.GetImage(id).registered) {
+      failures.push_back({{"name", image.name}, {"reason", "in a separate model"}});
+    }
+  }
   for (const auto& [id, reason] : reconstructor.PendingFrames()) {
-    failures.push_back({{"name", model_out.GetImage(id).name}, {"reason", reason}});
+    failures.push_back({{"name", reconstructor.reconstruction().GetImage(id).name},
+                        {"reason", reason}});
   }
   const StageTimes& t = reconstructor.stage_times();
   nlohmann::json report = {
@@ -175,6 +194,7 @@ void RunReconstruct(const ReconstructArgs& args) {
         {"global_ba", t.global_ba},
         {"filtering", t.filtering}}},
       {"failed", failures},
+      {"extra_models", extra_models},
   };
   nlohmann::json cameras = nlohmann::json::array();
   for (const auto& [id, camera] : model_out.Cameras()) {

@@ -66,6 +66,40 @@ std::vector<size_t> FitHomography(const std::vector<cv::Point2d>& points1,
   return MaskIndices(mask, points1.size());
 }
 
+// Appends the rotations of the physically valid decompositions of `h` (fitted on undistorted
+// pixels f * (u, v) of each camera): those in front of which the homography's inliers lie.
+void AddHomographyRotations(const Eigen::Matrix3d& h, double focal1, double focal2,
+                            const std::vector<Eigen::Vector2d>& keypoints1,
+                            const std::vector<Eigen::Vector2d>& keypoints2,
+                            const std::vector<FeatureMatch>& matches,
+                            const std::vector<size_t>& homography_inliers, const Camera& camera1,
+                            const Camera& camera2, std::vector<Eigen::Quaterniond>* rotations) {
+  if (h.isZero() || homography_inliers.size() < 4) return;
+  // On normalised coordinates: H_n = K2^-1 H K1 with K = diag(f, f, 1).
+  const Eigen::Matrix3d normalised = Eigen::Vector3d(1.0 / focal2, 1.0 / focal2, 1.0).asDiagonal() *
+                                     h * Eigen::Vector3d(focal1, focal1, 1.0).asDiagonal();
+  cv::Mat h_cv;
+  cv::eigen2cv(normalised, h_cv);
+  std::vector<cv::Mat> cv_rotations, translations, normals;
+  const int count = cv::decomposeHomographyMat(h_cv, cv::Mat::eye(3, 3, CV_64F), cv_rotations,
+                                               translations, normals);
+  if (count <= 0) return;
+  std::vector<cv::Point2f> before, after;
+  for (const size_t i : homography_inliers) {
+    const Eigen::Vector2d uv1 = camera1.CamFromImg(keypoints1[matches[i].idx1]);
+    const Eigen::Vector2d uv2 = camera2.CamFromImg(keypoints2[matches[i].idx2]);
+    before.emplace_back(static_cast<float>(uv1.x()), static_cast<float>(uv1.y()));
+    after.emplace_back(static_cast<float>(uv2.x()), static_cast<float>(uv2.y()));
+  }
+  std::vector<int> valid;
+  cv::filterHomographyDecompByVisibleRefpoints(cv_rotations, normals, before, after, valid);
+  for (const int index : valid) {
+    Eigen::Matrix3d r;
+    cv::cv2eigen(cv_rotations[index], r);
+    rotations->push_back(Eigen::Quaterniond(r).normalized());
+  }
+}
+
 double Median(std::vector<double> values) {
   if (values.empty()) return 0.0;
   const auto middle = values.begin() + values.size() / 2;
@@ -186,6 +220,14 @@ TwoViewGeometry EstimateTwoViewGeometry(const Camera& camera1,
         calibrated ? TwoViewGeometry::Config::kCalibrated : TwoViewGeometry::Config::kUncalibrated;
   } else {
     return {};
+  }
+  if (calibrated) {
+    geometry.relative_rotations.push_back(geometry.cam2_from_cam1.rotation);
+    if (geometry.config == TwoViewGeometry::Config::kPlanarOrPanoramic) {
+      AddHomographyRotations(geometry.H, camera1.MeanFocalLength(), camera2.MeanFocalLength(),
+                             keypoints1, keypoints2, matches, homography_inliers, camera1,
+                             camera2, &geometry.relative_rotations);
+    }
   }
   geometry.inlier_matches.reserve(inliers.size());
   for (const size_t i : inliers) geometry.inlier_matches.push_back(matches[i]);

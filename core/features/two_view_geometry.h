@@ -52,6 +52,11 @@ struct TwoViewGeometry {
   // f_mean * (u, v) of each camera (principal point at the origin).
   Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
   size_t num_homography_inliers = 0;
+  // Candidate rotations cam2_from_cam1 for pose checks (calibrated input): E's; for
+  // kPlanarOrPanoramic also those of the homography's physically valid decompositions
+  // (Malis & Vargas 2007), since E of a (nearly) planar scene can be wrong while one of
+  // the homography's solutions holds the true rotation.
+  std::vector<Eigen::Quaterniond> relative_rotations;
   // Median angle between the rays of the inliers triangulated with cam2_from_cam1, degrees
   // (calibrated input only; 0 otherwise).
   double median_triangulation_angle_deg = 0.0;

@@ -127,10 +127,10 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     double* translation = image.cam_from_world.translation.data();
     problem.SetManifold(rotation, new ceres::EigenQuaternionManifold);
     if (extra_images.count(image_id) || config.constant_poses().count(image_id) ||
-        image_id == config.gauge().first) {
+        config.IsGaugeFirst(image_id)) {
       problem.SetParameterBlockConstant(rotation);
       problem.SetParameterBlockConstant(translation);
-    } else if (image_id == config.gauge().second) {
+    } else if (config.IsGaugeSecond(image_id)) {
       int largest = 0;
       image.cam_from_world.translation.cwiseAbs().maxCoeff(&largest);
       problem.SetManifold(translation, new ceres::SubsetManifold(3, {largest}));

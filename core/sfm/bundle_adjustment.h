@@ -39,14 +39,19 @@ class BundleAdjustmentConfig {
   void AddConstantPoint(point3D_t point3D_id) { constant_points_.insert(point3D_id); }
   // Fixes the gauge (similarity freedom) of a problem where every pose is variable: the
   // pose of `first` and the largest translation coordinate of `second` are held constant.
-  void FixGauge(image_t first, image_t second) { gauge_ = {first, second}; }
+  // Called once per independent model when the problem holds several.
+  void FixGauge(image_t first, image_t second) {
+    gauge_first_.insert(first);
+    gauge_second_.insert(second);
+  }
+  bool IsGaugeFirst(image_t image_id) const { return gauge_first_.count(image_id) > 0; }
+  bool IsGaugeSecond(image_t image_id) const { return gauge_second_.count(image_id) > 0; }
 
   const std::set<image_t>& images() const { return images_; }
   const std::set<image_t>& constant_poses() const { return constant_poses_; }
   const std::set<camera_t>& constant_intrinsics() const { return constant_intrinsics_; }
   const std::set<point3D_t>& variable_points() const { return variable_points_; }
   const std::set<point3D_t>& constant_points() const { return constant_points_; }
-  const std::pair<image_t, image_t>& gauge() const { return gauge_; }
 
  private:
   std::set<image_t> images_;
@@ -54,7 +59,8 @@ class BundleAdjustmentConfig {
   std::set<camera_t> constant_intrinsics_;
   std::set<point3D_t> variable_points_;
   std::set<point3D_t> constant_points_;
-  std::pair<image_t, image_t> gauge_{kInvalidImageId, kInvalidImageId};
+  std::set<image_t> gauge_first_;
+  std::set<image_t> gauge_second_;
 };
 
 struct BundleAdjustmentSummary {

@@ -11,7 +11,7 @@ void CorrespondenceGraph::AddImage(image_t image_id, size_t num_points2D) {
 
 void CorrespondenceGraph::AddPair(image_t image1, image_t image2,
                                   const std::vector<FeatureMatch>& inlier_matches,
-                                  const std::optional<Rigid3d>& cam2_from_cam1) {
+                                  const std::vector<Eigen::Quaterniond>& cam2_from_cam1_rotations) {
   PZ_CHECK_NE(image1, image2);
   ImageEntry& entry1 = images_.at(image1);
   ImageEntry& entry2 = images_.at(image2);
@@ -27,15 +27,23 @@ void CorrespondenceGraph::AddPair(image_t image1, image_t image2,
   }
   entry1.neighbours[image2] = inlier_matches.size();
   entry2.neighbours[image1] = inlier_matches.size();
-  if (cam2_from_cam1) {
-    relative_poses_[key] = image1 < image2 ? *cam2_from_cam1 : cam2_from_cam1->Inverse();
+  if (!cam2_from_cam1_rotations.empty()) {
+    std::vector<Eigen::Quaterniond>& rotations = relative_rotations_[key];
+    for (const Eigen::Quaterniond& r : cam2_from_cam1_rotations) {
+      rotations.push_back(image1 < image2 ? r : r.conjugate());
+    }
   }
 }
 
-std::optional<Rigid3d> CorrespondenceGraph::RelativePose(image_t image1, image_t image2) const {
-  const auto it = relative_poses_.find(Key(image1, image2));
-  if (it == relative_poses_.end()) return std::nullopt;
-  return image1 < image2 ? it->second : it->second.Inverse();
+std::vector<Eigen::Quaterniond> CorrespondenceGraph::RelativeRotations(image_t image1,
+                                                                       image_t image2) const {
+  const auto it = relative_rotations_.find(Key(image1, image2));
+  if (it == relative_rotations_.end()) return {};
+  std::vector<Eigen::Quaterniond> rotations = it->second;
+  if (image1 > image2) {
+    for (Eigen::Quaterniond& r : rotations) r = r.conjugate();
+  }
+  return rotations;
 }
 
 const std::vector<Correspondence>& CorrespondenceGraph::FindCorrespondences(

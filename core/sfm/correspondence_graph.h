@@ -9,6 +9,8 @@
 #include <vector>
 
 #include "core/features/matching.h"
+#include <Eigen/Geometry>
+
 #include "core/geometry/rigid3.h"
 #include "core/scene/types.h"
 
@@ -25,11 +27,12 @@ class CorrespondenceGraph {
   void AddImage(image_t image_id, size_t num_points2D);
   bool ExistsImage(image_t image_id) const { return images_.count(image_id) > 0; }
   // Adds the verified matches of a pair (idx1 in image1, idx2 in image2) and, when the pair
-  // was verified with known intrinsics, its relative pose. A pair is added once.
+  // was verified with known intrinsics, the candidate relative rotations cam2_from_cam1 that
+  // its two-view geometry allows. A pair is added once.
   void AddPair(image_t image1, image_t image2, const std::vector<FeatureMatch>& inlier_matches,
-               const std::optional<Rigid3d>& cam2_from_cam1 = std::nullopt);
-  // The relative pose image2_from_image1 (unit translation) from the essential matrix, if any.
-  std::optional<Rigid3d> RelativePose(image_t image1, image_t image2) const;
+               const std::vector<Eigen::Quaterniond>& cam2_from_cam1_rotations = {});
+  // The candidate relative rotations image2_from_image1 of the pair (empty if none).
+  std::vector<Eigen::Quaterniond> RelativeRotations(image_t image1, image_t image2) const;
 
   const std::vector<Correspondence>& FindCorrespondences(image_t image_id,
                                                          point2D_t point2D_idx) const;
@@ -51,7 +54,8 @@ class CorrespondenceGraph {
   }
   std::unordered_map<image_t, ImageEntry> images_;
   std::map<std::pair<image_t, image_t>, std::vector<FeatureMatch>> pairs_;  // Key order.
-  std::map<std::pair<image_t, image_t>, Rigid3d> relative_poses_;  // second_from_first, key order.
+  // second_from_first in key order.
+  std::map<std::pair<image_t, image_t>, std::vector<Eigen::Quaterniond>> relative_rotations_;
 };
 
 }  // namespace piazza

@@ -8,7 +8,12 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <random>
+#include <tuple>
 
+#include <spdlog/spdlog.h>
+
+#include "core/geometry/similarity.h"
 #include "core/geometry/triangulation.h"
 #include "core/util/check.h"
 
@@ -35,10 +40,35 @@ bool MapperOptions::Check() const {
          filter_max_error_px > 0 && local_ba_num_images >= 1;
 }
 
-size_t IncrementalMapper::NumRegisteredImages() const {
-  size_t count = 0;
-  for (const auto& [id, image] : reconstruction_->Images()) count += image.registered ? 1 : 0;
-  return count;
+model_t IncrementalMapper::ModelOf(image_t image_id) const {
+  const auto it = model_of_.find(image_id);
+  return it == model_of_.end() ? kNoModel : it->second;
+}
+
+model_t IncrementalMapper::ModelOfPoint(point3D_t point3D_id) const {
+  return ModelOf(reconstruction_->GetPoint3D(point3D_id).track.front().image_id);
+}
+
+std::map<model_t, size_t> IncrementalMapper::ModelSizes() const {
+  std::map<model_t, size_t> sizes;
+  for (const auto& [image_id, model] : model_of_) ++sizes[model];
+  return sizes;
+}
+
+std::pair<image_t, image_t> IncrementalMapper::GaugeImages(model_t model) const {
+  std::vector<image_t> chosen;
+  if (const auto it = initial_pairs_.find(model); it != initial_pairs_.end()) {
+    for (const image_t id : {it->second.first, it->second.second}) {
+      if (ModelOf(id) == model) chosen.push_back(id);
+    }
+  }
+  for (auto it = model_of_.begin(); it != model_of_.end() && chosen.size() < 2; ++it) {
+    if (it->second == model && (chosen.empty() || chosen.front() != it->first)) {
+      chosen.push_back(it->first);
+    }
+  }
+  PZ_CHECK_EQ(chosen.size(), 2u) << "model " << model << " has fewer than two images";
+  return {chosen[0], chosen[1]};
 }
 
 std::optional<std::pair<image_t, image_t>> IncrementalMapper::FindInitialPair(
@@ -125,8 +155,10 @@ bool IncrementalMapper::InitializeFromPair(image_t image1_id, image_t image2_id,
   for (const auto& [xyz, match] : points) {
     reconstruction_->AddPoint3D(xyz, {{image1_id, match.idx1}, {image2_id, match.idx2}});
   }
-  first_image_ = image1_id;
-  second_image_ = image2_id;
+  const model_t model = next_model_++;
+  model_of_[image1_id] = model;
+  model_of_[image2_id] = model;
+  initial_pairs_[model] = {image1_id, image2_id};
   return true;
 }
 
@@ -152,17 +184,29 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   PZ_CHECK(!image.registered) << "image " << image_id << " is already registered";
   Camera& camera = reconstruction_->GetCamera(image.camera_id);
 
-  // 2D-3D correspondences through the verified matches to registered images.
-  std::vector<std::pair<point2D_t, point3D_t>> pairs;
+  // 2D-3D correspondences through the verified matches to registered images, with the
+  // model of each point; the image joins the model it has most of.
+  std::vector<std::tuple<point2D_t, point3D_t, model_t>> all_pairs;
+  std::map<model_t, size_t> per_model;
   for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
-    std::map<point3D_t, int> votes;
+    std::set<point3D_t> seen;
     for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
       const Image& other = reconstruction_->GetImage(c.image_id);
       if (!other.registered) continue;
       const point3D_t point3D_id = other.points2D[c.point2D_idx].point3D_id;
-      if (point3D_id != kInvalidPoint3DId) votes[point3D_id]++;
+      if (point3D_id == kInvalidPoint3DId || !seen.insert(point3D_id).second) continue;
+      const model_t model = ModelOf(c.image_id);
+      all_pairs.emplace_back(idx, point3D_id, model);
+      ++per_model[model];
     }
-    for (const auto& [point3D_id, count] : votes) pairs.emplace_back(idx, point3D_id);
+  }
+  const auto best_model = std::max_element(
+      per_model.begin(), per_model.end(),
+      [](const auto& a, const auto& b) { return a.second < b.second; });
+  const model_t model = best_model == per_model.end() ? kNoModel : best_model->first;
+  std::vector<std::pair<point2D_t, point3D_t>> pairs;
+  for (const auto& [idx, point3D_id, point_model] : all_pairs) {
+    if (point_model == model) pairs.emplace_back(idx, point3D_id);
   }
   result.num_correspondences = pairs.size();
   if (static_cast<int>(pairs.size()) < options.abs_pose_min_num_inliers) {
@@ -240,6 +284,7 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   // Keep the inlier observations (one per 3D point) and register.
   std::map<point3D_t, std::pair<double, point2D_t>> best_per_point;
   image.registered = true;
+  model_of_[image_id] = model;
   for (int i : inliers) {
     const auto [idx, point3D_id] = pairs[i];
     const double error = ReprojectionErrorPx(
@@ -287,44 +332,106 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   if (static_cast<int>(kept) < options.abs_pose_min_num_inliers) {
     rejection = "only " + std::to_string(kept) + " inliers after refinement";
   } else {
-    // Agreement with the two-view relative rotations of registered neighbours.
-    std::vector<double> disagreements;
-    for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
-      const Image& other = reconstruction_->GetImage(other_id);
-      if (!other.registered) continue;
-      const std::optional<Rigid3d> relative = graph_->RelativePose(other_id, image_id);
-      if (!relative) continue;
-      const Eigen::Quaterniond from_poses =
-          image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();
-      disagreements.push_back(RotationAngleDeg(from_poses, relative->rotation));
-    }
-    // One pair's essential matrix can be wrong (repeated structure); judge on two or more.
-    if (disagreements.size() >= 2) {
-      std::nth_element(disagreements.begin(), disagreements.begin() + disagreements.size() / 2,
-                       disagreements.end());
-      const double median = disagreements[disagreements.size() / 2];
-      if (median > options.abs_pose_max_relative_rotation_deg) {
-        rejection =
-            "pose disagrees with the two-view rotations by " + std::to_string(median) + " deg";
-      }
+    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id);
+    if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
+      rejection = "pose disagrees with the two-view rotations by " +
+                  std::to_string(*disagreement) + " deg";
     }
   }
   if (!rejection.empty()) {
-    for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
-      if (image.points2D[idx].HasPoint3D()) reconstruction_->DeleteObservation(image_id, idx);
-    }
-    image.registered = false;
+    DeregisterImage(image_id);
     result.reason = rejection;
     return result;
   }
   result.success = true;
+  if (spdlog::should_log(spdlog::level::debug)) {
+    // Which registered images the inlier points come from (the strongest few).
+    std::map<image_t, size_t> sources;
+    for (const Point2D& point2D : image.points2D) {
+      if (!point2D.HasPoint3D()) continue;
+      for (const TrackElement& e : reconstruction_->GetPoint3D(point2D.point3D_id).track) {
+        if (e.image_id != image_id) ++sources[e.image_id];
+      }
+    }
+    std::vector<std::pair<size_t, image_t>> ranked;
+    for (const auto& [id, count] : sources) ranked.emplace_back(count, id);
+    std::sort(ranked.rbegin(), ranked.rend());
+    std::string list;
+    for (size_t i = 0; i < std::min<size_t>(4, ranked.size()); ++i) {
+      list += " " + reconstruction_->GetImage(ranked[i].second).name + ":" +
+              std::to_string(ranked[i].first);
+    }
+    spdlog::debug("registered {} with {} of {} correspondences; points from{}", image.name, kept,
+                  pairs.size(), list);
+  }
   return result;
+}
+
+std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(image_t image_id) const {
+  const Image& image = reconstruction_->GetImage(image_id);
+  std::vector<double> disagreements;
+  for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
+    const Image& other = reconstruction_->GetImage(other_id);
+    if (!other.registered || ModelOf(other_id) != ModelOf(image_id)) continue;
+    const std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
+    if (relative.empty()) continue;
+    const Eigen::Quaterniond from_poses =
+        image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();
+    double disagreement = std::numeric_limits<double>::infinity();
+    for (const Eigen::Quaterniond& r : relative) {
+      disagreement = std::min(disagreement, RotationAngleDeg(from_poses, r));
+    }
+    disagreements.push_back(disagreement);
+    if (getenv("PZDBG") && image.name == getenv("PZDBG"))
+      spdlog::info("  {} vs {} ({} matches): {:.2f} deg ({} candidates)", image.name, other.name,
+                   count, disagreement, relative.size());
+  }
+  // One pair's essential matrix can be wrong (repeated structure); judge on two or more.
+  if (disagreements.size() < 2) return std::nullopt;
+  std::nth_element(disagreements.begin(), disagreements.begin() + disagreements.size() / 2,
+                   disagreements.end());
+  return disagreements[disagreements.size() / 2];
+}
+
+void IncrementalMapper::DeregisterImage(image_t image_id) {
+  Image& image = reconstruction_->GetImage(image_id);
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    if (image.points2D[idx].HasPoint3D()) reconstruction_->DeleteObservation(image_id, idx);
+  }
+  image.registered = false;
+  const model_t model = ModelOf(image_id);
+  model_of_.erase(image_id);
+  // A model of one image has no frame left: its last image goes back too.
+  const std::map<model_t, size_t> sizes = ModelSizes();
+  if (model != kNoModel && !sizes.count(model)) initial_pairs_.erase(model);
+  if (const auto it = sizes.find(model); it != sizes.end() && it->second == 1) {
+    for (const auto& [other, other_model] : model_of_) {
+      if (other_model == model) {
+        DeregisterImage(other);
+        break;
+      }
+    }
+  }
+}
+
+std::vector<std::pair<image_t, double>> IncrementalMapper::FindInconsistentImages(
+    const MapperOptions& options, const std::set<image_t>& among) const {
+  std::vector<std::pair<image_t, double>> inconsistent;
+  for (const auto& [id, image] : reconstruction_->Images()) {
+    if (!image.registered || (!among.empty() && !among.count(id))) continue;
+    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(id);
+    if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
+      inconsistent.emplace_back(id, *disagreement);
+    }
+  }
+  return inconsistent;
 }
 
 size_t IncrementalMapper::TriangulateImage(image_t image_id, const MapperOptions& options) {
   const Image& image = reconstruction_->GetImage(image_id);
   PZ_CHECK(image.registered);
   const Camera& camera = reconstruction_->GetCamera(image.camera_id);
+  const model_t model = ModelOf(image_id);
   size_t added = 0;
   for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
     if (reconstruction_->GetImage(image_id).points2D[idx].HasPoint3D()) continue;
@@ -333,7 +440,7 @@ size_t IncrementalMapper::TriangulateImage(image_t image_id, const MapperOptions
     std::set<point3D_t> candidates;     // Points seen by corresponding keypoints.
     for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
       const Image& other = reconstruction_->GetImage(c.image_id);
-      if (!other.registered) continue;
+      if (!other.registered || ModelOf(c.image_id) != model) continue;
       const point3D_t point3D_id = other.points2D[c.point2D_idx].point3D_id;
       if (point3D_id == kInvalidPoint3DId) {
         fresh.push_back(c);
@@ -419,19 +526,10 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
   for (const Point2D& point2D : image.points2D) {
     if (point2D.HasPoint3D()) config.AddVariablePoint(point2D.point3D_id);
   }
-  // Gauge: with every registered image variable, fix the first two.
-  if (local.size() == NumRegisteredImages()) {
-    const image_t first = local.count(first_image_) ? first_image_ : *local.begin();
-    image_t second =
-        local.count(second_image_) && second_image_ != first ? second_image_ : kInvalidImageId;
-    if (second == kInvalidImageId) {
-      for (image_t id : local) {
-        if (id != first) {
-          second = id;
-          break;
-        }
-      }
-    }
+  // Gauge: with every image of the model variable, fix two of them.
+  const model_t model = ModelOf(image_id);
+  if (local.size() == ModelSizes()[model]) {
+    const auto [first, second] = GaugeImages(model);
     config.FixGauge(first, second);
   }
   return RunBundleAdjustment(ba_options, config, reconstruction_);
@@ -439,24 +537,13 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
 
 BundleAdjustmentSummary IncrementalMapper::AdjustGlobalBundle(
     const BundleAdjustmentOptions& ba_options) {
+  if (model_of_.size() < 2) return {};
   BundleAdjustmentConfig config;
-  std::vector<image_t> registered;
-  for (const auto& [id, image] : reconstruction_->Images()) {
-    if (image.registered) {
-      config.AddImage(id);
-      registered.push_back(id);
-    }
+  for (const auto& [image_id, model] : model_of_) config.AddImage(image_id);
+  for (const auto& [model, size] : ModelSizes()) {
+    const auto [first, second] = GaugeImages(model);
+    config.FixGauge(first, second);
   }
-  if (registered.size() < 2) return {};
-  const bool has_first = reconstruction_->ExistsImage(first_image_) &&
-                         reconstruction_->GetImage(first_image_).registered;
-  const bool has_second = reconstruction_->ExistsImage(second_image_) &&
-                          reconstruction_->GetImage(second_image_).registered;
-  const image_t first = has_first ? first_image_ : registered[0];
-  const image_t second = has_second && second_image_ != first
-                             ? second_image_
-                             : (registered[0] != first ? registered[0] : registered[1]);
-  config.FixGauge(first, second);
   return RunBundleAdjustment(ba_options, config, reconstruction_);
 }
 
@@ -472,6 +559,147 @@ double IncrementalMapper::MaxTriangulationAngleDeg(const Point3D& point) const {
     }
   }
   return max_angle / kDegToRad;
+}
+
+std::map<model_t, size_t> IncrementalMapper::LinksToOtherModels(image_t image_id) const {
+  std::map<model_t, size_t> links;
+  const model_t own = ModelOf(image_id);
+  const Image& image = reconstruction_->GetImage(image_id);
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    std::set<model_t> linked;
+    for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
+      const model_t model = ModelOf(c.image_id);
+      if (model == kNoModel || model == own) continue;
+      if (reconstruction_->GetImage(c.image_id).points2D[c.point2D_idx].HasPoint3D()) {
+        linked.insert(model);
+      }
+    }
+    for (model_t model : linked) ++links[model];
+  }
+  return links;
+}
+
+bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOptions& options) {
+  PZ_CHECK(into != from && into != kNoModel && from != kNoModel);
+  // Point pairs (from, into) linked through verified matches, each `from` point paired with
+  // the `into` point it is linked to most often.
+  std::map<point3D_t, std::map<point3D_t, int>> votes;
+  for (const auto& [image_id, model] : model_of_) {
+    if (model != from) continue;
+    const Image& image = reconstruction_->GetImage(image_id);
+    for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+      if (!image.points2D[idx].HasPoint3D()) continue;
+      for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
+        if (ModelOf(c.image_id) != into) continue;
+        const point3D_t other =
+            reconstruction_->GetImage(c.image_id).points2D[c.point2D_idx].point3D_id;
+        if (other != kInvalidPoint3DId) ++votes[image.points2D[idx].point3D_id][other];
+      }
+    }
+  }
+  std::vector<std::pair<point3D_t, point3D_t>> links;
+  std::vector<Eigen::Vector3d> src, dst;
+  std::vector<double> tolerance;  // Allowed distance, in `into` units.
+  for (const auto& [from_point, candidates] : votes) {
+    const auto best = std::max_element(
+        candidates.begin(), candidates.end(),
+        [](const auto& a, const auto& b) { return a.second < b.second; });
+    const Point3D& point = reconstruction_->GetPoint3D(best->first);
+    double depth = std::numeric_limits<double>::infinity();
+    for (const TrackElement& e : point.track) {
+      depth = std::min(
+          depth, (reconstruction_->GetImage(e.image_id).ProjectionCenter() - point.xyz).norm());
+    }
+    links.emplace_back(from_point, best->first);
+    src.push_back(reconstruction_->GetPoint3D(from_point).xyz);
+    dst.push_back(point.xyz);
+    tolerance.push_back(options.merge_max_relative_error * depth);
+  }
+  const size_t n = links.size();
+  if (static_cast<int>(n) < options.merge_min_num_points) return false;
+
+  // RANSAC over minimal samples of three pairs, then a refit on the inliers.
+  auto inliers_of = [&](const Sim3d& into_from_from) {
+    std::vector<size_t> inliers;
+    for (size_t i = 0; i < n; ++i) {
+      if ((into_from_from * src[i] - dst[i]).norm() <= tolerance[i]) inliers.push_back(i);
+    }
+    return inliers;
+  };
+  std::mt19937 rng(into * 7919u + from);
+  std::uniform_int_distribution<size_t> pick(0, n - 1);
+  std::vector<size_t> best_inliers;
+  for (int iteration = 0; iteration < 500; ++iteration) {
+    const std::array<size_t, 3> sample = {pick(rng), pick(rng), pick(rng)};
+    if (sample[0] == sample[1] || sample[1] == sample[2] || sample[0] == sample[2]) continue;
+    const std::array<Eigen::Vector3d, 3> a = {src[sample[0]], src[sample[1]], src[sample[2]]};
+    const std::array<Eigen::Vector3d, 3> b = {dst[sample[0]], dst[sample[1]], dst[sample[2]]};
+    const std::optional<Sim3d> candidate = EstimateSim3d(a, b);
+    if (!candidate) continue;
+    std::vector<size_t> inliers = inliers_of(*candidate);
+    if (inliers.size() > best_inliers.size()) best_inliers = std::move(inliers);
+  }
+  std::optional<Sim3d> into_from_from;
+  for (int refit = 0; refit < 2 && best_inliers.size() >= 3; ++refit) {
+    std::vector<Eigen::Vector3d> a, b;
+    for (size_t i : best_inliers) {
+      a.push_back(src[i]);
+      b.push_back(dst[i]);
+    }
+    into_from_from = EstimateSim3d(a, b);
+    if (!into_from_from) return false;
+    best_inliers = inliers_of(*into_from_from);
+  }
+  spdlog::debug("merging model {} into {}: {} of {} linked points agree", from, into,
+                best_inliers.size(), n);
+  if (!into_from_from || static_cast<int>(best_inliers.size()) < options.merge_min_num_points ||
+      best_inliers.size() < options.merge_min_inlier_ratio * static_cast<double>(n)) {
+    return false;
+  }
+
+  // Move `from` into the frame of `into`: its points, then its images.
+  for (auto& [id, point] : reconstruction_->Points3D()) {
+    if (ModelOfPoint(id) == from) reconstruction_->GetPoint3D(id).xyz = *into_from_from * point.xyz;
+  }
+  for (auto& [image_id, model] : model_of_) {
+    if (model != from) continue;
+    Image& image = reconstruction_->GetImage(image_id);
+    image.cam_from_world = TransformPose(*into_from_from, image.cam_from_world);
+    model = into;
+  }
+  initial_pairs_.erase(from);
+  // Fuse each agreeing pair into one point (keeping one keypoint per image).
+  size_t fused = 0;
+  for (size_t i : best_inliers) {
+    const auto [from_point, into_point] = links[i];
+    if (!reconstruction_->ExistsPoint3D(from_point) || !reconstruction_->ExistsPoint3D(into_point))
+      continue;
+    const std::vector<TrackElement> track = reconstruction_->GetPoint3D(from_point).track;
+    reconstruction_->DeletePoint3D(from_point);
+    for (const TrackElement& e : track) {
+      bool seen = false;
+      for (const TrackElement& o : reconstruction_->GetPoint3D(into_point).track) {
+        seen |= o.image_id == e.image_id;
+      }
+      if (!seen) reconstruction_->AddObservation(into_point, e);
+    }
+    ++fused;
+  }
+  spdlog::debug("merged: {} points fused", fused);
+  return true;
+}
+
+Reconstruction IncrementalMapper::ExtractModel(model_t model) const {
+  Reconstruction copy = *reconstruction_;
+  for (const auto& [image_id, image_model] : model_of_) {
+    if (image_model == model) continue;
+    Image& image = copy.GetImage(image_id);
+    for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+      if (image.points2D[idx].HasPoint3D()) copy.DeleteObservation(image_id, idx);
+    }
+    image.registered = false;
+  }
+  return copy;
 }
 
 size_t IncrementalMapper::FilterPoints(const MapperOptions& options,

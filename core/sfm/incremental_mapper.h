@@ -5,11 +5,17 @@
 //
 // The reconstruction holds every known image (registered or not) with its keypoints; the
 // correspondence graph holds the verified matches between them.
+//
+// Several independent models can grow in the one reconstruction, each in its own frame (a
+// group of frames that cannot join the first starts a second); tracks never cross models.
+// MergeModels() brings two into one frame once they share enough points.
 
+#include <map>
 #include <optional>
 #include <set>
 #include <string>
 #include <utility>
+#include <vector>
 
 #include "core/features/two_view_geometry.h"
 #include "core/scene/reconstruction.h"
@@ -17,6 +23,10 @@
 #include "core/sfm/correspondence_graph.h"
 
 namespace piazza {
+
+// Identifies one independent model within the reconstruction; 0 is no model.
+using model_t = uint32_t;
+constexpr model_t kNoModel = 0;
 
 struct MapperOptions {
   // Initial pair.
@@ -45,6 +55,11 @@ struct MapperOptions {
   double filter_min_tri_angle_deg = 1.0;
   // Local bundle adjustment: the new image and its most connected registered images.
   int local_ba_num_images = 6;
+  // Merging models: 3D-3D pairs (points of the two models linked by verified matches) that
+  // a similarity must explain, within this fraction of the point's distance to a camera.
+  int merge_min_num_points = 30;
+  double merge_min_inlier_ratio = 0.3;
+  double merge_max_relative_error = 0.02;
   bool Check() const;
 };
 
@@ -65,16 +80,32 @@ class IncrementalMapper {
   std::optional<std::pair<image_t, image_t>> FindInitialPair(
       const MapperOptions& options, const TwoViewOptions& two_view_options,
       const std::set<image_t>& candidates) const;
-  // Registers the two images (the first at the origin, the second at unit distance) and
-  // triangulates their matches. False (and nothing changed) if too few points survive.
+  // Starts a new model: registers the two images (the first at the origin, the second at
+  // unit distance) and triangulates their matches. False (and nothing changed) if too few
+  // points survive.
   bool InitializeFromPair(image_t image1, image_t image2, const MapperOptions& options,
                           const TwoViewOptions& two_view_options);
 
   // Estimates the pose of an unregistered image from its 2D-3D correspondences (PnP in
   // RANSAC, then refinement; intrinsics are refined too when the image's camera has no
   // other registered image) and adds its inlier observations.
+  // The image joins the model it has most correspondences with.
   RegistrationResult RegisterImage(image_t image_id, const MapperOptions& options,
                                    const BundleAdjustmentOptions& ba_options);
+  // Median angle (deg) between the rotation from the image's pose to each registered
+  // neighbour's and the rotation the pair's essential matrix gives; nullopt with fewer than
+  // two such neighbours (one pair's essential matrix can be wrong on repeated structure).
+  std::optional<double> RelativeRotationDisagreementDeg(image_t image_id) const;
+  // Registered images whose poses disagree with their neighbours' two-view rotations by more
+  // than abs_pose_max_relative_rotation_deg (median), with the disagreement. An image
+  // registered early through wrong but consistent matches (repeated structure) is found this
+  // way once the neighbours it really overlaps have registered.
+  // Only `among` are examined when given.
+  std::vector<std::pair<image_t, double>> FindInconsistentImages(
+      const MapperOptions& options, const std::set<image_t>& among = {}) const;
+  // Removes the image's observations (and points left with fewer than two) and unregisters it.
+  void DeregisterImage(image_t image_id);
+
   // Extends tracks into the image and triangulates new points with its registered
   // neighbours. Returns the number of observations added.
   size_t TriangulateImage(image_t image_id, const MapperOptions& options);
@@ -89,15 +120,33 @@ class IncrementalMapper {
 
   // Number of 2D-3D correspondences an unregistered image has (to order registrations).
   size_t NumVisibleCorrespondences(image_t image_id) const;
-  size_t NumRegisteredImages() const;
+  size_t NumRegisteredImages() const { return model_of_.size(); }
+
+  // --- several models -----------------------------------------------------------------
+  model_t ModelOf(image_t image_id) const;  // kNoModel when unregistered.
+  model_t ModelOfPoint(point3D_t point3D_id) const;
+  // Registered images per model.
+  std::map<model_t, size_t> ModelSizes() const;
+  // Verified matches from the image's keypoints to points of other models than its own, per
+  // model: where a merge may be possible.
+  std::map<model_t, size_t> LinksToOtherModels(image_t image_id) const;
+  // Estimates the similarity from `from` to `into` from their linked points (RANSAC), moves
+  // `from` into `into`'s frame and fuses the linked points. False (nothing changed) when too
+  // few pairs agree.
+  bool MergeModels(model_t into, model_t from, const MapperOptions& options);
+  // A copy of the reconstruction in which only `model`'s images are registered.
+  Reconstruction ExtractModel(model_t model) const;
 
  private:
   double MaxTriangulationAngleDeg(const Point3D& point) const;
+  // Two registered images of the model that fix its gauge (preferably its initial pair).
+  std::pair<image_t, image_t> GaugeImages(model_t model) const;
 
   Reconstruction* reconstruction_;
   const CorrespondenceGraph* graph_;
-  image_t first_image_ = kInvalidImageId;
-  image_t second_image_ = kInvalidImageId;
+  std::map<image_t, model_t> model_of_;                      // Registered images.
+  std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.
+  model_t next_model_ = 1;
 };
 
 }  // namespace piazza

@@ -139,21 +139,21 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
   result.num_verified_pairs = graph_.Neighbours(image_id).size();
   progress.ThrowIfCancelled();
 
-  // Register, or initialise, or defer.
-  if (initialised_) {
-    result.registered = TryRegister(image_id);
-    result.status = result.registered ? "registered" : "deferred: " + pending_[image_id];
-    if (result.registered) RetryPending();
-    if (RematchPending()) RetryPending();
+  // Register into a model, or start one (with frames that could not join any), or defer.
+  pending_[image_id] = "no model yet";
+  if (HasModel() && TryRegister(image_id)) {
+    result.registered = true;
+    result.status = "registered";
+    RetryPending();
+  } else if (mapper_.NumVisibleCorrespondences(image_id) <
+                 static_cast<size_t>(options_.mapper.abs_pose_min_num_inliers) &&
+             TryInitialise(PendingNeighbourhood(image_id))) {
+    result.registered = reconstruction_.GetImage(image_id).registered;
+    result.status = result.registered ? "started a model" : "deferred: " + pending_[image_id];
   } else {
-    pending_[image_id] = "no model yet";
-    if (TryInitialise()) {
-      result.registered = reconstruction_.GetImage(image_id).registered;
-      result.status = result.registered ? "initialised" : "deferred: " + pending_[image_id];
-    } else {
-      result.status = "deferred: no initial pair yet";
-    }
+    result.status = "deferred: " + pending_[image_id];
   }
+  if (RematchPending()) RetryPending();
   PublishSnapshot();
   result.seconds = frame_timer.ElapsedSeconds();
   return result;
@@ -194,13 +194,11 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
     matched_[candidates[i]].insert(image_id);
     const TwoViewGeometry& geometry = results[i].geometry;
     if (geometry.IsValid()) {
-      // The relative pose is kept for calibrated pairs with parallax (for pose checks).
-      std::optional<Rigid3d> relative;
-      if (geometry.config == TwoViewGeometry::Config::kCalibrated &&
-          geometry.median_triangulation_angle_deg > 1.0) {
-        relative = geometry.cam2_from_cam1;
-      }
-      graph_.AddPair(image_id, candidates[i], geometry.inlier_matches, relative);
+      // Relative rotations are kept for pairs with known intrinsics and parallax (for pose
+      // checks); a pure rotation's essential matrix is meaningless.
+      std::vector<Eigen::Quaterniond> rotations;
+      if (geometry.median_triangulation_angle_deg > 1.0) rotations = geometry.relative_rotations;
+      graph_.AddPair(image_id, candidates[i], geometry.inlier_matches, rotations);
       ++verified;
     }
   }
@@ -221,7 +219,7 @@ bool StreamingReconstructor::RematchImage(image_t image_id) {
 }
 
 bool StreamingReconstructor::RematchPending() {
-  if (pending_.empty() || !initialised_) return false;
+  if (pending_.empty() || !HasModel()) return false;
   const size_t registered = mapper_.NumRegisteredImages();
   std::vector<image_t> due;
   for (const auto& [id, reason] : pending_) {
@@ -245,11 +243,13 @@ bool StreamingReconstructor::TryRegister(image_t image_id) {
       mapper_.RegisterImage(image_id, options_.mapper, options_.bundle_adjustment);
   times_.registration += timer.ElapsedSeconds();
   if (!registration.success) {
+    spdlog::debug("deferred {}: {}", reconstruction_.GetImage(image_id).name, registration.reason);
     pending_[image_id] = registration.reason;
     return false;
   }
   pending_.erase(image_id);
   AfterRegistration(image_id);
+  if (reconstruction_.GetImage(image_id).registered) TryMerge(image_id);
   return true;
 }
 
@@ -269,12 +269,41 @@ void StreamingReconstructor::AfterRegistration(image_t image_id) {
   }
   mapper_.FilterPoints(options_.mapper, local_points);
   times_.filtering += timer.ElapsedSeconds();
+  // The new image may reveal that a neighbour registered earlier through wrong matches.
+  std::set<image_t> neighbourhood{image_id};
+  for (const auto& [other, count] : graph_.Neighbours(image_id)) neighbourhood.insert(other);
+  DropInconsistentImages(neighbourhood);
   MaybeGlobalAdjust(false);
 }
 
-bool StreamingReconstructor::TryInitialise() {
-  std::set<image_t> candidates;
-  for (const auto& [id, image] : reconstruction_.Images()) candidates.insert(id);
+size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& among) {
+  size_t dropped = 0;
+  for (;;) {
+    const auto inconsistent = mapper_.FindInconsistentImages(options_.mapper, among);
+    if (inconsistent.empty()) break;
+    const auto worst = std::max_element(
+        inconsistent.begin(), inconsistent.end(),
+        [](const auto& a, const auto& b) { return a.second < b.second; });
+    const std::string reason = "unregistered: pose disagreed with its neighbours by " +
+                               std::to_string(worst->second) + " deg";
+    spdlog::debug("{} {}", reconstruction_.GetImage(worst->first).name, reason);
+    mapper_.DeregisterImage(worst->first);
+    pending_[worst->first] = reason;
+    ++dropped;
+  }
+  return dropped;
+}
+
+std::set<image_t> StreamingReconstructor::PendingNeighbourhood(image_t image_id) const {
+  std::set<image_t> candidates{image_id};
+  for (const auto& [other, count] : graph_.Neighbours(image_id)) {
+    if (pending_.count(other)) candidates.insert(other);
+  }
+  return candidates;
+}
+
+bool StreamingReconstructor::TryInitialise(const std::set<image_t>& candidates) {
+  if (candidates.size() < 2) return false;
   Timer timer;
   const auto pair = mapper_.FindInitialPair(options_.mapper, options_.two_view, candidates);
   if (!pair ||
@@ -283,15 +312,50 @@ bool StreamingReconstructor::TryInitialise() {
     return false;
   }
   times_.registration += timer.ElapsedSeconds();
-  spdlog::debug("initialised from images {} and {}", pair->first, pair->second);
+  spdlog::debug("model {} started from {} and {}", mapper_.ModelOf(pair->first),
+                reconstruction_.GetImage(pair->first).name,
+                reconstruction_.GetImage(pair->second).name);
   pending_.erase(pair->first);
   pending_.erase(pair->second);
-  initialised_ = true;
+  // Adjust the new pair alone (the local set is the whole new model).
   timer.Restart();
-  mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
-  times_.global_ba += timer.ElapsedSeconds();
-  mapper_.FilterPoints(options_.mapper);
-  images_at_last_global_ba_ = 2;
+  mapper_.AdjustLocalBundle(pair->second, options_.mapper, options_.bundle_adjustment);
+  times_.local_ba += timer.ElapsedSeconds();
+  std::set<point3D_t> points;
+  for (const Point2D& p : reconstruction_.GetImage(pair->second).points2D) {
+    if (p.HasPoint3D()) points.insert(p.point3D_id);
+  }
+  mapper_.FilterPoints(options_.mapper, points);
+  if (images_at_last_global_ba_ == 0) images_at_last_global_ba_ = 2;
+  RetryPending();
+  return true;
+}
+
+bool StreamingReconstructor::TryMerge(image_t image_id) {
+  const model_t own = mapper_.ModelOf(image_id);
+  if (own == kNoModel) return false;
+  const std::map<model_t, size_t> links = mapper_.LinksToOtherModels(image_id);
+  const auto best = std::max_element(
+      links.begin(), links.end(), [](const auto& a, const auto& b) { return a.second < b.second; });
+  if (best == links.end() ||
+      static_cast<int>(best->second) < options_.mapper.merge_min_num_points) {
+    return false;
+  }
+  return MergePair(own, best->first);
+}
+
+bool StreamingReconstructor::MergePair(model_t a, model_t b) {
+  // The smaller model moves into the larger's frame.
+  std::map<model_t, size_t> sizes = mapper_.ModelSizes();
+  const model_t into = sizes[a] >= sizes[b] ? a : b;
+  const model_t from = into == a ? b : a;
+  Timer timer;
+  const bool merged = mapper_.MergeModels(into, from, options_.mapper);
+  times_.registration += timer.ElapsedSeconds();
+  if (!merged) return false;
+  spdlog::debug("merged model {} ({} images) into model {} ({} images)", from, sizes[from], into,
+                sizes[into]);
+  MaybeGlobalAdjust(true);
   RetryPending();
   return true;
 }
@@ -330,6 +394,7 @@ void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
   growing.function_tolerance = options_.global_ba_function_tolerance;
   mapper_.AdjustGlobalBundle(growing);
   times_.global_ba += timer.ElapsedSeconds();
+  const size_t dropped = DropInconsistentImages();
   timer.Restart();
   mapper_.FilterPoints(options_.mapper);
   times_.filtering += timer.ElapsedSeconds();
@@ -340,25 +405,40 @@ void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
   }
   times_.triangulation += timer.ElapsedSeconds();
   images_at_last_global_ba_ = registered;
+  if (dropped > 0) RetryPending();
 }
 
 void StreamingReconstructor::Finish(const Progress& progress) {
   progress.BeginStage("final adjustment", 3);
-  if (!initialised_) TryInitialise();
   RetryPending();
   // Last chance for deferred frames: re-match each against the images it has not seen,
-  // while that keeps registering frames.
-  for (bool gained = initialised_; gained;) {
+  // while that keeps registering frames; frames that still fit no model start new ones.
+  for (bool gained = true; gained;) {
     gained = false;
     for (const auto& [id, reason] : std::map<image_t, std::string>(pending_)) {
-      if (pending_.count(id) && RematchImage(id)) {
+      if (pending_.count(id) && HasModel() && RematchImage(id)) {
         RetryPending();
         gained |= !pending_.count(id);
       }
     }
+    std::set<image_t> unplaced;
+    for (const auto& [id, reason] : pending_) unplaced.insert(id);
+    gained |= TryInitialise(unplaced);
+  }
+  // Models that overlap but were not merged on the way (the largest pairs first).
+  for (bool merged = true; merged;) {
+    merged = false;
+    std::vector<std::pair<size_t, model_t>> ranked;
+    for (const auto& [model, size] : mapper_.ModelSizes()) ranked.emplace_back(size, model);
+    std::sort(ranked.rbegin(), ranked.rend());
+    for (size_t i = 0; i < ranked.size() && !merged; ++i) {
+      for (size_t j = i + 1; j < ranked.size() && !merged; ++j) {
+        merged = MergePair(ranked[i].second, ranked[j].second);
+      }
+    }
   }
   progress.Advance();
-  if (initialised_) {
+  if (HasModel()) {
     MaybeGlobalAdjust(true);
     progress.Advance();
     Timer timer;
@@ -385,6 +465,21 @@ std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) con
           static_cast<uint8_t>(sum[2] / n)};
 }
 
+std::vector<model_t> StreamingReconstructor::ModelsBySize() const {
+  std::vector<std::pair<size_t, model_t>> ranked;
+  for (const auto& [model, size] : mapper_.ModelSizes()) ranked.emplace_back(size, -model);
+  std::sort(ranked.rbegin(), ranked.rend());  // Largest first; the older on ties.
+  std::vector<model_t> models;
+  for (const auto& [size, negated] : ranked) models.push_back(-negated);
+  return models;
+}
+
+Reconstruction StreamingReconstructor::Model(size_t rank) const {
+  const std::vector<model_t> models = ModelsBySize();
+  PZ_CHECK_LT(rank, models.size()) << "there are " << models.size() << " models";
+  return mapper_.ExtractModel(models[rank]);
+}
+
 std::shared_ptr<const ModelSnapshot> StreamingReconstructor::LatestSnapshot() const {
   std::lock_guard lock(snapshot_mutex_);
   return snapshot_;
@@ -395,13 +490,18 @@ void StreamingReconstructor::PublishSnapshot() {
   snapshot->version = ++version_;
   snapshot->devices = reconstruction_.Devices();
   snapshot->num_frames = reconstruction_.Images().size();
+  // The largest model; the others (not merged yet) are only counted.
+  const std::vector<model_t> models = ModelsBySize();
+  snapshot->num_models = models.size();
+  const model_t shown = models.empty() ? kNoModel : models.front();
   for (const auto& [id, image] : reconstruction_.Images()) {
-    if (!image.registered) continue;
+    if (!image.registered || mapper_.ModelOf(id) != shown) continue;
     snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
                                  image.cam_from_world, reconstruction_.GetCamera(image.camera_id)});
   }
   snapshot->points.reserve(reconstruction_.Points3D().size());
   for (auto& [id, point] : reconstruction_.Points3D()) {
+    if (mapper_.ModelOfPoint(id) != shown) continue;
     ModelSnapshot::PointView view;
     view.xyz = point.xyz;
     view.error = static_cast<float>(point.error);

@@ -96,8 +96,10 @@ struct ModelSnapshot {
     float error;
   };
   uint64_t version = 0;
-  std::vector<CameraView> cameras;  // Registered images.
+  // The largest model: its registered images and points.
+  std::vector<CameraView> cameras;
   std::vector<PointView> points;
+  size_t num_models = 0;  // Independent models so far (1 once everything is merged).
   std::map<device_t, Device> devices;
   size_t num_frames = 0;  // Frames received.
 };
@@ -120,7 +122,11 @@ class StreamingReconstructor {
   void Finish(const Progress& progress = {});
 
   std::shared_ptr<const ModelSnapshot> LatestSnapshot() const;
+  // Every frame, with the images of all models registered (each model in its own frame).
   const Reconstruction& reconstruction() const { return reconstruction_; }
+  size_t NumModels() const { return mapper_.ModelSizes().size(); }
+  // Model `rank` (0 = the largest) alone: a copy in which only its images are registered.
+  Reconstruction Model(size_t rank = 0) const;
   const StageTimes& stage_times() const { return times_; }
   // Frames not registered (yet), with the last reason.
   std::map<image_t, std::string> PendingFrames() const { return pending_; }
@@ -136,10 +142,22 @@ class StreamingReconstructor {
   bool RematchImage(image_t image_id);
   bool TryRegister(image_t image_id);
   void AfterRegistration(image_t image_id);
-  bool TryInitialise();
+  // Starts a model from the best pair among `candidates` (unregistered images).
+  bool TryInitialise(const std::set<image_t>& candidates);
+  // The image and its pending (unregistered) neighbours in the graph.
+  std::set<image_t> PendingNeighbourhood(image_t image_id) const;
+  // Merges the image's model with the other model it links to most, when enough.
+  bool TryMerge(image_t image_id);
+  bool MergePair(model_t a, model_t b);
+  bool HasModel() const { return mapper_.NumRegisteredImages() > 0; }
   void RetryPending();
+  // Unregisters images whose poses disagree with their neighbours' two-view rotations (the
+  // worst first, re-checking after each), among `among` (all when empty); they go back to
+  // the pending frames. Returns how many.
+  size_t DropInconsistentImages(const std::set<image_t>& among = {});
   void MaybeGlobalAdjust(bool force);
   void PublishSnapshot();
+  std::vector<model_t> ModelsBySize() const;  // Largest first.
   std::array<uint8_t, 3> ColorOf(const Point3D& point) const;
 
   StreamingOptions options_;
@@ -158,7 +176,6 @@ class StreamingReconstructor {
   // Registered images when a deferred frame was last re-matched.
   std::map<image_t, size_t> rematched_at_;
   size_t rematch_cursor_ = 0;
-  bool initialised_ = false;
   size_t images_at_last_global_ba_ = 0;
   StageTimes times_;
 

@@ -40,12 +40,13 @@ std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3f>> SampleRandomSurfacePoin
   int attempts = 0;
   while (static_cast<int>(points.size()) < count && attempts < 20 * count) {
     ++attempts;
-    const Quad& quad = scene.quads[pick_quad(rng)];
+    const int quad_index = pick_quad(rng);
+    const Quad& quad = scene.quads[quad_index];
     const double s = unit(rng) * quad.u_length;
     const double t = unit(rng) * quad.v_length;
     const Eigen::Vector3d point = quad.origin + s * quad.u_axis + t * quad.v_axis;
     if ((point - scene.focus).head<2>().norm() > max_range) continue;
-    points.emplace_back(point, scene.textures[quad.texture].Evaluate(s, t, 0.0));
+    points.emplace_back(point, scene.Albedo(quad_index, s, t, 0.0));
   }
   return points;
 }

@@ -119,6 +119,12 @@ Scene MakeScene(const std::string& preset, uint32_t seed) {
     PZ_CHECK(false) << "unknown scene preset '" << preset << "' (expected building or object)";
   }
   scene.sun_direction.normalize();
+  // Each face its own patch of its material, far apart in texture space (tens of texture
+  // cells), so no two faces repeat each other exactly.
+  for (size_t i = 0; i < scene.quads.size(); ++i) {
+    const double k = static_cast<double>(i);
+    scene.quads[i].texture_offset = Eigen::Vector2d(37.0 * k, 23.0 * k) * scene.size / 15.0;
+  }
   return scene;
 }
 
@@ -163,9 +169,15 @@ bool Scene::IsLit(const Eigen::Vector3d& point) const {
   return true;
 }
 
+Eigen::Vector3f Scene::Albedo(int quad, double s, double t, double footprint) const {
+  const Quad& face = quads[quad];
+  return textures[face.texture].Evaluate(s + face.texture_offset.x(), t + face.texture_offset.y(),
+                                         footprint);
+}
+
 Eigen::Vector3f Scene::Shade(const RayHit& hit, double footprint) const {
   const Quad& quad = quads[hit.quad];
-  const Eigen::Vector3f albedo = textures[quad.texture].Evaluate(hit.s, hit.t, footprint);
+  const Eigen::Vector3f albedo = Albedo(hit.quad, hit.s, hit.t, footprint);
   const double cos_sun = std::max(0.0, quad.Normal().dot(sun_direction));
   const double sun = cos_sun > 0 && IsLit(HitPoint(hit)) ? cos_sun : 0.0;
   const float light = static_cast<float>(0.4 + 0.7 * sun);
@@ -175,14 +187,14 @@ Eigen::Vector3f Scene::Shade(const RayHit& hit, double footprint) const {
 PointCloud Scene::SampleSurface(double spacing, double max_range) const {
   PZ_CHECK_GT(spacing, 0.0);
   PointCloud cloud;
-  for (const Quad& quad : quads) {
+  for (size_t q = 0; q < quads.size(); ++q) {
+    const Quad& quad = quads[q];
     const Eigen::Vector3d normal = quad.Normal();
-    const Texture& texture = textures[quad.texture];
     for (double t = 0.5 * spacing; t < quad.v_length; t += spacing) {
       for (double s = 0.5 * spacing; s < quad.u_length; s += spacing) {
         const Eigen::Vector3d point = quad.origin + s * quad.u_axis + t * quad.v_axis;
         if ((point - focus).head<2>().norm() > max_range) continue;
-        const Eigen::Vector3f color = texture.Evaluate(s, t, 0.0);
+        const Eigen::Vector3f color = Albedo(static_cast<int>(q), s, t, 0.0);
         cloud.points.push_back(point);
         cloud.normals.push_back(normal.cast<float>());
         cloud.colors.push_back({static_cast<uint8_t>(std::lround(255.0f * color.x())),

@@ -24,6 +24,10 @@ struct Quad {
   double u_length = 1.0;
   double v_length = 1.0;
   int texture = 0;  // Index into Scene::textures.
+  // Where the face's (s, t) origin lies in its texture: faces sharing a material show
+  // different patches of it, as two walls of the same brick do. Without it, they would be
+  // exact copies of each other (doppelgangers no two-view check can tell apart).
+  Eigen::Vector2d texture_offset = Eigen::Vector2d::Zero();
   std::string name;
 
   Eigen::Vector3d Normal() const { return u_axis.cross(v_axis); }
@@ -55,6 +59,8 @@ struct Scene {
   // Shaded RGB in [0, 1] of a hit (sun with cast shadows plus sky light); `footprint` as in
   // Texture::Evaluate. View-independent, so a surface point has one colour in every view.
   Eigen::Vector3f Shade(const RayHit& hit, double footprint) const;
+  // Unshaded RGB in [0, 1] of quad `quad` at face coordinates (s, t).
+  Eigen::Vector3f Albedo(int quad, double s, double t, double footprint) const;
   Eigen::Vector3d HitPoint(const RayHit& hit) const;
 
   // True surface samples on a grid of `spacing` metres on every quad within `max_range`

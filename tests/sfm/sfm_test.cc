@@ -10,6 +10,7 @@
 #include "core/sfm/bundle_adjustment.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/synthetic/dataset.h"
+#include "core/util/logging.h"
 #include "tests/scene/test_paths.h"
 #include "tests/sfm/sfm_test_util.h"
 
@@ -18,6 +19,12 @@ namespace {
 
 using piazza::testing::CompareToTruth;
 using piazza::testing::PoseErrors;
+
+// PIAZZA_LOG_LEVEL=debug shows the engine's decisions while a test runs.
+[[maybe_unused]] const bool kLoggingConfigured = [] {
+  if (const char* level = std::getenv("PIAZZA_LOG_LEVEL")) InitLogging(level);
+  return true;
+}();
 
 std::map<std::string, Rigid3d> TruePoses(const Reconstruction& truth) {
   std::map<std::string, Rigid3d> poses;
@@ -143,7 +150,8 @@ std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
 TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
   const auto reconstructor = ReconstructWithKnownCameras(rendered);
-  const Reconstruction& model = reconstructor->reconstruction();
+  ASSERT_EQ(reconstructor->NumModels(), 1u);
+  const Reconstruction model = reconstructor->Model();
   const ModelStatistics stats = model.Statistics();
   const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
   const double scene_size = rendered.dataset.scene.size;
@@ -163,15 +171,15 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_EQ(snapshot->points.size(), stats.num_points3D);
 }
 
-// The issue's accuracy target: three phones with different intrinsics and distortion, about
-// 60 frames, noise-free rendering, into one model. DISABLED: it does not pass yet. All 66
-// frames register (0.15 px), but a block of phone 3's frames (12-21) is attached with one
-// common rotation error of about 77 degrees: a cluster joined through wrong, mutually
-// consistent correspondences (repeated facade structure). See the note on the engine issue.
-TEST(StreamingReconstructorTest, DISABLED_ThreePhonesIntoOneAccurateModel) {
+// The issue's accuracy target: three phones with different intrinsics and distortion, 66
+// frames in capture order (interleaved), noise-free rendering, into one model. Registrations
+// through wrong matches on repeated facade structure are caught by the pose checks against
+// the two-view rotations (at registration, and again once the true neighbours are in).
+TEST(StreamingReconstructorTest, ThreePhonesIntoOneAccurateModel) {
   const RenderedDataset rendered = RenderDataset(BuildingWalk(3), 0.0, /*known_cameras=*/true);
   const auto reconstructor = ReconstructWithKnownCameras(rendered);
-  const Reconstruction& model = reconstructor->reconstruction();
+  ASSERT_EQ(reconstructor->NumModels(), 1u);
+  const Reconstruction model = reconstructor->Model();
   const ModelStatistics stats = model.Statistics();
   EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
   EXPECT_EQ(model.Devices().size(), 3u);
@@ -243,8 +251,9 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
   StreamingReconstructor reconstructor(options);
   for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
   reconstructor.Finish();
-  const ModelStatistics stats = reconstructor.reconstruction().Statistics();
-  const PoseErrors errors = CompareToTruth(reconstructor.reconstruction(), true_poses);
+  const Reconstruction model = reconstructor.Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, true_poses);
   std::printf(
       "temple: registered %zu/16, points %zu, error %.3f px, median rot %.3f deg, max %.3f\n",
       stats.num_registered_images, stats.num_points3D, stats.mean_reprojection_error,
