@@ -123,6 +123,7 @@ void RunReconstruct(const ReconstructArgs& args) {
 
   const Timer timer;
   nlohmann::json failures = nlohmann::json::array();
+  nlohmann::json frames = nlohmann::json::array();  // Per frame: latency and model size.
   size_t done = 0;
   for (const auto& [source, file] : order) {
     ++done;
@@ -140,6 +141,10 @@ void RunReconstruct(const ReconstructArgs& args) {
     if (args.focal_px > 0) frame.focal_px = args.focal_px;
     const FrameResult result = reconstructor.AddFrame(frame);
     const auto snapshot = reconstructor.LatestSnapshot();
+    frames.push_back({{"name", frame.name},
+                      {"status", result.status},
+                      {"seconds", result.seconds},
+                      {"model_images", snapshot->cameras.size()}});
     std::fprintf(
         stderr,
         "[%zu/%zu] %s: %s (%zu features, %zu pairs, %.2f s); model %zu images, %zu points\n", done,
@@ -161,8 +166,8 @@ void RunReconstruct(const ReconstructArgs& args) {
     const std::filesystem::path path = args.output / "sparse_extra" / std::to_string(rank);
     EnsureDirectory(path);
     WriteColmapModel(extra, path, ModelFormat::kBinary);
-    extra_models.push_back({{"path", path.string()},
-                            {"images_registered", extra.Statistics().num_registered_images}});
+    extra_models.push_back(
+        {{"path", path.string()}, {"images_registered", extra.Statistics().num_registered_images}});
   }
   const ModelStatistics stats = model_out.Statistics();
   for (const auto& [id, image] : reconstructor.reconstruction().Images()) {
@@ -171,8 +176,8 @@ void RunReconstruct(const ReconstructArgs& args) {
     }
   }
   for (const auto& [id, reason] : reconstructor.PendingFrames()) {
-    failures.push_back({{"name", reconstructor.reconstruction().GetImage(id).name},
-                        {"reason", reason}});
+    failures.push_back(
+        {{"name", reconstructor.reconstruction().GetImage(id).name}, {"reason", reason}});
   }
   const StageTimes& t = reconstructor.stage_times();
   nlohmann::json report = {
@@ -195,6 +200,7 @@ void RunReconstruct(const ReconstructArgs& args) {
         {"filtering", t.filtering}}},
       {"failed", failures},
       {"extra_models", extra_models},
+      {"frames", frames},
   };
   nlohmann::json cameras = nlohmann::json::array();
   for (const auto& [id, camera] : model_out.Cameras()) {

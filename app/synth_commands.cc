@@ -23,6 +23,7 @@ struct SynthArgs {
   int frames = 20;
   uint32_t seed = 1;
   double arc_degrees = 200.0;
+  double start_degrees = 0.0;
   bool blurred = false;
   bool no_depth = false;
   bool force = false;
@@ -45,6 +46,7 @@ void RunSynth(const SynthArgs& args) {
   options.phones.num_phones = args.devices;
   options.phones.frames_per_phone = args.frames;
   options.phones.arc_degrees = args.arc_degrees;
+  options.phones.start_degrees = args.start_degrees;
   options.write_blurred = args.blurred;
   options.write_depth = !args.no_depth;
 
@@ -94,6 +96,9 @@ void RegisterSynthCommand(CLI::App& app) {
   command->add_option("--seed", args->seed, "Random seed")->capture_default_str();
   command->add_option("--arc", args->arc_degrees, "Degrees walked around the subject per phone")
       ->check(CLI::Range(1.0, 360.0))
+      ->capture_default_str();
+  command->add_option("--start", args->start_degrees, "Where the first phone starts, degrees")
+      ->check(CLI::Range(-360.0, 360.0))
       ->capture_default_str();
   command->add_flag("--blurred", args->blurred, "Also write motion-blurred frames");
   command->add_flag("--no-depth", args->no_depth, "Do not write depth maps");

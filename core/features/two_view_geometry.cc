@@ -225,8 +225,8 @@ TwoViewGeometry EstimateTwoViewGeometry(const Camera& camera1,
     geometry.relative_rotations.push_back(geometry.cam2_from_cam1.rotation);
     if (geometry.config == TwoViewGeometry::Config::kPlanarOrPanoramic) {
       AddHomographyRotations(geometry.H, camera1.MeanFocalLength(), camera2.MeanFocalLength(),
-                             keypoints1, keypoints2, matches, homography_inliers, camera1,
-                             camera2, &geometry.relative_rotations);
+                             keypoints1, keypoints2, matches, homography_inliers, camera1, camera2,
+                             &geometry.relative_rotations);
     }
   }
   geometry.inlier_matches.reserve(inliers.size());

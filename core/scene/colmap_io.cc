@@ -8,6 +8,7 @@
 #include <sstream>
 #include <string_view>
 
+#include "core/util/binary_io.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
 
@@ -17,77 +18,6 @@ namespace {
 namespace fs = std::filesystem;
 
 constexpr const char* kProvenanceFile = "provenance.json";
-
-// ---------------------------------------------------------------------------------------
-// Binary helpers: COLMAP writes little-endian native types.
-static_assert(std::endian::native == std::endian::little, "big-endian hosts not supported");
-
-class BinaryReader {
- public:
-  BinaryReader(const fs::path& path) : path_(path), data_(ReadFileToString(path)) {}
-
-  template <typename T>
-  T Read(const char* what) {
-    if (data_.size() - offset_ < sizeof(T)) {
-      throw IoError(path_, std::string("truncated while reading ") + what + " at byte " +
-                               std::to_string(offset_));
-    }
-    T value;
-    std::memcpy(&value, data_.data() + offset_, sizeof(T));
-    offset_ += sizeof(T);
-    return value;
-  }
-
-  std::string ReadString(const char* what) {
-    const size_t end = data_.find('\0', offset_);
-    if (end == std::string::npos) {
-      throw IoError(path_, std::string("truncated while reading ") + what);
-    }
-    std::string value = data_.substr(offset_, end - offset_);
-    offset_ = end + 1;
-    return value;
-  }
-
-  // Rejects a count whose items (of at least `min_item_bytes` each) cannot fit in the rest
-  // of the file, so a corrupted count never triggers a huge allocation.
-  uint64_t ReadCount(const char* what, size_t min_item_bytes) {
-    const uint64_t count = Read<uint64_t>(what);
-    if (min_item_bytes > 0 && count > (data_.size() - offset_) / min_item_bytes) {
-      throw IoError(path_, std::string("corrupt or truncated: ") + what + " " +
-                               std::to_string(count) + " does not fit in the file");
-    }
-    return count;
-  }
-
-  void ExpectEnd() const {
-    if (offset_ != data_.size()) {
-      throw IoError(path_, std::to_string(data_.size() - offset_) + " unexpected trailing bytes");
-    }
-  }
-
-  const fs::path& path() const { return path_; }
-
- private:
-  fs::path path_;
-  std::string data_;
-  size_t offset_ = 0;
-};
-
-class BinaryWriter {
- public:
-  template <typename T>
-  void Write(T value) {
-    buffer_.append(reinterpret_cast<const char*>(&value), sizeof(T));
-  }
-  void WriteString(const std::string& value) {
-    buffer_.append(value);
-    buffer_.push_back('\0');
-  }
-  const std::string& buffer() const { return buffer_; }
-
- private:
-  std::string buffer_;
-};
 
 // ---------------------------------------------------------------------------------------
 // Text helpers.

@@ -1,6 +1,7 @@
 piazza_add_library(piazza_sfm
   SOURCES
     bundle_adjustment.cc
+    checkpoint.cc
     correspondence_graph.cc
     incremental_mapper.cc
     streaming_reconstructor.cc

@@ -42,6 +42,31 @@ struct ReprojectionCost {
   Eigen::Vector2d observed_;
 };
 
+// Residual of a gravity measurement: the measured direction taken to the world by the
+// image's rotation, minus the model's gravity direction, weighted. Parameter blocks: the
+// rotation (x, y, z, w) and the world gravity direction (on the unit sphere).
+struct GravityCost {
+  GravityCost(const Eigen::Vector3d& gravity_in_cam, double weight)
+      : gravity_in_cam_(gravity_in_cam), weight_(weight) {}
+
+  template <typename T>
+  bool operator()(const T* rotation, const T* gravity_in_world, T* residuals) const {
+    const Eigen::Map<const Eigen::Quaternion<T>> q(rotation);
+    const Eigen::Matrix<T, 3, 1> in_world = q.conjugate() * gravity_in_cam_.cast<T>();
+    for (int i = 0; i < 3; ++i) residuals[i] = T(weight_) * (in_world[i] - gravity_in_world[i]);
+    return true;
+  }
+
+  static ceres::CostFunction* Create(const Eigen::Vector3d& gravity_in_cam, double weight) {
+    return new ceres::AutoDiffCostFunction<GravityCost, 3, 4, 3>(
+        new GravityCost(gravity_in_cam, weight));
+  }
+
+ private:
+  Eigen::Vector3d gravity_in_cam_;
+  double weight_;
+};
+
 ceres::CostFunction* CreateReprojectionCost(CameraModelId model, const Eigen::Vector2d& xy) {
   return VisitCameraModel(model, [&](auto camera_model) -> ceres::CostFunction* {
     return ReprojectionCost<decltype(camera_model)>::Create(xy);
@@ -63,8 +88,8 @@ ceres::LossFunction* CreateLoss(const BundleAdjustmentOptions& options) {
 }  // namespace
 
 bool BundleAdjustmentOptions::Check() const {
-  return loss_scale_px > 0 && max_num_iterations > 0 && function_tolerance >= 0 &&
-         min_images_to_refine_intrinsics >= 1;
+  return loss_scale_px > 0 && gravity_sigma_deg > 0 && max_num_iterations > 0 &&
+         function_tolerance >= 0 && min_images_to_refine_intrinsics >= 1;
 }
 
 BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& options,
@@ -164,6 +189,29 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
           camera.params.data(),
           new ceres::SubsetManifold(static_cast<int>(camera.params.size()), constant));
     }
+  }
+
+  // Gravity prior: one world direction per group, started at the mean of the measurements
+  // taken to the world by the current rotations.
+  std::map<uint32_t, Eigen::Vector3d> world_gravity;
+  for (const auto& [image_id, entry] : config.gravity()) {
+    if (!images_in_problem.count(image_id)) continue;
+    const Image& image = reconstruction->GetImage(image_id);
+    world_gravity.try_emplace(entry.second, Eigen::Vector3d::Zero()).first->second +=
+        image.cam_from_world.rotation.conjugate() * entry.first;
+  }
+  const double gravity_weight = 1.0 / (options.gravity_sigma_deg * M_PI / 180.0);
+  for (auto& [group, direction] : world_gravity) {
+    if (direction.norm() < 1e-9) direction = -Eigen::Vector3d::UnitZ();
+    direction.normalize();
+    problem.AddParameterBlock(direction.data(), 3, new ceres::SphereManifold<3>());
+  }
+  for (const auto& [image_id, entry] : config.gravity()) {
+    if (!images_in_problem.count(image_id)) continue;
+    Image& image = reconstruction->GetImage(image_id);
+    problem.AddResidualBlock(GravityCost::Create(entry.first, gravity_weight), nullptr,
+                             image.cam_from_world.rotation.coeffs().data(),
+                             world_gravity.at(entry.second).data());
   }
 
   ceres::Solver::Options solver_options;

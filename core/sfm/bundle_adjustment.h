@@ -3,8 +3,10 @@
 // (calibration groups = cameras) and 3D points by minimising robustified reprojection errors
 // (Triggs et al., "Bundle Adjustment — A Modern Synthesis", 1999).
 
+#include <map>
 #include <set>
 #include <string>
+#include <utility>
 
 #include "core/scene/reconstruction.h"
 
@@ -24,6 +26,10 @@ struct BundleAdjustmentOptions {
   double gradient_tolerance = 1e-10;
   double parameter_tolerance = 1e-8;
   int num_threads = -1;  // <= 0: one per hardware core.
+  // Gravity prior (images with a measured gravity, see BundleAdjustmentConfig::AddGravity):
+  // the angle between an image's measured and its model's gravity direction that weighs as
+  // much as one pixel of reprojection error, degrees.
+  double gravity_sigma_deg = 2.0;
   bool Check() const;
 };
 
@@ -44,6 +50,15 @@ class BundleAdjustmentConfig {
     gauge_first_.insert(first);
     gauge_second_.insert(second);
   }
+  // Gravity measured in the image's camera frame (unit vector pointing down, from the
+  // accelerometer): constrains its roll and pitch. Images of one `group` (one per independent
+  // model) share a world gravity direction, estimated with the poses.
+  void AddGravity(image_t image_id, const Eigen::Vector3d& gravity_in_cam, uint32_t group = 0) {
+    gravity_[image_id] = {gravity_in_cam.normalized(), group};
+  }
+  const std::map<image_t, std::pair<Eigen::Vector3d, uint32_t>>& gravity() const {
+    return gravity_;
+  }
   bool IsGaugeFirst(image_t image_id) const { return gauge_first_.count(image_id) > 0; }
   bool IsGaugeSecond(image_t image_id) const { return gauge_second_.count(image_id) > 0; }
 
@@ -59,6 +74,7 @@ class BundleAdjustmentConfig {
   std::set<camera_t> constant_intrinsics_;
   std::set<point3D_t> variable_points_;
   std::set<point3D_t> constant_points_;
+  std::map<image_t, std::pair<Eigen::Vector3d, uint32_t>> gravity_;
   std::set<image_t> gauge_first_;
   std::set<image_t> gauge_second_;
 };

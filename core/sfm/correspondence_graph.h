@@ -8,8 +8,8 @@
 #include <utility>
 #include <vector>
 
-#include "core/features/matching.h"
 #include <Eigen/Geometry>
+#include "core/features/matching.h"
 
 #include "core/geometry/rigid3.h"
 #include "core/scene/types.h"

@@ -177,43 +177,12 @@ size_t IncrementalMapper::NumVisibleCorrespondences(image_t image_id) const {
   return count;
 }
 
-RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const MapperOptions& options,
-                                                    const BundleAdjustmentOptions& ba_options) {
-  RegistrationResult result;
-  Image& image = reconstruction_->GetImage(image_id);
-  PZ_CHECK(!image.registered) << "image " << image_id << " is already registered";
-  Camera& camera = reconstruction_->GetCamera(image.camera_id);
-
-  // 2D-3D correspondences through the verified matches to registered images, with the
-  // model of each point; the image joins the model it has most of.
-  std::vector<std::tuple<point2D_t, point3D_t, model_t>> all_pairs;
-  std::map<model_t, size_t> per_model;
-  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
-    std::set<point3D_t> seen;
-    for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
-      const Image& other = reconstruction_->GetImage(c.image_id);
-      if (!other.registered) continue;
-      const point3D_t point3D_id = other.points2D[c.point2D_idx].point3D_id;
-      if (point3D_id == kInvalidPoint3DId || !seen.insert(point3D_id).second) continue;
-      const model_t model = ModelOf(c.image_id);
-      all_pairs.emplace_back(idx, point3D_id, model);
-      ++per_model[model];
-    }
-  }
-  const auto best_model = std::max_element(
-      per_model.begin(), per_model.end(),
-      [](const auto& a, const auto& b) { return a.second < b.second; });
-  const model_t model = best_model == per_model.end() ? kNoModel : best_model->first;
-  std::vector<std::pair<point2D_t, point3D_t>> pairs;
-  for (const auto& [idx, point3D_id, point_model] : all_pairs) {
-    if (point_model == model) pairs.emplace_back(idx, point3D_id);
-  }
-  result.num_correspondences = pairs.size();
-  if (static_cast<int>(pairs.size()) < options.abs_pose_min_num_inliers) {
-    result.reason = "too few 2D-3D correspondences (" + std::to_string(pairs.size()) + ")";
-    return result;
-  }
-
+IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
+    image_t image_id, const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+    const MapperOptions& options) const {
+  AbsolutePose result;
+  const Image& image = reconstruction_->GetImage(image_id);
+  const Camera& camera = reconstruction_->GetCamera(image.camera_id);
   // PnP in RANSAC on normalised coordinates (the current intrinsics undistort).
   std::vector<cv::Point3d> object_points;
   std::vector<cv::Point2d> image_points;
@@ -277,9 +246,57 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   cv::Rodrigues(rvec, rotation_cv);
   Eigen::Matrix3d rotation;
   cv::cv2eigen(rotation_cv, rotation);
-  image.cam_from_world.rotation = Eigen::Quaterniond(rotation).normalized();
-  image.cam_from_world.translation =
-      Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2));
+  result.pose =
+      Rigid3d(Eigen::Quaterniond(rotation).normalized(),
+              Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2)));
+  result.inliers = std::move(inliers);
+  return result;
+}
+
+RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const MapperOptions& options,
+                                                    const BundleAdjustmentOptions& ba_options) {
+  RegistrationResult result;
+  Image& image = reconstruction_->GetImage(image_id);
+  PZ_CHECK(!image.registered) << "image " << image_id << " is already registered";
+  Camera& camera = reconstruction_->GetCamera(image.camera_id);
+
+  // 2D-3D correspondences through the verified matches to registered images, with the
+  // model of each point; the image joins the model it has most of.
+  std::vector<std::tuple<point2D_t, point3D_t, model_t>> all_pairs;
+  std::map<model_t, size_t> per_model;
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    std::set<point3D_t> seen;
+    for (const Correspondence& c : graph_->FindCorrespondences(image_id, idx)) {
+      const Image& other = reconstruction_->GetImage(c.image_id);
+      if (!other.registered) continue;
+      const point3D_t point3D_id = other.points2D[c.point2D_idx].point3D_id;
+      if (point3D_id == kInvalidPoint3DId || !seen.insert(point3D_id).second) continue;
+      const model_t model = ModelOf(c.image_id);
+      all_pairs.emplace_back(idx, point3D_id, model);
+      ++per_model[model];
+    }
+  }
+  const auto best_model =
+      std::max_element(per_model.begin(), per_model.end(),
+                       [](const auto& a, const auto& b) { return a.second < b.second; });
+  const model_t model = best_model == per_model.end() ? kNoModel : best_model->first;
+  std::vector<std::pair<point2D_t, point3D_t>> pairs;
+  for (const auto& [idx, point3D_id, point_model] : all_pairs) {
+    if (point_model == model) pairs.emplace_back(idx, point3D_id);
+  }
+  result.num_correspondences = pairs.size();
+  if (static_cast<int>(pairs.size()) < options.abs_pose_min_num_inliers) {
+    result.reason = "too few 2D-3D correspondences (" + std::to_string(pairs.size()) + ")";
+    return result;
+  }
+
+  const AbsolutePose absolute = SolveAbsolutePose(image_id, pairs, options);
+  if (!absolute.pose) {
+    result.reason = absolute.reason;
+    return result;
+  }
+  image.cam_from_world = *absolute.pose;
+  const std::vector<int>& inliers = absolute.inliers;
 
   // Keep the inlier observations (one per 3D point) and register.
   std::map<point3D_t, std::pair<double, point2D_t>> best_per_point;
@@ -334,8 +351,8 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   } else {
     const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
-      rejection = "pose disagrees with the two-view rotations by " +
-                  std::to_string(*disagreement) + " deg";
+      rejection =
+          "pose disagrees with the two-view rotations by " + std::to_string(*disagreement) + " deg";
     }
   }
   if (!rejection.empty()) {
@@ -382,9 +399,6 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(image_t
       disagreement = std::min(disagreement, RotationAngleDeg(from_poses, r));
     }
     disagreements.push_back(disagreement);
-    if (getenv("PZDBG") && image.name == getenv("PZDBG"))
-      spdlog::info("  {} vs {} ({} matches): {:.2f} deg ({} candidates)", image.name, other.name,
-                   count, disagreement, relative.size());
   }
   // One pair's essential matrix can be wrong (repeated structure); judge on two or more.
   if (disagreements.size() < 2) return std::nullopt;
@@ -526,11 +540,18 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
   for (const Point2D& point2D : image.points2D) {
     if (point2D.HasPoint3D()) config.AddVariablePoint(point2D.point3D_id);
   }
-  // Gauge: with every image of the model variable, fix two of them.
-  const model_t model = ModelOf(image_id);
-  if (local.size() == ModelSizes()[model]) {
-    const auto [first, second] = GaugeImages(model);
-    config.FixGauge(first, second);
+  AddGravityPriors(&config);
+  // Gauge: observers of the new image's points outside the local set stay fixed and anchor
+  // the problem; without any, fix two images (the model's gauge pair when both are local,
+  // else the two most connected neighbours), or the problem would be singular.
+  if (ranked.empty()) return {};
+  if (ranked.size() + 1 == local.size()) {
+    const auto [first, second] = GaugeImages(ModelOf(image_id));
+    if (local.count(first) && local.count(second)) {
+      config.FixGauge(first, second);
+    } else {
+      config.FixGauge(ranked[0].second, ranked.size() > 1 ? ranked[1].second : image_id);
+    }
   }
   return RunBundleAdjustment(ba_options, config, reconstruction_);
 }
@@ -544,7 +565,17 @@ BundleAdjustmentSummary IncrementalMapper::AdjustGlobalBundle(
     const auto [first, second] = GaugeImages(model);
     config.FixGauge(first, second);
   }
+  AddGravityPriors(&config);
   return RunBundleAdjustment(ba_options, config, reconstruction_);
+}
+
+void IncrementalMapper::AddGravityPriors(BundleAdjustmentConfig* config) const {
+  // Every registered image with a measurement (the adjustment uses those in its problem),
+  // grouped by model: each model has its own world frame.
+  for (const auto& [image_id, gravity] : gravity_) {
+    const model_t model = ModelOf(image_id);
+    if (model != kNoModel) config->AddGravity(image_id, gravity, model);
+  }
 }
 
 double IncrementalMapper::MaxTriangulationAngleDeg(const Point3D& point) const {
@@ -579,6 +610,89 @@ std::map<model_t, size_t> IncrementalMapper::LinksToOtherModels(image_t image_id
   return links;
 }
 
+void IncrementalMapper::AddBridgePairs(model_t into, model_t from, const MapperOptions& options,
+                                       std::vector<Eigen::Vector3d>* src,
+                                       std::vector<Eigen::Vector3d>* dst,
+                                       std::vector<double>* tolerance) const {
+  // Bridge images: images of one model with enough 2D-3D correspondences to the other's
+  // points, the strongest few each way.
+  constexpr size_t kMaxBridges = 3;
+  for (const auto& [own, other] : {std::pair{into, from}, std::pair{from, into}}) {
+    std::vector<std::pair<size_t, image_t>> ranked;
+    for (const auto& [image_id, model] : model_of_) {
+      if (model != own) continue;
+      const size_t count = LinksToOtherModels(image_id)[other];
+      if (static_cast<int>(count) >= options.abs_pose_min_num_inliers) {
+        ranked.emplace_back(count, image_id);
+      }
+    }
+    std::sort(ranked.rbegin(), ranked.rend());
+    if (ranked.size() > kMaxBridges) ranked.resize(kMaxBridges);
+    for (const auto& [count, bridge_id] : ranked) {
+      const Image& bridge = reconstruction_->GetImage(bridge_id);
+      const Camera& camera = reconstruction_->GetCamera(bridge.camera_id);
+      // The bridge's pose in the other model.
+      std::vector<std::pair<point2D_t, point3D_t>> pairs;
+      for (point2D_t idx = 0; idx < bridge.points2D.size(); ++idx) {
+        std::set<point3D_t> seen;
+        for (const Correspondence& c : graph_->FindCorrespondences(bridge_id, idx)) {
+          if (ModelOf(c.image_id) != other) continue;
+          const point3D_t p =
+              reconstruction_->GetImage(c.image_id).points2D[c.point2D_idx].point3D_id;
+          if (p != kInvalidPoint3DId && seen.insert(p).second) pairs.emplace_back(idx, p);
+        }
+      }
+      const AbsolutePose absolute = SolveAbsolutePose(bridge_id, pairs, options);
+      if (!absolute.pose) continue;
+      const Rigid3d& pose_in_other = *absolute.pose;
+      // Each keypoint with a point in its own model, triangulated in the other model.
+      for (point2D_t idx = 0; idx < bridge.points2D.size(); ++idx) {
+        if (!bridge.points2D[idx].HasPoint3D()) continue;
+        std::vector<Matrix3x4d> poses{pose_in_other.ToMatrix()};
+        std::vector<Eigen::Vector2d> uvs{camera.CamFromImg(bridge.points2D[idx].xy)};
+        std::vector<std::tuple<Rigid3d, const Camera*, Eigen::Vector2d>> views{
+            {pose_in_other, &camera, bridge.points2D[idx].xy}};
+        std::set<image_t> used{bridge_id};
+        for (const Correspondence& c : graph_->FindCorrespondences(bridge_id, idx)) {
+          if (ModelOf(c.image_id) != other || !used.insert(c.image_id).second) continue;
+          const Image& view = reconstruction_->GetImage(c.image_id);
+          const Camera& view_camera = reconstruction_->GetCamera(view.camera_id);
+          const Eigen::Vector2d& xy = view.points2D[c.point2D_idx].xy;
+          poses.push_back(view.cam_from_world.ToMatrix());
+          uvs.push_back(view_camera.CamFromImg(xy));
+          views.emplace_back(view.cam_from_world, &view_camera, xy);
+        }
+        if (views.size() < 2) continue;
+        const std::optional<Eigen::Vector3d> xyz = TriangulateMultiViewPoint(poses, uvs);
+        if (!xyz) continue;
+        bool good = true;
+        double max_angle = 0.0;
+        const Eigen::Vector3d center = ProjectionCenter(pose_in_other);
+        for (const auto& [pose, view_camera, xy] : views) {
+          const Eigen::Vector3d in_cam = pose * *xyz;
+          good &= in_cam.z() > 0 && (view_camera->ImgFromCam(in_cam.hnormalized()) - xy).norm() <=
+                                        options.tri_max_error_px;
+          max_angle = std::max(max_angle, TriangulationAngle(center, ProjectionCenter(pose), *xyz));
+        }
+        if (!good || max_angle < options.tri_min_angle_deg * kDegToRad) continue;
+        const Eigen::Vector3d& own_xyz =
+            reconstruction_->GetPoint3D(bridge.points2D[idx].point3D_id).xyz;
+        // Tolerance in `into` units: a fraction of the point's distance to the bridge.
+        if (own == into) {
+          src->push_back(*xyz);
+          dst->push_back(own_xyz);
+          tolerance->push_back(options.merge_max_relative_error *
+                               (own_xyz - bridge.ProjectionCenter()).norm());
+        } else {
+          src->push_back(own_xyz);
+          dst->push_back(*xyz);
+          tolerance->push_back(options.merge_max_relative_error * (*xyz - center).norm());
+        }
+      }
+    }
+  }
+}
+
 bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOptions& options) {
   PZ_CHECK(into != from && into != kNoModel && from != kNoModel);
   // Point pairs (from, into) linked through verified matches, each `from` point paired with
@@ -601,9 +715,9 @@ bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOpti
   std::vector<Eigen::Vector3d> src, dst;
   std::vector<double> tolerance;  // Allowed distance, in `into` units.
   for (const auto& [from_point, candidates] : votes) {
-    const auto best = std::max_element(
-        candidates.begin(), candidates.end(),
-        [](const auto& a, const auto& b) { return a.second < b.second; });
+    const auto best =
+        std::max_element(candidates.begin(), candidates.end(),
+                         [](const auto& a, const auto& b) { return a.second < b.second; });
     const Point3D& point = reconstruction_->GetPoint3D(best->first);
     double depth = std::numeric_limits<double>::infinity();
     for (const TrackElement& e : point.track) {
@@ -615,7 +729,11 @@ bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOpti
     dst.push_back(point.xyz);
     tolerance.push_back(options.merge_max_relative_error * depth);
   }
-  const size_t n = links.size();
+  const size_t num_linked = links.size();
+  AddBridgePairs(into, from, options, &src, &dst, &tolerance);
+  const size_t n = src.size();
+  spdlog::trace("model {} to model {}: {} linked points, {} through bridge images", from, into,
+                num_linked, n - num_linked);
   if (static_cast<int>(n) < options.merge_min_num_points) return false;
 
   // RANSAC over minimal samples of three pairs, then a refit on the inliers.
@@ -671,6 +789,7 @@ bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOpti
   // Fuse each agreeing pair into one point (keeping one keypoint per image).
   size_t fused = 0;
   for (size_t i : best_inliers) {
+    if (i >= num_linked) continue;  // A bridge pair: no point of `from` to fuse.
     const auto [from_point, into_point] = links[i];
     if (!reconstruction_->ExistsPoint3D(from_point) || !reconstruction_->ExistsPoint3D(into_point))
       continue;

@@ -41,7 +41,7 @@ struct MapperOptions {
   // A registered pose must agree with the relative rotations that the essential matrices of
   // its verified pairs give (median over registered neighbours): guards against wrong poses
   // from repeated structure (windows, bricks).
-  double abs_pose_max_relative_rotation_deg = 10.0;
+  double abs_pose_max_relative_rotation_deg = 15.0;
   // Inlier points whose spread across their thinnest direction is below this fraction of
   // the widest are treated as planar; their two IPPE poses must differ in reprojection error
   // by at least this ratio, else the frame is deferred.
@@ -57,8 +57,8 @@ struct MapperOptions {
   int local_ba_num_images = 6;
   // Merging models: 3D-3D pairs (points of the two models linked by verified matches) that
   // a similarity must explain, within this fraction of the point's distance to a camera.
-  int merge_min_num_points = 30;
-  double merge_min_inlier_ratio = 0.3;
+  int merge_min_num_points = 15;
+  double merge_min_inlier_ratio = 0.5;
   double merge_max_relative_error = 0.02;
   bool Check() const;
 };
@@ -122,6 +122,13 @@ class IncrementalMapper {
   size_t NumVisibleCorrespondences(image_t image_id) const;
   size_t NumRegisteredImages() const { return model_of_.size(); }
 
+  // Gravity measured for an image (camera frame, pointing down): a prior on roll and pitch in
+  // local and global bundle adjustment.
+  void SetGravity(image_t image_id, const Eigen::Vector3d& gravity_in_cam) {
+    gravity_[image_id] = gravity_in_cam;
+  }
+  const std::map<image_t, Eigen::Vector3d>& gravity() const { return gravity_; }
+
   // --- several models -----------------------------------------------------------------
   model_t ModelOf(image_t image_id) const;  // kNoModel when unregistered.
   model_t ModelOfPoint(point3D_t point3D_id) const;
@@ -137,14 +144,46 @@ class IncrementalMapper {
   // A copy of the reconstruction in which only `model`'s images are registered.
   Reconstruction ExtractModel(model_t model) const;
 
+  // What the mapper keeps beside the reconstruction (for checkpoints).
+  struct State {
+    std::map<image_t, model_t> model_of;
+    std::map<model_t, std::pair<image_t, image_t>> initial_pairs;
+    model_t next_model = 1;
+  };
+  State GetState() const { return {model_of_, initial_pairs_, next_model_}; }
+  void SetState(State state) {
+    model_of_ = std::move(state.model_of);
+    initial_pairs_ = std::move(state.initial_pairs);
+    next_model_ = state.next_model;
+  }
+
  private:
+  struct AbsolutePose {
+    std::optional<Rigid3d> pose;  // cam_from_world; nullopt on failure.
+    std::vector<int> inliers;     // Indices into the correspondences.
+    std::string reason;           // Why it failed.
+  };
+  // PnP (P3P in RANSAC, IPPE for planar point sets) on keypoint-to-point correspondences of
+  // an image, with its camera's current intrinsics. Changes nothing.
+  AbsolutePose SolveAbsolutePose(image_t image_id,
+                                 const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+                                 const MapperOptions& options) const;
+  // 3D-3D pairs (src in `from`, dst in `into`, with tolerances) through bridge images: an
+  // image of one model posed in the other by PnP, whose keypoints with points in its own
+  // model are triangulated in the other (with the corresponding keypoints there).
+  void AddBridgePairs(model_t into, model_t from, const MapperOptions& options,
+                      std::vector<Eigen::Vector3d>* src, std::vector<Eigen::Vector3d>* dst,
+                      std::vector<double>* tolerance) const;
   double MaxTriangulationAngleDeg(const Point3D& point) const;
   // Two registered images of the model that fix its gauge (preferably its initial pair).
   std::pair<image_t, image_t> GaugeImages(model_t model) const;
 
   Reconstruction* reconstruction_;
   const CorrespondenceGraph* graph_;
-  std::map<image_t, model_t> model_of_;                      // Registered images.
+  void AddGravityPriors(BundleAdjustmentConfig* config) const;
+
+  std::map<image_t, Eigen::Vector3d> gravity_;
+  std::map<image_t, model_t> model_of_;                           // Registered images.
   std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.
   model_t next_model_ = 1;
 };

@@ -65,6 +65,8 @@ camera_t StreamingReconstructor::CameraFor(const FrameInput& frame, device_t dev
 
 FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Progress& progress) {
   PZ_CHECK(!frame.image.empty()) << "frame " << frame.name << " has no pixels";
+  PZ_CHECK(!frame.gravity || frame.gravity->allFinite())
+      << "frame " << frame.name << " has a non-finite gravity";
   PZ_CHECK(names_.count(frame.name) == 0) << "frame " << frame.name << " was already added";
   const Timer frame_timer;
   FrameResult result;
@@ -107,6 +109,9 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
   descriptors_[image_id] = features.descriptors;
   colors_[image_id] = std::move(colors);
   camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
+  if (frame.gravity && frame.gravity->norm() > 0) {
+    mapper_.SetGravity(image_id, frame.gravity->normalized());
+  }
 
   // Candidates: the most similar images of the job, whatever device took them, plus the
   // same device's latest frames. Small jobs match everything.
@@ -218,11 +223,24 @@ bool StreamingReconstructor::RematchImage(image_t image_id) {
   return !candidates.empty() && MatchAgainst(image_id, candidates) > 0;
 }
 
+std::set<image_t> StreamingReconstructor::Unplaced() const {
+  // Pending frames, and frames of models other than the largest (not merged yet).
+  std::set<image_t> unplaced;
+  for (const auto& [id, reason] : pending_) unplaced.insert(id);
+  const std::vector<model_t> models = ModelsBySize();
+  for (size_t rank = 1; rank < models.size(); ++rank) {
+    for (const auto& [id, image] : reconstruction_.Images()) {
+      if (mapper_.ModelOf(id) == models[rank]) unplaced.insert(id);
+    }
+  }
+  return unplaced;
+}
+
 bool StreamingReconstructor::RematchPending() {
-  if (pending_.empty() || !HasModel()) return false;
+  if (!HasModel()) return false;
   const size_t registered = mapper_.NumRegisteredImages();
   std::vector<image_t> due;
-  for (const auto& [id, reason] : pending_) {
+  for (image_t id : Unplaced()) {
     const auto it = rematched_at_.find(id);
     const size_t last = it == rematched_at_.end() ? 0 : it->second;
     if (registered >= last + static_cast<size_t>(options_.rematch_after_new_images)) {
@@ -231,8 +249,11 @@ bool StreamingReconstructor::RematchPending() {
   }
   bool gained = false;
   const size_t count = std::min<size_t>(options_.max_rematched_per_frame, due.size());
-  for (size_t n = 0; n < count; ++n)
-    gained |= RematchImage(due[(rematch_cursor_ + n) % due.size()]);
+  for (size_t n = 0; n < count; ++n) {
+    const image_t id = due[(rematch_cursor_ + n) % due.size()];
+    // New pairs can let a pending frame register, or a secondary model merge.
+    if (RematchImage(id)) gained |= pending_.count(id) > 0 || TryMerge(id);
+  }
   rematch_cursor_ += count;
   return gained;
 }
@@ -281,9 +302,9 @@ size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& a
   for (;;) {
     const auto inconsistent = mapper_.FindInconsistentImages(options_.mapper, among);
     if (inconsistent.empty()) break;
-    const auto worst = std::max_element(
-        inconsistent.begin(), inconsistent.end(),
-        [](const auto& a, const auto& b) { return a.second < b.second; });
+    const auto worst =
+        std::max_element(inconsistent.begin(), inconsistent.end(),
+                         [](const auto& a, const auto& b) { return a.second < b.second; });
     const std::string reason = "unregistered: pose disagreed with its neighbours by " +
                                std::to_string(worst->second) + " deg";
     spdlog::debug("{} {}", reconstruction_.GetImage(worst->first).name, reason);
@@ -337,6 +358,10 @@ bool StreamingReconstructor::TryMerge(image_t image_id) {
   const std::map<model_t, size_t> links = mapper_.LinksToOtherModels(image_id);
   const auto best = std::max_element(
       links.begin(), links.end(), [](const auto& a, const auto& b) { return a.second < b.second; });
+  if (best != links.end()) {
+    spdlog::trace("{} (model {}) links {} points of model {}",
+                  reconstruction_.GetImage(image_id).name, own, best->second, best->first);
+  }
   if (best == links.end() ||
       static_cast<int>(best->second) < options_.mapper.merge_min_num_points) {
     return false;
@@ -410,15 +435,29 @@ void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
 
 void StreamingReconstructor::Finish(const Progress& progress) {
   progress.BeginStage("final adjustment", 3);
+  // Models that could not be merged with the largest give their frames back: one by one they
+  // may join it (registering needs fewer shared points than merging); the rest form models
+  // again below.
+  const std::vector<model_t> models = ModelsBySize();
+  for (size_t rank = 1; rank < models.size(); ++rank) {
+    for (const auto& [id, image] : reconstruction_.Images()) {
+      if (mapper_.ModelOf(id) != models[rank]) continue;
+      mapper_.DeregisterImage(id);
+      pending_[id] = "in a model that did not merge";
+    }
+  }
   RetryPending();
   // Last chance for deferred frames: re-match each against the images it has not seen,
   // while that keeps registering frames; frames that still fit no model start new ones.
   for (bool gained = true; gained;) {
     gained = false;
-    for (const auto& [id, reason] : std::map<image_t, std::string>(pending_)) {
-      if (pending_.count(id) && HasModel() && RematchImage(id)) {
+    for (const image_t id : Unplaced()) {
+      if (!HasModel() || !RematchImage(id)) continue;
+      if (pending_.count(id)) {
         RetryPending();
         gained |= !pending_.count(id);
+      } else {
+        gained |= TryMerge(id);
       }
     }
     std::set<image_t> unplaced;

@@ -10,6 +10,7 @@
 
 #include <opencv2/core.hpp>
 
+#include <filesystem>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -68,6 +69,9 @@ struct FrameInput {
   std::optional<double> focal_px;  // From EXIF or the device registry.
   // Full intrinsics when known (e.g. a calibrated camera); overrides focal_px.
   std::optional<Camera> camera;
+  // Gravity in the camera frame (COLMAP axes: x right, y down, z forward), pointing down: the
+  // mean accelerometer sample while the phone is steady. A prior on roll and pitch.
+  std::optional<Eigen::Vector3d> gravity;
 };
 
 struct FrameResult {
@@ -122,6 +126,16 @@ class StreamingReconstructor {
   void Finish(const Progress& progress = {});
 
   std::shared_ptr<const ModelSnapshot> LatestSnapshot() const;
+
+  // Checkpoints: everything needed to go on later, in `dir`. Each frame's features are
+  // written once (features/<image id>.bin); the rest (model, matches, pending frames) to
+  // state.bin, last and atomically, so an interrupted save leaves the previous checkpoint
+  // usable. Descriptors are stored as 16-bit floats. Throws IoError when it cannot write.
+  void SaveCheckpoint(const std::filesystem::path& dir);
+  // Restores a reconstructor saved by SaveCheckpoint, with `options` (normally those it
+  // ran with). Throws IoError naming the file for a missing, truncated or corrupt checkpoint.
+  static std::unique_ptr<StreamingReconstructor> LoadCheckpoint(
+      const std::filesystem::path& dir, const StreamingOptions& options = {});
   // Every frame, with the images of all models registered (each model in its own frame).
   const Reconstruction& reconstruction() const { return reconstruction_; }
   size_t NumModels() const { return mapper_.ModelSizes().size(); }
@@ -132,11 +146,16 @@ class StreamingReconstructor {
   std::map<image_t, std::string> PendingFrames() const { return pending_; }
 
  private:
+  static std::unique_ptr<StreamingReconstructor> LoadCheckpointUnchecked(
+      const std::filesystem::path& dir, const StreamingOptions& options);
   device_t DeviceFor(const Device& device);
   camera_t CameraFor(const FrameInput& frame, device_t device_id);
   // Matches and verifies the image against the candidates; returns the pairs verified.
   size_t MatchAgainst(image_t image_id, const std::vector<image_t>& candidates);
-  // Re-matches a few deferred frames; true if any gained a verified pair.
+  // Frames not in the largest model: pending ones and those of other models.
+  std::set<image_t> Unplaced() const;
+  // Re-matches a few unplaced frames (pending, or in a model other than the largest);
+  // true if that may let frames register.
   bool RematchPending();
   // Matches one frame with the most similar registered images it was not matched with.
   bool RematchImage(image_t image_id);
@@ -169,6 +188,7 @@ class StreamingReconstructor {
   std::map<image_t, cv::Mat> descriptors_;
   std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
   std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
+  std::set<image_t> features_saved_;      // Feature files already in the checkpoint folder.
   std::map<device_t, std::vector<image_t>> device_frames_;
   std::map<std::string, image_t> names_;
   std::map<image_t, std::string> pending_;

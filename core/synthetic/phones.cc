@@ -85,7 +85,8 @@ std::vector<VirtualPhone> MakePhones(const Scene& scene, const PhoneOptions& opt
     const double radius =
         std::max(1.9 * scene.subject_radius, 1.1 * scene.subject_radius * fov_factor) *
         (0.95 + 0.1 * uniform(rng));
-    const double start = 2.0 * M_PI * i / options.num_phones + 0.2 * (uniform(rng) - 0.5);
+    const double start = options.start_degrees * M_PI / 180.0 +
+                         2.0 * M_PI * i / options.num_phones + 0.2 * (uniform(rng) - 0.5);
     const double span = options.arc_degrees * M_PI / 180.0;
     const double shake = options.hand_shake_deg * M_PI / 180.0;
     for (int f = 0; f < options.frames_per_phone; ++f) {

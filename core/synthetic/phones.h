@@ -18,8 +18,10 @@ struct PhoneOptions {
   int num_phones = 3;         // Virtual devices, >= 1.
   int frames_per_phone = 20;  // Frames along each trajectory, >= 1.
   // Arc walked by each phone around the subject, degrees. Phone i starts at
-  // i * 360 / num_phones, so arcs wider than 360 / num_phones overlap their neighbours'.
+  // start_degrees + i * 360 / num_phones, so arcs wider than 360 / num_phones overlap their
+  // neighbours'.
   double arc_degrees = 200.0;
+  double start_degrees = 0.0;
   double frame_interval_s = 0.5;  // Capture time between consecutive frames of a phone.
   double hand_shake_deg = 1.0;    // Random jitter of the viewing direction (std dev).
   uint32_t seed = 1;

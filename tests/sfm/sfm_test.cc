@@ -2,6 +2,7 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include <algorithm>
 #include <fstream>
 #include <memory>
 #include <random>
@@ -10,6 +11,7 @@
 #include "core/sfm/bundle_adjustment.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/synthetic/dataset.h"
+#include "core/util/file.h"
 #include "core/util/logging.h"
 #include "tests/scene/test_paths.h"
 #include "tests/sfm/sfm_test_util.h"
@@ -110,6 +112,7 @@ RenderedDataset RenderDataset(const synthetic::SyntheticOptions& options, double
     input.device = phone.device;
     input.session = 1;
     input.capture_time = time;
+    input.gravity = phone.gravity_in_cam[frame.index];  // What the accelerometer measures.
     if (known_cameras) {
       input.camera = phone.camera;
     } else {
@@ -165,6 +168,29 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_LT(stats.mean_reprojection_error, 0.5);
   EXPECT_LT(errors.max_rotation_deg, 0.5);
   EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
+  // The gravity prior keeps the measured gravity of every frame on one world direction,
+  // which is the truth's down once aligned.
+  Eigen::Vector3d down = Eigen::Vector3d::Zero();
+  std::vector<Eigen::Vector3d> measured;
+  for (const FrameInput& frame : rendered.frames) {
+    for (const auto& [id, image] : model.Images()) {
+      if (image.name != frame.name || !image.registered) continue;
+      measured.push_back(image.cam_from_world.rotation.conjugate() * *frame.gravity);
+      down += measured.back();
+    }
+  }
+  down.normalize();
+  double max_spread_deg = 0.0;
+  for (const Eigen::Vector3d& g : measured) {
+    max_spread_deg = std::max(max_spread_deg, std::acos(std::min(1.0, g.dot(down))) * 180 / M_PI);
+  }
+  const Eigen::Vector3d aligned_down = errors.truth_from_estimate.rotation * down;
+  const double down_error_deg =
+      std::acos(std::min(1.0, aligned_down.dot(-Eigen::Vector3d::UnitZ()))) * 180 / M_PI;
+  std::printf("gravity: spread %.4f deg, down off the truth by %.4f deg\n", max_spread_deg,
+              down_error_deg);
+  EXPECT_LT(max_spread_deg, 0.1);
+  EXPECT_LT(down_error_deg, 0.1);
   // The snapshot mirrors the model.
   const auto snapshot = reconstructor->LatestSnapshot();
   EXPECT_EQ(snapshot->cameras.size(), stats.num_registered_images);
@@ -212,6 +238,194 @@ TEST(StreamingReconstructorTest, ThreePhonesIntoOneAccurateModel) {
       "registered %zu/%zu, points %zu, error %.3f px, max rot %.4f deg, max centre %.5f of size\n",
       stats.num_registered_images, rendered.frames.size(), stats.num_points3D,
       stats.mean_reprojection_error, errors.max_rotation_deg, errors.max_center_error / scene_size);
+}
+
+// Disjoint sessions: phone A films one side of the building and phone B the opposite side
+// at the same time; they cannot see each other's frames, so they grow two models. Later, in
+// a second session, phone C walks from A's side to B's: the models merge into one, and the
+// result matches the truth.
+TEST(StreamingReconstructorTest, DisjointSessionsAreMergedWhenABridgeArrives) {
+  synthetic::SyntheticOptions sides;
+  sides.preset = "building";
+  sides.seed = 2;
+  sides.phones.num_phones = 2;  // A starts near 0 deg, B near 180 deg.
+  sides.phones.frames_per_phone = 12;
+  sides.phones.arc_degrees = 66.0;
+  const RenderedDataset ab = RenderDataset(sides, 0.0, /*known_cameras=*/true);
+
+  synthetic::SyntheticOptions bridge = sides;
+  bridge.phones.num_phones = 1;
+  bridge.phones.frames_per_phone = 16;
+  bridge.phones.start_degrees = 50.0;  // From inside A's arc to inside B's.
+  bridge.phones.arc_degrees = 150.0;
+  RenderedDataset c = RenderDataset(bridge, 0.0, /*known_cameras=*/true);
+  std::map<std::string, Rigid3d> true_poses = TruePoses(ab.dataset.truth);
+  for (FrameInput& frame : c.frames) {
+    const std::string name = "phoneC/" + frame.name.substr(frame.name.find('/') + 1);
+    for (const auto& [id, image] : c.dataset.truth.Images()) {
+      if (image.name == frame.name) true_poses[name] = image.cam_from_world;
+    }
+    frame.name = name;
+    frame.device.account = "surveyor3";
+    frame.device.model = "Bridge phone";
+    frame.session = 2;
+  }
+
+  StreamingOptions streaming;
+  streaming.bundle_adjustment.refine_focal_length = false;
+  streaming.bundle_adjustment.refine_extra_params = false;
+  StreamingReconstructor reconstructor(streaming);
+  for (const FrameInput& frame : ab.frames) reconstructor.AddFrame(frame);
+  EXPECT_EQ(reconstructor.NumModels(), 2u) << "A and B see different sides";
+  EXPECT_EQ(reconstructor.LatestSnapshot()->num_models, 2u);
+  for (const FrameInput& frame : c.frames) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+
+  ASSERT_EQ(reconstructor.NumModels(), 1u);
+  const Reconstruction model = reconstructor.Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, true_poses);
+  const double scene_size = ab.dataset.scene.size;
+  std::printf(
+      "disjoint sessions: registered %zu/%zu, points %zu, error %.3f px, max rot %.4f deg, "
+      "max centre %.5f of size\n",
+      stats.num_registered_images, ab.frames.size() + c.frames.size(), stats.num_points3D,
+      stats.mean_reprojection_error, errors.max_rotation_deg, errors.max_center_error / scene_size);
+  for (const auto& [id, reason] : reconstructor.PendingFrames()) {
+    std::printf("  unregistered %s: %s\n", model.GetImage(id).name.c_str(), reason.c_str());
+  }
+  EXPECT_EQ(stats.num_registered_images, ab.frames.size() + c.frames.size());
+  EXPECT_EQ(model.Cameras().size(), 3u);  // A and B in session 1, C in session 2.
+  EXPECT_LT(stats.mean_reprojection_error, 0.5);
+  EXPECT_LT(errors.max_rotation_deg, 0.1);
+  EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
+}
+
+// Streaming equals batch: the same frames fed in capture order by one device, and shuffled
+// and split between two devices, give the same model (within tolerance).
+TEST(StreamingReconstructorTest, OrderAndDevicesDoNotChangeTheModel) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  const auto in_order = ReconstructWithKnownCameras(rendered);
+
+  RenderedDataset shuffled = rendered;
+  std::mt19937 rng(5);
+  std::shuffle(shuffled.frames.begin(), shuffled.frames.end(), rng);
+  for (size_t i = 0; i < shuffled.frames.size(); i += 2) {
+    shuffled.frames[i].device.model += " (second unit)";  // Same lens, another device.
+  }
+  const auto reordered = ReconstructWithKnownCameras(shuffled);
+
+  ASSERT_EQ(in_order->NumModels(), 1u);
+  ASSERT_EQ(reordered->NumModels(), 1u);
+  const Reconstruction a = in_order->Model();
+  const Reconstruction b = reordered->Model();
+  EXPECT_EQ(b.Devices().size(), 2u);
+  EXPECT_EQ(a.Statistics().num_registered_images, rendered.frames.size());
+  EXPECT_EQ(b.Statistics().num_registered_images, rendered.frames.size());
+  // Poses of b against those of a, after a similarity alignment.
+  const PoseErrors errors = CompareToTruth(b, TruePoses(a));
+  const double scene_size = rendered.dataset.scene.size;
+  std::printf("order and devices: %zu compared, max rot %.4f deg, max centre %.5f of size\n",
+              errors.num_compared, errors.max_rotation_deg, errors.max_center_error / scene_size);
+  EXPECT_EQ(errors.num_compared, rendered.frames.size());
+  EXPECT_LT(errors.max_rotation_deg, 0.1);
+  EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
+}
+
+// A reconstructor checkpointed halfway and restored goes on as if never interrupted: the
+// restored state equals the saved one, and the finished model matches the truth.
+TEST(StreamingReconstructorTest, CheckpointResumesWhereItStopped) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  StreamingOptions streaming;
+  streaming.bundle_adjustment.refine_focal_length = false;
+  streaming.bundle_adjustment.refine_extra_params = false;
+  const size_t half = rendered.frames.size() / 2;
+  const auto dir = piazza::testing::FreshTempDir("checkpoint");
+
+  StreamingReconstructor first(streaming);
+  for (size_t i = 0; i < half; ++i) first.AddFrame(rendered.frames[i]);
+  first.SaveCheckpoint(dir);
+  const auto restored = StreamingReconstructor::LoadCheckpoint(dir, streaming);
+
+  const auto before = first.LatestSnapshot();
+  const auto after = restored->LatestSnapshot();
+  EXPECT_EQ(after->version, before->version);
+  EXPECT_EQ(after->num_frames, before->num_frames);
+  ASSERT_EQ(after->cameras.size(), before->cameras.size());
+  ASSERT_EQ(after->points.size(), before->points.size());
+  for (size_t i = 0; i < before->cameras.size(); ++i) {
+    EXPECT_EQ(after->cameras[i].name, before->cameras[i].name);
+    EXPECT_LT(RotationAngleDeg(after->cameras[i].cam_from_world.rotation,
+                               before->cameras[i].cam_from_world.rotation),
+              1e-9);
+    EXPECT_EQ(after->cameras[i].camera.params, before->cameras[i].camera.params);
+  }
+  EXPECT_EQ(restored->PendingFrames(), first.PendingFrames());
+  EXPECT_EQ(restored->reconstruction().Statistics().num_observations,
+            first.reconstruction().Statistics().num_observations);
+
+  for (size_t i = half; i < rendered.frames.size(); ++i) restored->AddFrame(rendered.frames[i]);
+  restored->Finish();
+  restored->SaveCheckpoint(dir);  // Adds the new frames' features, rewrites the state.
+  size_t feature_files = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(dir / "features")) {
+    feature_files += entry.path().extension() == ".bin" ? 1 : 0;
+  }
+  EXPECT_EQ(feature_files, rendered.frames.size());
+
+  ASSERT_EQ(restored->NumModels(), 1u);
+  const Reconstruction model = restored->Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
+  const double scene_size = rendered.dataset.scene.size;
+  std::printf("resumed: registered %zu/%zu, error %.3f px, max rot %.4f deg, max centre %.5f\n",
+              stats.num_registered_images, rendered.frames.size(), stats.mean_reprojection_error,
+              errors.max_rotation_deg, errors.max_center_error / scene_size);
+  EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
+  EXPECT_LT(errors.max_rotation_deg, 0.1);
+  EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
+  std::filesystem::remove_all(dir);
+}
+
+// Truncated, corrupted or incomplete checkpoints are refused with an IoError naming the
+// file; none crashes.
+TEST(StreamingReconstructorTest, DamagedCheckpointsAreRefused) {
+  synthetic::SyntheticOptions options = BuildingWalk(1);
+  options.phones.frames_per_phone = 3;
+  const RenderedDataset rendered = RenderDataset(options, 0.0, /*known_cameras=*/true);
+  StreamingOptions streaming;
+  streaming.features.max_num_features = 300;
+  StreamingReconstructor reconstructor(streaming);
+  for (const FrameInput& frame : rendered.frames) reconstructor.AddFrame(frame);
+  const auto dir = piazza::testing::FreshTempDir("damaged_checkpoint");
+  reconstructor.SaveCheckpoint(dir);
+  ASSERT_NO_THROW(StreamingReconstructor::LoadCheckpoint(dir, streaming));
+
+  const std::string state = ReadFileToString(dir / "state.bin");
+  const size_t step = std::max<size_t>(1, state.size() / 97);
+  for (size_t cut = 0; cut < state.size(); cut += step) {
+    WriteFileAtomic(dir / "state.bin", state.substr(0, cut));
+    EXPECT_THROW(StreamingReconstructor::LoadCheckpoint(dir, streaming), IoError) << cut;
+  }
+  std::mt19937 rng(3);
+  for (int trial = 0; trial < 60; ++trial) {
+    std::string corrupted = state;
+    corrupted[rng() % corrupted.size()] ^= static_cast<char>(1 + rng() % 255);
+    WriteFileAtomic(dir / "state.bin", corrupted);
+    try {
+      StreamingReconstructor::LoadCheckpoint(dir, streaming);  // Some bytes are harmless.
+    } catch (const IoError&) {
+    }
+  }
+  WriteFileAtomic(dir / "state.bin", state);
+  std::filesystem::remove(dir / "features" / "2.bin");
+  try {
+    StreamingReconstructor::LoadCheckpoint(dir, streaming);
+    ADD_FAILURE() << "a missing feature file was not noticed";
+  } catch (const IoError& error) {
+    EXPECT_NE(std::string(error.what()).find("2.bin"), std::string::npos) << error.what();
+  }
+  std::filesystem::remove_all(dir);
 }
 
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).

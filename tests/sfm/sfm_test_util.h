@@ -21,6 +21,7 @@ struct PoseErrors {
   double max_center_error = 0.0;  // In the truth's units.
   double median_center_error = 0.0;
   std::vector<std::pair<double, std::string>> worst;  // Largest rotation errors, deg.
+  Sim3d truth_from_estimate;                          // The alignment used.
 };
 
 inline double MedianOf(std::vector<double> values) {
@@ -45,6 +46,7 @@ inline PoseErrors CompareToTruth(const Reconstruction& estimate,
   errors.num_compared = images.size();
   const std::optional<Sim3d> truth_from_estimate = EstimateSim3d(src, dst);
   if (!truth_from_estimate) return errors;
+  errors.truth_from_estimate = *truth_from_estimate;
   std::vector<double> rotations, centers;
   for (size_t i = 0; i < images.size(); ++i) {
     const Rigid3d aligned = TransformPose(*truth_from_estimate, images[i]->cam_from_world);
