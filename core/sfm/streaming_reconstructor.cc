@@ -505,11 +505,12 @@ std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) con
 }
 
 std::vector<model_t> StreamingReconstructor::ModelsBySize() const {
-  std::vector<std::pair<size_t, model_t>> ranked;
-  for (const auto& [model, size] : mapper_.ModelSizes()) ranked.emplace_back(size, -model);
-  std::sort(ranked.rbegin(), ranked.rend());  // Largest first; the older on ties.
+  const std::map<model_t, size_t> sizes = mapper_.ModelSizes();
   std::vector<model_t> models;
-  for (const auto& [size, negated] : ranked) models.push_back(-negated);
+  for (const auto& [model, size] : sizes) models.push_back(model);
+  // Largest first; the older model (smaller id) on ties.
+  std::stable_sort(models.begin(), models.end(),
+                   [&](model_t a, model_t b) { return sizes.at(a) > sizes.at(b); });
   return models;
 }
 

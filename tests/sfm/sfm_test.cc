@@ -197,47 +197,47 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_EQ(snapshot->points.size(), stats.num_points3D);
 }
 
-// The accuracy target: three phones with different intrinsics and distortion, 66
-// frames in capture order (interleaved), noise-free rendering, into one model. Registrations
-// through wrong matches on repeated facade structure are caught by the pose checks against
-// the two-view rotations (at registration, and again once the true neighbours are in).
-TEST(StreamingReconstructorTest, ThreePhonesIntoOneAccurateModel) {
-  const RenderedDataset rendered = RenderDataset(BuildingWalk(3), 0.0, /*known_cameras=*/true);
-  const auto reconstructor = ReconstructWithKnownCameras(rendered);
-  ASSERT_EQ(reconstructor->NumModels(), 1u);
-  const Reconstruction model = reconstructor->Model();
+// The accuracy target: three phones with different intrinsics and distortion
+// (landscape and portrait), 66 frames interleaved in capture order, noise-free rendering,
+// into one model. Each frame brings only an EXIF-like focal length 3 % off; focal length,
+// principal point and two radial terms of each phone (one calibration group per device and
+// session) are estimated from all of its frames. Registrations through wrong matches on
+// repeated facade structure are caught by the pose checks against the two-view rotations.
+TEST(StreamingReconstructorTest, ThreePhonesSelfCalibrateIntoOneAccurateModel) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(3), 0.03);
+  StreamingOptions streaming;
+  streaming.bundle_adjustment.refine_principal_point = true;
+  StreamingReconstructor reconstructor(streaming);
+  for (const FrameInput& frame : rendered.frames) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+  ASSERT_EQ(reconstructor.NumModels(), 1u);
+  const Reconstruction model = reconstructor.Model();
   const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
+  const double scene_size = rendered.dataset.scene.size;
+  std::printf(
+      "self-calibrated: registered %zu/%zu, error %.3f px, median rot %.4f deg, max %.4f, max "
+      "centre %.5f of size\n",
+      stats.num_registered_images, rendered.frames.size(), stats.mean_reprojection_error,
+      errors.median_rotation_deg, errors.max_rotation_deg, errors.max_center_error / scene_size);
   EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
   EXPECT_EQ(model.Devices().size(), 3u);
   EXPECT_EQ(model.Cameras().size(), 3u);  // One calibration group per device and session.
   EXPECT_LT(stats.mean_reprojection_error, 0.5);
-
-  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
-  for (const auto& [error, name] : errors.worst)
-    std::printf("  %s: %.4f deg\n", name.c_str(), error);
-  for (const auto& [id, reason] : reconstructor->PendingFrames()) {
-    std::printf("  unregistered %s: %s\n", model.GetImage(id).name.c_str(), reason.c_str());
-  }
-  const double scene_size = rendered.dataset.scene.size;
-  EXPECT_EQ(errors.num_compared, stats.num_registered_images);
   EXPECT_LT(errors.max_rotation_deg, 0.1);
   EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
   for (const auto& [id, camera] : model.Cameras()) {
-    // The camera of device d holds the intrinsics of phone d.
-    const Image* any = nullptr;
     for (const auto& [image_id, image] : model.Images()) {
-      if (image.camera_id == id) any = &image;
+      if (image.camera_id != id) continue;
+      const int phone = std::stoi(image.name.substr(5, image.name.find('/') - 5)) - 1;
+      const Camera& truth = rendered.dataset.phones[phone].camera;
+      std::printf("  phone %d: f %.2f (true %.2f), c %.1f %.1f (true %.1f %.1f)\n", phone + 1,
+                  camera.params[0], truth.params[0], camera.params[1], camera.params[2],
+                  truth.params[1], truth.params[2]);
+      EXPECT_NEAR(camera.params[0] / truth.params[0], 1.0, 0.005) << image.name;
+      break;
     }
-    ASSERT_NE(any, nullptr);
-    const std::string phone = any->name.substr(0, any->name.find('/'));
-    const int index = std::stoi(phone.substr(5)) - 1;
-    const double true_focal = rendered.dataset.phones[index].camera.params[0];
-    EXPECT_NEAR(camera.params[0] / true_focal, 1.0, 0.005) << phone;
   }
-  std::printf(
-      "registered %zu/%zu, points %zu, error %.3f px, max rot %.4f deg, max centre %.5f of size\n",
-      stats.num_registered_images, rendered.frames.size(), stats.num_points3D,
-      stats.mean_reprojection_error, errors.max_rotation_deg, errors.max_center_error / scene_size);
 }
 
 // Disjoint sessions: phone A films one side of the building and phone B the opposite side
