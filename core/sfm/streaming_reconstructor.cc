@@ -450,6 +450,7 @@ void StreamingReconstructor::Finish(const Progress& progress) {
   // Last chance for deferred frames: re-match each against the images it has not seen,
   // while that keeps registering frames; frames that still fit no model start new ones.
   for (bool gained = true; gained;) {
+    progress.ThrowIfCancelled();
     gained = false;
     for (const image_t id : Unplaced()) {
       if (!HasModel() || !RematchImage(id)) continue;
@@ -466,13 +467,12 @@ void StreamingReconstructor::Finish(const Progress& progress) {
   }
   // Models that overlap but were not merged on the way (the largest pairs first).
   for (bool merged = true; merged;) {
+    progress.ThrowIfCancelled();
     merged = false;
-    std::vector<std::pair<size_t, model_t>> ranked;
-    for (const auto& [model, size] : mapper_.ModelSizes()) ranked.emplace_back(size, model);
-    std::sort(ranked.rbegin(), ranked.rend());
+    const std::vector<model_t> ranked = ModelsBySize();
     for (size_t i = 0; i < ranked.size() && !merged; ++i) {
       for (size_t j = i + 1; j < ranked.size() && !merged; ++j) {
-        merged = MergePair(ranked[i].second, ranked[j].second);
+        merged = MergePair(ranked[i], ranked[j]);
       }
     }
   }
