@@ -59,6 +59,9 @@ void WriteQuaternion(BinaryWriter* writer, const Eigen::Quaterniond& q) {
 Eigen::Quaterniond ReadQuaternion(BinaryReader* reader) {
   Eigen::Quaterniond q;
   for (int i = 0; i < 4; ++i) q.coeffs()[i] = reader->Read<double>("relative rotation");
+  if (!q.coeffs().allFinite() || std::abs(q.norm() - 1.0) > 1e-6) {
+    throw IoError(reader->path(), "corrupt relative rotation (not a unit quaternion)");
+  }
   return q;
 }
 
@@ -283,6 +286,9 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     }
     cv::Mat descriptors;
     if (num_keypoints > 0 && length > 0) {
+      if (num_keypoints * length * 2 != features.remaining()) {
+        throw IoError(features.path(), "descriptor block has the wrong size");
+      }
       cv::Mat half(static_cast<int>(num_keypoints), static_cast<int>(length), CV_16F);
       features.ReadBytes(half.data, half.total() * half.elemSize(), "descriptors");
       half.convertTo(descriptors, CV_32F);
@@ -311,6 +317,9 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     in.ReadBytes(point.color.data(), 3, "point colour");
     point.error = in.Read<double>("point error");
     point.track.resize(in.ReadCount("track length", 8));
+    if (point.track.size() < 2) {
+      throw IoError(in.path(), "point " + std::to_string(id) + " has fewer than two observations");
+    }
     for (TrackElement& e : point.track) {
       e.image_id = in.Read<uint32_t>("track image");
       e.point2D_idx = in.Read<uint32_t>("track keypoint");
@@ -358,17 +367,40 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     const image_t first = in.Read<uint32_t>("initial image");
     mapper.initial_pairs[model] = {first, in.Read<uint32_t>("initial image")};
   }
+  // Every registered image in exactly one model, every model with two images or more, the
+  // initial pairs within their models.
+  std::map<model_t, size_t> model_sizes;
   for (const auto& [image_id, model] : mapper.model_of) {
     if (!r.reconstruction_.ExistsImage(image_id) ||
         !r.reconstruction_.GetImage(image_id).registered || model == kNoModel ||
         model >= mapper.next_model) {
       throw IoError(in.path(), "model membership is corrupt");
     }
+    ++model_sizes[model];
+  }
+  for (const auto& [image_id, image] : r.reconstruction_.Images()) {
+    if (image.registered && !mapper.model_of.count(image_id)) {
+      throw IoError(in.path(), "registered image " + std::to_string(image_id) + " has no model");
+    }
+  }
+  for (const auto& [model, size] : model_sizes) {
+    if (size < 2) throw IoError(in.path(), "a model has fewer than two images");
+  }
+  for (const auto& [model, pair] : mapper.initial_pairs) {
+    for (const image_t id : {pair.first, pair.second}) {
+      const auto it = mapper.model_of.find(id);
+      if (it != mapper.model_of.end() && it->second != model) {
+        throw IoError(in.path(), "initial pair of model " + std::to_string(model) + " is corrupt");
+      }
+    }
   }
   r.mapper_.SetState(std::move(mapper));
   const uint64_t num_pending = in.ReadCount("pending frames", 5);
   for (uint64_t i = 0; i < num_pending; ++i) {
     const image_t id = in.Read<uint32_t>("pending frame");
+    if (!r.reconstruction_.ExistsImage(id) || r.reconstruction_.GetImage(id).registered) {
+      throw IoError(in.path(), "pending frame " + std::to_string(id) + " is corrupt");
+    }
     r.pending_[id] = in.ReadString("pending reason");
   }
   const uint64_t num_matched = in.ReadCount("matched lists", 12);

@@ -37,7 +37,8 @@ double ReprojectionErrorPx(const Image& image, const Camera& camera, const Eigen
 bool MapperOptions::Check() const {
   return init_min_num_inliers > 0 && init_min_tri_angle_deg > 0 && abs_pose_max_error_px > 0 &&
          abs_pose_min_num_inliers >= 4 && tri_min_angle_deg > 0 && tri_max_error_px > 0 &&
-         filter_max_error_px > 0 && local_ba_num_images >= 1;
+         filter_max_error_px > 0 && local_ba_num_images >= 1 && merge_min_num_points >= 3 &&
+         merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 && merge_max_relative_error > 0;
 }
 
 model_t IncrementalMapper::ModelOf(image_t image_id) const {
@@ -407,12 +408,13 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(image_t
   return disagreements[disagreements.size() / 2];
 }
 
-void IncrementalMapper::DeregisterImage(image_t image_id) {
+std::vector<image_t> IncrementalMapper::DeregisterImage(image_t image_id) {
   Image& image = reconstruction_->GetImage(image_id);
   for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
     if (image.points2D[idx].HasPoint3D()) reconstruction_->DeleteObservation(image_id, idx);
   }
   image.registered = false;
+  std::vector<image_t> removed{image_id};
   const model_t model = ModelOf(image_id);
   model_of_.erase(image_id);
   // A model of one image has no frame left: its last image goes back too.
@@ -421,11 +423,12 @@ void IncrementalMapper::DeregisterImage(image_t image_id) {
   if (const auto it = sizes.find(model); it != sizes.end() && it->second == 1) {
     for (const auto& [other, other_model] : model_of_) {
       if (other_model == model) {
-        DeregisterImage(other);
+        for (image_t id : DeregisterImage(other)) removed.push_back(id);
         break;
       }
     }
   }
+  return removed;
 }
 
 std::vector<std::pair<image_t, double>> IncrementalMapper::FindInconsistentImages(
@@ -542,10 +545,12 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
   }
   AddGravityPriors(&config);
   // Gauge: observers of the new image's points outside the local set stay fixed and anchor
-  // the problem; without any, fix two images (the model's gauge pair when both are local,
+  // the problem; with fewer than two, fix two images (the model's gauge pair when both are local,
   // else the two most connected neighbours), or the problem would be singular.
   if (ranked.empty()) return {};
-  if (ranked.size() + 1 == local.size()) {
+  // One fixed observer pins position and orientation but not scale: two are needed.
+  const size_t fixed_observers = ranked.size() + 1 - local.size();
+  if (fixed_observers < 2) {
     const auto [first, second] = GaugeImages(ModelOf(image_id));
     if (local.count(first) && local.count(second)) {
       config.FixGauge(first, second);

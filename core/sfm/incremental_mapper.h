@@ -103,8 +103,9 @@ class IncrementalMapper {
   // Only `among` are examined when given.
   std::vector<std::pair<image_t, double>> FindInconsistentImages(
       const MapperOptions& options, const std::set<image_t>& among = {}) const;
-  // Removes the image's observations (and points left with fewer than two) and unregisters it.
-  void DeregisterImage(image_t image_id);
+  // Removes the image's observations (and points left with fewer than two) and unregisters it;
+  // when that leaves its model with one image, that image too. Returns the images removed.
+  std::vector<image_t> DeregisterImage(image_t image_id);
 
   // Extends tracks into the image and triangulates new points with its registered
   // neighbours. Returns the number of observations added.

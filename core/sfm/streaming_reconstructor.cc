@@ -270,7 +270,9 @@ bool StreamingReconstructor::TryRegister(image_t image_id) {
   }
   pending_.erase(image_id);
   AfterRegistration(image_id);
-  if (reconstruction_.GetImage(image_id).registered) TryMerge(image_id);
+  // The checks after the local adjustment may have unregistered it again.
+  if (!reconstruction_.GetImage(image_id).registered) return false;
+  TryMerge(image_id);
   return true;
 }
 
@@ -308,9 +310,10 @@ size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& a
     const std::string reason = "unregistered: pose disagreed with its neighbours by " +
                                std::to_string(worst->second) + " deg";
     spdlog::debug("{} {}", reconstruction_.GetImage(worst->first).name, reason);
-    mapper_.DeregisterImage(worst->first);
-    pending_[worst->first] = reason;
-    ++dropped;
+    for (const image_t id : mapper_.DeregisterImage(worst->first)) {
+      pending_[id] = id == worst->first ? reason : "unregistered: its model lost its other images";
+      ++dropped;
+    }
   }
   return dropped;
 }
@@ -386,11 +389,16 @@ bool StreamingReconstructor::MergePair(model_t a, model_t b) {
 }
 
 void StreamingReconstructor::RetryPending() {
+  // A frame registered here may unregister a neighbour (pose checks) which may then register
+  // and unregister it in turn: each frame registers at most a few times per call.
+  constexpr int kMaxRegistrationsPerFrame = 3;
+  std::map<image_t, int> registrations;
   bool progress = true;
   while (progress && !pending_.empty()) {
     progress = false;
     std::vector<std::pair<size_t, image_t>> ranked;
     for (const auto& [id, reason] : pending_) {
+      if (registrations[id] >= kMaxRegistrationsPerFrame) continue;
       const size_t visible = mapper_.NumVisibleCorrespondences(id);
       if (static_cast<int>(visible) >= options_.mapper.abs_pose_min_num_inliers) {
         ranked.emplace_back(visible, id);
@@ -398,6 +406,7 @@ void StreamingReconstructor::RetryPending() {
     }
     std::sort(ranked.rbegin(), ranked.rend());
     for (const auto& [visible, id] : ranked) {
+      ++registrations[id];  // Attempts count too: a failed one is not retried in this pass.
       if (TryRegister(id)) {
         progress = true;
         break;  // The model changed: re-rank the rest.
@@ -440,18 +449,24 @@ void StreamingReconstructor::Finish(const Progress& progress) {
   // again below.
   const std::vector<model_t> models = ModelsBySize();
   for (size_t rank = 1; rank < models.size(); ++rank) {
+    std::vector<image_t> members;
     for (const auto& [id, image] : reconstruction_.Images()) {
-      if (mapper_.ModelOf(id) != models[rank]) continue;
-      mapper_.DeregisterImage(id);
-      pending_[id] = "in a model that did not merge";
+      if (mapper_.ModelOf(id) == models[rank]) members.push_back(id);
+    }
+    for (const image_t member : members) {
+      if (mapper_.ModelOf(member) == kNoModel) continue;  // Went with the model's last image.
+      for (const image_t id : mapper_.DeregisterImage(member)) {
+        pending_[id] = "in a model that did not merge";
+      }
     }
   }
   RetryPending();
   // Last chance for deferred frames: re-match each against the images it has not seen,
   // while that keeps registering frames; frames that still fit no model start new ones.
-  for (bool gained = true; gained;) {
+  constexpr int kMaxRounds = 10;  // Each round must place a frame; bounded all the same.
+  for (int round = 0, gained = 1; gained && round < kMaxRounds; ++round) {
     progress.ThrowIfCancelled();
-    gained = false;
+    gained = 0;
     for (const image_t id : Unplaced()) {
       if (!HasModel() || !RematchImage(id)) continue;
       if (pending_.count(id)) {

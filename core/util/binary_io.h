@@ -64,6 +64,7 @@ class BinaryReader {
   }
 
   const std::filesystem::path& path() const { return path_; }
+  size_t remaining() const { return data_.size() - offset_; }
 
  private:
   std::filesystem::path path_;

@@ -473,8 +473,9 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
       stats.num_registered_images, stats.num_points3D, stats.mean_reprojection_error,
       errors.median_rotation_deg, errors.max_rotation_deg);
   // `colmap` (extract, exhaustive match, mapper) registers 13 of the 16 on this machine; the
-  // issue asks for all 16 (not reached yet: the three missing views are the widest gaps).
-  EXPECT_GE(stats.num_registered_images, 13u);
+  // issue asks for all 16.
+  EXPECT_EQ(stats.num_registered_images, 16u);
+  EXPECT_EQ(reconstructor.NumModels(), 1u);
   EXPECT_LT(errors.median_rotation_deg, 1.0);
 }
 
