@@ -51,7 +51,7 @@ struct StreamingOptions {
   // with yet (most similar first), so a frame that arrived before its neighbours joins later.
   int max_rematched_per_frame = 2;
   int rematch_after_new_images = 4;  // ... once this many images registered since its last try.
-  int local_ba_max_iterations = 30;
+  int local_ba_max_iterations = 10;
   // Global adjustments while the model grows stop earlier than the final one.
   int global_ba_max_iterations = 50;
   double global_ba_function_tolerance = 1e-5;
