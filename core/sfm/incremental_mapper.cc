@@ -22,14 +22,19 @@ namespace {
 
 constexpr double kDegToRad = M_PI / 180.0;
 
-// Reprojection error of a world point in an image, pixels (+inf behind the camera).
-double ReprojectionErrorPx(const Image& image, const Camera& camera, const Eigen::Vector3d& xyz,
-                           const Eigen::Vector2d& observed) {
-  const Eigen::Vector3d in_cam = image.cam_from_world * xyz;
+// Reprojection error of a world point seen from a pose, pixels (+inf behind the camera).
+double ReprojectionErrorPx(const Rigid3d& cam_from_world, const Camera& camera,
+                           const Eigen::Vector3d& xyz, const Eigen::Vector2d& observed) {
+  const Eigen::Vector3d in_cam = cam_from_world * xyz;
   if (in_cam.z() <= std::numeric_limits<double>::epsilon()) {
     return std::numeric_limits<double>::infinity();
   }
   return (camera.ImgFromCam(in_cam.hnormalized()) - observed).norm();
+}
+
+double ReprojectionErrorPx(const Image& image, const Camera& camera, const Eigen::Vector3d& xyz,
+                           const Eigen::Vector2d& observed) {
+  return ReprojectionErrorPx(image.cam_from_world, camera, xyz, observed);
 }
 
 }  // namespace
@@ -674,9 +679,7 @@ void IncrementalMapper::AddBridgePairs(model_t into, model_t from, const MapperO
         double max_angle = 0.0;
         const Eigen::Vector3d center = ProjectionCenter(pose_in_other);
         for (const auto& [pose, view_camera, xy] : views) {
-          const Eigen::Vector3d in_cam = pose * *xyz;
-          good &= in_cam.z() > 0 && (view_camera->ImgFromCam(in_cam.hnormalized()) - xy).norm() <=
-                                        options.tri_max_error_px;
+          good &= ReprojectionErrorPx(pose, *view_camera, *xyz, xy) <= options.tri_max_error_px;
           max_angle = std::max(max_angle, TriangulationAngle(center, ProjectionCenter(pose), *xyz));
         }
         if (!good || max_angle < options.tri_min_angle_deg * kDegToRad) continue;
