@@ -21,6 +21,7 @@ include(PiazzaDependencies)
 include(PiazzaTargets)
 
 add_subdirectory(core)
+add_subdirectory(net)
 add_subdirectory(app)
 
 if(PIAZZA_BUILD_TESTS)

@@ -1,13 +1,19 @@
 piazza_add_executable(piazza
   SOURCES
+    hub_commands.cc
     main.cc
     model_commands.cc
+    phone_command.cc
     reconstruct_command.cc
     synth_commands.cc
   LIBS
     piazza_scene
     piazza_synthetic
     piazza_sfm
+    piazza_hub
+    piazza_net
+    piazza_capture
+    opencv_videoio
     opencv_imgcodecs
     nlohmann_json::nlohmann_json
     piazza_util

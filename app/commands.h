@@ -6,6 +6,7 @@
 #include <CLI/CLI.hpp>
 
 #include <filesystem>
+#include <string>
 
 namespace piazza::app {
 
@@ -15,6 +16,12 @@ void RegisterConvertCommand(CLI::App& app);
 void RegisterSynthCommand(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
 void RegisterReconstructCommand(CLI::App& app);
+// serve, user add, export (hub_commands.cc) and phone (phone_command.cc).
+void RegisterHubCommands(CLI::App& app);
+void RegisterPhoneCommand(CLI::App& app);
+
+// The first line of a file holding a secret (a password), without the line end.
+std::string ReadSecretFile(const std::filesystem::path& file);
 
 // Runs the built-in default (the demo) when `piazza` is started without a subcommand.
 int RunDefault();

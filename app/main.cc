@@ -23,6 +23,8 @@ int main(int argc, char** argv) {
   piazza::app::RegisterSynthCommand(app);
   piazza::app::RegisterDemoCommand(app);
   piazza::app::RegisterReconstructCommand(app);
+  piazza::app::RegisterHubCommands(app);
+  piazza::app::RegisterPhoneCommand(app);
   app.parse_complete_callback([&] { piazza::InitLogging(log_level); });
   try {
     app.parse(argc, argv);

@@ -8,6 +8,8 @@ find_package(Ceres 2.1 REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
+# Boost.Asio and Boost.Beast are header-only; the network layer (net/) alone uses them.
+find_package(Boost 1.74 REQUIRED)
 
 # --- Qt6, VTK and PCL in one program -------------------------------------------------
 # Trap 1: VTK 9.1's CMake config wants MPI::MPI_C, which needs the C language enabled

@@ -27,6 +27,15 @@ piazza_add_gtest(sfm_test
   LIBS piazza_sfm piazza_synthetic opencv_imgcodecs
   LABELS sfm)
 
+piazza_add_gtest(capture_test
+  SOURCES capture/capture_test.cc
+  LIBS piazza_capture opencv_imgproc
+  LABELS unit)
+piazza_add_gtest(hub_test
+  SOURCES hub/hub_store_test.cc hub/hub_api_test.cc
+  LIBS piazza_net piazza_hub opencv_imgcodecs opencv_imgproc
+  LABELS hub)
+
 add_subdirectory(bench)
 add_subdirectory(link_check)
 add_subdirectory(cli)

@@ -1,0 +1,170 @@
+// piazza serve, piazza user add and piazza export: the headless hub and its offline tools.
+
+#include <pthread.h>
+#include <csignal>
+#include <cstdio>
+#include <fstream>
+
+#include "app/commands.h"
+#include "core/hub/hub.h"
+#include "core/util/file.h"
+#include "core/util/logging.h"
+#include "net/server.h"
+
+namespace piazza::app {
+namespace fs = std::filesystem;
+
+namespace {
+
+struct ServeArgs {
+  fs::path data;
+  std::string listen = "0.0.0.0:8080";
+  bool open_registration = false;
+  std::string public_url;
+  double max_upload_mb = 32;
+  int threads = 4;
+  double read_timeout_s = 30;
+};
+
+std::pair<std::string, uint16_t> ParseListen(const std::string& listen) {
+  const size_t colon = listen.rfind(':');
+  if (colon == std::string::npos || colon + 1 == listen.size()) {
+    throw CLI::ValidationError("--listen", "expected ADDRESS:PORT, e.g. 0.0.0.0:8080");
+  }
+  const std::string port = listen.substr(colon + 1);
+  if (port.find_first_not_of("0123456789") != std::string::npos || port.size() > 5 ||
+      std::stoi(port) > 65535) {
+    throw CLI::ValidationError("--listen", "'" + port + "' is not a port number");
+  }
+  return {listen.substr(0, colon), static_cast<uint16_t>(std::stoi(port))};
+}
+
+int Serve(const ServeArgs& args) {
+  // SIGINT and SIGTERM are taken by sigwait() below, in this thread only: block them before
+  // any thread starts so every thread inherits the mask.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  const auto [address, port] = ParseListen(args.listen);
+  hub::HubOptions options;
+  options.data_dir = args.data;
+  options.open_registration = args.open_registration;
+  options.max_upload_bytes = static_cast<size_t>(args.max_upload_mb * 1024 * 1024);
+  options.public_url = args.public_url;
+  hub::Hub hub(options);
+  net::ServerOptions server_options;
+  server_options.address = address;
+  server_options.port = port;
+  server_options.threads = args.threads;
+  server_options.read_timeout_s = args.read_timeout_s;
+  server_options.max_request_bytes = options.max_upload_bytes + (256u << 10);
+  net::HubServer server(hub, server_options);
+  server.Start();
+  if (options.public_url.empty()) {
+    // Invitation links need an address phones can reach; the listen address is a fallback.
+    spdlog::info("invitation links use {} (set --public-url for the LAN address)", server.url());
+  }
+  std::printf("piazza hub: data in %s, listening on %s:%u\n", fs::absolute(args.data).c_str(),
+              address.c_str(), server.port());
+  if (hub.store().NumUsers() == 0) {
+    std::printf(
+        "piazza hub: no user accounts yet; add one with\n"
+        "  piazza user add --data %s --name NAME --password-file FILE\n",
+        args.data.c_str());
+  }
+  std::fflush(stdout);
+  int signal = 0;
+  sigwait(&signals, &signal);
+  spdlog::info("{}: finishing uploads in flight, checkpointing jobs", strsignal(signal));
+  server.Stop();
+  hub.Stop();
+  spdlog::info("hub stopped cleanly");
+  return 0;
+}
+
+}  // namespace
+
+std::string ReadSecretFile(const fs::path& file) {
+  std::string secret = ReadFileToString(file);
+  secret = secret.substr(0, secret.find_first_of("\r\n"));
+  return secret;
+}
+
+void RegisterHubCommands(CLI::App& app) {
+  auto serve = std::make_shared<ServeArgs>();
+  serve->data = DefaultDataDir();
+  CLI::App* command =
+      app.add_subcommand("serve", "Run the headless hub: phones stream frames into jobs");
+  command->add_option("--data", serve->data, "Data folder (database, images, checkpoints)")
+      ->capture_default_str();
+  command->add_option("--listen", serve->listen, "ADDRESS:PORT to listen on (port 0: any)")
+      ->capture_default_str();
+  command->add_flag("--open-registration", serve->open_registration,
+                    "Let anyone create an account through the API");
+  command->add_option("--public-url", serve->public_url,
+                      "Base URL phones reach the hub at, for invitation links");
+  command->add_option("--max-upload-mb", serve->max_upload_mb, "Largest frame upload, MiB")
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 1024.0));
+  command->add_option("--threads", serve->threads, "Network threads")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 64));
+  command
+      ->add_option("--read-timeout", serve->read_timeout_s,
+                   "Seconds a client may take to send a request")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 3600.0));
+  command->callback([serve] {
+    if (const int status = Serve(*serve)) throw CLI::RuntimeError(status);
+  });
+
+  CLI::App* user = app.add_subcommand("user", "Manage the hub's user accounts");
+  user->require_subcommand(1);
+  CLI::App* add = user->add_subcommand("add", "Create an account (offline, in a data folder)");
+  auto data = std::make_shared<fs::path>(DefaultDataDir());
+  auto name = std::make_shared<std::string>();
+  auto password_file = std::make_shared<fs::path>();
+  auto email = std::make_shared<std::string>();
+  add->add_option("--data", *data, "Data folder of the hub")->capture_default_str();
+  add->add_option("--name", *name, "User name")->required();
+  add->add_option("--password-file", *password_file, "File whose first line is the password")
+      ->required()
+      ->check(CLI::ExistingFile);
+  add->add_option("--email", *email, "E-mail address");
+  add->callback([=] {
+    hub::HubOptions options;
+    options.data_dir = *data;
+    options.start_runtimes = false;
+    hub::Hub hub(options);
+    const hub::User created = hub.AddUser(*name, ReadSecretFile(*password_file), *email);
+    std::printf("user '%s' created (id %lld)\n", created.name.c_str(),
+                static_cast<long long>(created.id));
+  });
+
+  CLI::App* exporter =
+      app.add_subcommand("export", "Export a job's model from a hub's data folder");
+  auto export_data = std::make_shared<fs::path>(DefaultDataDir());
+  auto job = std::make_shared<std::string>();
+  auto format = std::make_shared<std::string>("colmap-bin");
+  auto output = std::make_shared<fs::path>();
+  exporter->add_option("--data", *export_data, "Data folder of the hub")->capture_default_str();
+  exporter->add_option("--job", *job, "Job name")->required();
+  exporter->add_option("--format", *format, "colmap-txt, colmap-bin or ply")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"colmap-txt", "colmap-bin", "ply"}));
+  exporter->add_option("--output", *output, "Folder (COLMAP) or file (PLY) to write")->required();
+  exporter->callback([=] {
+    hub::HubOptions options;
+    options.data_dir = *export_data;
+    options.start_runtimes = false;
+    if (!fs::exists(*export_data / "hub.db")) throw IoError(*export_data, "holds no hub database");
+    hub::Hub hub(options);
+    hub.ExportOffline(*job, hub::ExportFormatFromName(*format), *output);
+    std::printf("exported job '%s' to %s\n", job->c_str(), output->c_str());
+  });
+}
+
+}  // namespace piazza::app

@@ -1,0 +1,22 @@
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SQLITE3 REQUIRED IMPORTED_TARGET sqlite3)
+pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET libsodium)
+
+piazza_add_library(piazza_hub
+  SOURCES
+    events.cc
+    export.cc
+    hub.cc
+    job_runtime.cc
+    sqlite.cc
+    store.cc
+  PUBLIC
+    piazza_sfm
+    piazza_scene
+    piazza_util
+    nlohmann_json::nlohmann_json
+  PRIVATE
+    PkgConfig::SQLITE3
+    PkgConfig::SODIUM
+    opencv_imgcodecs
+)

@@ -1,0 +1,280 @@
+#include "core/hub/hub.h"
+
+#include <opencv2/imgcodecs.hpp>
+
+#include "core/util/file.h"
+#include "core/util/logging.h"
+
+namespace piazza::hub {
+namespace {
+
+bool LooksLikeJpeg(const std::string& bytes) {
+  return bytes.size() > 3 && static_cast<unsigned char>(bytes[0]) == 0xFF &&
+         static_cast<unsigned char>(bytes[1]) == 0xD8;
+}
+
+}  // namespace
+
+bool IsValidClientId(const std::string& id) {
+  if (id.empty() || id.size() > 128 || id[0] == '.') return false;
+  for (const char c : id) {
+    const bool ok = (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') ||
+                    c == '.' || c == '_' || c == '-';
+    if (!ok) return false;
+  }
+  return true;
+}
+
+Hub::Hub(HubOptions options)
+    : options_(std::move(options)),
+      store_((EnsureDirectory(options_.data_dir), options_.data_dir)) {
+  if (!options_.start_runtimes) return;
+  for (const Job& job : store_.AllJobs()) RuntimeFor(job);
+}
+
+Hub::~Hub() { Stop(); }
+
+void Hub::Stop() {
+  std::lock_guard lock(runtimes_mutex_);
+  for (auto& [id, runtime] : runtimes_) runtime->Stop();
+}
+
+std::filesystem::path Hub::JobDir(row_t job_id) const {
+  return options_.data_dir / "jobs" / std::to_string(job_id);
+}
+
+JobRuntime& Hub::RuntimeFor(const Job& job) {
+  std::lock_guard lock(runtimes_mutex_);
+  auto& runtime = runtimes_[job.id];
+  if (!runtime) {
+    runtime = std::make_unique<JobRuntime>(store_, events_, job, JobDir(job.id), options_.runtime);
+    runtime->Start();
+  }
+  return *runtime;
+}
+
+JobRuntime* Hub::Runtime(row_t job_id) {
+  if (!options_.start_runtimes) return nullptr;
+  const auto job = store_.JobById(job_id);
+  return job ? &RuntimeFor(*job) : nullptr;
+}
+
+User Hub::RegisterUser(const std::string& name, const std::string& password,
+                       const std::string& email) {
+  if (!options_.open_registration) {
+    throw HubError(ErrorKind::kForbidden,
+                   "this hub does not allow registration; ask its operator for an account "
+                   "(piazza user add)");
+  }
+  return AddUser(name, password, email);
+}
+
+User Hub::AddUser(const std::string& name, const std::string& password, const std::string& email) {
+  User user = store_.AddUser(name, password, email);
+  spdlog::info("user '{}' added", name);
+  return user;
+}
+
+std::string Hub::Login(const std::string& name, const std::string& password) {
+  if (!store_.CheckPassword(name, password)) {
+    throw HubError(ErrorKind::kUnauthorized, "wrong user name or password");
+  }
+  return store_.IssueToken(store_.FindUser(name)->id, options_.token_lifetime_s);
+}
+
+User Hub::Authenticate(const std::string& token) {
+  auto user = store_.UserForToken(token);
+  if (!user) throw HubError(ErrorKind::kUnauthorized, "a valid token is needed: log in first");
+  return *user;
+}
+
+void Hub::Logout(const std::string& token) { store_.RevokeToken(token); }
+
+DeviceRecord Hub::RegisterDevice(const User& user, const std::string& manufacturer,
+                                 const std::string& model, const std::string& os) {
+  return store_.RegisterDevice(user.id, manufacturer, model, os);
+}
+
+std::vector<Job> Hub::ListJobs(const User& user) { return store_.JobsVisibleTo(user.id); }
+
+Job Hub::CreateJob(const User& user, const std::string& name) {
+  Job job = store_.CreateJob(user.id, name);
+  EnsureDirectory(JobDir(job.id) / "images");
+  spdlog::info("job '{}' created by '{}'", name, user.name);
+  if (options_.start_runtimes) RuntimeFor(job);
+  return job;
+}
+
+Job Hub::OpenJob(const User& user, row_t job_id) {
+  const auto job = store_.JobById(job_id);
+  if (!job) throw HubError(ErrorKind::kNotFound, "no job " + std::to_string(job_id));
+  if (!store_.CanAccess(user.id, job_id)) {
+    throw HubError(ErrorKind::kForbidden,
+                   "job '" + job->name + "' is not shared with '" + user.name + "'");
+  }
+  return *job;
+}
+
+Job Hub::OpenJobByName(const User& user, const std::string& name) {
+  const auto job = store_.JobByName(name);
+  if (!job) throw HubError(ErrorKind::kNotFound, "no job named '" + name + "'");
+  return OpenJob(user, job->id);
+}
+
+InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string& email) {
+  const Job job = OpenJob(owner, job_id);
+  if (job.owner_id != owner.id) {
+    throw HubError(ErrorKind::kForbidden, "only the owner of '" + job.name + "' may invite");
+  }
+  const Invitation invitation =
+      store_.CreateInvitation(job_id, owner.id, email, options_.invitation_lifetime_s);
+  InvitationResult result;
+  result.code = invitation.code;
+  result.link = options_.public_url + "/api/v1/invitations/" + invitation.code;
+  spdlog::info("'{}' invited {} to job '{}'", owner.name, email, job.name);
+  return result;
+}
+
+Job Hub::AcceptInvitation(const User& user, const std::string& code) {
+  Job job = store_.AcceptInvitation(code, user.id);
+  spdlog::info("'{}' joined job '{}' as a contributor", user.name, job.name);
+  return job;
+}
+
+SessionRecord Hub::StartSession(const User& user, row_t job_id, row_t device_id) {
+  const Job job = OpenJob(user, job_id);
+  const auto device = store_.DeviceById(device_id);
+  if (!device || device->user_id != user.id) {
+    throw HubError(ErrorKind::kBadRequest, "device " + std::to_string(device_id) +
+                                               " is not registered by '" + user.name + "'");
+  }
+  SessionRecord session = store_.StartSession(job_id, device_id, user.id);
+  spdlog::info("job '{}': session {} started by '{}' on {} {}", job.name, session.id, user.name,
+               device->manufacturer, device->model);
+  events_.Publish({job_id,
+                   "device_joined",
+                   {{"session", session.id},
+                    {"device", device->id},
+                    {"user", user.name},
+                    {"manufacturer", device->manufacturer},
+                    {"model", device->model}}});
+  return session;
+}
+
+void Hub::EndSession(const User& user, row_t job_id, row_t session_id) {
+  OpenJob(user, job_id);
+  const auto session = store_.SessionById(session_id);
+  if (!session || session->job_id != job_id || session->user_id != user.id) {
+    throw HubError(ErrorKind::kNotFound,
+                   "no session " + std::to_string(session_id) + " of this user in this job");
+  }
+  store_.EndSession(session_id);
+}
+
+UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload& upload) {
+  const Job job = OpenJob(user, job_id);
+  if (upload.bytes.size() > options_.max_upload_bytes) {
+    throw HubError(ErrorKind::kTooLarge, "the frame has " + std::to_string(upload.bytes.size()) +
+                                             " bytes, more than the limit of " +
+                                             std::to_string(options_.max_upload_bytes));
+  }
+  if (!IsValidClientId(upload.client_id)) {
+    throw HubError(ErrorKind::kBadRequest,
+                   "frame id '" + upload.client_id +
+                       "' is not valid: 1 to 128 of A-Z a-z 0-9 . _ -, not starting with '.'");
+  }
+  const auto session = store_.SessionById(upload.session_id);
+  if (!session || session->job_id != job_id || session->user_id != user.id) {
+    throw HubError(ErrorKind::kBadRequest, "session " + std::to_string(upload.session_id) +
+                                               " is not a session of this user in this job");
+  }
+  if (session->ended) {
+    throw HubError(ErrorKind::kBadRequest,
+                   "session " + std::to_string(upload.session_id) + " has ended");
+  }
+  if (upload.bytes.empty()) throw HubError(ErrorKind::kBadRequest, "the frame has no image");
+  // A reduced decode checks the file is an image at a fraction of a full decode's cost.
+  const cv::Mat check = cv::imdecode(cv::Mat(1, static_cast<int>(upload.bytes.size()), CV_8UC1,
+                                             const_cast<char*>(upload.bytes.data())),
+                                     cv::IMREAD_REDUCED_GRAYSCALE_8);
+  if (check.empty()) {
+    throw HubError(ErrorKind::kUnprocessable, "the file does not decode as a JPEG or PNG image");
+  }
+  FrameRecord frame;
+  frame.job_id = job_id;
+  frame.client_id = upload.client_id;
+  frame.device_id = session->device_id;
+  frame.session_id = session->id;
+  frame.user_id = user.id;
+  frame.capture_time = upload.capture_time;
+  frame.focal_px = upload.focal_px;
+  frame.metadata = upload.metadata;
+  frame.sha256 = Sha256Hex(upload.bytes);
+  frame.file = "images/" + upload.client_id + "-" + frame.sha256.substr(0, 12) +
+               (LooksLikeJpeg(upload.bytes) ? ".jpg" : ".png");
+  frame.received = NowSeconds();
+  const std::filesystem::path path = JobDir(job_id) / frame.file;
+  const bool existed = std::filesystem::exists(path);
+  // Persist first: the file (fsynced, renamed into place), then the row; only then queue it.
+  EnsureDirectory(path.parent_path());
+  if (!existed) WriteFileAtomic(path, upload.bytes);
+  UploadResult result;
+  try {
+    result.frame = store_.AddFrame(frame, &result.duplicate);
+  } catch (const HubError&) {
+    if (!existed) std::filesystem::remove(path);
+    throw;
+  }
+  if (!result.duplicate) {
+    spdlog::info("job '{}': frame {} from '{}' stored ({} bytes)", job.name, frame.client_id,
+                 user.name, upload.bytes.size());
+    if (options_.start_runtimes) RuntimeFor(job).Enqueue(result.frame.id);
+    events_.Publish({job_id,
+                     "frame_received",
+                     {{"frame", result.frame.id},
+                      {"client_id", frame.client_id},
+                      {"device", frame.device_id}}});
+  }
+  return result;
+}
+
+std::vector<FrameRecord> Hub::Frames(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  return store_.Frames(job_id);
+}
+
+std::shared_ptr<const ModelSnapshot> Hub::Snapshot(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  JobRuntime* runtime = Runtime(job_id);
+  return runtime ? runtime->Snapshot() : nullptr;
+}
+
+RuntimeStatus Hub::Status(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  JobRuntime* runtime = Runtime(job_id);
+  return runtime ? runtime->Status() : RuntimeStatus{};
+}
+
+void Hub::Export(const User& user, row_t job_id, ExportFormat format,
+                 const std::filesystem::path& path) {
+  OpenJob(user, job_id);
+  JobRuntime* runtime = Runtime(job_id);
+  if (!runtime) throw HubError(ErrorKind::kNotFound, "reconstruction is not running");
+  runtime->Export(format, path);
+}
+
+void Hub::ExportOffline(const std::string& job_name, ExportFormat format,
+                        const std::filesystem::path& path) {
+  const auto job = store_.JobByName(job_name);
+  if (!job) throw HubError(ErrorKind::kNotFound, "no job named '" + job_name + "'");
+  const std::filesystem::path checkpoint = JobDir(job->id) / "checkpoint";
+  if (!std::filesystem::exists(checkpoint / "state.bin")) {
+    throw HubError(ErrorKind::kNotFound,
+                   "job '" + job_name + "' has no reconstruction yet (no checkpoint)");
+  }
+  const auto reconstructor =
+      StreamingReconstructor::LoadCheckpoint(checkpoint, options_.runtime.streaming);
+  ExportModel(reconstructor->Model(0), format, path);
+}
+
+}  // namespace piazza::hub

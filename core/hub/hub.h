@@ -1,0 +1,121 @@
+#pragma once
+// The hub's services, independent of the transport: accounts and tokens, devices, jobs and
+// sharing, acquisition sessions, frame upload (persisted before it returns), the model and
+// exports. net/ maps HTTP requests onto these calls; `piazza user add` and `piazza export`
+// call them offline. Expected failures throw HubError (see errors.h). Thread-safe.
+
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/hub/errors.h"
+#include "core/hub/events.h"
+#include "core/hub/job_runtime.h"
+#include "core/hub/store.h"
+
+namespace piazza::hub {
+
+struct HubOptions {
+  std::filesystem::path data_dir;
+  bool open_registration = false;  // Anyone may create an account through the API.
+  size_t max_upload_bytes = 32u << 20;
+  double token_lifetime_s = 30 * 24 * 3600.0;
+  double invitation_lifetime_s = 14 * 24 * 3600.0;
+  std::string public_url;  // Base of invitation links, e.g. "http://192.168.1.10:8080".
+  RuntimeOptions runtime;
+  bool start_runtimes = true;  // false: offline use (user add, export) without reconstruction.
+};
+
+// One frame as uploaded: the image file's bytes and its metadata.
+struct FrameUpload {
+  std::string client_id;  // [A-Za-z0-9._-], 1 to 128 characters.
+  row_t session_id = 0;
+  double capture_time = 0;
+  std::optional<double> focal_px;
+  std::string metadata = "{}";  // The client's JSON, stored as sent.
+  std::string bytes;            // JPEG or PNG.
+};
+
+struct UploadResult {
+  FrameRecord frame;
+  bool duplicate = false;  // The same frame id and content was stored before.
+};
+
+struct InvitationResult {
+  std::string link;  // To show when no mail server is configured.
+  std::string code;
+};
+
+class Hub {
+ public:
+  // Opens (creating) the data folder and, with options.start_runtimes, resumes every job.
+  explicit Hub(HubOptions options);
+  ~Hub();
+  Hub(const Hub&) = delete;
+  Hub& operator=(const Hub&) = delete;
+  // Stops every job runtime (each finishes its frame in progress and checkpoints).
+  void Stop();
+
+  const HubOptions& options() const { return options_; }
+  HubStore& store() { return store_; }
+  EventBus& events() { return events_; }
+
+  // --- accounts
+  // Through the API: only with open registration (kForbidden otherwise).
+  User RegisterUser(const std::string& name, const std::string& password, const std::string& email);
+  User AddUser(const std::string& name, const std::string& password, const std::string& email);
+  std::string Login(const std::string& name, const std::string& password);  // A token.
+  User Authenticate(const std::string& token);  // kUnauthorized for a bad or expired token.
+  void Logout(const std::string& token);
+
+  DeviceRecord RegisterDevice(const User& user, const std::string& manufacturer,
+                              const std::string& model, const std::string& os);
+
+  // --- jobs
+  std::vector<Job> ListJobs(const User& user);
+  Job CreateJob(const User& user, const std::string& name);
+  // kNotFound for no such job, kForbidden when the user is neither owner nor contributor.
+  Job OpenJob(const User& user, row_t job_id);
+  Job OpenJobByName(const User& user, const std::string& name);
+  InvitationResult Invite(const User& owner, row_t job_id, const std::string& email);
+  Job AcceptInvitation(const User& user, const std::string& code);
+
+  SessionRecord StartSession(const User& user, row_t job_id, row_t device_id);
+  void EndSession(const User& user, row_t job_id, row_t session_id);
+
+  // Validates, stores the file (atomically, fsynced) and the frame row, queues the frame for
+  // reconstruction and returns. kTooLarge, kBadRequest (frame id, session),
+  // kUnprocessable (not an image), kConflict (frame id reused for other content).
+  UploadResult UploadFrame(const User& user, row_t job_id, const FrameUpload& upload);
+  std::vector<FrameRecord> Frames(const User& user, row_t job_id);
+
+  // The latest snapshot of the job's model (nullptr before the first frame).
+  std::shared_ptr<const ModelSnapshot> Snapshot(const User& user, row_t job_id);
+  RuntimeStatus Status(const User& user, row_t job_id);
+  JobRuntime* Runtime(row_t job_id);  // nullptr when runtimes are off.
+  void Export(const User& user, row_t job_id, ExportFormat format,
+              const std::filesystem::path& path);
+  // Offline export from the job's checkpoint (no runtime needed).
+  void ExportOffline(const std::string& job_name, ExportFormat format,
+                     const std::filesystem::path& path);
+
+  std::filesystem::path JobDir(row_t job_id) const;
+
+ private:
+  JobRuntime& RuntimeFor(const Job& job);
+
+  HubOptions options_;
+  HubStore store_;
+  EventBus events_;
+  std::mutex runtimes_mutex_;
+  std::map<row_t, std::unique_ptr<JobRuntime>> runtimes_;
+};
+
+// True for a client frame id the hub accepts: [A-Za-z0-9._-], 1 to 128 characters.
+bool IsValidClientId(const std::string& id);
+
+}  // namespace piazza::hub

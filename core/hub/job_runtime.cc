@@ -1,0 +1,305 @@
+#include "core/hub/job_runtime.h"
+
+#include <opencv2/imgcodecs.hpp>
+
+#include <chrono>
+#include <future>
+#include <set>
+
+#include "core/util/check.h"
+#include "core/util/file.h"
+#include "core/util/logging.h"
+
+namespace piazza::hub {
+namespace {
+
+// Gravity in the camera frame (x right, y down, z forward), pointing down, from the frame's
+// metadata: "gravity" given in that frame, or "accelerometer" samples [[ax, ay, az], ...] in
+// the phone's axes (Android and iOS convention, x right, y up, z out of the screen; at rest
+// the reading points up), averaged.
+std::optional<Eigen::Vector3d> GravityFromMetadata(const std::string& metadata) {
+  const nlohmann::json json = nlohmann::json::parse(metadata, nullptr, false);
+  if (!json.is_object()) return std::nullopt;
+  Eigen::Vector3d down = Eigen::Vector3d::Zero();
+  if (json.contains("gravity")) {
+    const auto& g = json["gravity"];
+    down = Eigen::Vector3d(g[0].get<double>(), g[1].get<double>(), g[2].get<double>());
+  } else if (json.contains("accelerometer") && !json["accelerometer"].empty()) {
+    for (const auto& sample : json["accelerometer"]) {
+      down += Eigen::Vector3d(-sample[0].get<double>(), sample[1].get<double>(),
+                              sample[2].get<double>());
+    }
+  }
+  if (down.norm() < 1e-6) return std::nullopt;
+  return down.normalized();
+}
+
+}  // namespace
+
+std::string EngineImageName(const FrameRecord& frame) { return frame.client_id + ".jpg"; }
+
+JobRuntime::JobRuntime(HubStore& store, EventBus& events, Job job, std::filesystem::path job_dir,
+                       RuntimeOptions options)
+    : store_(store),
+      events_(events),
+      job_(std::move(job)),
+      dir_(std::move(job_dir)),
+      options_(std::move(options)) {}
+
+JobRuntime::~JobRuntime() { Stop(); }
+
+void JobRuntime::Start() {
+  PZ_CHECK(!thread_.joinable()) << "job runtime started twice";
+  EnsureDirectory(dir_ / "images");
+  const std::filesystem::path checkpoint = dir_ / "checkpoint";
+  if (std::filesystem::exists(checkpoint / "state.bin")) {
+    try {
+      reconstructor_ = StreamingReconstructor::LoadCheckpoint(checkpoint, options_.streaming);
+    } catch (const IoError& error) {
+      const auto aside =
+          dir_ / ("checkpoint.damaged." + std::to_string(static_cast<long>(NowSeconds())));
+      spdlog::error("job '{}': {}; set aside as {}, the job is re-run from its frames", job_.name,
+                    error.what(), aside.filename().string());
+      std::filesystem::rename(checkpoint, aside);
+    }
+  }
+  if (!reconstructor_)
+    reconstructor_ = std::make_unique<StreamingReconstructor>(options_.streaming);
+
+  std::set<std::string> known;
+  for (const auto& [id, image] : reconstructor_->reconstruction().Images())
+    known.insert(image.name);
+  size_t resumed = 0;
+  for (const FrameRecord& frame : store_.Frames(job_.id)) {
+    const std::string name = EngineImageName(frame);
+    frame_of_name_[name] = frame.id;
+    states_[frame.id] = {frame.state, frame.reason};
+    if (known.count(name)) {
+      ++resumed;
+    } else if (frame.state != FrameState::kFailed) {
+      queue_.push_back(frame.id);
+    }
+  }
+  if (resumed || !queue_.empty()) {
+    spdlog::info("job '{}': resumed with {} frames in the checkpoint, {} queued", job_.name,
+                 resumed, queue_.size());
+  }
+  UpdateFrameStates();
+  finished_ = queue_.empty();
+  thread_ = std::thread([this] { Run(); });
+}
+
+void JobRuntime::Enqueue(row_t frame_id) {
+  {
+    std::lock_guard lock(mutex_);
+    queue_.push_back(frame_id);
+    finished_ = false;
+  }
+  wake_.notify_all();
+}
+
+void JobRuntime::Stop() {
+  {
+    std::lock_guard lock(mutex_);
+    if (!thread_.joinable()) return;
+    stopping_ = true;
+  }
+  wake_.notify_all();
+  thread_.join();
+}
+
+std::shared_ptr<const ModelSnapshot> JobRuntime::Snapshot() const {
+  return reconstructor_ ? reconstructor_->LatestSnapshot() : nullptr;
+}
+
+RuntimeStatus JobRuntime::Status() const {
+  std::lock_guard lock(mutex_);
+  RuntimeStatus status;
+  status.queued = queue_.size();
+  status.processed = processed_;
+  status.idle = queue_.empty() && tasks_.empty() && !busy_ && finished_;
+  if (const auto snapshot = Snapshot()) {
+    status.version = snapshot->version;
+    status.registered = snapshot->cameras.size();
+  }
+  return status;
+}
+
+bool JobRuntime::WaitIdle(double timeout_s) const {
+  std::unique_lock lock(mutex_);
+  return idle_changed_.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] {
+    return queue_.empty() && tasks_.empty() && !busy_ && finished_;
+  });
+}
+
+void JobRuntime::Export(ExportFormat format, const std::filesystem::path& path) {
+  auto done = std::make_shared<std::promise<void>>();
+  std::future<void> result = done->get_future();
+  {
+    std::lock_guard lock(mutex_);
+    PZ_CHECK(thread_.joinable() && !stopping_) << "job runtime not running";
+    tasks_.push_back([this, format, path, done] {
+      try {
+        ExportModel(reconstructor_->Model(0), format, path);
+        done->set_value();
+      } catch (...) {
+        done->set_exception(std::current_exception());
+      }
+    });
+  }
+  wake_.notify_all();
+  result.get();
+}
+
+void JobRuntime::Run() {
+  std::unique_lock lock(mutex_);
+  while (true) {
+    const auto ready = [&] { return stopping_ || !queue_.empty() || !tasks_.empty(); };
+    if (!finished_) {
+      if (!wake_.wait_for(lock, std::chrono::duration<double>(options_.finish_after_idle_s),
+                          ready)) {
+        busy_ = true;
+        lock.unlock();
+        FinishModel();
+        lock.lock();
+        busy_ = false;
+        finished_ = queue_.empty();
+        idle_changed_.notify_all();
+        continue;
+      }
+    } else {
+      wake_.wait(lock, ready);
+    }
+    if (!tasks_.empty()) {
+      auto task = std::move(tasks_.front());
+      tasks_.pop_front();
+      busy_ = true;
+      lock.unlock();
+      task();
+      lock.lock();
+      busy_ = false;
+      idle_changed_.notify_all();
+      continue;
+    }
+    if (stopping_) break;
+    const row_t frame_id = queue_.front();
+    queue_.pop_front();
+    busy_ = true;
+    lock.unlock();
+    Process(frame_id);
+    lock.lock();
+    busy_ = false;
+    ++processed_;
+    idle_changed_.notify_all();
+  }
+  lock.unlock();
+  try {
+    Checkpoint();
+  } catch (const std::exception& error) {
+    spdlog::error("job '{}': checkpoint on stop failed: {}", job_.name, error.what());
+  }
+}
+
+FrameInput JobRuntime::LoadFrame(const FrameRecord& record) {
+  FrameInput input;
+  input.name = EngineImageName(record);
+  const std::string bytes = ReadFileToString(dir_ / record.file);
+  input.image = cv::imdecode(
+      cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
+      cv::IMREAD_COLOR);
+  if (input.image.empty()) throw IoError(dir_ / record.file, "does not decode as an image");
+  auto device = devices_.find(record.device_id);
+  if (device == devices_.end()) {
+    const auto stored = store_.DeviceById(record.device_id);
+    PZ_CHECK(stored) << "frame " << record.id << " names a missing device";
+    device = devices_.emplace(record.device_id, *stored).first;
+    const auto owner = store_.UserById(stored->user_id);
+    device_accounts_[record.device_id] = owner ? owner->name : "";
+  }
+  input.device.account = device_accounts_[record.device_id];
+  input.device.manufacturer = device->second.manufacturer;
+  input.device.model = device->second.model;
+  input.device.os = device->second.os;
+  input.session = static_cast<session_t>(record.session_id);
+  input.capture_time = record.capture_time;
+  input.focal_px = record.focal_px;
+  input.gravity = GravityFromMetadata(record.metadata);
+  return input;
+}
+
+void JobRuntime::Process(row_t frame_id) {
+  const auto record = store_.FrameById(frame_id);
+  if (!record) return;
+  frame_of_name_[EngineImageName(*record)] = frame_id;
+  try {
+    const FrameResult result = reconstructor_->AddFrame(LoadFrame(*record));
+    spdlog::debug("job '{}': frame {} {} ({:.2f} s)", job_.name, record->client_id, result.status,
+                  result.seconds);
+  } catch (const std::exception& error) {  // IoError, CheckError, cv::Exception
+    spdlog::warn("job '{}': frame {} failed: {}", job_.name, record->client_id, error.what());
+    store_.SetFrameStates({{frame_id, {FrameState::kFailed, error.what()}}});
+    states_[frame_id] = {FrameState::kFailed, error.what()};
+    return;
+  }
+  UpdateFrameStates();
+  if (++since_checkpoint_ >= static_cast<size_t>(options_.checkpoint_every_frames)) {
+    Checkpoint();
+  }
+}
+
+void JobRuntime::FinishModel() {
+  try {
+    reconstructor_->Finish();
+  } catch (const std::exception& error) {
+    spdlog::error("job '{}': final adjustment failed: {}", job_.name, error.what());
+  }
+  UpdateFrameStates();
+  Checkpoint();
+}
+
+void JobRuntime::UpdateFrameStates() {
+  const auto snapshot = reconstructor_->LatestSnapshot();
+  std::set<std::string> in_model;
+  if (snapshot) {
+    for (const auto& camera : snapshot->cameras) in_model.insert(camera.name);
+  }
+  const auto pending = reconstructor_->PendingFrames();
+  std::vector<std::pair<row_t, std::pair<FrameState, std::string>>> changes;
+  nlohmann::json registered = nlohmann::json::array();
+  for (const auto& [id, image] : reconstructor_->reconstruction().Images()) {
+    const auto frame = frame_of_name_.find(image.name);
+    if (frame == frame_of_name_.end()) continue;
+    std::pair<FrameState, std::string> state{FrameState::kPending, "in a separate model"};
+    if (in_model.count(image.name)) {
+      state = {FrameState::kRegistered, ""};
+    } else if (const auto reason = pending.find(id); reason != pending.end()) {
+      state = {FrameState::kPending, reason->second};
+    }
+    auto& last = states_[frame->second];
+    if (last == state) continue;
+    if (state.first == FrameState::kRegistered) registered.push_back(frame->second);
+    last = state;
+    changes.emplace_back(frame->second, state);
+  }
+  store_.SetFrameStates(changes);
+  if (!registered.empty()) {
+    events_.Publish({job_.id, "frames_registered", {{"frames", registered}}});
+  }
+  if (snapshot) {
+    events_.Publish({job_.id,
+                     "model_updated",
+                     {{"version", snapshot->version},
+                      {"cameras", snapshot->cameras.size()},
+                      {"points", snapshot->points.size()},
+                      {"models", snapshot->num_models},
+                      {"frames", snapshot->num_frames}}});
+  }
+}
+
+void JobRuntime::Checkpoint() {
+  if (!reconstructor_) return;
+  reconstructor_->SaveCheckpoint(dir_ / "checkpoint");
+  since_checkpoint_ = 0;
+}
+
+}  // namespace piazza::hub

@@ -1,0 +1,99 @@
+#pragma once
+// One job's reconstruction at run time: a thread that owns the job's StreamingReconstructor,
+// feeds it the job's stored frames in arrival order, writes each frame's state back to the
+// store, publishes events, and checkpoints to the job folder. A restarted hub resumes from
+// the checkpoint and queues the stored frames the checkpoint does not hold, so no frame the
+// hub acknowledged is forgotten.
+
+#include <condition_variable>
+#include <deque>
+#include <filesystem>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <thread>
+
+#include "core/hub/events.h"
+#include "core/hub/export.h"
+#include "core/hub/store.h"
+#include "core/sfm/streaming_reconstructor.h"
+
+namespace piazza::hub {
+
+struct RuntimeOptions {
+  StreamingOptions streaming;
+  int checkpoint_every_frames = 10;  // Also on idle and on stop.
+  // When no frame arrived for this long, the final adjustment (Finish) runs on the model.
+  double finish_after_idle_s = 2.0;
+};
+
+struct RuntimeStatus {
+  size_t queued = 0;     // Frames waiting.
+  size_t processed = 0;  // Frames fed to the reconstructor since the start.
+  size_t registered = 0;
+  uint64_t version = 0;  // Of the latest snapshot.
+  bool idle = true;      // Nothing queued, nothing running, final adjustment done.
+};
+
+class JobRuntime {
+ public:
+  JobRuntime(HubStore& store, EventBus& events, Job job, std::filesystem::path job_dir,
+             RuntimeOptions options);
+  ~JobRuntime();
+  JobRuntime(const JobRuntime&) = delete;
+  JobRuntime& operator=(const JobRuntime&) = delete;
+
+  // Restores the checkpoint (a damaged one is set aside and the job re-run from its frames)
+  // and starts the thread with every stored frame the checkpoint lacks queued.
+  void Start();
+  void Enqueue(row_t frame_id);
+  // Finishes the frame in progress, checkpoints and joins the thread. Queued frames stay
+  // stored and are picked up by the next Start().
+  void Stop();
+
+  std::shared_ptr<const ModelSnapshot> Snapshot() const;
+  RuntimeStatus Status() const;
+  // Blocks until idle (see RuntimeStatus::idle) or the timeout; true when idle.
+  bool WaitIdle(double timeout_s) const;
+  // Writes the largest model, on the runtime thread; blocks until written. Throws what the
+  // writer throws.
+  void Export(ExportFormat format, const std::filesystem::path& path);
+  const Job& job() const { return job_; }
+  const std::filesystem::path& dir() const { return dir_; }
+
+ private:
+  void Run();
+  void Process(row_t frame_id);
+  void FinishModel();
+  void UpdateFrameStates();
+  void Checkpoint();
+  FrameInput LoadFrame(const FrameRecord& record);
+
+  HubStore& store_;
+  EventBus& events_;
+  Job job_;
+  std::filesystem::path dir_;
+  RuntimeOptions options_;
+  std::unique_ptr<StreamingReconstructor> reconstructor_;
+  std::map<std::string, row_t> frame_of_name_;                  // Engine image name -> frame row.
+  std::map<row_t, std::pair<FrameState, std::string>> states_;  // Last written.
+  std::map<row_t, DeviceRecord> devices_;
+  std::map<row_t, std::string> device_accounts_;
+
+  mutable std::mutex mutex_;
+  mutable std::condition_variable wake_, idle_changed_;
+  std::deque<row_t> queue_;
+  std::deque<std::function<void()>> tasks_;
+  bool stopping_ = false;
+  bool busy_ = false;
+  bool finished_ = true;  // Final adjustment done since the last frame.
+  size_t processed_ = 0;
+  size_t since_checkpoint_ = 0;
+  std::thread thread_;
+};
+
+// The engine's image name for a stored frame.
+std::string EngineImageName(const FrameRecord& frame);
+
+}  // namespace piazza::hub

@@ -1,0 +1,527 @@
+#include "core/hub/store.h"
+
+#include <sodium.h>
+
+#include <chrono>
+
+#include "core/hub/errors.h"
+#include "core/scene/device.h"
+
+namespace piazza::hub {
+namespace {
+
+constexpr const char* kSchema = R"sql(
+CREATE TABLE users(id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, email TEXT NOT NULL,
+  password_hash TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE tokens(hash TEXT PRIMARY KEY, user_id INTEGER NOT NULL REFERENCES users(id),
+  expires REAL NOT NULL);
+CREATE TABLE devices(id INTEGER PRIMARY KEY, user_id INTEGER NOT NULL REFERENCES users(id),
+  stable_key TEXT NOT NULL UNIQUE, manufacturer TEXT NOT NULL, model TEXT NOT NULL,
+  os TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE jobs(id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE,
+  owner_id INTEGER NOT NULL REFERENCES users(id), created REAL NOT NULL);
+CREATE TABLE contributors(job_id INTEGER NOT NULL REFERENCES jobs(id),
+  user_id INTEGER NOT NULL REFERENCES users(id), added REAL NOT NULL,
+  PRIMARY KEY(job_id, user_id));
+CREATE TABLE invitations(hash TEXT PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES jobs(id),
+  email TEXT NOT NULL, invited_by INTEGER NOT NULL REFERENCES users(id), created REAL NOT NULL,
+  expires REAL NOT NULL, accepted_by INTEGER REFERENCES users(id), accepted REAL);
+CREATE TABLE sessions(id INTEGER PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES jobs(id),
+  device_id INTEGER NOT NULL REFERENCES devices(id),
+  user_id INTEGER NOT NULL REFERENCES users(id), started REAL NOT NULL, ended REAL);
+CREATE TABLE frames(id INTEGER PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES jobs(id),
+  client_id TEXT NOT NULL, device_id INTEGER NOT NULL REFERENCES devices(id),
+  session_id INTEGER NOT NULL REFERENCES sessions(id),
+  user_id INTEGER NOT NULL REFERENCES users(id), capture_time REAL NOT NULL, focal_px REAL,
+  metadata TEXT NOT NULL, sha256 TEXT NOT NULL, file TEXT NOT NULL, received REAL NOT NULL,
+  state TEXT NOT NULL, reason TEXT NOT NULL, UNIQUE(job_id, client_id));
+CREATE INDEX frames_by_job ON frames(job_id, id);
+)sql";
+
+std::string RandomCode() {
+  unsigned char bytes[32];
+  randombytes_buf(bytes, sizeof bytes);
+  char hex[2 * sizeof bytes + 1];
+  sodium_bin2hex(hex, sizeof hex, bytes, sizeof bytes);
+  return hex;
+}
+
+std::string HashCode(std::string_view code) {
+  unsigned char digest[32];
+  crypto_generichash(digest, sizeof digest, reinterpret_cast<const unsigned char*>(code.data()),
+                     code.size(), nullptr, 0);
+  char hex[2 * sizeof digest + 1];
+  sodium_bin2hex(hex, sizeof hex, digest, sizeof digest);
+  return hex;
+}
+
+FrameState FrameStateFromName(const std::string& name) {
+  if (name == "registered") return FrameState::kRegistered;
+  if (name == "failed") return FrameState::kFailed;
+  return FrameState::kPending;
+}
+
+constexpr const char* kFrameColumns =
+    "id, job_id, client_id, device_id, session_id, user_id, capture_time, focal_px, metadata, "
+    "sha256, file, received, state, reason";
+
+FrameRecord ReadFrame(const SqliteStatement& row) {
+  FrameRecord frame;
+  frame.id = row.Int(0);
+  frame.job_id = row.Int(1);
+  frame.client_id = row.Text(2);
+  frame.device_id = row.Int(3);
+  frame.session_id = row.Int(4);
+  frame.user_id = row.Int(5);
+  frame.capture_time = row.Real(6);
+  frame.focal_px = row.OptionalReal(7);
+  frame.metadata = row.Text(8);
+  frame.sha256 = row.Text(9);
+  frame.file = row.Text(10);
+  frame.received = row.Real(11);
+  frame.state = FrameStateFromName(row.Text(12));
+  frame.reason = row.Text(13);
+  return frame;
+}
+
+Job ReadJob(const SqliteStatement& row) {
+  return Job{row.Int(0), row.Text(1), row.Int(2), row.Real(3)};
+}
+
+SessionRecord ReadSession(const SqliteStatement& row) {
+  return SessionRecord{row.Int(0), row.Int(1),  row.Int(2),
+                       row.Int(3), row.Real(4), row.OptionalReal(5)};
+}
+
+}  // namespace
+
+const char* FrameStateName(FrameState state) {
+  switch (state) {
+    case FrameState::kPending:
+      return "pending";
+    case FrameState::kRegistered:
+      return "registered";
+    case FrameState::kFailed:
+      return "failed";
+  }
+  return "pending";
+}
+
+double NowSeconds() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+std::string Sha256Hex(std::string_view data) {
+  if (sodium_init() < 0) throw StoreError("libsodium cannot be initialised");
+  unsigned char digest[crypto_hash_sha256_BYTES];
+  crypto_hash_sha256(digest, reinterpret_cast<const unsigned char*>(data.data()), data.size());
+  char hex[2 * sizeof digest + 1];
+  sodium_bin2hex(hex, sizeof hex, digest, sizeof digest);
+  return hex;
+}
+
+HubStore::HubStore(const std::filesystem::path& dir) : db_(dir / "hub.db") {
+  if (sodium_init() < 0) throw StoreError("libsodium cannot be initialised");
+  Migrate();
+}
+
+void HubStore::Migrate() {
+  std::lock_guard lock(mutex_);
+  db_.Execute("CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL)");
+  auto query = db_.Prepare("SELECT value FROM meta WHERE key = 'schema_version'");
+  const int version = query.Step() ? std::stoi(query.Text(0)) : 0;
+  if (version > kSchemaVersion) {
+    throw StoreError("hub.db has schema version " + std::to_string(version) +
+                     ", newer than this program's " + std::to_string(kSchemaVersion) +
+                     ": use a newer piazza");
+  }
+  if (version == kSchemaVersion) return;
+  // Version 0 -> 1: the first schema. Later versions add steps here, one transaction each.
+  SqliteTransaction transaction(db_);
+  db_.Execute(kSchema);
+  db_.Prepare("INSERT OR REPLACE INTO meta(key, value) VALUES('schema_version', ?)")
+      .Bind(1, std::to_string(kSchemaVersion))
+      .Run();
+  transaction.Commit();
+}
+
+User HubStore::AddUser(const std::string& name, const std::string& password,
+                       const std::string& email) {
+  if (name.empty() || name.size() > 64) {
+    throw HubError(ErrorKind::kBadRequest, "a user name has 1 to 64 characters");
+  }
+  if (password.size() < 8) {
+    throw HubError(ErrorKind::kBadRequest, "a password has at least 8 characters");
+  }
+  char hash[crypto_pwhash_STRBYTES];
+  if (crypto_pwhash_str(hash, password.data(), password.size(), crypto_pwhash_OPSLIMIT_INTERACTIVE,
+                        crypto_pwhash_MEMLIMIT_INTERACTIVE) != 0) {
+    throw StoreError("out of memory while hashing a password");
+  }
+  std::lock_guard lock(mutex_);
+  if (db_.Prepare("SELECT 1 FROM users WHERE name = ?").Bind(1, name).Step()) {
+    throw HubError(ErrorKind::kConflict, "the user name '" + name + "' is taken");
+  }
+  db_.Prepare("INSERT INTO users(name, email, password_hash, created) VALUES(?, ?, ?, ?)")
+      .Bind(1, name)
+      .Bind(2, email)
+      .Bind(3, std::string_view(hash))
+      .Bind(4, NowSeconds())
+      .Run();
+  return User{db_.LastInsertRowId(), name, email};
+}
+
+std::optional<User> HubStore::FindUser(const std::string& name) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT id, name, email FROM users WHERE name = ?");
+  query.Bind(1, name);
+  if (!query.Step()) return std::nullopt;
+  return User{query.Int(0), query.Text(1), query.Text(2)};
+}
+
+std::optional<User> HubStore::UserById(row_t id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT id, name, email FROM users WHERE id = ?");
+  query.Bind(1, id);
+  if (!query.Step()) return std::nullopt;
+  return User{query.Int(0), query.Text(1), query.Text(2)};
+}
+
+bool HubStore::CheckPassword(const std::string& name, const std::string& password) {
+  std::string hash;
+  {
+    std::lock_guard lock(mutex_);
+    auto query = db_.Prepare("SELECT password_hash FROM users WHERE name = ?");
+    query.Bind(1, name);
+    if (!query.Step()) return false;
+    hash = query.Text(0);
+  }
+  // Verified outside the lock: Argon2id takes a tenth of a second by design.
+  return crypto_pwhash_str_verify(hash.c_str(), password.data(), password.size()) == 0;
+}
+
+size_t HubStore::NumUsers() {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT COUNT(*) FROM users");
+  query.Step();
+  return static_cast<size_t>(query.Int(0));
+}
+
+std::string HubStore::IssueToken(row_t user_id, double lifetime_s) {
+  const std::string token = RandomCode();
+  std::lock_guard lock(mutex_);
+  db_.Prepare("INSERT INTO tokens(hash, user_id, expires) VALUES(?, ?, ?)")
+      .Bind(1, HashCode(token))
+      .Bind(2, user_id)
+      .Bind(3, NowSeconds() + lifetime_s)
+      .Run();
+  return token;
+}
+
+std::optional<User> HubStore::UserForToken(const std::string& token) {
+  if (token.empty()) return std::nullopt;
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT users.id, users.name, users.email FROM tokens JOIN users ON users.id = "
+      "tokens.user_id WHERE tokens.hash = ? AND tokens.expires > ?");
+  query.Bind(1, HashCode(token)).Bind(2, NowSeconds());
+  if (!query.Step()) return std::nullopt;
+  return User{query.Int(0), query.Text(1), query.Text(2)};
+}
+
+void HubStore::RevokeToken(const std::string& token) {
+  std::lock_guard lock(mutex_);
+  db_.Prepare("DELETE FROM tokens WHERE hash = ?").Bind(1, HashCode(token)).Run();
+}
+
+DeviceRecord HubStore::RegisterDevice(row_t user_id, const std::string& manufacturer,
+                                      const std::string& model, const std::string& os) {
+  if (manufacturer.empty() && model.empty()) {
+    throw HubError(ErrorKind::kBadRequest, "a device needs a manufacturer or a model");
+  }
+  const auto user = UserById(user_id);
+  if (!user) throw HubError(ErrorKind::kUnauthorized, "unknown user");
+  Device device;
+  device.account = user->name;
+  device.manufacturer = manufacturer;
+  device.model = model;
+  device.os = os;
+  const std::string key = device.StableKey();
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, user_id, stable_key, manufacturer, model, os FROM devices WHERE stable_key = ?");
+  query.Bind(1, key);
+  if (query.Step()) {
+    return DeviceRecord{query.Int(0),  query.Int(1),  query.Text(2),
+                        query.Text(3), query.Text(4), query.Text(5)};
+  }
+  db_.Prepare(
+         "INSERT INTO devices(user_id, stable_key, manufacturer, model, os, created) "
+         "VALUES(?, ?, ?, ?, ?, ?)")
+      .Bind(1, user_id)
+      .Bind(2, key)
+      .Bind(3, manufacturer)
+      .Bind(4, model)
+      .Bind(5, os)
+      .Bind(6, NowSeconds())
+      .Run();
+  return DeviceRecord{db_.LastInsertRowId(), user_id, key, manufacturer, model, os};
+}
+
+std::optional<DeviceRecord> HubStore::DeviceById(row_t id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, user_id, stable_key, manufacturer, model, os FROM devices WHERE id = ?");
+  query.Bind(1, id);
+  if (!query.Step()) return std::nullopt;
+  return DeviceRecord{query.Int(0),  query.Int(1),  query.Text(2),
+                      query.Text(3), query.Text(4), query.Text(5)};
+}
+
+Job HubStore::CreateJob(row_t owner_id, const std::string& name) {
+  if (name.empty() || name.size() > 128) {
+    throw HubError(ErrorKind::kBadRequest, "a job name has 1 to 128 characters");
+  }
+  std::lock_guard lock(mutex_);
+  if (db_.Prepare("SELECT 1 FROM jobs WHERE name = ?").Bind(1, name).Step()) {
+    throw HubError(ErrorKind::kConflict, "a job named '" + name + "' exists");
+  }
+  const double now = NowSeconds();
+  db_.Prepare("INSERT INTO jobs(name, owner_id, created) VALUES(?, ?, ?)")
+      .Bind(1, name)
+      .Bind(2, owner_id)
+      .Bind(3, now)
+      .Run();
+  return Job{db_.LastInsertRowId(), name, owner_id, now};
+}
+
+std::optional<Job> HubStore::JobById(row_t id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT id, name, owner_id, created FROM jobs WHERE id = ?");
+  query.Bind(1, id);
+  if (!query.Step()) return std::nullopt;
+  return ReadJob(query);
+}
+
+std::optional<Job> HubStore::JobByName(const std::string& name) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT id, name, owner_id, created FROM jobs WHERE name = ?");
+  query.Bind(1, name);
+  if (!query.Step()) return std::nullopt;
+  return ReadJob(query);
+}
+
+std::vector<Job> HubStore::AllJobs() {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT id, name, owner_id, created FROM jobs ORDER BY id");
+  std::vector<Job> jobs;
+  while (query.Step()) jobs.push_back(ReadJob(query));
+  return jobs;
+}
+
+std::vector<Job> HubStore::JobsVisibleTo(row_t user_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, name, owner_id, created FROM jobs WHERE owner_id = ?1 OR id IN "
+      "(SELECT job_id FROM contributors WHERE user_id = ?1) ORDER BY id");
+  query.Bind(1, user_id);
+  std::vector<Job> jobs;
+  while (query.Step()) jobs.push_back(ReadJob(query));
+  return jobs;
+}
+
+bool HubStore::CanAccess(row_t user_id, row_t job_id) {
+  std::lock_guard lock(mutex_);
+  return db_
+      .Prepare(
+          "SELECT 1 FROM jobs WHERE id = ?1 AND (owner_id = ?2 OR EXISTS (SELECT 1 FROM "
+          "contributors WHERE job_id = ?1 AND user_id = ?2))")
+      .Bind(1, job_id)
+      .Bind(2, user_id)
+      .Step();
+}
+
+void HubStore::AddContributor(row_t job_id, row_t user_id) {
+  std::lock_guard lock(mutex_);
+  db_.Prepare("INSERT OR IGNORE INTO contributors(job_id, user_id, added) VALUES(?, ?, ?)")
+      .Bind(1, job_id)
+      .Bind(2, user_id)
+      .Bind(3, NowSeconds())
+      .Run();
+}
+
+std::vector<row_t> HubStore::Contributors(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT user_id FROM contributors WHERE job_id = ? ORDER BY user_id");
+  query.Bind(1, job_id);
+  std::vector<row_t> users;
+  while (query.Step()) users.push_back(query.Int(0));
+  return users;
+}
+
+Invitation HubStore::CreateInvitation(row_t job_id, row_t invited_by, const std::string& email,
+                                      double lifetime_s) {
+  if (email.find('@') == std::string::npos) {
+    throw HubError(ErrorKind::kBadRequest, "'" + email + "' is not an e-mail address");
+  }
+  const std::string code = RandomCode();
+  const double now = NowSeconds();
+  std::lock_guard lock(mutex_);
+  db_.Prepare(
+         "INSERT INTO invitations(hash, job_id, email, invited_by, created, expires) "
+         "VALUES(?, ?, ?, ?, ?, ?)")
+      .Bind(1, HashCode(code))
+      .Bind(2, job_id)
+      .Bind(3, email)
+      .Bind(4, invited_by)
+      .Bind(5, now)
+      .Bind(6, now + lifetime_s)
+      .Run();
+  return Invitation{job_id, email, code};
+}
+
+Job HubStore::AcceptInvitation(const std::string& code, row_t user_id) {
+  std::lock_guard lock(mutex_);
+  SqliteTransaction transaction(db_);
+  auto query = db_.Prepare("SELECT job_id, expires, accepted_by FROM invitations WHERE hash = ?");
+  query.Bind(1, HashCode(code));
+  if (!query.Step() || query.Real(1) < NowSeconds()) {
+    throw HubError(ErrorKind::kNotFound, "no such invitation, or it has expired");
+  }
+  const row_t job_id = query.Int(0);
+  if (!query.IsNull(2) && query.Int(2) != user_id) {
+    throw HubError(ErrorKind::kConflict, "this invitation was accepted by another user");
+  }
+  const double now = NowSeconds();
+  db_.Prepare("UPDATE invitations SET accepted_by = ?, accepted = ? WHERE hash = ?")
+      .Bind(1, user_id)
+      .Bind(2, now)
+      .Bind(3, HashCode(code))
+      .Run();
+  db_.Prepare("INSERT OR IGNORE INTO contributors(job_id, user_id, added) VALUES(?, ?, ?)")
+      .Bind(1, job_id)
+      .Bind(2, user_id)
+      .Bind(3, now)
+      .Run();
+  auto job = db_.Prepare("SELECT id, name, owner_id, created FROM jobs WHERE id = ?");
+  job.Bind(1, job_id);
+  job.Step();
+  Job result = ReadJob(job);
+  transaction.Commit();
+  return result;
+}
+
+SessionRecord HubStore::StartSession(row_t job_id, row_t device_id, row_t user_id) {
+  std::lock_guard lock(mutex_);
+  const double now = NowSeconds();
+  db_.Prepare("INSERT INTO sessions(job_id, device_id, user_id, started) VALUES(?, ?, ?, ?)")
+      .Bind(1, job_id)
+      .Bind(2, device_id)
+      .Bind(3, user_id)
+      .Bind(4, now)
+      .Run();
+  return SessionRecord{db_.LastInsertRowId(), job_id, device_id, user_id, now, std::nullopt};
+}
+
+std::optional<SessionRecord> HubStore::SessionById(row_t id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, job_id, device_id, user_id, started, ended FROM sessions WHERE id = ?");
+  query.Bind(1, id);
+  if (!query.Step()) return std::nullopt;
+  return ReadSession(query);
+}
+
+void HubStore::EndSession(row_t session_id) {
+  std::lock_guard lock(mutex_);
+  db_.Prepare("UPDATE sessions SET ended = ? WHERE id = ? AND ended IS NULL")
+      .Bind(1, NowSeconds())
+      .Bind(2, session_id)
+      .Run();
+}
+
+std::vector<SessionRecord> HubStore::Sessions(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, job_id, device_id, user_id, started, ended FROM sessions WHERE job_id = ? "
+      "ORDER BY id");
+  query.Bind(1, job_id);
+  std::vector<SessionRecord> sessions;
+  while (query.Step()) sessions.push_back(ReadSession(query));
+  return sessions;
+}
+
+FrameRecord HubStore::AddFrame(const FrameRecord& frame, bool* duplicate) {
+  std::lock_guard lock(mutex_);
+  SqliteTransaction transaction(db_);
+  auto existing = db_.Prepare(std::string("SELECT ") + kFrameColumns +
+                              " FROM frames WHERE job_id = ? AND client_id = ?");
+  existing.Bind(1, frame.job_id).Bind(2, frame.client_id);
+  if (existing.Step()) {
+    FrameRecord stored = ReadFrame(existing);
+    if (stored.sha256 != frame.sha256) {
+      throw HubError(ErrorKind::kConflict,
+                     "frame id '" + frame.client_id + "' was already used for a different image");
+    }
+    *duplicate = true;
+    return stored;
+  }
+  db_.Prepare(
+         "INSERT INTO frames(job_id, client_id, device_id, session_id, user_id, capture_time, "
+         "focal_px, metadata, sha256, file, received, state, reason) "
+         "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)")
+      .Bind(1, frame.job_id)
+      .Bind(2, frame.client_id)
+      .Bind(3, frame.device_id)
+      .Bind(4, frame.session_id)
+      .Bind(5, frame.user_id)
+      .Bind(6, frame.capture_time)
+      .Bind(7, frame.focal_px)
+      .Bind(8, frame.metadata)
+      .Bind(9, frame.sha256)
+      .Bind(10, frame.file)
+      .Bind(11, frame.received)
+      .Bind(12, FrameStateName(frame.state))
+      .Bind(13, frame.reason)
+      .Run();
+  FrameRecord stored = frame;
+  stored.id = db_.LastInsertRowId();
+  transaction.Commit();
+  *duplicate = false;
+  return stored;
+}
+
+std::vector<FrameRecord> HubStore::Frames(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns +
+                           " FROM frames WHERE job_id = ? ORDER BY id");
+  query.Bind(1, job_id);
+  std::vector<FrameRecord> frames;
+  while (query.Step()) frames.push_back(ReadFrame(query));
+  return frames;
+}
+
+std::optional<FrameRecord> HubStore::FrameById(row_t id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns + " FROM frames WHERE id = ?");
+  query.Bind(1, id);
+  if (!query.Step()) return std::nullopt;
+  return ReadFrame(query);
+}
+
+void HubStore::SetFrameStates(
+    const std::vector<std::pair<row_t, std::pair<FrameState, std::string>>>& states) {
+  if (states.empty()) return;
+  std::lock_guard lock(mutex_);
+  SqliteTransaction transaction(db_);
+  for (const auto& [id, state] : states) {
+    db_.Prepare("UPDATE frames SET state = ?, reason = ? WHERE id = ?")
+        .Bind(1, FrameStateName(state.first))
+        .Bind(2, state.second)
+        .Bind(3, id)
+        .Run();
+  }
+  transaction.Commit();
+}
+
+}  // namespace piazza::hub

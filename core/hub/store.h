@@ -1,0 +1,138 @@
+#pragma once
+// The hub's database: users, tokens, devices, jobs, contributors, invitations, acquisition
+// sessions and frames, in one SQLite file (hub.db) with a schema version. Every write is a
+// transaction committed to disk before the call returns, so whatever the hub acknowledged
+// survives a crash. Thread-safe: calls are serialised on one connection.
+//
+// Passwords are hashed with Argon2id (libsodium's crypto_pwhash_str); tokens and invitation
+// codes are 32 random bytes, of which only a hash is stored.
+
+#include <cstdint>
+#include <filesystem>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/hub/sqlite.h"
+
+namespace piazza::hub {
+
+using row_t = int64_t;
+
+struct User {
+  row_t id = 0;
+  std::string name;
+  std::string email;
+};
+
+struct DeviceRecord {
+  row_t id = 0;
+  row_t user_id = 0;
+  std::string stable_key;  // Device::StableKey(): account, manufacturer, model, OS.
+  std::string manufacturer, model, os;
+};
+
+struct Job {
+  row_t id = 0;
+  std::string name;
+  row_t owner_id = 0;
+  double created = 0;
+};
+
+struct SessionRecord {
+  row_t id = 0;
+  row_t job_id = 0, device_id = 0, user_id = 0;
+  double started = 0;
+  std::optional<double> ended;
+};
+
+enum class FrameState { kPending, kRegistered, kFailed };
+const char* FrameStateName(FrameState state);
+
+struct FrameRecord {
+  row_t id = 0;
+  row_t job_id = 0;
+  std::string client_id;  // Chosen by the client; unique per job, so a retry is not stored twice.
+  row_t device_id = 0, session_id = 0, user_id = 0;
+  double capture_time = 0;
+  std::optional<double> focal_px;  // From EXIF or the device.
+  std::string metadata;            // The client's JSON metadata, as sent (accelerometer, ...).
+  std::string sha256;              // Of the image file, hex.
+  std::string file;                // Relative to the job folder.
+  double received = 0;
+  FrameState state = FrameState::kPending;
+  std::string reason;  // Why it is pending or failed.
+};
+
+struct Invitation {
+  row_t job_id = 0;
+  std::string email;
+  std::string code;  // Only returned when created; the store keeps a hash.
+};
+
+class HubStore {
+ public:
+  static constexpr int kSchemaVersion = 1;
+  // Opens or creates `dir`/hub.db; throws StoreError for a database of a newer schema.
+  explicit HubStore(const std::filesystem::path& dir);
+
+  // Users. AddUser throws HubError(kConflict) for a taken name, kBadRequest for an empty
+  // name or a password shorter than 8 characters.
+  User AddUser(const std::string& name, const std::string& password, const std::string& email);
+  std::optional<User> FindUser(const std::string& name);
+  std::optional<User> UserById(row_t id);
+  bool CheckPassword(const std::string& name, const std::string& password);
+  size_t NumUsers();
+
+  // A new random token for the user, valid for `lifetime_s`.
+  std::string IssueToken(row_t user_id, double lifetime_s);
+  std::optional<User> UserForToken(const std::string& token);
+  void RevokeToken(const std::string& token);
+
+  // Returns the existing device with the same stable key, or a new one.
+  DeviceRecord RegisterDevice(row_t user_id, const std::string& manufacturer,
+                              const std::string& model, const std::string& os);
+  std::optional<DeviceRecord> DeviceById(row_t id);
+
+  // Jobs. Names are unique on the hub (kConflict).
+  Job CreateJob(row_t owner_id, const std::string& name);
+  std::optional<Job> JobById(row_t id);
+  std::optional<Job> JobByName(const std::string& name);
+  std::vector<Job> AllJobs();
+  std::vector<Job> JobsVisibleTo(row_t user_id);  // Owned or contributed to.
+  bool CanAccess(row_t user_id, row_t job_id);
+  void AddContributor(row_t job_id, row_t user_id);
+  std::vector<row_t> Contributors(row_t job_id);
+
+  Invitation CreateInvitation(row_t job_id, row_t invited_by, const std::string& email,
+                              double lifetime_s);
+  // Makes the user a contributor of the invitation's job; returns the job. kNotFound for an
+  // unknown or expired code, kConflict for one already used by someone else.
+  Job AcceptInvitation(const std::string& code, row_t user_id);
+
+  SessionRecord StartSession(row_t job_id, row_t device_id, row_t user_id);
+  std::optional<SessionRecord> SessionById(row_t id);
+  void EndSession(row_t session_id);
+  std::vector<SessionRecord> Sessions(row_t job_id);
+
+  // Inserts the frame (its file is already on disk). When the job already holds the client
+  // id, returns that frame and sets *duplicate (same content) or throws kConflict.
+  FrameRecord AddFrame(const FrameRecord& frame, bool* duplicate);
+  std::vector<FrameRecord> Frames(row_t job_id);
+  std::optional<FrameRecord> FrameById(row_t id);
+  void SetFrameStates(const std::vector<std::pair<row_t, std::pair<FrameState, std::string>>>&
+                          states);  // One transaction.
+
+ private:
+  void Migrate();
+  std::mutex mutex_;
+  SqliteDatabase db_;
+};
+
+// Current time, seconds since the epoch.
+double NowSeconds();
+// SHA-256 of `data`, lower-case hex.
+std::string Sha256Hex(std::string_view data);
+
+}  // namespace piazza::hub

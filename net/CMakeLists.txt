@@ -1,0 +1,15 @@
+# The network layer: Boost.Asio/Beast server and client, and the /api/v1 protocol. Never
+# includes Qt or VTK.
+piazza_add_library(piazza_net
+  SOURCES
+    api.cc
+    client.cc
+    http_message.cc
+    server.cc
+  PUBLIC
+    piazza_hub
+    nlohmann_json::nlohmann_json
+  PRIVATE
+    Boost::headers
+    Threads::Threads
+)

@@ -1,0 +1,395 @@
+#include "net/api.h"
+
+#include <cmath>
+
+#include "core/util/file.h"
+#include "core/util/logging.h"
+
+namespace piazza::net {
+namespace {
+
+using nlohmann::json;
+
+HttpResponse Json(int status, const json& body) {
+  HttpResponse response;
+  response.status = status;
+  response.body = body.dump();
+  return response;
+}
+
+HttpResponse Error(int status, const std::string& message) {
+  return Json(status, {{"error", message}});
+}
+
+const json& Field(const json& object, const char* name) {
+  if (!object.contains(name)) throw ParseError(std::string("missing field '") + name + "'");
+  return object[name];
+}
+
+std::string StringField(const json& object, const char* name) {
+  const json& value = Field(object, name);
+  if (!value.is_string()) throw ParseError(std::string("field '") + name + "' must be a string");
+  return value.get<std::string>();
+}
+
+std::string OptionalString(const json& object, const char* name) {
+  return object.contains(name) ? StringField(object, name) : std::string();
+}
+
+int64_t IntegerField(const json& object, const char* name) {
+  const json& value = Field(object, name);
+  if (!value.is_number_integer()) {
+    throw ParseError(std::string("field '") + name + "' must be an integer");
+  }
+  return value.get<int64_t>();
+}
+
+double NumberField(const json& object, const char* name) {
+  const json& value = Field(object, name);
+  if (!value.is_number() || !std::isfinite(value.get<double>())) {
+    throw ParseError(std::string("field '") + name + "' must be a finite number");
+  }
+  return value.get<double>();
+}
+
+void CheckVector3(const json& value, const std::string& what) {
+  if (!value.is_array() || value.size() != 3) throw ParseError(what + " must be [x, y, z]");
+  for (const json& v : value) {
+    if (!v.is_number() || !std::isfinite(v.get<double>())) {
+      throw ParseError(what + " must hold finite numbers");
+    }
+  }
+}
+
+hub::row_t IdSegment(const std::string& segment, const char* what) {
+  if (segment.empty() || segment.size() > 18 ||
+      segment.find_first_not_of("0123456789") != std::string::npos) {
+    throw ParseError(std::string("'") + segment + "' is not a " + what + " id");
+  }
+  return std::stoll(segment);
+}
+
+json JobToJson(const hub::Job& job, const hub::User& user) {
+  return {{"id", job.id},
+          {"name", job.name},
+          {"owner", job.owner_id},
+          {"role", job.owner_id == user.id ? "owner" : "contributor"},
+          {"created", job.created}};
+}
+
+json FrameToJson(const hub::FrameRecord& frame) {
+  return {{"id", frame.id},
+          {"frame_id", frame.client_id},
+          {"device", frame.device_id},
+          {"session", frame.session_id},
+          {"capture_time", frame.capture_time},
+          {"state", hub::FrameStateName(frame.state)},
+          {"reason", frame.reason},
+          {"sha256", frame.sha256}};
+}
+
+json CameraToJson(const Camera& camera) {
+  return {{"id", camera.camera_id},
+          {"model", camera.ModelName()},
+          {"width", camera.width},
+          {"height", camera.height},
+          {"params", camera.params}};
+}
+
+std::string BearerToken(const HttpRequest& request, const Target& target) {
+  const std::string header = request.Header("authorization");
+  if (header.rfind("Bearer ", 0) == 0) return header.substr(7);
+  const auto query = target.query.find("token");
+  return query == target.query.end() ? std::string() : query->second;
+}
+
+}  // namespace
+
+nlohmann::json ParseJsonObject(const std::string& body) {
+  json parsed = json::parse(body, nullptr, false);
+  if (parsed.is_discarded()) throw ParseError("the body is not valid JSON");
+  if (!parsed.is_object()) throw ParseError("the body must be a JSON object");
+  return parsed;
+}
+
+hub::FrameUpload ParseFrameUpload(const std::vector<MultipartPart>& parts) {
+  const MultipartPart* metadata = nullptr;
+  const MultipartPart* image = nullptr;
+  for (const MultipartPart& part : parts) {
+    if (part.name == "metadata") metadata = &part;
+    if (part.name == "image") image = &part;
+  }
+  if (!metadata) throw ParseError("the upload has no 'metadata' part");
+  if (!image) throw ParseError("the upload has no 'image' part");
+  const json meta = ParseJsonObject(metadata->data);
+  hub::FrameUpload upload;
+  upload.client_id = StringField(meta, "frame_id");
+  upload.session_id = IntegerField(meta, "session");
+  upload.capture_time = meta.contains("capture_time") ? NumberField(meta, "capture_time") : 0.0;
+  if (meta.contains("focal_px")) {
+    upload.focal_px = NumberField(meta, "focal_px");
+    if (*upload.focal_px <= 0) throw ParseError("field 'focal_px' must be positive");
+  }
+  if (meta.contains("gravity")) CheckVector3(meta["gravity"], "field 'gravity'");
+  if (meta.contains("accelerometer")) {
+    const json& samples = meta["accelerometer"];
+    if (!samples.is_array() || samples.size() > 10000) {
+      throw ParseError("field 'accelerometer' must be an array of at most 10000 samples");
+    }
+    for (const json& sample : samples) CheckVector3(sample, "each accelerometer sample");
+  }
+  upload.metadata = meta.dump();
+  upload.bytes = image->data;
+  return upload;
+}
+
+nlohmann::json ModelToJson(const ModelSnapshot& snapshot, size_t max_points) {
+  json cameras = json::array();
+  for (const auto& view : snapshot.cameras) {
+    const Eigen::Quaterniond& q = view.cam_from_world.rotation;
+    const Eigen::Vector3d& t = view.cam_from_world.translation;
+    cameras.push_back({{"image", view.image_id},
+                       {"name", view.name},
+                       {"device", view.device_id},
+                       {"session", view.session_id},
+                       {"qvec", {q.w(), q.x(), q.y(), q.z()}},
+                       {"tvec", {t.x(), t.y(), t.z()}},
+                       {"camera", CameraToJson(view.camera)}});
+  }
+  const size_t n = snapshot.points.size();
+  const size_t step = max_points > 0 && n > max_points ? (n + max_points - 1) / max_points : 1;
+  std::vector<double> xyz;
+  std::vector<int> rgb, devices;
+  for (size_t i = 0; i < n; i += step) {
+    const auto& point = snapshot.points[i];
+    for (int k = 0; k < 3; ++k) xyz.push_back(std::round(point.xyz[k] * 1000.0) / 1000.0);
+    for (int k = 0; k < 3; ++k) rgb.push_back(point.color[k]);
+    devices.push_back(static_cast<int>(point.devices.size()));
+  }
+  json device_list = json::object();
+  for (const auto& [id, device] : snapshot.devices) {
+    device_list[std::to_string(id)] = {{"manufacturer", device.manufacturer},
+                                       {"model", device.model},
+                                       {"os", device.os},
+                                       {"account", device.account}};
+  }
+  return {{"version", snapshot.version},
+          {"changed", true},
+          {"models", snapshot.num_models},
+          {"frames", snapshot.num_frames},
+          {"devices", device_list},
+          {"cameras", cameras},
+          {"num_points", n},
+          {"points", {{"xyz", xyz}, {"rgb", rgb}, {"devices", devices}}}};
+}
+
+int StatusFor(hub::ErrorKind kind) {
+  switch (kind) {
+    case hub::ErrorKind::kBadRequest:
+      return 400;
+    case hub::ErrorKind::kUnauthorized:
+      return 401;
+    case hub::ErrorKind::kForbidden:
+      return 403;
+    case hub::ErrorKind::kNotFound:
+      return 404;
+    case hub::ErrorKind::kConflict:
+      return 409;
+    case hub::ErrorKind::kTooLarge:
+      return 413;
+    case hub::ErrorKind::kUnprocessable:
+      return 422;
+  }
+  return 500;
+}
+
+hub::User ApiRouter::Authenticate(const HttpRequest& request, const Target& target) {
+  return hub_.Authenticate(BearerToken(request, target));
+}
+
+HttpResponse ApiRouter::Handle(const HttpRequest& request) {
+  try {
+    return Route(request);
+  } catch (const hub::HubError& error) {
+    return Error(StatusFor(error.kind()), error.what());
+  } catch (const ParseError& error) {
+    return Error(400, error.what());
+  } catch (const json::exception& error) {
+    return Error(400, std::string("malformed JSON field: ") + error.what());
+  } catch (const std::exception& error) {
+    spdlog::error("{} {}: {}", request.method, request.target, error.what());
+    return Error(500, std::string("internal error: ") + error.what());
+  }
+}
+
+HttpResponse ApiRouter::Route(const HttpRequest& request) {
+  const Target target = ParseTarget(request.target);
+  const std::vector<std::string> segments = target.Segments();
+  const std::string& method = request.method;
+  if (segments.size() < 3 || segments[0] != "api" || segments[1] != "v1") {
+    return Error(404, "no such resource: " + target.path + " (the API is under /api/v1)");
+  }
+  const std::string& resource = segments[2];
+  if (resource == "health" && method == "GET") {
+    return Json(200, {{"ok", true}, {"api", "v1"}});
+  }
+  if (resource == "users" && segments.size() == 3 && method == "POST") {
+    const json body = ParseJsonObject(request.body);
+    const hub::User user = hub_.RegisterUser(
+        StringField(body, "name"), StringField(body, "password"), OptionalString(body, "email"));
+    return Json(201, {{"id", user.id}, {"name", user.name}});
+  }
+  if (resource == "login" && method == "POST") {
+    const json body = ParseJsonObject(request.body);
+    const std::string name = StringField(body, "name");
+    const std::string token = hub_.Login(name, StringField(body, "password"));
+    const hub::User user = hub_.Authenticate(token);
+    return Json(200, {{"token", token}, {"user", {{"id", user.id}, {"name", user.name}}}});
+  }
+  const hub::User user = Authenticate(request, target);
+  if (resource == "logout" && method == "POST") {
+    hub_.Logout(BearerToken(request, target));
+    return Json(200, {{"ok", true}});
+  }
+  if (resource == "devices" && segments.size() == 3 && method == "POST") {
+    const json body = ParseJsonObject(request.body);
+    const hub::DeviceRecord device =
+        hub_.RegisterDevice(user, OptionalString(body, "manufacturer"),
+                            OptionalString(body, "model"), OptionalString(body, "os"));
+    return Json(201, {{"id", device.id}, {"stable_key", device.stable_key}});
+  }
+  if (resource == "invitations" && segments.size() == 5 && segments[4] == "accept" &&
+      method == "POST") {
+    const hub::Job job = hub_.AcceptInvitation(user, segments[3]);
+    return Json(200, JobToJson(job, user));
+  }
+  if (resource == "jobs") return JobRoute(request, target, segments);
+  return Error(404, "no such resource: " + target.path);
+}
+
+HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& target,
+                                 const std::vector<std::string>& segments) {
+  const std::string& method = request.method;
+  const hub::User user = Authenticate(request, target);
+  if (segments.size() == 3) {
+    if (method == "GET") {
+      json jobs = json::array();
+      for (const hub::Job& job : hub_.ListJobs(user)) {
+        if (target.query.count("name") && target.query.at("name") != job.name) continue;
+        jobs.push_back(JobToJson(job, user));
+      }
+      return Json(200, {{"jobs", jobs}});
+    }
+    if (method == "POST") {
+      const json body = ParseJsonObject(request.body);
+      return Json(201, JobToJson(hub_.CreateJob(user, StringField(body, "name")), user));
+    }
+    return Error(405, "use GET or POST on /api/v1/jobs");
+  }
+  const hub::row_t job_id = IdSegment(segments[3], "job");
+  const hub::Job job = hub_.OpenJob(user, job_id);
+  const std::string sub = segments.size() > 4 ? segments[4] : "";
+  if (sub.empty() && method == "GET") {
+    json result = JobToJson(job, user);
+    const hub::RuntimeStatus status = hub_.Status(user, job_id);
+    size_t registered = 0, failed = 0, total = 0;
+    for (const hub::FrameRecord& frame : hub_.Frames(user, job_id)) {
+      ++total;
+      registered += frame.state == hub::FrameState::kRegistered;
+      failed += frame.state == hub::FrameState::kFailed;
+    }
+    result["frames"] = {{"total", total}, {"registered", registered}, {"failed", failed}};
+    result["queue"] = status.queued;
+    result["idle"] = status.idle;
+    result["version"] = status.version;
+    return Json(200, result);
+  }
+  if (sub == "sessions" && segments.size() == 5 && method == "POST") {
+    const json body = ParseJsonObject(request.body);
+    const hub::SessionRecord session =
+        hub_.StartSession(user, job_id, IntegerField(body, "device"));
+    return Json(201, {{"id", session.id}, {"device", session.device_id}});
+  }
+  if (sub == "sessions" && segments.size() == 7 && segments[6] == "end" && method == "POST") {
+    hub_.EndSession(user, job_id, IdSegment(segments[5], "session"));
+    return Json(200, {{"ok", true}});
+  }
+  if (sub == "frames" && segments.size() == 5 && method == "POST") {
+    const hub::FrameUpload upload =
+        ParseFrameUpload(ParseMultipart(request.Header("content-type"), request.body));
+    const hub::UploadResult result = hub_.UploadFrame(user, job_id, upload);
+    json body = FrameToJson(result.frame);
+    body["duplicate"] = result.duplicate;
+    return Json(result.duplicate ? 200 : 201, body);
+  }
+  if (sub == "frames" && segments.size() == 5 && method == "GET") {
+    json frames = json::array();
+    for (const hub::FrameRecord& frame : hub_.Frames(user, job_id)) {
+      frames.push_back(FrameToJson(frame));
+    }
+    return Json(200, {{"frames", frames}});
+  }
+  if (sub == "model" && method == "GET") {
+    const auto snapshot = hub_.Snapshot(user, job_id);
+    const uint64_t since =
+        target.query.count("since") ? IdSegment(target.query.at("since"), "version") : 0;
+    const size_t max_points = target.query.count("max_points")
+                                  ? IdSegment(target.query.at("max_points"), "point count")
+                                  : 0;
+    if (!snapshot) return Json(200, {{"version", 0}, {"changed", since != 0}});
+    if (target.query.count("since") && snapshot->version == since) {
+      return Json(200, {{"version", since}, {"changed", false}});
+    }
+    return Json(200, ModelToJson(*snapshot, max_points));
+  }
+  if (sub == "cameras" && method == "GET") {
+    json cameras = json::array();
+    if (const auto snapshot = hub_.Snapshot(user, job_id)) {
+      std::map<camera_t, Camera> unique;
+      for (const auto& view : snapshot->cameras) unique[view.camera.camera_id] = view.camera;
+      for (const auto& [id, camera] : unique) cameras.push_back(CameraToJson(camera));
+    }
+    return Json(200, {{"cameras", cameras}});
+  }
+  if (sub == "export" && method == "GET") {
+    const std::string format = target.query.count("format") ? target.query.at("format") : "";
+    const hub::ExportFormat kind = hub::ExportFormatFromName(format);
+    const std::filesystem::path temp =
+        hub_.JobDir(job_id) /
+        ("export.tmp" + std::to_string(static_cast<long>(hub::NowSeconds() * 1e6)));
+    HttpResponse response;
+    try {
+      hub_.Export(user, job_id, kind, temp);
+      if (kind == hub::ExportFormat::kPly) {
+        response.content_type = "application/octet-stream";
+        response.body = ReadFileToString(temp);
+        response.headers.emplace_back("Content-Disposition",
+                                      "attachment; filename=\"" + job.name + ".ply\"");
+      } else {
+        std::vector<std::pair<std::string, std::string>> files;
+        for (const auto& entry : std::filesystem::directory_iterator(temp)) {
+          files.emplace_back("sparse/" + entry.path().filename().string(),
+                             ReadFileToString(entry.path()));
+        }
+        std::sort(files.begin(), files.end());
+        response.content_type = "application/x-tar";
+        response.body = MakeTar(files);
+        response.headers.emplace_back("Content-Disposition",
+                                      "attachment; filename=\"" + job.name + ".tar\"");
+      }
+    } catch (...) {
+      std::filesystem::remove_all(temp);
+      throw;
+    }
+    std::filesystem::remove_all(temp);
+    return response;
+  }
+  if (sub == "invitations" && segments.size() == 5 && method == "POST") {
+    const json body = ParseJsonObject(request.body);
+    const hub::InvitationResult invitation = hub_.Invite(user, job_id, StringField(body, "email"));
+    return Json(201, {{"link", invitation.link}, {"code", invitation.code}});
+  }
+  return Error(404, "no such resource: " + target.path);
+}
+
+}  // namespace piazza::net

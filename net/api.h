@@ -1,0 +1,45 @@
+#pragma once
+// The phone protocol, /api/v1 (docs/protocol.md, docs/openapi.yaml): maps HTTP requests onto
+// hub::Hub calls and their results onto JSON. Knows the wire format, not the algorithms.
+// Handle() never throws: every failure becomes a status and {"error": "..."}.
+
+#include <nlohmann/json.hpp>
+
+#include <string>
+
+#include "core/hub/hub.h"
+#include "net/http_message.h"
+
+namespace piazza::net {
+
+// Parses an upload's multipart parts ("metadata": JSON, "image": the file) into a
+// FrameUpload. Throws ParseError naming the missing or malformed field.
+hub::FrameUpload ParseFrameUpload(const std::vector<MultipartPart>& parts);
+// Parses a JSON body into an object; throws ParseError for malformed JSON or a non-object.
+nlohmann::json ParseJsonObject(const std::string& body);
+
+// The compact model a phone polls: cameras (device, session, pose, intrinsics) and points
+// as flat arrays (xyz in millimetre precision, rgb, number of observing devices).
+// `max_points` subsamples the points evenly (0: all).
+nlohmann::json ModelToJson(const ModelSnapshot& snapshot, size_t max_points);
+
+// The HTTP status for a hub error kind.
+int StatusFor(hub::ErrorKind kind);
+
+class ApiRouter {
+ public:
+  explicit ApiRouter(hub::Hub& hub) : hub_(hub) {}
+  HttpResponse Handle(const HttpRequest& request);
+  // The user behind the request's token (Authorization: Bearer, or ?token=); throws
+  // HubError(kUnauthorized).
+  hub::User Authenticate(const HttpRequest& request, const Target& target);
+  hub::Hub& hub() { return hub_; }
+
+ private:
+  HttpResponse Route(const HttpRequest& request);
+  HttpResponse JobRoute(const HttpRequest& request, const Target& target,
+                        const std::vector<std::string>& segments);
+  hub::Hub& hub_;
+};
+
+}  // namespace piazza::net

@@ -1,0 +1,168 @@
+#include "net/client.h"
+
+#include <boost/asio.hpp>
+#include <boost/beast.hpp>
+
+#include <atomic>
+#include <chrono>
+#include <thread>
+
+namespace piazza::net {
+namespace {
+
+namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+using tcp = asio::ip::tcp;
+
+std::chrono::steady_clock::duration Seconds(double s) {
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(s));
+}
+
+}  // namespace
+
+nlohmann::json ClientResponse::Json() const {
+  nlohmann::json json = nlohmann::json::parse(body, nullptr, false);
+  return json.is_discarded() ? nlohmann::json() : json;
+}
+
+std::string ClientResponse::ErrorMessage() const {
+  const nlohmann::json json = Json();
+  if (json.is_object() && json.contains("error") && json["error"].is_string()) {
+    return json["error"].get<std::string>();
+  }
+  return body.substr(0, 200);
+}
+
+HubClient::HubClient(const std::string& url, double timeout_s) : timeout_s_(timeout_s) {
+  const std::string prefix = "http://";
+  if (url.rfind(prefix, 0) != 0) throw ParseError("hub URL must start with http://: " + url);
+  std::string rest = url.substr(prefix.size());
+  if (const size_t slash = rest.find('/'); slash != std::string::npos) rest.resize(slash);
+  const size_t colon = rest.rfind(':');
+  host_ = colon == std::string::npos ? rest : rest.substr(0, colon);
+  port_ = colon == std::string::npos ? "80" : rest.substr(colon + 1);
+  if (host_.empty() || port_.empty()) throw ParseError("no host or port in hub URL " + url);
+}
+
+ClientResponse HubClient::Get(const std::string& target) { return Request("GET", target, "", ""); }
+
+ClientResponse HubClient::PostJson(const std::string& target, const nlohmann::json& body) {
+  return Request("POST", target, "application/json", body.dump());
+}
+
+ClientResponse HubClient::Post(const std::string& target, const std::string& content_type,
+                               std::string body) {
+  return Request("POST", target, content_type, std::move(body));
+}
+
+ClientResponse HubClient::Request(const std::string& method, const std::string& target,
+                                  const std::string& content_type, std::string body) {
+  try {
+    asio::io_context io;
+    tcp::resolver resolver(io);
+    beast::tcp_stream stream(io);
+    stream.expires_after(Seconds(timeout_s_));
+    stream.connect(resolver.resolve(host_, port_));
+    http::request<http::string_body> request(http::string_to_verb(method), target, 11);
+    request.set(http::field::host, host_ + ":" + port_);
+    request.set(http::field::user_agent, "piazza-client");
+    if (!token_.empty()) request.set(http::field::authorization, "Bearer " + token_);
+    if (!content_type.empty()) request.set(http::field::content_type, content_type);
+    request.body() = std::move(body);
+    request.keep_alive(false);
+    request.prepare_payload();
+    beast::error_code write_error;
+    http::write(stream, request, write_error);
+    // A hub that refuses a request early (413) answers before the body is sent: read the
+    // answer even when writing the rest failed.
+    if (write_error && write_error != asio::error::broken_pipe &&
+        write_error != asio::error::connection_reset) {
+      throw boost::system::system_error(write_error);
+    }
+    beast::flat_buffer buffer;
+    http::response_parser<http::string_body> parser;
+    parser.body_limit(1u << 30);
+    http::read(stream, buffer, parser);
+    auto response = parser.release();
+    beast::error_code ignored;
+    stream.socket().shutdown(tcp::socket::shutdown_both, ignored);
+    ClientResponse result;
+    result.status = static_cast<int>(response.result_int());
+    result.content_type = std::string(response[http::field::content_type]);
+    result.body = std::move(response.body());
+    return result;
+  } catch (const boost::system::system_error& error) {
+    throw ConnectionError("hub " + host_ + ":" + port_ + ": " + error.code().message());
+  }
+}
+
+struct EventStream::Impl {
+  asio::io_context io;
+  websocket::stream<beast::tcp_stream> ws{io};
+  beast::flat_buffer buffer;
+  Handler handler;
+  std::thread thread;
+  std::atomic<bool> open{false};
+
+  void DoRead() {
+    ws.async_read(buffer, [this](beast::error_code error, size_t) {
+      if (error) {
+        open = false;
+        return;
+      }
+      const std::string message = beast::buffers_to_string(buffer.data());
+      buffer.consume(buffer.size());
+      handler(message);
+      DoRead();
+    });
+  }
+};
+
+EventStream::EventStream(const HubClient& client, const std::string& target, Handler on_message)
+    : impl_(std::make_unique<Impl>()) {
+  impl_->handler = std::move(on_message);
+  try {
+    tcp::resolver resolver(impl_->io);
+    auto& lowest = beast::get_lowest_layer(impl_->ws);
+    lowest.expires_after(std::chrono::seconds(10));
+    lowest.connect(resolver.resolve(client.host(), client.port()));
+    lowest.expires_never();
+    impl_->ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::client));
+    const std::string token = client.token();
+    impl_->ws.set_option(websocket::stream_base::decorator([token](websocket::request_type& req) {
+      if (!token.empty()) req.set(http::field::authorization, "Bearer " + token);
+    }));
+    impl_->ws.handshake(client.host() + ":" + client.port(), target);
+  } catch (const boost::system::system_error& error) {
+    throw ConnectionError("event stream " + target + ": " + error.code().message());
+  }
+  impl_->open = true;
+  impl_->DoRead();
+  impl_->thread = std::thread([impl = impl_.get()] { impl->io.run(); });
+}
+
+EventStream::~EventStream() { Close(); }
+
+void EventStream::Close() {
+  if (!impl_->thread.joinable()) return;
+  asio::post(impl_->io, [impl = impl_.get()] {
+    if (impl->ws.is_open()) {
+      impl->ws.async_close(websocket::close_code::normal, [](beast::error_code) {});
+    }
+  });
+  // The close handshake ends the read loop; bound the wait in case the hub is gone.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+  while (impl_->open && std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  impl_->io.stop();
+  impl_->thread.join();
+  impl_->open = false;
+}
+
+bool EventStream::open() const { return impl_->open; }
+
+}  // namespace piazza::net

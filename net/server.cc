@@ -1,0 +1,425 @@
+#include "net/server.h"
+
+#include <boost/asio.hpp>
+#include <boost/beast.hpp>
+
+#include <array>
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <mutex>
+#include <optional>
+#include <thread>
+#include <vector>
+
+#include "core/util/logging.h"
+#include "net/api.h"
+
+namespace piazza::net {
+namespace {
+
+namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+using tcp = asio::ip::tcp;
+
+struct ServerState {
+  ServerState(hub::Hub& hub_in, ServerOptions options_in)
+      : hub(hub_in), router(hub_in), options(std::move(options_in)) {}
+  hub::Hub& hub;
+  ApiRouter router;
+  ServerOptions options;
+  std::atomic<bool> stopping{false};
+  std::mutex mutex;
+  std::condition_variable drained;
+  int in_flight = 0;  // Requests whose header arrived and whose answer is not yet written.
+  std::vector<std::function<void()>> closers;  // Close every WebSocket (under mutex).
+
+  void BeginRequest() {
+    std::lock_guard lock(mutex);
+    ++in_flight;
+  }
+  void EndRequest() {
+    std::lock_guard lock(mutex);
+    --in_flight;
+    drained.notify_all();
+  }
+};
+
+std::chrono::steady_clock::duration Seconds(double s) {
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(s));
+}
+
+class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
+ public:
+  WebSocketSession(tcp::socket&& socket, ServerState& state, hub::row_t job_id, std::string peer)
+      : ws_(std::move(socket)), state_(state), job_id_(job_id), peer_(std::move(peer)) {}
+
+  ~WebSocketSession() {
+    if (subscription_) state_.hub.events().Unsubscribe(subscription_);
+  }
+
+  void Run(http::request<http::string_body> request) {
+    beast::get_lowest_layer(ws_).expires_never();
+    ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+    ws_.async_accept(request,
+                     beast::bind_front_handler(&WebSocketSession::OnAccept, shared_from_this()));
+  }
+
+  // Thread-safe: queues the message on the session's strand.
+  void Send(std::string message) {
+    asio::post(ws_.get_executor(), [self = shared_from_this(), m = std::move(message)]() mutable {
+      self->Queue(std::move(m));
+    });
+  }
+
+  void Close() {
+    asio::post(ws_.get_executor(), [self = shared_from_this()] {
+      if (self->ws_.is_open()) {
+        self->ws_.async_close(websocket::close_code::going_away, [self](beast::error_code) {});
+      }
+    });
+  }
+
+ private:
+  void OnAccept(beast::error_code error) {
+    if (error) return;
+    spdlog::info("{}: events of job {} subscribed", peer_, job_id_);
+    std::weak_ptr<WebSocketSession> weak = weak_from_this();
+    subscription_ = state_.hub.events().Subscribe(job_id_, [weak](const hub::HubEvent& event) {
+      if (auto self = weak.lock()) self->Send(event.ToJson());
+    });
+    {
+      std::lock_guard lock(state_.mutex);
+      state_.closers.push_back([weak] {
+        if (auto self = weak.lock()) self->Close();
+      });
+    }
+    DoRead();
+  }
+
+  void Queue(std::string message) {
+    if (queue_.size() >= state_.options.max_queued_messages) {
+      ++dropped_;  // A slow reader: it can always fetch the model itself.
+      return;
+    }
+    queue_.push_back(std::move(message));
+    if (queue_.size() == 1) DoWrite();
+  }
+
+  void DoWrite() {
+    ws_.text(true);
+    ws_.async_write(asio::buffer(queue_.front()),
+                    beast::bind_front_handler(&WebSocketSession::OnWrite, shared_from_this()));
+  }
+
+  void OnWrite(beast::error_code error, size_t) {
+    if (error) {
+      queue_.clear();
+      return;
+    }
+    queue_.pop_front();
+    if (!queue_.empty()) DoWrite();
+  }
+
+  void DoRead() {
+    ws_.async_read(buffer_,
+                   beast::bind_front_handler(&WebSocketSession::OnRead, shared_from_this()));
+  }
+
+  void OnRead(beast::error_code error, size_t) {
+    if (error) {
+      if (subscription_) state_.hub.events().Unsubscribe(subscription_);
+      subscription_ = 0;
+      return;
+    }
+    buffer_.consume(buffer_.size());  // Clients have nothing to say; keep the connection.
+    DoRead();
+  }
+
+  websocket::stream<beast::tcp_stream> ws_;
+  beast::flat_buffer buffer_;
+  ServerState& state_;
+  hub::row_t job_id_;
+  std::string peer_;
+  uint64_t subscription_ = 0;
+  std::deque<std::string> queue_;
+  size_t dropped_ = 0;
+};
+
+class HttpSession : public std::enable_shared_from_this<HttpSession> {
+ public:
+  HttpSession(tcp::socket&& socket, ServerState& state, std::string peer)
+      : stream_(std::move(socket)), state_(state), peer_(std::move(peer)) {}
+
+  void Run() {
+    asio::dispatch(stream_.get_executor(),
+                   beast::bind_front_handler(&HttpSession::DoRead, shared_from_this()));
+  }
+
+ private:
+  void DoRead() {
+    parser_.emplace();
+    parser_->header_limit(16 * 1024);
+    parser_->body_limit(state_.options.max_request_bytes);
+    stream_.expires_after(Seconds(state_.options.read_timeout_s));
+    http::async_read_header(stream_, buffer_, *parser_,
+                            beast::bind_front_handler(&HttpSession::OnHeader, shared_from_this()));
+  }
+
+  void OnHeader(beast::error_code error, size_t) {
+    if (error == http::error::body_limit) {  // The Content-Length alone is over the limit.
+      WriteError(413,
+                 "the request is larger than the limit of " +
+                     std::to_string(state_.options.max_request_bytes) + " bytes",
+                 true);
+      return;
+    }
+    if (error) {
+      const bool parse_error =
+          error.category() == http::make_error_code(http::error::bad_target).category() &&
+          error != http::error::end_of_stream && error != http::error::partial_message;
+      if (parse_error) {
+        WriteError(400, "malformed HTTP request: " + error.message(), true);
+      } else {
+        Shutdown();
+      }
+      return;
+    }
+    state_.BeginRequest();
+    counted_ = true;
+    const auto length = parser_->content_length();
+    if (length && *length > state_.options.max_request_bytes) {
+      WriteError(413,
+                 "the request has " + std::to_string(*length) + " bytes, more than the limit of " +
+                     std::to_string(state_.options.max_request_bytes),
+                 true);
+      return;
+    }
+    http::async_read(stream_, buffer_, *parser_,
+                     beast::bind_front_handler(&HttpSession::OnBody, shared_from_this()));
+  }
+
+  void OnBody(beast::error_code error, size_t) {
+    if (error == http::error::body_limit) {
+      WriteError(413, "the request body is over the limit", true);
+      return;
+    }
+    if (error == beast::error::timeout) {  // tcp_stream has closed the socket already.
+      spdlog::warn("{}: disconnected: the request did not arrive within {} s", peer_,
+                   state_.options.read_timeout_s);
+      Finish();
+      return;
+    }
+    if (error) {
+      Finish();
+      Shutdown();
+      return;
+    }
+    http::request<http::string_body> request = parser_->release();
+    if (websocket::is_upgrade(request)) {
+      Upgrade(std::move(request));
+      return;
+    }
+    HttpRequest message;
+    message.method = std::string(request.method_string());
+    message.target = std::string(request.target());
+    for (const auto& field : request) {
+      std::string name(field.name_string());
+      std::transform(name.begin(), name.end(), name.begin(),
+                     [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+      message.headers[name] = std::string(field.value());
+    }
+    message.body = std::move(request.body());
+    HttpResponse response = state_.router.Handle(message);
+    if (message.method == "POST" || response.status >= 400) {
+      spdlog::info("{} {} {} -> {}", peer_, message.method, message.target.substr(0, 80),
+                   response.status);
+    }
+    Write(response, !request.keep_alive() || state_.stopping);
+  }
+
+  void Upgrade(http::request<http::string_body> request) {
+    HttpResponse refusal;
+    try {
+      const Target target = ParseTarget(std::string(request.target()));
+      const auto segments = target.Segments();
+      if (segments.size() != 5 || segments[0] != "api" || segments[1] != "v1" ||
+          segments[2] != "jobs" || segments[4] != "events") {
+        throw hub::HubError(hub::ErrorKind::kNotFound,
+                            "WebSockets are served at /api/v1/jobs/{id}/events");
+      }
+      HttpRequest upgrade;
+      upgrade.headers["authorization"] = std::string(request[http::field::authorization]);
+      const hub::User user = state_.router.Authenticate(upgrade, target);
+      const hub::row_t job_id = std::stoll(segments[3]);
+      state_.hub.OpenJob(user, job_id);
+      Finish();
+      std::make_shared<WebSocketSession>(stream_.release_socket(), state_, job_id, peer_)
+          ->Run(std::move(request));
+      return;
+    } catch (const hub::HubError& error) {
+      refusal.status = StatusFor(error.kind());
+      refusal.body = nlohmann::json{{"error", error.what()}}.dump();
+    } catch (const std::exception& error) {
+      refusal.status = 400;
+      refusal.body = nlohmann::json{{"error", error.what()}}.dump();
+    }
+    Write(refusal, true);
+  }
+
+  void WriteError(int status, const std::string& message, bool close) {
+    HttpResponse response;
+    response.status = status;
+    response.body = nlohmann::json{{"error", message}}.dump();
+    spdlog::info("{}: {} {}", peer_, status, message);
+    Write(response, close);
+  }
+
+  void Write(const HttpResponse& message, bool close) {
+    auto response = std::make_shared<http::response<http::string_body>>();
+    response->version(11);
+    response->result(static_cast<http::status>(message.status));
+    response->set(http::field::server, "piazza-hub");
+    response->set(http::field::content_type, message.content_type);
+    for (const auto& [name, value] : message.headers) response->set(name, value);
+    response->keep_alive(!close);
+    response->body() = message.body;
+    response->prepare_payload();
+    stream_.expires_after(Seconds(state_.options.read_timeout_s));
+    http::async_write(
+        stream_, *response,
+        [self = shared_from_this(), response, close](beast::error_code error, size_t) {
+          self->Finish();
+          if (error || close) {
+            self->Shutdown();
+          } else {
+            self->DoRead();
+          }
+        });
+  }
+
+  void Finish() {
+    if (counted_) state_.EndRequest();
+    counted_ = false;
+  }
+
+  void Shutdown() {
+    beast::error_code ignored;
+    stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+    // Read and drop what the client still sends (e.g. the rest of a body over the limit), so
+    // closing does not reset the connection before it has read the answer. Bounded in time.
+    stream_.expires_after(Seconds(std::min(5.0, state_.options.read_timeout_s)));
+    Drain();
+  }
+
+  void Drain() {
+    stream_.async_read_some(asio::buffer(drain_buffer_),
+                            [self = shared_from_this()](beast::error_code error, size_t) {
+                              if (!error) self->Drain();
+                            });
+  }
+
+  beast::tcp_stream stream_;
+  beast::flat_buffer buffer_;
+  std::optional<http::request_parser<http::string_body>> parser_;
+  ServerState& state_;
+  std::string peer_;
+  bool counted_ = false;
+  std::array<char, 16384> drain_buffer_;
+};
+
+}  // namespace
+
+struct HubServer::Impl {
+  Impl(hub::Hub& hub, ServerOptions options)
+      : state(hub, std::move(options)), acceptor(asio::make_strand(io)) {}
+
+  void DoAccept() {
+    acceptor.async_accept(
+        asio::make_strand(io), [this](beast::error_code error, tcp::socket socket) {
+          if (error) {
+            if (!state.stopping && acceptor.is_open()) DoAccept();
+            return;
+          }
+          beast::error_code ignored;
+          const auto endpoint = socket.remote_endpoint(ignored);
+          const std::string peer =
+              endpoint.address().to_string() + ":" + std::to_string(endpoint.port());
+          spdlog::debug("connection from {}", peer);
+          std::make_shared<HttpSession>(std::move(socket), state, peer)->Run();
+          DoAccept();
+        });
+  }
+
+  asio::io_context io;
+  ServerState state;
+  tcp::acceptor acceptor;
+  std::vector<std::thread> threads;
+  uint16_t port = 0;
+};
+
+HubServer::HubServer(hub::Hub& hub, ServerOptions options)
+    : impl_(std::make_unique<Impl>(hub, std::move(options))) {}
+
+HubServer::~HubServer() { Stop(); }
+
+void HubServer::Start() {
+  Impl& impl = *impl_;
+  const ServerOptions& options = impl.state.options;
+  beast::error_code error;
+  const auto address = asio::ip::make_address(options.address, error);
+  if (error) throw std::runtime_error("'" + options.address + "' is not an IP address");
+  const tcp::endpoint endpoint(address, options.port);
+  impl.acceptor.open(endpoint.protocol(), error);
+  if (!error) impl.acceptor.set_option(asio::socket_base::reuse_address(true), error);
+  if (!error) impl.acceptor.bind(endpoint, error);
+  if (!error) impl.acceptor.listen(asio::socket_base::max_listen_connections, error);
+  if (error) {
+    throw std::runtime_error("cannot listen on " + options.address + ":" +
+                             std::to_string(options.port) + ": " + error.message());
+  }
+  impl.port = impl.acceptor.local_endpoint().port();
+  impl.DoAccept();
+  for (int i = 0; i < std::max(1, options.threads); ++i) {
+    impl.threads.emplace_back([&impl] { impl.io.run(); });
+  }
+  spdlog::info("hub listening on {}", url());
+}
+
+void HubServer::Stop() {
+  Impl& impl = *impl_;
+  if (impl.threads.empty()) return;
+  impl.state.stopping = true;
+  asio::post(impl.acceptor.get_executor(), [&impl] {
+    beast::error_code ignored;
+    impl.acceptor.close(ignored);
+  });
+  {
+    std::unique_lock lock(impl.state.mutex);
+    if (!impl.state.drained.wait_for(lock, Seconds(impl.state.options.drain_timeout_s),
+                                     [&] { return impl.state.in_flight == 0; })) {
+      spdlog::warn("stopping with {} requests still in flight", impl.state.in_flight);
+    }
+    for (const auto& close : impl.state.closers) close();
+  }
+  // Give the close frames a moment to go out, then end every remaining connection.
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  impl.io.stop();
+  for (std::thread& thread : impl.threads) thread.join();
+  impl.threads.clear();
+  spdlog::info("hub stopped listening");
+}
+
+uint16_t HubServer::port() const { return impl_->port; }
+
+std::string HubServer::url() const {
+  std::string host = impl_->state.options.address;
+  if (host == "0.0.0.0") host = "127.0.0.1";
+  return "http://" + host + ":" + std::to_string(port());
+}
+
+}  // namespace piazza::net

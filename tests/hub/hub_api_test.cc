@@ -1,0 +1,362 @@
+// The hub's protocol over a real server on loopback: every error answer, cross-user access,
+// an invited contributor in a second session, idempotent uploads, the event WebSocket and
+// the timeout for a client that stalls.
+
+#include <arpa/inet.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <mutex>
+#include <random>
+#include <thread>
+
+#include "core/util/file.h"
+#include "net/client.h"
+#include "net/server.h"
+#include "tests/scene/test_paths.h"
+
+namespace piazza {
+namespace {
+
+using nlohmann::json;
+
+std::string TexturedJpeg(int seed, int width = 320, int height = 240) {
+  cv::Mat image(height, width, CV_8UC3);
+  cv::RNG rng(seed);
+  rng.fill(image, cv::RNG::UNIFORM, 0, 255);
+  cv::GaussianBlur(image, image, cv::Size(5, 5), 1.5);
+  std::vector<uchar> bytes;
+  cv::imencode(".jpg", image, bytes);
+  return std::string(bytes.begin(), bytes.end());
+}
+
+class HubApiTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = testing::FreshTempDir("hub_api");
+    hub::HubOptions options;
+    options.data_dir = dir_;
+    options.max_upload_bytes = 1u << 20;
+    options.public_url = "http://hub.example:8080";
+    hub_ = std::make_unique<hub::Hub>(options);
+    for (const char* name : {"alice", "bob", "carol"}) {
+      hub_->AddUser(name, std::string(name) + "-password", std::string(name) + "@example.org");
+    }
+    net::ServerOptions server_options;
+    server_options.address = "127.0.0.1";
+    server_options.port = 0;
+    server_options.threads = 2;
+    server_options.read_timeout_s = 1.0;
+    server_options.max_request_bytes = options.max_upload_bytes + (64u << 10);
+    server_ = std::make_unique<net::HubServer>(*hub_, server_options);
+    server_->Start();
+  }
+
+  void TearDown() override {
+    server_->Stop();
+    hub_->Stop();
+    std::filesystem::remove_all(dir_);
+  }
+
+  net::HubClient Client() { return net::HubClient(server_->url(), 10.0); }
+
+  net::HubClient LoggedIn(const std::string& name) {
+    net::HubClient client = Client();
+    const auto login =
+        client.PostJson("/api/v1/login", {{"name", name}, {"password", name + "-password"}});
+    EXPECT_EQ(login.status, 200) << login.body;
+    client.SetToken(login.Json()["token"].get<std::string>());
+    return client;
+  }
+
+  int64_t CreateJob(net::HubClient& client, const std::string& name) {
+    const auto created = client.PostJson("/api/v1/jobs", {{"name", name}});
+    EXPECT_EQ(created.status, 201) << created.body;
+    return created.Json()["id"].get<int64_t>();
+  }
+
+  // Registers a device and starts a session; returns the session id.
+  int64_t StartSession(net::HubClient& client, int64_t job, const std::string& model) {
+    const auto device = client.PostJson("/api/v1/devices",
+                                        {{"manufacturer", "Acme"}, {"model", model}, {"os", "1"}});
+    EXPECT_EQ(device.status, 201) << device.body;
+    const auto session = client.PostJson("/api/v1/jobs/" + std::to_string(job) + "/sessions",
+                                         {{"device", device.Json()["id"]}});
+    EXPECT_EQ(session.status, 201) << session.body;
+    return session.Json()["id"].get<int64_t>();
+  }
+
+  net::ClientResponse Upload(net::HubClient& client, int64_t job, const json& metadata,
+                             const std::string& image) {
+    const auto [type, body] =
+        net::BuildMultipart({{"metadata", "", "application/json", metadata.dump()},
+                             {"image", "frame.jpg", "image/jpeg", image}});
+    return client.Post("/api/v1/jobs/" + std::to_string(job) + "/frames", type, body);
+  }
+
+  std::filesystem::path dir_;
+  std::unique_ptr<hub::Hub> hub_;
+  std::unique_ptr<net::HubServer> server_;
+};
+
+TEST_F(HubApiTest, HealthAndUnknownRoutes) {
+  net::HubClient client = Client();
+  EXPECT_EQ(client.Get("/api/v1/health").status, 200);
+  EXPECT_EQ(client.Get("/nothing/here").status, 404);
+  EXPECT_EQ(client.Get("/api/v1/nothing").status, 401);  // Everything else needs a token.
+}
+
+TEST_F(HubApiTest, TokensAreRequiredAndChecked) {
+  net::HubClient client = Client();
+  EXPECT_EQ(client.Get("/api/v1/jobs").status, 401);
+  client.SetToken("0123456789abcdef");
+  const auto bad = client.Get("/api/v1/jobs");
+  EXPECT_EQ(bad.status, 401);
+  EXPECT_NE(bad.ErrorMessage().find("log in"), std::string::npos) << bad.body;
+  const auto wrong =
+      Client().PostJson("/api/v1/login", {{"name", "alice"}, {"password", "not-her-password"}});
+  EXPECT_EQ(wrong.status, 401);
+  net::HubClient alice = LoggedIn("alice");
+  EXPECT_EQ(alice.Get("/api/v1/jobs").status, 200);
+  EXPECT_EQ(alice.PostJson("/api/v1/logout", json::object()).status, 200);
+  EXPECT_EQ(alice.Get("/api/v1/jobs").status, 401);  // The token is revoked.
+}
+
+TEST_F(HubApiTest, RegistrationIsClosedUnlessOpened) {
+  const auto response = Client().PostJson(
+      "/api/v1/users", {{"name", "mallory"}, {"password", "long-enough-password"}});
+  EXPECT_EQ(response.status, 403);
+  EXPECT_NE(response.ErrorMessage().find("piazza user add"), std::string::npos);
+}
+
+TEST_F(HubApiTest, MalformedJsonIsABadRequestThatSaysWhatIsWrong) {
+  net::HubClient alice = LoggedIn("alice");
+  const auto broken = alice.Post("/api/v1/jobs", "application/json", "{\"name\": ");
+  EXPECT_EQ(broken.status, 400);
+  EXPECT_NE(broken.ErrorMessage().find("JSON"), std::string::npos) << broken.body;
+  const auto missing = alice.PostJson("/api/v1/jobs", {{"title", "x"}});
+  EXPECT_EQ(missing.status, 400);
+  EXPECT_NE(missing.ErrorMessage().find("'name'"), std::string::npos) << missing.body;
+  const auto wrong_type = alice.PostJson("/api/v1/jobs", {{"name", 42}});
+  EXPECT_EQ(wrong_type.status, 400);
+  EXPECT_EQ(alice.Get("/api/v1/jobs/abc").status, 400);
+  EXPECT_EQ(alice.Get("/api/v1/jobs/999").status, 404);
+}
+
+TEST_F(HubApiTest, OnlyOwnerAndContributorsSeeAJob) {
+  net::HubClient alice = LoggedIn("alice");
+  net::HubClient bob = LoggedIn("bob");
+  const int64_t job = CreateJob(alice, "facade");
+  EXPECT_EQ(alice.PostJson("/api/v1/jobs", {{"name", "facade"}}).status, 409);
+  EXPECT_EQ(bob.Get("/api/v1/jobs/" + std::to_string(job)).status, 403);
+  EXPECT_EQ(bob.Get("/api/v1/jobs/" + std::to_string(job) + "/model").status, 403);
+  EXPECT_EQ(bob.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
+  const auto device =
+      bob.PostJson("/api/v1/devices", {{"manufacturer", "Acme"}, {"model", "B"}, {"os", "1"}});
+  EXPECT_EQ(bob.PostJson("/api/v1/jobs/" + std::to_string(job) + "/sessions",
+                         {{"device", device.Json()["id"]}})
+                .status,
+            403);
+  // Bob cannot upload into Alice's session either.
+  const int64_t session = StartSession(alice, job, "A");
+  EXPECT_EQ(Upload(bob, job, {{"frame_id", "b1"}, {"session", session}}, TexturedJpeg(1)).status,
+            403);
+  EXPECT_EQ(hub_->store().Frames(job).size(), 0u);
+}
+
+TEST_F(HubApiTest, UploadErrorsAreAnsweredAndNothingStoredIsLost) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "errors");
+  const int64_t session = StartSession(alice, job, "A");
+  const std::string frames = "/api/v1/jobs/" + std::to_string(job) + "/frames";
+  const json meta = {{"frame_id", "f1"}, {"session", session}, {"capture_time", 0.5}};
+  const std::string image = TexturedJpeg(7);
+
+  const auto not_multipart = alice.Post(frames, "application/json", "{}");
+  EXPECT_EQ(not_multipart.status, 400);
+  EXPECT_NE(not_multipart.ErrorMessage().find("multipart"), std::string::npos);
+  const auto [type, body] = net::BuildMultipart({{"image", "a.jpg", "image/jpeg", image}});
+  const auto no_metadata = alice.Post(frames, type, body);
+  EXPECT_EQ(no_metadata.status, 400);
+  EXPECT_NE(no_metadata.ErrorMessage().find("metadata"), std::string::npos);
+  const auto truncated = alice.Post(frames, type, body.substr(0, body.size() / 2));
+  EXPECT_EQ(truncated.status, 400);
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "f1"}}, image).status, 400);  // No session.
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "../escape"}, {"session", session}}, image).status,
+            400);
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "f1"}, {"session", session}, {"focal_px", -3}}, image)
+                .status,
+            400);
+  EXPECT_EQ(
+      Upload(alice, job, {{"frame_id", "f1"}, {"session", session}, {"gravity", {1, 2}}}, image)
+          .status,
+      400);
+  const auto garbage = Upload(alice, job, meta, std::string(5000, 'x'));
+  EXPECT_EQ(garbage.status, 422);
+  EXPECT_NE(garbage.ErrorMessage().find("image"), std::string::npos);
+  const auto huge = Upload(alice, job, meta, std::string(2u << 20, '\xff'));
+  EXPECT_EQ(huge.status, 413);
+  EXPECT_EQ(hub_->store().Frames(job).size(), 0u);
+
+  // Stored once: a retry with the same id and image is acknowledged as a duplicate; the same
+  // id with another image is a conflict and leaves the stored frame alone.
+  const auto first = Upload(alice, job, meta, image);
+  ASSERT_EQ(first.status, 201) << first.body;
+  const auto retry = Upload(alice, job, meta, image);
+  EXPECT_EQ(retry.status, 200);
+  EXPECT_TRUE(retry.Json()["duplicate"].get<bool>());
+  EXPECT_EQ(retry.Json()["id"], first.Json()["id"]);
+  EXPECT_EQ(Upload(alice, job, meta, TexturedJpeg(8)).status, 409);
+  const auto stored = hub_->store().Frames(job);
+  ASSERT_EQ(stored.size(), 1u);
+  EXPECT_EQ(stored[0].sha256, hub::Sha256Hex(image));
+  EXPECT_EQ(ReadFileToString(hub_->JobDir(job) / stored[0].file), image);
+  EXPECT_DOUBLE_EQ(stored[0].capture_time, 0.5);
+
+  // An ended session takes no more frames.
+  EXPECT_EQ(alice
+                .PostJson("/api/v1/jobs/" + std::to_string(job) + "/sessions/" +
+                              std::to_string(session) + "/end",
+                          json::object())
+                .status,
+            200);
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "f2"}, {"session", session}}, image).status, 400);
+}
+
+TEST_F(HubApiTest, AnInvitedContributorAddsFramesInASecondSession) {
+  net::HubClient alice = LoggedIn("alice");
+  net::HubClient bob = LoggedIn("bob");
+  net::HubClient carol = LoggedIn("carol");
+  const int64_t job = CreateJob(alice, "shared");
+  const std::string job_path = "/api/v1/jobs/" + std::to_string(job);
+  const int64_t first = StartSession(alice, job, "A");
+  ASSERT_EQ(Upload(alice, job, {{"frame_id", "a1"}, {"session", first}}, TexturedJpeg(1)).status,
+            201);
+
+  EXPECT_EQ(bob.PostJson(job_path + "/invitations", {{"email", "carol@example.org"}}).status, 403);
+  EXPECT_EQ(alice.PostJson(job_path + "/invitations", {{"email", "not an address"}}).status, 400);
+  const auto invitation = alice.PostJson(job_path + "/invitations", {{"email", "bob@example.org"}});
+  ASSERT_EQ(invitation.status, 201) << invitation.body;
+  const std::string code = invitation.Json()["code"].get<std::string>();
+  EXPECT_EQ(invitation.Json()["link"].get<std::string>().rfind("http://hub.example:8080/", 0), 0u);
+
+  EXPECT_EQ(bob.PostJson("/api/v1/invitations/" + std::string(64, '0') + "/accept", json::object())
+                .status,
+            404);
+  const auto accepted = bob.PostJson("/api/v1/invitations/" + code + "/accept", json::object());
+  ASSERT_EQ(accepted.status, 200) << accepted.body;
+  EXPECT_EQ(accepted.Json()["role"], "contributor");
+  EXPECT_EQ(carol.PostJson("/api/v1/invitations/" + code + "/accept", json::object()).status, 409);
+  EXPECT_EQ(carol.Get(job_path).status, 403);
+
+  const auto jobs = bob.Get("/api/v1/jobs").Json()["jobs"];
+  ASSERT_EQ(jobs.size(), 1u);
+  EXPECT_EQ(jobs[0]["name"], "shared");
+  const int64_t second = StartSession(bob, job, "B");
+  EXPECT_NE(second, first);
+  // Bob may not use Alice's session, only his own.
+  EXPECT_EQ(Upload(bob, job, {{"frame_id", "b0"}, {"session", first}}, TexturedJpeg(2)).status,
+            400);
+  ASSERT_EQ(Upload(bob, job, {{"frame_id", "b1"}, {"session", second}}, TexturedJpeg(3)).status,
+            201);
+  const auto stored = hub_->store().Frames(job);
+  ASSERT_EQ(stored.size(), 2u);
+  EXPECT_NE(stored[0].device_id, stored[1].device_id);
+  EXPECT_NE(stored[0].session_id, stored[1].session_id);
+  EXPECT_EQ(bob.Get(job_path + "/frames").Json()["frames"].size(), 2u);
+}
+
+TEST_F(HubApiTest, EventsArriveOverTheWebSocket) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "live");
+  std::mutex mutex;
+  std::condition_variable arrived;
+  std::vector<json> events;
+  net::EventStream stream(alice, "/api/v1/jobs/" + std::to_string(job) + "/events",
+                          [&](const std::string& message) {
+                            std::lock_guard lock(mutex);
+                            events.push_back(json::parse(message));
+                            arrived.notify_all();
+                          });
+  const int64_t session = StartSession(alice, job, "A");
+  ASSERT_EQ(Upload(alice, job, {{"frame_id", "e1"}, {"session", session}}, TexturedJpeg(4)).status,
+            201);
+  std::unique_lock lock(mutex);
+  const auto has = [&](const std::string& type) {
+    for (const json& event : events) {
+      if (event["type"] == type) return true;
+    }
+    return false;
+  };
+  EXPECT_TRUE(arrived.wait_for(lock, std::chrono::seconds(10),
+                               [&] { return has("device_joined") && has("frame_received"); }));
+  lock.unlock();
+  stream.Close();
+
+  // Without a token the upgrade is refused.
+  net::HubClient anonymous = Client();
+  EXPECT_THROW(net::EventStream(anonymous, "/api/v1/jobs/" + std::to_string(job) + "/events",
+                                [](const std::string&) {}),
+               net::ConnectionError);
+}
+
+TEST_F(HubApiTest, AClientThatStallsIsDisconnected) {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(fd, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_port = htons(server_->port());
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
+  const std::string partial = "POST /api/v1/login HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n";
+  ASSERT_EQ(::send(fd, partial.data(), partial.size(), 0), static_cast<ssize_t>(partial.size()));
+  timeval limit{5, 0};  // The server's read timeout is 1 s in this fixture.
+  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
+  const auto start = std::chrono::steady_clock::now();
+  char buffer[512];
+  ssize_t n = 0;
+  while ((n = ::recv(fd, buffer, sizeof buffer, 0)) > 0) {
+  }
+  const double waited =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  ::close(fd);
+  EXPECT_EQ(n, 0) << "the connection should be closed by the hub, not time out here";
+  EXPECT_LT(waited, 4.0);
+  // The hub still answers others.
+  EXPECT_EQ(Client().Get("/api/v1/health").status, 200);
+}
+
+TEST_F(HubApiTest, ABodyThatStopsHalfWayIsDisconnectedAndNothingIsStored) {
+  net::HubClient alice = LoggedIn("alice");
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(fd, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_port = htons(server_->port());
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
+  const std::string partial = "POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
+                              alice.token() + "\r\nContent-Length: 100\r\n\r\n{\"name\": \"half";
+  ASSERT_EQ(::send(fd, partial.data(), partial.size(), 0), static_cast<ssize_t>(partial.size()));
+  timeval limit{5, 0};
+  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
+  std::string answer;
+  char buffer[512];
+  ssize_t n = 0;
+  while ((n = ::recv(fd, buffer, sizeof buffer, 0)) > 0) answer.append(buffer, n);
+  ::close(fd);
+  EXPECT_EQ(n, 0) << "the hub should close the connection";
+  EXPECT_TRUE(answer.empty()) << answer;
+  EXPECT_EQ(alice.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
+}
+
+}  // namespace
+}  // namespace piazza

@@ -1,0 +1,205 @@
+// The hub's database: accounts and Argon2id hashes, tokens, stable device ids, schema
+// versions, idempotent frames; and the parsers the protocol rests on.
+
+#include <gtest/gtest.h>
+
+#include "core/hub/errors.h"
+#include "core/hub/sqlite.h"
+#include "core/hub/store.h"
+#include "net/api.h"
+#include "net/http_message.h"
+#include "tests/scene/test_paths.h"
+
+namespace piazza {
+namespace {
+
+class HubStoreTest : public ::testing::Test {
+ protected:
+  void SetUp() override { dir_ = testing::FreshTempDir("hub_store"); }
+  void TearDown() override { std::filesystem::remove_all(dir_); }
+  std::filesystem::path dir_;
+};
+
+hub::ErrorKind KindOf(const std::function<void()>& call) {
+  try {
+    call();
+  } catch (const hub::HubError& error) {
+    return error.kind();
+  }
+  ADD_FAILURE() << "no HubError";
+  return hub::ErrorKind::kBadRequest;
+}
+
+TEST_F(HubStoreTest, PasswordsAreHashedWithArgon2id) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser("alice", "correct horse", "a@example.org");
+  EXPECT_TRUE(store.CheckPassword("alice", "correct horse"));
+  EXPECT_FALSE(store.CheckPassword("alice", "correct horsE"));
+  EXPECT_FALSE(store.CheckPassword("nobody", "correct horse"));
+  EXPECT_EQ(KindOf([&] { store.AddUser("alice", "another pass", ""); }), hub::ErrorKind::kConflict);
+  EXPECT_EQ(KindOf([&] { store.AddUser("bob", "short", ""); }), hub::ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.AddUser("", "long enough", ""); }), hub::ErrorKind::kBadRequest);
+  hub::SqliteDatabase db(dir_ / "hub.db");
+  auto query = db.Prepare("SELECT password_hash FROM users WHERE id = ?");
+  query.Bind(1, alice.id);
+  ASSERT_TRUE(query.Step());
+  EXPECT_EQ(query.Text(0).rfind("$argon2id$", 0), 0u) << query.Text(0);
+  EXPECT_EQ(query.Text(0).find("correct horse"), std::string::npos);
+}
+
+TEST_F(HubStoreTest, TokensExpireAndCanBeRevoked) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser("alice", "correct horse", "");
+  const std::string token = store.IssueToken(alice.id, 3600);
+  EXPECT_EQ(token.size(), 64u);
+  ASSERT_TRUE(store.UserForToken(token));
+  EXPECT_EQ(store.UserForToken(token)->name, "alice");
+  EXPECT_FALSE(store.UserForToken(token.substr(1) + "0"));
+  const std::string expired = store.IssueToken(alice.id, -1);
+  EXPECT_FALSE(store.UserForToken(expired));
+  store.RevokeToken(token);
+  EXPECT_FALSE(store.UserForToken(token));
+  // Only a hash of the token is stored.
+  hub::SqliteDatabase db(dir_ / "hub.db");
+  auto query = db.Prepare("SELECT COUNT(*) FROM tokens WHERE hash = ?");
+  query.Bind(1, expired);
+  ASSERT_TRUE(query.Step());
+  EXPECT_EQ(query.Int(0), 0);
+}
+
+TEST_F(HubStoreTest, DevicesHaveAStableIdPerAccountAndHardware) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser("alice", "correct horse", "");
+  const hub::User bob = store.AddUser("bob", "battery staple", "");
+  const auto a1 = store.RegisterDevice(alice.id, "Apple", "iPhone 4S", "iOS 9.3");
+  const auto a2 = store.RegisterDevice(alice.id, " apple", "IPHONE 4S ", "iOS 9.3");
+  const auto b1 = store.RegisterDevice(bob.id, "Apple", "iPhone 4S", "iOS 9.3");
+  const auto a3 = store.RegisterDevice(alice.id, "Apple", "iPhone 4S", "iOS 10");
+  EXPECT_EQ(a1.id, a2.id);
+  EXPECT_NE(a1.id, b1.id);
+  EXPECT_NE(a1.id, a3.id);
+  EXPECT_EQ(KindOf([&] { store.RegisterDevice(alice.id, "", "", "x"); }),
+            hub::ErrorKind::kBadRequest);
+}
+
+TEST_F(HubStoreTest, EverythingSurvivesAReopenAndNewerSchemasAreRefused) {
+  hub::row_t job_id = 0;
+  {
+    hub::HubStore store(dir_);
+    const hub::User alice = store.AddUser("alice", "correct horse", "");
+    job_id = store.CreateJob(alice.id, "site").id;
+  }
+  {
+    hub::HubStore store(dir_);
+    ASSERT_TRUE(store.JobByName("site"));
+    EXPECT_EQ(store.JobByName("site")->id, job_id);
+    EXPECT_TRUE(store.CheckPassword("alice", "correct horse"));
+  }
+  {
+    hub::SqliteDatabase db(dir_ / "hub.db");
+    db.Execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'");
+  }
+  try {
+    hub::HubStore store(dir_);
+    FAIL() << "a newer schema was opened";
+  } catch (const hub::StoreError& error) {
+    EXPECT_NE(std::string(error.what()).find("newer"), std::string::npos) << error.what();
+  }
+}
+
+TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser("alice", "correct horse", "");
+  const hub::Job job = store.CreateJob(alice.id, "site");
+  const auto device = store.RegisterDevice(alice.id, "Acme", "A", "1");
+  const auto session = store.StartSession(job.id, device.id, alice.id);
+  hub::FrameRecord frame;
+  frame.job_id = job.id;
+  frame.client_id = "f1";
+  frame.device_id = device.id;
+  frame.session_id = session.id;
+  frame.user_id = alice.id;
+  frame.metadata = "{}";
+  frame.sha256 = hub::Sha256Hex("image one");
+  frame.file = "images/f1.jpg";
+  bool duplicate = true;
+  const auto first = store.AddFrame(frame, &duplicate);
+  EXPECT_FALSE(duplicate);
+  const auto again = store.AddFrame(frame, &duplicate);
+  EXPECT_TRUE(duplicate);
+  EXPECT_EQ(again.id, first.id);
+  frame.sha256 = hub::Sha256Hex("image two");
+  EXPECT_EQ(KindOf([&] { store.AddFrame(frame, &duplicate); }), hub::ErrorKind::kConflict);
+  EXPECT_EQ(store.Frames(job.id).size(), 1u);
+  store.SetFrameStates({{first.id, {hub::FrameState::kFailed, "does not decode"}}});
+  EXPECT_EQ(store.FrameById(first.id)->state, hub::FrameState::kFailed);
+  EXPECT_EQ(store.FrameById(first.id)->reason, "does not decode");
+  // SHA-256 of "abc" (FIPS 180-2).
+  EXPECT_EQ(hub::Sha256Hex("abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+}
+
+TEST(HttpMessageTest, TargetsAreDecoded) {
+  const net::Target target = net::ParseTarget("/api/v1/jobs/3/model?since=7&name=a%20b+c&flag");
+  EXPECT_EQ(target.path, "/api/v1/jobs/3/model");
+  EXPECT_EQ(target.Segments().size(), 5u);
+  EXPECT_EQ(target.query.at("since"), "7");
+  EXPECT_EQ(target.query.at("name"), "a b c");
+  EXPECT_EQ(target.query.at("flag"), "");
+  EXPECT_THROW(net::ParseTarget("api"), net::ParseError);
+  EXPECT_THROW(net::ParseTarget("/a%2"), net::ParseError);
+  EXPECT_THROW(net::ParseTarget("/a%zz"), net::ParseError);
+}
+
+TEST(HttpMessageTest, MultipartRoundTripsAndMalformedBodiesAreRefused) {
+  const std::string binary("\x00\xff\r\n--x\r\n", 9);
+  const auto [type, body] = net::BuildMultipart({{"metadata", "", "application/json", "{\"a\":1}"},
+                                                 {"image", "f.jpg", "image/jpeg", binary}});
+  const auto parts = net::ParseMultipart(type, body);
+  ASSERT_EQ(parts.size(), 2u);
+  EXPECT_EQ(parts[0].name, "metadata");
+  EXPECT_EQ(parts[0].data, "{\"a\":1}");
+  EXPECT_EQ(parts[1].filename, "f.jpg");
+  EXPECT_EQ(parts[1].content_type, "image/jpeg");
+  EXPECT_EQ(parts[1].data, binary);
+  EXPECT_THROW(net::ParseMultipart("text/plain", body), net::ParseError);
+  EXPECT_THROW(net::ParseMultipart("multipart/form-data", body), net::ParseError);
+  // Every truncation is refused with a ParseError, never a crash.
+  for (size_t size = 0; size + 8 < body.size(); ++size) {
+    EXPECT_THROW(net::ParseMultipart(type, body.substr(0, size)), net::ParseError) << size;
+  }
+}
+
+TEST(HttpMessageTest, FrameMetadataIsValidated) {
+  const auto upload = [](const std::string& metadata) {
+    return net::ParseFrameUpload({{"metadata", "", "", metadata}, {"image", "f", "", "x"}});
+  };
+  const hub::FrameUpload ok =
+      upload(R"({"frame_id":"p1-0001","session":3,"capture_time":1.5,"focal_px":1200,)"
+             R"("accelerometer":[[0.1,9.8,0.2]]})");
+  EXPECT_EQ(ok.client_id, "p1-0001");
+  EXPECT_EQ(ok.session_id, 3);
+  EXPECT_DOUBLE_EQ(*ok.focal_px, 1200);
+  EXPECT_THROW(upload("{"), net::ParseError);
+  EXPECT_THROW(upload("[]"), net::ParseError);
+  EXPECT_THROW(upload(R"({"session":3})"), net::ParseError);
+  EXPECT_THROW(upload(R"({"frame_id":"a","session":"3"})"), net::ParseError);
+  EXPECT_THROW(upload(R"({"frame_id":"a","session":3,"accelerometer":[[1,2]]})"), net::ParseError);
+  EXPECT_THROW(upload(R"({"frame_id":"a","session":3,"capture_time":"now"})"), net::ParseError);
+  EXPECT_THROW(net::ParseFrameUpload({{"metadata", "", "", "{}"}}), net::ParseError);
+}
+
+TEST(HttpMessageTest, TarHeadersHaveValidChecksums) {
+  const std::string tar = net::MakeTar({{"sparse/cameras.txt", "hello"}});
+  ASSERT_EQ(tar.size(), 512u + 512u + 1024u);
+  EXPECT_EQ(tar.substr(0, 18), "sparse/cameras.txt");
+  EXPECT_EQ(tar.substr(257, 5), "ustar");
+  unsigned sum = 0;
+  for (int i = 0; i < 512; ++i)
+    sum += (i >= 148 && i < 156) ? ' ' : static_cast<unsigned char>(tar[i]);
+  EXPECT_EQ(std::stoul(tar.substr(148, 6), nullptr, 8), sum);
+  EXPECT_EQ(tar.substr(512, 5), "hello");
+}
+
+}  // namespace
+}  // namespace piazza
