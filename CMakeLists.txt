@@ -13,6 +13,7 @@ endif()
 
 option(PIAZZA_WERROR "Treat warnings in Piazza's own code as errors" OFF)
 option(PIAZZA_BUILD_TESTS "Build the test suite" ON)
+option(PIAZZA_FUZZ "Build the libFuzzer targets (clang only; see the fuzz preset)" OFF)
 set(PIAZZA_SANITIZE "" CACHE STRING "Sanitizers to enable, e.g. address;undefined")
 
 list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
@@ -24,7 +25,9 @@ add_subdirectory(core)
 add_subdirectory(net)
 add_subdirectory(app)
 
-if(PIAZZA_BUILD_TESTS)
+if(PIAZZA_FUZZ)
+  add_subdirectory(tests/fuzz)
+elseif(PIAZZA_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
 endif()

@@ -226,15 +226,23 @@ class Phone {
     Expect(session, {201}, "start session");
     session_ = session.Json()["id"].get<int64_t>();
     prefix_ = "d" + std::to_string(device_id_) + "-";
+    ConnectEvents();
+    std::printf("phone %s: job '%s' (%lld), session %lld\n", args_.device.c_str(),
+                args_.job.c_str(), static_cast<long long>(job_id_),
+                static_cast<long long>(session_));
+  }
+
+  // (Re)connects the event stream, e.g. after the hub restarted; progress falls back to
+  // polling while there is none.
+  void ConnectEvents() {
+    if (events_ && events_->open()) return;
+    events_.reset();
     try {
       events_ = std::make_unique<net::EventStream>(
           client_, JobPath() + "/events", [this](const std::string& message) { OnEvent(message); });
     } catch (const net::ConnectionError& error) {
       spdlog::warn("no event stream ({}); progress comes from polling", error.what());
     }
-    std::printf("phone %s: job '%s' (%lld), session %lld\n", args_.device.c_str(),
-                args_.job.c_str(), static_cast<long long>(job_id_),
-                static_cast<long long>(session_));
   }
 
   // The id of the job named args_.job among those the user sees, or 0.
@@ -299,6 +307,7 @@ class Phone {
       std::lock_guard lock(mutex_);
       sent_.push_back(response.Json()["id"].get<int64_t>());
     }
+    if (!events_ || !events_->open()) ConnectEvents();
     std::printf("phone %s: sent %zu, registered %zu, model %d cameras %d points\n",
                 args_.device.c_str(), sent_.size(), NumRegistered(), cameras_.load(),
                 points_.load());
@@ -319,6 +328,7 @@ class Phone {
             if (frame["state"] == "registered") registered_.insert(frame["id"].get<int64_t>());
           }
         }
+        ConnectEvents();
       } catch (const net::ConnectionError&) {  // The hub may be restarting: keep waiting.
       }
       if (NumRegistered() == sent_.size()) return;

@@ -1,5 +1,8 @@
 // piazza synth | demo, and the built-in default.
 
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/videoio.hpp>
+
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
@@ -25,12 +28,36 @@ struct SynthArgs {
   double arc_degrees = 200.0;
   double start_degrees = 0.0;
   bool blurred = false;
+  bool video = false;
   bool no_depth = false;
   bool force = false;
 };
 
 bool IsNonEmptyDirectory(const fs::path& dir) {
   return fs::is_directory(dir) && fs::directory_iterator(dir) != fs::directory_iterator();
+}
+
+// videos/<phone>.avi (Motion JPEG): each frame of the phone held for three video frames, the
+// first of them motion-blurred when blurred copies exist, so a replay through the frame
+// selector meets blurred, repeated and novel frames as it would in a real video.
+void WriteVideos(const synthetic::SyntheticDataset& dataset, const fs::path& dir) {
+  EnsureDirectory(dir / "videos");
+  constexpr int kRepeat = 3;
+  for (size_t p = 0; p < dataset.phones.size(); ++p) {
+    const Camera& camera = dataset.phones[p].camera;
+    const double interval = dataset.options.phones.frame_interval_s;
+    const fs::path path = dir / "videos" / ("phone" + std::to_string(p + 1) + ".avi");
+    cv::VideoWriter writer(
+        path.string(), cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), kRepeat / interval,
+        cv::Size(static_cast<int>(camera.width), static_cast<int>(camera.height)));
+    if (!writer.isOpened()) throw IoError(path, "cannot write a Motion JPEG video");
+    for (const synthetic::SyntheticFrame& frame : dataset.frames) {
+      if (frame.phone != static_cast<int>(p)) continue;
+      const cv::Mat image = cv::imread((dir / "images" / frame.name).string(), cv::IMREAD_COLOR);
+      const cv::Mat blurred = cv::imread((dir / "blurred" / frame.name).string(), cv::IMREAD_COLOR);
+      for (int k = 0; k < kRepeat; ++k) writer.write(k == 0 && !blurred.empty() ? blurred : image);
+    }
+  }
 }
 
 void RunSynth(const SynthArgs& args) {
@@ -56,6 +83,8 @@ void RunSynth(const SynthArgs& args) {
   const synthetic::WriteSummary summary =
       synthetic::WriteSyntheticDataset(dataset, args.output, progress);
 
+  if (args.video) WriteVideos(dataset, args.output);
+
   const ModelStatistics stats = dataset.truth.Statistics();
   std::printf("synthetic scene '%s' (seed %u) written to %s\n", args.preset.c_str(), args.seed,
               args.output.string().c_str());
@@ -70,6 +99,7 @@ void RunSynth(const SynthArgs& args) {
               summary.render_seconds / std::max<size_t>(1, summary.num_frames));
   if (options.write_depth) std::printf("  depth/    true depth maps (COLMAP .bin layout)\n");
   if (options.write_blurred) std::printf("  blurred/  motion-blurred copies\n");
+  if (args.video) std::printf("  videos/   one Motion JPEG video per phone\n");
   std::printf("  sparse/   true model: %zu cameras, %zu images, %zu points, %zu observations\n",
               stats.num_cameras, stats.num_registered_images, stats.num_points3D,
               stats.num_observations);
@@ -101,6 +131,8 @@ void RegisterSynthCommand(CLI::App& app) {
       ->check(CLI::Range(-360.0, 360.0))
       ->capture_default_str();
   command->add_flag("--blurred", args->blurred, "Also write motion-blurred frames");
+  command->add_flag("--video", args->video,
+                    "Also write one video per phone (videos/phoneN.avi), for piazza phone --video");
   command->add_flag("--no-depth", args->no_depth, "Do not write depth maps");
   command->add_flag("--force", args->force, "Write into a non-empty folder");
   command->callback([args] { RunSynth(*args); });

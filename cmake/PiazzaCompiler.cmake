@@ -14,7 +14,12 @@ endif()
 
 # Warnings for Piazza's own code only; third-party headers come in as SYSTEM includes
 # through their imported targets.
-set(PIAZZA_WARNING_FLAGS -Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor)
+set(PIAZZA_WARNING_FLAGS -Wall -Wextra -Wpedantic -Wnon-virtual-dtor)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+  list(APPEND PIAZZA_WARNING_FLAGS -Wshadow-uncaptured-local)
+else()
+  list(APPEND PIAZZA_WARNING_FLAGS -Wshadow=local)
+endif()
 if(PIAZZA_WERROR)
   list(APPEND PIAZZA_WARNING_FLAGS -Werror)
 endif()

@@ -5,6 +5,7 @@ piazza_add_library(piazza_net
     api.cc
     client.cc
     http_message.cc
+    request_parsing.cc
     server.cc
   PUBLIC
     piazza_hub

@@ -9,14 +9,9 @@
 
 #include "core/hub/hub.h"
 #include "net/http_message.h"
+#include "net/request_parsing.h"
 
 namespace piazza::net {
-
-// Parses an upload's multipart parts ("metadata": JSON, "image": the file) into a
-// FrameUpload. Throws ParseError naming the missing or malformed field.
-hub::FrameUpload ParseFrameUpload(const std::vector<MultipartPart>& parts);
-// Parses a JSON body into an object; throws ParseError for malformed JSON or a non-object.
-nlohmann::json ParseJsonObject(const std::string& body);
 
 // The compact model a phone polls: cameras (device, session, pose, intrinsics) and points
 // as flat arrays (xyz in millimetre precision, rgb, number of observing devices).

@@ -35,6 +35,12 @@ piazza_add_gtest(hub_test
   SOURCES hub/hub_store_test.cc hub/hub_api_test.cc
   LIBS piazza_net piazza_hub opencv_imgcodecs opencv_imgproc
   LABELS hub)
+piazza_add_gtest(hub_e2e_test
+  SOURCES e2e/hub_e2e_test.cc
+  LIBS piazza_net piazza_scene
+  LABELS e2e)
+target_compile_definitions(hub_e2e_test PRIVATE PIAZZA_EXECUTABLE="$<TARGET_FILE:piazza>")
+add_dependencies(hub_e2e_test piazza)
 
 add_subdirectory(bench)
 add_subdirectory(link_check)

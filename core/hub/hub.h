@@ -14,6 +14,7 @@
 
 #include "core/hub/errors.h"
 #include "core/hub/events.h"
+#include "core/hub/frame_upload.h"
 #include "core/hub/job_runtime.h"
 #include "core/hub/store.h"
 
@@ -28,16 +29,6 @@ struct HubOptions {
   std::string public_url;  // Base of invitation links, e.g. "http://192.168.1.10:8080".
   RuntimeOptions runtime;
   bool start_runtimes = true;  // false: offline use (user add, export) without reconstruction.
-};
-
-// One frame as uploaded: the image file's bytes and its metadata.
-struct FrameUpload {
-  std::string client_id;  // [A-Za-z0-9._-], 1 to 128 characters.
-  row_t session_id = 0;
-  double capture_time = 0;
-  std::optional<double> focal_px;
-  std::string metadata = "{}";  // The client's JSON, stored as sent.
-  std::string bytes;            // JPEG or PNG.
 };
 
 struct UploadResult {

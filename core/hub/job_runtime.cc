@@ -249,6 +249,7 @@ void JobRuntime::Process(row_t frame_id) {
 
 void JobRuntime::FinishModel() {
   try {
+    spdlog::info("job '{}': idle, final adjustment", job_.name);
     reconstructor_->Finish();
   } catch (const std::exception& error) {
     spdlog::error("job '{}': final adjustment failed: {}", job_.name, error.what());

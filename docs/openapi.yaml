@@ -1,0 +1,281 @@
+openapi: 3.0.3
+info:
+  title: Piazza hub protocol
+  version: "1"
+  description: >
+    Phones log in, register their device, join a job, start a session and upload the frames
+    they select; the hub persists each frame before it answers and grows one model per job.
+    See docs/protocol.md for the flow and the rules.
+servers:
+  - url: http://{hub}:{port}
+    variables:
+      hub: {default: 127.0.0.1}
+      port: {default: "8080"}
+security:
+  - bearer: []
+components:
+  securitySchemes:
+    bearer: {type: http, scheme: bearer}
+  schemas:
+    Error:
+      type: object
+      required: [error]
+      properties: {error: {type: string}}
+    Job:
+      type: object
+      properties:
+        id: {type: integer}
+        name: {type: string}
+        owner: {type: integer}
+        role: {type: string, enum: [owner, contributor]}
+        created: {type: number}
+    Frame:
+      type: object
+      properties:
+        id: {type: integer}
+        frame_id: {type: string}
+        device: {type: integer}
+        session: {type: integer}
+        capture_time: {type: number}
+        state: {type: string, enum: [pending, registered, failed]}
+        reason: {type: string}
+        sha256: {type: string}
+        duplicate: {type: boolean}
+    FrameMetadata:
+      type: object
+      required: [frame_id, session]
+      properties:
+        frame_id: {type: string, pattern: "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$"}
+        session: {type: integer}
+        capture_time: {type: number}
+        focal_px: {type: number, exclusiveMinimum: true, minimum: 0}
+        gravity: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+        accelerometer:
+          type: array
+          maxItems: 10000
+          items: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+    Camera:
+      type: object
+      properties:
+        id: {type: integer}
+        model: {type: string}
+        width: {type: integer}
+        height: {type: integer}
+        params: {type: array, items: {type: number}}
+    Model:
+      type: object
+      properties:
+        version: {type: integer}
+        changed: {type: boolean}
+        models: {type: integer}
+        frames: {type: integer}
+        devices: {type: object, additionalProperties: {type: object}}
+        cameras:
+          type: array
+          items:
+            type: object
+            properties:
+              image: {type: integer}
+              name: {type: string}
+              device: {type: integer}
+              session: {type: integer}
+              qvec: {type: array, items: {type: number}}
+              tvec: {type: array, items: {type: number}}
+              camera: {$ref: "#/components/schemas/Camera"}
+        num_points: {type: integer}
+        points:
+          type: object
+          properties:
+            xyz: {type: array, items: {type: number}}
+            rgb: {type: array, items: {type: integer}}
+            devices: {type: array, items: {type: integer}}
+  responses:
+    BadRequest: {description: Malformed input, content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}}
+    Unauthorized: {description: No valid token, content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}}
+    Forbidden: {description: Not the user's job, content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}}
+    NotFound: {description: No such resource, content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}}
+paths:
+  /api/v1/health:
+    get:
+      security: []
+      responses: {"200": {description: The hub is up}}
+  /api/v1/users:
+    post:
+      security: []
+      summary: Create an account (only with --open-registration)
+      requestBody:
+        content:
+          application/json:
+            schema:
+              type: object
+              required: [name, password]
+              properties: {name: {type: string}, password: {type: string, minLength: 8}, email: {type: string}}
+      responses:
+        "201": {description: Created}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "409": {description: Name taken}
+  /api/v1/login:
+    post:
+      security: []
+      requestBody:
+        content:
+          application/json:
+            schema:
+              type: object
+              required: [name, password]
+              properties: {name: {type: string}, password: {type: string}}
+      responses:
+        "200":
+          description: A token
+          content:
+            application/json:
+              schema: {type: object, properties: {token: {type: string}, user: {type: object}}}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+  /api/v1/logout:
+    post:
+      responses: {"200": {description: Token revoked}, "401": {$ref: "#/components/responses/Unauthorized"}}
+  /api/v1/devices:
+    post:
+      requestBody:
+        content:
+          application/json:
+            schema:
+              type: object
+              properties: {manufacturer: {type: string}, model: {type: string}, os: {type: string}}
+      responses:
+        "201":
+          description: The device (the same id for the same account and hardware)
+          content:
+            application/json:
+              schema: {type: object, properties: {id: {type: integer}, stable_key: {type: string}}}
+        "400": {$ref: "#/components/responses/BadRequest"}
+  /api/v1/jobs:
+    get:
+      parameters:
+        - {name: name, in: query, schema: {type: string}}
+      responses:
+        "200":
+          description: Jobs the user owns or contributes to
+          content:
+            application/json:
+              schema: {type: object, properties: {jobs: {type: array, items: {$ref: "#/components/schemas/Job"}}}}
+    post:
+      requestBody:
+        content:
+          application/json:
+            schema: {type: object, required: [name], properties: {name: {type: string}}}
+      responses:
+        "201": {description: Created, content: {application/json: {schema: {$ref: "#/components/schemas/Job"}}}}
+        "409": {description: Name taken}
+  /api/v1/jobs/{job}:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      responses:
+        "200": {description: The job with frame counts, queue and model version}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /api/v1/jobs/{job}/sessions:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    post:
+      requestBody:
+        content:
+          application/json:
+            schema: {type: object, required: [device], properties: {device: {type: integer}}}
+      responses:
+        "201": {description: The session id}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+  /api/v1/jobs/{job}/sessions/{session}/end:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: session, in: path, required: true, schema: {type: integer}}
+    post:
+      responses: {"200": {description: Ended}, "404": {$ref: "#/components/responses/NotFound"}}
+  /api/v1/jobs/{job}/frames:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      responses:
+        "200":
+          description: Every frame with its state
+          content:
+            application/json:
+              schema: {type: object, properties: {frames: {type: array, items: {$ref: "#/components/schemas/Frame"}}}}
+    post:
+      summary: Upload a frame; stored (fsynced) before the answer
+      requestBody:
+        content:
+          multipart/form-data:
+            schema:
+              type: object
+              required: [metadata, image]
+              properties:
+                metadata: {$ref: "#/components/schemas/FrameMetadata"}
+                image: {type: string, format: binary}
+      responses:
+        "201": {description: Stored, content: {application/json: {schema: {$ref: "#/components/schemas/Frame"}}}}
+        "200": {description: Stored before (same frame id and bytes), content: {application/json: {schema: {$ref: "#/components/schemas/Frame"}}}}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "409": {description: Frame id used for other bytes}
+        "413": {description: Over the size limit}
+        "422": {description: Not a JPEG or PNG image}
+  /api/v1/jobs/{job}/model:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: since, in: query, schema: {type: integer}}
+      - {name: max_points, in: query, schema: {type: integer}}
+    get:
+      responses:
+        "200": {description: The model, or changed false, content: {application/json: {schema: {$ref: "#/components/schemas/Model"}}}}
+  /api/v1/jobs/{job}/cameras:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      responses:
+        "200":
+          description: Intrinsics of the calibration groups
+          content:
+            application/json:
+              schema: {type: object, properties: {cameras: {type: array, items: {$ref: "#/components/schemas/Camera"}}}}
+  /api/v1/jobs/{job}/export:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: format, in: query, required: true, schema: {type: string, enum: [colmap-txt, colmap-bin, ply]}}
+    get:
+      responses:
+        "200":
+          description: A tar of sparse/ (COLMAP) or a binary PLY
+          content:
+            application/x-tar: {schema: {type: string, format: binary}}
+            application/octet-stream: {schema: {type: string, format: binary}}
+        "400": {$ref: "#/components/responses/BadRequest"}
+  /api/v1/jobs/{job}/invitations:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    post:
+      requestBody:
+        content:
+          application/json:
+            schema: {type: object, required: [email], properties: {email: {type: string}}}
+      responses:
+        "201":
+          description: The link to pass on and its code
+          content:
+            application/json:
+              schema: {type: object, properties: {link: {type: string}, code: {type: string}}}
+        "403": {$ref: "#/components/responses/Forbidden"}
+  /api/v1/invitations/{code}/accept:
+    parameters: [{name: code, in: path, required: true, schema: {type: string}}]
+    post:
+      responses:
+        "200": {description: The job, now shared, content: {application/json: {schema: {$ref: "#/components/schemas/Job"}}}}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "409": {description: Accepted by another user}
+  /api/v1/jobs/{job}/events:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      summary: WebSocket of the job's events (device_joined, frame_received, frames_registered, model_updated)
+      responses:
+        "101": {description: Switching protocols}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}

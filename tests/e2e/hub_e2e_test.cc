@@ -1,0 +1,243 @@
+// End to end on loopback: a real `piazza serve`, three `piazza phone` processes at once
+// (landscape and portrait phones with different intrinsics, one of them an invited
+// contributor) replaying a synthetic scene. The hub is killed with SIGKILL in the middle of
+// the uploads and restarted on the same port; the phones retry. At the end every frame a
+// phone had acknowledged is stored exactly once and registered, in one model holding the
+// cameras of all three devices; SIGTERM then stops the hub cleanly and `piazza export`
+// writes the model offline.
+
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <fstream>
+#include <regex>
+#include <set>
+#include <thread>
+
+#include "core/scene/colmap_io.h"
+#include "core/util/file.h"
+#include "net/client.h"
+#include "tests/scene/test_paths.h"
+
+extern char** environ;
+
+namespace piazza {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+// A child process whose stdout and stderr go to a file.
+struct Child {
+  pid_t pid = -1;
+  fs::path log;
+};
+
+Child Spawn(const std::vector<std::string>& args, const fs::path& log) {
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_adddup2(&actions, 1, 2);
+  std::vector<char*> argv;
+  for (const std::string& arg : args) argv.push_back(const_cast<char*>(arg.c_str()));
+  argv.push_back(nullptr);
+  Child child;
+  child.log = log;
+  const int result = posix_spawn(&child.pid, argv[0], &actions, nullptr, argv.data(), environ);
+  posix_spawn_file_actions_destroy(&actions);
+  EXPECT_EQ(result, 0) << "cannot start " << args[0];
+  return child;
+}
+
+// Waits for the child; returns its exit status, or -1 after `timeout_s` (the child is then
+// killed).
+int Wait(const Child& child, double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  while (std::chrono::steady_clock::now() < deadline) {
+    int status = 0;
+    if (waitpid(child.pid, &status, WNOHANG) == child.pid) {
+      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  kill(child.pid, SIGKILL);
+  waitpid(child.pid, nullptr, 0);
+  return -1;
+}
+
+int RunChild(const std::vector<std::string>& args, const fs::path& log, double timeout_s = 300) {
+  return Wait(Spawn(args, log), timeout_s);
+}
+
+std::string Log(const Child& child) { return ReadFileToString(child.log); }
+
+// Waits until the hub's log says where it listens; returns the port (0 on timeout).
+int WaitForPort(const Child& hub, double timeout_s) {
+  const std::regex listening("listening on 127\\.0\\.0\\.1:([0-9]+)");
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  while (std::chrono::steady_clock::now() < deadline) {
+    std::smatch match;
+    const std::string log = Log(hub);
+    if (std::regex_search(log, match, listening)) return std::stoi(match[1]);
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  return 0;
+}
+
+TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
+  const std::string exe = PIAZZA_EXECUTABLE;
+  const fs::path dir = testing::FreshTempDir("hub_e2e");
+  const fs::path data = dir / "data";
+  // Three phones walking 150 degrees each around the building, 22 frames apiece.
+  ASSERT_EQ(RunChild({exe, "synth", "--output", (dir / "scene").string(), "--devices", "3",
+                      "--frames", "22", "--arc", "150", "--seed", "2", "--no-depth"},
+                     dir / "synth.log"),
+            0)
+      << ReadFileToString(dir / "synth.log");
+  for (const std::string user : {"alice", "bob"}) {
+    WriteFileAtomic(dir / (user + ".pw"), user + "-password\n");
+    ASSERT_EQ(RunChild({exe, "user", "add", "--data", data.string(), "--name", user,
+                        "--password-file", (dir / (user + ".pw")).string()},
+                       dir / "user.log"),
+              0)
+        << ReadFileToString(dir / "user.log");
+  }
+  Child hub =
+      Spawn({exe, "serve", "--data", data.string(), "--listen", "127.0.0.1:0"}, dir / "hub1.log");
+  const int port = WaitForPort(hub, 30);
+  ASSERT_GT(port, 0) << Log(hub);
+  const std::string url = "http://127.0.0.1:" + std::to_string(port);
+
+  // Alice owns the job and invites Bob, whose phone joins as a contributor.
+  net::HubClient alice(url);
+  const auto login =
+      alice.PostJson("/api/v1/login", {{"name", "alice"}, {"password", "alice-password"}});
+  ASSERT_EQ(login.status, 200) << login.body;
+  alice.SetToken(login.Json()["token"].get<std::string>());
+  const auto job = alice.PostJson("/api/v1/jobs", {{"name", "e2e"}});
+  ASSERT_EQ(job.status, 201) << job.body;
+  const int64_t job_id = job.Json()["id"].get<int64_t>();
+  const auto invitation = alice.PostJson("/api/v1/jobs/" + std::to_string(job_id) + "/invitations",
+                                         {{"email", "bob@example.org"}});
+  ASSERT_EQ(invitation.status, 201) << invitation.body;
+
+  std::vector<Child> phones;
+  for (int i = 1; i <= 3; ++i) {
+    const std::string user = i == 3 ? "bob" : "alice";
+    std::vector<std::string> args = {
+        exe,
+        "phone",
+        "--hub",
+        url,
+        "--user",
+        user,
+        "--password-file",
+        (dir / (user + ".pw")).string(),
+        "--job",
+        "e2e",
+        "--device",
+        "Synthetic Phone" + std::to_string(i) + " SimOS",
+        "--images",
+        (dir / "scene" / "images" / ("phone" + std::to_string(i))).string(),
+        "--realtime",
+        "--fps",
+        "4",
+        "--retry-seconds",
+        "120",
+        "--wait-seconds",
+        "900"};
+    if (i == 3) {
+      args.push_back("--invitation");
+      args.push_back(invitation.Json()["code"].get<std::string>());
+    }
+    phones.push_back(Spawn(args, dir / ("phone" + std::to_string(i) + ".log")));
+  }
+
+  // Kill the hub while the phones are uploading, then bring it back on the same port.
+  std::this_thread::sleep_for(std::chrono::milliseconds(2500));
+  ASSERT_EQ(kill(hub.pid, SIGKILL), 0);
+  EXPECT_EQ(Wait(hub, 10), 128 + SIGKILL);
+  const std::string first_run = Log(hub);
+  size_t stored_before_crash = 0;
+  for (size_t at = first_run.find(" stored ("); at != std::string::npos;
+       at = first_run.find(" stored (", at + 1)) {
+    ++stored_before_crash;
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  hub = Spawn(
+      {exe, "serve", "--data", data.string(), "--listen", "127.0.0.1:" + std::to_string(port)},
+      dir / "hub2.log");
+  ASSERT_EQ(WaitForPort(hub, 30), port) << Log(hub);
+
+  for (size_t i = 0; i < phones.size(); ++i) {
+    EXPECT_EQ(Wait(phones[i], 1200), 0) << Log(phones[i]);
+  }
+  // The crash came in the middle of the uploads.
+  EXPECT_GT(stored_before_crash, 0u);
+  EXPECT_LT(stored_before_crash, 66u);
+  std::printf("e2e: %zu frames stored before the SIGKILL\n", stored_before_crash);
+
+  // Every frame each phone had acknowledged ("sent") is stored once and registered.
+  size_t sent = 0;
+  const std::regex summary("offered ([0-9]+), sent ([0-9]+), failed 0, registered ([0-9]+)");
+  for (const Child& phone : phones) {
+    std::smatch match;
+    const std::string log = Log(phone);
+    ASSERT_TRUE(std::regex_search(log, match, summary)) << log;
+    EXPECT_EQ(match[1], "22");
+    EXPECT_EQ(match[2], "22");
+    EXPECT_EQ(match[3], "22") << log;
+    sent += std::stoul(match[2]);
+  }
+  ASSERT_TRUE(alice.Get("/api/v1/health").status == 200);
+  const auto relogin =
+      alice.PostJson("/api/v1/login", {{"name", "alice"}, {"password", "alice-password"}});
+  alice.SetToken(relogin.Json()["token"].get<std::string>());
+  const std::string job_path = "/api/v1/jobs/" + std::to_string(job_id);
+  const json frames = alice.Get(job_path + "/frames").Json()["frames"];
+  EXPECT_EQ(frames.size(), sent);
+  std::set<std::string> ids, hashes;
+  std::set<int64_t> devices;
+  size_t registered = 0;
+  for (const json& frame : frames) {
+    ids.insert(frame["frame_id"].get<std::string>());
+    hashes.insert(frame["sha256"].get<std::string>());
+    devices.insert(frame["device"].get<int64_t>());
+    registered += frame["state"] == "registered";
+  }
+  EXPECT_EQ(ids.size(), frames.size());
+  EXPECT_EQ(hashes.size(), frames.size());
+  EXPECT_EQ(devices.size(), 3u);
+  EXPECT_EQ(registered, frames.size());
+  const json model = alice.Get(job_path + "/model").Json();
+  EXPECT_EQ(model["models"], 1);
+  EXPECT_EQ(model["cameras"].size(), sent);
+  std::set<int64_t> model_devices;
+  for (const json& camera : model["cameras"]) model_devices.insert(camera["device"].get<int64_t>());
+  EXPECT_EQ(model_devices.size(), 3u);
+  EXPECT_GT(model["num_points"].get<size_t>(), 1000u);
+  std::printf("e2e: %zu frames sent, %zu registered, %zu points\n", sent, registered,
+              model["num_points"].get<size_t>());
+
+  // SIGTERM: the hub checkpoints and exits cleanly; the export works offline.
+  ASSERT_EQ(kill(hub.pid, SIGTERM), 0);
+  EXPECT_EQ(Wait(hub, 120), 0) << Log(hub);
+  EXPECT_NE(Log(hub).find("stopped cleanly"), std::string::npos);
+  ASSERT_EQ(RunChild({exe, "export", "--data", data.string(), "--job", "e2e", "--format",
+                      "colmap-txt", "--output", (dir / "export").string()},
+                     dir / "export.log"),
+            0)
+      << ReadFileToString(dir / "export.log");
+  const Reconstruction exported = ReadColmapModel(dir / "export");
+  EXPECT_EQ(exported.Statistics().num_registered_images, sent);
+  EXPECT_EQ(exported.Devices().size(), 3u);
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace piazza
