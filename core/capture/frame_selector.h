@@ -19,7 +19,7 @@ struct FrameSelectorOptions {
   double min_sharpness_ratio = 0.6;  // Of the sharpest of the last `sharpness_window` frames.
   double min_sharpness = 2.0;        // Absolute floor (Laplacian variance), e.g. a lens cap.
   int sharpness_window = 15;
-  double max_overlap = 0.5;     // Novel when fewer of the last selection's keypoints match.
+  double max_overlap = 0.7;     // Novel when fewer of the last selection's keypoints match.
   double min_interval_s = 0.2;  // Never two selections closer than this.
   double max_interval_s = 3.0;  // A sharp-enough frame is sent after this long regardless.
   int num_orb_features = 500;

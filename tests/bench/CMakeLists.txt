@@ -7,3 +7,6 @@ endif()
 piazza_add_executable(bench_foundation
   SOURCES bench_foundation.cc
   LIBS piazza_synthetic piazza_scene benchmark::benchmark)
+piazza_add_executable(hub_ingest_bench
+  SOURCES hub_ingest_bench.cc
+  LIBS piazza_net piazza_hub opencv_imgcodecs opencv_imgproc)
