@@ -1,6 +1,7 @@
 // piazza serve, piazza user add and piazza export: the headless hub and its offline tools.
 
 #include <pthread.h>
+#include <unistd.h>
 #include <csignal>
 #include <cstdio>
 #include <fstream>
@@ -10,6 +11,7 @@
 #include "core/util/file.h"
 #include "core/util/logging.h"
 #include "net/server.h"
+#include "net/tls.h"
 
 namespace piazza::app {
 namespace fs = std::filesystem;
@@ -24,6 +26,7 @@ struct ServeArgs {
   double max_upload_mb = 32;
   int threads = 4;
   double read_timeout_s = 30;
+  bool tls = false;
 };
 
 std::pair<std::string, uint16_t> ParseListen(const std::string& listen) {
@@ -61,14 +64,27 @@ int Serve(const ServeArgs& args) {
   server_options.threads = args.threads;
   server_options.read_timeout_s = args.read_timeout_s;
   server_options.max_request_bytes = options.max_upload_bytes + (256u << 10);
+  std::string fingerprint;
+  if (args.tls) {
+    char hostname[256] = {};
+    ::gethostname(hostname, sizeof hostname - 1);
+    const net::TlsFiles files = net::EnsureSelfSignedCertificate(
+        args.data / "tls", {address, "127.0.0.1", "localhost", hostname});
+    server_options.tls_certificate_file = files.certificate;
+    server_options.tls_key_file = files.key;
+    fingerprint = files.fingerprint;
+  }
   net::HubServer server(hub, server_options);
   server.Start();
   if (options.public_url.empty()) {
     // Invitation links need an address phones can reach; the listen address is a fallback.
     spdlog::info("invitation links use {} (set --public-url for the LAN address)", server.url());
   }
-  std::printf("piazza hub: data in %s, listening on %s:%u\n", fs::absolute(args.data).c_str(),
-              address.c_str(), server.port());
+  std::printf("piazza hub: data in %s, listening on %s:%u%s\n", fs::absolute(args.data).c_str(),
+              address.c_str(), server.port(), args.tls ? " (TLS)" : "");
+  if (args.tls) {
+    std::printf("piazza hub: certificate SHA-256 fingerprint %s\n", fingerprint.c_str());
+  }
   if (hub.store().NumUsers() == 0) {
     std::printf(
         "piazza hub: no user accounts yet; add one with\n"
@@ -112,6 +128,9 @@ void RegisterHubCommands(CLI::App& app) {
   command->add_option("--threads", serve->threads, "Network threads")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
+  command->add_flag("--tls", serve->tls,
+                    "Serve HTTPS with a self-signed certificate kept in DATA/tls (made on first "
+                    "start; its fingerprint is printed)");
   command
       ->add_option("--read-timeout", serve->read_timeout_s,
                    "Seconds a client may take to send a request")

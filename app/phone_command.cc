@@ -37,6 +37,7 @@ struct PhoneArgs {
   fs::path images;
   fs::path imu;
   std::string invitation;
+  std::string fingerprint;
   bool realtime = false;
   double fps = 2.0;  // Capture rate assumed for an image folder.
   double focal_px = 0;
@@ -96,7 +97,16 @@ std::string Sanitise(const std::string& text) {
 
 class Phone {
  public:
-  explicit Phone(const PhoneArgs& args) : args_(args), client_(args.hub) {}
+  explicit Phone(const PhoneArgs& args) : args_(args), client_(args.hub) {
+    if (!args.fingerprint.empty()) {
+      client_.PinFingerprint(args.fingerprint);
+    } else if (client_.tls()) {
+      spdlog::warn("the hub's certificate is not checked: pass --fingerprint as the hub prints it");
+    }
+    if (client_.tls()) {
+      spdlog::info("over TLS progress comes from polling the hub (no event stream yet)");
+    }
+  }
 
   int Run() {
     Connect();
@@ -236,6 +246,7 @@ class Phone {
   // polling while there is none.
   void ConnectEvents() {
     if (events_ && events_->open()) return;
+    if (client_.tls()) return;  // No event stream over TLS yet: progress from polling.
     events_.reset();
     try {
       events_ = std::make_unique<net::EventStream>(
@@ -375,6 +386,8 @@ void RegisterPhoneCommand(CLI::App& app) {
   command->add_option("--imu", args->imu, "Accelerometer samples: CSV time,ax,ay,az (phone axes)")
       ->check(CLI::ExistingFile);
   command->add_option("--invitation", args->invitation, "Invitation code to accept first");
+  command->add_option("--fingerprint", args->fingerprint,
+                      "SHA-256 fingerprint of the hub's certificate (https), as it prints it");
   command->add_flag("--realtime", args->realtime, "Send frames at their capture times");
   command->add_option("--fps", args->fps, "Frame rate assumed for --images")
       ->capture_default_str()

@@ -10,6 +10,7 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
 # Boost.Asio and Boost.Beast are header-only; the network layer (net/) alone uses them.
 find_package(Boost 1.74 REQUIRED)
+find_package(OpenSSL 3 REQUIRED)  # TLS for the hub (net/tls.cc)
 
 # --- Qt6, VTK and PCL in one program -------------------------------------------------
 # Trap 1: VTK 9.1's CMake config wants MPI::MPI_C, which needs the C language enabled

@@ -7,10 +7,13 @@ piazza_add_library(piazza_net
     http_message.cc
     request_parsing.cc
     server.cc
+    tls.cc
   PUBLIC
     piazza_hub
     nlohmann_json::nlohmann_json
   PRIVATE
     Boost::headers
+    OpenSSL::SSL
+    OpenSSL::Crypto
     Threads::Threads
 )

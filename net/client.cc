@@ -1,11 +1,15 @@
 #include "net/client.h"
 
 #include <boost/asio.hpp>
+#include <boost/asio/ssl.hpp>
 #include <boost/beast.hpp>
+#include <boost/beast/ssl.hpp>
 
 #include <atomic>
 #include <chrono>
 #include <thread>
+
+#include "net/tls.h"
 
 namespace piazza::net {
 namespace {
@@ -37,15 +41,49 @@ std::string ClientResponse::ErrorMessage() const {
 }
 
 HubClient::HubClient(const std::string& url, double timeout_s) : timeout_s_(timeout_s) {
-  const std::string prefix = "http://";
-  if (url.rfind(prefix, 0) != 0) throw ParseError("hub URL must start with http://: " + url);
-  std::string rest = url.substr(prefix.size());
+  tls_ = url.rfind("https://", 0) == 0;
+  if (!tls_ && url.rfind("http://", 0) != 0) {
+    throw ParseError("hub URL must start with http:// or https://: " + url);
+  }
+  std::string rest = url.substr(tls_ ? 8 : 7);
   if (const size_t slash = rest.find('/'); slash != std::string::npos) rest.resize(slash);
   const size_t colon = rest.rfind(':');
   host_ = colon == std::string::npos ? rest : rest.substr(0, colon);
   port_ = colon == std::string::npos ? "80" : rest.substr(colon + 1);
+  if (tls_ && colon == std::string::npos) port_ = "443";
   if (host_.empty() || port_.empty()) throw ParseError("no host or port in hub URL " + url);
 }
+
+void HubClient::PinFingerprint(const std::string& fingerprint) {
+  fingerprint_ = NormaliseFingerprint(fingerprint);
+}
+
+namespace {
+
+// Writes the request and reads the answer on a connected stream (TCP or TLS).
+template <class Stream>
+ClientResponse Exchange(Stream& stream, http::request<http::string_body>& request) {
+  beast::error_code write_error;
+  http::write(stream, request, write_error);
+  // A hub that refuses a request early (413) answers before the body is sent: read the
+  // answer even when writing the rest failed.
+  if (write_error && write_error != asio::error::broken_pipe &&
+      write_error != asio::error::connection_reset) {
+    throw boost::system::system_error(write_error);
+  }
+  beast::flat_buffer buffer;
+  http::response_parser<http::string_body> parser;
+  parser.body_limit(1u << 30);
+  http::read(stream, buffer, parser);
+  auto response = parser.release();
+  ClientResponse result;
+  result.status = static_cast<int>(response.result_int());
+  result.content_type = std::string(response[http::field::content_type]);
+  result.body = std::move(response.body());
+  return result;
+}
+
+}  // namespace
 
 ClientResponse HubClient::Get(const std::string& target) { return Request("GET", target, "", ""); }
 
@@ -60,39 +98,53 @@ ClientResponse HubClient::Post(const std::string& target, const std::string& con
 
 ClientResponse HubClient::Request(const std::string& method, const std::string& target,
                                   const std::string& content_type, std::string body) {
+  http::request<http::string_body> request(http::string_to_verb(method), target, 11);
+  request.set(http::field::host, host_ + ":" + port_);
+  request.set(http::field::user_agent, "piazza-client");
+  if (!token_.empty()) request.set(http::field::authorization, "Bearer " + token_);
+  if (!content_type.empty()) request.set(http::field::content_type, content_type);
+  request.body() = std::move(body);
+  request.keep_alive(false);
+  request.prepare_payload();
   try {
     asio::io_context io;
     tcp::resolver resolver(io);
-    beast::tcp_stream stream(io);
-    stream.expires_after(Seconds(timeout_s_));
-    stream.connect(resolver.resolve(host_, port_));
-    http::request<http::string_body> request(http::string_to_verb(method), target, 11);
-    request.set(http::field::host, host_ + ":" + port_);
-    request.set(http::field::user_agent, "piazza-client");
-    if (!token_.empty()) request.set(http::field::authorization, "Bearer " + token_);
-    if (!content_type.empty()) request.set(http::field::content_type, content_type);
-    request.body() = std::move(body);
-    request.keep_alive(false);
-    request.prepare_payload();
-    beast::error_code write_error;
-    http::write(stream, request, write_error);
-    // A hub that refuses a request early (413) answers before the body is sent: read the
-    // answer even when writing the rest failed.
-    if (write_error && write_error != asio::error::broken_pipe &&
-        write_error != asio::error::connection_reset) {
-      throw boost::system::system_error(write_error);
+    if (!tls_) {
+      beast::tcp_stream stream(io);
+      stream.expires_after(Seconds(timeout_s_));
+      stream.connect(resolver.resolve(host_, port_));
+      ClientResponse result = Exchange(stream, request);
+      beast::error_code ignored;
+      stream.socket().shutdown(tcp::socket::shutdown_both, ignored);
+      return result;
     }
-    beast::flat_buffer buffer;
-    http::response_parser<http::string_body> parser;
-    parser.body_limit(1u << 30);
-    http::read(stream, buffer, parser);
-    auto response = parser.release();
+    // The hub's certificate is self-signed: it is trusted by its pinned fingerprint, or,
+    // without one, not checked at all (the caller was told so).
+    asio::ssl::context context(asio::ssl::context::tls_client);
+    context.set_verify_mode(asio::ssl::verify_none);
+    beast::ssl_stream<beast::tcp_stream> stream(io, context);
+    SSL_set_tlsext_host_name(stream.native_handle(), host_.c_str());
+    beast::get_lowest_layer(stream).expires_after(Seconds(timeout_s_));
+    beast::get_lowest_layer(stream).connect(resolver.resolve(host_, port_));
+    stream.handshake(asio::ssl::stream_base::client);
+    if (!fingerprint_.empty()) {
+      X509* certificate = SSL_get1_peer_certificate(stream.native_handle());
+      std::string seen;
+      if (certificate) {
+        unsigned char* der = nullptr;
+        const int size = i2d_X509(certificate, &der);
+        if (size > 0) seen = DerFingerprint(der, static_cast<size_t>(size));
+        OPENSSL_free(der);
+        X509_free(certificate);
+      }
+      if (seen != fingerprint_) {
+        throw std::runtime_error("hub " + host_ + ":" + port_ + ": certificate fingerprint " +
+                                 seen + " is not the pinned " + fingerprint_);
+      }
+    }
+    ClientResponse result = Exchange(stream, request);
     beast::error_code ignored;
-    stream.socket().shutdown(tcp::socket::shutdown_both, ignored);
-    ClientResponse result;
-    result.status = static_cast<int>(response.result_int());
-    result.content_type = std::string(response[http::field::content_type]);
-    result.body = std::move(response.body());
+    beast::get_lowest_layer(stream).socket().shutdown(tcp::socket::shutdown_both, ignored);
     return result;
   } catch (const boost::system::system_error& error) {
     throw ConnectionError("hub " + host_ + ":" + port_ + ": " + error.code().message());
@@ -123,6 +175,7 @@ struct EventStream::Impl {
 
 EventStream::EventStream(const HubClient& client, const std::string& target, Handler on_message)
     : impl_(std::make_unique<Impl>()) {
+  if (client.tls()) throw ConnectionError("event streams over TLS are not supported yet");
   impl_->handler = std::move(on_message);
   try {
     tcp::resolver resolver(impl_->io);

@@ -14,7 +14,8 @@
 
 namespace piazza::net {
 
-// The hub could not be reached, or the connection broke or timed out.
+// The hub could not be reached, or the connection broke or timed out. (A pinned fingerprint
+// that does not match is a std::runtime_error: retrying will not help.)
 class ConnectionError : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
@@ -32,8 +33,12 @@ struct ClientResponse {
 
 class HubClient {
  public:
-  // `url` is "http://host:port"; throws ParseError otherwise.
+  // `url` is "http://host:port" or "https://host:port"; throws ParseError otherwise.
   explicit HubClient(const std::string& url, double timeout_s = 30.0);
+  // Over TLS, accept only a hub whose certificate has this SHA-256 fingerprint (as
+  // `piazza serve --tls` prints it). Without one the certificate is not checked.
+  void PinFingerprint(const std::string& fingerprint);
+  bool tls() const { return tls_; }
   void SetToken(std::string token) { token_ = std::move(token); }
   const std::string& token() const { return token_; }
   const std::string& host() const { return host_; }
@@ -47,8 +52,9 @@ class HubClient {
                          const std::string& content_type, std::string body);
 
  private:
-  std::string host_, port_, token_;
+  std::string host_, port_, token_, fingerprint_;
   double timeout_s_;
+  bool tls_ = false;
 };
 
 // A WebSocket subscription to a job's events; messages arrive on the stream's own thread.

@@ -1,7 +1,10 @@
 #include "net/server.h"
 
 #include <boost/asio.hpp>
+#include <boost/asio/ssl.hpp>
 #include <boost/beast.hpp>
+#include <boost/beast/ssl.hpp>
+#include <boost/beast/websocket/ssl.hpp>
 
 #include <array>
 #include <atomic>
@@ -24,6 +27,10 @@ namespace beast = boost::beast;
 namespace http = beast::http;
 namespace websocket = beast::websocket;
 using tcp = asio::ip::tcp;
+using TlsStream = beast::ssl_stream<beast::tcp_stream>;
+
+template <class Stream>
+constexpr bool kIsTls = std::is_same_v<Stream, TlsStream>;
 
 struct ServerState {
   ServerState(hub::Hub& hub_in, ServerOptions options_in)
@@ -53,10 +60,12 @@ std::chrono::steady_clock::duration Seconds(double s) {
       std::chrono::duration<double>(s));
 }
 
-class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
+// A job's event stream over the HTTP session's stream (TCP or TLS).
+template <class NextLayer>
+class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<NextLayer>> {
  public:
-  WebSocketSession(tcp::socket&& socket, ServerState& state, hub::row_t job_id, std::string peer)
-      : ws_(std::move(socket)), state_(state), job_id_(job_id), peer_(std::move(peer)) {}
+  WebSocketSession(NextLayer&& next, ServerState& state, hub::row_t job_id, std::string peer)
+      : ws_(std::move(next)), state_(state), job_id_(job_id), peer_(std::move(peer)) {}
 
   ~WebSocketSession() {
     if (subscription_) state_.hub.events().Unsubscribe(subscription_);
@@ -65,19 +74,20 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
   void Run(http::request<http::string_body> request) {
     beast::get_lowest_layer(ws_).expires_never();
     ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
-    ws_.async_accept(request,
-                     beast::bind_front_handler(&WebSocketSession::OnAccept, shared_from_this()));
+    ws_.async_accept(
+        request, beast::bind_front_handler(&WebSocketSession::OnAccept, this->shared_from_this()));
   }
 
   // Thread-safe: queues the message on the session's strand.
   void Send(std::string message) {
-    asio::post(ws_.get_executor(), [self = shared_from_this(), m = std::move(message)]() mutable {
-      self->Queue(std::move(m));
-    });
+    asio::post(ws_.get_executor(),
+               [self = this->shared_from_this(), m = std::move(message)]() mutable {
+                 self->Queue(std::move(m));
+               });
   }
 
   void Close() {
-    asio::post(ws_.get_executor(), [self = shared_from_this()] {
+    asio::post(ws_.get_executor(), [self = this->shared_from_this()] {
       if (self->ws_.is_open()) {
         self->ws_.async_close(websocket::close_code::going_away, [self](beast::error_code) {});
       }
@@ -88,7 +98,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
   void OnAccept(beast::error_code error) {
     if (error) return;
     spdlog::info("{}: events of job {} subscribed", peer_, job_id_);
-    std::weak_ptr<WebSocketSession> weak = weak_from_this();
+    std::weak_ptr<WebSocketSession> weak = this->weak_from_this();
     subscription_ = state_.hub.events().Subscribe(job_id_, [weak](const hub::HubEvent& event) {
       if (auto self = weak.lock()) self->Send(event.ToJson());
     });
@@ -112,8 +122,9 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
 
   void DoWrite() {
     ws_.text(true);
-    ws_.async_write(asio::buffer(queue_.front()),
-                    beast::bind_front_handler(&WebSocketSession::OnWrite, shared_from_this()));
+    ws_.async_write(
+        asio::buffer(queue_.front()),
+        beast::bind_front_handler(&WebSocketSession::OnWrite, this->shared_from_this()));
   }
 
   void OnWrite(beast::error_code error, size_t) {
@@ -127,7 +138,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
 
   void DoRead() {
     ws_.async_read(buffer_,
-                   beast::bind_front_handler(&WebSocketSession::OnRead, shared_from_this()));
+                   beast::bind_front_handler(&WebSocketSession::OnRead, this->shared_from_this()));
   }
 
   void OnRead(beast::error_code error, size_t) {
@@ -140,7 +151,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
     DoRead();
   }
 
-  websocket::stream<beast::tcp_stream> ws_;
+  websocket::stream<NextLayer> ws_;
   beast::flat_buffer buffer_;
   ServerState& state_;
   hub::row_t job_id_;
@@ -150,14 +161,28 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
   size_t dropped_ = 0;
 };
 
-class HttpSession : public std::enable_shared_from_this<HttpSession> {
+// One connection: requests read one after the other (keep-alive), over TCP or TLS.
+template <class Stream>
+class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
  public:
-  HttpSession(tcp::socket&& socket, ServerState& state, std::string peer)
-      : stream_(std::move(socket)), state_(state), peer_(std::move(peer)) {}
+  HttpSession(Stream&& stream, ServerState& state, std::string peer)
+      : stream_(std::move(stream)), state_(state), peer_(std::move(peer)) {}
 
   void Run() {
-    asio::dispatch(stream_.get_executor(),
-                   beast::bind_front_handler(&HttpSession::DoRead, shared_from_this()));
+    if constexpr (kIsTls<Stream>) {
+      beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
+      stream_.async_handshake(asio::ssl::stream_base::server, [self = this->shared_from_this()](
+                                                                  beast::error_code error) {
+        if (error) {
+          spdlog::info("{}: TLS handshake failed: {}", self->peer_, error.message());
+          return;
+        }
+        self->DoRead();
+      });
+    } else {
+      asio::dispatch(stream_.get_executor(),
+                     beast::bind_front_handler(&HttpSession::DoRead, this->shared_from_this()));
+    }
   }
 
  private:
@@ -165,9 +190,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     parser_.emplace();
     parser_->header_limit(16 * 1024);
     parser_->body_limit(state_.options.max_request_bytes);
-    stream_.expires_after(Seconds(state_.options.read_timeout_s));
-    http::async_read_header(stream_, buffer_, *parser_,
-                            beast::bind_front_handler(&HttpSession::OnHeader, shared_from_this()));
+    beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
+    http::async_read_header(
+        stream_, buffer_, *parser_,
+        beast::bind_front_handler(&HttpSession::OnHeader, this->shared_from_this()));
   }
 
   void OnHeader(beast::error_code error, size_t) {
@@ -200,7 +226,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       return;
     }
     http::async_read(stream_, buffer_, *parser_,
-                     beast::bind_front_handler(&HttpSession::OnBody, shared_from_this()));
+                     beast::bind_front_handler(&HttpSession::OnBody, this->shared_from_this()));
   }
 
   void OnBody(beast::error_code error, size_t) {
@@ -258,7 +284,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       const hub::row_t job_id = std::stoll(segments[3]);
       state_.hub.OpenJob(user, job_id);
       Finish();
-      std::make_shared<WebSocketSession>(stream_.release_socket(), state_, job_id, peer_)
+      std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, job_id, peer_)
           ->Run(std::move(request));
       return;
     } catch (const hub::HubError& error) {
@@ -289,10 +315,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     response->keep_alive(!close);
     response->body() = message.body;
     response->prepare_payload();
-    stream_.expires_after(Seconds(state_.options.read_timeout_s));
+    beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
     http::async_write(
         stream_, *response,
-        [self = shared_from_this(), response, close](beast::error_code error, size_t) {
+        [self = this->shared_from_this(), response, close](beast::error_code error, size_t) {
           self->Finish();
           if (error || close) {
             self->Shutdown();
@@ -308,22 +334,28 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
   }
 
   void Shutdown() {
+    if constexpr (kIsTls<Stream>) {
+      beast::get_lowest_layer(stream_).expires_after(std::chrono::seconds(5));
+      stream_.async_shutdown([self = this->shared_from_this()](beast::error_code) {});
+      return;
+    }
     beast::error_code ignored;
-    stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+    beast::get_lowest_layer(stream_).socket().shutdown(tcp::socket::shutdown_send, ignored);
     // Read and drop what the client still sends (e.g. the rest of a body over the limit), so
     // closing does not reset the connection before it has read the answer. Bounded in time.
-    stream_.expires_after(Seconds(std::min(5.0, state_.options.read_timeout_s)));
+    beast::get_lowest_layer(stream_).expires_after(
+        Seconds(std::min(5.0, state_.options.read_timeout_s)));
     Drain();
   }
 
   void Drain() {
     stream_.async_read_some(asio::buffer(drain_buffer_),
-                            [self = shared_from_this()](beast::error_code error, size_t) {
+                            [self = this->shared_from_this()](beast::error_code error, size_t) {
                               if (!error) self->Drain();
                             });
   }
 
-  beast::tcp_stream stream_;
+  Stream stream_;
   beast::flat_buffer buffer_;
   std::optional<http::request_parser<http::string_body>> parser_;
   ServerState& state_;
@@ -339,25 +371,33 @@ struct HubServer::Impl {
       : state(hub, std::move(options)), acceptor(asio::make_strand(io)) {}
 
   void DoAccept() {
-    acceptor.async_accept(
-        asio::make_strand(io), [this](beast::error_code error, tcp::socket socket) {
-          if (error) {
-            if (!state.stopping && acceptor.is_open()) DoAccept();
-            return;
-          }
-          beast::error_code ignored;
-          const auto endpoint = socket.remote_endpoint(ignored);
-          const std::string peer =
-              endpoint.address().to_string() + ":" + std::to_string(endpoint.port());
-          spdlog::debug("connection from {}", peer);
-          std::make_shared<HttpSession>(std::move(socket), state, peer)->Run();
-          DoAccept();
-        });
+    acceptor.async_accept(asio::make_strand(io), [this](beast::error_code error,
+                                                        tcp::socket socket) {
+      if (error) {
+        if (!state.stopping && acceptor.is_open()) DoAccept();
+        return;
+      }
+      beast::error_code ignored;
+      const auto endpoint = socket.remote_endpoint(ignored);
+      const std::string peer =
+          endpoint.address().to_string() + ":" + std::to_string(endpoint.port());
+      spdlog::debug("connection from {}", peer);
+      if (tls) {
+        std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state, peer)
+            ->Run();
+      } else {
+        std::make_shared<HttpSession<beast::tcp_stream>>(beast::tcp_stream(std::move(socket)),
+                                                         state, peer)
+            ->Run();
+      }
+      DoAccept();
+    });
   }
 
   asio::io_context io;
   ServerState state;
   tcp::acceptor acceptor;
+  std::unique_ptr<asio::ssl::context> tls;  // Set when serving HTTPS.
   std::vector<std::thread> threads;
   uint16_t port = 0;
 };
@@ -383,6 +423,16 @@ void HubServer::Start() {
                              std::to_string(options.port) + ": " + error.message());
   }
   impl.port = impl.acceptor.local_endpoint().port();
+  if (!options.tls_certificate_file.empty()) {
+    impl.tls = std::make_unique<asio::ssl::context>(asio::ssl::context::tls_server);
+    impl.tls->set_options(asio::ssl::context::default_workarounds | asio::ssl::context::no_sslv2 |
+                          asio::ssl::context::no_sslv3 | asio::ssl::context::no_tlsv1 |
+                          asio::ssl::context::no_tlsv1_1);
+    impl.tls->use_certificate_chain_file(options.tls_certificate_file.string(), error);
+    if (!error)
+      impl.tls->use_private_key_file(options.tls_key_file.string(), asio::ssl::context::pem, error);
+    if (error) throw std::runtime_error("cannot load the TLS certificate: " + error.message());
+  }
   impl.DoAccept();
   for (int i = 0; i < std::max(1, options.threads); ++i) {
     impl.threads.emplace_back([&impl] { impl.io.run(); });
@@ -419,7 +469,7 @@ uint16_t HubServer::port() const { return impl_->port; }
 std::string HubServer::url() const {
   std::string host = impl_->state.options.address;
   if (host == "0.0.0.0") host = "127.0.0.1";
-  return "http://" + host + ":" + std::to_string(port());
+  return std::string(impl_->tls ? "https://" : "http://") + host + ":" + std::to_string(port());
 }
 
 }  // namespace piazza::net

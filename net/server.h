@@ -5,6 +5,7 @@
 // ApiRouter; GET /api/v1/jobs/{id}/events upgrades to a WebSocket of the job's events.
 
 #include <cstdint>
+#include <filesystem>
 #include <memory>
 #include <string>
 
@@ -20,6 +21,9 @@ struct ServerOptions {
   size_t max_request_bytes = (32u << 20) + (256u << 10);  // Body limit (413 above it).
   size_t max_queued_messages = 256;                       // Per WebSocket; newer are dropped.
   double drain_timeout_s = 30.0;  // Stop() waits this long for requests in flight.
+  // HTTPS when set (PEM files, e.g. from EnsureSelfSignedCertificate in tls.h).
+  std::filesystem::path tls_certificate_file;
+  std::filesystem::path tls_key_file;
 };
 
 class HubServer {
@@ -36,7 +40,7 @@ class HubServer {
   // WebSockets and joins the threads. Does not stop the hub.
   void Stop();
   uint16_t port() const;
-  std::string url() const;  // "http://address:port"
+  std::string url() const;  // "http://address:port" (https with TLS)
 
  private:
   struct Impl;

@@ -21,6 +21,7 @@
 #include "core/util/file.h"
 #include "net/client.h"
 #include "net/server.h"
+#include "net/tls.h"
 #include "tests/scene/test_paths.h"
 
 namespace piazza {
@@ -356,6 +357,46 @@ TEST_F(HubApiTest, ABodyThatStopsHalfWayIsDisconnectedAndNothingIsStored) {
   EXPECT_EQ(n, 0) << "the hub should close the connection";
   EXPECT_TRUE(answer.empty()) << answer;
   EXPECT_EQ(alice.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
+}
+
+TEST(HubTlsTest, HttpsWithASelfSignedCertificateAndAPinnedFingerprint) {
+  const auto dir = testing::FreshTempDir("hub_tls");
+  const net::TlsFiles files =
+      net::EnsureSelfSignedCertificate(dir / "tls", {"127.0.0.1", "localhost"});
+  EXPECT_EQ(files.fingerprint.size(), 32u * 3 - 1);
+  // Made once, then reused: the fingerprint users checked stays valid across restarts.
+  EXPECT_EQ(net::EnsureSelfSignedCertificate(dir / "tls", {}).fingerprint, files.fingerprint);
+  EXPECT_EQ(std::filesystem::status(files.key).permissions() & std::filesystem::perms::group_read,
+            std::filesystem::perms::none);
+  {
+    hub::HubOptions options;
+    options.data_dir = dir;
+    hub::Hub hub(options);
+    hub.AddUser("alice", "alice-password", "");
+    net::ServerOptions server_options;
+    server_options.address = "127.0.0.1";
+    server_options.port = 0;
+    server_options.tls_certificate_file = files.certificate;
+    server_options.tls_key_file = files.key;
+    net::HubServer server(hub, server_options);
+    server.Start();
+    ASSERT_EQ(server.url().rfind("https://", 0), 0u);
+    net::HubClient client(server.url());
+    client.PinFingerprint(net::NormaliseFingerprint(files.fingerprint));
+    const auto login =
+        client.PostJson("/api/v1/login", {{"name", "alice"}, {"password", "alice-password"}});
+    EXPECT_EQ(login.status, 200) << login.body;
+    // A wrong pin is refused before anything is sent.
+    net::HubClient wrong(server.url());
+    wrong.PinFingerprint(std::string(64, 'a'));
+    EXPECT_THROW(wrong.Get("/api/v1/health"), std::runtime_error);
+    // Plain HTTP to the TLS port gets no answer.
+    net::HubClient plain("http://127.0.0.1:" + std::to_string(server.port()), 3.0);
+    EXPECT_THROW(plain.Get("/api/v1/health"), net::ConnectionError);
+    server.Stop();
+    hub.Stop();
+  }
+  std::filesystem::remove_all(dir);
 }
 
 }  // namespace
