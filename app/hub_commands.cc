@@ -27,6 +27,8 @@ struct ServeArgs {
   int threads = 4;
   double read_timeout_s = 30;
   bool tls = false;
+  std::string smtp_url, smtp_from = "piazza@localhost", smtp_user;
+  fs::path smtp_password_file;
 };
 
 std::pair<std::string, uint16_t> ParseListen(const std::string& listen) {
@@ -57,6 +59,12 @@ int Serve(const ServeArgs& args) {
   options.open_registration = args.open_registration;
   options.max_upload_bytes = static_cast<size_t>(args.max_upload_mb * 1024 * 1024);
   options.public_url = args.public_url;
+  options.smtp.url = args.smtp_url;
+  options.smtp.from = args.smtp_from;
+  options.smtp.user = args.smtp_user;
+  if (!args.smtp_password_file.empty()) {
+    options.smtp.password = ReadSecretFile(args.smtp_password_file);
+  }
   hub::Hub hub(options);
   net::ServerOptions server_options;
   server_options.address = address;
@@ -128,6 +136,15 @@ void RegisterHubCommands(CLI::App& app) {
   command->add_option("--threads", serve->threads, "Network threads")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
+  command->add_option("--smtp-url", serve->smtp_url,
+                      "Mail invitations through this server, e.g. smtp://mail.example.org:587");
+  command->add_option("--smtp-from", serve->smtp_from, "Sender of invitation mails")
+      ->capture_default_str();
+  command->add_option("--smtp-user", serve->smtp_user, "SMTP login");
+  command
+      ->add_option("--smtp-password-file", serve->smtp_password_file,
+                   "File whose first line is the SMTP password")
+      ->check(CLI::ExistingFile);
   command->add_flag("--tls", serve->tls,
                     "Serve HTTPS with a self-signed certificate kept in DATA/tls (made on first "
                     "start; its fingerprint is printed)");

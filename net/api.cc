@@ -309,7 +309,10 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
   if (sub == "invitations" && segments.size() == 5 && method == "POST") {
     const json body = ParseJsonObject(request.body);
     const hub::InvitationResult invitation = hub_.Invite(user, job_id, StringField(body, "email"));
-    return Json(201, {{"link", invitation.link}, {"code", invitation.code}});
+    json answer = {
+        {"link", invitation.link}, {"code", invitation.code}, {"mailed", invitation.mailed}};
+    if (!invitation.mail_error.empty()) answer["mail_error"] = invitation.mail_error;
+    return Json(201, answer);
   }
   return Error(404, "no such resource: " + target.path);
 }

@@ -381,7 +381,7 @@ struct HubServer::Impl {
       const auto endpoint = socket.remote_endpoint(ignored);
       const std::string peer =
           endpoint.address().to_string() + ":" + std::to_string(endpoint.port());
-      spdlog::debug("connection from {}", peer);
+      spdlog::info("connection from {}", peer);
       if (tls) {
         std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state, peer)
             ->Run();

@@ -1,6 +1,7 @@
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SQLITE3 REQUIRED IMPORTED_TARGET sqlite3)
 pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET libsodium)
+find_package(CURL REQUIRED)  # SMTP for invitations
 
 piazza_add_library(piazza_hub
   SOURCES
@@ -8,6 +9,7 @@ piazza_add_library(piazza_hub
     export.cc
     hub.cc
     job_runtime.cc
+    mailer.cc
     sqlite.cc
     store.cc
   PUBLIC
@@ -18,5 +20,6 @@ piazza_add_library(piazza_hub
   PRIVATE
     PkgConfig::SQLITE3
     PkgConfig::SODIUM
+    CURL::libcurl
     opencv_imgcodecs
 )

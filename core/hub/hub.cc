@@ -131,7 +131,18 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
   InvitationResult result;
   result.code = invitation.code;
   result.link = options_.public_url + "/api/v1/invitations/" + invitation.code;
-  spdlog::info("'{}' invited {} to job '{}'", owner.name, email, job.name);
+  if (options_.smtp.enabled()) {
+    result.mail_error = SendMail(
+        options_.smtp, email, "Piazza: " + owner.name + " invites you to the job " + job.name,
+        owner.name + " invites you to add your frames to the Piazza job '" + job.name +
+            "'.\n\nLog in to the hub and accept the invitation:\n  " + result.link +
+            "\n\nor, with `piazza phone`, pass --invitation " + result.code +
+            "\n\nThe invitation is good for 14 days.\n");
+    result.mailed = result.mail_error.empty();
+    if (!result.mailed) spdlog::warn("invitation mail to {} failed: {}", email, result.mail_error);
+  }
+  spdlog::info("'{}' invited {} to job '{}'{}", owner.name, email, job.name,
+               result.mailed ? " (mailed)" : "");
   return result;
 }
 

@@ -16,6 +16,7 @@
 #include "core/hub/events.h"
 #include "core/hub/frame_upload.h"
 #include "core/hub/job_runtime.h"
+#include "core/hub/mailer.h"
 #include "core/hub/store.h"
 
 namespace piazza::hub {
@@ -27,6 +28,7 @@ struct HubOptions {
   double token_lifetime_s = 30 * 24 * 3600.0;
   double invitation_lifetime_s = 14 * 24 * 3600.0;
   std::string public_url;  // Base of invitation links, e.g. "http://192.168.1.10:8080".
+  SmtpOptions smtp;        // Invitations are mailed when set; the link is returned either way.
   RuntimeOptions runtime;
   bool start_runtimes = true;  // false: offline use (user add, export) without reconstruction.
 };
@@ -39,6 +41,8 @@ struct UploadResult {
 struct InvitationResult {
   std::string link;  // To show when no mail server is configured.
   std::string code;
+  bool mailed = false;     // Sent through the configured SMTP server.
+  std::string mail_error;  // Why it could not be sent, when a server is configured.
 };
 
 class Hub {

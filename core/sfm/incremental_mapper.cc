@@ -99,6 +99,10 @@ std::optional<std::pair<image_t, image_t>> IncrementalMapper::FindInitialPair(
         graph_->Matches(key.first, key.second), true, two_view_options);
     // Planar pairs (one facade) are not used: the essential matrix of a plane has a
     // two-fold ambiguity that can start the model from a wrong relative pose.
+    spdlog::trace("initial pair {} {}: config {}, {} inliers, {} homography inliers, {:.1f} deg",
+                  image1.name, image2.name, static_cast<int>(geometry.config),
+                  geometry.inlier_matches.size(), geometry.num_homography_inliers,
+                  geometry.median_triangulation_angle_deg);
     if (geometry.config != TwoViewGeometry::Config::kCalibrated) continue;
     if (static_cast<int>(geometry.inlier_matches.size()) < options.init_min_num_inliers) continue;
     // Well off a plane: a pair mostly explained by a homography starts ambiguous models.

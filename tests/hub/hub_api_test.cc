@@ -399,5 +399,118 @@ TEST(HubTlsTest, HttpsWithASelfSignedCertificateAndAPinnedFingerprint) {
   std::filesystem::remove_all(dir);
 }
 
+// A minimal SMTP server on loopback (the commands libcurl sends), keeping the message.
+class SmtpPeer {
+ public:
+  SmtpPeer() {
+    listener_ = ::socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in address{};
+    address.sin_family = AF_INET;
+    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ::bind(listener_, reinterpret_cast<sockaddr*>(&address), sizeof address);
+    socklen_t length = sizeof address;
+    ::getsockname(listener_, reinterpret_cast<sockaddr*>(&address), &length);
+    port_ = ntohs(address.sin_port);
+    ::listen(listener_, 1);
+    thread_ = std::thread([this] { Serve(); });
+  }
+  ~SmtpPeer() {
+    ::shutdown(listener_, SHUT_RDWR);
+    ::close(listener_);
+    thread_.join();
+  }
+  int port() const { return port_; }
+  std::string transcript() {
+    std::lock_guard lock(mutex_);
+    return transcript_;
+  }
+
+ private:
+  void Serve() {
+    const int fd = ::accept(listener_, nullptr, nullptr);
+    if (fd < 0) return;
+    const auto say = [&](const std::string& line) { ::send(fd, line.data(), line.size(), 0); };
+    say("220 test ESMTP\r\n");
+    std::string buffer;
+    bool in_data = false;
+    char chunk[4096];
+    for (ssize_t n; (n = ::recv(fd, chunk, sizeof chunk, 0)) > 0;) {
+      buffer.append(chunk, n);
+      {
+        std::lock_guard lock(mutex_);
+        transcript_.append(chunk, n);
+      }
+      while (true) {
+        if (in_data) {
+          const size_t end = buffer.find("\r\n.\r\n");
+          if (end == std::string::npos) break;
+          buffer.erase(0, end + 5);
+          in_data = false;
+          say("250 queued\r\n");
+          continue;
+        }
+        const size_t eol = buffer.find("\r\n");
+        if (eol == std::string::npos) break;
+        const std::string command = buffer.substr(0, 4);
+        buffer.erase(0, eol + 2);
+        if (command == "EHLO" || command == "HELO") {
+          say("250 test\r\n");
+        } else if (command == "DATA") {
+          in_data = true;
+          say("354 go on\r\n");
+        } else if (command == "QUIT") {
+          say("221 bye\r\n");
+          ::close(fd);
+          return;
+        } else {
+          say("250 ok\r\n");
+        }
+      }
+    }
+    ::close(fd);
+  }
+
+  int listener_ = -1;
+  int port_ = 0;
+  std::thread thread_;
+  std::mutex mutex_;
+  std::string transcript_;
+};
+
+TEST(HubMailTest, InvitationsAreMailedThroughTheConfiguredServer) {
+  const auto dir = testing::FreshTempDir("hub_mail");
+  SmtpPeer smtp;
+  hub::HubOptions options;
+  options.data_dir = dir;
+  options.start_runtimes = false;
+  options.public_url = "http://hub.example:8080";
+  options.smtp.url = "smtp://127.0.0.1:" + std::to_string(smtp.port());
+  options.smtp.from = "hub@example.org";
+  {
+    hub::Hub hub(options);
+    const hub::User alice = hub.AddUser("alice", "alice-password", "");
+    const hub::Job job = hub.CreateJob(alice, "mailed");
+    const hub::InvitationResult invitation = hub.Invite(alice, job.id, "bob@example.org");
+    EXPECT_TRUE(invitation.mailed) << invitation.mail_error;
+    const std::string mail = smtp.transcript();
+    EXPECT_NE(mail.find("MAIL FROM:<hub@example.org>"), std::string::npos) << mail;
+    EXPECT_NE(mail.find("RCPT TO:<bob@example.org>"), std::string::npos) << mail;
+    EXPECT_NE(mail.find(invitation.link), std::string::npos) << mail;
+    EXPECT_NE(mail.find("Subject: Piazza: alice invites you"), std::string::npos) << mail;
+  }
+  {
+    // A server that is not there: the invitation still stands and the link is returned.
+    options.smtp.url = "smtp://127.0.0.1:1";
+    hub::Hub hub(options);
+    const hub::User alice = *hub.store().FindUser("alice");
+    const hub::InvitationResult invitation =
+        hub.Invite(alice, hub.store().JobByName("mailed")->id, "carol@example.org");
+    EXPECT_FALSE(invitation.mailed);
+    EXPECT_FALSE(invitation.mail_error.empty());
+    EXPECT_EQ(invitation.link.rfind("http://hub.example:8080/api/v1/invitations/", 0), 0u);
+  }
+  std::filesystem::remove_all(dir);
+}
+
 }  // namespace
 }  // namespace piazza
