@@ -1,5 +1,8 @@
 #include "core/hub/job_runtime.h"
 
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 #include <opencv2/imgcodecs.hpp>
 
 #include <chrono>
@@ -152,6 +155,11 @@ void JobRuntime::Export(ExportFormat format, const std::filesystem::path& path) 
 }
 
 void JobRuntime::Run() {
+  // Reconstruction yields to ingest: on Linux a thread has its own nice value, and the
+  // worker threads it starts (the engine's pool, OpenCV's) inherit it.
+  if (options_.nice > 0) {
+    ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), options_.nice);
+  }
   std::unique_lock lock(mutex_);
   while (true) {
     const auto ready = [&] { return stopping_ || !queue_.empty() || !tasks_.empty(); };

@@ -26,6 +26,8 @@ struct RuntimeOptions {
   int checkpoint_every_frames = 10;  // Also on idle and on stop.
   // When no frame arrived for this long, the final adjustment (Finish) runs on the model.
   double finish_after_idle_s = 2.0;
+  // Nice value of the reconstruction thread, so uploads are answered first (0: unchanged).
+  int nice = 10;
 };
 
 struct RuntimeStatus {

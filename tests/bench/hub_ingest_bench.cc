@@ -2,10 +2,11 @@
 // its job runtime reconstructs. Reports frames accepted per second and the acknowledgement
 // latency (request sent -> answer received, each upload on its own connection as phones
 // do), p50 / p99 / max. Usage:
-//   hub_ingest_bench [--clients 10] [--frames-per-client 30] [--data DIR]
+//   hub_ingest_bench [--clients 10] [--frames-per-client 30] [--data DIR] [--no-reconstruction]
 // The hub persists every frame (file fsync + SQLite commit) before answering, as in
 // production; the data folder is removed at the end unless --data is given.
 
+#include <opencv2/core/utility.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -53,6 +54,10 @@ double Percentile(std::vector<double> values, double p) {
 int main(int argc, char** argv) {
   int clients = 10, frames_per_client = 30;
   std::filesystem::path data;
+  bool reconstruct = true;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--no-reconstruction")) reconstruct = false;
+  }
   for (int i = 1; i + 1 < argc; i += 2) {
     if (!std::strcmp(argv[i], "--clients")) clients = std::atoi(argv[i + 1]);
     if (!std::strcmp(argv[i], "--frames-per-client")) frames_per_client = std::atoi(argv[i + 1]);
@@ -65,6 +70,7 @@ int main(int argc, char** argv) {
   piazza::InitLogging("warn");
   piazza::hub::HubOptions options;
   options.data_dir = data;
+  options.start_runtimes = reconstruct;  // Without: frames are stored, not reconstructed.
   piazza::hub::Hub hub(options);
   piazza::net::ServerOptions server_options;
   server_options.address = "127.0.0.1";
@@ -73,8 +79,13 @@ int main(int argc, char** argv) {
   server.Start();
 
   std::printf("preparing %d distinct 1080p JPEGs...\n", 20);
+  // Serially, so that OpenCV's worker pool is not started here at normal priority: as in
+  // `piazza serve`, the reconstruction thread starts it and its workers inherit its nice.
+  const int cv_threads = cv::getNumThreads();
+  cv::setNumThreads(1);
   std::vector<std::string> images;
   for (int i = 0; i < 20; ++i) images.push_back(Frame1080p(i));
+  cv::setNumThreads(cv_threads);
   size_t mean_bytes = 0;
   for (const std::string& image : images) mean_bytes += image.size() / images.size();
 
@@ -135,7 +146,8 @@ int main(int argc, char** argv) {
   }
   for (std::thread& thread : threads) thread.join();
   const double wall = std::chrono::duration<double>(Clock::now() - start).count();
-  const auto status = hub.Runtime(job)->Status();
+  piazza::hub::RuntimeStatus status;
+  if (reconstruct) status = hub.Runtime(job)->Status();
   const size_t queued = status.queued, processed = status.processed;
   std::printf(
       "clients %d, frames %zu accepted, %zu refused, mean JPEG %.0f KB, wall %.2f s\n"
