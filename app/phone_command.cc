@@ -325,12 +325,21 @@ class Phone {
     std::fflush(stdout);
   }
 
-  // Polls the job's frames until every sent frame is registered or the wait is over.
+  // Polls the job's frames until every sent frame is registered, the hub's reconstruction
+  // of the job is idle (nothing queued, final adjustment done: frames still pending will
+  // not register without new frames), or the wait is over.
   void WaitForRegistration() {
     const auto deadline =
         std::chrono::steady_clock::now() + std::chrono::duration<double>(args_.wait_seconds);
+    int idle_polls = 0;
     while (std::chrono::steady_clock::now() < deadline) {
       try {
+        const auto job = client_.Get(JobPath());
+        if (job.status == 200) {
+          const nlohmann::json status = job.Json();
+          const bool idle = status.value("idle", false) && status.value("queue", 1) == 0;
+          idle_polls = idle ? idle_polls + 1 : 0;
+        }
         const auto frames = client_.Get(JobPath() + "/frames");
         if (frames.status == 200) {
           std::lock_guard lock(mutex_);
@@ -343,6 +352,11 @@ class Phone {
       } catch (const net::ConnectionError&) {  // The hub may be restarting: keep waiting.
       }
       if (NumRegistered() == sent_.size()) return;
+      if (idle_polls >= 3) {
+        std::printf("phone %s: the hub is idle with %zu of this phone's frames not registered\n",
+                    args_.device.c_str(), sent_.size() - NumRegistered());
+        return;
+      }
       std::this_thread::sleep_for(std::chrono::milliseconds(500));
     }
   }

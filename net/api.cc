@@ -29,6 +29,17 @@ hub::row_t IdSegment(const std::string& segment, const char* what) {
   return std::stoll(segment);
 }
 
+// A job name made safe for a Content-Disposition file name (no quotes, controls or
+// separators that could end the header).
+std::string DownloadName(const std::string& name) {
+  std::string safe;
+  for (const char c : name) {
+    const auto u = static_cast<unsigned char>(c);
+    safe.push_back(u < 0x20 || u == 0x7f || c == '"' || c == '\\' || c == '/' ? '_' : c);
+  }
+  return safe;
+}
+
 json JobToJson(const hub::Job& job, const hub::User& user) {
   return {{"id", job.id},
           {"name", job.name},
@@ -285,8 +296,8 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
       if (kind == hub::ExportFormat::kPly) {
         response.content_type = "application/octet-stream";
         response.body = ReadFileToString(temp);
-        response.headers.emplace_back("Content-Disposition",
-                                      "attachment; filename=\"" + job.name + ".ply\"");
+        response.headers.emplace_back(
+            "Content-Disposition", "attachment; filename=\"" + DownloadName(job.name) + ".ply\"");
       } else {
         std::vector<std::pair<std::string, std::string>> files;
         for (const auto& entry : std::filesystem::directory_iterator(temp)) {
@@ -296,8 +307,8 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
         std::sort(files.begin(), files.end());
         response.content_type = "application/x-tar";
         response.body = MakeTar(files);
-        response.headers.emplace_back("Content-Disposition",
-                                      "attachment; filename=\"" + job.name + ".tar\"");
+        response.headers.emplace_back(
+            "Content-Disposition", "attachment; filename=\"" + DownloadName(job.name) + ".tar\"");
       }
     } catch (...) {
       std::filesystem::remove_all(temp);

@@ -167,7 +167,10 @@ struct EventStream::Impl {
       }
       const std::string message = beast::buffers_to_string(buffer.data());
       buffer.consume(buffer.size());
-      handler(message);
+      try {
+        handler(message);
+      } catch (const std::exception&) {  // A bad message must not end the client.
+      }
       DoRead();
     });
   }

@@ -42,7 +42,8 @@ struct ServerState {
   std::mutex mutex;
   std::condition_variable drained;
   int in_flight = 0;  // Requests whose header arrived and whose answer is not yet written.
-  std::vector<std::function<void()>> closers;  // Close every WebSocket (under mutex).
+  // Close every WebSocket (under mutex); the weak pointer tells whether it is still open.
+  std::vector<std::pair<std::weak_ptr<void>, std::function<void()>>> closers;
 
   void BeginRequest() {
     std::lock_guard lock(mutex);
@@ -104,7 +105,9 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
     });
     {
       std::lock_guard lock(state_.mutex);
-      state_.closers.push_back([weak] {
+      // Drop the closers of sessions that are gone, so the list does not grow forever.
+      std::erase_if(state_.closers, [](const auto& closer) { return closer.first.expired(); });
+      state_.closers.emplace_back(weak, [weak] {
         if (auto self = weak.lock()) self->Close();
       });
     }
@@ -247,6 +250,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     }
     http::request<http::string_body> request = parser_->release();
     if (websocket::is_upgrade(request)) {
+      if (state_.stopping) {
+        WriteError(503, "the hub is stopping", true);
+        return;
+      }
       Upgrade(std::move(request));
       return;
     }
@@ -262,7 +269,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     message.body = std::move(request.body());
     HttpResponse response = state_.router.Handle(message);
     if (message.method == "POST" || response.status >= 400) {
-      spdlog::info("{} {} {} -> {}", peer_, message.method, message.target.substr(0, 80),
+      // The path only: a query may carry a token.
+      spdlog::info("{} {} {} -> {}", peer_, message.method,
+                   message.target.substr(0, std::min<size_t>(message.target.find('?'), 80)),
                    response.status);
     }
     Write(response, !request.keep_alive() || state_.stopping);
@@ -374,7 +383,10 @@ struct HubServer::Impl {
     acceptor.async_accept(asio::make_strand(io), [this](beast::error_code error,
                                                         tcp::socket socket) {
       if (error) {
-        if (!state.stopping && acceptor.is_open()) DoAccept();
+        if (state.stopping || !acceptor.is_open()) return;
+        // E.g. out of file descriptors: try again shortly instead of spinning.
+        auto timer = std::make_shared<asio::steady_timer>(io, std::chrono::milliseconds(100));
+        timer->async_wait([this, timer](beast::error_code) { DoAccept(); });
         return;
       }
       beast::error_code ignored;
@@ -394,8 +406,11 @@ struct HubServer::Impl {
     });
   }
 
-  asio::io_context io;
+  // `state` is declared first so that it outlives the io_context: destroying the
+  // io_context destroys pending handlers, which may release the last WebSocket session,
+  // whose destructor unsubscribes through `state`.
   ServerState state;
+  asio::io_context io;
   tcp::acceptor acceptor;
   std::unique_ptr<asio::ssl::context> tls;  // Set when serving HTTPS.
   std::vector<std::thread> threads;
@@ -454,7 +469,7 @@ void HubServer::Stop() {
                                      [&] { return impl.state.in_flight == 0; })) {
       spdlog::warn("stopping with {} requests still in flight", impl.state.in_flight);
     }
-    for (const auto& close : impl.state.closers) close();
+    for (const auto& [session, close] : impl.state.closers) close();
   }
   // Give the close frames a moment to go out, then end every remaining connection.
   std::this_thread::sleep_for(std::chrono::milliseconds(100));

@@ -5,7 +5,6 @@
 #include <openssl/rand.h>
 #include <openssl/x509.h>
 #include <openssl/x509v3.h>
-#include <sys/stat.h>
 
 #include <cctype>
 #include <cstdio>
@@ -133,8 +132,7 @@ TlsFiles EnsureSelfSignedCertificate(const std::filesystem::path& dir,
       !PEM_write_bio_X509(cert_bio.get(), cert.get())) {
     Fail("cannot encode");
   }
-  WriteFileAtomic(files.key, BioText(key_bio.get()));
-  ::chmod(files.key.c_str(), 0600);
+  WriteFileAtomic(files.key, BioText(key_bio.get()), 0600);
   WriteFileAtomic(files.certificate, BioText(cert_bio.get()));
   files.fingerprint = CertificateFingerprint(BioText(cert_bio.get()));
   return files;

@@ -29,7 +29,13 @@ Hub::Hub(HubOptions options)
     : options_(std::move(options)),
       store_((EnsureDirectory(options_.data_dir), options_.data_dir)) {
   if (!options_.start_runtimes) return;
-  for (const Job& job : store_.AllJobs()) RuntimeFor(job);
+  for (const Job& job : store_.AllJobs()) {
+    try {
+      RuntimeFor(job);
+    } catch (const std::exception& error) {  // The other jobs are served all the same.
+      spdlog::error("job '{}' cannot be resumed: {}", job.name, error.what());
+    }
+  }
 }
 
 Hub::~Hub() { Stop(); }
@@ -45,12 +51,14 @@ std::filesystem::path Hub::JobDir(row_t job_id) const {
 
 JobRuntime& Hub::RuntimeFor(const Job& job) {
   std::lock_guard lock(runtimes_mutex_);
-  auto& runtime = runtimes_[job.id];
-  if (!runtime) {
-    runtime = std::make_unique<JobRuntime>(store_, events_, job, JobDir(job.id), options_.runtime);
-    runtime->Start();
+  auto found = runtimes_.find(job.id);
+  if (found == runtimes_.end()) {
+    auto runtime =
+        std::make_unique<JobRuntime>(store_, events_, job, JobDir(job.id), options_.runtime);
+    runtime->Start();  // Only a started runtime goes into the map.
+    found = runtimes_.emplace(job.id, std::move(runtime)).first;
   }
-  return *runtime;
+  return *found->second;
 }
 
 JobRuntime* Hub::Runtime(row_t job_id) {
@@ -130,7 +138,7 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
       store_.CreateInvitation(job_id, owner.id, email, options_.invitation_lifetime_s);
   InvitationResult result;
   result.code = invitation.code;
-  result.link = options_.public_url + "/api/v1/invitations/" + invitation.code;
+  result.link = options_.public_url + "/api/v1/invitations/" + invitation.code + "/accept";
   if (options_.smtp.enabled()) {
     result.mail_error = SendMail(
         options_.smtp, email, "Piazza: " + owner.name + " invites you to the job " + job.name,
@@ -271,6 +279,10 @@ void Hub::Export(const User& user, row_t job_id, ExportFormat format,
   OpenJob(user, job_id);
   JobRuntime* runtime = Runtime(job_id);
   if (!runtime) throw HubError(ErrorKind::kNotFound, "reconstruction is not running");
+  const auto snapshot = runtime->Snapshot();
+  if (!snapshot || snapshot->cameras.empty()) {
+    throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) + " has no model yet");
+  }
   runtime->Export(format, path);
 }
 

@@ -154,6 +154,16 @@ void JobRuntime::Export(ExportFormat format, const std::filesystem::path& path) 
   result.get();
 }
 
+void JobRuntime::Guarded(const std::string& what, const std::function<void()>& work) {
+  // Nothing may escape the thread (std::terminate): a full disk or a database error is
+  // logged, the frame stays stored and pending, and the job goes on.
+  try {
+    work();
+  } catch (const std::exception& error) {
+    spdlog::error("job '{}': {}: {}", job_.name, what, error.what());
+  }
+}
+
 void JobRuntime::Run() {
   // Reconstruction yields to ingest: on Linux a thread has its own nice value, and the
   // worker threads it starts (the engine's pool, OpenCV's) inherit it.
@@ -168,7 +178,7 @@ void JobRuntime::Run() {
                           ready)) {
         busy_ = true;
         lock.unlock();
-        FinishModel();
+        Guarded("final adjustment", [&] { FinishModel(); });
         lock.lock();
         busy_ = false;
         finished_ = queue_.empty();
@@ -194,7 +204,7 @@ void JobRuntime::Run() {
     queue_.pop_front();
     busy_ = true;
     lock.unlock();
-    Process(frame_id);
+    Guarded("frame " + std::to_string(frame_id), [&] { Process(frame_id); });
     lock.lock();
     busy_ = false;
     ++processed_;

@@ -66,6 +66,7 @@ class JobRuntime {
 
  private:
   void Run();
+  void Guarded(const std::string& what, const std::function<void()>& work);
   void Process(row_t frame_id);
   void FinishModel();
   void UpdateFrameStates();

@@ -58,7 +58,8 @@ std::string SendMail(const SmtpOptions& smtp, const std::string& to, const std::
   if (!smtp.user.empty()) {
     curl_easy_setopt(curl, CURLOPT_USERNAME, smtp.user.c_str());
     curl_easy_setopt(curl, CURLOPT_PASSWORD, smtp.password.c_str());
-    curl_easy_setopt(curl, CURLOPT_USE_SSL, static_cast<long>(CURLUSESSL_TRY));
+    // A password only travels encrypted: STARTTLS is required (or smtps://).
+    curl_easy_setopt(curl, CURLOPT_USE_SSL, static_cast<long>(CURLUSESSL_ALL));
   }
   const CURLcode result = curl_easy_perform(curl);
   curl_slist_free_all(recipients);

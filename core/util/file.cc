@@ -1,6 +1,7 @@
 #include "core/util/file.h"
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -20,11 +21,13 @@ std::string ReadFileToString(const std::filesystem::path& path) {
   return std::move(buffer).str();
 }
 
-void WriteFileAtomic(const std::filesystem::path& path, std::string_view contents) {
+void WriteFileAtomic(const std::filesystem::path& path, std::string_view contents, unsigned mode) {
   std::random_device random;
   const std::filesystem::path temp =
       path.string() + ".tmp" + std::to_string(random() % 1000000u) + std::to_string(::getpid());
-  const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  const int fd =
+      ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, static_cast<mode_t>(mode));
+  if (fd >= 0) ::fchmod(fd, static_cast<mode_t>(mode));  // Whatever the umask.
   if (fd < 0) throw IoError(path, std::string("cannot create: ") + std::strerror(errno));
   size_t written = 0;
   while (written < contents.size()) {
@@ -48,6 +51,12 @@ void WriteFileAtomic(const std::filesystem::path& path, std::string_view content
   if (error) {
     std::filesystem::remove(temp);
     throw IoError(path, "rename failed: " + error.message());
+  }
+  const std::filesystem::path parent = path.has_parent_path() ? path.parent_path() : ".";
+  const int dir = ::open(parent.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dir >= 0) {
+    ::fsync(dir);
+    ::close(dir);
   }
 }
 

@@ -25,8 +25,11 @@ std::string ReadFileToString(const std::filesystem::path& path);
 
 // Writes `contents` to a temporary file beside `path`, flushes it to disk (fsync) and
 // renames it over `path`, so readers see either the old or the new file, never a partial
-// one. Throws IoError on failure (the temporary is removed).
-void WriteFileAtomic(const std::filesystem::path& path, std::string_view contents);
+// one; then the folder is flushed too, so the new name survives a power cut. `mode` is the
+// new file's permission bits (e.g. 0600 for a private key). Throws IoError on failure (the
+// temporary is removed).
+void WriteFileAtomic(const std::filesystem::path& path, std::string_view contents,
+                     unsigned mode = 0644);
 
 // Creates `dir` and its parents if needed; throws IoError if that fails or `dir` is a file.
 void EnsureDirectory(const std::filesystem::path& dir);
