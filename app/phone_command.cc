@@ -103,9 +103,6 @@ class Phone {
     } else if (client_.tls()) {
       spdlog::warn("the hub's certificate is not checked: pass --fingerprint as the hub prints it");
     }
-    if (client_.tls()) {
-      spdlog::info("over TLS progress comes from polling the hub (no event stream yet)");
-    }
   }
 
   int Run() {
@@ -246,7 +243,6 @@ class Phone {
   // polling while there is none.
   void ConnectEvents() {
     if (events_ && events_->open()) return;
-    if (client_.tls()) return;  // No event stream over TLS yet: progress from polling.
     events_.reset();
     try {
       events_ = std::make_unique<net::EventStream>(

@@ -60,6 +60,24 @@ void HubClient::PinFingerprint(const std::string& fingerprint) {
 
 namespace {
 
+// Throws when a fingerprint is pinned and the peer's certificate does not have it.
+void CheckPinnedFingerprint(SSL* ssl, const std::string& expected, const std::string& peer) {
+  if (expected.empty()) return;
+  X509* certificate = SSL_get1_peer_certificate(ssl);
+  std::string seen;
+  if (certificate) {
+    unsigned char* der = nullptr;
+    const int size = i2d_X509(certificate, &der);
+    if (size > 0) seen = DerFingerprint(der, static_cast<size_t>(size));
+    OPENSSL_free(der);
+    X509_free(certificate);
+  }
+  if (seen != expected) {
+    throw std::runtime_error("hub " + peer + ": certificate fingerprint " + seen +
+                             " is not the pinned " + expected);
+  }
+}
+
 // Writes the request and reads the answer on a connected stream (TCP or TLS).
 template <class Stream>
 ClientResponse Exchange(Stream& stream, http::request<http::string_body>& request) {
@@ -127,21 +145,7 @@ ClientResponse HubClient::Request(const std::string& method, const std::string& 
     beast::get_lowest_layer(stream).expires_after(Seconds(timeout_s_));
     beast::get_lowest_layer(stream).connect(resolver.resolve(host_, port_));
     stream.handshake(asio::ssl::stream_base::client);
-    if (!fingerprint_.empty()) {
-      X509* certificate = SSL_get1_peer_certificate(stream.native_handle());
-      std::string seen;
-      if (certificate) {
-        unsigned char* der = nullptr;
-        const int size = i2d_X509(certificate, &der);
-        if (size > 0) seen = DerFingerprint(der, static_cast<size_t>(size));
-        OPENSSL_free(der);
-        X509_free(certificate);
-      }
-      if (seen != fingerprint_) {
-        throw std::runtime_error("hub " + host_ + ":" + port_ + ": certificate fingerprint " +
-                                 seen + " is not the pinned " + fingerprint_);
-      }
-    }
+    CheckPinnedFingerprint(stream.native_handle(), fingerprint_, host_ + ":" + port_);
     ClientResponse result = Exchange(stream, request);
     beast::error_code ignored;
     beast::get_lowest_layer(stream).socket().shutdown(tcp::socket::shutdown_both, ignored);
@@ -151,47 +155,94 @@ ClientResponse HubClient::Request(const std::string& method, const std::string& 
   }
 }
 
+// The event stream's state, over TCP or TLS (StreamImpl below).
 struct EventStream::Impl {
+  virtual ~Impl() = default;
+  virtual void Connect(const HubClient& client, const std::string& target) = 0;
+  virtual void DoRead() = 0;
+  virtual void PostClose() = 0;
   asio::io_context io;
-  websocket::stream<beast::tcp_stream> ws{io};
   beast::flat_buffer buffer;
   Handler handler;
   std::thread thread;
   std::atomic<bool> open{false};
 
-  void DoRead() {
+  void Deliver() {
+    const std::string message = beast::buffers_to_string(buffer.data());
+    buffer.consume(buffer.size());
+    try {
+      handler(message);
+    } catch (const std::exception&) {  // A bad message must not end the client.
+    }
+  }
+};
+
+namespace {
+
+template <bool kTls>
+struct StreamImpl final : EventStream::Impl {
+  using Next = std::conditional_t<kTls, beast::ssl_stream<beast::tcp_stream>, beast::tcp_stream>;
+  asio::ssl::context context{asio::ssl::context::tls_client};  // Used over TLS only.
+  websocket::stream<Next> ws = MakeStream();
+
+  websocket::stream<Next> MakeStream() {
+    if constexpr (kTls) {
+      context.set_verify_mode(asio::ssl::verify_none);  // Self-signed: pinned below instead.
+      return websocket::stream<Next>(io, context);
+    } else {
+      return websocket::stream<Next>(io);
+    }
+  }
+
+  void Connect(const HubClient& client, const std::string& target) override {
+    tcp::resolver resolver(io);
+    auto& lowest = beast::get_lowest_layer(ws);
+    lowest.expires_after(std::chrono::seconds(10));
+    lowest.connect(resolver.resolve(client.host(), client.port()));
+    if constexpr (kTls) {
+      SSL_set_tlsext_host_name(ws.next_layer().native_handle(), client.host().c_str());
+      ws.next_layer().handshake(asio::ssl::stream_base::client);
+      CheckPinnedFingerprint(ws.next_layer().native_handle(), client.fingerprint(),
+                             client.host() + ":" + client.port());
+    }
+    lowest.expires_never();
+    ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::client));
+    const std::string token = client.token();
+    ws.set_option(websocket::stream_base::decorator([token](websocket::request_type& req) {
+      if (!token.empty()) req.set(http::field::authorization, "Bearer " + token);
+    }));
+    ws.handshake(client.host() + ":" + client.port(), target);
+  }
+
+  void DoRead() override {
     ws.async_read(buffer, [this](beast::error_code error, size_t) {
       if (error) {
         open = false;
         return;
       }
-      const std::string message = beast::buffers_to_string(buffer.data());
-      buffer.consume(buffer.size());
-      try {
-        handler(message);
-      } catch (const std::exception&) {  // A bad message must not end the client.
-      }
+      Deliver();
       DoRead();
+    });
+  }
+
+  void PostClose() override {
+    asio::post(io, [this] {
+      if (ws.is_open()) ws.async_close(websocket::close_code::normal, [](beast::error_code) {});
     });
   }
 };
 
-EventStream::EventStream(const HubClient& client, const std::string& target, Handler on_message)
-    : impl_(std::make_unique<Impl>()) {
-  if (client.tls()) throw ConnectionError("event streams over TLS are not supported yet");
+}  // namespace
+
+EventStream::EventStream(const HubClient& client, const std::string& target, Handler on_message) {
+  if (client.tls()) {
+    impl_ = std::make_unique<StreamImpl<true>>();
+  } else {
+    impl_ = std::make_unique<StreamImpl<false>>();
+  }
   impl_->handler = std::move(on_message);
   try {
-    tcp::resolver resolver(impl_->io);
-    auto& lowest = beast::get_lowest_layer(impl_->ws);
-    lowest.expires_after(std::chrono::seconds(10));
-    lowest.connect(resolver.resolve(client.host(), client.port()));
-    lowest.expires_never();
-    impl_->ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::client));
-    const std::string token = client.token();
-    impl_->ws.set_option(websocket::stream_base::decorator([token](websocket::request_type& req) {
-      if (!token.empty()) req.set(http::field::authorization, "Bearer " + token);
-    }));
-    impl_->ws.handshake(client.host() + ":" + client.port(), target);
+    impl_->Connect(client, target);
   } catch (const boost::system::system_error& error) {
     throw ConnectionError("event stream " + target + ": " + error.code().message());
   }
@@ -204,11 +255,7 @@ EventStream::~EventStream() { Close(); }
 
 void EventStream::Close() {
   if (!impl_->thread.joinable()) return;
-  asio::post(impl_->io, [impl = impl_.get()] {
-    if (impl->ws.is_open()) {
-      impl->ws.async_close(websocket::close_code::normal, [](beast::error_code) {});
-    }
-  });
+  impl_->PostClose();
   // The close handshake ends the read loop; bound the wait in case the hub is gone.
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(2);
   while (impl_->open && std::chrono::steady_clock::now() < deadline) {

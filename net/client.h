@@ -39,6 +39,7 @@ class HubClient {
   // `piazza serve --tls` prints it). Without one the certificate is not checked.
   void PinFingerprint(const std::string& fingerprint);
   bool tls() const { return tls_; }
+  const std::string& fingerprint() const { return fingerprint_; }
   void SetToken(std::string token) { token_ = std::move(token); }
   const std::string& token() const { return token_; }
   const std::string& host() const { return host_; }
@@ -57,7 +58,8 @@ class HubClient {
   bool tls_ = false;
 };
 
-// A WebSocket subscription to a job's events; messages arrive on the stream's own thread.
+// A WebSocket subscription to a job's events (over TLS too, with the client's pinned
+// fingerprint); messages arrive on the stream's own thread.
 class EventStream {
  public:
   using Handler = std::function<void(const std::string& message)>;
@@ -69,8 +71,9 @@ class EventStream {
   void Close();
   bool open() const;
 
+  struct Impl;  // Defined in client.cc (TCP and TLS variants).
+
  private:
-  struct Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -385,7 +385,31 @@ TEST(HubTlsTest, HttpsWithASelfSignedCertificateAndAPinnedFingerprint) {
     client.PinFingerprint(net::NormaliseFingerprint(files.fingerprint));
     const auto login =
         client.PostJson("/api/v1/login", {{"name", "alice"}, {"password", "alice-password"}});
-    EXPECT_EQ(login.status, 200) << login.body;
+    ASSERT_EQ(login.status, 200) << login.body;
+    client.SetToken(login.Json()["token"].get<std::string>());
+    // The event WebSocket works over TLS too.
+    const auto job = client.PostJson("/api/v1/jobs", {{"name", "secure"}});
+    ASSERT_EQ(job.status, 201) << job.body;
+    const std::string job_path = "/api/v1/jobs/" + std::to_string(job.Json()["id"].get<int64_t>());
+    std::mutex mutex;
+    std::condition_variable arrived;
+    std::vector<std::string> events;
+    net::EventStream stream(client, job_path + "/events", [&](const std::string& message) {
+      std::lock_guard lock(mutex);
+      events.push_back(message);
+      arrived.notify_all();
+    });
+    const auto device =
+        client.PostJson("/api/v1/devices", {{"manufacturer", "Acme"}, {"model", "T"}});
+    ASSERT_EQ(client.PostJson(job_path + "/sessions", {{"device", device.Json()["id"]}}).status,
+              201);
+    {
+      std::unique_lock lock(mutex);
+      EXPECT_TRUE(arrived.wait_for(lock, std::chrono::seconds(10), [&] {
+        return !events.empty() && events[0].find("device_joined") != std::string::npos;
+      }));
+    }
+    stream.Close();
     // A wrong pin is refused before anything is sent.
     net::HubClient wrong(server.url());
     wrong.PinFingerprint(std::string(64, 'a'));
