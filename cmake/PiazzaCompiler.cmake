@@ -18,7 +18,9 @@ set(PIAZZA_WARNING_FLAGS -Wall -Wextra -Wpedantic -Wnon-virtual-dtor)
 if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
   list(APPEND PIAZZA_WARNING_FLAGS -Wshadow-uncaptured-local)
 else()
-  list(APPEND PIAZZA_WARNING_FLAGS -Wshadow=local)
+  # -Wrestrict: GCC 12 at -O3 (the release preset) reports overlapping memcpy inside
+  # libstdc++'s std::string operator+ where there is none (GCC bug 105329).
+  list(APPEND PIAZZA_WARNING_FLAGS -Wshadow=local -Wno-restrict)
 endif()
 if(PIAZZA_WERROR)
   list(APPEND PIAZZA_WARNING_FLAGS -Werror)

@@ -29,6 +29,15 @@ std::string OneLine(std::string text) {
   return text;
 }
 
+// "<address>", built by appending (GCC 12 at -O3 reports a false -Wrestrict for
+// `"<" + std::string&&`).
+std::string Bracketed(const std::string& address) {
+  std::string text = "<";
+  text.append(OneLine(address));
+  text.push_back('>');
+  return text;
+}
+
 }  // namespace
 
 std::string SendMail(const SmtpOptions& smtp, const std::string& to, const std::string& subject,
@@ -46,9 +55,10 @@ std::string SendMail(const SmtpOptions& smtp, const std::string& to, const std::
     payload.text += c;
   }
   payload.text += "\r\n";
-  curl_slist* recipients = curl_slist_append(nullptr, ("<" + OneLine(to) + ">").c_str());
+  const std::string recipient = Bracketed(to), sender = Bracketed(smtp.from);
+  curl_slist* recipients = curl_slist_append(nullptr, recipient.c_str());
   curl_easy_setopt(curl, CURLOPT_URL, smtp.url.c_str());
-  curl_easy_setopt(curl, CURLOPT_MAIL_FROM, ("<" + OneLine(smtp.from) + ">").c_str());
+  curl_easy_setopt(curl, CURLOPT_MAIL_FROM, sender.c_str());
   curl_easy_setopt(curl, CURLOPT_MAIL_RCPT, recipients);
   curl_easy_setopt(curl, CURLOPT_READFUNCTION, ReadPayload);
   curl_easy_setopt(curl, CURLOPT_READDATA, &payload);
