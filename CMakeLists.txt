@@ -23,6 +23,7 @@ include(PiazzaTargets)
 
 add_subdirectory(core)
 add_subdirectory(net)
+add_subdirectory(ui)
 add_subdirectory(app)
 
 if(PIAZZA_FUZZ)

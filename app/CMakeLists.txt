@@ -1,5 +1,6 @@
 piazza_add_executable(piazza
   SOURCES
+    gui_command.cc
     hub_commands.cc
     main.cc
     model_commands.cc
@@ -13,6 +14,7 @@ piazza_add_executable(piazza
     piazza_hub
     piazza_net
     piazza_capture
+    piazza_ui
     opencv_videoio
     opencv_imgcodecs
     nlohmann_json::nlohmann_json

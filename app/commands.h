@@ -23,8 +23,13 @@ void RegisterPhoneCommand(CLI::App& app);
 // The first line of a file holding a secret (a password), without the line end.
 std::string ReadSecretFile(const std::filesystem::path& file);
 
-// Runs the built-in default (the demo) when `piazza` is started without a subcommand.
+void RegisterGuiCommand(CLI::App& app);
+
+// The built-in default when `piazza` is started without a subcommand: the desktop app on
+// the local data folder when there is a display, else the demo streamed through a loopback
+// hub (RunHeadlessDemo).
 int RunDefault();
+int RunHeadlessDemo();
 
 // The local data folder: $PIAZZA_DATA, else $XDG_DATA_HOME/piazza, else
 // ~/.local/share/piazza.

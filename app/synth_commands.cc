@@ -1,4 +1,4 @@
-// piazza synth | demo, and the built-in default.
+// piazza synth | demo, and the built-in default (the demo) when no display is available.
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/videoio.hpp>
@@ -6,13 +6,17 @@
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
+#include <set>
 
 #include "app/commands.h"
+#include "core/hub/hub.h"
 #include "core/scene/colmap_io.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
 #include "core/util/progress.h"
 #include "core/util/timer.h"
+#include "net/demo.h"
+#include "net/server.h"
 
 namespace piazza::app {
 namespace fs = std::filesystem;
@@ -149,24 +153,64 @@ fs::path DefaultDataDir() {
 
 namespace {
 
+// The demo: renders the demo scene once, then streams its three virtual phones into the job
+// "demo" through a real hub on loopback (the data folder's), as Help > Run demo does in the
+// desktop app, and compares the model with the truth.
 int RunDemo(const fs::path& data_dir) {
   const fs::path demo_dir = data_dir / "demo";
   EnsureDirectory(data_dir);
   std::printf("Piazza demo: three virtual phones film a building (data folder %s)\n",
               data_dir.string().c_str());
   std::fflush(stdout);  // Before the progress lines on stderr.
-  if (fs::is_regular_file(demo_dir / "scene.json") && DetectModelFormat(demo_dir / "sparse")) {
+  const Progress progress(MakeConsoleProgress(), CancelToken());
+  if (!synthetic::EnsureDemoScene(demo_dir, progress)) {
     std::printf("demo scene already present in %s\n", demo_dir.string().c_str());
-    const Reconstruction truth = ReadColmapModel(demo_dir / "sparse");
-    std::cout << FormatStatistics(truth.Statistics());
-    return 0;
   }
-  SynthArgs args;
-  args.output = demo_dir;
-  args.force = true;  // The demo folder belongs to Piazza.
-  RunSynth(args);
-  std::cout << "\nTrue model of the demo scene:\n"
-            << FormatStatistics(ReadColmapModel(demo_dir / "sparse").Statistics());
+  const Reconstruction truth = ReadColmapModel(demo_dir / "sparse");
+  std::cout << "\nTrue model of the demo scene:\n" << FormatStatistics(truth.Statistics());
+
+  hub::HubOptions hub_options;
+  hub_options.data_dir = data_dir;
+  hub::Hub hub(hub_options);
+  const hub::LocalAccount account = hub.EnsureLocalAccount();
+  net::ServerOptions server_options;
+  server_options.address = "127.0.0.1";
+  server_options.port = 0;
+  net::HubServer server(hub, server_options);
+  server.Start();
+  std::printf("\nhub on %s: streaming the three phones into job 'demo'\n", server.url().c_str());
+  std::fflush(stdout);
+  net::DemoOptions demo;
+  demo.hub_url = server.url();
+  demo.user = account.user.name;
+  demo.password = account.password;
+  demo.scene_dir = demo_dir;
+  const auto results =
+      net::StreamDemoPhones(demo, [](size_t phone, const net::PhoneProgress& state) {
+        std::printf("phone %zu: %s\n", phone + 1, state.message.c_str());
+        std::fflush(stdout);
+      });
+  const hub::Job job = hub.OpenJobByName(account.user, demo.job);
+  hub.Runtime(job.id)->WaitIdle(120);
+  const auto snapshot = hub.Snapshot(account.user, job.id);
+  server.Stop();
+  hub.Stop();
+  std::set<device_t> devices;
+  if (snapshot) {
+    for (const auto& camera : snapshot->cameras) devices.insert(camera.device_id);
+  }
+  std::printf("\nStreamed model of job 'demo' (hub data in %s):\n", data_dir.string().c_str());
+  size_t sent = 0;
+  for (const net::PhoneProgress& phone : results) sent += phone.sent;
+  std::printf("  frames sent: %zu, received: %zu\n", sent, snapshot ? snapshot->num_frames : 0);
+  std::printf("  registered images: %zu, from %zu devices\n",
+              snapshot ? snapshot->cameras.size() : 0, devices.size());
+  std::printf("  points: %zu\n", snapshot ? snapshot->points.size() : 0);
+  std::printf("  models: %zu\n", snapshot ? snapshot->num_models : 0);
+  std::printf(
+      "Open it in the desktop app (piazza gui) or export it with\n"
+      "  piazza export --data %s --job demo --format colmap-bin --output DIR\n",
+      data_dir.string().c_str());
   return 0;
 }
 
@@ -181,6 +225,6 @@ void RegisterDemoCommand(CLI::App& app) {
   command->callback([data] { RunDemo(data->empty() ? DefaultDataDir() : *data); });
 }
 
-int RunDefault() { return RunDemo(DefaultDataDir()); }
+int RunHeadlessDemo() { return RunDemo(DefaultDataDir()); }
 
 }  // namespace piazza::app

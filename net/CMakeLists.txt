@@ -4,7 +4,9 @@ piazza_add_library(piazza_net
   SOURCES
     api.cc
     client.cc
+    demo.cc
     http_message.cc
+    phone_client.cc
     request_parsing.cc
     server.cc
     tls.cc
@@ -12,6 +14,9 @@ piazza_add_library(piazza_net
     piazza_hub
     nlohmann_json::nlohmann_json
   PRIVATE
+    piazza_capture
+    opencv_videoio
+    opencv_imgcodecs
     Boost::headers
     OpenSSL::SSL
     OpenSSL::Crypto

@@ -2,6 +2,8 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include <cctype>
+
 #include "core/util/file.h"
 #include "core/util/logging.h"
 
@@ -39,6 +41,31 @@ Hub::Hub(HubOptions options)
 }
 
 Hub::~Hub() { Stop(); }
+
+LocalAccount Hub::EnsureLocalAccount() {
+  const std::filesystem::path file = options_.data_dir / "local-account";
+  LocalAccount account;
+  if (std::filesystem::exists(file)) {
+    account.password = ReadFileToString(file);
+    while (!account.password.empty() &&
+           std::isspace(static_cast<unsigned char>(account.password.back()))) {
+      account.password.pop_back();
+    }
+  } else {
+    account.password = RandomSecret();
+  }
+  if (std::optional<User> user = store_.FindUser("local")) {
+    if (!store_.CheckPassword("local", account.password)) {
+      throw HubError(ErrorKind::kConflict,
+                     "the account 'local' exists with another password than " + file.string());
+    }
+    account.user = *user;
+    return account;
+  }
+  WriteFileAtomic(file, account.password + "\n", 0600);  // Before the account exists.
+  account.user = store_.AddUser("local", account.password, "");
+  return account;
+}
 
 void Hub::Stop() {
   std::lock_guard lock(runtimes_mutex_);

@@ -45,6 +45,13 @@ struct InvitationResult {
   std::string mail_error;  // Why it could not be sent, when a server is configured.
 };
 
+// The account of whoever runs the hub on this machine (the desktop app, the demo): user
+// "local", with a generated password kept in DATA/local-account (mode 0600).
+struct LocalAccount {
+  User user;
+  std::string password;
+};
+
 class Hub {
  public:
   // Opens (creating) the data folder and, with options.start_runtimes, resumes every job.
@@ -66,6 +73,9 @@ class Hub {
   std::string Login(const std::string& name, const std::string& password);  // A token.
   User Authenticate(const std::string& token);  // kUnauthorized for a bad or expired token.
   void Logout(const std::string& token);
+
+  // The local account, created on first use.
+  LocalAccount EnsureLocalAccount();
 
   DeviceRecord RegisterDevice(const User& user, const std::string& manufacturer,
                               const std::string& model, const std::string& os);

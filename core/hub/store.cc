@@ -38,14 +38,6 @@ CREATE TABLE frames(id INTEGER PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES j
 CREATE INDEX frames_by_job ON frames(job_id, id);
 )sql";
 
-std::string RandomCode() {
-  unsigned char bytes[32];
-  randombytes_buf(bytes, sizeof bytes);
-  char hex[2 * sizeof bytes + 1];
-  sodium_bin2hex(hex, sizeof hex, bytes, sizeof bytes);
-  return hex;
-}
-
 std::string HashCode(std::string_view code) {
   unsigned char digest[32];
   crypto_generichash(digest, sizeof digest, reinterpret_cast<const unsigned char*>(code.data()),
@@ -105,6 +97,14 @@ const char* FrameStateName(FrameState state) {
       return "failed";
   }
   return "pending";
+}
+
+std::string RandomSecret() {
+  unsigned char bytes[32];
+  randombytes_buf(bytes, sizeof bytes);
+  char hex[2 * sizeof bytes + 1];
+  sodium_bin2hex(hex, sizeof hex, bytes, sizeof bytes);
+  return hex;
 }
 
 double NowSeconds() {
@@ -208,7 +208,7 @@ size_t HubStore::NumUsers() {
 }
 
 std::string HubStore::IssueToken(row_t user_id, double lifetime_s) {
-  const std::string token = RandomCode();
+  const std::string token = RandomSecret();
   std::lock_guard lock(mutex_);
   db_.Prepare("INSERT INTO tokens(hash, user_id, expires) VALUES(?, ?, ?)")
       .Bind(1, HashCode(token))
@@ -364,7 +364,7 @@ Invitation HubStore::CreateInvitation(row_t job_id, row_t invited_by, const std:
   if (email.find('@') == std::string::npos) {
     throw HubError(ErrorKind::kBadRequest, "'" + email + "' is not an e-mail address");
   }
-  const std::string code = RandomCode();
+  const std::string code = RandomSecret();
   const double now = NowSeconds();
   std::lock_guard lock(mutex_);
   db_.Prepare(

@@ -130,6 +130,9 @@ class HubStore {
   SqliteDatabase db_;
 };
 
+// 32 random bytes (libsodium), lower-case hex: tokens, invitation codes, generated passwords.
+std::string RandomSecret();
+
 // Current time, seconds since the epoch.
 double NowSeconds();
 // SHA-256 of `data`, lower-case hex.

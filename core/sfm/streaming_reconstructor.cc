@@ -540,6 +540,43 @@ std::shared_ptr<const ModelSnapshot> StreamingReconstructor::LatestSnapshot() co
   return snapshot_;
 }
 
+ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id,
+                                       const Point3D& point) {
+  ModelSnapshot::PointView view;
+  view.id = id;
+  view.xyz = point.xyz;
+  view.color = point.color;
+  view.error = static_cast<float>(point.error);
+  view.track_length = static_cast<uint32_t>(point.track.size());
+  for (const TrackElement& e : point.track) {
+    view.devices.push_back(model.GetImage(e.image_id).device_id);
+    view.images.push_back(e.image_id);
+  }
+  for (auto* list : {&view.devices, &view.images}) {
+    std::sort(list->begin(), list->end());
+    list->erase(std::unique(list->begin(), list->end()), list->end());
+  }
+  return view;
+}
+
+std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model) {
+  auto snapshot = std::make_shared<ModelSnapshot>();
+  snapshot->version = 1;
+  snapshot->devices = model.Devices();
+  snapshot->num_frames = model.Images().size();
+  snapshot->num_models = model.Images().empty() ? 0 : 1;
+  for (const auto& [id, image] : model.Images()) {
+    if (!image.registered) continue;
+    snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
+                                 image.cam_from_world, model.GetCamera(image.camera_id)});
+  }
+  snapshot->points.reserve(model.Points3D().size());
+  for (const auto& [id, point] : model.Points3D()) {
+    snapshot->points.push_back(MakePointView(model, id, point));
+  }
+  return snapshot;
+}
+
 void StreamingReconstructor::PublishSnapshot() {
   auto snapshot = std::make_shared<ModelSnapshot>();
   snapshot->version = ++version_;
@@ -557,15 +594,8 @@ void StreamingReconstructor::PublishSnapshot() {
   snapshot->points.reserve(reconstruction_.Points3D().size());
   for (auto& [id, point] : reconstruction_.Points3D()) {
     if (mapper_.ModelOfPoint(id) != shown) continue;
-    ModelSnapshot::PointView view;
-    view.xyz = point.xyz;
-    view.error = static_cast<float>(point.error);
+    ModelSnapshot::PointView view = MakePointView(reconstruction_, id, point);
     view.color = ColorOf(point);
-    for (const TrackElement& e : point.track) {
-      view.devices.push_back(reconstruction_.GetImage(e.image_id).device_id);
-    }
-    std::sort(view.devices.begin(), view.devices.end());
-    view.devices.erase(std::unique(view.devices.begin(), view.devices.end()), view.devices.end());
     snapshot->points.push_back(std::move(view));
   }
   std::lock_guard lock(snapshot_mutex_);

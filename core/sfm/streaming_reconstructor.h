@@ -94,10 +94,13 @@ struct ModelSnapshot {
     Camera camera;
   };
   struct PointView {
+    point3D_t id;
     Eigen::Vector3d xyz;
     std::array<uint8_t, 3> color;
     std::vector<device_t> devices;  // Distinct devices observing the point, sorted.
-    float error;
+    std::vector<image_t> images;    // Distinct images observing the point, sorted.
+    uint32_t track_length;          // Observations.
+    float error;                    // Mean reprojection error, pixels.
   };
   uint64_t version = 0;
   // The largest model: its registered images and points.
@@ -107,6 +110,13 @@ struct ModelSnapshot {
   std::map<device_t, Device> devices;
   size_t num_frames = 0;  // Frames received.
 };
+
+// The snapshot of a whole model (e.g. one read from a COLMAP folder): every registered image
+// and every point, colours as stored.
+std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model);
+// One point of a model as a snapshot shows it (devices and images from its track).
+ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id,
+                                       const Point3D& point);
 
 // Per-stage wall time, seconds.
 struct StageTimes {

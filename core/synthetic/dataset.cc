@@ -171,6 +171,12 @@ cv::Mat ReadDepthMap(const fs::path& path) {
   return depth;
 }
 
+bool EnsureDemoScene(const fs::path& dir, const Progress& progress) {
+  if (fs::is_regular_file(dir / "scene.json") && DetectModelFormat(dir / "sparse")) return false;
+  WriteSyntheticDataset(MakeSyntheticDataset(SyntheticOptions{}), dir, progress);
+  return true;
+}
+
 WriteSummary WriteSyntheticDataset(const SyntheticDataset& dataset, const fs::path& dir,
                                    const Progress& progress) {
   const SyntheticOptions& options = dataset.options;

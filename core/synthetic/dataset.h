@@ -63,6 +63,10 @@ struct WriteSummary {
 WriteSummary WriteSyntheticDataset(const SyntheticDataset& dataset,
                                    const std::filesystem::path& dir, const Progress& progress = {});
 
+// The demo scene (the default options: three phones filming a building) in `dir`, rendered
+// unless `dir` already holds it (scene.json and the true model). True when it was rendered.
+bool EnsureDemoScene(const std::filesystem::path& dir, const Progress& progress = {});
+
 // COLMAP's depth-map layout: "width&height&1&" followed by row-major float32.
 void WriteDepthMap(const std::filesystem::path& path, const cv::Mat& depth);
 cv::Mat ReadDepthMap(const std::filesystem::path& path);

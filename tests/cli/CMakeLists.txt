@@ -37,9 +37,10 @@ add_test(NAME cli.synth_colmap_roundtrip
           -P ${CMAKE_CURRENT_SOURCE_DIR}/synth_colmap_roundtrip.cmake)
 set_tests_properties(cli.synth_colmap_roundtrip PROPERTIES LABELS "cli;colmap" TIMEOUT 300)
 
-# The built-in default: `piazza` with no arguments makes the demo scene in the data folder.
+# The built-in default without a display: `piazza` with no arguments makes the demo scene in
+# the data folder and streams its three phones through a loopback hub into one model.
 add_test(NAME cli.default_demo
-  COMMAND ${CMAKE_COMMAND} -E env PIAZZA_DATA=${CMAKE_CURRENT_BINARY_DIR}/default_data
-          $<TARGET_FILE:piazza>)
-set_tests_properties(cli.default_demo PROPERTIES LABELS cli TIMEOUT 300
-                     PASS_REGULAR_EXPRESSION "Registered images: 60")
+  COMMAND ${CMAKE_COMMAND} -E env --unset=DISPLAY --unset=WAYLAND_DISPLAY
+          PIAZZA_DATA=${CMAKE_CURRENT_BINARY_DIR}/default_data $<TARGET_FILE:piazza>)
+set_tests_properties(cli.default_demo PROPERTIES LABELS cli TIMEOUT 600
+                     PASS_REGULAR_EXPRESSION "registered images: (5[0-9]|60), from 3 devices")

@@ -1,0 +1,98 @@
+// The desktop app end to end (QTest, no sleeps: signals and QTRY_* polls of the event loop):
+// the main window opens a fresh data folder, starts the embedded hub on loopback, a
+// synthetic phone streams its frames through it, and the devices dock and the Sparse pane
+// follow until the pane shows the final model.
+
+#include <QSignalSpy>
+#include <QTableWidget>
+#include <QTemporaryDir>
+#include <QtTest>
+
+#include <filesystem>
+
+#include "core/synthetic/dataset.h"
+#include "ui/hub_controller.h"
+#include "ui/main_window.h"
+#include "ui/sparse_pane.h"
+
+namespace fs = std::filesystem;
+using piazza::ui::HubController;
+using piazza::ui::MainWindow;
+using piazza::ui::SparsePane;
+
+class GuiTest : public QObject {
+  Q_OBJECT
+
+ private slots:
+  void initTestCase() {
+    QVERIFY(dir_.isValid());
+    // One phone filming a 120 degree arc around the object: 14 frames.
+    piazza::synthetic::SyntheticOptions options;
+    options.preset = "object";
+    options.phones.num_phones = 1;
+    options.phones.frames_per_phone = 14;
+    options.phones.arc_degrees = 120;
+    options.write_depth = false;
+    scene_ = fs::path(dir_.path().toStdString()) / "scene";
+    piazza::synthetic::WriteSyntheticDataset(piazza::synthetic::MakeSyntheticDataset(options),
+                                             scene_);
+  }
+
+  void streamIntoWindow() {
+    piazza::ui::MainWindowOptions options;
+    options.data_dir = fs::path(dir_.path().toStdString()) / "data";
+    options.server.listen = "127.0.0.1:0";
+    options.listen_given = true;
+    options.start_server = true;
+    options.remember = false;
+    MainWindow window(options);
+    QSignalSpy started(&window.controller(), &HubController::serverStarted);
+    window.show();
+    QVERIFY(started.wait(60000));
+    QVERIFY(window.controller().loopback_url().startsWith("http://127.0.0.1:"));
+
+    QSignalSpy shown(&window.sparse(), &SparsePane::snapshotShown);
+    QSignalSpy finished(&window.controller(), &HubController::taskFinished);
+    window.controller().AddLocalPhone(scene_ / "images" / "phone1", "gui-test",
+                                      "Test Phone1 Linux");
+    QVERIFY(finished.wait(400000));
+    QCOMPARE(finished.at(0).at(1).toString(), QString());  // No error.
+
+    // The phone's device is listed with its frames.
+    QTRY_COMPARE_WITH_TIMEOUT(window.devices().rowCount(), 1, 20000);
+    QVERIFY(window.devices().item(0, 0)->text().contains("Test Phone1"));
+    QTRY_COMPARE_WITH_TIMEOUT(window.devices().item(0, 2)->text(), QString("14"), 20000);
+
+    // The job is shown; once its reconstruction is idle the pane shows the final model.
+    const auto job = window.controller().hub()->store().JobByName("gui-test");
+    QVERIFY(job.has_value());
+    QCOMPARE(window.current_job(), job->id);
+    QTRY_VERIFY_WITH_TIMEOUT(window.controller().Status(job->id).idle, 120000);
+    const auto final_model = window.controller().Snapshot(job->id);
+    QVERIFY(final_model != nullptr);
+    QVERIFY2(final_model->cameras.size() >= 12,
+             qPrintable(QString("%1 of the 14 frames registered, %2 frames in the engine")
+                            .arg(final_model->cameras.size())
+                            .arg(final_model->num_frames)));
+    QVERIFY(final_model->points.size() >= 300);
+    QTRY_COMPARE_WITH_TIMEOUT(window.sparse().NumCameras(), final_model->cameras.size(), 20000);
+    QTRY_COMPARE_WITH_TIMEOUT(window.sparse().NumPoints(), final_model->points.size(), 20000);
+
+    // It grew on screen: several updates, the first with fewer cameras than the last.
+    QVERIFY2(shown.count() >= 3, qPrintable(QString("%1 updates").arg(shown.count())));
+    const int first = shown.first().at(1).toInt(), last = shown.last().at(1).toInt();
+    QVERIFY2(first < last, qPrintable(QString("cameras %1 -> %2").arg(first).arg(last)));
+    // The dock's registered count matches the model.
+    QTRY_COMPARE_WITH_TIMEOUT(window.devices().item(0, 3)->text(),
+                              QString::number(final_model->cameras.size()), 20000);
+    std::printf("gui: %d updates, %zu cameras, %zu points\n", static_cast<int>(shown.count()),
+                final_model->cameras.size(), final_model->points.size());
+  }
+
+ private:
+  QTemporaryDir dir_;
+  fs::path scene_;
+};
+
+QTEST_MAIN(GuiTest)
+#include "gui_test.moc"

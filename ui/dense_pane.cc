@@ -1,0 +1,123 @@
+#include "ui/dense_pane.h"
+
+#include <vtkActor.h>
+#include <vtkCellArray.h>
+#include <vtkIdTypeArray.h>
+#include <vtkPointData.h>
+#include <vtkPoints.h>
+#include <vtkPolyData.h>
+#include <vtkPolyDataMapper.h>
+#include <vtkProperty.h>
+#include <vtkRenderer.h>
+#include <vtkUnsignedCharArray.h>
+
+#include <QApplication>
+#include <QMetaObject>
+#include <QPointer>
+
+#include <algorithm>
+#include <thread>
+#include <vector>
+
+#include "core/scene/ply_io.h"
+#include "ui/palette.h"
+
+namespace piazza::ui {
+namespace {
+
+// The 2nd and 98th percentiles of `values`.
+std::pair<double, double> RobustRange(std::vector<float> values) {
+  if (values.empty()) return {0.0, 1.0};
+  const auto at = [&](double q) {
+    const size_t k = std::min(values.size() - 1, static_cast<size_t>(q * values.size()));
+    std::nth_element(values.begin(), values.begin() + k, values.end());
+    return static_cast<double>(values[k]);
+  };
+  const double low = at(0.02), high = at(0.98);
+  return {low, high > low ? high : low + 1.0};
+}
+
+}  // namespace
+
+DensePane::DensePane(QWidget* parent) : VtkView(parent) {
+  vtkNew<vtkPolyDataMapper> mapper;
+  mapper->SetInputData(data_);
+  mapper->SetColorModeToDirectScalars();
+  actor_->SetMapper(mapper);
+  actor_->GetProperty()->SetPointSize(1.5f);
+  actor_->GetProperty()->LightingOff();
+  renderer()->AddActor(actor_);
+}
+
+DensePane::~DensePane() = default;
+
+void DensePane::Load(const std::filesystem::path& path) {
+  QPointer<DensePane> self(this);
+  const QString title = QString::fromStdString(path.filename().string());
+  std::thread([self, path, title] {
+    try {
+      auto cloud = std::make_shared<PointCloud>(ReadPly(path));
+      QMetaObject::invokeMethod(
+          qApp,
+          [self, cloud, title] {
+            if (self) self->SetCloud(*cloud, title);
+          },
+          Qt::QueuedConnection);
+    } catch (const std::exception& error) {
+      const QString message = QString::fromStdString(error.what());
+      QMetaObject::invokeMethod(
+          qApp,
+          [self, message] {
+            if (self) emit self->failed(message);
+          },
+          Qt::QueuedConnection);
+    }
+  }).detach();
+}
+
+void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
+  const auto n = static_cast<vtkIdType>(cloud.size());
+  vtkNew<vtkPoints> points;
+  points->SetDataTypeToFloat();
+  points->SetNumberOfPoints(n);
+  for (vtkIdType i = 0; i < n; ++i)
+    points->SetPoint(i, cloud.points[static_cast<size_t>(i)].data());
+  vtkNew<vtkIdTypeArray> offsets, connectivity;
+  offsets->SetNumberOfValues(n + 1);
+  connectivity->SetNumberOfValues(n);
+  for (vtkIdType i = 0; i <= n; ++i) offsets->SetValue(i, i);
+  for (vtkIdType i = 0; i < n; ++i) connectivity->SetValue(i, i);
+  vtkNew<vtkCellArray> cells;
+  cells->SetData(offsets, connectivity);
+
+  vtkNew<vtkUnsignedCharArray> colors;
+  colors->SetNumberOfComponents(3);
+  colors->SetNumberOfTuples(n);
+  if (cloud.HasColors()) {
+    for (vtkIdType i = 0; i < n; ++i) {
+      colors->SetTypedTuple(i, cloud.colors[static_cast<size_t>(i)].data());
+    }
+  } else {
+    std::vector<float> values;
+    if (!cloud.fields.empty()) {
+      values = cloud.fields.front().values;
+    } else {
+      for (const auto& p : cloud.points) values.push_back(static_cast<float>(p.z()));
+    }
+    const auto [low, high] = RobustRange(values);
+    for (vtkIdType i = 0; i < n; ++i) {
+      const Rgb color = RampColor((values[static_cast<size_t>(i)] - low) / (high - low));
+      colors->SetTypedTuple(i, color.data());
+    }
+  }
+  data_->SetPoints(points);
+  data_->SetVerts(cells);
+  data_->GetPointData()->SetScalars(colors);
+  data_->Modified();
+  num_points_ = cloud.size();
+  title_ = title;
+  ResetCamera();
+  emit loaded(title_, static_cast<qulonglong>(num_points_));
+}
+
+}  // namespace piazza::ui

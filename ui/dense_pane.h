@@ -1,0 +1,47 @@
+#pragma once
+// The Dense pane: any PLY cloud (a dense result, a reference survey, an M3C2 map). Points
+// keep their RGB colours; a cloud without colours is coloured by its first scalar field (a
+// deviation map), else by elevation, on a ramp over the 2nd to 98th percentile. Loading
+// runs on a worker thread; the cloud appears when it is read.
+
+#include <vtkNew.h>
+
+#include <QString>
+
+#include <filesystem>
+#include <memory>
+
+#include "core/scene/point_cloud.h"
+#include "ui/vtk_view.h"
+
+class vtkActor;
+class vtkPolyData;
+
+namespace piazza::ui {
+
+class DensePane : public VtkView {
+  Q_OBJECT
+
+ public:
+  explicit DensePane(QWidget* parent = nullptr);
+  ~DensePane() override;
+
+  // Reads the file on a worker thread; emits loaded() or failed().
+  void Load(const std::filesystem::path& path);
+  // Shows a cloud already in memory (GUI thread).
+  void SetCloud(const PointCloud& cloud, const QString& title);
+  size_t NumPoints() const { return num_points_; }
+  const QString& title() const { return title_; }
+
+ signals:
+  void loaded(const QString& title, qulonglong points);
+  void failed(const QString& message);
+
+ private:
+  vtkNew<vtkPolyData> data_;
+  vtkNew<vtkActor> actor_;
+  size_t num_points_ = 0;
+  QString title_;
+};
+
+}  // namespace piazza::ui

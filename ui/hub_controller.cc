@@ -1,0 +1,392 @@
+#include "ui/hub_controller.h"
+
+#include <arpa/inet.h>
+#include <ifaddrs.h>
+#include <netinet/in.h>
+#include <unistd.h>
+
+#include <QMetaObject>
+
+#include <algorithm>
+
+#include "core/synthetic/dataset.h"
+#include "core/util/file.h"
+#include "core/util/logging.h"
+#include "net/demo.h"
+#include "net/phone_client.h"
+#include "net/server.h"
+#include "net/tls.h"
+
+namespace piazza::ui {
+namespace fs = std::filesystem;
+
+namespace {
+
+// The first IPv4 address of a running, non-loopback interface: what a phone on the LAN uses.
+std::string LanAddress() {
+  ifaddrs* list = nullptr;
+  if (getifaddrs(&list) != 0) return "";
+  std::string found;
+  for (ifaddrs* entry = list; entry != nullptr && found.empty(); entry = entry->ifa_next) {
+    if (entry->ifa_addr == nullptr || entry->ifa_addr->sa_family != AF_INET) continue;
+    char text[INET_ADDRSTRLEN] = {};
+    const auto* address = reinterpret_cast<const sockaddr_in*>(entry->ifa_addr);
+    inet_ntop(AF_INET, &address->sin_addr, text, sizeof text);
+    if (std::string(text).rfind("127.", 0) != 0) found = text;
+  }
+  freeifaddrs(list);
+  return found;
+}
+
+std::pair<std::string, uint16_t> SplitListen(const QString& listen) {
+  const int colon = listen.lastIndexOf(':');
+  bool ok = false;
+  const int port = colon >= 0 ? listen.mid(colon + 1).toInt(&ok) : 0;
+  if (colon <= 0 || !ok || port < 0 || port > 65535) {
+    throw std::invalid_argument("'" + listen.toStdString() +
+                                "' is not ADDRESS:PORT, e.g. 0.0.0.0:8080");
+  }
+  return {listen.left(colon).toStdString(), static_cast<uint16_t>(port)};
+}
+
+}  // namespace
+
+HubController::HubController(fs::path data_dir, QObject* parent)
+    : QObject(parent), data_dir_(std::move(data_dir)) {}
+
+HubController::~HubController() {
+  if (opener_.joinable()) opener_.join();
+  AdoptOpenedHub();
+  std::vector<int> ids;
+  {
+    std::lock_guard lock(tasks_mutex_);
+    for (const auto& [id, task] : tasks_) ids.push_back(id);
+  }
+  for (const int id : ids) Cancel(id);
+  for (const int id : ids) JoinTask(id);
+  StopServer();
+  if (hub_) {
+    hub_->events().Unsubscribe(subscription_);
+    hub_->Stop();
+  }
+}
+
+void HubController::Open() {
+  if (hub_ || opener_.joinable()) return;
+  // Opening resumes every job from its checkpoint: not on the GUI thread.
+  opener_ = std::thread([this] {
+    try {
+      EnsureDirectory(data_dir_);
+      hub::HubOptions options;
+      options.data_dir = data_dir_;
+      auto hub = std::make_unique<hub::Hub>(options);
+      {
+        std::lock_guard lock(opened_mutex_);
+        opened_ = std::move(hub);
+      }
+      QMetaObject::invokeMethod(
+          this,
+          [this] {
+            if (opener_.joinable()) opener_.join();
+            AdoptOpenedHub();
+          },
+          Qt::QueuedConnection);
+    } catch (const std::exception& error) {
+      const QString message = QString::fromStdString(error.what());
+      QMetaObject::invokeMethod(
+          this,
+          [this, message] {
+            if (opener_.joinable()) opener_.join();
+            emit openFailed(message);
+          },
+          Qt::QueuedConnection);
+    }
+  });
+}
+
+void HubController::AdoptOpenedHub() {
+  {
+    std::lock_guard lock(opened_mutex_);
+    if (!opened_) return;
+    hub_ = std::move(opened_);
+  }
+  try {
+    account_ = hub_->EnsureLocalAccount();
+  } catch (const std::exception& error) {
+    emit openFailed(QString::fromStdString(error.what()));
+  }
+  // Handlers run on the publishing thread: only queue.
+  subscription_ = hub_->events().Subscribe(0, [this](const hub::HubEvent& event) {
+    const qint64 job = event.job_id;
+    const QString type = QString::fromStdString(event.type);
+    const QString json = QString::fromStdString(event.ToJson());
+    QMetaObject::invokeMethod(
+        this, [this, job, type, json] { emit hubEvent(job, type, json); }, Qt::QueuedConnection);
+  });
+  spdlog::info("data folder {} open: {} jobs", data_dir_.string(), hub_->store().AllJobs().size());
+  emit opened();
+}
+
+void HubController::StartServer(const ServerSettings& settings) {
+  if (!hub_ || server_) return;
+  try {
+    const auto [address, port] = SplitListen(settings.listen);
+    net::ServerOptions options;
+    options.address = address;
+    options.port = port;
+    options.max_request_bytes = hub_->options().max_upload_bytes + (256u << 10);
+    std::string fingerprint;
+    if (settings.tls) {
+      char hostname[256] = {};
+      ::gethostname(hostname, sizeof hostname - 1);
+      std::vector<std::string> hosts = {address, "127.0.0.1", "localhost", hostname};
+      if (const std::string lan = LanAddress(); !lan.empty()) hosts.push_back(lan);
+      const net::TlsFiles files = net::EnsureSelfSignedCertificate(data_dir_ / "tls", hosts);
+      options.tls_certificate_file = files.certificate;
+      options.tls_key_file = files.key;
+      fingerprint = files.fingerprint;
+    }
+    auto server = std::make_unique<net::HubServer>(*hub_, options);
+    server->Start();
+    const QString scheme = settings.tls ? "https" : "http";
+    const QString port_text = QString::number(server->port());
+    std::string host = address;
+    if (host == "0.0.0.0" || host.empty()) {
+      host = LanAddress();
+      if (host.empty()) host = "127.0.0.1";
+    }
+    url_ = scheme + "://" + QString::fromStdString(host) + ":" + port_text;
+    loopback_url_ = (address == "0.0.0.0" || address == "127.0.0.1")
+                        ? scheme + "://127.0.0.1:" + port_text
+                        : url_;
+    fingerprint_ = QString::fromStdString(fingerprint);
+    server_ = std::move(server);
+    emit serverStarted(url_, fingerprint_);
+  } catch (const std::exception& error) {
+    spdlog::error("cannot start the hub: {}", error.what());
+    emit serverFailed(QString::fromStdString(error.what()));
+  }
+}
+
+void HubController::StopServer() {
+  if (!server_) return;
+  server_->Stop();
+  server_.reset();
+  url_.clear();
+  loopback_url_.clear();
+  fingerprint_.clear();
+  emit serverStopped();
+}
+
+std::vector<hub::Job> HubController::Jobs() const {
+  return hub_ ? hub_->store().AllJobs() : std::vector<hub::Job>{};
+}
+
+std::vector<DeviceRow> HubController::Devices(hub::row_t job_id) const {
+  std::vector<DeviceRow> rows;
+  if (!hub_) return rows;
+  std::map<hub::row_t, size_t> index;
+  for (const hub::FrameRecord& frame : hub_->store().Frames(job_id)) {
+    auto [it, inserted] = index.emplace(frame.device_id, rows.size());
+    if (inserted) {
+      DeviceRow row;
+      if (auto device = hub_->store().DeviceById(frame.device_id)) row.device = *device;
+      if (auto user = hub_->store().UserById(row.device.user_id)) {
+        row.account = QString::fromStdString(user->name);
+      }
+      rows.push_back(row);
+    }
+    DeviceRow& row = rows[it->second];
+    ++row.received;
+    row.registered += frame.state == hub::FrameState::kRegistered;
+    row.failed += frame.state == hub::FrameState::kFailed;
+    row.last_seen = std::max(row.last_seen, frame.received);
+  }
+  return rows;
+}
+
+std::shared_ptr<const ModelSnapshot> HubController::Snapshot(hub::row_t job_id) const {
+  if (!hub_) return nullptr;
+  hub::JobRuntime* runtime = hub_->Runtime(job_id);
+  return runtime ? runtime->Snapshot() : nullptr;
+}
+
+hub::RuntimeStatus HubController::Status(hub::row_t job_id) const {
+  if (!hub_) return {};
+  hub::JobRuntime* runtime = hub_->Runtime(job_id);
+  return runtime ? runtime->Status() : hub::RuntimeStatus{};
+}
+
+fs::path HubController::ImageFile(hub::row_t job_id, const std::string& engine_name) const {
+  if (!hub_) return {};
+  for (const hub::FrameRecord& frame : hub_->store().Frames(job_id)) {
+    if (hub::EngineImageName(frame) == engine_name) return hub_->JobDir(job_id) / frame.file;
+  }
+  return {};
+}
+
+hub::Job HubController::CreateJob(const QString& name) {
+  hub::Job job = hub_->CreateJob(account_.user, name.toStdString());
+  emit jobsChanged();
+  return job;
+}
+
+void HubController::AddUser(const QString& name, const QString& password, const QString& email) {
+  hub_->AddUser(name.toStdString(), password.toStdString(), email.toStdString());
+  spdlog::info("account '{}' added", name.toStdString());
+}
+
+int HubController::StartTask(const QString& title, Work work, std::function<void()> on_cancel) {
+  std::lock_guard lock(tasks_mutex_);
+  const int id = next_task_++;
+  auto task = std::make_unique<Task>();
+  task->on_cancel = std::move(on_cancel);
+  Task* raw = task.get();
+  tasks_.emplace(id, std::move(task));
+  emit taskStarted(id, title);
+  raw->thread = std::thread([this, id, raw, work = std::move(work), title] {
+    QString error;
+    try {
+      work(id, *raw);
+    } catch (const Cancelled&) {
+      error = "cancelled";
+    } catch (const std::exception& failure) {
+      error = QString::fromStdString(failure.what());
+    }
+    if (!error.isEmpty()) {
+      spdlog::warn("{}: {}", title.toStdString(), error.toStdString());
+    }
+    QMetaObject::invokeMethod(
+        this,
+        [this, id, error] {
+          JoinTask(id);
+          emit taskFinished(id, error);
+        },
+        Qt::QueuedConnection);
+  });
+  return id;
+}
+
+void HubController::ReportProgress(int task, int done, int total, const QString& text) {
+  QMetaObject::invokeMethod(
+      this, [this, task, done, total, text] { emit taskProgress(task, done, total, text); },
+      Qt::QueuedConnection);
+}
+
+void HubController::Cancel(int id) {
+  std::lock_guard lock(tasks_mutex_);
+  const auto it = tasks_.find(id);
+  if (it == tasks_.end()) return;
+  it->second->cancel.Cancel();
+  std::lock_guard task_lock(it->second->mutex);
+  if (it->second->on_cancel) it->second->on_cancel();
+}
+
+void HubController::JoinTask(int id) {
+  std::unique_ptr<Task> task;
+  {
+    std::lock_guard lock(tasks_mutex_);
+    const auto it = tasks_.find(id);
+    if (it == tasks_.end()) return;
+    task = std::move(it->second);
+    tasks_.erase(it);
+  }
+  if (task->thread.joinable()) task->thread.join();
+}
+
+size_t HubController::NumRunningTasks() const {
+  std::lock_guard lock(tasks_mutex_);
+  return tasks_.size();
+}
+
+int HubController::AddLocalPhone(const fs::path& source, const QString& job,
+                                 const QString& device) {
+  if (!hub_ || !server_)
+    throw std::runtime_error("start the hub first: local phones go through it");
+  net::PhoneOptions options;
+  options.hub = loopback_url_.toStdString();
+  options.user = account_.user.name;
+  options.password = account_.password;
+  options.fingerprint = fingerprint_.toStdString();
+  options.job = job.toStdString();
+  options.device = device.toStdString();
+  if (!fs::exists(source)) throw IoError(source, "does not exist");
+  (fs::is_directory(source) ? options.images : options.video) = source;
+  net::PhoneClient::SplitDevice(options.device);  // Throws for a malformed device.
+  const QString title =
+      "Phone " + device + ": " + QString::fromStdString(source.filename().string());
+  return StartTask(title, [this, options](int id, Task& task) {
+    net::PhoneClient phone(options, [this, id](const net::PhoneProgress& progress) {
+      ReportProgress(id, static_cast<int>(progress.registered), static_cast<int>(progress.sent),
+                     QString::fromStdString(progress.message));
+    });
+    {
+      std::lock_guard lock(task.mutex);
+      task.on_cancel = [&phone] { phone.Cancel(); };
+    }
+    if (task.cancel.IsCancelled()) phone.Cancel();
+    try {
+      phone.Run();
+    } catch (...) {
+      std::lock_guard lock(task.mutex);
+      task.on_cancel = nullptr;
+      throw;
+    }
+    std::lock_guard lock(task.mutex);
+    task.on_cancel = nullptr;
+  });
+}
+
+int HubController::RunDemo() {
+  if (!hub_ || !server_)
+    throw std::runtime_error("start the hub first: the demo phones go through it");
+  net::DemoOptions options;
+  options.hub_url = loopback_url_.toStdString();
+  options.user = account_.user.name;
+  options.password = account_.password;
+  options.fingerprint = fingerprint_.toStdString();
+  options.scene_dir = data_dir_ / "demo";
+  options.realtime = true;  // Frames trickle in as they would from phones filming.
+  options.fps = 2.0;
+  return StartTask("Demo: three virtual phones", [this, options](int id, Task& task) {
+    ReportProgress(id, 0, 0, "rendering the demo scene");
+    const Progress render(
+        [this, id](const ProgressEvent& event) {
+          ReportProgress(id, static_cast<int>(event.done), static_cast<int>(event.total),
+                         QString::fromStdString("rendering: " + event.stage));
+        },
+        task.cancel);
+    synthetic::EnsureDemoScene(options.scene_dir, render);
+    std::mutex mutex;
+    std::vector<net::PhoneProgress> phones(3);
+    net::StreamDemoPhones(
+        options,
+        [&](size_t phone, const net::PhoneProgress& progress) {
+          std::lock_guard lock(mutex);
+          if (phone >= phones.size()) phones.resize(phone + 1);
+          phones[phone] = progress;
+          size_t sent = 0, registered = 0;
+          for (const auto& p : phones) {
+            sent += p.sent;
+            registered += p.registered;
+          }
+          ReportProgress(id, static_cast<int>(registered), static_cast<int>(sent),
+                         QString("%1 frames sent, %2 registered").arg(sent).arg(registered));
+        },
+        task.cancel);
+  });
+}
+
+int HubController::Export(hub::row_t job_id, hub::ExportFormat format, const fs::path& path) {
+  if (!hub_) throw std::runtime_error("no data folder open");
+  return StartTask("Export to " + QString::fromStdString(path.filename().string()),
+                   [this, job_id, format, path](int id, Task&) {
+                     ReportProgress(id, 0, 0, "writing");
+                     hub::JobRuntime* runtime = hub_->Runtime(job_id);
+                     if (!runtime) throw std::runtime_error("the job has no model yet");
+                     runtime->Export(format, path);
+                     ReportProgress(id, 1, 1, "written");
+                   });
+}
+
+}  // namespace piazza::ui

@@ -1,0 +1,120 @@
+#pragma once
+// The desktop app's link to the hub: it opens the data folder's Hub (the same services as
+// `piazza serve`), starts and stops its server, runs local phones and the demo on worker
+// threads, and turns the hub's events into queued Qt signals, so the GUI thread never waits
+// for the mapper or the network. Long work is a task with progress and a cancel.
+
+#include <QObject>
+#include <QString>
+
+#include <filesystem>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <thread>
+
+#include "core/hub/hub.h"
+#include "core/util/progress.h"
+
+namespace piazza::net {
+class HubServer;
+}
+
+namespace piazza::ui {
+
+struct ServerSettings {
+  QString listen = "0.0.0.0:8080";  // ADDRESS:PORT; port 0 picks one.
+  bool tls = false;
+};
+
+// One row of the devices dock.
+struct DeviceRow {
+  hub::DeviceRecord device;
+  QString account;
+  size_t received = 0, registered = 0, failed = 0;
+  double last_seen = 0;  // Seconds since the epoch of its latest frame.
+};
+
+class HubController : public QObject {
+  Q_OBJECT
+
+ public:
+  explicit HubController(std::filesystem::path data_dir, QObject* parent = nullptr);
+  ~HubController() override;
+
+  // Opens the data folder on a worker thread (resuming every job); emits opened() or failed.
+  void Open();
+  bool is_open() const { return hub_ != nullptr; }
+  hub::Hub* hub() const { return hub_.get(); }
+  const hub::LocalAccount& account() const { return account_; }
+  const std::filesystem::path& data_dir() const { return data_dir_; }
+
+  // The network server (the hub keeps reconstructing while it is stopped).
+  void StartServer(const ServerSettings& settings);  // Emits serverStarted or taskFailed.
+  void StopServer();
+  bool serving() const { return server_ != nullptr; }
+  QString url() const { return url_; }                    // An address phones can reach.
+  QString loopback_url() const { return loopback_url_; }  // For local phones.
+  QString fingerprint() const { return fingerprint_; }    // Empty without TLS.
+
+  std::vector<hub::Job> Jobs() const;
+  std::vector<DeviceRow> Devices(hub::row_t job_id) const;
+  std::shared_ptr<const ModelSnapshot> Snapshot(hub::row_t job_id) const;
+  hub::RuntimeStatus Status(hub::row_t job_id) const;
+  // The stored image of a camera of the job's snapshot (by engine image name), or empty.
+  std::filesystem::path ImageFile(hub::row_t job_id, const std::string& engine_name) const;
+  // Creates the job for the local account (kConflict when the name is taken).
+  hub::Job CreateJob(const QString& name);
+  void AddUser(const QString& name, const QString& password, const QString& email);
+
+  // Tasks: each runs on its own thread; Cancel stops it at its next safe point.
+  int AddLocalPhone(const std::filesystem::path& source, const QString& job, const QString& device);
+  int RunDemo();
+  int Export(hub::row_t job_id, hub::ExportFormat format, const std::filesystem::path& path);
+  void Cancel(int task);
+  size_t NumRunningTasks() const;
+
+ signals:
+  void opened();
+  void openFailed(const QString& message);
+  void serverStarted(const QString& url, const QString& fingerprint);
+  void serverStopped();
+  void serverFailed(const QString& message);
+  // A hub event: "frame_received", "frames_registered", "model_updated", "device_joined".
+  void hubEvent(qint64 job, const QString& type, const QString& json);
+  void jobsChanged();
+  void taskStarted(int task, const QString& title);
+  void taskProgress(int task, int done, int total, const QString& text);
+  void taskFinished(int task, const QString& error);  // Empty error: success.
+
+ private:
+  struct Task {
+    std::thread thread;
+    CancelToken cancel;
+    std::function<void()> on_cancel;  // e.g. stop a phone client
+    std::mutex mutex;
+  };
+  // A task's work; it may set task.on_cancel (under task.mutex) to stop what it runs.
+  using Work = std::function<void(int id, Task& task)>;
+  int StartTask(const QString& title, Work work, std::function<void()> on_cancel = {});
+  void ReportProgress(int task, int done, int total, const QString& text);
+  void JoinTask(int task);
+
+  std::filesystem::path data_dir_;
+  std::unique_ptr<hub::Hub> hub_;
+  hub::LocalAccount account_;
+  uint64_t subscription_ = 0;
+  std::unique_ptr<net::HubServer> server_;
+  QString url_, loopback_url_, fingerprint_;
+  std::thread opener_;
+  std::mutex opened_mutex_;
+  std::unique_ptr<hub::Hub> opened_;  // Handed from the opener thread to the GUI thread.
+  void AdoptOpenedHub();
+  mutable std::mutex tasks_mutex_;
+  std::map<int, std::unique_ptr<Task>> tasks_;
+  int next_task_ = 1;
+};
+
+}  // namespace piazza::ui

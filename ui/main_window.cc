@@ -1,0 +1,737 @@
+#include "ui/main_window.h"
+
+#include <spdlog/sinks/base_sink.h>
+
+#include <QAction>
+#include <QApplication>
+#include <QCloseEvent>
+#include <QComboBox>
+#include <QDateTime>
+#include <QDockWidget>
+#include <QFileDialog>
+#include <QFormLayout>
+#include <QHBoxLayout>
+#include <QHeaderView>
+#include <QInputDialog>
+#include <QJsonDocument>
+#include <QJsonObject>
+#include <QLabel>
+#include <QLineEdit>
+#include <QListWidget>
+#include <QMenuBar>
+#include <QMessageBox>
+#include <QPlainTextEdit>
+#include <QProgressBar>
+#include <QPushButton>
+#include <QScrollArea>
+#include <QSettings>
+#include <QStatusBar>
+#include <QTabWidget>
+#include <QTableWidget>
+#include <QTimer>
+#include <QToolBar>
+#include <QVBoxLayout>
+
+#include <mutex>
+#include <numeric>
+
+#include "core/scene/colmap_io.h"
+#include "core/util/logging.h"
+#include "ui/dense_pane.h"
+#include "ui/palette.h"
+#include "ui/qr_code.h"
+#include "ui/sparse_pane.h"
+
+namespace piazza::ui {
+namespace fs = std::filesystem;
+
+namespace {
+
+// Forwards spdlog's lines to the log dock (queued: lines come from any thread).
+class QtSink : public spdlog::sinks::base_sink<std::mutex> {
+ public:
+  explicit QtSink(QPointer<MainWindow> window) : window_(std::move(window)) {}
+
+ protected:
+  void sink_it_(const spdlog::details::log_msg& message) override {
+    spdlog::memory_buf_t formatted;
+    formatter_->format(message, formatted);
+    QString line =
+        QString::fromUtf8(formatted.data(), static_cast<int>(formatted.size())).trimmed();
+    QPointer<MainWindow> window = window_;
+    QMetaObject::invokeMethod(
+        qApp,
+        [window, line] {
+          if (window) window->AppendLog(line);
+        },
+        Qt::QueuedConnection);
+  }
+  void flush_() override {}
+
+ private:
+  QPointer<MainWindow> window_;
+};
+
+QString DeviceName(const hub::DeviceRecord& device) {
+  // As the engine's Device::DisplayName (manufacturer and model) plus the OS.
+  return QString::fromStdString(device.manufacturer + " " + device.model +
+                                (device.os.empty() ? "" : " " + device.os));
+}
+
+QIcon Swatch(const Rgb& color) {
+  QPixmap pixmap(14, 14);
+  pixmap.fill(QColor(color[0], color[1], color[2]));
+  return QIcon(pixmap);
+}
+
+}  // namespace
+
+MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
+    : QMainWindow(parent), options_(std::move(options)) {
+  setWindowTitle("Piazza");
+  setObjectName("PiazzaMainWindow");
+  resize(1280, 800);
+  controller_ = std::make_unique<HubController>(options_.data_dir);
+
+  tabs_ = new QTabWidget(this);
+  sparse_ = new SparsePane(tabs_);
+  dense_ = new DensePane(tabs_);
+  tabs_->addTab(sparse_, "Sparse");
+  tabs_->addTab(dense_, "Dense");
+  setCentralWidget(tabs_);
+
+  BuildDocks();
+  BuildActions();
+  model_status_ = new QLabel("no model", this);
+  statusBar()->addPermanentWidget(model_status_);
+
+  auto sink = std::make_shared<QtSink>(QPointer<MainWindow>(this));
+  sink->set_pattern("%H:%M:%S %l %v");
+  spdlog::default_logger()->sinks().push_back(sink);
+  log_sink_ = sink;
+
+  devices_timer_ = new QTimer(this);
+  devices_timer_->setSingleShot(true);
+  devices_timer_->setInterval(500);  // Devices and jobs refresh at most twice a second.
+  connect(devices_timer_, &QTimer::timeout, this, [this] { RefreshDevices(); });
+
+  connect(controller_.get(), &HubController::opened, this, &MainWindow::OnOpened);
+  connect(controller_.get(), &HubController::openFailed, this,
+          [this](const QString& message) { ShowError("Cannot open the data folder", message); });
+  connect(controller_.get(), &HubController::serverStarted, this, &MainWindow::OnServerStarted);
+  connect(controller_.get(), &HubController::serverStopped, this, &MainWindow::OnServerStopped);
+  connect(controller_.get(), &HubController::serverFailed, this,
+          [this](const QString& message) { ShowError("Cannot start the hub", message); });
+  connect(controller_.get(), &HubController::hubEvent, this, &MainWindow::OnHubEvent);
+  connect(controller_.get(), &HubController::jobsChanged, this, &MainWindow::RefreshJobs);
+  connect(controller_.get(), &HubController::taskStarted, this, &MainWindow::AddTaskRow);
+  connect(controller_.get(), &HubController::taskProgress, this, &MainWindow::UpdateTaskRow);
+  connect(controller_.get(), &HubController::taskFinished, this, &MainWindow::FinishTaskRow);
+  connect(sparse_, &SparsePane::cameraPicked, this, &MainWindow::ShowCamera);
+  connect(sparse_, &SparsePane::pointPicked, this, &MainWindow::ShowPoint);
+  connect(sparse_, &SparsePane::snapshotShown, this,
+          [this](quint64 version, int cameras, int points) {
+            model_status_->setText(
+                QString("model v%1: %2 cameras, %3 points").arg(version).arg(cameras).arg(points));
+          });
+  connect(dense_, &DensePane::loaded, this, [this](const QString& title, qulonglong points) {
+    spdlog::info("cloud {} loaded: {} points", title.toStdString(), points);
+    tabs_->setCurrentWidget(dense_);
+  });
+  connect(dense_, &DensePane::failed, this,
+          [this](const QString& message) { ShowError("Cannot read the cloud", message); });
+
+  if (options_.remember) {
+    QSettings settings;
+    restoreGeometry(settings.value("window/geometry").toByteArray());
+    restoreState(settings.value("window/state").toByteArray());
+    if (!options_.listen_given) {
+      options_.server.listen = settings.value("hub/listen", options_.server.listen).toString();
+    }
+    options_.server.tls = settings.value("hub/tls", options_.server.tls).toBool();
+    coloring_->setCurrentIndex(settings.value("view/coloring", 0).toInt());
+  }
+  if (!options_.model_dir.empty()) OpenModelFolder(options_.model_dir);
+  if (!options_.cloud.empty()) OpenCloud(options_.cloud);
+  demo_pending_ = options_.demo;
+  hub_status_->setText("opening " + QString::fromStdString(options_.data_dir.string()) + " ...");
+  controller_->Open();
+}
+
+MainWindow::~MainWindow() {
+  auto& sinks = spdlog::default_logger()->sinks();
+  sinks.erase(std::remove(sinks.begin(), sinks.end(),
+                          std::static_pointer_cast<spdlog::sinks::sink>(log_sink_)),
+              sinks.end());
+  controller_->disconnect(this);  // Its destructor signals; this window is half gone.
+  controller_.reset();            // Stops tasks, the server and the hub before the panes go.
+}
+
+void MainWindow::BuildActions() {
+  QMenu* file = menuBar()->addMenu("&File");
+  QAction* open_model =
+      file->addAction("Open &reconstruction folder...", this, &MainWindow::OpenModelDialog);
+  open_model->setShortcut(QKeySequence::Open);
+  file->addAction("Open PLY &cloud...", this, &MainWindow::OpenCloudDialog);
+  file->addAction("&Export model...", this, &MainWindow::ExportModel);
+  file->addSeparator();
+  QMenu* recent = file->addMenu("Recent folders");
+  connect(recent, &QMenu::aboutToShow, this, [this, recent] {
+    recent->clear();
+    for (const QString& dir : QSettings().value("recent/folders").toStringList()) {
+      recent->addAction(dir, this, [this, dir] { OpenModelFolder(dir.toStdString()); });
+    }
+  });
+  file->addSeparator();
+  QAction* quit = file->addAction("&Quit", this, &QWidget::close);
+  quit->setShortcut(QKeySequence::Quit);
+
+  QMenu* hub_menu = menuBar()->addMenu("&Hub");
+  start_action_ = hub_menu->addAction("&Start hub", this,
+                                      [this] { controller_->StartServer(options_.server); });
+  stop_action_ = hub_menu->addAction("S&top hub", this, [this] { controller_->StopServer(); });
+  hub_menu->addAction("Listen address...", this, [this] {
+    bool ok = false;
+    const QString listen = QInputDialog::getText(this, "Listen address", "ADDRESS:PORT",
+                                                 QLineEdit::Normal, options_.server.listen, &ok);
+    if (ok && !listen.isEmpty()) options_.server.listen = listen;
+  });
+  QAction* tls = hub_menu->addAction("Use TLS (self-signed certificate)");
+  tls->setCheckable(true);
+  tls->setChecked(options_.server.tls);
+  connect(tls, &QAction::toggled, this, [this](bool on) { options_.server.tls = on; });
+  hub_menu->addSeparator();
+  hub_menu->addAction("&New job...", this, [this] {
+    bool ok = false;
+    const QString name = QInputDialog::getText(this, "New job", "Name", QLineEdit::Normal, "", &ok);
+    if (!ok || name.isEmpty()) return;
+    try {
+      ShowJob(controller_->CreateJob(name).id);
+    } catch (const std::exception& error) {
+      ShowError("Cannot create the job", error.what());
+    }
+  });
+  hub_menu->addAction("Add &user...", this, &MainWindow::AddUserDialog);
+  hub_menu->addSeparator();
+  hub_menu->addAction("Add &video as a phone...", this, [this] { AddLocalPhone(false); });
+  hub_menu->addAction("Add &image folder as a phone...", this, [this] { AddLocalPhone(true); });
+  start_action_->setEnabled(false);
+  stop_action_->setEnabled(false);
+
+  QMenu* view = menuBar()->addMenu("&View");
+  view->addAction("&Reset view", this, [this] {
+    if (tabs_->currentWidget() == dense_) {
+      dense_->ResetCamera();
+    } else {
+      sparse_->ResetCamera();
+    }
+  });
+  for (QDockWidget* dock : findChildren<QDockWidget*>()) view->addAction(dock->toggleViewAction());
+
+  QMenu* help = menuBar()->addMenu("&Help");
+  help->addAction("Run &demo", this, &MainWindow::StartDemo);
+  help->addAction("&About Piazza", this, [this] {
+    QMessageBox::about(this, "Piazza",
+                       "Piazza: collaborative 3D reconstruction from phones.\n"
+                       "Data folder: " +
+                           QString::fromStdString(options_.data_dir.string()));
+  });
+
+  QToolBar* toolbar = addToolBar("Main");
+  toolbar->setObjectName("MainToolBar");
+  toolbar->addAction(start_action_);
+  toolbar->addAction(stop_action_);
+  toolbar->addSeparator();
+  toolbar->addAction("Run demo", this, &MainWindow::StartDemo);
+  toolbar->addAction("Add video...", this, [this] { AddLocalPhone(false); });
+  toolbar->addAction("Add folder...", this, [this] { AddLocalPhone(true); });
+  toolbar->addAction("Export...", this, &MainWindow::ExportModel);
+  toolbar->addSeparator();
+  toolbar->addWidget(new QLabel(" Points by ", toolbar));
+  coloring_ = new QComboBox(toolbar);
+  coloring_->addItems({"device", "RGB", "reprojection error", "track length"});
+  connect(coloring_, &QComboBox::currentIndexChanged, this,
+          [this](int index) { sparse_->SetColoring(static_cast<PointColoring>(index)); });
+  toolbar->addWidget(coloring_);
+}
+
+void MainWindow::BuildDocks() {
+  // Hub: URL, fingerprint, QR code.
+  auto* hub_widget = new QWidget(this);
+  auto* hub_layout = new QVBoxLayout(hub_widget);
+  hub_status_ = new QLabel(hub_widget);
+  hub_status_->setWordWrap(true);
+  hub_status_->setTextInteractionFlags(Qt::TextSelectableByMouse);
+  qr_ = new QLabel(hub_widget);
+  qr_->setAlignment(Qt::AlignCenter);
+  hub_layout->addWidget(hub_status_);
+  hub_layout->addWidget(qr_);
+  hub_layout->addStretch();
+  auto* hub_dock = new QDockWidget("Hub", this);
+  hub_dock->setObjectName("HubDock");
+  hub_dock->setWidget(hub_widget);
+  addDockWidget(Qt::LeftDockWidgetArea, hub_dock);
+
+  // Jobs and devices.
+  auto* jobs_widget = new QWidget(this);
+  auto* jobs_layout = new QVBoxLayout(jobs_widget);
+  jobs_ = new QListWidget(jobs_widget);
+  jobs_->setObjectName("jobs");
+  devices_ = new QTableWidget(0, 6, jobs_widget);
+  devices_->setObjectName("devices");
+  devices_->setHorizontalHeaderLabels(
+      {"Device", "Account", "Received", "Registered", "Last seen", "State"});
+  devices_->horizontalHeader()->setSectionResizeMode(QHeaderView::ResizeToContents);
+  devices_->verticalHeader()->hide();
+  devices_->setEditTriggers(QAbstractItemView::NoEditTriggers);
+  jobs_layout->addWidget(new QLabel("Jobs", jobs_widget));
+  jobs_layout->addWidget(jobs_, 1);
+  jobs_layout->addWidget(new QLabel("Devices of the job", jobs_widget));
+  jobs_layout->addWidget(devices_, 2);
+  connect(jobs_, &QListWidget::currentRowChanged, this, [this](int row) {
+    if (row < 0) return;
+    const hub::row_t id = jobs_->item(row)->data(Qt::UserRole).toLongLong();
+    if (id != current_job_) ShowJob(id);
+  });
+  auto* jobs_dock = new QDockWidget("Jobs and devices", this);
+  jobs_dock->setObjectName("JobsDock");
+  jobs_dock->setWidget(jobs_widget);
+  addDockWidget(Qt::LeftDockWidgetArea, jobs_dock);
+
+  // Inspector.
+  auto* inspector = new QWidget(this);
+  auto* inspector_layout = new QVBoxLayout(inspector);
+  inspector_image_ = new QLabel(inspector);
+  inspector_image_->setAlignment(Qt::AlignCenter);
+  inspector_image_->setMinimumHeight(120);
+  inspector_text_ = new QLabel("Click a camera or a point in the Sparse pane.", inspector);
+  inspector_text_->setWordWrap(true);
+  inspector_text_->setTextInteractionFlags(Qt::TextSelectableByMouse);
+  inspector_text_->setAlignment(Qt::AlignTop | Qt::AlignLeft);
+  inspector_layout->addWidget(inspector_image_);
+  inspector_layout->addWidget(inspector_text_, 1);
+  auto* inspector_dock = new QDockWidget("Inspector", this);
+  inspector_dock->setObjectName("InspectorDock");
+  inspector_dock->setWidget(inspector);
+  addDockWidget(Qt::RightDockWidgetArea, inspector_dock);
+
+  // Progress of running work.
+  auto* tasks = new QWidget(this);
+  tasks_layout_ = new QVBoxLayout(tasks);
+  tasks_layout_->addStretch();
+  auto* tasks_dock = new QDockWidget("Progress", this);
+  tasks_dock->setObjectName("ProgressDock");
+  tasks_dock->setWidget(tasks);
+  addDockWidget(Qt::RightDockWidgetArea, tasks_dock);
+
+  // Log.
+  log_ = new QPlainTextEdit(this);
+  log_->setReadOnly(true);
+  log_->setMaximumBlockCount(5000);
+  auto* log_dock = new QDockWidget("Log", this);
+  log_dock->setObjectName("LogDock");
+  log_dock->setWidget(log_);
+  addDockWidget(Qt::BottomDockWidgetArea, log_dock);
+  resizeDocks({log_dock}, {140}, Qt::Vertical);
+  resizeDocks({hub_dock, inspector_dock}, {300, 300}, Qt::Horizontal);
+}
+
+void MainWindow::AppendLog(const QString& line) { log_->appendPlainText(line); }
+
+void MainWindow::ShowError(const QString& what, const QString& message) {
+  spdlog::error("{}: {}", what.toStdString(), message.toStdString());
+  statusBar()->showMessage(what + ": " + message, 10000);
+}
+
+void MainWindow::OnOpened() {
+  hub_status_->setText("Hub stopped. Data folder: " +
+                       QString::fromStdString(options_.data_dir.string()));
+  start_action_->setEnabled(true);
+  RefreshJobs();
+  if (options_.start_server || demo_pending_) controller_->StartServer(options_.server);
+}
+
+void MainWindow::OnServerStarted(const QString& url, const QString& fingerprint) {
+  start_action_->setEnabled(false);
+  stop_action_->setEnabled(true);
+  QString job;
+  if (current_job_ != 0) {
+    for (const hub::Job& j : controller_->Jobs()) {
+      if (j.id == current_job_) job = QString::fromStdString(j.name);
+    }
+  }
+  const QString link = JoinLink(url, job, fingerprint);
+  QString text = "<b>Hub running</b> at <tt>" + url.toHtmlEscaped() + "</tt>";
+  if (!fingerprint.isEmpty()) {
+    text += "<br>Certificate SHA-256:<br><tt>" + fingerprint.toHtmlEscaped() + "</tt>";
+  }
+  text += "<br>Phones join with: <tt>" + link.toHtmlEscaped() + "</tt>";
+  hub_status_->setText(text);
+  try {
+    qr_->setPixmap(QPixmap::fromImage(MakeQrCode(link, 4)));
+  } catch (const std::exception& error) {
+    qr_->setText(error.what());
+  }
+  if (demo_pending_) {
+    demo_pending_ = false;
+    StartDemo();
+  }
+}
+
+void MainWindow::OnServerStopped() {
+  start_action_->setEnabled(controller_->is_open());
+  stop_action_->setEnabled(false);
+  hub_status_->setText("Hub stopped.");
+  qr_->clear();
+}
+
+void MainWindow::OnHubEvent(qint64 job, const QString& type, const QString& /*json*/) {
+  if (type == "frame_received" || type == "device_joined") {
+    bool known = false;
+    for (int i = 0; i < jobs_->count(); ++i) {
+      known |= jobs_->item(i)->data(Qt::UserRole).toLongLong() == job;
+    }
+    if (!known) RefreshJobs();
+  }
+  if (job != current_job_) return;
+  if (type == "model_updated") sparse_->SetSnapshot(controller_->Snapshot(job));
+  if (!devices_timer_->isActive()) devices_timer_->start();
+}
+
+void MainWindow::RefreshJobs() {
+  const QSignalBlocker blocker(jobs_);
+  jobs_->clear();
+  for (const hub::Job& job : controller_->Jobs()) {
+    auto* item = new QListWidgetItem(QString::fromStdString(job.name), jobs_);
+    item->setData(Qt::UserRole, static_cast<qlonglong>(job.id));
+    if (job.id == current_job_) jobs_->setCurrentItem(item);
+  }
+  // A new hub's first job is shown as soon as it exists.
+  if (current_job_ == 0 && model_dir_.empty() && jobs_->count() > 0) {
+    jobs_->setCurrentRow(jobs_->count() - 1);
+    ShowJob(jobs_->item(jobs_->count() - 1)->data(Qt::UserRole).toLongLong());
+  }
+}
+
+void MainWindow::ShowJob(hub::row_t job_id) {
+  current_job_ = job_id;
+  model_dir_.clear();
+  for (int i = 0; i < jobs_->count(); ++i) {
+    if (jobs_->item(i)->data(Qt::UserRole).toLongLong() == job_id) {
+      const QSignalBlocker blocker(jobs_);
+      jobs_->setCurrentRow(i);
+    }
+  }
+  sparse_->SetSnapshot(controller_->Snapshot(job_id));
+  tabs_->setCurrentWidget(sparse_);
+  RefreshDevices();
+}
+
+void MainWindow::RefreshDevices() {
+  const std::vector<DeviceRow> rows =
+      current_job_ != 0 ? controller_->Devices(current_job_) : std::vector<DeviceRow>{};
+  devices_->setRowCount(static_cast<int>(rows.size()));
+  const double now = QDateTime::currentMSecsSinceEpoch() / 1000.0;
+  for (int r = 0; r < static_cast<int>(rows.size()); ++r) {
+    const DeviceRow& row = rows[static_cast<size_t>(r)];
+    // The colour the Sparse pane draws the device in: the model's device of the same
+    // stable key (a device not in the model yet has none).
+    QTableWidgetItem* name = new QTableWidgetItem(DeviceName(row.device));
+    if (const auto& shown = sparse_->shown()) {
+      for (const auto& [id, device] : shown->devices) {
+        if (device.StableKey() == row.device.stable_key) {
+          name->setIcon(Swatch(sparse_->ColorOfDevice(id)));
+        }
+      }
+    }
+    devices_->setItem(r, 0, name);
+    devices_->setItem(r, 1, new QTableWidgetItem(row.account));
+    devices_->setItem(r, 2, new QTableWidgetItem(QString::number(row.received)));
+    devices_->setItem(r, 3, new QTableWidgetItem(QString::number(row.registered)));
+    devices_->setItem(r, 4,
+                      new QTableWidgetItem(
+                          QDateTime::fromMSecsSinceEpoch(static_cast<qint64>(row.last_seen * 1000))
+                              .toString("HH:mm:ss")));
+    const double idle = now - row.last_seen;
+    devices_->setItem(r, 5, new QTableWidgetItem(idle < 10 ? "streaming" : "quiet"));
+  }
+  emit devicesRefreshed(static_cast<int>(rows.size()));
+}
+
+bool MainWindow::OpenModelFolder(const fs::path& dir) {
+  try {
+    // The folder itself, DIR/sparse (piazza reconstruct) or DIR/sparse/0 (colmap mapper).
+    fs::path model = dir;
+    for (const fs::path& candidate : {dir / "sparse", dir / "sparse" / "0"}) {
+      if (!DetectModelFormat(model) && DetectModelFormat(candidate)) model = candidate;
+    }
+    const Reconstruction reconstruction = ReadColmapModel(model);
+    current_job_ = 0;
+    model_dir_ = dir;
+    {
+      const QSignalBlocker blocker(jobs_);
+      jobs_->clearSelection();
+      jobs_->setCurrentRow(-1);
+    }
+    sparse_->SetSnapshot(SnapshotOfModel(reconstruction));
+    sparse_->Flush();
+    sparse_->ResetCamera();
+    tabs_->setCurrentWidget(sparse_);
+    RefreshDevices();
+    if (options_.remember) {
+      QSettings settings;
+      QStringList recent = settings.value("recent/folders").toStringList();
+      const QString entry = QString::fromStdString(fs::absolute(dir).string());
+      recent.removeAll(entry);
+      recent.prepend(entry);
+      while (recent.size() > 10) recent.removeLast();
+      settings.setValue("recent/folders", recent);
+    }
+    spdlog::info("opened {}: {} cameras, {} points", model.string(), sparse_->NumCameras(),
+                 sparse_->NumPoints());
+    return true;
+  } catch (const std::exception& error) {
+    ShowError("Cannot open " + QString::fromStdString(dir.string()), error.what());
+    return false;
+  }
+}
+
+void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }
+
+void MainWindow::OpenModelDialog() {
+  const QString dir = QFileDialog::getExistingDirectory(this, "Open a reconstruction folder");
+  if (!dir.isEmpty()) OpenModelFolder(dir.toStdString());
+}
+
+void MainWindow::OpenCloudDialog() {
+  const QString file = QFileDialog::getOpenFileName(this, "Open a PLY cloud", "", "PLY (*.ply)");
+  if (!file.isEmpty()) OpenCloud(file.toStdString());
+}
+
+void MainWindow::ShowCamera(int index) {
+  const auto& snapshot = sparse_->shown();
+  if (!snapshot || index < 0 || static_cast<size_t>(index) >= snapshot->cameras.size()) return;
+  const ModelSnapshot::CameraView& view = snapshot->cameras[static_cast<size_t>(index)];
+  // Mean reprojection error of the points the camera sees.
+  double sum = 0;
+  size_t count = 0;
+  for (const auto& point : snapshot->points) {
+    if (std::binary_search(point.images.begin(), point.images.end(), view.image_id)) {
+      sum += point.error;
+      ++count;
+    }
+  }
+  QString device = QString::number(view.device_id);
+  if (const auto it = snapshot->devices.find(view.device_id); it != snapshot->devices.end()) {
+    device = QString::fromStdString(it->second.DisplayName());
+  }
+  QString params;
+  for (const double p : view.camera.params) params += QString::number(p, 'g', 6) + " ";
+  const Eigen::Vector3d centre = view.cam_from_world.Inverse().translation;
+  inspector_text_->setText(
+      QString("<b>Camera %1</b><br>%2<br>Device: %3, session %4<br>%5x%6, %7<br>params: %8"
+              "<br>centre: %9 %10 %11<br>%12 points, mean reprojection error %13 px")
+          .arg(view.image_id)
+          .arg(QString::fromStdString(view.name).toHtmlEscaped())
+          .arg(device.toHtmlEscaped())
+          .arg(view.session_id)
+          .arg(view.camera.width)
+          .arg(view.camera.height)
+          .arg(QString::fromStdString(CameraModelName(view.camera.model_id)))
+          .arg(params)
+          .arg(centre.x(), 0, 'f', 3)
+          .arg(centre.y(), 0, 'f', 3)
+          .arg(centre.z(), 0, 'f', 3)
+          .arg(count)
+          .arg(count ? sum / count : 0.0, 0, 'f', 3));
+  fs::path image;
+  if (current_job_ != 0) {
+    image = controller_->ImageFile(current_job_, view.name);
+  } else if (!model_dir_.empty()) {
+    for (const fs::path& candidate : {model_dir_ / "images" / view.name, model_dir_ / view.name}) {
+      if (fs::is_regular_file(candidate)) image = candidate;
+    }
+  }
+  const QImage picture(QString::fromStdString(image.string()));
+  if (picture.isNull()) {
+    inspector_image_->setText("(image not available)");
+  } else {
+    inspector_image_->setPixmap(QPixmap::fromImage(
+        picture.scaled(320, 240, Qt::KeepAspectRatio, Qt::SmoothTransformation)));
+  }
+}
+
+void MainWindow::ShowPoint(int index) {
+  const auto& snapshot = sparse_->shown();
+  if (!snapshot || index < 0 || static_cast<size_t>(index) >= snapshot->points.size()) return;
+  const ModelSnapshot::PointView& point = snapshot->points[static_cast<size_t>(index)];
+  QStringList images;
+  for (const image_t id : point.images) {
+    QString name = QString::number(id);
+    for (const auto& camera : snapshot->cameras) {
+      if (camera.image_id == id) name = QString::fromStdString(camera.name);
+    }
+    images << name.toHtmlEscaped();
+  }
+  QStringList devices;
+  for (const device_t id : point.devices) {
+    const auto it = snapshot->devices.find(id);
+    devices << (it != snapshot->devices.end() ? QString::fromStdString(it->second.DisplayName())
+                                              : QString::number(id))
+                   .toHtmlEscaped();
+  }
+  inspector_image_->clear();
+  inspector_text_->setText(
+      QString("<b>Point %1</b><br>xyz: %2 %3 %4<br>RGB: %5 %6 %7<br>track: %8 observations, "
+              "mean reprojection error %9 px<br>devices: %10<br>images: %11")
+          .arg(point.id)
+          .arg(point.xyz.x(), 0, 'f', 3)
+          .arg(point.xyz.y(), 0, 'f', 3)
+          .arg(point.xyz.z(), 0, 'f', 3)
+          .arg(point.color[0])
+          .arg(point.color[1])
+          .arg(point.color[2])
+          .arg(point.track_length)
+          .arg(point.error, 0, 'f', 3)
+          .arg(devices.join(", "))
+          .arg(images.join(", ")));
+}
+
+void MainWindow::AddTaskRow(int task, const QString& title) {
+  auto* row = new QWidget(this);
+  auto* layout = new QVBoxLayout(row);
+  layout->setContentsMargins(0, 0, 0, 4);
+  auto* top = new QHBoxLayout();
+  auto* label = new QLabel(title, row);
+  auto* cancel = new QPushButton("Cancel", row);
+  top->addWidget(label, 1);
+  top->addWidget(cancel);
+  auto* bar = new QProgressBar(row);
+  bar->setRange(0, 0);  // Busy until the first figures.
+  auto* text = new QLabel(row);
+  layout->addLayout(top);
+  layout->addWidget(bar);
+  layout->addWidget(text);
+  tasks_layout_->insertWidget(tasks_layout_->count() - 1, row);
+  connect(cancel, &QPushButton::clicked, this, [this, task, cancel] {
+    cancel->setEnabled(false);
+    controller_->Cancel(task);
+  });
+  task_rows_[task] = {row, text, bar};
+}
+
+void MainWindow::UpdateTaskRow(int task, int done, int total, const QString& text) {
+  const auto it = task_rows_.find(task);
+  if (it == task_rows_.end()) return;
+  if (total > 0) {
+    it->second.bar->setRange(0, total);
+    it->second.bar->setValue(std::min(done, total));
+  }
+  if (!text.isEmpty()) it->second.text->setText(text);
+}
+
+void MainWindow::FinishTaskRow(int task, const QString& error) {
+  const auto it = task_rows_.find(task);
+  if (it == task_rows_.end()) return;
+  const TaskRow row = it->second;
+  task_rows_.erase(it);
+  if (!error.isEmpty()) ShowError("Task failed", error);
+  row.bar->setRange(0, 1);
+  row.bar->setValue(1);
+  row.text->setText(error.isEmpty() ? "done" : error);
+  QTimer::singleShot(5000, row.row, &QObject::deleteLater);
+  if (current_job_ != 0) sparse_->SetSnapshot(controller_->Snapshot(current_job_));
+}
+
+void MainWindow::StartDemo() {
+  if (!controller_->is_open()) {
+    demo_pending_ = true;
+    return;
+  }
+  if (!controller_->serving()) {
+    demo_pending_ = true;
+    controller_->StartServer(options_.server);
+    return;
+  }
+  try {
+    controller_->RunDemo();
+    spdlog::info("demo: three virtual phones stream into job 'demo' through {}",
+                 controller_->loopback_url().toStdString());
+  } catch (const std::exception& error) {
+    ShowError("Cannot run the demo", error.what());
+  }
+}
+
+void MainWindow::AddLocalPhone(bool folder) {
+  const QString source =
+      folder ? QFileDialog::getExistingDirectory(this, "Image folder of a phone")
+             : QFileDialog::getOpenFileName(this, "Video of a phone", "",
+                                            "Videos (*.mp4 *.mov *.avi *.mkv);;All files (*)");
+  if (source.isEmpty()) return;
+  bool ok = false;
+  QString job;
+  for (const hub::Job& j : controller_->Jobs()) {
+    if (j.id == current_job_) job = QString::fromStdString(j.name);
+  }
+  job = QInputDialog::getText(this, "Local phone", "Job", QLineEdit::Normal,
+                              job.isEmpty() ? "survey" : job, &ok);
+  if (!ok || job.isEmpty()) return;
+  const QString device = QInputDialog::getText(this, "Local phone", "Device (MAKE MODEL OS)",
+                                               QLineEdit::Normal, "Local Phone Desktop", &ok);
+  if (!ok) return;
+  try {
+    controller_->AddLocalPhone(source.toStdString(), job, device);
+  } catch (const std::exception& error) {
+    ShowError("Cannot add the phone", error.what());
+  }
+}
+
+void MainWindow::ExportModel() {
+  if (current_job_ == 0) {
+    ShowError("Export", "open a job of the hub first (the jobs dock)");
+    return;
+  }
+  QString filter;
+  const QString path = QFileDialog::getSaveFileName(
+      this, "Export the model", "",
+      "COLMAP binary model (folder) (*);;COLMAP text model (folder) (*);;PLY cloud (*.ply)",
+      &filter);
+  if (path.isEmpty()) return;
+  const hub::ExportFormat format = filter.startsWith("PLY") ? hub::ExportFormat::kPly
+                                   : filter.startsWith("COLMAP text")
+                                       ? hub::ExportFormat::kColmapText
+                                       : hub::ExportFormat::kColmapBinary;
+  try {
+    controller_->Export(current_job_, format, path.toStdString());
+  } catch (const std::exception& error) {
+    ShowError("Export", error.what());
+  }
+}
+
+void MainWindow::AddUserDialog() {
+  bool ok = false;
+  const QString name = QInputDialog::getText(this, "Add user", "Name", QLineEdit::Normal, "", &ok);
+  if (!ok || name.isEmpty()) return;
+  const QString password = QInputDialog::getText(
+      this, "Add user", "Password (8 or more characters)", QLineEdit::Password, "", &ok);
+  if (!ok) return;
+  try {
+    controller_->AddUser(name, password, "");
+  } catch (const std::exception& error) {
+    ShowError("Cannot add the user", error.what());
+  }
+}
+
+void MainWindow::closeEvent(QCloseEvent* event) {
+  if (options_.remember) {
+    QSettings settings;
+    settings.setValue("window/geometry", saveGeometry());
+    settings.setValue("window/state", saveState());
+    settings.setValue("hub/listen", options_.server.listen);
+    settings.setValue("hub/tls", options_.server.tls);
+    settings.setValue("view/coloring", coloring_->currentIndex());
+  }
+  event->accept();
+}
+
+}  // namespace piazza::ui

@@ -1,0 +1,121 @@
+#pragma once
+// The desktop hub's main window: the Sparse and Dense panes in the centre; docks for the hub
+// (URL, certificate fingerprint, QR code to join), jobs and devices, the inspector, the log
+// and the progress of running work (each with a cancel button). Every action has a CLI twin
+// (see docs/architecture.md) and calls the same services through HubController.
+
+#include <QMainWindow>
+#include <QPointer>
+
+#include <filesystem>
+#include <map>
+#include <memory>
+
+#include "ui/hub_controller.h"
+
+class QComboBox;
+class QLabel;
+class QListWidget;
+class QPlainTextEdit;
+class QTableWidget;
+class QTabWidget;
+class QTimer;
+class QVBoxLayout;
+class QProgressBar;
+class QAction;
+
+namespace piazza::ui {
+
+class DensePane;
+class SparsePane;
+
+struct MainWindowOptions {
+  std::filesystem::path data_dir;
+  ServerSettings server;
+  bool listen_given = false;        // server.listen was given: it wins over the saved address.
+  bool start_server = false;        // Start the hub's server once the data folder is open.
+  bool demo = false;                // Run the demo once the server is up (starts it if needed).
+  std::filesystem::path model_dir;  // A reconstruction folder (COLMAP model) to show.
+  std::filesystem::path cloud;      // A PLY cloud for the Dense pane.
+  bool remember = true;             // Read and write QSettings (tests turn it off).
+};
+
+class MainWindow : public QMainWindow {
+  Q_OBJECT
+
+ public:
+  explicit MainWindow(MainWindowOptions options, QWidget* parent = nullptr);
+  ~MainWindow() override;
+
+  HubController& controller() { return *controller_; }
+  SparsePane& sparse() { return *sparse_; }
+  DensePane& dense() { return *dense_; }
+  QTableWidget& devices() { return *devices_; }
+  QListWidget& jobs() { return *jobs_; }
+  // The job shown in the Sparse pane (0: none, or a folder's model).
+  hub::row_t current_job() const { return current_job_; }
+  void ShowJob(hub::row_t job_id);
+  // Shows a reconstruction folder (COLMAP model in DIR or DIR/sparse).
+  bool OpenModelFolder(const std::filesystem::path& dir);
+  void OpenCloud(const std::filesystem::path& file);
+  void AppendLog(const QString& line);
+
+ signals:
+  void devicesRefreshed(int rows);
+
+ protected:
+  void closeEvent(QCloseEvent* event) override;
+
+ private:
+  void BuildActions();
+  void BuildDocks();
+  void OnOpened();
+  void OnServerStarted(const QString& url, const QString& fingerprint);
+  void OnServerStopped();
+  void OnHubEvent(qint64 job, const QString& type, const QString& json);
+  void RefreshJobs();
+  void RefreshDevices();
+  void ShowCamera(int index);
+  void ShowPoint(int index);
+  void AddTaskRow(int task, const QString& title);
+  void UpdateTaskRow(int task, int done, int total, const QString& text);
+  void FinishTaskRow(int task, const QString& error);
+  void StartDemo();
+  void AddLocalPhone(bool folder);
+  void ExportModel();
+  void AddUserDialog();
+  void OpenModelDialog();
+  void OpenCloudDialog();
+  void ShowError(const QString& what, const QString& message);
+
+  MainWindowOptions options_;
+  std::unique_ptr<HubController> controller_;
+  SparsePane* sparse_ = nullptr;
+  DensePane* dense_ = nullptr;
+  QTabWidget* tabs_ = nullptr;
+  QListWidget* jobs_ = nullptr;
+  QTableWidget* devices_ = nullptr;
+  QLabel* hub_status_ = nullptr;
+  QLabel* qr_ = nullptr;
+  QLabel* inspector_image_ = nullptr;
+  QLabel* inspector_text_ = nullptr;
+  QPlainTextEdit* log_ = nullptr;
+  QVBoxLayout* tasks_layout_ = nullptr;
+  QComboBox* coloring_ = nullptr;
+  QLabel* model_status_ = nullptr;
+  QAction* start_action_ = nullptr;
+  QAction* stop_action_ = nullptr;
+  QTimer* devices_timer_ = nullptr;
+  struct TaskRow {
+    QWidget* row;
+    QLabel* text;
+    QProgressBar* bar;
+  };
+  std::map<int, TaskRow> task_rows_;
+  hub::row_t current_job_ = 0;
+  std::filesystem::path model_dir_;  // The folder shown when current_job_ is 0.
+  bool demo_pending_ = false;
+  std::shared_ptr<void> log_sink_;
+};
+
+}  // namespace piazza::ui
