@@ -66,14 +66,18 @@ std::vector<size_t> FitHomography(const std::vector<cv::Point2d>& points1,
   return MaskIndices(mask, points1.size());
 }
 
+double Median(std::vector<double> values);
+
 // Appends the rotations of the physically valid decompositions of `h` (fitted on undistorted
-// pixels f * (u, v) of each camera): those in front of which the homography's inliers lie.
+// pixels f * (u, v) of each camera): those in front of which the homography's inliers lie;
+// and those with a translation as planar poses.
 void AddHomographyRotations(const Eigen::Matrix3d& h, double focal1, double focal2,
                             const std::vector<Eigen::Vector2d>& keypoints1,
                             const std::vector<Eigen::Vector2d>& keypoints2,
                             const std::vector<FeatureMatch>& matches,
                             const std::vector<size_t>& homography_inliers, const Camera& camera1,
-                            const Camera& camera2, std::vector<Eigen::Quaterniond>* rotations) {
+                            const Camera& camera2, std::vector<Eigen::Quaterniond>* rotations,
+                            std::vector<TwoViewGeometry::PlanarPose>* poses) {
   if (h.isZero() || homography_inliers.size() < 4) return;
   // On normalised coordinates: H_n = K2^-1 H K1 with K = diag(f, f, 1).
   const Eigen::Matrix3d normalised = Eigen::Vector3d(1.0 / focal2, 1.0 / focal2, 1.0).asDiagonal() *
@@ -93,10 +97,28 @@ void AddHomographyRotations(const Eigen::Matrix3d& h, double focal1, double foca
   }
   std::vector<int> valid;
   cv::filterHomographyDecompByVisibleRefpoints(cv_rotations, normals, before, after, valid);
+  const Matrix3x4d cam1 = Rigid3d().ToMatrix();
   for (const int index : valid) {
     Eigen::Matrix3d r;
+    Eigen::Vector3d t;
     cv::cv2eigen(cv_rotations[index], r);
+    cv::cv2eigen(translations[index], t);
     rotations->push_back(Eigen::Quaterniond(r).normalized());
+    if (t.norm() < 1e-9) continue;  // A pure rotation: no pose to start a model from.
+    TwoViewGeometry::PlanarPose pose;
+    pose.cam2_from_cam1 = Rigid3d(rotations->back(), t.normalized());
+    const Matrix3x4d cam2 = pose.cam2_from_cam1.ToMatrix();
+    const Eigen::Vector3d center2 = ProjectionCenter(pose.cam2_from_cam1);
+    std::vector<double> angles;
+    for (size_t k = 0; k < before.size(); ++k) {
+      const std::optional<Eigen::Vector3d> point =
+          TriangulatePoint(cam1, cam2, {before[k].x, before[k].y}, {after[k].x, after[k].y});
+      if (!point || !HasPositiveDepth(cam1, *point) || !HasPositiveDepth(cam2, *point)) continue;
+      angles.push_back(TriangulationAngle(Eigen::Vector3d::Zero(), center2, *point) * 180.0 / M_PI);
+    }
+    pose.num_in_front = angles.size();
+    pose.median_triangulation_angle_deg = Median(std::move(angles));
+    poses->push_back(pose);
   }
 }
 
@@ -226,7 +248,7 @@ TwoViewGeometry EstimateTwoViewGeometry(const Camera& camera1,
     if (geometry.config == TwoViewGeometry::Config::kPlanarOrPanoramic) {
       AddHomographyRotations(geometry.H, camera1.MeanFocalLength(), camera2.MeanFocalLength(),
                              keypoints1, keypoints2, matches, homography_inliers, camera1, camera2,
-                             &geometry.relative_rotations);
+                             &geometry.relative_rotations, &geometry.planar_poses);
     }
   }
   geometry.inlier_matches.reserve(inliers.size());

@@ -60,6 +60,15 @@ struct TwoViewGeometry {
   // Median angle between the rays of the inliers triangulated with cam2_from_cam1, degrees
   // (calibrated input only; 0 otherwise).
   double median_triangulation_angle_deg = 0.0;
+  // kPlanarOrPanoramic from calibrated input: the homography's physically valid
+  // decompositions with a translation, as relative poses (unit translation). A plane seen
+  // from two views leaves two of them (Malis & Vargas 2007); a third view tells which.
+  struct PlanarPose {
+    Rigid3d cam2_from_cam1;
+    double median_triangulation_angle_deg = 0.0;  // Of the homography inliers in front.
+    size_t num_in_front = 0;                      // Homography inliers in front of both.
+  };
+  std::vector<PlanarPose> planar_poses;
   bool IsValid() const { return config != Config::kDegenerate; }
 };
 

@@ -85,7 +85,7 @@ std::optional<std::pair<image_t, image_t>> IncrementalMapper::FindInitialPair(
             [](const auto& a, const auto& b) { return a.second > b.second; });
   int tried = 0;
   std::optional<std::pair<image_t, image_t>> best;
-  double best_score = 0.0;
+  std::pair<std::pair<image_t, image_t>, double> best_general{{}, 0.0}, best_planar{{}, 0.0};
   for (const auto& [key, num_matches] : pairs) {
     if (static_cast<int>(num_matches) < options.init_min_num_inliers) break;
     if (!candidates.count(key.first) || !candidates.count(key.second)) continue;
@@ -97,28 +97,39 @@ std::optional<std::pair<image_t, image_t>> IncrementalMapper::FindInitialPair(
         reconstruction_->GetCamera(image1.camera_id), image1.KeypointPositions(),
         reconstruction_->GetCamera(image2.camera_id), image2.KeypointPositions(),
         graph_->Matches(key.first, key.second), true, two_view_options);
-    // Planar pairs (one facade) are not used: the essential matrix of a plane has a
-    // two-fold ambiguity that can start the model from a wrong relative pose.
     spdlog::trace("initial pair {} {}: config {}, {} inliers, {} homography inliers, {:.1f} deg",
                   image1.name, image2.name, static_cast<int>(geometry.config),
                   geometry.inlier_matches.size(), geometry.num_homography_inliers,
                   geometry.median_triangulation_angle_deg);
-    if (geometry.config != TwoViewGeometry::Config::kCalibrated) continue;
+    const bool planar = geometry.config == TwoViewGeometry::Config::kPlanarOrPanoramic;
+    if (!planar && geometry.config != TwoViewGeometry::Config::kCalibrated) continue;
     if (static_cast<int>(geometry.inlier_matches.size()) < options.init_min_num_inliers) continue;
-    // Well off a plane: a pair mostly explained by a homography starts ambiguous models.
-    if (geometry.num_homography_inliers >
-        options.init_max_homography_ratio * geometry.inlier_matches.size()) {
+    double angle = geometry.median_triangulation_angle_deg;
+    if (planar) {
+      // The essential matrix of a plane is ambiguous: the angle is that of the homography's
+      // best pose with (nearly) every inlier in front; a pure rotation has none.
+      angle = 0.0;
+      for (const TwoViewGeometry::PlanarPose& pose : geometry.planar_poses) {
+        if (pose.num_in_front >= 0.9 * geometry.num_homography_inliers) {
+          angle = std::max(angle, pose.median_triangulation_angle_deg);
+        }
+      }
+    } else if (geometry.num_homography_inliers >
+               options.init_max_homography_ratio * geometry.inlier_matches.size()) {
       continue;
     }
-    if (geometry.median_triangulation_angle_deg < options.init_min_tri_angle_deg) continue;
+    if (angle < options.init_min_tri_angle_deg) continue;
     // Many inliers and a wide baseline both make a stable start.
-    const double score = static_cast<double>(geometry.inlier_matches.size()) *
-                         std::min(geometry.median_triangulation_angle_deg, 15.0);
-    if (score > best_score) {
-      best_score = score;
-      best = key;
+    const double score =
+        static_cast<double>(geometry.inlier_matches.size()) * std::min(angle, 15.0);
+    auto& [best_key, best_value] = planar ? best_planar : best_general;
+    if (score > best_value) {
+      best_value = score;
+      best_key = key;
     }
   }
+  if (best_general.second > 0) best = best_general.first;
+  if (!best && best_planar.second > 0) best = best_planar.first;
   return best;
 }
 
@@ -133,33 +144,49 @@ bool IncrementalMapper::InitializeFromPair(image_t image1_id, image_t image2_id,
   const TwoViewGeometry geometry = EstimateTwoViewGeometry(
       camera1, image1.KeypointPositions(), camera2, image2.KeypointPositions(),
       graph_->Matches(image1_id, image2_id), true, two_view_options);
-  if (geometry.config != TwoViewGeometry::Config::kCalibrated ||
-      geometry.median_triangulation_angle_deg < options.init_min_tri_angle_deg) {
+  std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> points;
+  Rigid3d cam2_from_cam1;
+  if (geometry.config == TwoViewGeometry::Config::kCalibrated) {
+    if (geometry.median_triangulation_angle_deg < options.init_min_tri_angle_deg) return false;
+    cam2_from_cam1 = geometry.cam2_from_cam1;
+    points =
+        TriangulatePair(image1_id, image2_id, cam2_from_cam1, geometry.inlier_matches, options);
+  } else if (geometry.config == TwoViewGeometry::Config::kPlanarOrPanoramic) {
+    // A plane: each of the homography's poses explains the pair; a third view decides.
+    size_t best = 0, second = 0;
+    for (const TwoViewGeometry::PlanarPose& pose : geometry.planar_poses) {
+      if (pose.num_in_front < 0.9 * geometry.num_homography_inliers ||
+          pose.median_triangulation_angle_deg < options.init_min_tri_angle_deg) {
+        continue;
+      }
+      auto candidate = TriangulatePair(image1_id, image2_id, pose.cam2_from_cam1,
+                                       geometry.inlier_matches, options);
+      const size_t support = ThirdViewSupport(image1_id, image2_id, candidate, options);
+      spdlog::trace("planar start {} {}: pose with {:.1f} deg, {} points, third view {} inliers",
+                    image1.name, image2.name, pose.median_triangulation_angle_deg, candidate.size(),
+                    support);
+      if (support > best) {
+        second = best;
+        best = support;
+        cam2_from_cam1 = pose.cam2_from_cam1;
+        points = std::move(candidate);
+      } else {
+        second = std::max(second, support);
+      }
+    }
+    // The third view must see the chosen structure and clearly prefer it.
+    if (static_cast<int>(best) < options.abs_pose_min_num_inliers ||
+        best < options.abs_pose_planar_ambiguity_ratio * second) {
+      spdlog::debug("planar start {} {} deferred: third view support {} vs {}", image1.name,
+                    image2.name, best, second);
+      return false;
+    }
+  } else {
     return false;
   }
-
-  image1.cam_from_world = Rigid3d();
-  image2.cam_from_world = geometry.cam2_from_cam1;
-  const Matrix3x4d pose1 = image1.cam_from_world.ToMatrix();
-  const Matrix3x4d pose2 = image2.cam_from_world.ToMatrix();
-  const Eigen::Vector3d center1 = image1.ProjectionCenter();
-  const Eigen::Vector3d center2 = image2.ProjectionCenter();
-  std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> points;
-  for (const FeatureMatch& match : geometry.inlier_matches) {
-    const Eigen::Vector2d& xy1 = image1.points2D[match.idx1].xy;
-    const Eigen::Vector2d& xy2 = image2.points2D[match.idx2].xy;
-    const std::optional<Eigen::Vector3d> xyz =
-        TriangulatePoint(pose1, pose2, camera1.CamFromImg(xy1), camera2.CamFromImg(xy2));
-    if (!xyz || !HasPositiveDepth(pose1, *xyz) || !HasPositiveDepth(pose2, *xyz)) continue;
-    if (TriangulationAngle(center1, center2, *xyz) < options.tri_min_angle_deg * kDegToRad)
-      continue;
-    if (ReprojectionErrorPx(image1, camera1, *xyz, xy1) > options.tri_max_error_px ||
-        ReprojectionErrorPx(image2, camera2, *xyz, xy2) > options.tri_max_error_px) {
-      continue;
-    }
-    points.emplace_back(*xyz, match);
-  }
   if (static_cast<int>(points.size()) < options.init_min_num_inliers / 2) return false;
+  image1.cam_from_world = Rigid3d();
+  image2.cam_from_world = cam2_from_cam1;
   image1.registered = true;
   image2.registered = true;
   for (const auto& [xyz, match] : points) {
@@ -170,6 +197,79 @@ bool IncrementalMapper::InitializeFromPair(image_t image1_id, image_t image2_id,
   model_of_[image2_id] = model;
   initial_pairs_[model] = {image1_id, image2_id};
   return true;
+}
+
+std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> IncrementalMapper::TriangulatePair(
+    image_t image1_id, image_t image2_id, const Rigid3d& cam2_from_cam1,
+    const std::vector<FeatureMatch>& matches, const MapperOptions& options) const {
+  const Image& image1 = reconstruction_->GetImage(image1_id);
+  const Image& image2 = reconstruction_->GetImage(image2_id);
+  const Camera& camera1 = reconstruction_->GetCamera(image1.camera_id);
+  const Camera& camera2 = reconstruction_->GetCamera(image2.camera_id);
+  const Matrix3x4d pose1 = Rigid3d().ToMatrix();
+  const Matrix3x4d pose2 = cam2_from_cam1.ToMatrix();
+  const Eigen::Vector3d center1 = Eigen::Vector3d::Zero();
+  const Eigen::Vector3d center2 = ProjectionCenter(cam2_from_cam1);
+  const auto error_px = [](const Camera& camera, const Matrix3x4d& pose, const Eigen::Vector3d& xyz,
+                           const Eigen::Vector2d& observed) {
+    const Eigen::Vector3d in_camera = pose * xyz.homogeneous();
+    return (camera.ImgFromCam(in_camera.hnormalized()) - observed).norm();
+  };
+  std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> points;
+  for (const FeatureMatch& match : matches) {
+    const Eigen::Vector2d& xy1 = image1.points2D[match.idx1].xy;
+    const Eigen::Vector2d& xy2 = image2.points2D[match.idx2].xy;
+    const std::optional<Eigen::Vector3d> xyz =
+        TriangulatePoint(pose1, pose2, camera1.CamFromImg(xy1), camera2.CamFromImg(xy2));
+    if (!xyz || !HasPositiveDepth(pose1, *xyz) || !HasPositiveDepth(pose2, *xyz)) continue;
+    if (TriangulationAngle(center1, center2, *xyz) < options.tri_min_angle_deg * kDegToRad)
+      continue;
+    if (error_px(camera1, pose1, *xyz, xy1) > options.tri_max_error_px ||
+        error_px(camera2, pose2, *xyz, xy2) > options.tri_max_error_px) {
+      continue;
+    }
+    points.emplace_back(*xyz, match);
+  }
+  return points;
+}
+
+size_t IncrementalMapper::ThirdViewSupport(
+    image_t image1_id, image_t image2_id,
+    const std::vector<std::pair<Eigen::Vector3d, FeatureMatch>>& points,
+    const MapperOptions& options) const {
+  image_t third = kInvalidImageId;
+  size_t most = 0;
+  for (const auto& [other, count] : graph_->Neighbours(image1_id)) {
+    if (other == image2_id || reconstruction_->GetImage(other).registered) continue;
+    if (count > most) {
+      most = count;
+      third = other;
+    }
+  }
+  if (third == kInvalidImageId) return 0;
+  std::map<point2D_t, Eigen::Vector3d> xyz_of;
+  for (const auto& [xyz, match] : points) xyz_of.emplace(match.idx1, xyz);
+  const Image& image = reconstruction_->GetImage(third);
+  const Camera& camera = reconstruction_->GetCamera(image.camera_id);
+  std::vector<cv::Point3d> object_points;
+  std::vector<cv::Point2d> image_points;
+  for (const FeatureMatch& match : graph_->Matches(image1_id, third)) {
+    const auto it = xyz_of.find(match.idx1);
+    if (it == xyz_of.end()) continue;
+    const Eigen::Vector2d uv = camera.CamFromImg(image.points2D[match.idx2].xy);
+    object_points.emplace_back(it->second.x(), it->second.y(), it->second.z());
+    image_points.emplace_back(uv.x(), uv.y());
+  }
+  if (static_cast<int>(object_points.size()) < options.abs_pose_min_num_inliers) return 0;
+  cv::setRNGSeed(static_cast<int>(third));
+  cv::Mat rvec, tvec;
+  std::vector<int> inliers;
+  // A tight threshold: the wrong plane is nearly right for a short baseline.
+  const bool solved = cv::solvePnPRansac(
+      object_points, image_points, cv::Mat::eye(3, 3, CV_64F), cv::noArray(), rvec, tvec, false,
+      1000, 0.5 * options.abs_pose_max_error_px / camera.MeanFocalLength(), 0.9999, inliers,
+      cv::SOLVEPNP_AP3P);
+  return solved ? inliers.size() : 0;
 }
 
 size_t IncrementalMapper::NumVisibleCorrespondences(image_t image_id) const {

@@ -76,13 +76,16 @@ class IncrementalMapper {
       : reconstruction_(reconstruction), graph_(graph) {}
 
   // The best unregistered pair among `candidates` for initialisation, if any passes the
-  // checks (inliers, triangulation angle, not planar or a pure rotation).
+  // checks (inliers, triangulation angle, not a pure rotation). General pairs are preferred;
+  // a plane seen with parallax (one facade) is used when there is no other.
   std::optional<std::pair<image_t, image_t>> FindInitialPair(
       const MapperOptions& options, const TwoViewOptions& two_view_options,
       const std::set<image_t>& candidates) const;
   // Starts a new model: registers the two images (the first at the origin, the second at
-  // unit distance) and triangulates their matches. False (and nothing changed) if too few
-  // points survive.
+  // unit distance) and triangulates their matches. A planar pair starts from the
+  // homography's decompositions; the one a third image (the unregistered image with most
+  // matches to the first) best agrees with by PnP is kept, and the start is deferred while
+  // no third image tells them apart. False (and nothing changed) if too few points survive.
   bool InitializeFromPair(image_t image1, image_t image2, const MapperOptions& options,
                           const TwoViewOptions& two_view_options);
 
@@ -164,6 +167,15 @@ class IncrementalMapper {
     std::vector<int> inliers;     // Indices into the correspondences.
     std::string reason;           // Why it failed.
   };
+  // Points triangulated from a pair with image2 at cam2_from_cam1 (image1 at the origin),
+  // with the angle and reprojection checks.
+  std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> TriangulatePair(
+      image_t image1_id, image_t image2_id, const Rigid3d& cam2_from_cam1,
+      const std::vector<FeatureMatch>& matches, const MapperOptions& options) const;
+  // PnP inliers of a third image against a pair's points (0 when there is no third image).
+  size_t ThirdViewSupport(image_t image1_id, image_t image2_id,
+                          const std::vector<std::pair<Eigen::Vector3d, FeatureMatch>>& points,
+                          const MapperOptions& options) const;
   // PnP (P3P in RANSAC, IPPE for planar point sets) on keypoint-to-point correspondences of
   // an image, with its camera's current intrinsics. Changes nothing.
   AbsolutePose SolveAbsolutePose(image_t image_id,

@@ -197,6 +197,36 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_EQ(snapshot->points.size(), stats.num_points3D);
 }
 
+// One phone filming one facade of the building from 14 frames over 120 degrees, no gravity:
+// the first pairs are planar (a homography explains every match), so the model starts from
+// the homography's decompositions, the third view choosing between the two that remain.
+// The engine used to wait for a non-planar pair and registered nothing here.
+TEST(StreamingReconstructorTest, PlanarStartOnOneFacade) {
+  synthetic::SyntheticOptions options;
+  options.preset = "building";
+  options.seed = 1;
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 14;
+  options.phones.arc_degrees = 120.0;
+  RenderedDataset rendered = RenderDataset(options, 0.0, /*known_cameras=*/true);
+  for (FrameInput& frame : rendered.frames) frame.gravity.reset();
+  const auto reconstructor = ReconstructWithKnownCameras(rendered);
+  const Reconstruction model = reconstructor->Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
+  const double scene_size = rendered.dataset.scene.size;
+  std::printf(
+      "planar start: registered %zu/%zu, points %zu, error %.3f px, median rot %.4f deg, "
+      "max %.4f, max centre %.5f of size\n",
+      stats.num_registered_images, rendered.frames.size(), stats.num_points3D,
+      stats.mean_reprojection_error, errors.median_rotation_deg, errors.max_rotation_deg,
+      errors.max_center_error / scene_size);
+  EXPECT_GE(stats.num_registered_images, rendered.frames.size() - 1);
+  EXPECT_LT(stats.mean_reprojection_error, 0.5);
+  EXPECT_LT(errors.max_rotation_deg, 0.5);
+  EXPECT_LT(errors.max_center_error, 0.005 * scene_size);
+}
+
 // The accuracy target: three phones with different intrinsics and distortion
 // (landscape and portrait), 66 frames interleaved in capture order, noise-free rendering,
 // into one model. Each frame brings only an EXIF-like focal length 3 % off; focal length,
