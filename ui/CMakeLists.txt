@@ -13,6 +13,7 @@ piazza_add_library(piazza_ui
     main_window.cc
     main_window.h
     palette.cc
+    point_cells.cc
     qr_code.cc
     sparse_pane.cc
     sparse_pane.h

@@ -2,7 +2,6 @@
 
 #include <vtkActor.h>
 #include <vtkCellArray.h>
-#include <vtkIdTypeArray.h>
 #include <vtkPointData.h>
 #include <vtkPoints.h>
 #include <vtkPolyData.h>
@@ -21,6 +20,7 @@
 
 #include "core/scene/ply_io.h"
 #include "ui/palette.h"
+#include "ui/point_cells.h"
 
 namespace piazza::ui {
 namespace {
@@ -47,6 +47,20 @@ DensePane::DensePane(QWidget* parent) : VtkView(parent) {
   actor_->GetProperty()->SetPointSize(1.5f);
   actor_->GetProperty()->LightingOff();
   renderer()->AddActor(actor_);
+  vtkNew<vtkPolyDataMapper> lod_mapper;
+  lod_mapper->SetInputData(lod_data_);
+  lod_mapper->SetColorModeToDirectScalars();
+  lod_actor_->SetMapper(lod_mapper);
+  lod_actor_->GetProperty()->SetPointSize(1.5f);
+  lod_actor_->GetProperty()->LightingOff();
+  lod_actor_->VisibilityOff();
+  renderer()->AddActor(lod_actor_);
+}
+
+void DensePane::SetInteracting(bool interacting) {
+  const bool lighter = interacting && static_cast<vtkIdType>(num_points_) > kInteractivePoints;
+  actor_->SetVisibility(!lighter);
+  lod_actor_->SetVisibility(lighter);
 }
 
 DensePane::~DensePane() = default;
@@ -82,14 +96,6 @@ void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
   points->SetNumberOfPoints(n);
   for (vtkIdType i = 0; i < n; ++i)
     points->SetPoint(i, cloud.points[static_cast<size_t>(i)].data());
-  vtkNew<vtkIdTypeArray> offsets, connectivity;
-  offsets->SetNumberOfValues(n + 1);
-  connectivity->SetNumberOfValues(n);
-  for (vtkIdType i = 0; i <= n; ++i) offsets->SetValue(i, i);
-  for (vtkIdType i = 0; i < n; ++i) connectivity->SetValue(i, i);
-  vtkNew<vtkCellArray> cells;
-  cells->SetData(offsets, connectivity);
-
   vtkNew<vtkUnsignedCharArray> colors;
   colors->SetNumberOfComponents(3);
   colors->SetNumberOfTuples(n);
@@ -111,9 +117,13 @@ void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
     }
   }
   data_->SetPoints(points);
-  data_->SetVerts(cells);
+  data_->SetVerts(VertexCells(n));
   data_->GetPointData()->SetScalars(colors);
   data_->Modified();
+  lod_data_->SetPoints(points);
+  lod_data_->SetVerts(VertexCells(n, InteractiveStep(n)));
+  lod_data_->GetPointData()->SetScalars(colors);
+  lod_data_->Modified();
   num_points_ = cloud.size();
   title_ = title;
   ResetCamera();

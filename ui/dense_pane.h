@@ -37,9 +37,14 @@ class DensePane : public VtkView {
   void loaded(const QString& title, qulonglong points);
   void failed(const QString& message);
 
+ protected:
+  void SetInteracting(bool interacting) override;
+
  private:
   vtkNew<vtkPolyData> data_;
   vtkNew<vtkActor> actor_;
+  vtkNew<vtkPolyData> lod_data_;  // Every k-th point, drawn while dragging.
+  vtkNew<vtkActor> lod_actor_;
   size_t num_points_ = 0;
   QString title_;
 };

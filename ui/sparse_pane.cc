@@ -3,7 +3,6 @@
 #include <vtkActor.h>
 #include <vtkCellArray.h>
 #include <vtkCellData.h>
-#include <vtkIdTypeArray.h>
 #include <vtkPointData.h>
 #include <vtkPointPicker.h>
 #include <vtkPoints.h>
@@ -16,6 +15,8 @@
 #include <algorithm>
 #include <chrono>
 #include <vector>
+
+#include "ui/point_cells.h"
 
 namespace piazza::ui {
 namespace {
@@ -45,11 +46,18 @@ SparsePane::SparsePane(QWidget* parent) : VtkView(parent) {
   point_colors_->SetNumberOfComponents(3);
   point_colors_->SetName("colors");
   point_data_->SetPoints(points_);
-  point_data_->SetVerts(point_cells_);
+  point_data_->SetVerts(VertexCells(0));
+  point_lod_data_->SetVerts(VertexCells(0));
   point_data_->GetPointData()->SetScalars(point_colors_);
   point_actor_->SetMapper(MakeMapper(point_data_));
   point_actor_->GetProperty()->SetPointSize(2.0f);
   point_actor_->GetProperty()->LightingOff();
+  point_lod_data_->SetPoints(points_);
+  point_lod_data_->GetPointData()->SetScalars(point_colors_);
+  point_lod_actor_->SetMapper(MakeMapper(point_lod_data_));
+  point_lod_actor_->GetProperty()->SetPointSize(2.0f);
+  point_lod_actor_->GetProperty()->LightingOff();
+  point_lod_actor_->VisibilityOff();
 
   frustum_colors_->SetNumberOfComponents(3);
   frustum_colors_->SetName("colors");
@@ -61,6 +69,7 @@ SparsePane::SparsePane(QWidget* parent) : VtkView(parent) {
   frustum_actor_->GetProperty()->LightingOff();
 
   renderer()->AddActor(point_actor_);
+  renderer()->AddActor(point_lod_actor_);
   renderer()->AddActor(frustum_actor_);
 
   update_timer_.setSingleShot(true);
@@ -105,6 +114,7 @@ void SparsePane::Apply() {
   }
   UpdateCameras();
   UpdatePoints();
+  SetInteracting(interacting_);  // A new snapshot during a drag keeps the lighter detail.
   ++updates_;
   if (!fitted_ && NumCameras() > 0) {
     ResetCamera();
@@ -120,12 +130,9 @@ void SparsePane::UpdatePoints() {
   if (static_cast<size_t>(points_->GetNumberOfPoints()) != n) {
     points_->SetNumberOfPoints(static_cast<vtkIdType>(n));
     // One vertex per point: the cells only change with the count.
-    vtkNew<vtkIdTypeArray> offsets, connectivity;
-    offsets->SetNumberOfValues(static_cast<vtkIdType>(n + 1));
-    connectivity->SetNumberOfValues(static_cast<vtkIdType>(n));
-    for (vtkIdType i = 0; i <= static_cast<vtkIdType>(n); ++i) offsets->SetValue(i, i);
-    for (vtkIdType i = 0; i < static_cast<vtkIdType>(n); ++i) connectivity->SetValue(i, i);
-    point_cells_->SetData(offsets, connectivity);
+    point_data_->SetVerts(VertexCells(static_cast<vtkIdType>(n)));
+    point_lod_data_->SetVerts(
+        VertexCells(static_cast<vtkIdType>(n), InteractiveStep(static_cast<vtkIdType>(n))));
   }
   point_colors_->SetNumberOfTuples(static_cast<vtkIdType>(n));
   // Scales of the scalar colourings: 2 px of error, tracks of 2 to 12 observations.
@@ -154,6 +161,14 @@ void SparsePane::UpdatePoints() {
   points_->Modified();
   point_colors_->Modified();
   point_data_->Modified();
+  point_lod_data_->Modified();
+}
+
+void SparsePane::SetInteracting(bool interacting) {
+  interacting_ = interacting;
+  const bool lighter = interacting && points_->GetNumberOfPoints() > kInteractivePoints;
+  point_actor_->SetVisibility(!lighter);
+  point_lod_actor_->SetVisibility(lighter);
 }
 
 void SparsePane::UpdateCameras() {

@@ -60,6 +60,7 @@ class SparsePane : public VtkView {
 
  protected:
   void Pick(int x, int y) override;
+  void SetInteracting(bool interacting) override;
 
  private:
   void Apply();
@@ -72,15 +73,17 @@ class SparsePane : public VtkView {
   std::shared_ptr<const ModelSnapshot> pending_, shown_;
   bool has_pending_ = false;
   bool fitted_ = false;
+  bool interacting_ = false;
   size_t updates_ = 0;
   std::map<device_t, size_t> device_rank_;
   double frustum_depth_ = 1.0;
 
   vtkNew<vtkPoints> points_;
-  vtkNew<vtkCellArray> point_cells_;
   vtkNew<vtkUnsignedCharArray> point_colors_;
   vtkNew<vtkPolyData> point_data_;
   vtkNew<vtkActor> point_actor_;
+  vtkNew<vtkPolyData> point_lod_data_;  // Every k-th point, drawn while dragging.
+  vtkNew<vtkActor> point_lod_actor_;
   vtkNew<vtkPoints> frustum_points_;
   vtkNew<vtkCellArray> frustum_lines_;
   vtkNew<vtkUnsignedCharArray> frustum_colors_;

@@ -116,6 +116,7 @@ void VtkView::Forward(QMouseEvent* event, unsigned long vtk_event) {
 }
 
 void VtkView::mousePressEvent(QMouseEvent* event) {
+  if (buttons_down_++ == 0) SetInteracting(true);
   switch (event->button()) {
     case Qt::LeftButton:
       press_position_ = event->position().toPoint();
@@ -152,6 +153,10 @@ void VtkView::mouseReleaseEvent(QMouseEvent* event) {
       break;
     default:
       break;
+  }
+  if (buttons_down_ > 0 && --buttons_down_ == 0) {
+    SetInteracting(false);
+    RequestRender();
   }
 }
 

@@ -52,6 +52,8 @@ class VtkView : public QWidget {
   void keyPressEvent(QKeyEvent* event) override;
   // A click at (x, y), VTK display coordinates (device pixels, origin bottom left).
   virtual void Pick(int x, int y);
+  // Called when a drag starts and ends: panes draw a lighter level of detail meanwhile.
+  virtual void SetInteracting(bool /*interacting*/) {}
 
  private:
   QImage RenderAt(int width, int height);
@@ -67,6 +69,7 @@ class VtkView : public QWidget {
   size_t renders_ = 0;
   QPoint press_position_;
   bool dragged_ = false;
+  int buttons_down_ = 0;
 };
 
 }  // namespace piazza::ui

@@ -10,3 +10,6 @@ piazza_add_executable(bench_foundation
 piazza_add_executable(hub_ingest_bench
   SOURCES hub_ingest_bench.cc
   LIBS piazza_net piazza_hub opencv_imgcodecs opencv_imgproc)
+piazza_add_executable(render_bench
+  SOURCES render_bench.cc
+  LIBS piazza_ui Qt6::Widgets benchmark::benchmark)

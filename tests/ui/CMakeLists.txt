@@ -30,8 +30,8 @@ piazza_add_executable(piazza_gui_test
   SOURCES gui_test.cc
   LIBS piazza_ui piazza_hub piazza_synthetic Qt6::Widgets Qt6::Test)
 set_target_properties(piazza_gui_test PROPERTIES AUTOMOC ON)
-add_test(NAME gui.stream_into_window COMMAND ${PIAZZA_XVFB} $<TARGET_FILE:piazza_gui_test>)
-set_tests_properties(gui.stream_into_window PROPERTIES LABELS gui TIMEOUT 600
+add_test(NAME gui.main_window COMMAND ${PIAZZA_XVFB} $<TARGET_FILE:piazza_gui_test>)
+set_tests_properties(gui.main_window PROPERTIES LABELS gui TIMEOUT 600
   ENVIRONMENT "XDG_CONFIG_HOME=${CMAKE_CURRENT_BINARY_DIR}/gui_config")
 
 # The installed program, started with no arguments, shows its main window.

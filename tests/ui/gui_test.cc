@@ -3,13 +3,20 @@
 // synthetic phone streams its frames through it, and the devices dock and the Sparse pane
 // follow until the pane shows the final model.
 
+#include <vtkCamera.h>
+#include <vtkRenderer.h>
+
 #include <QSignalSpy>
 #include <QTableWidget>
 #include <QTemporaryDir>
 #include <QtTest>
 
+#include <Eigen/Core>
+
+#include <cmath>
 #include <filesystem>
 
+#include "core/scene/colmap_io.h"
 #include "core/synthetic/dataset.h"
 #include "ui/hub_controller.h"
 #include "ui/main_window.h"
@@ -36,6 +43,66 @@ class GuiTest : public QObject {
     scene_ = fs::path(dir_.path().toStdString()) / "scene";
     piazza::synthetic::WriteSyntheticDataset(piazza::synthetic::MakeSyntheticDataset(options),
                                              scene_);
+  }
+
+  // Mouse and wheel on the Sparse pane move VTK's camera as VTK's trackball style does, and
+  // a click on a camera picks it (the inspector shows it).
+  void interaction() {
+    piazza::ui::MainWindowOptions options;
+    options.data_dir = fs::path(dir_.path().toStdString()) / "data-interaction";
+    options.remember = false;
+    MainWindow window(options);
+    window.resize(1200, 800);
+    window.show();
+    QVERIFY(QTest::qWaitForWindowExposed(&window));
+    QVERIFY(window.OpenModelFolder(scene_));  // The true model of the scene (sparse/).
+    SparsePane& pane = window.sparse();
+    QCOMPARE(pane.NumCameras(), size_t{14});
+    vtkCamera* camera = pane.renderer()->GetActiveCamera();
+    const auto position = [camera] {
+      double p[3];
+      camera->GetPosition(p);
+      return Eigen::Vector3d(p[0], p[1], p[2]);
+    };
+    const auto focal_point = [camera] {
+      double p[3];
+      camera->GetFocalPoint(p);
+      return Eigen::Vector3d(p[0], p[1], p[2]);
+    };
+    const QPoint centre(pane.width() / 2, pane.height() / 2);
+
+    // Left drag rotates about the focal point: the distance stays, the position moves.
+    const Eigen::Vector3d before = position();
+    const double distance = (before - focal_point()).norm();
+    QTest::mousePress(&pane, Qt::LeftButton, Qt::NoModifier, centre);
+    for (int step = 1; step <= 10; ++step) {
+      QTest::mouseMove(&pane, centre + QPoint(8 * step, 3 * step));
+    }
+    QTest::mouseRelease(&pane, Qt::LeftButton, Qt::NoModifier, centre + QPoint(80, 30));
+    QVERIFY((position() - before).norm() > 0.05 * distance);
+    QVERIFY(std::abs((position() - focal_point()).norm() - distance) < 0.01 * distance);
+
+    // The wheel zooms: forward brings the camera closer.
+    const double far = (position() - focal_point()).norm();
+    QWheelEvent wheel(QPointF(centre), QPointF(pane.mapToGlobal(centre)), QPoint(), QPoint(0, 120),
+                      Qt::NoButton, Qt::NoModifier, Qt::NoScrollPhase, false);
+    QApplication::sendEvent(&pane, &wheel);
+    QVERIFY((position() - focal_point()).norm() < 0.95 * far);
+
+    // A click on a camera's centre picks that camera.
+    QSignalSpy picked(&pane, &SparsePane::cameraPicked);
+    const auto& view = pane.shown()->cameras[7];
+    const Eigen::Vector3d apex = view.cam_from_world.Inverse().translation;
+    pane.renderer()->SetWorldPoint(apex.x(), apex.y(), apex.z(), 1.0);
+    pane.renderer()->WorldToDisplay();
+    double display[3];
+    pane.renderer()->GetDisplayPoint(display);
+    const qreal ratio = pane.devicePixelRatioF();
+    const QPoint click(static_cast<int>(display[0] / ratio),
+                       static_cast<int>(pane.height() - display[1] / ratio));
+    QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier, click);
+    QCOMPARE(picked.count(), 1);
+    QCOMPARE(picked.first().at(0).toInt(), 7);
   }
 
   void streamIntoWindow() {
