@@ -333,7 +333,7 @@ void MainWindow::BuildDocks() {
   log_dock->setWidget(log_);
   addDockWidget(Qt::BottomDockWidgetArea, log_dock);
   resizeDocks({log_dock}, {140}, Qt::Vertical);
-  resizeDocks({hub_dock, inspector_dock}, {300, 300}, Qt::Horizontal);
+  resizeDocks({hub_dock, inspector_dock}, {420, 300}, Qt::Horizontal);
 }
 
 void MainWindow::AppendLog(const QString& line) { log_->appendPlainText(line); }
@@ -368,7 +368,7 @@ void MainWindow::OnServerStarted(const QString& url, const QString& fingerprint)
   text += "<br>Phones join with: <tt>" + link.toHtmlEscaped() + "</tt>";
   hub_status_->setText(text);
   try {
-    qr_->setPixmap(QPixmap::fromImage(MakeQrCode(link, 4)));
+    qr_->setPixmap(QPixmap::fromImage(MakeQrCode(link, 3)));
   } catch (const std::exception& error) {
     qr_->setText(error.what());
   }

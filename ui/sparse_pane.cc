@@ -1,6 +1,7 @@
 #include "ui/sparse_pane.h"
 
 #include <vtkActor.h>
+#include <vtkCamera.h>
 #include <vtkCellArray.h>
 #include <vtkCellData.h>
 #include <vtkPointData.h>
@@ -116,13 +117,60 @@ void SparsePane::Apply() {
   UpdatePoints();
   SetInteracting(interacting_);  // A new snapshot during a drag keeps the lighter detail.
   ++updates_;
-  if (!fitted_ && NumCameras() > 0) {
-    ResetCamera();
-    fitted_ = true;
-  }
+  // The view follows the growing model until the user moves it.
+  if (!user_moved_view() && NumCameras() > 0) FollowModel();
   RequestRender();
   emit snapshotShown(shown_ ? shown_->version : 0, static_cast<int>(NumCameras()),
                      static_cast<int>(NumPoints()));
+}
+
+void SparsePane::FollowModel() {
+  // From behind the first camera and above it (COLMAP's y axis points down in the image),
+  // looking at the median point, then fitted.
+  const auto& first = shown_->cameras.front();
+  const Eigen::Vector3d centre = CenterOf(first.cam_from_world);
+  const Eigen::Vector3d up =
+      -(first.cam_from_world.rotation.conjugate() * Eigen::Vector3d::UnitY());
+  Eigen::Vector3d target =
+      centre + first.cam_from_world.rotation.conjugate() * Eigen::Vector3d::UnitZ();
+  if (!shown_->points.empty()) {
+    std::vector<double> coordinates[3];
+    for (const auto& point : shown_->points) {
+      for (int k = 0; k < 3; ++k) coordinates[k].push_back(point.xyz[k]);
+    }
+    for (int k = 0; k < 3; ++k) target[k] = Median(coordinates[k]);
+  }
+  Eigen::Vector3d away = centre - target;
+  const double distance = std::max(1e-6, away.norm());
+  away /= distance;
+  const Eigen::Vector3d eye = target + (away + 0.8 * up).normalized() * distance;
+  vtkCamera* camera = renderer()->GetActiveCamera();
+  camera->SetFocalPoint(target.data());
+  camera->SetPosition(eye.data());
+  camera->SetViewUp(up.data());
+  // Fitted to the cameras and the 2nd to 98th percentile of the points, so a few stray
+  // points far out do not shrink the model to a speck.
+  double bounds[6] = {1e300, -1e300, 1e300, -1e300, 1e300, -1e300};
+  const auto include = [&bounds](int k, double low, double high) {
+    bounds[2 * k] = std::min(bounds[2 * k], low);
+    bounds[2 * k + 1] = std::max(bounds[2 * k + 1], high);
+  };
+  for (const auto& view : shown_->cameras) {
+    const Eigen::Vector3d c = CenterOf(view.cam_from_world);
+    for (int k = 0; k < 3; ++k) include(k, c[k], c[k]);
+  }
+  if (!shown_->points.empty()) {
+    std::vector<double> coordinates;
+    for (int k = 0; k < 3; ++k) {
+      coordinates.clear();
+      for (const auto& point : shown_->points) coordinates.push_back(point.xyz[k]);
+      std::sort(coordinates.begin(), coordinates.end());
+      include(k, coordinates[coordinates.size() / 50], coordinates[coordinates.size() * 49 / 50]);
+    }
+  }
+  renderer()->ResetCamera(bounds);
+  renderer()->ResetCameraClippingRange();
+  RequestRender();
 }
 
 void SparsePane::UpdatePoints() {

@@ -4,7 +4,7 @@
 // in the paper's figures), by RGB, by reprojection error or by track length. Snapshots may
 // arrive at any rate; they are applied at most every `min_update_interval_ms`, the latest
 // one winning, so a fast stream never makes the pane rebuild for every frame. The view is
-// fitted to the first model only: later updates keep the user's camera.
+// refitted to the growing model until the user moves it (ResetCamera, 'r', follows again).
 
 #include <vtkNew.h>
 
@@ -64,6 +64,7 @@ class SparsePane : public VtkView {
 
  private:
   void Apply();
+  void FollowModel();
   void UpdatePoints();
   void UpdateCameras();
 
@@ -72,7 +73,6 @@ class SparsePane : public VtkView {
   QTimer update_timer_;
   std::shared_ptr<const ModelSnapshot> pending_, shown_;
   bool has_pending_ = false;
-  bool fitted_ = false;
   bool interacting_ = false;
   size_t updates_ = 0;
   std::map<device_t, size_t> device_rank_;

@@ -51,6 +51,7 @@ void VtkView::RequestRender() {
 }
 
 void VtkView::ResetCamera() {
+  user_moved_view_ = false;
   renderer_->ResetCamera();
   renderer_->ResetCameraClippingRange();
   RequestRender();
@@ -161,7 +162,10 @@ void VtkView::mouseReleaseEvent(QMouseEvent* event) {
 }
 
 void VtkView::mouseMoveEvent(QMouseEvent* event) {
-  if ((event->position().toPoint() - press_position_).manhattanLength() > 3) dragged_ = true;
+  if (buttons_down_ > 0 && (event->position().toPoint() - press_position_).manhattanLength() > 3) {
+    dragged_ = true;
+    user_moved_view_ = true;
+  }
   Forward(event, vtkCommand::MouseMoveEvent);
 }
 
@@ -172,6 +176,7 @@ void VtkView::wheelEvent(QWheelEvent* event) {
                                         (event->modifiers() & Qt::ShiftModifier) ? 1 : 0);
   const int delta = event->angleDelta().y();
   if (delta != 0) {
+    user_moved_view_ = true;
     interactor_->InvokeEvent(
         delta > 0 ? vtkCommand::MouseWheelForwardEvent : vtkCommand::MouseWheelBackwardEvent,
         nullptr);

@@ -34,8 +34,11 @@ class VtkView : public QWidget {
   vtkRenderWindow* renderWindow() const;
   // Marks the scene changed; the next paint renders it.
   void RequestRender();
-  // Fits the camera to what is shown.
+  // Fits the camera to what is shown; the view follows the content again (see below).
   void ResetCamera();
+  // True once the user moved the view (drag or wheel) since the last ResetCamera(): panes
+  // then stop refitting the view to a growing model.
+  bool user_moved_view() const { return user_moved_view_; }
   // Renders at `size` pixels (whatever the widget's size) and returns the frame: for
   // screenshots and the rendering tests.
   QImage RenderImage(const QSize& size);
@@ -70,6 +73,7 @@ class VtkView : public QWidget {
   QPoint press_position_;
   bool dragged_ = false;
   int buttons_down_ = 0;
+  bool user_moved_view_ = false;
 };
 
 }  // namespace piazza::ui
