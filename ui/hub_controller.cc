@@ -9,6 +9,7 @@
 
 #include <algorithm>
 
+#include "core/sfm/folder_reconstruction.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -387,6 +388,35 @@ int HubController::Export(hub::row_t job_id, hub::ExportFormat format, const fs:
                      runtime->Export(format, path);
                      ReportProgress(id, 1, 1, "written");
                    });
+}
+
+int HubController::ReconstructFolder(const fs::path& images, const fs::path& output) {
+  return StartTask(
+      "Reconstruct " + QString::fromStdString(images.filename().string()),
+      [this, images, output](int id, Task& task) {
+        FolderReconstructionOptions options;
+        options.images = {images};
+        options.output = output;
+        const Progress progress(
+            [this, id](const ProgressEvent& event) {
+              ReportProgress(id, static_cast<int>(event.done), static_cast<int>(event.total),
+                             QString::fromStdString(event.stage));
+            },
+            task.cancel);
+        const FolderReconstructionSummary summary = ReconstructFolders(
+            options,
+            [this, id](const FolderFrame& frame) {
+              ReportProgress(id, static_cast<int>(frame.index), static_cast<int>(frame.total),
+                             QString::fromStdString(frame.name + ": " + frame.status));
+            },
+            progress);
+        spdlog::info("reconstructed {}: {} of {} images, {} points, {:.3f} px", images.string(),
+                     summary.images_registered, summary.images_total, summary.points,
+                     summary.mean_reprojection_error_px);
+        const QString dir = QString::fromStdString(output.string());
+        QMetaObject::invokeMethod(
+            this, [this, dir] { emit folderReconstructed(dir); }, Qt::QueuedConnection);
+      });
 }
 
 }  // namespace piazza::ui

@@ -73,6 +73,8 @@ class HubController : public QObject {
   int AddLocalPhone(const std::filesystem::path& source, const QString& job, const QString& device);
   int RunDemo();
   int Export(hub::row_t job_id, hub::ExportFormat format, const std::filesystem::path& path);
+  // `piazza reconstruct` in a task (no hub needed): emits folderReconstructed when written.
+  int ReconstructFolder(const std::filesystem::path& images, const std::filesystem::path& output);
   void Cancel(int task);
   size_t NumRunningTasks() const;
 
@@ -88,6 +90,7 @@ class HubController : public QObject {
   void taskStarted(int task, const QString& title);
   void taskProgress(int task, int done, int total, const QString& text);
   void taskFinished(int task, const QString& error);  // Empty error: success.
+  void folderReconstructed(const QString& output);
 
  private:
   struct Task {

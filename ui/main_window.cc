@@ -127,6 +127,8 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   connect(controller_.get(), &HubController::taskStarted, this, &MainWindow::AddTaskRow);
   connect(controller_.get(), &HubController::taskProgress, this, &MainWindow::UpdateTaskRow);
   connect(controller_.get(), &HubController::taskFinished, this, &MainWindow::FinishTaskRow);
+  connect(controller_.get(), &HubController::folderReconstructed, this,
+          [this](const QString& output) { OpenModelFolder(output.toStdString()); });
   connect(sparse_, &SparsePane::cameraPicked, this, &MainWindow::ShowCamera);
   connect(sparse_, &SparsePane::pointPicked, this, &MainWindow::ShowPoint);
   connect(sparse_, &SparsePane::snapshotShown, this,
@@ -173,6 +175,7 @@ void MainWindow::BuildActions() {
       file->addAction("Open &reconstruction folder...", this, &MainWindow::OpenModelDialog);
   open_model->setShortcut(QKeySequence::Open);
   file->addAction("Open PLY &cloud...", this, &MainWindow::OpenCloudDialog);
+  file->addAction("Re&construct a folder...", this, &MainWindow::ReconstructFolderDialog);
   file->addAction("&Export model...", this, &MainWindow::ExportModel);
   file->addSeparator();
   QMenu* recent = file->addMenu("Recent folders");
@@ -497,6 +500,20 @@ bool MainWindow::OpenModelFolder(const fs::path& dir) {
 }
 
 void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }
+
+void MainWindow::ReconstructFolderDialog() {
+  const QString images = QFileDialog::getExistingDirectory(
+      this, "Images to reconstruct (a folder, or a folder of one subfolder per device)");
+  if (images.isEmpty()) return;
+  const QString output = QFileDialog::getExistingDirectory(
+      this, "Output folder (the model goes to sparse/, the report to report.json)");
+  if (output.isEmpty()) return;
+  try {
+    controller_->ReconstructFolder(images.toStdString(), output.toStdString());
+  } catch (const std::exception& error) {
+    ShowError("Cannot reconstruct", error.what());
+  }
+}
 
 void MainWindow::OpenModelDialog() {
   const QString dir = QFileDialog::getExistingDirectory(this, "Open a reconstruction folder");

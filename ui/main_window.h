@@ -85,6 +85,7 @@ class MainWindow : public QMainWindow {
   void ExportModel();
   void AddUserDialog();
   void OpenModelDialog();
+  void ReconstructFolderDialog();
   void OpenCloudDialog();
   void ShowError(const QString& what, const QString& message);
 

@@ -3,6 +3,7 @@ piazza_add_library(piazza_sfm
     bundle_adjustment.cc
     checkpoint.cc
     correspondence_graph.cc
+    folder_reconstruction.cc
     incremental_mapper.cc
     streaming_reconstructor.cc
   PUBLIC
@@ -13,4 +14,6 @@ piazza_add_library(piazza_sfm
   PRIVATE
     Ceres::ceres
     opencv_calib3d
+    opencv_imgcodecs
+    nlohmann_json::nlohmann_json
 )

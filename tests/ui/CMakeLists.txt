@@ -25,6 +25,10 @@ endfunction()
 piazza_add_render_test(sparse-devices)
 piazza_add_render_test(sparse-rgb)
 piazza_add_render_test(dense)
+add_test(NAME render.widget-hidpi
+  COMMAND ${PIAZZA_XVFB} $<TARGET_FILE:piazza_render_check> widget-hidpi)
+set_tests_properties(render.widget-hidpi PROPERTIES LABELS render TIMEOUT 300
+  ENVIRONMENT "QT_SCALE_FACTOR=2")
 
 piazza_add_executable(piazza_gui_test
   SOURCES gui_test.cc

@@ -105,6 +105,26 @@ class GuiTest : public QObject {
     QCOMPARE(picked.first().at(0).toInt(), 7);
   }
 
+  // File > Reconstruct a folder: the batch twin of `piazza reconstruct` runs as a task and
+  // the window shows the model it wrote.
+  void reconstructFolder() {
+    piazza::ui::MainWindowOptions options;
+    options.data_dir = fs::path(dir_.path().toStdString()) / "data-folder";
+    options.remember = false;
+    MainWindow window(options);
+    window.show();
+    QSignalSpy written(&window.controller(), &HubController::folderReconstructed);
+    QSignalSpy finished(&window.controller(), &HubController::taskFinished);
+    const fs::path output = fs::path(dir_.path().toStdString()) / "reconstruction";
+    window.controller().ReconstructFolder(scene_ / "images", output);
+    QVERIFY(finished.wait(300000));
+    QCOMPARE(finished.at(0).at(1).toString(), QString());
+    QCOMPARE(written.count(), 1);
+    QVERIFY(fs::is_regular_file(output / "report.json"));
+    QTRY_VERIFY_WITH_TIMEOUT(window.sparse().NumCameras() >= 12, 10000);
+    QCOMPARE(window.current_job(), piazza::hub::row_t{0});
+  }
+
   void streamIntoWindow() {
     piazza::ui::MainWindowOptions options;
     options.data_dir = fs::path(dir_.path().toStdString()) / "data";

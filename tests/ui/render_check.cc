@@ -6,13 +6,19 @@
 //
 //   piazza_render_check CASE BASELINE OUTPUT_DIR [--update]
 // CASE: sparse-devices, sparse-rgb or dense. --update writes the baseline instead.
+//   QT_SCALE_FACTOR=2 piazza_render_check widget-hidpi
+// checks that the shown widget renders and paints at device pixels.
 
 #include <vtkCamera.h>
 #include <vtkRenderer.h>
 
+#include <vtkRenderWindow.h>
+
 #include <QApplication>
 #include <QDir>
 #include <QImage>
+#include <QPixmap>
+#include <QWindow>
 
 #include <cmath>
 #include <cstdio>
@@ -104,9 +110,47 @@ QImage RenderDense(std::string* problems) {
   return image;
 }
 
+// The widget on a high-DPI screen (run with QT_SCALE_FACTOR=2): VTK must render at the
+// device-pixel size, not the logical one, and the widget must paint all of it.
+int CheckHighDpi() {
+  piazza::synthetic::SyntheticOptions options;
+  const piazza::synthetic::SyntheticDataset dataset =
+      piazza::synthetic::MakeSyntheticDataset(options);
+  piazza::ui::SparsePane pane;
+  pane.SetSnapshot(piazza::SnapshotOfModel(dataset.truth));
+  pane.Flush();
+  pane.resize(320, 240);
+  pane.show();
+  for (int i = 0; i < 200 && !(pane.windowHandle() && pane.windowHandle()->isExposed()); ++i) {
+    QApplication::processEvents(QEventLoop::AllEvents, 50);
+  }
+  const QPixmap shot = pane.grab();
+  const int* size = pane.renderWindow()->GetSize();
+  std::printf("device pixel ratio %.2f, widget %dx%d, grab %dx%d, VTK window %dx%d\n",
+              pane.devicePixelRatioF(), pane.width(), pane.height(), shot.width(), shot.height(),
+              size[0], size[1]);
+  const int expected_w = static_cast<int>(std::lround(pane.width() * pane.devicePixelRatioF()));
+  const int expected_h = static_cast<int>(std::lround(pane.height() * pane.devicePixelRatioF()));
+  int shown = 0;
+  const QImage image = shot.toImage();
+  for (size_t device = 0; device < 3; ++device) {
+    shown += CountColor(image, piazza::ui::DeviceColor(device));
+  }
+  std::printf("device-coloured pixels: %d\n", shown);
+  const bool ok = pane.devicePixelRatioF() > 1.5 && shot.width() == expected_w &&
+                  shot.height() == expected_h && size[0] == expected_w && size[1] == expected_h &&
+                  shown > 100;
+  if (!ok) std::printf("FAIL: the pane does not render at device pixels\n");
+  return ok ? 0 : 1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (argc == 2 && std::string(argv[1]) == "widget-hidpi") {
+    QApplication application(argc, argv);
+    return CheckHighDpi();
+  }
   if (argc < 4) {
     std::fprintf(stderr, "usage: %s CASE BASELINE OUTPUT_DIR [--update]\n", argv[0]);
     return 2;
