@@ -49,6 +49,18 @@ std::vector<PhoneProgress> StreamDemoPhones(
   std::vector<std::exception_ptr> errors(phones.size());
   std::atomic<size_t> running{phones.size()};
   std::vector<std::thread> threads;
+  // Joins whatever started, also when starting a thread throws.
+  struct Joiner {
+    std::vector<std::thread>& threads;
+    std::vector<std::unique_ptr<PhoneClient>>& phones;
+    ~Joiner() {
+      for (std::thread& thread : threads) {
+        if (!thread.joinable()) continue;
+        for (auto& phone : phones) phone->Cancel();
+        thread.join();
+      }
+    }
+  } joiner{threads, phones};
   for (size_t i = 0; i < phones.size(); ++i) {
     threads.emplace_back([&, i] {
       try {

@@ -282,8 +282,9 @@ class PhoneClient::Impl {
     const auto jobs = WithRetry("list jobs", [&] { return client_.Get("/api/v1/jobs"); });
     Expect(jobs, {200}, "list jobs");
     const nlohmann::json list = jobs.Json();  // Kept alive: the loop walks into it.
-    for (const auto& job : list["jobs"]) {
-      if (job["name"] == options_.job) return job["id"].get<int64_t>();
+    // value() and find(): a const json's operator[] on a missing key is undefined.
+    for (const auto& job : list.value("jobs", nlohmann::json::array())) {
+      if (job.value("name", "") == options_.job) return job.value("id", int64_t{0});
     }
     return 0;
   }
@@ -293,7 +294,9 @@ class PhoneClient::Impl {
     if (!event.is_object()) return;
     std::lock_guard lock(mutex_);
     if (event.value("type", "") == "frames_registered") {
-      for (const auto& id : event["frames"]) registered_.insert(id.get<int64_t>());
+      for (const auto& id : event.value("frames", nlohmann::json::array())) {
+        if (id.is_number_integer()) registered_.insert(id.get<int64_t>());
+      }
     } else if (event.value("type", "") == "model_updated") {
       progress_.cameras = event.value("cameras", 0);
       progress_.points = event.value("points", 0);
@@ -361,8 +364,10 @@ class PhoneClient::Impl {
         if (frames.status == 200) {
           std::lock_guard lock(mutex_);
           const nlohmann::json list = frames.Json();
-          for (const auto& frame : list["frames"]) {
-            if (frame["state"] == "registered") registered_.insert(frame["id"].get<int64_t>());
+          for (const auto& frame : list.value("frames", nlohmann::json::array())) {
+            if (frame.value("state", "") == "registered") {
+              registered_.insert(frame.value("id", int64_t{0}));
+            }
           }
         }
         ConnectEvents();

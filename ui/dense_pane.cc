@@ -10,9 +10,7 @@
 #include <vtkRenderer.h>
 #include <vtkUnsignedCharArray.h>
 
-#include <QApplication>
 #include <QMetaObject>
-#include <QPointer>
 
 #include <algorithm>
 #include <thread>
@@ -63,30 +61,36 @@ void DensePane::SetInteracting(bool interacting) {
   lod_actor_->SetVisibility(lighter);
 }
 
-DensePane::~DensePane() = default;
+DensePane::~DensePane() {
+  for (std::thread& loader : loaders_) {
+    if (loader.joinable()) loader.join();
+  }
+}
 
 void DensePane::Load(const std::filesystem::path& path) {
-  QPointer<DensePane> self(this);
+  // The latest request wins: a slow earlier read that ends later is dropped. The threads are
+  // joined when the pane goes, so they never post to a destroyed pane.
+  const uint64_t generation = ++generation_;
   const QString title = QString::fromStdString(path.filename().string());
-  std::thread([self, path, title] {
+  loaders_.emplace_back([this, path, title, generation] {
     try {
       auto cloud = std::make_shared<PointCloud>(ReadPly(path));
       QMetaObject::invokeMethod(
-          qApp,
-          [self, cloud, title] {
-            if (self) self->SetCloud(*cloud, title);
+          this,
+          [this, cloud, title, generation] {
+            if (generation == generation_) SetCloud(*cloud, title);
           },
           Qt::QueuedConnection);
     } catch (const std::exception& error) {
       const QString message = QString::fromStdString(error.what());
       QMetaObject::invokeMethod(
-          qApp,
-          [self, message] {
-            if (self) emit self->failed(message);
+          this,
+          [this, message, generation] {
+            if (generation == generation_) emit failed(message);
           },
           Qt::QueuedConnection);
     }
-  }).detach();
+  });
 }
 
 void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {

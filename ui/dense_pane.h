@@ -2,7 +2,7 @@
 // The Dense pane: any PLY cloud (a dense result, a reference survey, an M3C2 map). Points
 // keep their RGB colours; a cloud without colours is coloured by its first scalar field (a
 // deviation map), else by elevation, on a ramp over the 2nd to 98th percentile. Loading
-// runs on a worker thread; the cloud appears when it is read.
+// runs on a worker thread; the cloud appears when it is read (the latest request wins).
 
 #include <vtkNew.h>
 
@@ -10,6 +10,8 @@
 
 #include <filesystem>
 #include <memory>
+#include <thread>
+#include <vector>
 
 #include "core/scene/point_cloud.h"
 #include "ui/vtk_view.h"
@@ -46,6 +48,8 @@ class DensePane : public VtkView {
   vtkNew<vtkPolyData> lod_data_;  // Every k-th point, drawn while dragging.
   vtkNew<vtkActor> lod_actor_;
   size_t num_points_ = 0;
+  uint64_t generation_ = 0;  // Of the latest Load (GUI thread only).
+  std::vector<std::thread> loaders_;
   QString title_;
 };
 

@@ -114,7 +114,10 @@ void HubController::AdoptOpenedHub() {
   try {
     account_ = hub_->EnsureLocalAccount();
   } catch (const std::exception& error) {
+    hub_->Stop();
+    hub_.reset();
     emit openFailed(QString::fromStdString(error.what()));
+    return;
   }
   // Handlers run on the publishing thread: only queue.
   subscription_ = hub_->events().Subscribe(0, [this](const hub::HubEvent& event) {
@@ -227,24 +230,30 @@ fs::path HubController::ImageFile(hub::row_t job_id, const std::string& engine_n
 }
 
 hub::Job HubController::CreateJob(const QString& name) {
+  if (!hub_) throw std::runtime_error("the data folder is not open");
   hub::Job job = hub_->CreateJob(account_.user, name.toStdString());
   emit jobsChanged();
   return job;
 }
 
 void HubController::AddUser(const QString& name, const QString& password, const QString& email) {
+  if (!hub_) throw std::runtime_error("the data folder is not open");
   hub_->AddUser(name.toStdString(), password.toStdString(), email.toStdString());
   spdlog::info("account '{}' added", name.toStdString());
 }
 
 int HubController::StartTask(const QString& title, Work work, std::function<void()> on_cancel) {
-  std::lock_guard lock(tasks_mutex_);
+  std::unique_lock lock(tasks_mutex_);
   const int id = next_task_++;
   auto task = std::make_unique<Task>();
   task->on_cancel = std::move(on_cancel);
   Task* raw = task.get();
   tasks_.emplace(id, std::move(task));
+  lock.unlock();
+  // Before the thread starts, so the row exists when the first progress arrives; slots may
+  // call back into the controller (the lock is released).
   emit taskStarted(id, title);
+  std::lock_guard relock(tasks_mutex_);
   raw->thread = std::thread([this, id, raw, work = std::move(work), title] {
     QString error;
     try {

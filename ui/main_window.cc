@@ -116,12 +116,16 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   connect(devices_timer_, &QTimer::timeout, this, [this] { RefreshDevices(); });
 
   connect(controller_.get(), &HubController::opened, this, &MainWindow::OnOpened);
-  connect(controller_.get(), &HubController::openFailed, this,
-          [this](const QString& message) { ShowError("Cannot open the data folder", message); });
+  connect(controller_.get(), &HubController::openFailed, this, [this](const QString& message) {
+    demo_pending_ = false;
+    ShowError("Cannot open the data folder", message);
+  });
   connect(controller_.get(), &HubController::serverStarted, this, &MainWindow::OnServerStarted);
   connect(controller_.get(), &HubController::serverStopped, this, &MainWindow::OnServerStopped);
-  connect(controller_.get(), &HubController::serverFailed, this,
-          [this](const QString& message) { ShowError("Cannot start the hub", message); });
+  connect(controller_.get(), &HubController::serverFailed, this, [this](const QString& message) {
+    demo_pending_ = false;
+    ShowError("Cannot start the hub", message);
+  });
   connect(controller_.get(), &HubController::hubEvent, this, &MainWindow::OnHubEvent);
   connect(controller_.get(), &HubController::jobsChanged, this, &MainWindow::RefreshJobs);
   connect(controller_.get(), &HubController::taskStarted, this, &MainWindow::AddTaskRow);
@@ -161,12 +165,13 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
 }
 
 MainWindow::~MainWindow() {
+  controller_->disconnect(this);  // Its destructor signals; this window is half gone.
+  controller_.reset();            // Stops tasks, the server and the hub before the panes go.
+  // Only now: no thread of the hub logs any more while the sink list changes.
   auto& sinks = spdlog::default_logger()->sinks();
   sinks.erase(std::remove(sinks.begin(), sinks.end(),
                           std::static_pointer_cast<spdlog::sinks::sink>(log_sink_)),
               sinks.end());
-  controller_->disconnect(this);  // Its destructor signals; this window is half gone.
-  controller_.reset();            // Stops tasks, the server and the hub before the panes go.
 }
 
 void MainWindow::BuildActions() {

@@ -79,7 +79,13 @@ QImage VtkView::RenderAt(int width, int height) {
 
 QImage VtkView::RenderImage(const QSize& size) {
   QImage image = RenderAt(size.width(), size.height());
-  dirty_ = true;  // The window's size changed: the widget renders again at its own.
+  // Back to the widget's own size, so events and picks use it until the next paint.
+  const qreal ratio = devicePixelRatioF();
+  const int w = std::max(1, static_cast<int>(std::lround(width() * ratio)));
+  const int h = std::max(1, static_cast<int>(std::lround(height() * ratio)));
+  window_->SetSize(w, h);
+  interactor_->SetSize(w, h);
+  RequestRender();
   return image;
 }
 
@@ -137,15 +143,9 @@ void VtkView::mousePressEvent(QMouseEvent* event) {
 
 void VtkView::mouseReleaseEvent(QMouseEvent* event) {
   switch (event->button()) {
-    case Qt::LeftButton: {
+    case Qt::LeftButton:
       Forward(event, vtkCommand::LeftButtonReleaseEvent);
-      if (!dragged_) {
-        const QPoint device = ToDevice(event->position());
-        const qreal ratio = devicePixelRatioF();
-        Pick(device.x(), static_cast<int>(std::lround(height() * ratio)) - device.y() - 1);
-      }
       break;
-    }
     case Qt::MiddleButton:
       Forward(event, vtkCommand::MiddleButtonReleaseEvent);
       break;
@@ -155,9 +155,15 @@ void VtkView::mouseReleaseEvent(QMouseEvent* event) {
     default:
       break;
   }
+  // The full detail is back before a pick, so the pick sees what a still view shows.
   if (buttons_down_ > 0 && --buttons_down_ == 0) {
     SetInteracting(false);
     RequestRender();
+  }
+  if (event->button() == Qt::LeftButton && !dragged_) {
+    const QPoint device = ToDevice(event->position());
+    const qreal ratio = devicePixelRatioF();
+    Pick(device.x(), static_cast<int>(std::lround(height() * ratio)) - device.y() - 1);
   }
 }
 
