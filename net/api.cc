@@ -225,13 +225,9 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
   if (sub.empty() && method == "GET") {
     json result = JobToJson(job, user);
     const hub::RuntimeStatus status = hub_.Status(user, job_id);
-    size_t registered = 0, failed = 0, total = 0;
-    for (const hub::FrameRecord& frame : hub_.Frames(user, job_id)) {
-      ++total;
-      registered += frame.state == hub::FrameState::kRegistered;
-      failed += frame.state == hub::FrameState::kFailed;
-    }
-    result["frames"] = {{"total", total}, {"registered", registered}, {"failed", failed}};
+    const hub::FrameCounts counts = hub_.CountFrames(user, job_id);
+    result["frames"] = {
+        {"total", counts.total}, {"registered", counts.registered}, {"failed", counts.failed}};
     result["queue"] = status.queued;
     result["idle"] = status.idle;
     result["version"] = status.version;

@@ -189,22 +189,18 @@ std::vector<hub::Job> HubController::Jobs() const {
 std::vector<DeviceRow> HubController::Devices(hub::row_t job_id) const {
   std::vector<DeviceRow> rows;
   if (!hub_) return rows;
-  std::map<hub::row_t, size_t> index;
-  for (const hub::FrameRecord& frame : hub_->store().Frames(job_id)) {
-    auto [it, inserted] = index.emplace(frame.device_id, rows.size());
-    if (inserted) {
-      DeviceRow row;
-      if (auto device = hub_->store().DeviceById(frame.device_id)) row.device = *device;
-      if (auto user = hub_->store().UserById(row.device.user_id)) {
-        row.account = QString::fromStdString(user->name);
-      }
-      rows.push_back(row);
+  // Counted in SQL: the GUI thread never reads every frame row of a large job.
+  for (const auto& [device_id, counts] : hub_->store().CountFramesByDevice(job_id)) {
+    DeviceRow row;
+    if (auto device = hub_->store().DeviceById(device_id)) row.device = *device;
+    if (auto user = hub_->store().UserById(row.device.user_id)) {
+      row.account = QString::fromStdString(user->name);
     }
-    DeviceRow& row = rows[it->second];
-    ++row.received;
-    row.registered += frame.state == hub::FrameState::kRegistered;
-    row.failed += frame.state == hub::FrameState::kFailed;
-    row.last_seen = std::max(row.last_seen, frame.received);
+    row.received = counts.total;
+    row.registered = counts.registered;
+    row.failed = counts.failed;
+    row.last_seen = counts.last_received;
+    rows.push_back(row);
   }
   return rows;
 }

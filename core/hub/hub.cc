@@ -289,6 +289,11 @@ std::vector<FrameRecord> Hub::Frames(const User& user, row_t job_id) {
   return store_.Frames(job_id);
 }
 
+FrameCounts Hub::CountFrames(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  return store_.CountFrames(job_id);
+}
+
 std::shared_ptr<const ModelSnapshot> Hub::Snapshot(const User& user, row_t job_id) {
   OpenJob(user, job_id);
   JobRuntime* runtime = Runtime(job_id);

@@ -97,6 +97,7 @@ class Hub {
   // kUnprocessable (not an image), kConflict (frame id reused for other content).
   UploadResult UploadFrame(const User& user, row_t job_id, const FrameUpload& upload);
   std::vector<FrameRecord> Frames(const User& user, row_t job_id);
+  FrameCounts CountFrames(const User& user, row_t job_id);
 
   // The latest snapshot of the job's model (nullptr before the first frame).
   std::shared_ptr<const ModelSnapshot> Snapshot(const User& user, row_t job_id);

@@ -501,6 +501,36 @@ std::vector<FrameRecord> HubStore::Frames(row_t job_id) {
   return frames;
 }
 
+std::map<row_t, FrameCounts> HubStore::CountFramesByDevice(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT device_id, state, COUNT(*), MAX(received) FROM frames WHERE job_id = ? "
+      "GROUP BY device_id, state");
+  query.Bind(1, job_id);
+  std::map<row_t, FrameCounts> counts;
+  while (query.Step()) {
+    FrameCounts& device = counts[query.Int(0)];
+    const FrameState state = FrameStateFromName(query.Text(1));
+    const auto n = static_cast<size_t>(query.Int(2));
+    device.total += n;
+    if (state == FrameState::kRegistered) device.registered += n;
+    if (state == FrameState::kFailed) device.failed += n;
+    device.last_received = std::max(device.last_received, query.Real(3));
+  }
+  return counts;
+}
+
+FrameCounts HubStore::CountFrames(row_t job_id) {
+  FrameCounts total;
+  for (const auto& [device, counts] : CountFramesByDevice(job_id)) {
+    total.total += counts.total;
+    total.registered += counts.registered;
+    total.failed += counts.failed;
+    total.last_received = std::max(total.last_received, counts.last_received);
+  }
+  return total;
+}
+
 std::optional<FrameRecord> HubStore::FrameById(row_t id) {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns + " FROM frames WHERE id = ?");

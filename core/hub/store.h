@@ -9,6 +9,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -63,6 +64,12 @@ struct FrameRecord {
   double received = 0;
   FrameState state = FrameState::kPending;
   std::string reason;  // Why it is pending or failed.
+};
+
+// Frames of a job (or of one device in it) by state, counted in SQL.
+struct FrameCounts {
+  size_t total = 0, registered = 0, failed = 0;
+  double last_received = 0;  // Seconds since the epoch (0: no frame).
 };
 
 struct Invitation {
@@ -120,6 +127,8 @@ class HubStore {
   // id, returns that frame and sets *duplicate (same content) or throws kConflict.
   FrameRecord AddFrame(const FrameRecord& frame, bool* duplicate);
   std::vector<FrameRecord> Frames(row_t job_id);
+  FrameCounts CountFrames(row_t job_id);
+  std::map<row_t, FrameCounts> CountFramesByDevice(row_t job_id);
   std::optional<FrameRecord> FrameById(row_t id);
   void SetFrameStates(const std::vector<std::pair<row_t, std::pair<FrameState, std::string>>>&
                           states);  // One transaction.

@@ -134,6 +134,27 @@ TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
   store.SetFrameStates({{first.id, {hub::FrameState::kFailed, "does not decode"}}});
   EXPECT_EQ(store.FrameById(first.id)->state, hub::FrameState::kFailed);
   EXPECT_EQ(store.FrameById(first.id)->reason, "does not decode");
+  // Counts per state and device, in SQL: f1 failed; f2 registered and f3 pending from a
+  // second device.
+  const auto other = store.RegisterDevice(alice.id, "Acme", "B", "1");
+  frame.device_id = other.id;
+  for (const std::string id : {"f2", "f3"}) {
+    frame.client_id = id;
+    frame.sha256 = hub::Sha256Hex(id);
+    frame.received = id == "f2" ? 100.0 : 200.0;
+    const auto stored = store.AddFrame(frame, &duplicate);
+    if (id == "f2") store.SetFrameStates({{stored.id, {hub::FrameState::kRegistered, ""}}});
+  }
+  const hub::FrameCounts counts = store.CountFrames(job.id);
+  EXPECT_EQ(counts.total, 3u);
+  EXPECT_EQ(counts.registered, 1u);
+  EXPECT_EQ(counts.failed, 1u);
+  const auto by_device = store.CountFramesByDevice(job.id);
+  ASSERT_EQ(by_device.size(), 2u);
+  EXPECT_EQ(by_device.at(device.id).total, 1u);
+  EXPECT_EQ(by_device.at(other.id).total, 2u);
+  EXPECT_EQ(by_device.at(other.id).registered, 1u);
+  EXPECT_DOUBLE_EQ(by_device.at(other.id).last_received, 200.0);
   // SHA-256 of "abc" (FIPS 180-2).
   EXPECT_EQ(hub::Sha256Hex("abc"),
             "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
