@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds everything with warnings as errors (dev preset) and runs
-# the whole test suite (unit, command-line, COLMAP interoperability and rendering tests under
-# Xvfb, the hub end to end on loopback), fuzzes the request parsers for a bounded time, then
+# the whole test suite (unit, command-line, COLMAP interoperability, the hub end to end on
+# loopback, and under Xvfb the VTK panes against baseline images, the desktop app's GUI test
+# and the installed program's start), fuzzes the request parsers for a bounded time, then
 # checks that the sources are clang-format clean. Exits non-zero on any failure.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
