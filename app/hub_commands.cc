@@ -24,7 +24,8 @@ struct ServeArgs {
   bool open_registration = false;
   std::string public_url;
   double max_upload_mb = 32;
-  int threads = 4;
+  int threads = 2;
+  int workers = 4;
   double read_timeout_s = 30;
   bool tls = false;
   std::string smtp_url, smtp_from = "piazza@localhost", smtp_user;
@@ -70,6 +71,7 @@ int Serve(const ServeArgs& args) {
   server_options.address = address;
   server_options.port = port;
   server_options.threads = args.threads;
+  server_options.request_threads = args.workers;
   server_options.read_timeout_s = args.read_timeout_s;
   server_options.max_request_bytes = options.max_upload_bytes + (256u << 10);
   std::string fingerprint;
@@ -134,6 +136,11 @@ void RegisterHubCommands(CLI::App& app) {
       ->capture_default_str()
       ->check(CLI::Range(0.1, 1024.0));
   command->add_option("--threads", serve->threads, "Network threads")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 64));
+  command
+      ->add_option("--workers", serve->workers,
+                   "Threads that handle requests (storing frames, answering queries)")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
   command->add_option("--smtp-url", serve->smtp_url,

@@ -67,6 +67,10 @@ components:
       properties:
         version: {type: integer}
         changed: {type: boolean}
+        delta: {type: boolean, description: "true: only what changed since `since`"}
+        since: {type: integer}
+        removed_cameras: {type: array, items: {type: integer}}
+        removed_points: {type: array, items: {type: integer}}
         models: {type: integer}
         frames: {type: integer}
         devices: {type: object, additionalProperties: {type: object}}
@@ -86,6 +90,7 @@ components:
         points:
           type: object
           properties:
+            id: {type: array, items: {type: integer}}
             xyz: {type: array, items: {type: number}}
             rgb: {type: array, items: {type: integer}}
             devices: {type: array, items: {type: integer}}
@@ -228,7 +233,7 @@ paths:
       - {name: max_points, in: query, schema: {type: integer}}
     get:
       responses:
-        "200": {description: The model, or changed false, content: {application/json: {schema: {$ref: "#/components/schemas/Model"}}}}
+        "200": {description: "The model, what changed since `since`, or changed false", content: {application/json: {schema: {$ref: "#/components/schemas/Model"}}}}
   /api/v1/jobs/{job}/cameras:
     parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
     get:

@@ -6,6 +6,7 @@ piazza_add_library(piazza_net
     client.cc
     demo.cc
     http_message.cc
+    model_wire.cc
     phone_client.cc
     request_parsing.cc
     server.cc

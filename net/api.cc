@@ -59,14 +59,6 @@ json FrameToJson(const hub::FrameRecord& frame) {
           {"sha256", frame.sha256}};
 }
 
-json CameraToJson(const Camera& camera) {
-  return {{"id", camera.camera_id},
-          {"model", camera.ModelName()},
-          {"width", camera.width},
-          {"height", camera.height},
-          {"params", camera.params}};
-}
-
 std::string BearerToken(const HttpRequest& request, const Target& target) {
   const std::string header = request.Header("authorization");
   if (header.rfind("Bearer ", 0) == 0) return header.substr(7);
@@ -75,46 +67,6 @@ std::string BearerToken(const HttpRequest& request, const Target& target) {
 }
 
 }  // namespace
-
-nlohmann::json ModelToJson(const ModelSnapshot& snapshot, size_t max_points) {
-  json cameras = json::array();
-  for (const auto& view : snapshot.cameras) {
-    const Eigen::Quaterniond& q = view.cam_from_world.rotation;
-    const Eigen::Vector3d& t = view.cam_from_world.translation;
-    cameras.push_back({{"image", view.image_id},
-                       {"name", view.name},
-                       {"device", view.device_id},
-                       {"session", view.session_id},
-                       {"qvec", {q.w(), q.x(), q.y(), q.z()}},
-                       {"tvec", {t.x(), t.y(), t.z()}},
-                       {"camera", CameraToJson(view.camera)}});
-  }
-  const size_t n = snapshot.points.size();
-  const size_t step = max_points > 0 && n > max_points ? (n + max_points - 1) / max_points : 1;
-  std::vector<double> xyz;
-  std::vector<int> rgb, devices;
-  for (size_t i = 0; i < n; i += step) {
-    const auto& point = snapshot.points[i];
-    for (int k = 0; k < 3; ++k) xyz.push_back(std::round(point.xyz[k] * 1000.0) / 1000.0);
-    for (int k = 0; k < 3; ++k) rgb.push_back(point.color[k]);
-    devices.push_back(static_cast<int>(point.devices.size()));
-  }
-  json device_list = json::object();
-  for (const auto& [id, device] : snapshot.devices) {
-    device_list[std::to_string(id)] = {{"manufacturer", device.manufacturer},
-                                       {"model", device.model},
-                                       {"os", device.os},
-                                       {"account", device.account}};
-  }
-  return {{"version", snapshot.version},
-          {"changed", true},
-          {"models", snapshot.num_models},
-          {"frames", snapshot.num_frames},
-          {"devices", device_list},
-          {"cameras", cameras},
-          {"num_points", n},
-          {"points", {{"xyz", xyz}, {"rgb", rgb}, {"devices", devices}}}};
-}
 
 int StatusFor(hub::ErrorKind kind) {
   switch (kind) {
@@ -138,6 +90,18 @@ int StatusFor(hub::ErrorKind kind) {
 
 hub::User ApiRouter::Authenticate(const HttpRequest& request, const Target& target) {
   return hub_.Authenticate(BearerToken(request, target));
+}
+
+bool ApiRouter::IsSlow(const HttpRequest& request) {
+  const std::string path = request.target.substr(0, request.target.find('?'));
+  auto ends_with = [&](const std::string& suffix) {
+    return path.size() >= suffix.size() &&
+           path.compare(path.size() - suffix.size(), suffix.size(), suffix) == 0;
+  };
+  if (request.method == "POST") {
+    return path == "/api/v1/login" || path == "/api/v1/users" || ends_with("/invitations");
+  }
+  return request.method == "GET" && ends_with("/export");
 }
 
 HttpResponse ApiRouter::Handle(const HttpRequest& request) {
@@ -269,7 +233,13 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     if (target.query.count("since") && snapshot->version == since) {
       return Json(200, {{"version", since}, {"changed", false}});
     }
-    return Json(200, ModelToJson(*snapshot, max_points));
+    const auto model = wire_cache_.Encode(job_id, *snapshot, max_points);
+    if (target.query.count("since")) {
+      if (const auto base = wire_cache_.Find(job_id, since, max_points)) {
+        return Json(200, ModelDeltaJson(*base, *model));
+      }
+    }
+    return Json(200, FullModelJson(*model));
   }
   if (sub == "cameras" && method == "GET") {
     json cameras = json::array();

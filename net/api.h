@@ -9,14 +9,10 @@
 
 #include "core/hub/hub.h"
 #include "net/http_message.h"
+#include "net/model_wire.h"
 #include "net/request_parsing.h"
 
 namespace piazza::net {
-
-// The compact model a phone polls: cameras (device, session, pose, intrinsics) and points
-// as flat arrays (xyz in millimetre precision, rgb, number of observing devices).
-// `max_points` subsamples the points evenly (0: all).
-nlohmann::json ModelToJson(const ModelSnapshot& snapshot, size_t max_points);
 
 // The HTTP status for a hub error kind.
 int StatusFor(hub::ErrorKind kind);
@@ -25,6 +21,9 @@ class ApiRouter {
  public:
   explicit ApiRouter(hub::Hub& hub) : hub_(hub) {}
   HttpResponse Handle(const HttpRequest& request);
+  // Requests that take long on purpose or by nature: log-in and registration (Argon2id),
+  // exports, invitations (mail). The server gives them their own workers.
+  static bool IsSlow(const HttpRequest& request);
   // The user behind the request's token (Authorization: Bearer, or ?token=); throws
   // HubError(kUnauthorized).
   hub::User Authenticate(const HttpRequest& request, const Target& target);
@@ -35,6 +34,7 @@ class ApiRouter {
   HttpResponse JobRoute(const HttpRequest& request, const Target& target,
                         const std::vector<std::string>& segments);
   hub::Hub& hub_;
+  WireModelCache wire_cache_;  // Recent model versions as sent, for deltas.
 };
 
 }  // namespace piazza::net

@@ -39,6 +39,8 @@ struct ServerState {
   ApiRouter router;
   ServerOptions options;
   std::atomic<bool> stopping{false};
+  std::unique_ptr<asio::thread_pool> request_pool;  // Handles requests (see OnBody).
+  std::unique_ptr<asio::thread_pool> slow_pool;     // Password hashing, exports, mail.
   std::mutex mutex;
   std::condition_variable drained;
   int in_flight = 0;  // Requests whose header arrived and whose answer is not yet written.
@@ -267,14 +269,23 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       message.headers[name] = std::string(field.value());
     }
     message.body = std::move(request.body());
-    HttpResponse response = state_.router.Handle(message);
-    if (message.method == "POST" || response.status >= 400) {
-      // The path only: a query may carry a token.
-      spdlog::info("{} {} {} -> {}", peer_, message.method,
-                   message.target.substr(0, std::min<size_t>(message.target.find('?'), 80)),
-                   response.status);
-    }
-    Write(response, !request.keep_alive() || state_.stopping);
+    // The work (disk, SQLite, password hashing, exports, mail) runs on a worker pool, never
+    // on the io threads, so a slow request does not hold up the others' reads and writes.
+    // Password hashing, exports and invitations have a pool of their own.
+    asio::thread_pool& pool = ApiRouter::IsSlow(message) ? *state_.slow_pool : *state_.request_pool;
+    asio::post(pool, [self = this->shared_from_this(), message = std::move(message),
+                      close = !request.keep_alive()]() {
+      HttpResponse response = self->state_.router.Handle(message);
+      if (message.method == "POST" || response.status >= 400) {
+        // The path only: a query may carry a token.
+        spdlog::info("{} {} {} -> {}", self->peer_, message.method,
+                     message.target.substr(0, std::min<size_t>(message.target.find('?'), 80)),
+                     response.status);
+      }
+      asio::post(self->stream_.get_executor(), [self, response = std::move(response), close]() {
+        self->Write(response, close || self->state_.stopping);
+      });
+    });
   }
 
   void Upgrade(http::request<http::string_body> request) {
@@ -448,6 +459,9 @@ void HubServer::Start() {
       impl.tls->use_private_key_file(options.tls_key_file.string(), asio::ssl::context::pem, error);
     if (error) throw std::runtime_error("cannot load the TLS certificate: " + error.message());
   }
+  impl.state.request_pool =
+      std::make_unique<asio::thread_pool>(std::max(1, options.request_threads));
+  impl.state.slow_pool = std::make_unique<asio::thread_pool>(std::max(1, options.slow_threads));
   impl.DoAccept();
   for (int i = 0; i < std::max(1, options.threads); ++i) {
     impl.threads.emplace_back([&impl] { impl.io.run(); });
@@ -470,6 +484,11 @@ void HubServer::Stop() {
       spdlog::warn("stopping with {} requests still in flight", impl.state.in_flight);
     }
     for (const auto& [session, close] : impl.state.closers) close();
+  }
+  // Requests not started by now are dropped; the ones running finish.
+  for (auto* pool : {impl.state.request_pool.get(), impl.state.slow_pool.get()}) {
+    pool->stop();
+    pool->join();
   }
   // Give the close frames a moment to go out, then end every remaining connection.
   std::this_thread::sleep_for(std::chrono::milliseconds(100));

@@ -16,7 +16,9 @@ namespace piazza::net {
 struct ServerOptions {
   std::string address = "0.0.0.0";  // The LAN; tests use 127.0.0.1.
   uint16_t port = 8080;             // 0: an ephemeral port (see HubServer::port()).
-  int threads = 4;                  // io_context threads.
+  int threads = 2;                  // io_context threads (network only).
+  int request_threads = 4;          // Workers that handle requests (disk, SQLite).
+  int slow_threads = 2;             // Workers for password hashing, exports and mail.
   double read_timeout_s = 30.0;     // For each request (header and body).
   size_t max_request_bytes = (32u << 20) + (256u << 10);  // Body limit (413 above it).
   size_t max_queued_messages = 256;                       // Per WebSocket; newer are dropped.

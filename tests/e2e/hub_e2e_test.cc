@@ -1,11 +1,14 @@
 // End to end on loopback: a real `piazza serve`, three `piazza phone` processes at once
 // (landscape and portrait phones with different intrinsics, one of them an invited
-// contributor) replaying a synthetic scene. The hub is killed with SIGKILL in the middle of
-// the uploads and restarted on the same port; the phones retry. At the end every frame a
-// phone had acknowledged is stored exactly once, and all but at most two of the 66 are
+// contributor) replaying synthetic videos through the frame selector (each view held for
+// three video frames, the first motion-blurred). The hub is killed with SIGKILL in the
+// middle of the uploads and restarted on the same port; the phones retry. At the end every
+// frame a phone had acknowledged is stored exactly once, and all but at most two are
 // registered (the arrival order, and with it the engine's result, differs on every run;
 // one CI run left one frame pending), in one model holding the cameras of all three
-// devices; SIGTERM then stops the hub cleanly and `piazza export` writes the model offline.
+// devices. Meanwhile a client follows the model with `model?since=V` deltas, and its copy
+// ends equal to the full model. SIGTERM then stops the hub cleanly and `piazza export`
+// writes the model offline.
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
@@ -14,6 +17,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <fstream>
 #include <regex>
@@ -23,6 +27,7 @@
 #include "core/scene/colmap_io.h"
 #include "core/util/file.h"
 #include "net/client.h"
+#include "net/model_wire.h"
 #include "tests/scene/test_paths.h"
 
 extern char** environ;
@@ -95,10 +100,11 @@ TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
   const fs::path dir = testing::FreshTempDir("hub_e2e");
   const fs::path data = dir / "data";
   // Three phones walking 150 degrees each around the building, 22 frames apiece.
-  ASSERT_EQ(RunChild({exe, "synth", "--output", (dir / "scene").string(), "--devices", "3",
-                      "--frames", "22", "--arc", "150", "--seed", "2", "--no-depth"},
-                     dir / "synth.log"),
-            0)
+  ASSERT_EQ(
+      RunChild({exe, "synth", "--output", (dir / "scene").string(), "--devices", "3", "--frames",
+                "22", "--arc", "150", "--seed", "2", "--no-depth", "--blurred", "--video"},
+               dir / "synth.log"),
+      0)
       << ReadFileToString(dir / "synth.log");
   for (const std::string user : {"alice", "bob"}) {
     WriteFileAtomic(dir / (user + ".pw"), user + "-password\n");
@@ -143,11 +149,9 @@ TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
         "e2e",
         "--device",
         "Synthetic Phone" + std::to_string(i) + " SimOS",
-        "--images",
-        (dir / "scene" / "images" / ("phone" + std::to_string(i))).string(),
+        "--video",
+        (dir / "scene" / "videos" / ("phone" + std::to_string(i) + ".avi")).string(),
         "--realtime",
-        "--fps",
-        "4",
         "--retry-seconds",
         "120",
         "--wait-seconds",
@@ -175,28 +179,65 @@ TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
       dir / "hub2.log");
   ASSERT_EQ(WaitForPort(hub, 30), port) << Log(hub);
 
+  // A viewer follows the growing model by deltas, as a phone's preview does.
+  std::atomic<bool> phones_done{false};
+  json viewer_copy = json::object();
+  size_t deltas = 0, delta_bytes = 0, full_answers = 0, full_bytes = 0;
+  const std::string model_path = "/api/v1/jobs/" + std::to_string(job_id) + "/model";
+  auto poll = [&](net::HubClient& viewer) {
+    const std::string since =
+        viewer_copy.contains("version") ? "?since=" + viewer_copy["version"].dump() : "";
+    const auto answer = viewer.Get(model_path + since);
+    if (answer.status != 200) return;
+    const json body = answer.Json();
+    if (body.value("delta", false)) {
+      ++deltas;
+      delta_bytes += answer.body.size();
+    } else if (body.value("changed", false)) {
+      ++full_answers;
+      full_bytes += answer.body.size();
+    }
+    net::ApplyModelJson(viewer_copy, body);
+  };
+  std::thread viewer_thread([&] {
+    net::HubClient viewer(url);
+    viewer.SetToken(alice.token());
+    while (!phones_done) {
+      try {
+        poll(viewer);
+      } catch (const std::exception& error) {
+        std::printf("e2e: viewer poll failed: %s\n", error.what());
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(700));
+    }
+  });
   for (size_t i = 0; i < phones.size(); ++i) {
     EXPECT_EQ(Wait(phones[i], 1200), 0) << Log(phones[i]);
   }
+  phones_done = true;
+  viewer_thread.join();
   // The crash came in the middle of the uploads.
   EXPECT_GT(stored_before_crash, 0u);
-  EXPECT_LT(stored_before_crash, 66u);
+  EXPECT_LT(stored_before_crash, 50u);
   std::printf("e2e: %zu frames stored before the SIGKILL\n", stored_before_crash);
 
   // Every frame each phone had acknowledged ("sent") is stored exactly once; all but at most
   // two are registered (the engine's result depends on the arrival order, which the crash
   // and the three phones make different on every run).
   size_t sent = 0;
+  // Each video holds 66 frames (22 views x 3); the selector sends the sharp, novel ones.
   const std::regex summary("offered ([0-9]+), sent ([0-9]+), failed 0, registered ([0-9]+)");
   for (const Child& phone : phones) {
     std::smatch match;
     const std::string log = Log(phone);
     ASSERT_TRUE(std::regex_search(log, match, summary)) << log;
-    EXPECT_EQ(match[1], "22");
-    EXPECT_EQ(match[2], "22");
-    EXPECT_GE(std::stoul(match[3]), 20u) << log;
+    EXPECT_EQ(match[1], "66");
+    EXPECT_GE(std::stoul(match[2]), 12u) << log;
+    EXPECT_LE(std::stoul(match[2]), 22u) << log;
+    EXPECT_GE(std::stoul(match[3]) + 2, std::stoul(match[2])) << log;
     sent += std::stoul(match[2]);
   }
+  std::printf("e2e: the phones' selectors sent %zu of 198 video frames\n", sent);
   ASSERT_TRUE(alice.Get("/api/v1/health").status == 200);
   const auto relogin =
       alice.PostJson("/api/v1/login", {{"name", "alice"}, {"password", "alice-password"}});
@@ -232,6 +273,23 @@ TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
   EXPECT_GT(model["num_points"].get<size_t>(), 1000u);
   std::printf("e2e: %zu frames sent, %zu registered, %zu points\n", sent, registered,
               model["num_points"].get<size_t>());
+
+  // The viewer's copy, brought up to date by one more delta, equals the full model.
+  bool compared = false;
+  for (int attempt = 0; attempt < 5 && !compared; ++attempt) {
+    const json full = alice.Get(job_path + "/model").Json();
+    net::HubClient viewer(url);
+    viewer.SetToken(alice.token());
+    poll(viewer);
+    if (viewer_copy["version"] != full["version"]) continue;  // The model moved on.
+    EXPECT_EQ(viewer_copy, full);
+    compared = true;
+  }
+  EXPECT_TRUE(compared);
+  EXPECT_GT(deltas, 3u);
+  std::printf("e2e: viewer: %zu full answers (%zu KB), %zu deltas (%zu KB, mean %zu bytes)\n",
+              full_answers, full_bytes / 1024, deltas, delta_bytes / 1024,
+              deltas ? delta_bytes / deltas : 0);
 
   // SIGTERM: the hub checkpoints and exits cleanly; the export works offline.
   ASSERT_EQ(kill(hub.pid, SIGTERM), 0);
