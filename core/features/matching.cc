@@ -2,7 +2,13 @@
 
 #include <opencv2/core.hpp>
 
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#define PIAZZA_HAVE_AVX2_KERNEL 1
+#endif
+
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 
@@ -28,6 +34,8 @@ struct NearestTwo {
       second_squared = squared;
     }
   }
+  // A distance known not to be the nearest (its index does not matter).
+  void OfferSecond(float squared) { second_squared = std::min(second_squared, squared); }
   // Lowe's ratio test and the absolute distance test on L2 distances.
   int Accepted(const MatchOptions& options, bool has_second) const {
     if (best == kNoMatch) return kNoMatch;
@@ -49,6 +57,203 @@ std::vector<float> SquaredNorms(const cv::Mat& descriptors) {
   return norms;
 }
 
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+// out[i * rows_b + j] = a_i . b_j for rows of length `dim` (a multiple of 8), with AVX2 and
+// FMA: a 3 x 4 block of dot products at a time in twelve accumulators. The project builds
+// for baseline x86-64, so this is compiled for AVX2 alone and chosen at run time.
+#define PIAZZA_AVX2 __attribute__((target("avx2,fma")))
+
+// The four sums of four vectors.
+PIAZZA_AVX2 inline __m128 Reduce4(__m256 c0, __m256 c1, __m256 c2, __m256 c3) {
+  const __m256 s = _mm256_hadd_ps(_mm256_hadd_ps(c0, c1), _mm256_hadd_ps(c2, c3));
+  return _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+}
+
+PIAZZA_AVX2 inline float Dot(const float* x, const float* y, int dim) {
+  __m256 sum = _mm256_setzero_ps();
+  for (int k = 0; k < dim; k += 8) {
+    sum = _mm256_fmadd_ps(_mm256_loadu_ps(x + k), _mm256_loadu_ps(y + k), sum);
+  }
+  const __m128 half = _mm_add_ps(_mm256_castps256_ps128(sum), _mm256_extractf128_ps(sum, 1));
+  const __m128 pair = _mm_add_ps(half, _mm_movehl_ps(half, half));
+  return _mm_cvtss_f32(_mm_add_ss(pair, _mm_shuffle_ps(pair, pair, 1)));
+}
+
+// out[i * stride + j] for rows [0, rows_a) of a and [0, rows_b) of b.
+PIAZZA_AVX2 void DotsAvx2Block(const float* a, int rows_a, const float* b, int rows_b, int dim,
+                               float* out, int stride) {
+  int i = 0;
+  for (; i + 3 <= rows_a; i += 3) {
+    const float* a0 = a + static_cast<size_t>(i) * dim;
+    const float* a1 = a0 + dim;
+    const float* a2 = a1 + dim;
+    int j = 0;
+    for (; j + 4 <= rows_b; j += 4) {
+      const float* b0 = b + static_cast<size_t>(j) * dim;
+      // Twelve named accumulators (an array indexed in loops would live in memory at -O2).
+      __m256 c00 = _mm256_setzero_ps(), c01 = c00, c02 = c00, c03 = c00;
+      __m256 c10 = c00, c11 = c00, c12 = c00, c13 = c00;
+      __m256 c20 = c00, c21 = c00, c22 = c00, c23 = c00;
+      const float* b1 = b0 + dim;
+      const float* b2 = b1 + dim;
+      const float* b3 = b2 + dim;
+      for (int k = 0; k < dim; k += 8) {
+        const __m256 x0 = _mm256_loadu_ps(a0 + k);
+        const __m256 x1 = _mm256_loadu_ps(a1 + k);
+        const __m256 x2 = _mm256_loadu_ps(a2 + k);
+        __m256 y = _mm256_loadu_ps(b0 + k);
+        c00 = _mm256_fmadd_ps(x0, y, c00);
+        c10 = _mm256_fmadd_ps(x1, y, c10);
+        c20 = _mm256_fmadd_ps(x2, y, c20);
+        y = _mm256_loadu_ps(b1 + k);
+        c01 = _mm256_fmadd_ps(x0, y, c01);
+        c11 = _mm256_fmadd_ps(x1, y, c11);
+        c21 = _mm256_fmadd_ps(x2, y, c21);
+        y = _mm256_loadu_ps(b2 + k);
+        c02 = _mm256_fmadd_ps(x0, y, c02);
+        c12 = _mm256_fmadd_ps(x1, y, c12);
+        c22 = _mm256_fmadd_ps(x2, y, c22);
+        y = _mm256_loadu_ps(b3 + k);
+        c03 = _mm256_fmadd_ps(x0, y, c03);
+        c13 = _mm256_fmadd_ps(x1, y, c13);
+        c23 = _mm256_fmadd_ps(x2, y, c23);
+      }
+      float* o = out + static_cast<size_t>(i) * stride + j;
+      _mm_storeu_ps(o, Reduce4(c00, c01, c02, c03));
+      _mm_storeu_ps(o + stride, Reduce4(c10, c11, c12, c13));
+      _mm_storeu_ps(o + 2 * static_cast<size_t>(stride), Reduce4(c20, c21, c22, c23));
+    }
+    for (; j < rows_b; ++j) {
+      const float* bj = b + static_cast<size_t>(j) * dim;
+      for (int r = 0; r < 3; ++r) {
+        out[static_cast<size_t>(i + r) * stride + j] =
+            Dot(a0 + static_cast<size_t>(r) * dim, bj, dim);
+      }
+    }
+  }
+  for (; i < rows_a; ++i) {
+    for (int j = 0; j < rows_b; ++j) {
+      out[static_cast<size_t>(i) * stride + j] =
+          Dot(a + static_cast<size_t>(i) * dim, b + static_cast<size_t>(j) * dim, dim);
+    }
+  }
+}
+
+// out = a * b^T (rows_a x rows_b, row-major) for rows of length `dim` (a multiple of 8),
+// with AVX2 and FMA: 3 x 4 blocks of dot products in twelve accumulators, over chunks of b
+// small enough to stay in cache while every row of a passes. The project builds for
+// baseline x86-64, so this is compiled for AVX2 alone and chosen at run time.
+PIAZZA_AVX2 void DotsAvx2(const float* a, int rows_a, const float* b, int rows_b, int dim,
+                          float* out) {
+  constexpr int kChunkRows = 96;  // 48 KiB of 128-float descriptors.
+  for (int j = 0; j < rows_b; j += kChunkRows) {
+    DotsAvx2Block(a, rows_a, b + static_cast<size_t>(j) * dim, std::min(kChunkRows, rows_b - j),
+                  dim, out + j, rows_b);
+  }
+}
+
+bool HasAvx2() {
+  static const bool has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return has;
+}
+#endif
+
+// The two nearest of every column (row of the second set) so far, as separate arrays.
+struct ColumnNearest {
+  explicit ColumnNearest(int n)
+      : best(n, std::numeric_limits<float>::max()),
+        second(n, std::numeric_limits<float>::max()),
+        index(n, kNoMatch) {}
+  std::vector<float> best, second;
+  std::vector<int> index;
+};
+
+// Columns [begin, n) of one row of squared distances |a_i|^2 + |b_j|^2 - 2 a_i.b_j: offers
+// them to the row's two nearest and updates each column's two nearest with row i.
+void ScanRow(const float* dots, float norm_i, const float* norms2, int begin, int n, int i,
+             ColumnNearest& columns, NearestTwo& row) {
+  for (int j = begin; j < n; ++j) {
+    const float squared = norm_i + norms2[j] - 2.0f * dots[j];
+    row.Offer(j, squared);
+    if (squared < columns.second[j]) {
+      if (squared < columns.best[j]) {
+        columns.second[j] = columns.best[j];
+        columns.best[j] = squared;
+        columns.index[j] = i;
+      } else {
+        columns.second[j] = squared;
+      }
+    }
+  }
+}
+
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+// The same, eight columns at a time without branches (blends); the row's two nearest are
+// kept per lane and merged at the end. Ties go to the lower index, as in the scalar scan.
+PIAZZA_AVX2 NearestTwo ScanRowAvx2(const float* dots, float norm_i, const float* norms2, int n,
+                                   int i, ColumnNearest& columns) {
+  const __m256 infinity = _mm256_set1_ps(std::numeric_limits<float>::max());
+  __m256 row_best = infinity, row_second = infinity;
+  __m256i row_index = _mm256_set1_epi32(kNoMatch);
+  __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  const __m256i eight = _mm256_set1_epi32(8);
+  const __m256 norm = _mm256_set1_ps(norm_i);
+  const __m256 minus_two = _mm256_set1_ps(-2.0f);
+  const __m256i row_id = _mm256_set1_epi32(i);
+  int j = 0;
+  for (; j + 8 <= n; j += 8, lanes = _mm256_add_epi32(lanes, eight)) {
+    const __m256 squared = _mm256_fmadd_ps(minus_two, _mm256_loadu_ps(dots + j),
+                                           _mm256_add_ps(norm, _mm256_loadu_ps(norms2 + j)));
+    const __m256 row_closer = _mm256_cmp_ps(squared, row_best, _CMP_LT_OQ);
+    row_second = _mm256_blendv_ps(_mm256_min_ps(row_second, squared), row_best, row_closer);
+    row_index = _mm256_castps_si256(
+        _mm256_blendv_ps(_mm256_castsi256_ps(row_index), _mm256_castsi256_ps(lanes), row_closer));
+    row_best = _mm256_blendv_ps(row_best, squared, row_closer);
+
+    const __m256 best = _mm256_loadu_ps(columns.best.data() + j);
+    const __m256 second = _mm256_loadu_ps(columns.second.data() + j);
+    const __m256 closer = _mm256_cmp_ps(squared, best, _CMP_LT_OQ);
+    _mm256_storeu_ps(columns.second.data() + j,
+                     _mm256_blendv_ps(_mm256_min_ps(second, squared), best, closer));
+    _mm256_storeu_ps(columns.best.data() + j, _mm256_blendv_ps(best, squared, closer));
+    int* index = columns.index.data() + j;
+    const __m256 old_index = _mm256_loadu_ps(reinterpret_cast<const float*>(index));
+    _mm256_storeu_ps(reinterpret_cast<float*>(index),
+                     _mm256_blendv_ps(old_index, _mm256_castsi256_ps(row_id), closer));
+  }
+  alignas(32) float lane_best[8], lane_second[8];
+  alignas(32) int lane_index[8];
+  _mm256_store_ps(lane_best, row_best);
+  _mm256_store_ps(lane_second, row_second);
+  _mm256_store_si256(reinterpret_cast<__m256i*>(lane_index), row_index);
+  // Merge the lanes in index order of their best, so that ties keep the lower index.
+  NearestTwo row;
+  std::array<int, 8> order{0, 1, 2, 3, 4, 5, 6, 7};
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return lane_index[a] < lane_index[b]; });
+  for (const int lane : order) {
+    if (lane_index[lane] != kNoMatch) row.Offer(lane_index[lane], lane_best[lane]);
+    row.OfferSecond(lane_second[lane]);
+  }
+  ScanRow(dots, norm_i, norms2, j, n, i, columns, row);  // The last n % 8 columns.
+  return row;
+}
+#endif
+
+// dots = block * descriptors2^T (rows of dot products), with the AVX2 kernel when the CPU
+// has it and the rows are contiguous, else OpenCV's GEMM.
+void BlockDots(const cv::Mat& block, const cv::Mat& descriptors2, cv::Mat& dots) {
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+  if (HasAvx2() && block.cols % 8 == 0 && block.isContinuous() && descriptors2.isContinuous()) {
+    dots.create(block.rows, descriptors2.rows, CV_32F);
+    DotsAvx2(block.ptr<float>(), block.rows, descriptors2.ptr<float>(), descriptors2.rows,
+             block.cols, dots.ptr<float>());
+    return;
+  }
+#endif
+  cv::gemm(block, descriptors2, 1.0, cv::noArray(), 0.0, dots, cv::GEMM_2_T);
+}
+
 // Nearest neighbours in both directions by brute force on |a - b|^2 = |a|^2 + |b|^2 - 2 a.b:
 // dot products come from a GEMM over blocks of rows of the first set (a small reused
 // buffer, so no large matrix is allocated per pair); each block is scanned once for the
@@ -59,29 +264,35 @@ void NearestNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descr
   constexpr int kBlockRows = 256;
   const std::vector<float> norms1 = SquaredNorms(descriptors1);
   const std::vector<float> norms2 = SquaredNorms(descriptors2);
-  std::vector<NearestTwo> columns(descriptors2.rows);
-  std::vector<float> squared(descriptors2.rows);
+  const int n2 = descriptors2.rows;
+  ColumnNearest columns(n2);
   forward->assign(descriptors1.rows, kNoMatch);
   thread_local cv::Mat dots;
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+  const bool avx2 = HasAvx2();
+#endif
   for (int start = 0; start < descriptors1.rows; start += kBlockRows) {
     const int stop = std::min(descriptors1.rows, start + kBlockRows);
-    cv::gemm(descriptors1.rowRange(start, stop), descriptors2, 1.0, cv::noArray(), 0.0, dots,
-             cv::GEMM_2_T);
+    BlockDots(descriptors1.rowRange(start, stop), descriptors2, dots);
     for (int i = start; i < stop; ++i) {
       const float* row = dots.ptr<float>(i - start);
-      for (int j = 0; j < descriptors2.rows; ++j)
-        squared[j] = norms1[i] + norms2[j] - 2.0f * row[j];
       NearestTwo best;
-      for (int j = 0; j < descriptors2.rows; ++j) {
-        best.Offer(j, squared[j]);
-        columns[j].Offer(i, squared[j]);
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+      if (avx2) {
+        best = ScanRowAvx2(row, norms1[i], norms2.data(), n2, i, columns);
+      } else {
+        ScanRow(row, norms1[i], norms2.data(), 0, n2, i, columns, best);
       }
-      (*forward)[i] = best.Accepted(options, descriptors2.rows > 1);
+#else
+      ScanRow(row, norms1[i], norms2.data(), 0, n2, i, columns, best);
+#endif
+      (*forward)[i] = best.Accepted(options, n2 > 1);
     }
   }
-  backward->assign(descriptors2.rows, kNoMatch);
-  for (int j = 0; j < descriptors2.rows; ++j) {
-    (*backward)[j] = columns[j].Accepted(options, descriptors1.rows > 1);
+  backward->assign(n2, kNoMatch);
+  for (int j = 0; j < n2; ++j) {
+    const NearestTwo column{columns.index[j], columns.best[j], columns.second[j]};
+    (*backward)[j] = column.Accepted(options, descriptors1.rows > 1);
   }
 }
 

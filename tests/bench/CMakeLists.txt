@@ -13,3 +13,6 @@ piazza_add_executable(hub_ingest_bench
 piazza_add_executable(render_bench
   SOURCES render_bench.cc
   LIBS piazza_ui Qt6::Widgets benchmark::benchmark)
+piazza_add_executable(features_bench
+  SOURCES features_bench.cc
+  LIBS piazza_features piazza_synthetic benchmark::benchmark)

@@ -282,6 +282,53 @@ TEST(FeatureMatchingTest, RatioDistanceAndCrossChecks) {
   EXPECT_THROW(MatchFeatures(descriptors1, descriptors2, invalid), CheckError);
 }
 
+// The matcher (an AVX2 kernel on CPUs that have it, OpenCV's GEMM otherwise) against a
+// plain search in double precision, on sizes that leave partial blocks: the same matches.
+TEST(FeatureMatchingTest, AgreesWithAPlainSearchInDoublePrecision) {
+  cv::RNG rng(11);
+  auto unit_rows = [&](int rows) {
+    cv::Mat mat(rows, 128, CV_32F);
+    rng.fill(mat, cv::RNG::UNIFORM, 0.0, 1.0);
+    for (int r = 0; r < rows; ++r) mat.row(r) /= cv::norm(mat.row(r));
+    return mat;
+  };
+  const cv::Mat descriptors1 = unit_rows(301);
+  cv::Mat descriptors2 = unit_rows(259);
+  for (int r = 0; r < 200; ++r) {  // 200 noisy copies of rows of the first set.
+    cv::Mat noisy = descriptors1.row(r) + 0.02 * unit_rows(1);
+    noisy /= cv::norm(noisy);
+    noisy.copyTo(descriptors2.row(r + 40));
+  }
+  const MatchOptions options;
+  auto nearest_two = [](const cv::Mat& from, int row, const cv::Mat& to) {
+    std::vector<std::pair<double, int>> distances;
+    for (int j = 0; j < to.rows; ++j) {
+      double squared = 0;
+      for (int k = 0; k < 128; ++k) {
+        const double d = double(from.at<float>(row, k)) - double(to.at<float>(j, k));
+        squared += d * d;
+      }
+      distances.emplace_back(std::sqrt(squared), j);
+    }
+    std::partial_sort(distances.begin(), distances.begin() + 2, distances.end());
+    return std::make_pair(distances[0], distances[1].first);
+  };
+  auto accepted = [&](const cv::Mat& from, int row, const cv::Mat& to) {
+    const auto [best, second] = nearest_two(from, row, to);
+    const bool ok = best.first <= options.max_distance && best.first < options.max_ratio * second;
+    return ok ? best.second : -1;
+  };
+  std::vector<FeatureMatch> expected;
+  for (int i = 0; i < descriptors1.rows; ++i) {
+    const int j = accepted(descriptors1, i, descriptors2);
+    if (j >= 0 && accepted(descriptors2, j, descriptors1) == i) {
+      expected.push_back({static_cast<point2D_t>(i), static_cast<point2D_t>(j)});
+    }
+  }
+  EXPECT_GE(expected.size(), 190u);
+  EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, options), expected);
+}
+
 TEST(FeatureMatchingTest, MutualMatchesAreASubsetOfOneWayMatchesAndMostlyCorrect) {
   const PairData& pair = Pair();
   MatchOptions one_way_options;

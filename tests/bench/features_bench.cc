@@ -1,0 +1,49 @@
+// Benchmarks of the per-frame feature work of the engine: SIFT on a rendered 1280 x 720
+// frame, and matching two frames' descriptors (the engine matches each new frame with about
+// eleven others).
+// Run: build/release/tests/bench/features_bench [--benchmark_filter=...]
+
+#include <benchmark/benchmark.h>
+
+#include "core/features/extraction.h"
+#include "core/features/matching.h"
+#include "core/synthetic/dataset.h"
+
+namespace piazza {
+namespace {
+
+// Two neighbouring frames of the building scene's first phone (1280 x 720).
+const std::pair<cv::Mat, cv::Mat>& Frames() {
+  static const std::pair<cv::Mat, cv::Mat> frames = [] {
+    const synthetic::Scene scene = synthetic::MakeScene("building", 1);
+    const auto phones = synthetic::MakePhones(scene, synthetic::PhoneOptions{});
+    const synthetic::Renderer renderer(scene);
+    const auto& phone = phones[0];
+    return std::make_pair(renderer.Render(phone.camera, phone.cams_from_world[3]).image,
+                          renderer.Render(phone.camera, phone.cams_from_world[4]).image);
+  }();
+  return frames;
+}
+
+void BM_ExtractSift1280x720(benchmark::State& state) {
+  const cv::Mat& image = Frames().first;
+  size_t features = 0;
+  for (auto _ : state) features = ExtractSiftFeatures(image).size();
+  state.counters["features"] = static_cast<double>(features);
+}
+BENCHMARK(BM_ExtractSift1280x720)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_MatchTwoFrames(benchmark::State& state) {
+  static const FeatureSet a = ExtractSiftFeatures(Frames().first);
+  static const FeatureSet b = ExtractSiftFeatures(Frames().second);
+  size_t matches = 0;
+  for (auto _ : state) matches = MatchFeatures(a.descriptors, b.descriptors).size();
+  state.counters["features"] = static_cast<double>(a.size());
+  state.counters["matches"] = static_cast<double>(matches);
+}
+BENCHMARK(BM_MatchTwoFrames)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace piazza
+
+BENCHMARK_MAIN();
