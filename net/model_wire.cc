@@ -174,27 +174,25 @@ void ApplyModelJson(json& copy, const json& answer) {
   for (const json& id : answer.at("removed_cameras")) cameras.erase(id.get<image_t>());
   for (const json& camera : answer.at("cameras")) cameras[camera.at("image")] = camera;
 
-  struct Point {
-    std::array<double, 3> xyz;
-    std::array<int, 3> rgb;
-    uint32_t devices;
-  };
-  std::map<point3D_t, Point> points;
-  auto read = [](const json& block, std::map<point3D_t, Point>& into) {
+  std::map<point3D_t, WirePoint> points;
+  auto read = [&points](const json& block) {
     const json& ids = block.at("id");
     const json& xyz = block.at("xyz");
     const json& rgb = block.at("rgb");
     const json& devices = block.at("devices");
     for (size_t i = 0; i < ids.size(); ++i) {
-      into[ids[i].get<point3D_t>()] = {
-          {xyz[3 * i].get<double>(), xyz[3 * i + 1].get<double>(), xyz[3 * i + 2].get<double>()},
-          {rgb[3 * i].get<int>(), rgb[3 * i + 1].get<int>(), rgb[3 * i + 2].get<int>()},
-          devices[i].get<uint32_t>()};
+      WirePoint& point = points[ids[i].get<point3D_t>()];
+      point.id = ids[i].get<point3D_t>();
+      for (size_t k = 0; k < 3; ++k) {
+        point.xyz_milli[k] = std::llround(xyz[3 * i + k].get<double>() * 1000.0);
+        point.rgb[k] = rgb[3 * i + k].get<uint8_t>();
+      }
+      point.devices = devices[i].get<uint32_t>();
     }
   };
-  read(copy.at("points"), points);
+  read(copy.at("points"));
   for (const json& id : answer.at("removed_points")) points.erase(id.get<point3D_t>());
-  read(answer.at("points"), points);
+  read(answer.at("points"));
 
   json result = answer;
   result.erase("since");
@@ -204,17 +202,10 @@ void ApplyModelJson(json& copy, const json& answer) {
   json camera_list = json::array();
   for (auto& [id, camera] : cameras) camera_list.push_back(std::move(camera));
   result["cameras"] = std::move(camera_list);
-  std::vector<uint64_t> ids;
-  std::vector<double> xyz;
-  std::vector<int> rgb;
-  std::vector<uint32_t> devices;
-  for (const auto& [id, point] : points) {
-    ids.push_back(id);
-    xyz.insert(xyz.end(), point.xyz.begin(), point.xyz.end());
-    rgb.insert(rgb.end(), point.rgb.begin(), point.rgb.end());
-    devices.push_back(point.devices);
-  }
-  result["points"] = {{"id", ids}, {"xyz", xyz}, {"rgb", rgb}, {"devices", devices}};
+  std::vector<const WirePoint*> sorted;
+  sorted.reserve(points.size());
+  for (const auto& [id, point] : points) sorted.push_back(&point);
+  result["points"] = PointsToJson(sorted);
   copy = std::move(result);
 }
 

@@ -1,14 +1,14 @@
 // End to end on loopback: a real `piazza serve`, three `piazza phone` processes at once
 // (landscape and portrait phones with different intrinsics, one of them an invited
 // contributor) replaying synthetic videos through the frame selector (each view held for
-// three video frames, the first motion-blurred). The hub is killed with SIGKILL in the
-// middle of the uploads and restarted on the same port; the phones retry. At the end every
-// frame a phone had acknowledged is stored exactly once, and all but at most two are
-// registered (the arrival order, and with it the engine's result, differs on every run;
-// one CI run left one frame pending), in one model holding the cameras of all three
-// devices. Meanwhile a client follows the model with `model?since=V` deltas, and its copy
-// ends equal to the full model. SIGTERM then stops the hub cleanly and `piazza export`
-// writes the model offline.
+// three video frames, so most frames are not novel; blur is left to the selector's unit
+// tests). The hub is killed with SIGKILL in the middle of the uploads and restarted on the
+// same port; the phones retry. At the end every frame a phone had acknowledged is stored
+// exactly once, and all but at most two are registered (the arrival order, and with it the
+// engine's result, differs on every run; one CI run left one frame pending), in one model
+// holding the cameras of all three devices. Meanwhile a client follows the model with
+// `model?since=V` deltas, and its copy ends equal to the full model. SIGTERM then stops the
+// hub cleanly and `piazza export` writes the model offline.
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
@@ -100,11 +100,10 @@ TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
   const fs::path dir = testing::FreshTempDir("hub_e2e");
   const fs::path data = dir / "data";
   // Three phones walking 150 degrees each around the building, 22 frames apiece.
-  ASSERT_EQ(
-      RunChild({exe, "synth", "--output", (dir / "scene").string(), "--devices", "3", "--frames",
-                "22", "--arc", "150", "--seed", "2", "--no-depth", "--blurred", "--video"},
-               dir / "synth.log"),
-      0)
+  ASSERT_EQ(RunChild({exe, "synth", "--output", (dir / "scene").string(), "--devices", "3",
+                      "--frames", "22", "--arc", "150", "--seed", "2", "--no-depth", "--video"},
+                     dir / "synth.log", 900),
+            0)
       << ReadFileToString(dir / "synth.log");
   for (const std::string user : {"alice", "bob"}) {
     WriteFileAtomic(dir / (user + ".pw"), user + "-password\n");
