@@ -6,12 +6,34 @@
 #include <cstdio>
 #include <exception>
 
+#ifdef __GLIBC__
+#include <malloc.h>
+#endif
+
 #include "app/commands.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 #include "core/util/progress.h"
 
+namespace {
+
+// The engine allocates and frees image-sized buffers for every frame (SIFT's scale space of
+// a 1280 x 720 frame is tens of megabytes). glibc serves such blocks with mmap and gives
+// them back at once, so every frame pays the page faults of fresh zeroed memory again:
+// about half of SIFT's time in the pipeline. Keep them in the heap and keep freed memory
+// (up to 1 GiB) for the next frame. docs/benchmarks.md has the measurement.
+void TuneAllocator() {
+#ifdef __GLIBC__
+  mallopt(M_MMAP_THRESHOLD, 256 << 20);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  mallopt(M_TOP_PAD, 256 << 20);
+#endif
+}
+
+}  // namespace
+
 int main(int argc, char** argv) {
+  TuneAllocator();
   CLI::App app{"Piazza: collaborative 3D reconstruction from phones", "piazza"};
   std::string log_level = "info";
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
