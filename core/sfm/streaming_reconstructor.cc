@@ -283,8 +283,12 @@ void StreamingReconstructor::AfterRegistration(image_t image_id) {
   timer.Restart();
   BundleAdjustmentOptions local_options = options_.bundle_adjustment;
   local_options.max_num_iterations = options_.local_ba_max_iterations;
-  mapper_.AdjustLocalBundle(image_id, options_.mapper, local_options);
+  const BundleAdjustmentSummary local =
+      mapper_.AdjustLocalBundle(image_id, options_.mapper, local_options);
   times_.local_ba += timer.ElapsedSeconds();
+  spdlog::debug("local BA of {}: {} residuals, {} iterations, {:.3f} -> {:.3f} px, {:.3f} s",
+                reconstruction_.GetImage(image_id).name, local.num_residual_blocks,
+                local.num_iterations, local.initial_rms_px, local.final_rms_px, local.seconds);
   timer.Restart();
   std::set<point3D_t> local_points;
   for (const Point2D& p : reconstruction_.GetImage(image_id).points2D) {
