@@ -321,11 +321,12 @@ class PhoneClient::Impl {
       if (wait > 0) SleepFor(wait);
     }
     const std::string frame_id = prefix_ + name;
-    const auto [content_type, body] =
+    // Content type and body (not a structured binding: clang 14 cannot capture those).
+    const std::pair<std::string, std::string> multipart =
         BuildMultipart({{"metadata", "", "application/json", Metadata(frame_id, time).dump()},
                         {"image", name + ".jpg", "image/jpeg", bytes}});
     const auto response = WithRetry("upload " + frame_id, [&] {
-      return client_.Post(JobPath() + "/frames", content_type, body);
+      return client_.Post(JobPath() + "/frames", multipart.first, multipart.second);
     });
     if (response.status != 201 && response.status != 200) {
       Count([](PhoneProgress& p) { ++p.failed; });
