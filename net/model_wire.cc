@@ -209,26 +209,33 @@ void ApplyModelJson(json& copy, const json& answer) {
   copy = std::move(result);
 }
 
-std::shared_ptr<const WireModel> WireModelCache::Find(int64_t job_id, uint64_t version,
-                                                      size_t max_points) {
-  std::lock_guard lock(mutex_);
+std::shared_ptr<const WireModel> WireModelCache::FindLocked(int64_t job_id, uint64_t version,
+                                                            size_t max_points) {
   for (auto entry = entries_.begin(); entry != entries_.end(); ++entry) {
     if (entry->job_id == job_id && entry->model->version == version &&
         entry->model->max_points == max_points) {
-      entries_.splice(entries_.begin(), entries_, entry);
+      entries_.splice(entries_.begin(), entries_, entry);  // Now the most recently used.
       return entries_.front().model;
     }
   }
   return nullptr;
 }
 
+std::shared_ptr<const WireModel> WireModelCache::Find(int64_t job_id, uint64_t version,
+                                                      size_t max_points) {
+  std::lock_guard lock(mutex_);
+  return FindLocked(job_id, version, max_points);
+}
+
 std::shared_ptr<const WireModel> WireModelCache::Encode(int64_t job_id,
                                                         const ModelSnapshot& snapshot,
                                                         size_t max_points) {
   if (auto cached = Find(job_id, snapshot.version, max_points)) return cached;
-  // Encoded outside the lock: two polls of a new version may both encode it (same result).
+  // Encoded outside the lock; two polls of a new version may both encode it, and the first
+  // to finish is kept.
   auto model = std::make_shared<const WireModel>(EncodeModel(snapshot, max_points));
   std::lock_guard lock(mutex_);
+  if (auto cached = FindLocked(job_id, snapshot.version, max_points)) return cached;
   entries_.push_front({job_id, model});
   while (entries_.size() > capacity_) entries_.pop_back();
   return model;

@@ -73,6 +73,8 @@ class WireModelCache {
   std::shared_ptr<const WireModel> Find(int64_t job_id, uint64_t version, size_t max_points);
 
  private:
+  std::shared_ptr<const WireModel> FindLocked(int64_t job_id, uint64_t version,
+                                              size_t max_points);  // mutex_ held.
   struct Entry {
     int64_t job_id;
     std::shared_ptr<const WireModel> model;

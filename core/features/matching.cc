@@ -69,6 +69,15 @@ PIAZZA_AVX2 inline __m128 Reduce4(__m256 c0, __m256 c1, __m256 c2, __m256 c3) {
   return _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
 }
 
+// c0 += x0 y, c1 += x1 y, c2 += x2 y (inlined: the accumulators stay in registers).
+PIAZZA_AVX2 __attribute__((always_inline)) inline void Fma3(__m256 x0, __m256 x1, __m256 x2,
+                                                            __m256 y, __m256& c0, __m256& c1,
+                                                            __m256& c2) {
+  c0 = _mm256_fmadd_ps(x0, y, c0);
+  c1 = _mm256_fmadd_ps(x1, y, c1);
+  c2 = _mm256_fmadd_ps(x2, y, c2);
+}
+
 PIAZZA_AVX2 inline float Dot(const float* x, const float* y, int dim) {
   __m256 sum = _mm256_setzero_ps();
   for (int k = 0; k < dim; k += 8) {
@@ -101,22 +110,10 @@ PIAZZA_AVX2 void DotsAvx2Block(const float* a, int rows_a, const float* b, int r
         const __m256 x0 = _mm256_loadu_ps(a0 + k);
         const __m256 x1 = _mm256_loadu_ps(a1 + k);
         const __m256 x2 = _mm256_loadu_ps(a2 + k);
-        __m256 y = _mm256_loadu_ps(b0 + k);
-        c00 = _mm256_fmadd_ps(x0, y, c00);
-        c10 = _mm256_fmadd_ps(x1, y, c10);
-        c20 = _mm256_fmadd_ps(x2, y, c20);
-        y = _mm256_loadu_ps(b1 + k);
-        c01 = _mm256_fmadd_ps(x0, y, c01);
-        c11 = _mm256_fmadd_ps(x1, y, c11);
-        c21 = _mm256_fmadd_ps(x2, y, c21);
-        y = _mm256_loadu_ps(b2 + k);
-        c02 = _mm256_fmadd_ps(x0, y, c02);
-        c12 = _mm256_fmadd_ps(x1, y, c12);
-        c22 = _mm256_fmadd_ps(x2, y, c22);
-        y = _mm256_loadu_ps(b3 + k);
-        c03 = _mm256_fmadd_ps(x0, y, c03);
-        c13 = _mm256_fmadd_ps(x1, y, c13);
-        c23 = _mm256_fmadd_ps(x2, y, c23);
+        Fma3(x0, x1, x2, _mm256_loadu_ps(b0 + k), c00, c10, c20);
+        Fma3(x0, x1, x2, _mm256_loadu_ps(b1 + k), c01, c11, c21);
+        Fma3(x0, x1, x2, _mm256_loadu_ps(b2 + k), c02, c12, c22);
+        Fma3(x0, x1, x2, _mm256_loadu_ps(b3 + k), c03, c13, c23);
       }
       float* o = out + static_cast<size_t>(i) * stride + j;
       _mm_storeu_ps(o, Reduce4(c00, c01, c02, c03));
