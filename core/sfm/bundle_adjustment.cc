@@ -1,64 +1,39 @@
 #include "core/sfm/bundle_adjustment.h"
 
 #include <ceres/ceres.h>
-#include <ceres/rotation.h>
+#include <ceres/product_manifold.h>
 
+#include <algorithm>
+#include <array>
 #include <map>
 #include <thread>
+#include <unordered_set>
 
+#include "core/sfm/reprojection_cost.h"
 #include "core/util/check.h"
 #include "core/util/timer.h"
 
 namespace piazza {
 namespace {
 
-// Residual of one observation: projected minus observed pixel. Parameter blocks: the
-// rotation as an Eigen quaternion (x, y, z, w), the translation, the point and the camera
-// parameters in the model's order.
-template <typename CameraModel>
-struct ReprojectionCost {
-  explicit ReprojectionCost(const Eigen::Vector2d& observed) : observed_(observed) {}
-
-  template <typename T>
-  bool operator()(const T* rotation, const T* translation, const T* point, const T* params,
-                  T* residuals) const {
-    const Eigen::Map<const Eigen::Quaternion<T>> q(rotation);
-    const Eigen::Map<const Eigen::Matrix<T, 3, 1>> t(translation);
-    const Eigen::Map<const Eigen::Matrix<T, 3, 1>> x(point);
-    const Eigen::Matrix<T, 3, 1> in_cam = q * x + t;
-    T px, py;
-    CameraModel::ImgFromCam(params, in_cam[0] / in_cam[2], in_cam[1] / in_cam[2], &px, &py);
-    residuals[0] = px - T(observed_.x());
-    residuals[1] = py - T(observed_.y());
-    return true;
-  }
-
-  static ceres::CostFunction* Create(const Eigen::Vector2d& observed) {
-    return new ceres::AutoDiffCostFunction<ReprojectionCost, 2, 4, 3, 3, CameraModel::kNumParams>(
-        new ReprojectionCost(observed));
-  }
-
- private:
-  Eigen::Vector2d observed_;
-};
-
 // Residual of a gravity measurement: the measured direction taken to the world by the
 // image's rotation, minus the model's gravity direction, weighted. Parameter blocks: the
-// rotation (x, y, z, w) and the world gravity direction (on the unit sphere).
+// pose (quaternion x, y, z, w, then the translation, which it does not use) and the world
+// gravity direction (on the unit sphere).
 struct GravityCost {
   GravityCost(const Eigen::Vector3d& gravity_in_cam, double weight)
       : gravity_in_cam_(gravity_in_cam), weight_(weight) {}
 
   template <typename T>
-  bool operator()(const T* rotation, const T* gravity_in_world, T* residuals) const {
-    const Eigen::Map<const Eigen::Quaternion<T>> q(rotation);
+  bool operator()(const T* pose, const T* gravity_in_world, T* residuals) const {
+    const Eigen::Map<const Eigen::Quaternion<T>> q(pose);
     const Eigen::Matrix<T, 3, 1> in_world = q.conjugate() * gravity_in_cam_.cast<T>();
     for (int i = 0; i < 3; ++i) residuals[i] = T(weight_) * (in_world[i] - gravity_in_world[i]);
     return true;
   }
 
   static ceres::CostFunction* Create(const Eigen::Vector3d& gravity_in_cam, double weight) {
-    return new ceres::AutoDiffCostFunction<GravityCost, 3, 4, 3>(
+    return new ceres::AutoDiffCostFunction<GravityCost, 3, 7, 3>(
         new GravityCost(gravity_in_cam, weight));
   }
 
@@ -69,7 +44,7 @@ struct GravityCost {
 
 ceres::CostFunction* CreateReprojectionCost(CameraModelId model, const Eigen::Vector2d& xy) {
   return VisitCameraModel(model, [&](auto camera_model) -> ceres::CostFunction* {
-    return ReprojectionCost<decltype(camera_model)>::Create(xy);
+    return new ReprojectionCost<decltype(camera_model)>(xy);
   });
 }
 
@@ -100,21 +75,36 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   ceres::Problem::Options problem_options;
   problem_options.loss_function_ownership = ceres::TAKE_OWNERSHIP;
   problem_options.manifold_ownership = ceres::TAKE_OWNERSHIP;
+  // The blocks are built here from the model, each once: Ceres' checks for aliased or
+  // repeated blocks would only cost time.
+  problem_options.disable_all_safety_checks = true;
   ceres::Problem problem(problem_options);
 
+  // Each pose is one parameter block of 7 (rotation, then translation), copied out of the
+  // model and back after the solve: one block per image instead of two halves the cells of
+  // the reduced camera system that every point updates.
+  std::map<image_t, std::array<double, 7>> poses;
   std::set<image_t> images_in_problem;
-  std::set<point3D_t> points_in_problem;
+  std::unordered_set<point3D_t> points_in_problem;
   std::map<camera_t, int> camera_image_count;
   int num_residuals = 0;
+  ceres::LossFunction* loss = CreateLoss(options);  // Shared; the problem deletes it once.
 
+  auto pose_of = [&](image_t image_id) -> double* {
+    auto [it, added] = poses.try_emplace(image_id);
+    if (added) {
+      const Rigid3d& pose = reconstruction->GetImage(image_id).cam_from_world;
+      std::copy_n(pose.rotation.coeffs().data(), 4, it->second.data());
+      std::copy_n(pose.translation.data(), 3, it->second.data() + 4);
+    }
+    return it->second.data();
+  };
   auto add_observation = [&](image_t image_id, point2D_t idx, point3D_t point3D_id) {
     Image& image = reconstruction->GetImage(image_id);
     Camera& camera = reconstruction->GetCamera(image.camera_id);
     Point3D& point = reconstruction->GetPoint3D(point3D_id);
-    problem.AddResidualBlock(CreateReprojectionCost(camera.model_id, image.points2D[idx].xy),
-                             CreateLoss(options), image.cam_from_world.rotation.coeffs().data(),
-                             image.cam_from_world.translation.data(), point.xyz.data(),
-                             camera.params.data());
+    problem.AddResidualBlock(CreateReprojectionCost(camera.model_id, image.points2D[idx].xy), loss,
+                             pose_of(image_id), point.xyz.data(), camera.params.data());
     ++num_residuals;
     if (images_in_problem.insert(image_id).second) camera_image_count[image.camera_id]++;
     points_in_problem.insert(point3D_id);
@@ -140,25 +130,28 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     }
   }
   if (num_residuals == 0) {
+    delete loss;
     BundleAdjustmentSummary summary;
     summary.message = "no observations";
     return summary;
   }
 
-  // Poses.
+  // Poses: a unit quaternion and a translation; the gauge's second image keeps its largest
+  // translation coordinate.
   for (image_t image_id : images_in_problem) {
-    Image& image = reconstruction->GetImage(image_id);
-    double* rotation = image.cam_from_world.rotation.coeffs().data();
-    double* translation = image.cam_from_world.translation.data();
-    problem.SetManifold(rotation, new ceres::EigenQuaternionManifold);
+    double* pose = poses.at(image_id).data();
     if (extra_images.count(image_id) || config.constant_poses().count(image_id) ||
         config.IsGaugeFirst(image_id)) {
-      problem.SetParameterBlockConstant(rotation);
-      problem.SetParameterBlockConstant(translation);
+      problem.SetParameterBlockConstant(pose);
     } else if (config.IsGaugeSecond(image_id)) {
       int largest = 0;
-      image.cam_from_world.translation.cwiseAbs().maxCoeff(&largest);
-      problem.SetManifold(translation, new ceres::SubsetManifold(3, {largest}));
+      Eigen::Map<const Eigen::Vector3d>(pose + 4).cwiseAbs().maxCoeff(&largest);
+      problem.SetManifold(
+          pose, new ceres::ProductManifold<ceres::EigenQuaternionManifold, ceres::SubsetManifold>(
+                    ceres::EigenQuaternionManifold(), ceres::SubsetManifold(3, {largest})));
+    } else {
+      problem.SetManifold(pose, new ceres::ProductManifold<ceres::EigenQuaternionManifold,
+                                                           ceres::EuclideanManifold<3>>());
     }
   }
   // Points.
@@ -208,10 +201,8 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   }
   for (const auto& [image_id, entry] : config.gravity()) {
     if (!images_in_problem.count(image_id)) continue;
-    Image& image = reconstruction->GetImage(image_id);
     problem.AddResidualBlock(GravityCost::Create(entry.first, gravity_weight), nullptr,
-                             image.cam_from_world.rotation.coeffs().data(),
-                             world_gravity.at(entry.second).data());
+                             poses.at(image_id).data(), world_gravity.at(entry.second).data());
   }
 
   ceres::Solver::Options solver_options;
@@ -243,8 +234,11 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
 
   ceres::Solver::Summary ceres_summary;
   ceres::Solve(solver_options, &problem, &ceres_summary);
-  for (image_t image_id : images_in_problem) {
-    reconstruction->GetImage(image_id).cam_from_world.rotation.normalize();
+  for (const auto& [image_id, pose] : poses) {
+    Rigid3d& cam_from_world = reconstruction->GetImage(image_id).cam_from_world;
+    std::copy_n(pose.data(), 4, cam_from_world.rotation.coeffs().data());
+    std::copy_n(pose.data() + 4, 3, cam_from_world.translation.data());
+    cam_from_world.rotation.normalize();
   }
 
   BundleAdjustmentSummary summary;

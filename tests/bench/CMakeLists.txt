@@ -16,3 +16,6 @@ piazza_add_executable(render_bench
 piazza_add_executable(features_bench
   SOURCES features_bench.cc
   LIBS piazza_features piazza_synthetic benchmark::benchmark)
+piazza_add_executable(ba_bench
+  SOURCES ba_bench.cc
+  LIBS piazza_sfm benchmark::benchmark)

@@ -8,7 +8,10 @@
 #include <random>
 #include <sstream>
 
+#include <ceres/gradient_checker.h>
+
 #include "core/sfm/bundle_adjustment.h"
+#include "core/sfm/reprojection_cost.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -84,6 +87,32 @@ TEST(BundleAdjustmentTest, RecoversPerturbedSyntheticModel) {
   const PoseErrors errors = CompareToTruth(model, TruePoses(dataset.truth));
   EXPECT_LT(errors.max_rotation_deg, 1e-3);
   EXPECT_LT(errors.max_center_error, 1e-5 * scale);
+}
+
+// The hand-written Jacobians of the reprojection residual agree with numeric
+// differentiation for every camera model, with distortion and an off-centre point.
+TEST(ReprojectionCostTest, JacobiansMatchNumericDifferentiation) {
+  const Eigen::Quaterniond rotation =
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.4, Eigen::Vector3d(0.3, -1.0, 0.2).normalized()));
+  std::array<double, 7> pose = {rotation.x(), rotation.y(), rotation.z(), rotation.w(),
+                                0.2,          -0.1,         3.0};
+  std::array<double, 3> point = {0.7, -0.4, 1.5};
+  for (const CameraModelId model :
+       {CameraModelId::kSimplePinhole, CameraModelId::kPinhole, CameraModelId::kSimpleRadial,
+        CameraModelId::kRadial, CameraModelId::kOpenCV}) {
+    SCOPED_TRACE(CameraModelName(model));
+    std::vector<double> params = CameraModelInitialParams(model, 1000.0, 1280, 720);
+    for (const int idx : CameraModelExtraIdxs(model)) params[idx] = 0.03 * (idx % 2 ? 1 : -1);
+    VisitCameraModel(model, [&](auto camera_model) {
+      const ReprojectionCost<decltype(camera_model)> cost(Eigen::Vector2d(700.0, 300.0));
+      const std::vector<const ceres::Manifold*>* ambient = nullptr;  // Check all 7 pose values.
+      const ceres::GradientChecker checker(&cost, ambient, ceres::NumericDiffOptions());
+      const double* parameters[] = {pose.data(), point.data(), params.data()};
+      ceres::GradientChecker::ProbeResults results;
+      EXPECT_TRUE(checker.Probe(parameters, 1e-7, &results)) << results.error_log;
+      EXPECT_LT(results.maximum_relative_error, 1e-7);
+    });
+  }
 }
 
 struct RenderedDataset {
