@@ -68,6 +68,8 @@ void JobRuntime::Start() {
   }
   if (!reconstructor_)
     reconstructor_ = std::make_unique<StreamingReconstructor>(options_.streaming);
+  // A frame is announced as soon as the engine shows it, before its local adjustment.
+  reconstructor_->OnSnapshot([this] { UpdateFrameStates(); });
 
   std::set<std::string> known;
   for (const auto& [id, image] : reconstructor_->reconstruction().Images())
@@ -304,7 +306,8 @@ void JobRuntime::UpdateFrameStates() {
   if (!registered.empty()) {
     events_.Publish({job_.id, "frames_registered", {{"frames", registered}}});
   }
-  if (snapshot) {
+  if (snapshot && snapshot->version != announced_version_) {
+    announced_version_ = snapshot->version;
     events_.Publish({job_.id,
                      "model_updated",
                      {{"version", snapshot->version},

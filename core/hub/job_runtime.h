@@ -92,6 +92,7 @@ class JobRuntime {
   bool busy_ = false;
   bool finished_ = true;  // Final adjustment done since the last frame.
   size_t processed_ = 0;
+  uint64_t announced_version_ = 0;  // Model version of the last "model_updated" event.
   size_t since_checkpoint_ = 0;
   std::thread thread_;
 };

@@ -134,6 +134,7 @@ FolderReconstructionSummary ReconstructFolders(
     frames.push_back({{"name", frame.name},
                       {"status", result.status},
                       {"seconds", result.seconds},
+                      {"seconds_to_snapshot", result.seconds_to_snapshot},
                       {"model_images", snapshot->cameras.size()}});
     line.status = result.status;
     line.num_features = result.num_features;
@@ -188,7 +189,8 @@ FolderReconstructionSummary ReconstructFolders(
         {"triangulation", t.triangulation},
         {"local_ba", t.local_ba},
         {"global_ba", t.global_ba},
-        {"filtering", t.filtering}}},
+        {"filtering", t.filtering},
+        {"snapshot", t.snapshot}}},
       {"failed", failures},
       {"extra_models", extra_models},
       {"frames", frames},

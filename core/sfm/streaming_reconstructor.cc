@@ -68,7 +68,8 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
   PZ_CHECK(!frame.gravity || frame.gravity->allFinite())
       << "frame " << frame.name << " has a non-finite gravity";
   PZ_CHECK(names_.count(frame.name) == 0) << "frame " << frame.name << " was already added";
-  const Timer frame_timer;
+  arrival_.Restart();
+  arriving_seconds_to_snapshot_ = 0.0;
   FrameResult result;
   progress.ThrowIfCancelled();
 
@@ -103,6 +104,7 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
   }
   const image_t image_id = image.image_id;
   result.image_id = image_id;
+  arriving_ = image_id;
   reconstruction_.AddImage(std::move(image));
   graph_.AddImage(image_id, features.size());
   names_[frame.name] = image_id;
@@ -160,7 +162,12 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
   }
   if (RematchPending()) RetryPending();
   PublishSnapshot();
-  result.seconds = frame_timer.ElapsedSeconds();
+  arriving_ = kInvalidImageId;
+  result.seconds = arrival_.ElapsedSeconds();
+  result.seconds_to_snapshot = arriving_seconds_to_snapshot_;
+  if (result.seconds_to_snapshot == 0.0 && InLargestModel(image_id)) {
+    result.seconds_to_snapshot = result.seconds;
+  }
   return result;
 }
 
@@ -280,6 +287,12 @@ void StreamingReconstructor::AfterRegistration(image_t image_id) {
   Timer timer;
   mapper_.TriangulateImage(image_id, options_.mapper);
   times_.triangulation += timer.ElapsedSeconds();
+  // The arriving frame is shown at once with its pose from registration; the local
+  // adjustment below refines it and the next snapshot shows that.
+  if (image_id == arriving_ && arriving_seconds_to_snapshot_ == 0.0 && InLargestModel(image_id)) {
+    PublishSnapshot();
+    arriving_seconds_to_snapshot_ = arrival_.ElapsedSeconds();
+  }
   timer.Restart();
   BundleAdjustmentOptions local_options = options_.bundle_adjustment;
   local_options.max_num_iterations = options_.local_ba_max_iterations;
@@ -581,7 +594,15 @@ std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model) {
   return snapshot;
 }
 
+bool StreamingReconstructor::InLargestModel(image_t image_id) const {
+  const model_t model = mapper_.ModelOf(image_id);
+  if (model == kNoModel) return false;
+  const std::vector<model_t> models = ModelsBySize();
+  return model == models.front();
+}
+
 void StreamingReconstructor::PublishSnapshot() {
+  const Timer timer;
   auto snapshot = std::make_shared<ModelSnapshot>();
   snapshot->version = ++version_;
   snapshot->devices = reconstruction_.Devices();
@@ -602,8 +623,12 @@ void StreamingReconstructor::PublishSnapshot() {
     view.color = ColorOf(point);
     snapshot->points.push_back(std::move(view));
   }
-  std::lock_guard lock(snapshot_mutex_);
-  snapshot_ = std::move(snapshot);
+  {
+    std::lock_guard lock(snapshot_mutex_);
+    snapshot_ = std::move(snapshot);
+  }
+  times_.snapshot += timer.ElapsedSeconds();
+  if (on_snapshot_) on_snapshot_();
 }
 
 }  // namespace piazza

@@ -11,6 +11,7 @@
 #include <opencv2/core.hpp>
 
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -29,6 +30,7 @@
 #include "core/sfm/correspondence_graph.h"
 #include "core/sfm/incremental_mapper.h"
 #include "core/util/progress.h"
+#include "core/util/timer.h"
 
 namespace piazza {
 
@@ -80,7 +82,11 @@ struct FrameResult {
   std::string status;       // "registered", "initialised", "deferred: ..."
   size_t num_features = 0;
   size_t num_verified_pairs = 0;
-  double seconds = 0.0;
+  // From arrival to the first snapshot that shows the frame in the largest model (published
+  // as soon as it is registered and its points triangulated, before the local adjustment
+  // refines it); 0 when no snapshot during AddFrame showed it.
+  double seconds_to_snapshot = 0.0;
+  double seconds = 0.0;  // The whole of AddFrame: adjustments, retries and merges included.
 };
 
 // A compact, immutable view of the model for readers (GUI, web, phones).
@@ -121,7 +127,7 @@ ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id
 // Per-stage wall time, seconds.
 struct StageTimes {
   double extraction = 0, retrieval = 0, matching = 0, verification = 0, registration = 0,
-         triangulation = 0, local_ba = 0, global_ba = 0, filtering = 0;
+         triangulation = 0, local_ba = 0, global_ba = 0, filtering = 0, snapshot = 0;
 };
 
 class StreamingReconstructor {
@@ -136,6 +142,9 @@ class StreamingReconstructor {
   void Finish(const Progress& progress = {});
 
   std::shared_ptr<const ModelSnapshot> LatestSnapshot() const;
+  // Called on the thread that runs AddFrame/Finish right after each new snapshot (the hub
+  // tells phones and viewers then, without waiting for the rest of AddFrame).
+  void OnSnapshot(std::function<void()> listener) { on_snapshot_ = std::move(listener); }
 
   // Checkpoints: everything needed to go on later, in `dir`. Each frame's features are
   // written once (features/<image id>.bin); the rest (model, matches, pending frames) to
@@ -186,6 +195,7 @@ class StreamingReconstructor {
   size_t DropInconsistentImages(const std::set<image_t>& among = {});
   void MaybeGlobalAdjust(bool force);
   void PublishSnapshot();
+  bool InLargestModel(image_t image_id) const;
   std::vector<model_t> ModelsBySize() const;  // Largest first.
   std::array<uint8_t, 3> ColorOf(const Point3D& point) const;
 
@@ -208,10 +218,15 @@ class StreamingReconstructor {
   size_t rematch_cursor_ = 0;
   size_t images_at_last_global_ba_ = 0;
   StageTimes times_;
+  // The frame AddFrame is working on, and when it arrived.
+  image_t arriving_ = kInvalidImageId;
+  Timer arrival_;
+  double arriving_seconds_to_snapshot_ = 0.0;
 
   mutable std::mutex snapshot_mutex_;
   std::shared_ptr<const ModelSnapshot> snapshot_;
   uint64_t version_ = 0;
+  std::function<void()> on_snapshot_;
 };
 
 }  // namespace piazza

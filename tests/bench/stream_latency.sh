@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Streaming latency benchmark (a timed CLI run, not a unit test): renders a synthetic job of
 # DEVICES x FRAMES frames at 1280x720 (phones walking full circles, interleaved in capture
-# order), streams it through `piazza reconstruct`, and prints the median time from a frame's
-# arrival to the snapshot that contains it, per model size, with the peak memory.
+# order), streams it through `piazza reconstruct`, and prints per model size the time from a
+# frame's arrival to the first snapshot that shows it ("shown": registered and triangulated)
+# and to the end of its AddFrame ("adjusted": local adjustment, and any global adjustment or
+# merge it triggered, done), with the peak memory.
 #
 #   tests/bench/stream_latency.sh [BUILD_DIR] [WORK_DIR] [DEVICES] [FRAMES]
 #
@@ -32,15 +34,21 @@ frames = report["frames"]
 print(f"frames {report['images_total']}, registered {report['images_registered']}, "
       f"points {report['points']}, error {report['mean_reprojection_error_px']:.3f} px")
 print(f"wall {sys.argv[3]}, peak RSS {int(sys.argv[2]) / 1024:.0f} MB")
-print("frames in model | frames | median s | p90 s | max s")
+print("frames before | frames | shown: median s | p90 s | max s | adjusted: median s | p90 s | max s")
 edges = [0, 50, 100, 200, 400, 800, 1600]
+
+def stats(values):
+    values = sorted(values)
+    p90 = values[min(len(values) - 1, int(0.9 * len(values)))]
+    return f"{statistics.median(values):6.2f} | {p90:5.2f} | {values[-1]:5.2f}"
+
 for lo, hi in zip(edges, edges[1:]):
-    window = [f["seconds"] for i, f in enumerate(frames) if lo <= i < hi]
+    window = [f for i, f in enumerate(frames) if lo <= i < hi]
     if not window:
         continue
-    window.sort()
-    p90 = window[min(len(window) - 1, int(0.9 * len(window)))]
-    print(f"{lo:>4}-{hi:<4} | {len(window):>6} | {statistics.median(window):8.2f} | "
-          f"{p90:5.2f} | {window[-1]:5.2f}")
+    shown = [f["seconds_to_snapshot"] for f in window if f["seconds_to_snapshot"] > 0]
+    adjusted = [f["seconds"] for f in window]
+    print(f"{lo:>4}-{hi:<4} | {len(window):>6} | {stats(shown) if shown else '-'} | "
+          f"{stats(adjusted)}")
 PY
 echo "work folder: $work"

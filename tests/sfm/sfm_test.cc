@@ -165,14 +165,39 @@ synthetic::SyntheticOptions BuildingWalk(int num_phones) {
   return options;
 }
 
+// What AddFrame returned for one frame, and the snapshots published meanwhile.
+struct FrameTrace {
+  FrameResult result;
+  int snapshots = 0;          // Published during AddFrame.
+  int first_showing_it = -1;  // Index among them of the first that contains the frame.
+};
+
 // Streams every frame (with its true intrinsics, held fixed) and finishes.
 std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
-    const RenderedDataset& rendered) {
+    const RenderedDataset& rendered, std::vector<FrameTrace>* traces = nullptr) {
   StreamingOptions streaming;
   streaming.bundle_adjustment.refine_focal_length = false;
   streaming.bundle_adjustment.refine_extra_params = false;
   auto reconstructor = std::make_unique<StreamingReconstructor>(streaming);
-  for (const FrameInput& frame : rendered.frames) reconstructor->AddFrame(frame);
+  FrameTrace trace;
+  const std::string* arriving = nullptr;
+  reconstructor->OnSnapshot([&] {
+    if (arriving == nullptr) return;
+    const auto snapshot = reconstructor->LatestSnapshot();
+    const bool shown =
+        std::any_of(snapshot->cameras.begin(), snapshot->cameras.end(),
+                    [&](const ModelSnapshot::CameraView& c) { return c.name == *arriving; });
+    if (shown && trace.first_showing_it < 0) trace.first_showing_it = trace.snapshots;
+    ++trace.snapshots;
+  });
+  for (const FrameInput& frame : rendered.frames) {
+    trace = {};
+    arriving = &frame.name;
+    trace.result = reconstructor->AddFrame(frame);
+    arriving = nullptr;
+    if (traces) traces->push_back(trace);
+  }
+  reconstructor->OnSnapshot({});
   reconstructor->Finish();
   return reconstructor;
 }
@@ -181,8 +206,22 @@ std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
 // registers and the poses match the truth after a similarity alignment.
 TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
-  const auto reconstructor = ReconstructWithKnownCameras(rendered);
+  std::vector<FrameTrace> traces;
+  const auto reconstructor = ReconstructWithKnownCameras(rendered, &traces);
   ASSERT_EQ(reconstructor->NumModels(), 1u);
+  // A frame that registers on arrival is shown before its local adjustment: a first
+  // snapshot with it, then the adjusted one at the end of AddFrame.
+  int registered_on_arrival = 0;
+  for (const FrameTrace& trace : traces) {
+    if (trace.result.status != "registered") continue;
+    ++registered_on_arrival;
+    SCOPED_TRACE(trace.result.image_id);
+    EXPECT_EQ(trace.first_showing_it, 0);
+    EXPECT_GE(trace.snapshots, 2);
+    EXPECT_GT(trace.result.seconds_to_snapshot, 0.0);
+    EXPECT_LT(trace.result.seconds_to_snapshot, trace.result.seconds);
+  }
+  EXPECT_GE(registered_on_arrival, 18);  // 22 frames; the first ones start the model.
   const Reconstruction model = reconstructor->Model();
   const ModelStatistics stats = model.Statistics();
   const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
