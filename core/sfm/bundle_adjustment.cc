@@ -60,6 +60,18 @@ ceres::LossFunction* CreateLoss(const BundleAdjustmentOptions& options) {
   return nullptr;
 }
 
+// Ends a solve early when its owner asks.
+class StopCallback final : public ceres::IterationCallback {
+ public:
+  explicit StopCallback(const std::function<bool()>& should_stop) : should_stop_(should_stop) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    return should_stop_() ? ceres::SOLVER_ABORT : ceres::SOLVER_CONTINUE;
+  }
+
+ private:
+  const std::function<bool()>& should_stop_;
+};
+
 }  // namespace
 
 bool BundleAdjustmentOptions::Check() const {
@@ -229,6 +241,8 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     solver_options.linear_solver_type = ceres::ITERATIVE_SCHUR;
     solver_options.preconditioner_type = ceres::SCHUR_JACOBI;
   }
+  StopCallback stop(options.should_stop);
+  if (options.should_stop) solver_options.callbacks.push_back(&stop);
   solver_options.logging_type = ceres::SILENT;
   solver_options.minimizer_progress_to_stdout = false;
 

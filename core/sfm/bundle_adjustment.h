@@ -3,6 +3,7 @@
 // (calibration groups = cameras) and 3D points by minimising robustified reprojection errors
 // (Triggs et al., "Bundle Adjustment — A Modern Synthesis", 1999).
 
+#include <functional>
 #include <map>
 #include <set>
 #include <string>
@@ -30,6 +31,8 @@ struct BundleAdjustmentOptions {
   // the angle between an image's measured and its model's gravity direction that weighs as
   // much as one pixel of reprojection error, degrees.
   double gravity_sigma_deg = 2.0;
+  // Asked after every iteration; true stops the solve (the result is then not usable).
+  std::function<bool()> should_stop;
   bool Check() const;
 };
 

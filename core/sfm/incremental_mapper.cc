@@ -673,6 +673,10 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
 BundleAdjustmentSummary IncrementalMapper::AdjustGlobalBundle(
     const BundleAdjustmentOptions& ba_options) {
   if (model_of_.size() < 2) return {};
+  return RunBundleAdjustment(ba_options, GlobalBundleConfig(), reconstruction_);
+}
+
+BundleAdjustmentConfig IncrementalMapper::GlobalBundleConfig() const {
   BundleAdjustmentConfig config;
   for (const auto& [image_id, model] : model_of_) config.AddImage(image_id);
   for (const auto& [model, size] : ModelSizes()) {
@@ -680,7 +684,7 @@ BundleAdjustmentSummary IncrementalMapper::AdjustGlobalBundle(
     config.FixGauge(first, second);
   }
   AddGravityPriors(&config);
-  return RunBundleAdjustment(ba_options, config, reconstruction_);
+  return config;
 }
 
 void IncrementalMapper::AddGravityPriors(BundleAdjustmentConfig* config) const {

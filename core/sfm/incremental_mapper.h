@@ -117,6 +117,8 @@ class IncrementalMapper {
   BundleAdjustmentSummary AdjustLocalBundle(image_t image_id, const MapperOptions& options,
                                             const BundleAdjustmentOptions& ba_options);
   BundleAdjustmentSummary AdjustGlobalBundle(const BundleAdjustmentOptions& ba_options);
+  // The global problem: every registered image, each model's gauge, the gravity priors.
+  BundleAdjustmentConfig GlobalBundleConfig() const;
 
   // Removes observations with large reprojection errors and points with small triangulation
   // angles among `point3D_ids` (all points when empty). Returns observations removed.

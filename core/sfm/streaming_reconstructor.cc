@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <cmath>
 
 #include "core/util/check.h"
 #include "core/util/thread_pool.h"
@@ -16,7 +17,8 @@ bool StreamingOptions::Check() const {
          num_retrieved_images >= 1 && num_sequential_images >= 0 && global_ba_growth > 1.0 &&
          global_ba_min_images >= 2 && max_rematched_per_frame >= 0 &&
          rematch_after_new_images >= 1 && local_ba_max_iterations >= 1 &&
-         global_ba_max_iterations >= 1 && global_ba_function_tolerance >= 0;
+         global_ba_max_iterations >= 1 && global_ba_function_tolerance >= 0 &&
+         background_ba_apply_after > 0 && background_ba_threads >= 1;
 }
 
 StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
@@ -26,6 +28,13 @@ StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
       groups_(options.calibration) {
   PZ_CHECK(options_.Check()) << "invalid streaming reconstruction options";
   PublishSnapshot();
+}
+
+StreamingReconstructor::~StreamingReconstructor() {
+  if (background_) {
+    background_->stop = true;
+    background_->done.wait();
+  }
 }
 
 device_t StreamingReconstructor::DeviceFor(const Device& device) {
@@ -161,6 +170,9 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
     result.status = "deferred: " + pending_[image_id];
   }
   if (RematchPending()) RetryPending();
+  if (background_ && names_.size() >= background_->apply_at_frames) {
+    CollectBackgroundAdjustment(false);
+  }
   PublishSnapshot();
   arriving_ = kInvalidImageId;
   result.seconds = arrival_.ElapsedSeconds();
@@ -327,6 +339,7 @@ size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& a
     const std::string reason = "unregistered: pose disagreed with its neighbours by " +
                                std::to_string(worst->second) + " deg";
     spdlog::debug("{} {}", reconstruction_.GetImage(worst->first).name, reason);
+    ++structure_changes_;
     for (const image_t id : mapper_.DeregisterImage(worst->first)) {
       pending_[id] = id == worst->first ? reason : "unregistered: its model lost its other images";
       ++dropped;
@@ -398,6 +411,7 @@ bool StreamingReconstructor::MergePair(model_t a, model_t b) {
   const bool merged = mapper_.MergeModels(into, from, options_.mapper);
   times_.registration += timer.ElapsedSeconds();
   if (!merged) return false;
+  ++structure_changes_;
   spdlog::debug("merged model {} ({} images) into model {} ({} images)", from, sizes[from], into,
                 sizes[into]);
   MaybeGlobalAdjust(true);
@@ -439,14 +453,26 @@ void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
                      options_.global_ba_growth * static_cast<double>(images_at_last_global_ba_))) {
     return;
   }
+  if (options_.background_global_ba && !finishing_) {
+    // After a merge (forced) the running one started from models that no longer exist.
+    if (force) CollectBackgroundAdjustment(/*discard=*/true);
+    if (!background_) StartBackgroundAdjustment();
+    return;
+  }
+  CollectBackgroundAdjustment(/*discard=*/true);  // This one supersedes it.
   Timer timer;
   BundleAdjustmentOptions growing = options_.bundle_adjustment;
   growing.max_num_iterations = options_.global_ba_max_iterations;
   growing.function_tolerance = options_.global_ba_function_tolerance;
   mapper_.AdjustGlobalBundle(growing);
   times_.global_ba += timer.ElapsedSeconds();
+  images_at_last_global_ba_ = registered;
+  AfterGlobalAdjustment();
+}
+
+void StreamingReconstructor::AfterGlobalAdjustment() {
   const size_t dropped = DropInconsistentImages();
-  timer.Restart();
+  Timer timer;
   mapper_.FilterPoints(options_.mapper);
   times_.filtering += timer.ElapsedSeconds();
   // Retriangulate: keypoints that failed earlier checks may pass with refined poses.
@@ -455,12 +481,117 @@ void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
     if (image.registered) mapper_.TriangulateImage(id, options_.mapper);
   }
   times_.triangulation += timer.ElapsedSeconds();
-  images_at_last_global_ba_ = registered;
   if (dropped > 0) RetryPending();
+}
+
+void StreamingReconstructor::StartBackgroundAdjustment() {
+  const size_t registered = mapper_.NumRegisteredImages();
+  auto job = std::make_unique<BackgroundAdjustment>();
+  job->model = reconstruction_;
+  job->config = mapper_.GlobalBundleConfig();
+  job->structure = structure_changes_;
+  job->previous_images = images_at_last_global_ba_;
+  job->apply_at_frames =
+      names_.size() +
+      std::max<size_t>(2, static_cast<size_t>(std::ceil(options_.background_ba_apply_after *
+                                                        static_cast<double>(registered))));
+  images_at_last_global_ba_ = registered;
+  BundleAdjustmentOptions growing = options_.bundle_adjustment;
+  growing.max_num_iterations = options_.global_ba_max_iterations;
+  growing.function_tolerance = options_.global_ba_function_tolerance;
+  growing.num_threads = options_.background_ba_threads;
+  BackgroundAdjustment* raw = job.get();
+  growing.should_stop = [raw] { return raw->stop.load(); };
+  spdlog::debug("global adjustment of {} images started beside the frames, taken in at frame {}",
+                registered, job->apply_at_frames);
+  job->done = std::async(std::launch::async, [raw, growing] {
+    return RunBundleAdjustment(growing, raw->config, &raw->model);
+  });
+  background_ = std::move(job);
+}
+
+void StreamingReconstructor::CollectBackgroundAdjustment(bool discard) {
+  if (!background_) return;
+  const std::unique_ptr<BackgroundAdjustment> job = std::move(background_);
+  if (discard) job->stop = true;
+  Timer timer;
+  const BundleAdjustmentSummary summary = job->done.get();
+  times_.global_ba += timer.ElapsedSeconds();  // What the frame path waited.
+  times_.global_ba_background += summary.seconds;
+  if (discard || !summary.usable || job->structure != structure_changes_) {
+    spdlog::debug("background global adjustment dropped: {}",
+                  discard           ? "superseded"
+                  : !summary.usable ? summary.message
+                                    : "models merged or lost images meanwhile");
+    if (!discard) images_at_last_global_ba_ = job->previous_images;  // Due again.
+    return;
+  }
+  timer.Restart();
+  const Reconstruction& adjusted = job->model;
+  // Each adjusted image moves its surroundings by new-world-from-old-world.
+  std::map<image_t, Rigid3d> correction;
+  for (const auto& [id, image] : adjusted.Images()) {
+    if (!image.registered) continue;
+    Image& live = reconstruction_.GetImage(id);
+    if (!live.registered) continue;
+    correction[id] = image.cam_from_world.Inverse() * live.cam_from_world;
+    live.cam_from_world = image.cam_from_world;
+  }
+  // Images registered meanwhile keep their pose relative to their best-connected adjusted
+  // neighbour of the same model (none: a model started meanwhile, left as it is).
+  std::map<image_t, Rigid3d> added;
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    if (!image.registered || correction.count(id)) continue;
+    const model_t model = mapper_.ModelOf(id);
+    image_t best = kInvalidImageId;
+    size_t best_count = 0;
+    for (const auto& [other, count] : graph_.Neighbours(id)) {
+      if (count > best_count && correction.count(other) && mapper_.ModelOf(other) == model) {
+        best = other;
+        best_count = count;
+      }
+    }
+    if (best == kInvalidImageId) continue;
+    added[id] = correction.at(best);
+    Rigid3d& pose = reconstruction_.GetImage(id).cam_from_world;
+    pose = pose * correction.at(best).Inverse();
+  }
+  correction.merge(added);
+  for (const auto& [id, camera] : adjusted.Cameras()) {
+    reconstruction_.GetCamera(id).params = camera.params;
+  }
+  // Points: the adjusted position, or (new ones) moved with their first corrected observer.
+  for (const auto& [id, point] : reconstruction_.Points3D()) {
+    Point3D& live = reconstruction_.GetPoint3D(id);
+    if (adjusted.ExistsPoint3D(id)) {
+      live.xyz = adjusted.GetPoint3D(id).xyz;
+      continue;
+    }
+    for (const TrackElement& e : point.track) {
+      if (const auto it = correction.find(e.image_id); it != correction.end()) {
+        live.xyz = it->second * live.xyz;
+        break;
+      }
+    }
+  }
+  reconstruction_.UpdatePointErrors();
+  times_.global_ba += timer.ElapsedSeconds();
+  ++times_.background_adjustments_applied;
+  spdlog::debug("background global adjustment taken in: {} images, {:.3f} -> {:.3f} px, {:.2f} s",
+                job->config.images().size(), summary.initial_rms_px, summary.final_rms_px,
+                summary.seconds);
+  AfterGlobalAdjustment();
 }
 
 void StreamingReconstructor::Finish(const Progress& progress) {
   progress.BeginStage("final adjustment", 3);
+  CollectBackgroundAdjustment(false);
+  // From here on every adjustment runs in place (also when cancelled half-way).
+  finishing_ = true;
+  const struct Reset {
+    bool& flag;
+    ~Reset() { flag = false; }
+  } reset{finishing_};
   // Models that could not be merged with the largest give their frames back: one by one they
   // may join it (registering needs fewer shared points than merging); the rest form models
   // again below.
@@ -472,6 +603,7 @@ void StreamingReconstructor::Finish(const Progress& progress) {
     }
     for (const image_t member : members) {
       if (mapper_.ModelOf(member) == kNoModel) continue;  // Went with the model's last image.
+      ++structure_changes_;
       for (const image_t id : mapper_.DeregisterImage(member)) {
         pending_[id] = "in a model that did not merge";
       }

@@ -10,8 +10,10 @@
 
 #include <opencv2/core.hpp>
 
+#include <atomic>
 #include <filesystem>
 #include <functional>
+#include <future>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -58,6 +60,15 @@ struct StreamingOptions {
   int global_ba_max_iterations = 50;
   double global_ba_function_tolerance = 1e-5;
   int global_ba_min_images = 5;
+  // Global adjustments of the growing model run on a copy of it, on their own thread, while
+  // frames keep arriving. The result is taken in once `background_ba_apply_after` times the
+  // model's size (at least 2) frames have arrived since it started, waiting for it then if
+  // need be, so the outcome does not depend on timing; images and points added meanwhile move
+  // with their best-connected adjusted neighbour. It is dropped when models merged or lost
+  // images meanwhile (a merge starts a new one). Those in Finish run in place.
+  bool background_global_ba = true;
+  double background_ba_apply_after = 0.15;
+  int background_ba_threads = 1;
   bool Check() const;
 };
 
@@ -128,11 +139,18 @@ ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id
 struct StageTimes {
   double extraction = 0, retrieval = 0, matching = 0, verification = 0, registration = 0,
          triangulation = 0, local_ba = 0, global_ba = 0, filtering = 0, snapshot = 0;
+  // Global adjustments on the background thread (not in any frame's time, except for the
+  // wait in global_ba when a frame had to wait for one), and how many were taken in.
+  double global_ba_background = 0;
+  size_t background_adjustments_applied = 0;
 };
 
 class StreamingReconstructor {
  public:
   explicit StreamingReconstructor(const StreamingOptions& options = {});
+  ~StreamingReconstructor();  // Stops a background adjustment and waits for it.
+  StreamingReconstructor(const StreamingReconstructor&) = delete;
+  StreamingReconstructor& operator=(const StreamingReconstructor&) = delete;
 
   // Processes one frame: features, retrieval, matching and verification, then initialise or
   // register (or defer), triangulate, adjust; retries deferred frames after a change and
@@ -194,6 +212,12 @@ class StreamingReconstructor {
   // the pending frames. Returns how many.
   size_t DropInconsistentImages(const std::set<image_t>& among = {});
   void MaybeGlobalAdjust(bool force);
+  // Filtering, pose checks and retriangulation after a global adjustment.
+  void AfterGlobalAdjustment();
+  void StartBackgroundAdjustment();
+  // Waits for the background adjustment and takes its result in (unless `discard`, or the
+  // models changed meanwhile).
+  void CollectBackgroundAdjustment(bool discard);
   void PublishSnapshot();
   bool InLargestModel(image_t image_id) const;
   std::vector<model_t> ModelsBySize() const;  // Largest first.
@@ -227,6 +251,19 @@ class StreamingReconstructor {
   std::shared_ptr<const ModelSnapshot> snapshot_;
   uint64_t version_ = 0;
   std::function<void()> on_snapshot_;
+
+  struct BackgroundAdjustment {
+    Reconstruction model;  // The copy being adjusted.
+    BundleAdjustmentConfig config;
+    std::future<BundleAdjustmentSummary> done;
+    std::atomic<bool> stop{false};
+    size_t apply_at_frames = 0;  // Taken in when this many frames have arrived.
+    uint64_t structure = 0;      // structure_changes_ when it started.
+    size_t previous_images = 0;  // images_at_last_global_ba_ before it started.
+  };
+  std::unique_ptr<BackgroundAdjustment> background_;
+  uint64_t structure_changes_ = 0;  // Merges, and registered images removed.
+  bool finishing_ = false;          // In Finish: adjustments run in place.
 };
 
 }  // namespace piazza

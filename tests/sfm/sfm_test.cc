@@ -323,6 +323,9 @@ TEST(StreamingReconstructorTest, ThreePhonesSelfCalibrateIntoOneAccurateModel) {
   EXPECT_EQ(model.Cameras().size(), 3u);  // One calibration group per device and session.
   EXPECT_LT(stats.mean_reprojection_error, 0.5);
   EXPECT_LT(errors.max_rotation_deg, 0.1);
+  // The growing model's global adjustments ran beside the frames and were taken in (66
+  // frames from 5 registered images at 1.3x growth: about ten).
+  EXPECT_GE(reconstructor.stage_times().background_adjustments_applied, 5u);
   EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
   for (const auto& [id, camera] : model.Cameras()) {
     for (const auto& [image_id, image] : model.Images()) {
