@@ -75,7 +75,10 @@ void RegisterReconstructCommand(CLI::App& app) {
   command->add_option("--calibration", args->calibration, "per-device or per-image")
       ->check(CLI::IsMember({"per-device", "per-image"}))
       ->capture_default_str();
-  command->add_option("--focal-px", args->focal_px, "Focal length prior in pixels")
+  command
+      ->add_option("--focal-px", args->focal_px,
+                   "Focal length prior in pixels (default: from each photo's EXIF block, else 1.2 "
+                   "x the longer side)")
       ->check(CLI::PositiveNumber);
   command->add_option("--max-image-size", args->max_image_size, "Longer side for features")
       ->check(CLI::Range(64, 100000))

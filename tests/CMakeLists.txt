@@ -6,6 +6,7 @@ piazza_add_gtest(geometry_test SOURCES geometry/geometry_test.cc LIBS piazza_geo
 piazza_add_gtest(scene_test
   SOURCES
     scene/colmap_io_test.cc
+    scene/exif_test.cc
     scene/ply_io_test.cc
     scene/reconstruction_test.cc
     scene/test_paths.h

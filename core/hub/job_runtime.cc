@@ -9,6 +9,7 @@
 #include <future>
 #include <set>
 
+#include "core/scene/exif.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -243,6 +244,13 @@ FrameInput JobRuntime::LoadFrame(const FrameRecord& record) {
   input.session = static_cast<session_t>(record.session_id);
   input.capture_time = record.capture_time;
   input.focal_px = record.focal_px;
+  if (!input.focal_px) {  // The phone sent none: the photo's EXIF block, when it has one.
+    if (const auto exif = ReadExifFocal(std::span<const uint8_t>(
+            reinterpret_cast<const uint8_t*>(bytes.data()), bytes.size()))) {
+      input.focal_px = ExifFocalPx(*exif, static_cast<size_t>(input.image.cols),
+                                   static_cast<size_t>(input.image.rows));
+    }
+  }
   input.gravity = GravityFromMetadata(record.metadata);
   return input;
 }

@@ -3,6 +3,7 @@ piazza_add_library(piazza_scene
     camera.cc
     colmap_io.cc
     device.cc
+    exif.cc
     ply_io.cc
     point_cloud.cc
     reconstruction.cc

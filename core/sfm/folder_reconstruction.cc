@@ -4,8 +4,11 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <algorithm>
+#include <optional>
+#include <span>
 
 #include "core/scene/colmap_io.h"
+#include "core/scene/exif.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/util/file.h"
 #include "core/util/timer.h"
@@ -119,7 +122,20 @@ FolderReconstructionSummary ReconstructFolders(
     FrameInput frame;
     frame.name = fs::relative(*file, source->root).generic_string();
     line.name = frame.name;
-    frame.image = cv::imread(file->string(), cv::IMREAD_COLOR);
+    // Read once: the pixels, and the focal length the EXIF block records.
+    std::string bytes;
+    try {
+      bytes = ReadFileToString(*file);
+    } catch (const IoError&) {
+      bytes.clear();
+    }
+    const std::span<const uint8_t> data(reinterpret_cast<const uint8_t*>(bytes.data()),
+                                        bytes.size());
+    if (!bytes.empty()) {
+      frame.image = cv::imdecode(
+          cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<uint8_t*>(data.data())),
+          cv::IMREAD_COLOR);
+    }
     if (frame.image.empty()) {
       failures.push_back({{"name", frame.name}, {"reason", "unreadable image"}});
       line.status = "unreadable image, skipped";
@@ -128,13 +144,23 @@ FolderReconstructionSummary ReconstructFolders(
     }
     frame.device = DeviceFromName(source->device);
     frame.capture_time = static_cast<double>(done);
-    if (args.focal_px > 0) frame.focal_px = args.focal_px;
+    std::optional<double> exif_focal;
+    if (const auto exif = ReadExifFocal(data)) {
+      exif_focal = ExifFocalPx(*exif, static_cast<size_t>(frame.image.cols),
+                               static_cast<size_t>(frame.image.rows));
+    }
+    if (args.focal_px > 0) {
+      frame.focal_px = args.focal_px;
+    } else if (exif_focal) {
+      frame.focal_px = exif_focal;
+    }
     const FrameResult result = reconstructor.AddFrame(frame);
     const auto snapshot = reconstructor.LatestSnapshot();
     frames.push_back({{"name", frame.name},
                       {"status", result.status},
                       {"seconds", result.seconds},
                       {"seconds_to_snapshot", result.seconds_to_snapshot},
+                      {"exif_focal_px", exif_focal ? nlohmann::json(*exif_focal) : nullptr},
                       {"model_images", snapshot->cameras.size()}});
     line.status = result.status;
     line.num_features = result.num_features;
