@@ -748,13 +748,19 @@ void StreamingReconstructor::PublishSnapshot() {
     snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
                                  image.cam_from_world, reconstruction_.GetCamera(image.camera_id)});
   }
-  snapshot->points.reserve(reconstruction_.Points3D().size());
-  for (auto& [id, point] : reconstruction_.Points3D()) {
-    if (mapper_.ModelOfPoint(id) != shown) continue;
-    ModelSnapshot::PointView view = MakePointView(reconstruction_, id, point);
-    view.color = ColorOf(point);
-    snapshot->points.push_back(std::move(view));
+  // The point views (tens of thousands, each with its sorted device and image lists) are
+  // built on the shared pool.
+  std::vector<std::pair<point3D_t, const Point3D*>> points;
+  points.reserve(reconstruction_.Points3D().size());
+  for (const auto& [id, point] : reconstruction_.Points3D()) {
+    if (mapper_.ModelOfPoint(id) == shown) points.emplace_back(id, &point);
   }
+  snapshot->points.resize(points.size());
+  ThreadPool::Shared().ParallelFor(0, points.size(), [&](size_t i) {
+    ModelSnapshot::PointView& view = snapshot->points[i];
+    view = MakePointView(reconstruction_, points[i].first, *points[i].second);
+    view.color = ColorOf(*points[i].second);
+  });
   {
     std::lock_guard lock(snapshot_mutex_);
     snapshot_ = std::move(snapshot);
