@@ -83,7 +83,16 @@ BundleAdjustmentOptions TenIterations() {
   return options;
 }
 
-void Report(benchmark::State& state, const BundleAdjustmentSummary& summary) {
+// Times ten iterations on a fresh copy of `start` per round (the copy is not timed).
+void AdjustCopies(benchmark::State& state, const Reconstruction& start,
+                  const BundleAdjustmentConfig& config) {
+  BundleAdjustmentSummary summary;
+  for (auto _ : state) {
+    state.PauseTiming();
+    Reconstruction model = start;
+    state.ResumeTiming();
+    summary = RunBundleAdjustment(TenIterations(), config, &model);
+  }
   state.counters["residuals"] = summary.num_residual_blocks;
   state.counters["iterations"] = summary.num_iterations;
   state.counters["rms_px"] = summary.final_rms_px;
@@ -95,14 +104,7 @@ void BM_GlobalBundle(benchmark::State& state) {
   BundleAdjustmentConfig config;
   for (const auto& [id, image] : start.Images()) config.AddImage(id);
   config.FixGauge(1, 2);
-  BundleAdjustmentSummary summary;
-  for (auto _ : state) {
-    state.PauseTiming();
-    Reconstruction model = start;
-    state.ResumeTiming();
-    summary = RunBundleAdjustment(TenIterations(), config, &model);
-  }
-  Report(state, summary);
+  AdjustCopies(state, start, config);
 }
 BENCHMARK(BM_GlobalBundle)
     ->Arg(60)
@@ -120,14 +122,7 @@ void BM_LocalBundle(benchmark::State& state) {
   for (const Point2D& p : start.GetImage(newest).points2D) {
     if (p.HasPoint3D()) config.AddVariablePoint(p.point3D_id);
   }
-  BundleAdjustmentSummary summary;
-  for (auto _ : state) {
-    state.PauseTiming();
-    Reconstruction model = start;
-    state.ResumeTiming();
-    summary = RunBundleAdjustment(TenIterations(), config, &model);
-  }
-  Report(state, summary);
+  AdjustCopies(state, start, config);
 }
 BENCHMARK(BM_LocalBundle)->Unit(benchmark::kMillisecond)->UseRealTime();
 

@@ -115,16 +115,21 @@ class ExifWriter {
   std::vector<uint8_t> tiff_;
 };
 
+// A 4.25 mm lens on a sensor with 1000 pixels per cm (1 um pixels).
+ExifWriter::Fields LensWithPlaneResolution() {
+  ExifWriter::Fields fields;
+  fields.focal_num = 425;
+  fields.focal_den = 100;
+  fields.plane_num = 10000;
+  fields.unit = 3;
+  return fields;
+}
+
 TEST(ExifTest, FocalFromThePlaneResolutionInBothByteOrders) {
   for (const bool little : {true, false}) {
     SCOPED_TRACE(little ? "II" : "MM");
     ExifWriter writer(little);
-    // 4.25 mm lens, 1000 pixels per cm on the sensor (1 um pixels), 4000 x 3000 written.
-    ExifWriter::Fields fields;
-    fields.focal_num = 425;
-    fields.focal_den = 100;
-    fields.plane_num = 10000;
-    fields.unit = 3;
+    ExifWriter::Fields fields = LensWithPlaneResolution();  // Written at 4000 x 3000.
     fields.pixel_width = 4000;
     fields.pixel_height = 3000;
     fields.focal_35mm = 26;
@@ -154,12 +159,7 @@ TEST(ExifTest, FocalFromThe35mmEquivalentByTheDiagonal) {
 
 TEST(ExifTest, MissingTruncatedOrImplausibleGivesNothing) {
   ExifWriter writer(false);
-  ExifWriter::Fields fields;
-  fields.focal_num = 425;
-  fields.focal_den = 100;
-  fields.plane_num = 10000;
-  fields.unit = 3;
-  const std::vector<uint8_t> good = writer.Jpeg(fields);
+  const std::vector<uint8_t> good = writer.Jpeg(LensWithPlaneResolution());
   ASSERT_TRUE(ReadExifFocal(good));
   // Every truncation of the file, and every single corrupted byte: no throw, no read outside
   // the buffer (the sanitizer build would see one).
