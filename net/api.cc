@@ -1,7 +1,5 @@
 #include "net/api.h"
 
-#include <cmath>
-
 #include "core/util/file.h"
 #include "core/util/logging.h"
 
