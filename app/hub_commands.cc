@@ -7,6 +7,7 @@
 #include <fstream>
 
 #include "app/commands.h"
+#include "core/features/extraction.h"
 #include "core/hub/hub.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -28,6 +29,7 @@ struct ServeArgs {
   int workers = 4;
   double read_timeout_s = 30;
   bool tls = false;
+  std::string features = "sift";
   std::string smtp_url, smtp_from = "piazza@localhost", smtp_user;
   fs::path smtp_password_file;
 };
@@ -60,6 +62,7 @@ int Serve(const ServeArgs& args) {
   options.open_registration = args.open_registration;
   options.max_upload_bytes = static_cast<size_t>(args.max_upload_mb * 1024 * 1024);
   options.public_url = args.public_url;
+  options.runtime.streaming.features.type = *FeatureTypeFromName(args.features);  // Checked.
   options.smtp.url = args.smtp_url;
   options.smtp.from = args.smtp_from;
   options.smtp.user = args.smtp_user;
@@ -143,6 +146,12 @@ void RegisterHubCommands(CLI::App& app) {
                    "Threads that handle requests (storing frames, answering queries)")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
+  command
+      ->add_option("--features", serve->features,
+                   "Features of new jobs: sift (accurate) or orb (several times faster; jobs "
+                   "resumed from a checkpoint keep theirs)")
+      ->check(CLI::IsMember({"sift", "orb"}))
+      ->capture_default_str();
   command->add_option("--smtp-url", serve->smtp_url,
                       "Mail invitations through this server, e.g. smtp://mail.example.org:587");
   command->add_option("--smtp-from", serve->smtp_from, "Sender of invitation mails")

@@ -20,6 +20,7 @@ struct ReconstructArgs {
   double focal_px = 0.0;
   int max_image_size = 1600;
   int max_features = 3000;
+  std::string features = "sift";
   bool force = false;
 };
 
@@ -36,6 +37,7 @@ void RunReconstruct(const ReconstructArgs& args) {
   options.focal_px = args.focal_px;
   options.max_image_size = args.max_image_size;
   options.max_features = args.max_features;
+  options.features = *FeatureTypeFromName(args.features);  // Checked by CLI11.
   options.force = args.force;
   const FolderReconstructionSummary summary = ReconstructFolders(
       options,
@@ -85,6 +87,11 @@ void RegisterReconstructCommand(CLI::App& app) {
       ->capture_default_str();
   command->add_option("--max-features", args->max_features, "Features per image")
       ->check(CLI::Range(50, 100000))
+      ->capture_default_str();
+  command
+      ->add_option("--features", args->features,
+                   "sift (accurate) or orb (several times faster, fewer matches)")
+      ->check(CLI::IsMember({"sift", "orb"}))
       ->capture_default_str();
   command->add_flag("--force", args->force, "Overwrite an existing model in the output folder");
   command->callback([args] { RunReconstruct(*args); });

@@ -10,6 +10,8 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 
 #include "core/util/check.h"
@@ -293,22 +295,146 @@ void NearestNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descr
   }
 }
 
+// The two nearest by Hamming distance (integers; ties keep the lower index).
+struct NearestTwoHamming {
+  int best = kNoMatch;
+  int best_distance = std::numeric_limits<int>::max();
+  int second_distance = std::numeric_limits<int>::max();
+
+  void Offer(int index, int distance) {
+    if (distance < best_distance) {
+      second_distance = best_distance;
+      best_distance = distance;
+      best = index;
+    } else if (distance < second_distance) {
+      second_distance = distance;
+    }
+  }
+  int Accepted(const MatchOptions& options, bool has_second) const {
+    if (best == kNoMatch || best_distance > options.max_hamming_distance) return kNoMatch;
+    if (has_second && best_distance >= options.max_ratio_hamming * second_distance) {
+      return kNoMatch;
+    }
+    return best;
+  }
+};
+
+// The rows of a CV_8U matrix as 64-bit words (rows of `words` words each).
+std::vector<uint64_t> AsWords(const cv::Mat& descriptors, int words) {
+  std::vector<uint64_t> out(static_cast<size_t>(descriptors.rows) * words);
+  for (int i = 0; i < descriptors.rows; ++i) {
+    std::memcpy(out.data() + static_cast<size_t>(i) * words, descriptors.ptr<uint8_t>(i),
+                static_cast<size_t>(words) * sizeof(uint64_t));
+  }
+  return out;
+}
+
+// The two nearest of every column so far, as separate arrays (so the update vectorises).
+struct ColumnNearestHamming {
+  explicit ColumnNearestHamming(int n)
+      : best(n, std::numeric_limits<int>::max()),
+        second(n, std::numeric_limits<int>::max()),
+        index(n, kNoMatch) {}
+  std::vector<int> best, second, index;
+};
+
+// Every Hamming distance: one row of distances at a time, offered to the row's two nearest
+// and, without branches, to every column's two nearest.
+__attribute__((always_inline)) inline void HammingScanBody(const uint64_t* a, int rows_a,
+                                                           const uint64_t* b, int rows_b, int words,
+                                                           std::vector<NearestTwoHamming>* rows,
+                                                           ColumnNearestHamming* columns) {
+  std::vector<int> distances(rows_b);
+  int* best = columns->best.data();
+  int* second = columns->second.data();
+  int* index = columns->index.data();
+  for (int i = 0; i < rows_a; ++i) {
+    const uint64_t* x = a + static_cast<size_t>(i) * words;
+    for (int j = 0; j < rows_b; ++j) {
+      const uint64_t* y = b + static_cast<size_t>(j) * words;
+      int distance = 0;
+      for (int k = 0; k < words; ++k) distance += __builtin_popcountll(x[k] ^ y[k]);
+      distances[j] = distance;
+    }
+    NearestTwoHamming& row = (*rows)[i];
+    for (int j = 0; j < rows_b; ++j) {
+      if (distances[j] < row.second_distance) row.Offer(j, distances[j]);
+    }
+    for (int j = 0; j < rows_b; ++j) {
+      const int d = distances[j];
+      const bool closer = d < best[j];
+      second[j] = closer ? best[j] : std::min(second[j], d);
+      index[j] = closer ? i : index[j];
+      best[j] = closer ? d : best[j];
+    }
+  }
+}
+
+// Baseline x86-64 has neither POPCNT nor AVX2: a copy compiled for them is chosen at run time.
+#if defined(__x86_64__) && defined(__GNUC__)
+__attribute__((target("popcnt,avx2"), optimize("tree-vectorize"))) void HammingScanFast(
+    const uint64_t* a, int rows_a, const uint64_t* b, int rows_b, int words,
+    std::vector<NearestTwoHamming>* rows, ColumnNearestHamming* columns) {
+  HammingScanBody(a, rows_a, b, rows_b, words, rows, columns);
+}
+#endif
+
+void HammingNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descriptors2,
+                               const MatchOptions& options, std::vector<int>* forward,
+                               std::vector<int>* backward) {
+  const int words = descriptors1.cols / 8;
+  const std::vector<uint64_t> a = AsWords(descriptors1, words);
+  const std::vector<uint64_t> b = AsWords(descriptors2, words);
+  std::vector<NearestTwoHamming> rows(descriptors1.rows);
+  ColumnNearestHamming columns(descriptors2.rows);
+#if defined(__x86_64__) && defined(__GNUC__)
+  static const bool fast = __builtin_cpu_supports("popcnt") && __builtin_cpu_supports("avx2");
+  if (fast) {
+    HammingScanFast(a.data(), descriptors1.rows, b.data(), descriptors2.rows, words, &rows,
+                    &columns);
+  } else {
+    HammingScanBody(a.data(), descriptors1.rows, b.data(), descriptors2.rows, words, &rows,
+                    &columns);
+  }
+#else
+  HammingScanBody(a.data(), descriptors1.rows, b.data(), descriptors2.rows, words, &rows, &columns);
+#endif
+  forward->resize(rows.size());
+  for (size_t i = 0; i < rows.size(); ++i) {
+    (*forward)[i] = rows[i].Accepted(options, descriptors2.rows > 1);
+  }
+  backward->resize(columns.index.size());
+  for (size_t j = 0; j < columns.index.size(); ++j) {
+    const NearestTwoHamming column{columns.index[j], columns.best[j], columns.second[j]};
+    (*backward)[j] = column.Accepted(options, descriptors1.rows > 1);
+  }
+}
+
 }  // namespace
 
-bool MatchOptions::Check() const { return max_ratio > 0 && max_ratio <= 1 && max_distance > 0; }
+bool MatchOptions::Check() const {
+  return max_ratio > 0 && max_ratio <= 1 && max_distance > 0 && max_ratio_hamming > 0 &&
+         max_ratio_hamming <= 1 && max_hamming_distance >= 0;
+}
 
 std::vector<FeatureMatch> MatchFeatures(const cv::Mat& descriptors1, const cv::Mat& descriptors2,
                                         const MatchOptions& options) {
   PZ_CHECK(options.Check()) << "invalid match options";
   if (descriptors1.empty() || descriptors2.empty()) return {};
-  PZ_CHECK_EQ(descriptors1.type(), CV_32F) << "descriptors must be CV_32F";
-  PZ_CHECK_EQ(descriptors2.type(), CV_32F) << "descriptors must be CV_32F";
+  PZ_CHECK(descriptors1.type() == CV_32F || descriptors1.type() == CV_8U)
+      << "descriptors must be CV_32F or CV_8U";
+  PZ_CHECK_EQ(descriptors1.type(), descriptors2.type()) << "descriptor types differ";
   PZ_CHECK_EQ(descriptors1.cols, descriptors2.cols) << "descriptor lengths differ";
   PZ_CHECK_LE(static_cast<size_t>(std::max(descriptors1.rows, descriptors2.rows)),
               static_cast<size_t>(std::numeric_limits<point2D_t>::max()));
 
   std::vector<int> forward, backward;
-  NearestNeighboursBothWays(descriptors1, descriptors2, options, &forward, &backward);
+  if (descriptors1.type() == CV_8U) {
+    PZ_CHECK_EQ(descriptors1.cols % 8, 0) << "binary descriptors must be whole 64-bit words";
+    HammingNeighboursBothWays(descriptors1, descriptors2, options, &forward, &backward);
+  } else {
+    NearestNeighboursBothWays(descriptors1, descriptors2, options, &forward, &backward);
+  }
 
   std::vector<FeatureMatch> matches;
   for (size_t i = 0; i < forward.size(); ++i) {

@@ -1,6 +1,7 @@
 #pragma once
 // Descriptor matching: brute-force nearest neighbours with Lowe's ratio test (Lowe, IJCV
-// 2004), an absolute distance bound and an optional mutual (cross) check.
+// 2004), an absolute distance bound and an optional mutual (cross) check. Float descriptors
+// (SIFT) by L2 distance, binary ones (ORB) by Hamming distance.
 
 #include <opencv2/core.hpp>
 
@@ -22,14 +23,22 @@ struct MatchOptions {
   double max_ratio = 0.8;
   // Largest accepted L2 descriptor distance (descriptors of unit norm: in [0, 2]).
   double max_distance = 0.7;
+  // Binary descriptors: the ratio test's bound (their distances are coarser and closer
+  // together than SIFT's; ORB-SLAM uses 0.9 as well), and the largest accepted Hamming
+  // distance, bits (of 256 for ORB).
+  double max_ratio_hamming = 0.9;
+  int max_hamming_distance = 64;
   // Keep only mutual nearest neighbours, each passing both tests in its own direction.
   bool cross_check = true;
   bool Check() const;
 };
 
-// Matches the rows of `descriptors1` to the rows of `descriptors2` (CV_32F, same number of
-// columns) by brute force: one GEMM gives every L2 distance, scanned for the two nearest
-// neighbours in both directions. A row of the other set with a single row passes the ratio test.
+// Matches the rows of `descriptors1` to the rows of `descriptors2` (both CV_32F or both
+// CV_8U, same number of columns) by brute force. CV_32F: one GEMM gives every L2 distance,
+// scanned for the two nearest neighbours in both directions. CV_8U (a multiple of 8 bytes
+// per row): XOR and population count give every Hamming distance, scanned the same way;
+// the ratio test compares Hamming distances. A row of the other set with a single row
+// passes the ratio test.
 // Deterministic. Returns matches sorted by idx1, each idx1 at most once (and each idx2 at
 // most once when cross-checking); empty if either set is empty. Throws CheckError for
 // invalid options or descriptor types.

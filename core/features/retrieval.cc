@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <numeric>
 #include <random>
 
@@ -19,6 +20,22 @@ Eigen::Map<const RowMajorMatrixXf> AsEigen(const cv::Mat& continuous) {
   return {continuous.ptr<float>(), continuous.rows, continuous.cols};
 }
 
+// Binary descriptors (CV_8U) as float vectors: each bit b -> (2b - 1) / sqrt(bits), of unit
+// norm, so squared L2 distances are 4 / bits times the Hamming distance and k-means and VLAD
+// work on them as on SIFT. Float descriptors pass through.
+cv::Mat AsFloatDescriptors(const cv::Mat& descriptors) {
+  if (descriptors.type() != CV_8U) return descriptors;
+  const int bits = descriptors.cols * 8;
+  const float value = 1.0f / std::sqrt(static_cast<float>(bits));
+  cv::Mat out(descriptors.rows, bits, CV_32F);
+  for (int i = 0; i < descriptors.rows; ++i) {
+    const uint8_t* in = descriptors.ptr<uint8_t>(i);
+    float* row = out.ptr<float>(i);
+    for (int k = 0; k < bits; ++k) row[k] = ((in[k / 8] >> (k % 8)) & 1) ? value : -value;
+  }
+  return out;
+}
+
 }  // namespace
 
 bool RetrievalOptions::Check() const {
@@ -32,13 +49,14 @@ ImageRetrieval::ImageRetrieval(const RetrievalOptions& options) : options_(optio
 
 void ImageRetrieval::CheckDescriptors(const cv::Mat& descriptors) const {
   if (descriptors.empty()) return;
-  PZ_CHECK_EQ(descriptors.type(), CV_32F) << "descriptors must be CV_32F";
+  PZ_CHECK_EQ(descriptors.type(), CV_32F) << "descriptors must be CV_32F or CV_8U";
   if (descriptor_length_ > 0) {
     PZ_CHECK_EQ(descriptors.cols, descriptor_length_) << "descriptor length differs";
   }
 }
 
-void ImageRetrieval::Add(image_t image_id, const cv::Mat& descriptors) {
+void ImageRetrieval::Add(image_t image_id, const cv::Mat& given) {
+  const cv::Mat descriptors = AsFloatDescriptors(given);
   CheckDescriptors(descriptors);
   PZ_CHECK(std::none_of(images_.begin(), images_.end(),
                         [&](const Entry& entry) { return entry.image_id == image_id; }))
@@ -142,8 +160,9 @@ Eigen::VectorXf ImageRetrieval::ComputeVlad(const cv::Mat& descriptors) const {
   return flat;
 }
 
-std::vector<std::pair<image_t, double>> ImageRetrieval::Query(const cv::Mat& descriptors, size_t k,
+std::vector<std::pair<image_t, double>> ImageRetrieval::Query(const cv::Mat& given, size_t k,
                                                               const std::vector<image_t>& exclude) {
+  const cv::Mat descriptors = AsFloatDescriptors(given);
   CheckDescriptors(descriptors);
   if (!IsTrained() && images_.size() >= 2) Train();
   std::vector<image_t> excluded = exclude;

@@ -35,8 +35,9 @@ class ImageRetrieval {
  public:
   explicit ImageRetrieval(const RetrievalOptions& options = {});
 
-  // Adds an image's descriptors (CV_32F rows; every image the same number of columns; any
-  // number of rows, none is allowed and never matches). Before training the descriptors are
+  // Adds an image's descriptors (CV_32F rows, or CV_8U rows of binary descriptors, which are
+  // embedded as +-1 per bit; every image the same type and length; any number of rows, none
+  // is allowed and never matches). Before training the descriptors are
   // kept (and train the vocabulary once options.min_training_images images are in); after
   // training only the image's VLAD vector is kept. Throws CheckError for an id added before
   // or descriptors of the wrong type or length.

@@ -1,12 +1,17 @@
 // Checkpoints of the streaming reconstructor (see StreamingReconstructor::SaveCheckpoint).
 //
-// features/<image id>.bin: "PZFEAT01", image id, keypoint count, descriptor length, then per
-//   keypoint x, y (double), r, g, b (uint8), then the descriptors as 16-bit floats.
+// features/<image id>.bin: "PZFEAT02", image id, keypoint count, descriptor length, descriptor
+//   type (uint8: 0 SIFT, 1 ORB), then per keypoint x, y (double), r, g, b (uint8), then the
+//   descriptors: SIFT as 16-bit floats, ORB as their bytes. "PZFEAT01" files (written before
+//   ORB) have no type byte and hold SIFT; they are still read.
 // state.bin: "PZSTATE1", then devices, cameras, images (without keypoints), points with
 //   tracks, verified pairs with their matches and rotations, the mapper's models, and the
 //   pipeline's bookkeeping (pending frames and why, pairs tried, counters, stage times).
 
 #include <opencv2/core.hpp>
+
+#include <cstring>
+#include <initializer_list>
 
 #include <spdlog/spdlog.h>
 
@@ -20,18 +25,25 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr char kFeaturesMagic[8] = {'P', 'Z', 'F', 'E', 'A', 'T', '0', '1'};
+constexpr char kFeaturesMagic[8] = {'P', 'Z', 'F', 'E', 'A', 'T', '0', '2'};
+constexpr char kFeaturesMagicV1[8] = {'P', 'Z', 'F', 'E', 'A', 'T', '0', '1'};
 constexpr char kStateMagic[8] = {'P', 'Z', 'S', 'T', 'A', 'T', 'E', '1'};
 
 void WriteMagic(BinaryWriter* writer, const char (&magic)[8]) { writer->WriteBytes(magic, 8); }
 
-void ExpectMagic(BinaryReader* reader, const char (&magic)[8]) {
+// Index of the signature found among `magics`; throws if none.
+size_t ExpectMagic(BinaryReader* reader, std::initializer_list<const char*> magics) {
   char found[8];
   reader->ReadBytes(found, 8, "file signature");
-  if (std::memcmp(found, magic, 8) != 0) {
-    throw IoError(reader->path(), "not a Piazza checkpoint file (or a different version)");
+  size_t index = 0;
+  for (const char* magic : magics) {
+    if (std::memcmp(found, magic, 8) == 0) return index;
+    ++index;
   }
+  throw IoError(reader->path(), "not a Piazza checkpoint file (or a different version)");
 }
+
+uint8_t DescriptorTypeCode(FeatureType type) { return type == FeatureType::kOrb ? 1 : 0; }
 
 fs::path FeaturesPath(const fs::path& dir, image_t image_id) {
   return dir / "features" / (std::to_string(image_id) + ".bin");
@@ -84,16 +96,21 @@ void StreamingReconstructor::SaveCheckpoint(const fs::path& dir) {
     writer.Write<uint32_t>(image_id);
     writer.Write<uint64_t>(image.points2D.size());
     writer.Write<uint32_t>(static_cast<uint32_t>(descriptors.cols));
+    writer.Write<uint8_t>(DescriptorTypeCode(options_.features.type));
     for (size_t i = 0; i < image.points2D.size(); ++i) {
       writer.Write(image.points2D[i].xy.x());
       writer.Write(image.points2D[i].xy.y());
       writer.WriteBytes(colors[i].data(), 3);
     }
     if (!descriptors.empty()) {
-      cv::Mat half;
-      descriptors.convertTo(half, CV_16F);
-      PZ_CHECK(half.isContinuous());
-      writer.WriteBytes(half.data, half.total() * half.elemSize());
+      cv::Mat stored;
+      if (descriptors.type() == CV_8U) {
+        stored = descriptors.isContinuous() ? descriptors : descriptors.clone();
+      } else {
+        descriptors.convertTo(stored, CV_16F);
+      }
+      PZ_CHECK(stored.isContinuous());
+      writer.WriteBytes(stored.data, stored.total() * stored.elemSize());
     }
     WriteFileAtomic(FeaturesPath(dir, image_id), writer.buffer());
     features_saved_.insert(image_id);
@@ -215,7 +232,7 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
   auto result = std::make_unique<StreamingReconstructor>(options);
   StreamingReconstructor& r = *result;
   BinaryReader in(dir / "state.bin");
-  ExpectMagic(&in, kStateMagic);
+  ExpectMagic(&in, {kStateMagic});
   const uint64_t version = in.Read<uint64_t>("version");
   if (version == 0) throw IoError(in.path(), "corrupt snapshot version");
   const uint64_t num_devices = in.ReadCount("device count", 4);
@@ -270,13 +287,28 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     }
     // Its features.
     BinaryReader features(FeaturesPath(dir, image.image_id));
-    ExpectMagic(&features, kFeaturesMagic);
+    const bool has_type = ExpectMagic(&features, {kFeaturesMagic, kFeaturesMagicV1}) == 0;
     if (features.Read<uint32_t>("image id") != image.image_id) {
       throw IoError(features.path(), "belongs to another image");
     }
     const uint64_t num_keypoints = features.ReadCount("keypoint count", 19);
     const uint32_t length = features.Read<uint32_t>("descriptor length");
     if (length > 4096) throw IoError(features.path(), "implausible descriptor length");
+    const uint8_t type = has_type ? features.Read<uint8_t>("descriptor type") : 0;
+    if (type > 1) throw IoError(features.path(), "unknown descriptor type");
+    // The checkpoint's feature type wins over the options: new frames must match the old.
+    const FeatureType stored_features = type == 1 ? FeatureType::kOrb : FeatureType::kSift;
+    if (image_ids.empty()) {
+      if (stored_features != options.features.type) {
+        spdlog::info("checkpoint {} holds {} features: going on with them", dir.string(),
+                     FeatureTypeName(stored_features));
+      }
+      r.options_.features.type = stored_features;
+    } else if (stored_features != r.options_.features.type) {
+      throw IoError(features.path(), "the checkpoint mixes SIFT and ORB features");
+    }
+    const int stored_type = type == 1 ? CV_8U : CV_16F;
+    const uint64_t element_size = type == 1 ? 1 : 2;
     std::vector<std::array<uint8_t, 3>> colors(num_keypoints);
     image.points2D.resize(num_keypoints);
     for (uint64_t k = 0; k < num_keypoints; ++k) {
@@ -286,14 +318,18 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     }
     cv::Mat descriptors;
     if (num_keypoints > 0 && length > 0) {
-      if (num_keypoints * length * 2 != features.remaining()) {
+      if (num_keypoints * length * element_size != features.remaining()) {
         throw IoError(features.path(), "descriptor block has the wrong size");
       }
-      cv::Mat half(static_cast<int>(num_keypoints), static_cast<int>(length), CV_16F);
-      features.ReadBytes(half.data, half.total() * half.elemSize(), "descriptors");
-      half.convertTo(descriptors, CV_32F);
+      cv::Mat stored(static_cast<int>(num_keypoints), static_cast<int>(length), stored_type);
+      features.ReadBytes(stored.data, stored.total() * stored.elemSize(), "descriptors");
+      if (type == 1) {
+        descriptors = stored;
+      } else {
+        stored.convertTo(descriptors, CV_32F);
+      }
     } else {
-      descriptors = cv::Mat(0, static_cast<int>(length), CV_32F);
+      descriptors = cv::Mat(0, static_cast<int>(length), type == 1 ? CV_8U : CV_32F);
     }
     features.ExpectEnd();
     const image_t id = image.image_id;

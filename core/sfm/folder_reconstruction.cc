@@ -97,6 +97,7 @@ FolderReconstructionSummary ReconstructFolders(
   options.calibration = args.calibration;
   options.features.max_image_size = args.max_image_size;
   options.features.max_num_features = args.max_features;
+  options.features.type = args.features;
   StreamingReconstructor reconstructor(options);
 
   // Capture order: devices interleaved, each in name order.
@@ -199,6 +200,7 @@ FolderReconstructionSummary ReconstructFolders(
   }
   const StageTimes& t = reconstructor.stage_times();
   nlohmann::json report = {
+      {"features", FeatureTypeName(args.features)},
       {"images_total", order.size()},
       {"images_registered", stats.num_registered_images},
       {"points", stats.num_points3D},

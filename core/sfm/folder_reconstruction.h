@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "core/features/extraction.h"
 #include "core/scene/camera.h"
 #include "core/scene/device.h"
 #include "core/util/progress.h"
@@ -27,6 +28,7 @@ struct FolderReconstructionOptions {
   double focal_px = 0.0;  // A focal length prior for every frame (0: none).
   int max_image_size = 1600;
   int max_features = 3000;
+  FeatureType features = FeatureType::kSift;
   bool force = false;  // Overwrite OUTPUT/sparse.
 };
 

@@ -84,7 +84,7 @@ FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Prog
 
   // Features.
   Timer timer;
-  const FeatureSet features = ExtractSiftFeatures(frame.image, options_.features);
+  const FeatureSet features = ExtractFeatures(frame.image, options_.features);
   times_.extraction += timer.ElapsedSeconds();
   result.num_features = features.size();
 

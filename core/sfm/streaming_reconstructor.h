@@ -167,10 +167,13 @@ class StreamingReconstructor {
   // Checkpoints: everything needed to go on later, in `dir`. Each frame's features are
   // written once (features/<image id>.bin); the rest (model, matches, pending frames) to
   // state.bin, last and atomically, so an interrupted save leaves the previous checkpoint
-  // usable. Descriptors are stored as 16-bit floats. Throws IoError when it cannot write.
+  // usable. SIFT descriptors are stored as 16-bit floats, ORB ones as their bytes. Throws
+  // IoError when it cannot write.
   void SaveCheckpoint(const std::filesystem::path& dir);
   // Restores a reconstructor saved by SaveCheckpoint, with `options` (normally those it
-  // ran with). Throws IoError naming the file for a missing, truncated or corrupt checkpoint.
+  // ran with), except the feature type, which is the checkpoint's (new frames must be
+  // matched with the old ones). Throws IoError naming the file for a missing, truncated or
+  // corrupt checkpoint.
   static std::unique_ptr<StreamingReconstructor> LoadCheckpoint(
       const std::filesystem::path& dir, const StreamingOptions& options = {});
   // Every frame, with the images of all models registered (each model in its own frame).
@@ -179,6 +182,7 @@ class StreamingReconstructor {
   // Model `rank` (0 = the largest) alone: a copy in which only its images are registered.
   Reconstruction Model(size_t rank = 0) const;
   const StageTimes& stage_times() const { return times_; }
+  FeatureType feature_type() const { return options_.features.type; }
   // Frames not registered (yet), with the last reason.
   std::map<image_t, std::string> PendingFrames() const { return pending_; }
 

@@ -1,6 +1,6 @@
-// Benchmarks of the per-frame feature work of the engine: SIFT on a rendered 1280 x 720
-// frame, and matching two frames' descriptors (the engine matches each new frame with about
-// eleven others).
+// Benchmarks of the per-frame feature work of the engine: SIFT and ORB on a rendered
+// 1280 x 720 frame, and matching two frames' descriptors of each kind (the engine matches
+// each new frame with about eleven others).
 // Run: build/release/tests/bench/features_bench [--benchmark_filter=...]
 
 #include <benchmark/benchmark.h>
@@ -25,23 +25,35 @@ const std::pair<cv::Mat, cv::Mat>& Frames() {
   return frames;
 }
 
-void BM_ExtractSift1280x720(benchmark::State& state) {
+FeatureOptions OptionsOf(FeatureType type) {
+  FeatureOptions options;
+  options.type = type;
+  return options;
+}
+
+void BM_Extract1280x720(benchmark::State& state, FeatureType type) {
   const cv::Mat& image = Frames().first;
   size_t features = 0;
-  for (auto _ : state) features = ExtractSiftFeatures(image).size();
+  for (auto _ : state) features = ExtractFeatures(image, OptionsOf(type)).size();
   state.counters["features"] = static_cast<double>(features);
 }
-BENCHMARK(BM_ExtractSift1280x720)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Extract1280x720, sift, FeatureType::kSift)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(BM_Extract1280x720, orb, FeatureType::kOrb)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 
-void BM_MatchTwoFrames(benchmark::State& state) {
-  static const FeatureSet a = ExtractSiftFeatures(Frames().first);
-  static const FeatureSet b = ExtractSiftFeatures(Frames().second);
+void BM_MatchTwoFrames(benchmark::State& state, FeatureType type) {
+  const FeatureSet a = ExtractFeatures(Frames().first, OptionsOf(type));
+  const FeatureSet b = ExtractFeatures(Frames().second, OptionsOf(type));
   size_t matches = 0;
   for (auto _ : state) matches = MatchFeatures(a.descriptors, b.descriptors).size();
   state.counters["features"] = static_cast<double>(a.size());
   state.counters["matches"] = static_cast<double>(matches);
 }
-BENCHMARK(BM_MatchTwoFrames)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift, FeatureType::kSift)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, orb, FeatureType::kOrb)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace piazza

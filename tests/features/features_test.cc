@@ -1,13 +1,16 @@
 #include <gtest/gtest.h>
 
+#include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include <algorithm>
+#include <bitset>
 #include <cmath>
 #include <cstdio>
 #include <map>
 #include <numeric>
 #include <random>
+#include <set>
 #include <tuple>
 
 #include "core/features/extraction.h"
@@ -234,6 +237,89 @@ TEST(FeatureExtractionTest, RejectsEmptyImagesAndInvalidOptions) {
   EXPECT_EQ(none.descriptors.rows, 0);
 }
 
+// ORB: binary descriptors, spread over the image by the grid, deterministic, in original
+// pixels when downscaled.
+FeatureOptions OrbOptions() {
+  FeatureOptions options;
+  options.type = FeatureType::kOrb;
+  return options;
+}
+
+// Cells of a grid of `cell`-pixel squares holding at least one keypoint.
+size_t OccupiedCells(const std::vector<Eigen::Vector2d>& keypoints, double cell) {
+  std::set<std::pair<int, int>> cells;
+  for (const Eigen::Vector2d& x : keypoints) {
+    cells.insert({static_cast<int>(x.x() / cell), static_cast<int>(x.y() / cell)});
+  }
+  return cells.size();
+}
+
+TEST(OrbExtractionTest, BinaryFeaturesSpreadOverTheImage) {
+  const cv::Mat& image = GetView(ViewId::kFrame10).image;
+  const FeatureSet orb = ExtractFeatures(image, OrbOptions());
+  EXPECT_GT(orb.size(), 1500u);
+  EXPECT_LE(orb.size(), static_cast<size_t>(FeatureOptions{}.max_num_features));
+  EXPECT_EQ(orb.width, 1280u);
+  EXPECT_EQ(orb.height, 720u);
+  ASSERT_EQ(orb.scales.size(), orb.size());
+  ASSERT_EQ(orb.descriptors.rows, static_cast<int>(orb.size()));
+  ASSERT_EQ(orb.descriptors.cols, 32);
+  ASSERT_EQ(orb.descriptors.type(), CV_8U);
+  for (size_t i = 0; i < orb.size(); ++i) {
+    const Eigen::Vector2d& x = orb.keypoints[i];
+    EXPECT_TRUE(x.x() >= 0 && x.x() <= 1280 && x.y() >= 0 && x.y() <= 720) << x.transpose();
+    EXPECT_GE(orb.scales[i], 31.0f);  // The patch size at the finest level.
+  }
+  const FeatureSet again = ExtractFeatures(image, OrbOptions());
+  EXPECT_EQ(again.keypoints, orb.keypoints);
+  EXPECT_EQ(cv::norm(again.descriptors, orb.descriptors, cv::NORM_INF), 0.0);
+
+  // Spread: keeping 800 of them, OpenCV's ORB alone leaves more of the image empty (its
+  // corners bunch on the strongest texture) than the grid does.
+  FeatureOptions few = OrbOptions();
+  few.max_num_features = 800;
+  const FeatureSet spread = ExtractFeatures(image, few);
+  ASSERT_EQ(spread.size(), 800u);
+  const cv::Ptr<cv::ORB> plain =
+      cv::ORB::create(800, 1.2f, 8, 31, 0, 2, cv::ORB::HARRIS_SCORE, 31, few.orb_fast_threshold);
+  std::vector<cv::KeyPoint> plain_keypoints;
+  plain->detect(image, plain_keypoints);
+  std::vector<Eigen::Vector2d> plain_xy;
+  for (const cv::KeyPoint& k : plain_keypoints) plain_xy.emplace_back(k.pt.x + 0.5, k.pt.y + 0.5);
+  const double cell = 40.0;
+  const size_t grid_cells = OccupiedCells(spread.keypoints, cell);
+  const size_t plain_cells = OccupiedCells(plain_xy, cell);
+  std::printf("[ orb ] %zu features; of 800, occupied 40 px cells: grid %zu, plain ORB %zu (%zu)\n",
+              orb.size(), grid_cells, plain_cells, plain_keypoints.size());
+  EXPECT_GT(grid_cells, plain_cells * 11 / 10);
+
+  // Downscaled inside the extractor: keypoints in original pixels.
+  cv::Mat large;
+  cv::resize(image, large, cv::Size(2560, 1440), 0, 0, cv::INTER_LINEAR);
+  FeatureOptions downscale = OrbOptions();
+  downscale.max_image_size = 1280;
+  const FeatureSet scaled = ExtractFeatures(large, downscale);
+  EXPECT_EQ(scaled.width, 2560u);
+  std::vector<double> distances;
+  for (const Eigen::Vector2d& x : scaled.keypoints) {
+    double nearest = 1e9;
+    for (const Eigen::Vector2d& y : orb.keypoints)
+      nearest = std::min(nearest, (0.5 * x - y).norm());
+    distances.push_back(nearest);
+  }
+  const double median = Percentile(distances, 0.5);
+  std::printf("[ orb ] 2x upscaled: %zu features, median offset %.3f px\n", scaled.size(), median);
+  EXPECT_LT(median, 0.25);  // A half-pixel convention error would show as 0.5 px.
+
+  EXPECT_THROW(ExtractFeatures(cv::Mat(), OrbOptions()), CheckError);
+  const FeatureSet none =
+      ExtractFeatures(cv::Mat(100, 100, CV_8UC1, cv::Scalar(128)), OrbOptions());
+  EXPECT_EQ(none.size(), 0u);
+  EXPECT_EQ(FeatureTypeFromName("orb"), FeatureType::kOrb);
+  EXPECT_EQ(FeatureTypeFromName("sift"), FeatureType::kSift);
+  EXPECT_FALSE(FeatureTypeFromName("surf").has_value());
+}
+
 // ---------------------------------------------------------------------------------------
 // Matching
 
@@ -388,6 +474,120 @@ TEST(FeatureMatchingTest, MutualMatchesAreASubsetOfOneWayMatchesAndMostlyCorrect
   EXPECT_GT(mutual.size(), 400u);
   EXPECT_GT(mutual_correct, 0.85);
   EXPECT_GE(mutual_correct, one_way_correct);
+}
+
+// Binary descriptors: 256 random bits, and copies with chosen bits flipped.
+using Bits = std::bitset<256>;
+
+Bits RandomBits(std::mt19937& rng) {
+  Bits bits;
+  for (size_t k = 0; k < bits.size(); ++k) bits[k] = (rng() & 1) != 0;
+  return bits;
+}
+
+Bits Flipped(Bits bits, size_t first, size_t count) {
+  for (size_t k = first; k < first + count; ++k) bits.flip(k);
+  return bits;
+}
+
+cv::Mat BinaryRows(const std::vector<Bits>& rows) {
+  cv::Mat mat(static_cast<int>(rows.size()), 32, CV_8U, cv::Scalar(0));
+  for (size_t r = 0; r < rows.size(); ++r) {
+    for (size_t k = 0; k < 256; ++k) {
+      if (rows[r][k]) mat.at<uint8_t>(static_cast<int>(r), static_cast<int>(k / 8)) |= 1 << (k % 8);
+    }
+  }
+  return mat;
+}
+
+TEST(FeatureMatchingTest, HammingRatioDistanceAndCrossChecks) {
+  std::mt19937 rng(5);
+  const Bits r0 = RandomBits(rng), r1 = RandomBits(rng), r2 = RandomBits(rng);
+  const Bits r3 = Flipped(r2, 0, 20);  // 20 bits from r2.
+  const cv::Mat descriptors2 = BinaryRows({r0, r1, r2, r3, RandomBits(rng)});
+  const cv::Mat descriptors1 = BinaryRows({
+      Flipped(r0, 100, 5),  // 0: -> 0 at 5 bits.
+      Flipped(r1, 0, 70),   // 1: -> 1 at 70 bits, beyond the distance bound.
+      Flipped(r2, 0, 9),    // 2: 9 bits from r2, 11 from r3: ratio 0.82.
+      Flipped(r0, 200, 8),  // 3: -> 0 at 8 bits, but 0 prefers 0.
+  });
+  MatchOptions options;
+  EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, options),
+            (std::vector<FeatureMatch>{{0, 0}, {2, 2}}));
+  options.cross_check = false;
+  EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, options),
+            (std::vector<FeatureMatch>{{0, 0}, {2, 2}, {3, 0}}));
+  options.max_hamming_distance = 80;
+  EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, options),
+            (std::vector<FeatureMatch>{{0, 0}, {1, 1}, {2, 2}, {3, 0}}));
+  options.max_ratio_hamming = 0.8;  // Row 2 is now ambiguous.
+  EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, options),
+            (std::vector<FeatureMatch>{{0, 0}, {1, 1}, {3, 0}}));
+
+  EXPECT_TRUE(MatchFeatures(descriptors1, cv::Mat(0, 32, CV_8U), {}).empty());
+  EXPECT_THROW(MatchFeatures(descriptors1, cv::Mat(3, 32, CV_32F, cv::Scalar(0)), {}),
+               CheckError);  // Binary against float.
+  EXPECT_THROW(
+      MatchFeatures(cv::Mat(3, 12, CV_8U, cv::Scalar(0)), cv::Mat(3, 12, CV_8U, cv::Scalar(0)), {}),
+      CheckError);  // Not whole 64-bit words.
+}
+
+// The Hamming matcher (POPCNT and AVX2 on CPUs that have them) against a plain search with
+// std::bitset: the same matches, on sizes that are not multiples of any lane count.
+TEST(FeatureMatchingTest, HammingAgreesWithAPlainSearch) {
+  std::mt19937 rng(17);
+  std::vector<Bits> set1, set2;
+  for (int i = 0; i < 301; ++i) set1.push_back(RandomBits(rng));
+  for (int j = 0; j < 259; ++j) set2.push_back(RandomBits(rng));
+  for (int r = 0; r < 200; ++r) {  // 200 noisy copies (0 to 59 bits flipped at random).
+    Bits copy = set1[r];
+    const int flips = static_cast<int>(rng() % 60);
+    for (int f = 0; f < flips; ++f) copy.flip(rng() % 256);
+    set2[r + 40] = copy;
+  }
+  const MatchOptions options;
+  auto accepted = [&](const std::vector<Bits>& from, size_t row, const std::vector<Bits>& to) {
+    std::vector<std::pair<int, int>> distances;
+    for (size_t j = 0; j < to.size(); ++j) {
+      distances.emplace_back(static_cast<int>((from[row] ^ to[j]).count()), static_cast<int>(j));
+    }
+    std::partial_sort(distances.begin(), distances.begin() + 2, distances.end());
+    const bool ok = distances[0].first <= options.max_hamming_distance &&
+                    distances[0].first < options.max_ratio_hamming * distances[1].first;
+    return ok ? distances[0].second : -1;
+  };
+  std::vector<FeatureMatch> expected;
+  for (size_t i = 0; i < set1.size(); ++i) {
+    const int j = accepted(set1, i, set2);
+    if (j >= 0 && accepted(set2, static_cast<size_t>(j), set1) == static_cast<int>(i)) {
+      expected.push_back({static_cast<point2D_t>(i), static_cast<point2D_t>(j)});
+    }
+  }
+  EXPECT_GE(expected.size(), 180u);
+  EXPECT_EQ(MatchFeatures(BinaryRows(set1), BinaryRows(set2), options), expected);
+}
+
+// On two neighbouring rendered frames, ORB's mutual matches are mostly right.
+TEST(FeatureMatchingTest, OrbMatchesOfNeighbouringFramesAreMostlyCorrect) {
+  const PairData& pair = Pair();
+  const FeatureSet a = ExtractFeatures(GetView(ViewId::kFrame10).image, OrbOptions());
+  const FeatureSet b = ExtractFeatures(GetView(ViewId::kFrame11).image, OrbOptions());
+  const std::vector<FeatureMatch> matches = MatchFeatures(a.descriptors, b.descriptors, {});
+  const Rigid3d truth = pair.pose11 * pair.pose10.Inverse();
+  const Eigen::Matrix3d essential =
+      CrossMatrix(truth.translation) * truth.rotation.toRotationMatrix();
+  const double focal = pair.camera.MeanFocalLength();
+  size_t correct = 0;
+  for (const FeatureMatch& match : matches) {
+    const Eigen::Vector2d u1 = pair.camera.CamFromImg(a.keypoints[match.idx1]);
+    const Eigen::Vector2d u2 = pair.camera.CamFromImg(b.keypoints[match.idx2]);
+    correct += focal * EpipolarDistancePx(essential, u1, u2) < 2.0 ? 1 : 0;
+  }
+  const double fraction = static_cast<double>(correct) / static_cast<double>(matches.size());
+  std::printf("[ matching ] ORB mutual %zu (%.1f%% correct)\n", matches.size(), 100 * fraction);
+  EXPECT_GT(matches.size(), 150u);
+  EXPECT_GT(correct, 100u);
+  EXPECT_GT(fraction, 0.5);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -607,16 +807,19 @@ class RetrievalData {
         poses_.push_back(pose);
       }
     }
-    descriptors_.resize(ids.size());
   }
 
   // Of frame i (image id i + 1).
-  const cv::Mat& Descriptors(size_t i) const {
-    if (descriptors_[i].empty()) {
-      descriptors_[i] =
-          ExtractSiftFeatures(renderer_.Render(cameras_[i], poses_[i]).image).descriptors;
+  const cv::Mat& Descriptors(size_t i, FeatureType type = FeatureType::kSift) const {
+    std::vector<cv::Mat>& cache = descriptors_[type];
+    cache.resize(ids.size());
+    if (cache[i].empty()) {
+      FeatureOptions options;
+      options.type = type;
+      cache[i] =
+          ExtractFeatures(renderer_.Render(cameras_[i], poses_[i]).image, options).descriptors;
     }
-    return descriptors_[i];
+    return cache[i];
   }
 
   std::vector<image_t> ids;
@@ -627,7 +830,7 @@ class RetrievalData {
   synthetic::Renderer renderer_;
   std::vector<Camera> cameras_;
   std::vector<Rigid3d> poses_;
-  mutable std::vector<cv::Mat> descriptors_;
+  mutable std::map<FeatureType, std::vector<cv::Mat>> descriptors_;
 };
 
 const RetrievalData& Retrieval() {
@@ -640,19 +843,21 @@ double AzimuthDistanceDeg(double a, double b) {
   return std::min(d, 360.0 - d);
 }
 
-TEST(ImageRetrievalTest, NearestImagesSeeTheSameSide) {
+void ExpectNearestImagesSeeTheSameSide(FeatureType type) {
   const RetrievalData& data = Retrieval();
   RetrievalOptions options;
   options.max_training_descriptors = 20000;
   ImageRetrieval retrieval(options);
-  for (size_t i = 0; i < data.ids.size(); ++i) retrieval.Add(data.ids[i], data.Descriptors(i));
+  for (size_t i = 0; i < data.ids.size(); ++i) {
+    retrieval.Add(data.ids[i], data.Descriptors(i, type));
+  }
   EXPECT_TRUE(retrieval.IsTrained());
   EXPECT_EQ(retrieval.size(), data.ids.size());
 
   double sum_top = 0.0, sum_all = 0.0, sum_best = 0.0;
   size_t num_top = 0, num_all = 0, top1_close = 0;
   for (size_t q = 0; q < data.ids.size(); ++q) {
-    const auto results = retrieval.Query(data.Descriptors(q), 3, {data.ids[q]});
+    const auto results = retrieval.Query(data.Descriptors(q, type), 3, {data.ids[q]});
     ASSERT_EQ(results.size(), 3u);
     EXPECT_GE(results[0].second, results[1].second);
     EXPECT_GE(results[1].second, results[2].second);
@@ -678,17 +883,31 @@ TEST(ImageRetrievalTest, NearestImagesSeeTheSameSide) {
   const double mean_top = sum_top / num_top;
   const double mean_all = sum_all / num_all;
   std::printf(
-      "[ retrieval ] %zu images: mean azimuth distance of the top 3 %.1f deg (the 3 nearest by "
-      "azimuth: %.1f deg), of all %.1f deg; top 1 within 45 deg for %zu\n",
-      data.ids.size(), mean_top, sum_best / num_top, mean_all, top1_close);
+      "[ retrieval ] %s, %zu images: mean azimuth distance of the top 3 %.1f deg (the 3 nearest "
+      "by azimuth: %.1f deg), of all %.1f deg; top 1 within 45 deg for %zu\n",
+      FeatureTypeName(type).c_str(), data.ids.size(), mean_top, sum_best / num_top, mean_all,
+      top1_close);
   EXPECT_LT(mean_top, 0.4 * mean_all);
   EXPECT_GE(top1_close, data.ids.size() * 9 / 10);
 
   // An image added before is its own best match.
-  const auto self = retrieval.Query(data.Descriptors(5), 1);
+  const auto self = retrieval.Query(data.Descriptors(5, type), 1);
   ASSERT_EQ(self.size(), 1u);
   EXPECT_EQ(self[0].first, data.ids[5]);
   EXPECT_NEAR(self[0].second, 1.0, 1e-5);
+}
+
+TEST(ImageRetrievalTest, NearestImagesSeeTheSameSide) {
+  ExpectNearestImagesSeeTheSameSide(FeatureType::kSift);
+}
+
+// Binary descriptors, embedded as +-1 per bit, rank as well.
+TEST(ImageRetrievalTest, NearestImagesSeeTheSameSideWithOrb) {
+  ExpectNearestImagesSeeTheSameSide(FeatureType::kOrb);
+  // Binary and float descriptors do not mix in one index.
+  ImageRetrieval retrieval;
+  retrieval.Add(1, Retrieval().Descriptors(0, FeatureType::kOrb));
+  EXPECT_THROW(retrieval.Add(2, Retrieval().Descriptors(1, FeatureType::kSift)), CheckError);
 }
 
 TEST(ImageRetrievalTest, TrainsOnFirstQueryAddsAfterTrainingAndIsDeterministic) {

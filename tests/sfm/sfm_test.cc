@@ -488,6 +488,50 @@ TEST(StreamingReconstructorTest, CheckpointResumesWhereItStopped) {
   std::filesystem::remove_all(dir);
 }
 
+// ORB features through the whole engine: one phone around the building with known cameras,
+// checkpointed half way (binary descriptors stored as bytes) and resumed; every frame
+// registers and the poses match the truth, less tightly than with SIFT (FAST corners are
+// whole pixels at each pyramid level). The checkpoint's feature type wins over the options.
+TEST(StreamingReconstructorTest, OrbFeaturesStreamCheckpointAndResume) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  StreamingOptions streaming;
+  streaming.features.type = FeatureType::kOrb;
+  streaming.bundle_adjustment.refine_focal_length = false;
+  streaming.bundle_adjustment.refine_extra_params = false;
+  const size_t half = rendered.frames.size() / 2;
+  const auto dir = piazza::testing::FreshTempDir("orb_checkpoint");
+  {
+    StreamingReconstructor first(streaming);
+    for (size_t i = 0; i < half; ++i) first.AddFrame(rendered.frames[i]);
+    first.SaveCheckpoint(dir);
+  }
+  // Resumed with the default (SIFT) options, it goes on with the checkpoint's ORB.
+  StreamingOptions sift = streaming;
+  sift.features.type = FeatureType::kSift;
+  const auto restored = StreamingReconstructor::LoadCheckpoint(dir, sift);
+  EXPECT_EQ(restored->feature_type(), FeatureType::kOrb);
+  for (size_t i = half; i < rendered.frames.size(); ++i) restored->AddFrame(rendered.frames[i]);
+  restored->Finish();
+
+  ASSERT_EQ(restored->NumModels(), 1u);
+  const Reconstruction model = restored->Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
+  const double scene_size = rendered.dataset.scene.size;
+  std::printf(
+      "ORB, resumed: registered %zu/%zu, points %zu, error %.3f px, median rot %.4f deg, max "
+      "%.4f, max centre %.5f of size\n",
+      stats.num_registered_images, rendered.frames.size(), stats.num_points3D,
+      stats.mean_reprojection_error, errors.median_rotation_deg, errors.max_rotation_deg,
+      errors.max_center_error / scene_size);
+  EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
+  EXPECT_GT(stats.num_points3D, 3000u);
+  EXPECT_LT(stats.mean_reprojection_error, 1.0);
+  EXPECT_LT(errors.max_rotation_deg, 0.5);
+  EXPECT_LT(errors.max_center_error, 0.005 * scene_size);
+  std::filesystem::remove_all(dir);
+}
+
 // Truncated, corrupted or incomplete checkpoints are refused with an IoError naming the
 // file; none crashes.
 TEST(StreamingReconstructorTest, DamagedCheckpointsAreRefused) {
@@ -519,6 +563,13 @@ TEST(StreamingReconstructorTest, DamagedCheckpointsAreRefused) {
     }
   }
   WriteFileAtomic(dir / "state.bin", state);
+  // Feature files written before ORB ("PZFEAT01", no descriptor type byte) are still read.
+  const std::string current = ReadFileToString(dir / "features" / "1.bin");
+  std::string v1 = current;
+  v1[7] = '1';
+  v1.erase(8 + 4 + 8 + 4, 1);  // Signature, image id, keypoint count, descriptor length.
+  WriteFileAtomic(dir / "features" / "1.bin", v1);
+  EXPECT_NO_THROW(StreamingReconstructor::LoadCheckpoint(dir, streaming));
   std::filesystem::remove(dir / "features" / "2.bin");
   try {
     StreamingReconstructor::LoadCheckpoint(dir, streaming);
