@@ -147,9 +147,10 @@ void RegisterHubCommands(CLI::App& app) {
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
   command
-      ->add_option("--features", serve->features,
-                   "Features of new jobs: sift (accurate) or orb (several times faster; jobs "
-                   "resumed from a checkpoint keep theirs)")
+      ->add_option(
+          "--features", serve->features,
+          "Features of new jobs: sift (accurate) or orb (faster extraction, less accurate; jobs "
+          "resumed from a checkpoint keep theirs)")
       ->check(CLI::IsMember({"sift", "orb"}))
       ->capture_default_str();
   command->add_option("--smtp-url", serve->smtp_url,

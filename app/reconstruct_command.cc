@@ -90,7 +90,8 @@ void RegisterReconstructCommand(CLI::App& app) {
       ->capture_default_str();
   command
       ->add_option("--features", args->features,
-                   "sift (accurate) or orb (several times faster, fewer matches)")
+                   "sift (accurate) or orb (extraction about ten times faster; less accurate, weak "
+                   "on wide baselines)")
       ->check(CLI::IsMember({"sift", "orb"}))
       ->capture_default_str();
   command->add_flag("--force", args->force, "Overwrite an existing model in the output folder");

@@ -337,6 +337,7 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.device_frames_[image.device_id].push_back(id);
     r.groups_.Assign(image.device_id, image.session_id, image.camera_id);
     r.camera_known_[id] = known;
+    if (!known) r.mapper_.SetFocalLengthUnknown(image.camera_id);
     if (gravity) r.mapper_.SetGravity(id, *gravity);
     r.descriptors_[id] = descriptors;
     r.colors_[id] = std::move(colors);

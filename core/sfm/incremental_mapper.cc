@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <random>
 #include <tuple>
@@ -43,7 +44,9 @@ bool MapperOptions::Check() const {
   return init_min_num_inliers > 0 && init_min_tri_angle_deg > 0 && abs_pose_max_error_px > 0 &&
          abs_pose_min_num_inliers >= 4 && tri_min_angle_deg > 0 && tri_max_error_px > 0 &&
          filter_max_error_px > 0 && local_ba_num_images >= 1 && merge_min_num_points >= 3 &&
-         merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 && merge_max_relative_error > 0;
+         merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 &&
+         merge_max_relative_error > 0 && focal_search_min_factor > 0 &&
+         focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2;
 }
 
 model_t IncrementalMapper::ModelOf(image_t image_id) const {
@@ -363,6 +366,99 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
   return result;
 }
 
+bool IncrementalMapper::HasRegisteredImageOf(camera_t camera_id) const {
+  for (const auto& [id, model] : model_of_) {
+    if (reconstruction_->GetImage(id).camera_id == camera_id) return true;
+  }
+  return false;
+}
+
+std::optional<double> IncrementalMapper::SearchFocalLength(
+    image_t image_id, const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+    const MapperOptions& options) const {
+  const Image& image = reconstruction_->GetImage(image_id);
+  Camera camera = reconstruction_->GetCamera(image.camera_id);
+  const std::vector<int> focal_idxs = CameraModelFocalIdxs(camera.model_id);
+  std::vector<cv::Point3d> object_points;
+  for (const auto& [idx, point3D_id] : pairs) {
+    const Eigen::Vector3d& xyz = reconstruction_->GetPoint3D(point3D_id).xyz;
+    object_points.emplace_back(xyz.x(), xyz.y(), xyz.z());
+  }
+  // Scored by MSAC (Torr & Zisserman 2000) at a threshold tighter than registration's: the
+  // sum over all correspondences of min(e^2, t^2), e the reprojection error in pixels at
+  // that focal length. At registration's generous threshold a narrow view explains its
+  // points over a wide range of focal lengths (the "dolly zoom"); a tight one narrows it.
+  const double threshold = 0.25 * options.abs_pose_max_error_px;
+  auto cost_at = [&](double focal, size_t* num_inliers) {
+    for (const int idx : focal_idxs) camera.params[idx] = focal;
+    std::vector<cv::Point2d> image_points;
+    for (const auto& [idx, point3D_id] : pairs) {
+      const Eigen::Vector2d uv = camera.CamFromImg(image.points2D[idx].xy);
+      image_points.emplace_back(uv.x(), uv.y());
+    }
+    cv::setRNGSeed(static_cast<int>(image_id));
+    cv::Mat rvec, tvec;
+    std::vector<int> inliers;
+    *num_inliers = 0;
+    const bool solved = cv::solvePnPRansac(object_points, image_points, cv::Mat::eye(3, 3, CV_64F),
+                                           cv::noArray(), rvec, tvec, false, 500, threshold / focal,
+                                           0.999, inliers, cv::SOLVEPNP_AP3P);
+    if (!solved || inliers.size() < 4) return std::numeric_limits<double>::infinity();
+    // Refine on the inliers (Levenberg-Marquardt), then score every correspondence.
+    std::vector<cv::Point3d> inlier_objects;
+    std::vector<cv::Point2d> inlier_images;
+    for (const int i : inliers) {
+      inlier_objects.push_back(object_points[i]);
+      inlier_images.push_back(image_points[i]);
+    }
+    cv::solvePnPRefineLM(inlier_objects, inlier_images, cv::Mat::eye(3, 3, CV_64F), cv::noArray(),
+                         rvec, tvec);
+    std::vector<cv::Point2d> projected;
+    cv::projectPoints(object_points, rvec, tvec, cv::Mat::eye(3, 3, CV_64F), cv::noArray(),
+                      projected);
+    double cost = 0.0;
+    for (size_t i = 0; i < projected.size(); ++i) {
+      const double error = focal * cv::norm(projected[i] - image_points[i]);
+      cost += std::min(error * error, threshold * threshold);
+      *num_inliers += error < threshold ? 1 : 0;
+    }
+    return cost;
+  };
+  const double longer = static_cast<double>(std::max(camera.width, camera.height));
+  const double step = std::pow(options.focal_search_max_factor / options.focal_search_min_factor,
+                               1.0 / (options.focal_search_steps - 1));
+  double best_focal = 0.0;
+  double best_cost = std::numeric_limits<double>::infinity();
+  size_t best_inliers = 0;
+  auto offer = [&](double focal) {
+    size_t inliers = 0;
+    const double cost = cost_at(focal, &inliers);
+    if (cost < best_cost) {
+      best_cost = cost;
+      best_focal = focal;
+      best_inliers = inliers;
+    }
+  };
+  for (int k = 0; k < options.focal_search_steps; ++k) {
+    offer(longer * options.focal_search_min_factor * std::pow(step, k));
+  }
+  if (!std::isfinite(best_cost)) return std::nullopt;
+  // Finer passes around the best: eighth steps either side, then sixty-fourths.
+  for (const double fraction : {0.125, 0.015625}) {
+    const double centre = best_focal;
+    for (int k = -7; k <= 7; ++k) {
+      if (k != 0) offer(centre * std::pow(step, fraction * k));
+    }
+  }
+  spdlog::debug(
+      "focal search for {}: {:.1f} px ({:.2f} x the longer side), {} PnP inliers of {}, RMS "
+      "{:.2f} px",
+      image.name, best_focal, best_focal / longer, best_inliers, pairs.size(),
+      std::sqrt(best_cost / static_cast<double>(pairs.size())));
+  if (static_cast<int>(best_inliers) < options.abs_pose_min_num_inliers) return std::nullopt;
+  return best_focal;
+}
+
 RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const MapperOptions& options,
                                                     const BundleAdjustmentOptions& ba_options) {
   RegistrationResult result;
@@ -400,8 +496,17 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
     return result;
   }
 
+  // The first image of a camera with a guessed focal length searches for it; bundle
+  // adjustment refines it from there with the later images of the group.
+  const std::vector<double> params_before = camera.params;
+  if (focal_unknown_.count(camera.camera_id) && !HasRegisteredImageOf(camera.camera_id)) {
+    if (const std::optional<double> focal = SearchFocalLength(image_id, pairs, options)) {
+      for (const int idx : CameraModelFocalIdxs(camera.model_id)) camera.params[idx] = *focal;
+    }
+  }
   const AbsolutePose absolute = SolveAbsolutePose(image_id, pairs, options);
   if (!absolute.pose) {
+    camera.params = params_before;
     result.reason = absolute.reason;
     return result;
   }
@@ -456,8 +561,12 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   }
   result.num_inliers = kept;
   std::string rejection;
-  if (static_cast<int>(kept) < options.abs_pose_min_num_inliers) {
-    rejection = "only " + std::to_string(kept) + " inliers after refinement";
+  if (static_cast<int>(kept) < options.abs_pose_min_num_inliers ||
+      kept < options.abs_pose_min_inlier_ratio * pairs.size()) {
+    // Few of the correspondences agree with the refined pose: a pose from repeated structure
+    // or wrong matches (the RANSAC consensus did not survive refinement).
+    rejection = "only " + std::to_string(kept) + " of " + std::to_string(pairs.size()) +
+                " correspondences agree after refinement";
   } else {
     const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
@@ -467,6 +576,7 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   }
   if (!rejection.empty()) {
     DeregisterImage(image_id);
+    if (!HasRegisteredImageOf(camera.camera_id)) camera.params = params_before;
     result.reason = rejection;
     return result;
   }

@@ -47,6 +47,13 @@ struct MapperOptions {
   // by at least this ratio, else the frame is deferred.
   double abs_pose_planarity = 0.01;
   double abs_pose_planar_ambiguity_ratio = 1.5;
+  // Focal search: the first image of a camera whose focal length is only a guess (see
+  // SetFocalLengthUnknown) tries focal lengths from min to max times the longer image side,
+  // log-spaced in `steps` (then a finer pass around the best), and registers with the one
+  // whose PnP has the most inliers.
+  double focal_search_min_factor = 0.3;
+  double focal_search_max_factor = 4.0;
+  int focal_search_steps = 24;
   // Triangulation.
   double tri_min_angle_deg = 1.5;
   double tri_max_error_px = 4.0;  // Reprojection error to create or extend a track.
@@ -135,6 +142,10 @@ class IncrementalMapper {
   }
   const std::map<image_t, Eigen::Vector3d>& gravity() const { return gravity_; }
 
+  // A camera whose focal length is only a guess (no EXIF, no device registry, no
+  // calibration): the first of its images to register searches for the focal length.
+  void SetFocalLengthUnknown(camera_t camera_id) { focal_unknown_.insert(camera_id); }
+
   // --- several models -----------------------------------------------------------------
   model_t ModelOf(image_t image_id) const;  // kNoModel when unregistered.
   model_t ModelOfPoint(point3D_t point3D_id) const;
@@ -183,6 +194,12 @@ class IncrementalMapper {
   AbsolutePose SolveAbsolutePose(image_t image_id,
                                  const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
                                  const MapperOptions& options) const;
+  // The focal length (pixels) with the most PnP inliers for the image, over the search range
+  // of `options`; nullopt when no candidate reaches the minimum inlier count.
+  std::optional<double> SearchFocalLength(image_t image_id,
+                                          const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+                                          const MapperOptions& options) const;
+  bool HasRegisteredImageOf(camera_t camera_id) const;
   // 3D-3D pairs (src in `from`, dst in `into`, with tolerances) through bridge images: an
   // image of one model posed in the other by PnP, whose keypoints with points in its own
   // model are triangulated in the other (with the corresponding keypoints there).
@@ -198,6 +215,7 @@ class IncrementalMapper {
   void AddGravityPriors(BundleAdjustmentConfig* config) const;
 
   std::map<image_t, Eigen::Vector3d> gravity_;
+  std::set<camera_t> focal_unknown_;
   std::map<image_t, model_t> model_of_;                           // Registered images.
   std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.
   model_t next_model_ = 1;

@@ -68,6 +68,7 @@ camera_t StreamingReconstructor::CameraFor(const FrameInput& frame, device_t dev
   }
   camera.camera_id = reconstruction_.NextCameraId();
   reconstruction_.AddCamera(camera);
+  if (!frame.camera && !frame.focal_px) mapper_.SetFocalLengthUnknown(camera.camera_id);
   groups_.Assign(device_id, frame.session, camera.camera_id);
   return camera.camera_id;
 }

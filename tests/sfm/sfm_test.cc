@@ -122,9 +122,17 @@ struct RenderedDataset {
 
 // Renders every frame. With `known_cameras` each frame brings its phone's true intrinsics
 // (a calibrated device); otherwise an EXIF-like focal length off by `focal_error`.
+// `lens_factors` (one per phone, optional) scale each phone's true focal length, for lenses
+// far from the synthetic phones' 0.78 - 0.90 x the longer side.
 RenderedDataset RenderDataset(const synthetic::SyntheticOptions& options, double focal_error,
-                              bool known_cameras = false) {
+                              bool known_cameras = false,
+                              const std::vector<double>& lens_factors = {}) {
   RenderedDataset rendered{synthetic::MakeSyntheticDataset(options), {}};
+  for (size_t p = 0; p < lens_factors.size() && p < rendered.dataset.phones.size(); ++p) {
+    Camera& camera = rendered.dataset.phones[p].camera;
+    camera.params[0] *= lens_factors[p];
+    rendered.dataset.truth.GetCamera(camera.camera_id).params[0] = camera.params[0];
+  }
   const synthetic::Renderer renderer(rendered.dataset.scene);
   std::vector<std::pair<double, size_t>> order;
   for (size_t i = 0; i < rendered.dataset.frames.size(); ++i) {
@@ -339,6 +347,53 @@ TEST(StreamingReconstructorTest, ThreePhonesSelfCalibrateIntoOneAccurateModel) {
       break;
     }
   }
+}
+
+// A contributor joins in a later session with a long lens (2.2 x the synthetic phones'
+// focal length, about 1.8 x the longer side) and sends no focal length: the first of its
+// frames to register searches for it (the 1.2 x guess is a third short). Bundle adjustment
+// is told to keep focal lengths fixed, so what the model ends with is the search's. Its
+// other frames pass the check that most correspondences agree with the refined pose, which
+// deferred two frames of this walk that a wrong pose had otherwise let in.
+TEST(StreamingReconstructorTest, AnUnknownFocalLengthIsSearchedAtRegistration) {
+  const RenderedDataset first = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  const RenderedDataset later = RenderDataset(BuildingWalk(1), 0.0, false, {2.2});
+  const double true_focal = later.dataset.phones[0].camera.params[0];
+  StreamingOptions streaming;
+  streaming.bundle_adjustment.refine_focal_length = false;
+  StreamingReconstructor reconstructor(streaming);
+  for (const FrameInput& frame : first.frames) reconstructor.AddFrame(frame);
+  std::map<std::string, Rigid3d> truth = TruePoses(first.dataset.truth);
+  for (FrameInput frame : later.frames) {
+    frame.focal_px.reset();  // Neither EXIF nor a device registry.
+    frame.session = 2;
+    frame.device.device_id = 0;
+    frame.device.model = "Telephoto";
+    frame.device.account = "contributor";
+    truth["later/" + frame.name] = truth.at(frame.name);
+    frame.name = "later/" + frame.name;
+    reconstructor.AddFrame(frame);
+  }
+  reconstructor.Finish();
+  ASSERT_EQ(reconstructor.NumModels(), 1u);
+  const Reconstruction model = reconstructor.Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, truth);
+  double focal = 0.0;
+  for (const auto& [id, image] : model.Images()) {
+    if (image.name.rfind("later/", 0) == 0) focal = model.GetCamera(image.camera_id).params[0];
+  }
+  std::printf(
+      "focal search: registered %zu/%zu, focal %.1f px (true %.1f, guess %.1f), error %.3f px, "
+      "max rot %.3f deg\n",
+      stats.num_registered_images, truth.size(), focal, true_focal,
+      1.2 * static_cast<double>(later.dataset.phones[0].camera.width),
+      stats.mean_reprojection_error, errors.max_rotation_deg);
+  EXPECT_EQ(stats.num_registered_images, truth.size());
+  // One view's PnP pins the focal length only weakly (the dolly zoom again); bundle
+  // adjustment, when allowed, takes it to the 0.5 % of the self-calibration test.
+  EXPECT_NEAR(focal / true_focal, 1.0, 0.05);
+  EXPECT_LT(errors.max_rotation_deg, 0.5);
 }
 
 // Disjoint sessions: phone A films one side of the building and phone B the opposite side
