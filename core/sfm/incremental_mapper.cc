@@ -46,7 +46,8 @@ bool MapperOptions::Check() const {
          filter_max_error_px > 0 && local_ba_num_images >= 1 && merge_min_num_points >= 3 &&
          merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 &&
          merge_max_relative_error > 0 && focal_search_min_factor > 0 &&
-         focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2;
+         focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2 &&
+         focal_search_min_correspondences >= abs_pose_min_num_inliers;
 }
 
 model_t IncrementalMapper::ModelOf(image_t image_id) const {
@@ -499,7 +500,9 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   // The first image of a camera with a guessed focal length searches for it; bundle
   // adjustment refines it from there with the later images of the group.
   const std::vector<double> params_before = camera.params;
-  if (focal_unknown_.count(camera.camera_id) && !HasRegisteredImageOf(camera.camera_id)) {
+  if (focal_unknown_.count(camera.camera_id) &&
+      static_cast<int>(pairs.size()) >= options.focal_search_min_correspondences &&
+      !HasRegisteredImageOf(camera.camera_id)) {
     if (const std::optional<double> focal = SearchFocalLength(image_id, pairs, options)) {
       for (const int idx : CameraModelFocalIdxs(camera.model_id)) camera.params[idx] = *focal;
     }

@@ -54,6 +54,9 @@ struct MapperOptions {
   double focal_search_min_factor = 0.3;
   double focal_search_max_factor = 4.0;
   int focal_search_steps = 24;
+  // ... when it has at least this many 2D-3D correspondences (fewer cannot tell focal
+  // lengths apart; it registers with the guess, or waits).
+  int focal_search_min_correspondences = 100;
   // Triangulation.
   double tri_min_angle_deg = 1.5;
   double tri_max_error_px = 4.0;  // Reprojection error to create or extend a track.
