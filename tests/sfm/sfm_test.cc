@@ -180,12 +180,19 @@ struct FrameTrace {
   int first_showing_it = -1;  // Index among them of the first that contains the frame.
 };
 
+// Engine options for frames with their true intrinsics: focal lengths and distortion held.
+StreamingOptions FixedIntrinsics(FeatureType features = FeatureType::kSift) {
+  StreamingOptions streaming;
+  streaming.features.type = features;
+  streaming.bundle_adjustment.refine_focal_length = false;
+  streaming.bundle_adjustment.refine_extra_params = false;
+  return streaming;
+}
+
 // Streams every frame (with its true intrinsics, held fixed) and finishes.
 std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
     const RenderedDataset& rendered, std::vector<FrameTrace>* traces = nullptr) {
-  StreamingOptions streaming;
-  streaming.bundle_adjustment.refine_focal_length = false;
-  streaming.bundle_adjustment.refine_extra_params = false;
+  const StreamingOptions streaming = FixedIntrinsics();
   auto reconstructor = std::make_unique<StreamingReconstructor>(streaming);
   FrameTrace trace;
   const std::string* arriving = nullptr;
@@ -210,6 +217,21 @@ std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
   return reconstructor;
 }
 
+// Compares `model` with the truth after a similarity alignment and prints one line
+// ("label: registered ..., points, error, rotation and centre errors").
+PoseErrors ReportAccuracy(const char* label, const Reconstruction& model, size_t num_frames,
+                          const std::map<std::string, Rigid3d>& truth, double scene_size) {
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, truth);
+  std::printf(
+      "%s: registered %zu/%zu, points %zu, error %.3f px, median rot %.4f deg, max %.4f, max "
+      "centre %.5f of size\n",
+      label, stats.num_registered_images, num_frames, stats.num_points3D,
+      stats.mean_reprojection_error, errors.median_rotation_deg, errors.max_rotation_deg,
+      errors.max_center_error / scene_size);
+  return errors;
+}
+
 // One phone with known intrinsics walking 150 degrees around the building: every frame
 // registers and the poses match the truth after a similarity alignment.
 TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
@@ -232,14 +254,9 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_GE(registered_on_arrival, 18);  // 22 frames; the first ones start the model.
   const Reconstruction model = reconstructor->Model();
   const ModelStatistics stats = model.Statistics();
-  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
   const double scene_size = rendered.dataset.scene.size;
-  std::printf(
-      "one phone: registered %zu/%zu, points %zu, error %.3f px, median rot %.4f deg, "
-      "max %.4f, max centre %.5f of size\n",
-      stats.num_registered_images, rendered.frames.size(), stats.num_points3D,
-      stats.mean_reprojection_error, errors.median_rotation_deg, errors.max_rotation_deg,
-      errors.max_center_error / scene_size);
+  const PoseErrors errors = ReportAccuracy("one phone", model, rendered.frames.size(),
+                                           TruePoses(rendered.dataset.truth), scene_size);
   EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
   EXPECT_LT(stats.mean_reprojection_error, 0.5);
   EXPECT_LT(errors.max_rotation_deg, 0.5);
@@ -427,9 +444,7 @@ TEST(StreamingReconstructorTest, DisjointSessionsAreMergedWhenABridgeArrives) {
     frame.session = 2;
   }
 
-  StreamingOptions streaming;
-  streaming.bundle_adjustment.refine_focal_length = false;
-  streaming.bundle_adjustment.refine_extra_params = false;
+  const StreamingOptions streaming = FixedIntrinsics();
   StreamingReconstructor reconstructor(streaming);
   for (const FrameInput& frame : ab.frames) reconstructor.AddFrame(frame);
   EXPECT_EQ(reconstructor.NumModels(), 2u) << "A and B see different sides";
@@ -492,9 +507,7 @@ TEST(StreamingReconstructorTest, OrderAndDevicesDoNotChangeTheModel) {
 // restored state equals the saved one, and the finished model matches the truth.
 TEST(StreamingReconstructorTest, CheckpointResumesWhereItStopped) {
   const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
-  StreamingOptions streaming;
-  streaming.bundle_adjustment.refine_focal_length = false;
-  streaming.bundle_adjustment.refine_extra_params = false;
+  const StreamingOptions streaming = FixedIntrinsics();
   const size_t half = rendered.frames.size() / 2;
   const auto dir = piazza::testing::FreshTempDir("checkpoint");
 
@@ -549,10 +562,7 @@ TEST(StreamingReconstructorTest, CheckpointResumesWhereItStopped) {
 // whole pixels at each pyramid level). The checkpoint's feature type wins over the options.
 TEST(StreamingReconstructorTest, OrbFeaturesStreamCheckpointAndResume) {
   const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
-  StreamingOptions streaming;
-  streaming.features.type = FeatureType::kOrb;
-  streaming.bundle_adjustment.refine_focal_length = false;
-  streaming.bundle_adjustment.refine_extra_params = false;
+  const StreamingOptions streaming = FixedIntrinsics(FeatureType::kOrb);
   const size_t half = rendered.frames.size() / 2;
   const auto dir = piazza::testing::FreshTempDir("orb_checkpoint");
   {
@@ -571,14 +581,9 @@ TEST(StreamingReconstructorTest, OrbFeaturesStreamCheckpointAndResume) {
   ASSERT_EQ(restored->NumModels(), 1u);
   const Reconstruction model = restored->Model();
   const ModelStatistics stats = model.Statistics();
-  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
   const double scene_size = rendered.dataset.scene.size;
-  std::printf(
-      "ORB, resumed: registered %zu/%zu, points %zu, error %.3f px, median rot %.4f deg, max "
-      "%.4f, max centre %.5f of size\n",
-      stats.num_registered_images, rendered.frames.size(), stats.num_points3D,
-      stats.mean_reprojection_error, errors.median_rotation_deg, errors.max_rotation_deg,
-      errors.max_center_error / scene_size);
+  const PoseErrors errors = ReportAccuracy("ORB, resumed", model, rendered.frames.size(),
+                                           TruePoses(rendered.dataset.truth), scene_size);
   EXPECT_EQ(stats.num_registered_images, rendered.frames.size());
   EXPECT_GT(stats.num_points3D, 3000u);
   EXPECT_LT(stats.mean_reprojection_error, 1.0);
