@@ -50,6 +50,21 @@ struct DetectionImage {
   cv::Mat detect;  // Downscaled (or the same).
   double scale_x = 1.0;
   double scale_y = 1.0;
+
+  // A set for the original image's size, with room for `count` keypoints.
+  FeatureSet EmptySet(size_t count) const {
+    FeatureSet features;
+    features.width = static_cast<size_t>(grey.cols);
+    features.height = static_cast<size_t>(grey.rows);
+    features.keypoints.reserve(count);
+    features.scales.reserve(count);
+    return features;
+  }
+  // Appends a keypoint of the detection image in original pixels (COLMAP convention).
+  void Append(const cv::KeyPoint& key, FeatureSet* features) const {
+    features->keypoints.emplace_back((key.pt.x + 0.5) * scale_x, (key.pt.y + 0.5) * scale_y);
+    features->scales.push_back(static_cast<float>(key.size * (0.5 * (scale_x + scale_y))));
+  }
 };
 
 DetectionImage PrepareDetection(const cv::Mat& image, const FeatureOptions& options) {
@@ -91,10 +106,7 @@ FeatureSet ExtractFeatures(const cv::Mat& image, const FeatureOptions& options) 
 
 FeatureSet ExtractSiftFeatures(const cv::Mat& image, const FeatureOptions& options) {
   const DetectionImage prepared = PrepareDetection(image, options);
-  const cv::Mat& grey = prepared.grey;
   const cv::Mat& detect_image = prepared.detect;
-  const double scale_x = prepared.scale_x;
-  const double scale_y = prepared.scale_y;
 
   const cv::Ptr<cv::SIFT> sift =
       cv::SIFT::create(options.max_num_features, /*nOctaveLayers=*/3, options.contrast_threshold);
@@ -112,13 +124,8 @@ FeatureSet ExtractSiftFeatures(const cv::Mat& image, const FeatureOptions& optio
     order.resize(options.max_num_features);
   }
 
-  FeatureSet features;
-  features.width = static_cast<size_t>(grey.cols);
-  features.height = static_cast<size_t>(grey.rows);
-  features.keypoints.reserve(keypoints.size());
-  features.scales.reserve(keypoints.size());
+  FeatureSet features = prepared.EmptySet(order.size());
   features.descriptors.create(static_cast<int>(order.size()), kDescriptorSize, CV_32F);
-  const double size_scale = 0.5 * (scale_x + scale_y);
   int num_kept = 0;
   for (const size_t i : order) {
     const cv::Mat raw = raw_descriptors.row(static_cast<int>(i));
@@ -134,9 +141,7 @@ FeatureSet ExtractSiftFeatures(const cv::Mat& image, const FeatureOptions& optio
       if (!(l2 > 0)) continue;
       out /= l2;
     }
-    const cv::KeyPoint& key = keypoints[i];
-    features.keypoints.emplace_back((key.pt.x + 0.5) * scale_x, (key.pt.y + 0.5) * scale_y);
-    features.scales.push_back(static_cast<float>(key.size * size_scale));
+    prepared.Append(keypoints[i], &features);
     ++num_kept;
   }
   features.descriptors = features.descriptors.rowRange(0, num_kept).clone();
@@ -183,20 +188,12 @@ FeatureSet ExtractOrbFeatures(const cv::Mat& image, const FeatureOptions& option
   std::sort(kept.begin(), kept.end(),
             [&](size_t a, size_t b) { return StrongerKeypoint(keypoints[a], keypoints[b]); });
 
-  FeatureSet features;
-  features.width = static_cast<size_t>(prepared.grey.cols);
-  features.height = static_cast<size_t>(prepared.grey.rows);
-  features.keypoints.reserve(kept.size());
-  features.scales.reserve(kept.size());
+  FeatureSet features = prepared.EmptySet(kept.size());
   constexpr int kOrbBytes = 32;
   PZ_CHECK(raw_descriptors.empty() || raw_descriptors.cols == kOrbBytes);
   features.descriptors.create(static_cast<int>(kept.size()), kOrbBytes, CV_8U);
-  const double size_scale = 0.5 * (prepared.scale_x + prepared.scale_y);
   for (size_t k = 0; k < kept.size(); ++k) {
-    const cv::KeyPoint& key = keypoints[kept[k]];
-    features.keypoints.emplace_back((key.pt.x + 0.5) * prepared.scale_x,
-                                    (key.pt.y + 0.5) * prepared.scale_y);
-    features.scales.push_back(static_cast<float>(key.size * size_scale));
+    prepared.Append(keypoints[kept[k]], &features);
     raw_descriptors.row(static_cast<int>(kept[k]))
         .copyTo(features.descriptors.row(static_cast<int>(k)));
   }

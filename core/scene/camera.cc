@@ -22,6 +22,10 @@ double Camera::MeanFocalLength() const {
   return sum / static_cast<double>(idxs.size());
 }
 
+void Camera::SetFocalLength(double focal_px) {
+  for (const int idx : CameraModelFocalIdxs(model_id)) params.at(idx) = focal_px;
+}
+
 double Camera::PrincipalPointX() const {
   return params.at(CameraModelPrincipalPointIdxs(model_id)[0]);
 }

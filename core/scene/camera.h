@@ -25,6 +25,8 @@ struct Camera {
   std::string ModelName() const { return CameraModelName(model_id); }
   // Mean of the focal lengths of the model (fx and fy for two-focal models), pixels.
   double MeanFocalLength() const;
+  // Sets every focal length of the model (fx and fy for two-focal models) to `focal_px`.
+  void SetFocalLength(double focal_px);
   double PrincipalPointX() const;
   double PrincipalPointY() const;
   // The 3x3 calibration matrix of the pinhole part.

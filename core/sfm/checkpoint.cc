@@ -296,8 +296,9 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     if (length > 4096) throw IoError(features.path(), "implausible descriptor length");
     const uint8_t type = has_type ? features.Read<uint8_t>("descriptor type") : 0;
     if (type > 1) throw IoError(features.path(), "unknown descriptor type");
+    const bool binary = type == DescriptorTypeCode(FeatureType::kOrb);
     // The checkpoint's feature type wins over the options: new frames must match the old.
-    const FeatureType stored_features = type == 1 ? FeatureType::kOrb : FeatureType::kSift;
+    const FeatureType stored_features = binary ? FeatureType::kOrb : FeatureType::kSift;
     if (image_ids.empty()) {
       if (stored_features != options.features.type) {
         spdlog::info("checkpoint {} holds {} features: going on with them", dir.string(),
@@ -307,8 +308,8 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     } else if (stored_features != r.options_.features.type) {
       throw IoError(features.path(), "the checkpoint mixes SIFT and ORB features");
     }
-    const int stored_type = type == 1 ? CV_8U : CV_16F;
-    const uint64_t element_size = type == 1 ? 1 : 2;
+    const int stored_type = binary ? CV_8U : CV_16F;  // Bytes, or half floats.
+    const uint64_t element_size = binary ? 1 : 2;
     std::vector<std::array<uint8_t, 3>> colors(num_keypoints);
     image.points2D.resize(num_keypoints);
     for (uint64_t k = 0; k < num_keypoints; ++k) {
@@ -323,13 +324,13 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
       }
       cv::Mat stored(static_cast<int>(num_keypoints), static_cast<int>(length), stored_type);
       features.ReadBytes(stored.data, stored.total() * stored.elemSize(), "descriptors");
-      if (type == 1) {
+      if (binary) {
         descriptors = stored;
       } else {
         stored.convertTo(descriptors, CV_32F);
       }
     } else {
-      descriptors = cv::Mat(0, static_cast<int>(length), type == 1 ? CV_8U : CV_32F);
+      descriptors = cv::Mat(0, static_cast<int>(length), binary ? CV_8U : CV_32F);
     }
     features.ExpectEnd();
     const image_t id = image.image_id;

@@ -291,6 +291,20 @@ size_t IncrementalMapper::NumVisibleCorrespondences(image_t image_id) const {
   return count;
 }
 
+void IncrementalMapper::CorrespondencePoints(
+    const Image& image, const Camera& camera,
+    const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+    std::vector<cv::Point3d>* object_points, std::vector<cv::Point2d>* image_points) const {
+  object_points->clear();
+  image_points->clear();
+  for (const auto& [idx, point3D_id] : pairs) {
+    const Eigen::Vector3d& xyz = reconstruction_->GetPoint3D(point3D_id).xyz;
+    const Eigen::Vector2d uv = camera.CamFromImg(image.points2D[idx].xy);
+    object_points->emplace_back(xyz.x(), xyz.y(), xyz.z());
+    image_points->emplace_back(uv.x(), uv.y());
+  }
+}
+
 IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
     image_t image_id, const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
     const MapperOptions& options) const {
@@ -300,12 +314,7 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
   // PnP in RANSAC on normalised coordinates (the current intrinsics undistort).
   std::vector<cv::Point3d> object_points;
   std::vector<cv::Point2d> image_points;
-  for (const auto& [idx, point3D_id] : pairs) {
-    const Eigen::Vector3d& xyz = reconstruction_->GetPoint3D(point3D_id).xyz;
-    const Eigen::Vector2d uv = camera.CamFromImg(image.points2D[idx].xy);
-    object_points.emplace_back(xyz.x(), xyz.y(), xyz.z());
-    image_points.emplace_back(uv.x(), uv.y());
-  }
+  CorrespondencePoints(image, camera, pairs, &object_points, &image_points);
   cv::setRNGSeed(static_cast<int>(image_id));
   cv::Mat rvec, tvec;
   std::vector<int> inliers;
@@ -379,24 +388,16 @@ std::optional<double> IncrementalMapper::SearchFocalLength(
     const MapperOptions& options) const {
   const Image& image = reconstruction_->GetImage(image_id);
   Camera camera = reconstruction_->GetCamera(image.camera_id);
-  const std::vector<int> focal_idxs = CameraModelFocalIdxs(camera.model_id);
   std::vector<cv::Point3d> object_points;
-  for (const auto& [idx, point3D_id] : pairs) {
-    const Eigen::Vector3d& xyz = reconstruction_->GetPoint3D(point3D_id).xyz;
-    object_points.emplace_back(xyz.x(), xyz.y(), xyz.z());
-  }
+  std::vector<cv::Point2d> image_points;
   // Scored by MSAC (Torr & Zisserman 2000) at a threshold tighter than registration's: the
   // sum over all correspondences of min(e^2, t^2), e the reprojection error in pixels at
   // that focal length. At registration's generous threshold a narrow view explains its
   // points over a wide range of focal lengths (the "dolly zoom"); a tight one narrows it.
   const double threshold = 0.25 * options.abs_pose_max_error_px;
   auto cost_at = [&](double focal, size_t* num_inliers) {
-    for (const int idx : focal_idxs) camera.params[idx] = focal;
-    std::vector<cv::Point2d> image_points;
-    for (const auto& [idx, point3D_id] : pairs) {
-      const Eigen::Vector2d uv = camera.CamFromImg(image.points2D[idx].xy);
-      image_points.emplace_back(uv.x(), uv.y());
-    }
+    camera.SetFocalLength(focal);
+    CorrespondencePoints(image, camera, pairs, &object_points, &image_points);
     cv::setRNGSeed(static_cast<int>(image_id));
     cv::Mat rvec, tvec;
     std::vector<int> inliers;
@@ -499,17 +500,20 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
 
   // The first image of a camera with a guessed focal length searches for it; bundle
   // adjustment refines it from there with the later images of the group.
+  // A failed registration gives the guess back (the next attempt searches again).
   const std::vector<double> params_before = camera.params;
+  bool searched = false;
   if (focal_unknown_.count(camera.camera_id) &&
       static_cast<int>(pairs.size()) >= options.focal_search_min_correspondences &&
       !HasRegisteredImageOf(camera.camera_id)) {
     if (const std::optional<double> focal = SearchFocalLength(image_id, pairs, options)) {
-      for (const int idx : CameraModelFocalIdxs(camera.model_id)) camera.params[idx] = *focal;
+      camera.SetFocalLength(*focal);
+      searched = true;
     }
   }
   const AbsolutePose absolute = SolveAbsolutePose(image_id, pairs, options);
   if (!absolute.pose) {
-    camera.params = params_before;
+    if (searched) camera.params = params_before;
     result.reason = absolute.reason;
     return result;
   }
@@ -579,7 +583,7 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
   }
   if (!rejection.empty()) {
     DeregisterImage(image_id);
-    if (!HasRegisteredImageOf(camera.camera_id)) camera.params = params_before;
+    if (searched) camera.params = params_before;
     result.reason = rejection;
     return result;
   }

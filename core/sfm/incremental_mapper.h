@@ -10,6 +10,8 @@
 // group of frames that cannot join the first starts a second); tracks never cross models.
 // MergeModels() brings two into one frame once they share enough points.
 
+#include <opencv2/core/types.hpp>
+
 #include <map>
 #include <optional>
 #include <set>
@@ -197,7 +199,13 @@ class IncrementalMapper {
   AbsolutePose SolveAbsolutePose(image_t image_id,
                                  const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
                                  const MapperOptions& options) const;
-  // The focal length (pixels) with the most PnP inliers for the image, over the search range
+  // The correspondences as PnP input: the points' coordinates and the keypoints
+  // undistorted and normalised by `camera`.
+  void CorrespondencePoints(const Image& image, const Camera& camera,
+                            const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+                            std::vector<cv::Point3d>* object_points,
+                            std::vector<cv::Point2d>* image_points) const;
+  // The focal length (pixels) with the lowest MSAC cost for the image, over the search range
   // of `options`; nullopt when no candidate reaches the minimum inlier count.
   std::optional<double> SearchFocalLength(image_t image_id,
                                           const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
