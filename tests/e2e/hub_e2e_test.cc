@@ -162,16 +162,25 @@ TEST(HubEndToEndTest, ThreePhonesSurviveAHubCrashAndBuildOneModel) {
     phones.push_back(Spawn(args, dir / ("phone" + std::to_string(i) + ".log")));
   }
 
-  // Kill the hub while the phones are uploading, then bring it back on the same port.
-  std::this_thread::sleep_for(std::chrono::milliseconds(2500));
+  // Kill the hub while the phones are uploading (once it has stored a first frame, plus a
+  // moment: a fixed delay alone raced the phones' start on a loaded machine), then bring it
+  // back on the same port.
+  auto count_stored = [](const std::string& log) {
+    size_t count = 0;
+    for (size_t at = log.find(" stored ("); at != std::string::npos;
+         at = log.find(" stored (", at + 1)) {
+      ++count;
+    }
+    return count;
+  };
+  const auto first_frame_deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (count_stored(Log(hub)) == 0 && std::chrono::steady_clock::now() < first_frame_deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
   ASSERT_EQ(kill(hub.pid, SIGKILL), 0);
   EXPECT_EQ(Wait(hub, 10), 128 + SIGKILL);
-  const std::string first_run = Log(hub);
-  size_t stored_before_crash = 0;
-  for (size_t at = first_run.find(" stored ("); at != std::string::npos;
-       at = first_run.find(" stored (", at + 1)) {
-    ++stored_before_crash;
-  }
+  const size_t stored_before_crash = count_stored(Log(hub));
   std::this_thread::sleep_for(std::chrono::milliseconds(1500));
   hub = Spawn(
       {exe, "serve", "--data", data.string(), "--listen", "127.0.0.1:" + std::to_string(port)},
