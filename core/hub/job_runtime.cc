@@ -69,9 +69,6 @@ void JobRuntime::Start() {
   }
   if (!reconstructor_)
     reconstructor_ = std::make_unique<StreamingReconstructor>(options_.streaming);
-  // A frame is announced as soon as the engine shows it, before its local adjustment.
-  reconstructor_->OnSnapshot([this] { UpdateFrameStates(); });
-
   std::set<std::string> known;
   for (const auto& [id, image] : reconstructor_->reconstruction().Images())
     known.insert(image.name);
@@ -90,7 +87,11 @@ void JobRuntime::Start() {
     spdlog::info("job '{}': resumed with {} frames in the checkpoint, {} queued", job_.name,
                  resumed, queue_.size());
   }
-  UpdateFrameStates();
+  // The store learns the checkpoint's frame states (a crash may have lost the last writes).
+  FrameOutcome restored;
+  restored.snapshot = reconstructor_->LatestSnapshot();
+  restored.changes = reconstructor_->FrameStateChanges();
+  Apply(restored);
   finished_ = queue_.empty();
   thread_ = std::thread([this] { Run(); });
 }
@@ -260,16 +261,18 @@ void JobRuntime::Process(row_t frame_id) {
   if (!record) return;
   frame_of_name_[EngineImageName(*record)] = frame_id;
   try {
-    const FrameResult result = reconstructor_->AddFrame(LoadFrame(*record));
+    reconstructor_->Submit(LoadFrame(*record));
+    RunSteps();
+    const FrameResult& result = reconstructor_->last_frame();
     spdlog::debug("job '{}': frame {} {} ({:.2f} s)", job_.name, record->client_id, result.status,
                   result.seconds);
   } catch (const std::exception& error) {  // IoError, CheckError, cv::Exception
+    reconstructor_->DropQueued();
     spdlog::warn("job '{}': frame {} failed: {}", job_.name, record->client_id, error.what());
     store_.SetFrameStates({{frame_id, {FrameState::kFailed, error.what()}}});
     states_[frame_id] = {FrameState::kFailed, error.what()};
     return;
   }
-  UpdateFrameStates();
   if (++since_checkpoint_ >= static_cast<size_t>(options_.checkpoint_every_frames)) {
     Checkpoint();
   }
@@ -278,32 +281,34 @@ void JobRuntime::Process(row_t frame_id) {
 void JobRuntime::FinishModel() {
   try {
     spdlog::info("job '{}': idle, final adjustment", job_.name);
-    reconstructor_->Finish();
+    reconstructor_->SubmitFinish();
+    RunSteps();
   } catch (const std::exception& error) {
+    reconstructor_->DropQueued();
     spdlog::error("job '{}': final adjustment failed: {}", job_.name, error.what());
   }
-  UpdateFrameStates();
   Checkpoint();
 }
 
-void JobRuntime::UpdateFrameStates() {
-  const auto snapshot = reconstructor_->LatestSnapshot();
-  std::set<std::string> in_model;
-  if (snapshot) {
-    for (const auto& camera : snapshot->cameras) in_model.insert(camera.name);
+void JobRuntime::RunSteps() {
+  // Each step's outcome is written to the store and announced before the next step runs: a
+  // frame shows as soon as it is registered and triangulated, before its local adjustment.
+  // The engine itself never calls back into the hub.
+  FrameOutcome outcome;
+  while (reconstructor_->Step(&outcome)) {
+    if (outcome.snapshot) Apply(outcome);
   }
-  const auto pending = reconstructor_->PendingFrames();
+}
+
+void JobRuntime::Apply(const FrameOutcome& outcome) {
   std::vector<std::pair<row_t, std::pair<FrameState, std::string>>> changes;
   nlohmann::json registered = nlohmann::json::array();
-  for (const auto& [id, image] : reconstructor_->reconstruction().Images()) {
-    const auto frame = frame_of_name_.find(image.name);
+  for (const FrameStateChange& change : outcome.changes) {
+    const auto frame = frame_of_name_.find(change.name);
     if (frame == frame_of_name_.end()) continue;
-    std::pair<FrameState, std::string> state{FrameState::kPending, "in a separate model"};
-    if (in_model.count(image.name)) {
-      state = {FrameState::kRegistered, ""};
-    } else if (const auto reason = pending.find(id); reason != pending.end()) {
-      state = {FrameState::kPending, reason->second};
-    }
+    const std::pair<FrameState, std::string> state =
+        change.registered ? std::pair{FrameState::kRegistered, std::string()}
+                          : std::pair{FrameState::kPending, change.reason};
     auto& last = states_[frame->second];
     if (last == state) continue;
     if (state.first == FrameState::kRegistered) registered.push_back(frame->second);
@@ -314,6 +319,7 @@ void JobRuntime::UpdateFrameStates() {
   if (!registered.empty()) {
     events_.Publish({job_.id, "frames_registered", {{"frames", registered}}});
   }
+  const auto& snapshot = outcome.snapshot;
   if (snapshot && snapshot->version != announced_version_) {
     announced_version_ = snapshot->version;
     events_.Publish({job_.id,

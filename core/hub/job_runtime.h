@@ -69,7 +69,10 @@ class JobRuntime {
   void Guarded(const std::string& what, const std::function<void()>& work);
   void Process(row_t frame_id);
   void FinishModel();
-  void UpdateFrameStates();
+  // Runs the engine's queued steps, applying each outcome.
+  void RunSteps();
+  // Writes changed frame states to the store and publishes the events of one outcome.
+  void Apply(const FrameOutcome& outcome);
   void Checkpoint();
   FrameInput LoadFrame(const FrameRecord& record);
 

@@ -1,5 +1,6 @@
 piazza_add_library(piazza_sfm
   SOURCES
+    absolute_pose.cc
     bundle_adjustment.cc
     checkpoint.cc
     correspondence_graph.cc

@@ -157,12 +157,18 @@ FolderReconstructionSummary ReconstructFolders(
     }
     const FrameResult result = reconstructor.AddFrame(frame);
     const auto snapshot = reconstructor.LatestSnapshot();
+    size_t registered = 0;  // In every model; the snapshot shows the largest.
+    for (const auto& [id, image] : reconstructor.reconstruction().Images()) {
+      registered += image.registered ? 1 : 0;
+    }
     frames.push_back({{"name", frame.name},
                       {"status", result.status},
                       {"seconds", result.seconds},
                       {"seconds_to_snapshot", result.seconds_to_snapshot},
                       {"exif_focal_px", exif_focal ? nlohmann::json(*exif_focal) : nullptr},
-                      {"model_images", snapshot->cameras.size()}});
+                      {"model_images", snapshot->cameras.size()},
+                      {"models", snapshot->num_models},
+                      {"registered_images", registered}});
     line.status = result.status;
     line.num_features = result.num_features;
     line.num_pairs = result.num_verified_pairs;

@@ -1,7 +1,6 @@
 #include "core/sfm/incremental_mapper.h"
 
 #include <opencv2/calib3d.hpp>
-#include <opencv2/core/eigen.hpp>
 
 #include <Eigen/Eigenvalues>
 
@@ -16,6 +15,7 @@
 
 #include "core/geometry/similarity.h"
 #include "core/geometry/triangulation.h"
+#include "core/sfm/absolute_pose.h"
 #include "core/util/check.h"
 
 namespace piazza {
@@ -265,15 +265,13 @@ size_t IncrementalMapper::ThirdViewSupport(
     image_points.emplace_back(uv.x(), uv.y());
   }
   if (static_cast<int>(object_points.size()) < options.abs_pose_min_num_inliers) return 0;
-  cv::setRNGSeed(static_cast<int>(third));
-  cv::Mat rvec, tvec;
-  std::vector<int> inliers;
   // A tight threshold: the wrong plane is nearly right for a short baseline.
-  const bool solved = cv::solvePnPRansac(
-      object_points, image_points, cv::Mat::eye(3, 3, CV_64F), cv::noArray(), rvec, tvec, false,
-      1000, 0.5 * options.abs_pose_max_error_px / camera.MeanFocalLength(), 0.9999, inliers,
-      cv::SOLVEPNP_AP3P);
-  return solved ? inliers.size() : 0;
+  AbsolutePoseRansacOptions ransac;
+  ransac.max_error = 0.5 * options.abs_pose_max_error_px / camera.MeanFocalLength();
+  ransac.max_iterations = 1000;
+  ransac.seed = third;
+  const auto solved = EstimateAbsolutePoseRansac(object_points, image_points, ransac);
+  return solved ? solved->inliers.size() : 0;
 }
 
 size_t IncrementalMapper::NumVisibleCorrespondences(image_t image_id) const {
@@ -315,19 +313,18 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
   std::vector<cv::Point3d> object_points;
   std::vector<cv::Point2d> image_points;
   CorrespondencePoints(image, camera, pairs, &object_points, &image_points);
-  cv::setRNGSeed(static_cast<int>(image_id));
-  cv::Mat rvec, tvec;
-  std::vector<int> inliers;
-  const bool solved = cv::solvePnPRansac(object_points, image_points, cv::Mat::eye(3, 3, CV_64F),
-                                         cv::noArray(), rvec, tvec, false, 2000,
-                                         options.abs_pose_max_error_px / camera.MeanFocalLength(),
-                                         0.9999, inliers, cv::SOLVEPNP_AP3P);
-  if (!solved || static_cast<int>(inliers.size()) < options.abs_pose_min_num_inliers ||
-      inliers.size() < options.abs_pose_min_inlier_ratio * pairs.size()) {
-    result.reason = "PnP found " + std::to_string(inliers.size()) + " inliers of " +
-                    std::to_string(pairs.size());
+  AbsolutePoseRansacOptions ransac;
+  ransac.max_error = options.abs_pose_max_error_px / camera.MeanFocalLength();
+  ransac.seed = image_id;
+  const auto solved = EstimateAbsolutePoseRansac(object_points, image_points, ransac);
+  const size_t num_inliers = solved ? solved->inliers.size() : 0;
+  if (static_cast<int>(num_inliers) < options.abs_pose_min_num_inliers ||
+      num_inliers < options.abs_pose_min_inlier_ratio * pairs.size()) {
+    result.reason =
+        "PnP found " + std::to_string(num_inliers) + " inliers of " + std::to_string(pairs.size());
     return result;
   }
+  Rigid3d pose = solved->cam_from_world;
   // Points on one plane (a facade) admit two poses that explain them almost equally well
   // (the planar pose ambiguity; Schweighofer & Pinz, PAMI 2006). Solve with IPPE (Collins &
   // Bartoli 2014), which returns both, keep the better, and defer when they are too close.
@@ -335,12 +332,12 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
     std::vector<cv::Point3d> inlier_objects;
     std::vector<cv::Point2d> inlier_images;
     Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-    for (int i : inliers) {
+    for (int i : solved->inliers) {
       inlier_objects.push_back(object_points[i]);
       inlier_images.push_back(image_points[i]);
       mean += Eigen::Vector3d(object_points[i].x, object_points[i].y, object_points[i].z);
     }
-    mean /= static_cast<double>(inliers.size());
+    mean /= static_cast<double>(solved->inliers.size());
     Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
     for (const cv::Point3d& p : inlier_objects) {
       const Eigen::Vector3d d = Eigen::Vector3d(p.x, p.y, p.z) - mean;
@@ -354,10 +351,7 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
       const int found = cv::solvePnPGeneric(
           inlier_objects, inlier_images, cv::Mat::eye(3, 3, CV_64F), cv::noArray(), rvecs, tvecs,
           false, cv::SOLVEPNP_IPPE, cv::noArray(), cv::noArray(), errors);
-      if (found >= 1) {
-        rvec = rvecs[0];
-        tvec = tvecs[0];
-      }
+      if (found >= 1) pose = PoseFromRodrigues(rvecs[0], tvecs[0]);
       if (found >= 2 &&
           errors.at<double>(1) < options.abs_pose_planar_ambiguity_ratio * errors.at<double>(0)) {
         result.reason = "ambiguous pose: its points lie on one plane";
@@ -365,14 +359,8 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
       }
     }
   }
-  cv::Mat rotation_cv;
-  cv::Rodrigues(rvec, rotation_cv);
-  Eigen::Matrix3d rotation;
-  cv::cv2eigen(rotation_cv, rotation);
-  result.pose =
-      Rigid3d(Eigen::Quaterniond(rotation).normalized(),
-              Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2)));
-  result.inliers = std::move(inliers);
+  result.pose = pose;
+  result.inliers = solved->inliers;
   return result;
 }
 
@@ -398,23 +386,17 @@ std::optional<double> IncrementalMapper::SearchFocalLength(
   auto cost_at = [&](double focal, size_t* num_inliers) {
     camera.SetFocalLength(focal);
     CorrespondencePoints(image, camera, pairs, &object_points, &image_points);
-    cv::setRNGSeed(static_cast<int>(image_id));
-    cv::Mat rvec, tvec;
-    std::vector<int> inliers;
     *num_inliers = 0;
-    const bool solved = cv::solvePnPRansac(object_points, image_points, cv::Mat::eye(3, 3, CV_64F),
-                                           cv::noArray(), rvec, tvec, false, 500, threshold / focal,
-                                           0.999, inliers, cv::SOLVEPNP_AP3P);
-    if (!solved || inliers.size() < 4) return std::numeric_limits<double>::infinity();
-    // Refine on the inliers (Levenberg-Marquardt), then score every correspondence.
-    std::vector<cv::Point3d> inlier_objects;
-    std::vector<cv::Point2d> inlier_images;
-    for (const int i : inliers) {
-      inlier_objects.push_back(object_points[i]);
-      inlier_images.push_back(image_points[i]);
-    }
-    cv::solvePnPRefineLM(inlier_objects, inlier_images, cv::Mat::eye(3, 3, CV_64F), cv::noArray(),
-                         rvec, tvec);
+    AbsolutePoseRansacOptions ransac;
+    ransac.max_error = threshold / focal;
+    ransac.max_iterations = 500;
+    ransac.confidence = 0.999;
+    ransac.seed = image_id;
+    // RANSAC, then refined on its inliers; every correspondence is scored below.
+    const auto solved = EstimateAbsolutePoseRansac(object_points, image_points, ransac);
+    if (!solved) return std::numeric_limits<double>::infinity();
+    cv::Mat rvec, tvec;
+    PoseToRodrigues(solved->cam_from_world, &rvec, &tvec);
     std::vector<cv::Point2d> projected;
     cv::projectPoints(object_points, rvec, tvec, cv::Mat::eye(3, 3, CV_64F), cv::noArray(),
                       projected);

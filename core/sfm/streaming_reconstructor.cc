@@ -10,6 +10,57 @@
 #include "core/util/timer.h"
 
 namespace piazza {
+namespace {
+
+// A frame registers at most this often between two arriving frames (a registration may
+// unregister a neighbour through the pose checks, which may then unregister it in turn).
+constexpr uint32_t kMaxAttemptsPerFrame = 3;
+// Rounds of the final re-matching; each must place a frame or merge a model.
+constexpr uint32_t kMaxFinalRounds = 10;
+
+PipelineTask Task(PipelineAction action, image_t image_id = kInvalidImageId, uint32_t count = 0) {
+  return {action, image_id, count};
+}
+
+}  // namespace
+
+const char* PipelineActionName(PipelineAction action) {
+  switch (action) {
+    case PipelineAction::kExtract:
+      return "extract";
+    case PipelineAction::kMatch:
+      return "match";
+    case PipelineAction::kRegister:
+      return "register";
+    case PipelineAction::kInitialise:
+      return "initialise";
+    case PipelineAction::kLocalAdjust:
+      return "local adjustment";
+    case PipelineAction::kMerge:
+      return "merge";
+    case PipelineAction::kMergeAny:
+      return "merge any";
+    case PipelineAction::kGlobalAdjust:
+      return "global adjustment";
+    case PipelineAction::kCollectAdjustment:
+      return "collect adjustment";
+    case PipelineAction::kRetriangulate:
+      return "retriangulate";
+    case PipelineAction::kRetry:
+      return "retry";
+    case PipelineAction::kRematch:
+      return "rematch";
+    case PipelineAction::kReleaseSmallModels:
+      return "release small models";
+    case PipelineAction::kFinalRematch:
+      return "final rematch";
+    case PipelineAction::kFinalAdjust:
+      return "final adjustment";
+    case PipelineAction::kPublish:
+      return "publish";
+  }
+  return "unknown";
+}
 
 bool StreamingOptions::Check() const {
   return features.Check() && matching.Check() && two_view.Check() && retrieval.Check() &&
@@ -18,7 +69,80 @@ bool StreamingOptions::Check() const {
          global_ba_min_images >= 2 && max_rematched_per_frame >= 0 &&
          rematch_after_new_images >= 1 && local_ba_max_iterations >= 1 &&
          global_ba_max_iterations >= 1 && global_ba_function_tolerance >= 0 &&
-         background_ba_apply_after > 0 && background_ba_threads >= 1;
+         background_ba_apply_after > 0 && background_ba_threads >= 1 && reregister_max_images >= 0;
+}
+
+void StreamingReconstructor::BackgroundAdjustment::Wait() {
+  if (summary) return;
+  summary = done.get();
+  if (summary->usable) values = ValuesOfAdjustment(model, config);
+  model = Reconstruction();  // The values are all that is needed from here on.
+}
+
+AdjustedValues ValuesOfAdjustment(const Reconstruction& adjusted,
+                                  const BundleAdjustmentConfig& config) {
+  AdjustedValues values;
+  for (const image_t id : config.images()) {
+    const Image& image = adjusted.GetImage(id);
+    values.poses[id] = image.cam_from_world;
+    // Only cameras of images in the problem were adjusted; the copy's other cameras hold
+    // what they had when it was taken (e.g. a focal length guess since searched).
+    values.intrinsics[image.camera_id] = adjusted.GetCamera(image.camera_id).params;
+  }
+  for (const auto& [id, point] : adjusted.Points3D()) values.points[id] = point.xyz;
+  return values;
+}
+
+void TakeInAdjustment(const AdjustedValues& adjusted,
+                      const std::function<model_t(image_t)>& model_of,
+                      const CorrespondenceGraph& graph, Reconstruction* live) {
+  // Each adjusted image moves its surroundings by new-world-from-old-world.
+  std::map<image_t, Rigid3d> correction;
+  for (const auto& [id, pose] : adjusted.poses) {
+    if (!live->ExistsImage(id)) continue;
+    Image& image = live->GetImage(id);
+    if (!image.registered) continue;
+    correction[id] = pose.Inverse() * image.cam_from_world;
+    image.cam_from_world = pose;
+  }
+  // Images registered meanwhile keep their pose relative to their best-connected adjusted
+  // neighbour of the same model (none: a model started meanwhile, left as it is).
+  std::map<image_t, Rigid3d> added;
+  for (const auto& [id, image] : live->Images()) {
+    if (!image.registered || correction.count(id)) continue;
+    const model_t model = model_of(id);
+    image_t best = kInvalidImageId;
+    size_t best_count = 0;
+    for (const auto& [other, count] : graph.Neighbours(id)) {
+      if (count > best_count && correction.count(other) && model_of(other) == model) {
+        best = other;
+        best_count = count;
+      }
+    }
+    if (best == kInvalidImageId) continue;
+    added[id] = correction.at(best);
+    Rigid3d& pose = live->GetImage(id).cam_from_world;
+    pose = pose * correction.at(best).Inverse();
+  }
+  correction.merge(added);
+  for (const auto& [id, params] : adjusted.intrinsics) {
+    if (live->ExistsCamera(id)) live->GetCamera(id).params = params;
+  }
+  // Points: the adjusted position, or (new ones) moved with their first corrected observer.
+  for (const auto& [id, point] : live->Points3D()) {
+    Point3D& target = live->GetPoint3D(id);
+    if (const auto it = adjusted.points.find(id); it != adjusted.points.end()) {
+      target.xyz = it->second;
+      continue;
+    }
+    for (const TrackElement& e : point.track) {
+      if (const auto it = correction.find(e.image_id); it != correction.end()) {
+        target.xyz = it->second * target.xyz;
+        break;
+      }
+    }
+  }
+  live->UpdatePointErrors();
 }
 
 StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
@@ -31,11 +155,574 @@ StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
 }
 
 StreamingReconstructor::~StreamingReconstructor() {
-  if (background_) {
+  if (background_ && !background_->summary) {
     background_->stop = true;
     background_->done.wait();
   }
 }
+
+// --- the loop -------------------------------------------------------------------------------
+
+void StreamingReconstructor::Submit(FrameInput frame) {
+  PZ_CHECK(!frame.image.empty()) << "frame " << frame.name << " has no pixels";
+  PZ_CHECK(!frame.gravity || frame.gravity->allFinite())
+      << "frame " << frame.name << " has a non-finite gravity";
+  const bool queued = std::any_of(inbox_.begin(), inbox_.end(),
+                                  [&](const FrameInput& f) { return f.name == frame.name; });
+  PZ_CHECK(names_.count(frame.name) == 0 && !queued)
+      << "frame " << frame.name << " was already added";
+  inbox_.push_back(std::move(frame));
+  queue_.push_back(Task(PipelineAction::kExtract));
+}
+
+void StreamingReconstructor::SubmitFinish() {
+  state_.finishing = true;
+  arriving_ = {};
+  state_.attempts.clear();
+  for (const PipelineTask& task : {
+           Task(PipelineAction::kCollectAdjustment, kInvalidImageId, /*wait=*/1),
+           Task(PipelineAction::kReleaseSmallModels),
+           Task(PipelineAction::kRetry),
+           Task(PipelineAction::kFinalRematch, kInvalidImageId, 0),
+           Task(PipelineAction::kMergeAny),
+           Task(PipelineAction::kGlobalAdjust, kInvalidImageId, /*force=*/1),
+           Task(PipelineAction::kFinalAdjust),
+           Task(PipelineAction::kPublish),
+       }) {
+    queue_.push_back(task);
+  }
+}
+
+void StreamingReconstructor::Then(std::initializer_list<PipelineTask> tasks) {
+  follow_ups_.insert(follow_ups_.end(), tasks.begin(), tasks.end());
+}
+
+bool StreamingReconstructor::Step(FrameOutcome* outcome) {
+  if (queue_.empty()) return false;
+  const PipelineTask task = queue_.front();
+  queue_.pop_front();
+  published_ = false;
+  follow_ups_.clear();
+  switch (task.action) {
+    case PipelineAction::kExtract:
+      RunExtract();
+      break;
+    case PipelineAction::kMatch:
+      RunMatch(task.image_id);
+      break;
+    case PipelineAction::kRegister:
+      RunRegister(task.image_id);
+      break;
+    case PipelineAction::kInitialise:
+      RunInitialise(task.image_id);
+      break;
+    case PipelineAction::kLocalAdjust:
+      RunLocalAdjust(task.image_id);
+      break;
+    case PipelineAction::kMerge:
+      RunMerge(task.image_id);
+      break;
+    case PipelineAction::kMergeAny:
+      RunMergeAny();
+      break;
+    case PipelineAction::kGlobalAdjust:
+      RunGlobalAdjust(task.count != 0);
+      break;
+    case PipelineAction::kCollectAdjustment:
+      RunCollectAdjustment(task.count != 0);
+      break;
+    case PipelineAction::kRetriangulate:
+      RunRetriangulate();
+      break;
+    case PipelineAction::kRetry:
+      RunRetry();
+      break;
+    case PipelineAction::kRematch:
+      RunRematch();
+      break;
+    case PipelineAction::kReleaseSmallModels:
+      RunReleaseSmallModels();
+      break;
+    case PipelineAction::kFinalRematch:
+      RunFinalRematch(task.count);
+      break;
+    case PipelineAction::kFinalAdjust:
+      RunFinalAdjust();
+      break;
+    case PipelineAction::kPublish:
+      PublishSnapshot();
+      break;
+  }
+  queue_.insert(queue_.begin(), follow_ups_.begin(), follow_ups_.end());
+  follow_ups_.clear();
+  if (outcome) {
+    outcome->action = task.action;
+    outcome->snapshot = published_ ? LatestSnapshot() : nullptr;
+    outcome->changes = published_ ? FrameStateChanges() : std::vector<FrameStateChange>{};
+  }
+  return true;
+}
+
+void StreamingReconstructor::DropQueued() {
+  queue_.clear();
+  inbox_.clear();
+  follow_ups_.clear();
+  state_.finishing = false;
+}
+
+FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Progress& progress) {
+  progress.ThrowIfCancelled();
+  PZ_CHECK(Idle()) << "AddFrame while steps are queued";
+  Submit(frame);
+  try {
+    while (!Idle()) {
+      progress.ThrowIfCancelled();
+      Step();
+    }
+  } catch (...) {
+    DropQueued();
+    throw;
+  }
+  return arriving_;
+}
+
+void StreamingReconstructor::Finish(const Progress& progress) {
+  PZ_CHECK(Idle()) << "Finish while steps are queued";
+  progress.BeginStage("final adjustment", 0);
+  SubmitFinish();
+  try {
+    while (!Idle()) {
+      progress.ThrowIfCancelled();
+      Step();
+      progress.Advance();
+    }
+  } catch (...) {
+    DropQueued();
+    throw;
+  }
+  progress.EndStage();
+}
+
+// --- the steps ------------------------------------------------------------------------------
+
+void StreamingReconstructor::RunExtract() {
+  PZ_CHECK(!inbox_.empty());
+  const FrameInput frame = std::move(inbox_.front());
+  inbox_.pop_front();
+  arrival_.Restart();
+  arriving_ = {};
+  Timer timer;
+  FeatureSet features = ExtractFeatures(frame.image, options_.features);
+  if (features.descriptors.type() == CV_32F) {
+    // Rounded to half precision, as checkpoints store them: a resumed job matches its new
+    // frames against exactly the descriptors the uninterrupted one would.
+    cv::Mat half;
+    features.descriptors.convertTo(half, CV_16F);
+    half.convertTo(features.descriptors, CV_32F);
+  }
+  state_.times.extraction += timer.ElapsedSeconds();
+  arriving_.num_features = features.size();
+
+  const device_t device_id = DeviceFor(frame.device);
+  Image image;
+  image.image_id = reconstruction_.NextImageId();
+  image.name = frame.name;
+  image.camera_id = CameraFor(frame, device_id);
+  image.device_id = device_id;
+  image.session_id = frame.session;
+  image.capture_time = frame.capture_time;
+  image.points2D.reserve(features.size());
+  std::vector<std::array<uint8_t, 3>> colors;
+  colors.reserve(features.size());
+  for (const Eigen::Vector2d& xy : features.keypoints) {
+    image.points2D.push_back({xy, kInvalidPoint3DId});
+    const int x = std::clamp(static_cast<int>(xy.x()), 0, frame.image.cols - 1);
+    const int y = std::clamp(static_cast<int>(xy.y()), 0, frame.image.rows - 1);
+    if (frame.image.channels() == 3) {
+      const cv::Vec3b bgr = frame.image.at<cv::Vec3b>(y, x);
+      colors.push_back({bgr[2], bgr[1], bgr[0]});
+    } else {
+      const uint8_t grey = frame.image.at<uint8_t>(y, x);
+      colors.push_back({grey, grey, grey});
+    }
+  }
+  const image_t image_id = image.image_id;
+  arriving_.image_id = image_id;
+  reconstruction_.AddImage(std::move(image));
+  graph_.AddImage(image_id, features.size());
+  names_[frame.name] = image_id;
+  descriptors_[image_id] = features.descriptors;
+  colors_[image_id] = std::move(colors);
+  camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
+  if (frame.gravity && frame.gravity->norm() > 0) {
+    mapper_.SetGravity(image_id, frame.gravity->normalized());
+  }
+  state_.pending[image_id] = "not matched yet";
+  Then({Task(PipelineAction::kMatch, image_id)});
+}
+
+void StreamingReconstructor::RunMatch(image_t image_id) {
+  // Candidates: the most similar images of the job, whatever device took them, plus the
+  // same device's latest frames. Small jobs match everything.
+  Timer timer;
+  const cv::Mat& descriptors = descriptors_.at(image_id);
+  std::set<image_t> candidates;
+  if (static_cast<int>(retrieval_.size()) <
+      std::max(options_.retrieval.min_training_images, options_.num_retrieved_images)) {
+    for (const auto& [other, unused] : descriptors_) {
+      if (other != image_id) candidates.insert(other);
+    }
+  } else {
+    for (const auto& [other, score] :
+         retrieval_.Query(descriptors, options_.num_retrieved_images)) {
+      candidates.insert(other);
+    }
+  }
+  std::vector<image_t>& own = device_frames_[reconstruction_.GetImage(image_id).device_id];
+  for (size_t i = own.size() > static_cast<size_t>(options_.num_sequential_images)
+                      ? own.size() - options_.num_sequential_images
+                      : 0;
+       i < own.size(); ++i) {
+    candidates.insert(own[i]);
+  }
+  own.push_back(image_id);
+  retrieval_.Add(image_id, descriptors);
+  state_.times.retrieval += timer.ElapsedSeconds();
+
+  MatchAgainst(image_id, std::vector<image_t>(candidates.begin(), candidates.end()));
+  arriving_.num_verified_pairs = graph_.Neighbours(image_id).size();
+  state_.pending[image_id] = "no model yet";
+  state_.attempts.clear();  // A new frame: every deferred frame may try again.
+  // Register (or start a model), then re-match a few deferred frames, take in a finished
+  // background adjustment when due, and show the result.
+  Then({Task(PipelineAction::kRegister, image_id), Task(PipelineAction::kRematch),
+        Task(PipelineAction::kCollectAdjustment), Task(PipelineAction::kPublish)});
+}
+
+void StreamingReconstructor::RunRegister(image_t image_id) {
+  // Queued steps may be stale: the frame may have registered (or started a model) since.
+  if (!state_.pending.count(image_id)) return;
+  const bool arriving = image_id == arriving_.image_id && arriving_.status.empty();
+  RegistrationResult registration;
+  registration.reason = "no model yet";
+  if (HasModel()) {
+    ++state_.attempts[image_id];
+    Timer timer;
+    registration = mapper_.RegisterImage(image_id, options_.mapper, options_.bundle_adjustment);
+    state_.times.registration += timer.ElapsedSeconds();
+  }
+  if (!registration.success) {
+    spdlog::debug("deferred {}: {}", reconstruction_.GetImage(image_id).name, registration.reason);
+    state_.pending[image_id] = registration.reason;
+    if (arriving) {
+      arriving_.status = "deferred";
+      // A frame that sees no model may start one with its pending neighbours.
+      if (mapper_.NumVisibleCorrespondences(image_id) <
+          static_cast<size_t>(options_.mapper.abs_pose_min_num_inliers)) {
+        Then({Task(PipelineAction::kInitialise, image_id)});
+      }
+    } else {
+      Then({Task(PipelineAction::kRetry)});  // The next candidate.
+    }
+    return;
+  }
+  state_.pending.erase(image_id);
+  if (arriving) arriving_.status = "registered";
+  Timer timer;
+  mapper_.TriangulateImage(image_id, options_.mapper);
+  state_.times.triangulation += timer.ElapsedSeconds();
+  // The arriving frame is shown at once with its pose from registration; the local
+  // adjustment refines it and the frame's last snapshot shows that.
+  if (image_id == arriving_.image_id && arriving_.seconds_to_snapshot == 0.0 &&
+      InLargestModel(image_id)) {
+    PublishSnapshot();
+  }
+  Then({Task(PipelineAction::kLocalAdjust, image_id), Task(PipelineAction::kMerge, image_id),
+        Task(PipelineAction::kRetry)});
+}
+
+void StreamingReconstructor::RunInitialise(image_t image_id) {
+  std::set<image_t> candidates;
+  if (image_id == kInvalidImageId) {  // Among every pending frame.
+    for (const auto& [id, reason] : state_.pending) candidates.insert(id);
+  } else if (state_.pending.count(image_id)) {
+    candidates = PendingNeighbourhood(image_id);
+  }
+  if (candidates.size() < 2) return;
+  Timer timer;
+  const auto pair = mapper_.FindInitialPair(options_.mapper, options_.two_view, candidates);
+  const bool started = pair && mapper_.InitializeFromPair(pair->first, pair->second,
+                                                          options_.mapper, options_.two_view);
+  state_.times.registration += timer.ElapsedSeconds();
+  if (!started) return;
+  spdlog::debug("model {} started from {} and {}", mapper_.ModelOf(pair->first),
+                reconstruction_.GetImage(pair->first).name,
+                reconstruction_.GetImage(pair->second).name);
+  state_.pending.erase(pair->first);
+  state_.pending.erase(pair->second);
+  if (arriving_.image_id == pair->first || arriving_.image_id == pair->second) {
+    arriving_.status = "started a model";
+  }
+  // Adjust the new pair alone (the local set is the whole new model).
+  timer.Restart();
+  mapper_.AdjustLocalBundle(pair->second, options_.mapper, options_.bundle_adjustment);
+  state_.times.local_ba += timer.ElapsedSeconds();
+  std::set<point3D_t> points;
+  for (const Point2D& p : reconstruction_.GetImage(pair->second).points2D) {
+    if (p.HasPoint3D()) points.insert(p.point3D_id);
+  }
+  mapper_.FilterPoints(options_.mapper, points);
+  if (state_.images_at_last_global_ba == 0) state_.images_at_last_global_ba = 2;
+  Then({Task(PipelineAction::kRetry)});
+}
+
+void StreamingReconstructor::RunLocalAdjust(image_t image_id) {
+  if (!reconstruction_.GetImage(image_id).registered) return;
+  Timer timer;
+  BundleAdjustmentOptions local_options = options_.bundle_adjustment;
+  local_options.max_num_iterations = options_.local_ba_max_iterations;
+  const BundleAdjustmentSummary local =
+      mapper_.AdjustLocalBundle(image_id, options_.mapper, local_options);
+  state_.times.local_ba += timer.ElapsedSeconds();
+  spdlog::debug("local BA of {}: {} residuals, {} iterations, {:.3f} -> {:.3f} px, {:.3f} s",
+                reconstruction_.GetImage(image_id).name, local.num_residual_blocks,
+                local.num_iterations, local.initial_rms_px, local.final_rms_px, local.seconds);
+  timer.Restart();
+  std::set<point3D_t> local_points;
+  for (const Point2D& p : reconstruction_.GetImage(image_id).points2D) {
+    if (p.HasPoint3D()) local_points.insert(p.point3D_id);
+  }
+  mapper_.FilterPoints(options_.mapper, local_points);
+  state_.times.filtering += timer.ElapsedSeconds();
+  // The new image may reveal that a neighbour registered earlier through wrong matches.
+  std::set<image_t> neighbourhood{image_id};
+  for (const auto& [other, count] : graph_.Neighbours(image_id)) neighbourhood.insert(other);
+  DropInconsistentImages(neighbourhood);
+  Then({Task(PipelineAction::kGlobalAdjust)});
+}
+
+void StreamingReconstructor::RunMerge(image_t image_id) {
+  const model_t own = mapper_.ModelOf(image_id);
+  if (own == kNoModel) return;
+  const std::map<model_t, size_t> links = mapper_.LinksToOtherModels(image_id);
+  const auto best = std::max_element(
+      links.begin(), links.end(), [](const auto& a, const auto& b) { return a.second < b.second; });
+  if (best == links.end()) return;
+  spdlog::trace("{} (model {}) links {} points of model {}",
+                reconstruction_.GetImage(image_id).name, own, best->second, best->first);
+  if (static_cast<int>(best->second) < options_.mapper.merge_min_num_points) return;
+  if (MergePair(own, best->first)) {
+    Then({Task(PipelineAction::kGlobalAdjust, kInvalidImageId, /*force=*/1),
+          Task(PipelineAction::kRetry)});
+    return;
+  }
+  // The models overlap but no similarity explains their shared points within tolerance
+  // (each model calibrated and drifted on its own). The smaller one gives its frames back:
+  // they register one by one into the larger through the overlap, as they would have had
+  // they arrived after it, so the model shown is whole while people are still capturing.
+  const std::map<model_t, size_t> sizes = mapper_.ModelSizes();
+  const model_t smaller = sizes.at(own) <= sizes.at(best->first) ? own : best->first;
+  const model_t larger = smaller == own ? best->first : own;
+  if (static_cast<int>(sizes.at(smaller)) > options_.reregister_max_images) return;
+  spdlog::debug(
+      "model {} ({} images) overlaps model {} ({} images) but does not fit it: its "
+      "frames register into it one by one",
+      smaller, sizes.at(smaller), larger, sizes.at(larger));
+  ReleaseModel(smaller, "joining the larger model it overlaps");
+  Then({Task(PipelineAction::kRetry)});
+}
+
+void StreamingReconstructor::RunMergeAny() {
+  // Models that overlap but were not merged on the way (the largest pairs first).
+  const std::vector<model_t> ranked = ModelsBySize();
+  for (size_t i = 0; i < ranked.size(); ++i) {
+    for (size_t j = i + 1; j < ranked.size(); ++j) {
+      if (MergePair(ranked[i], ranked[j])) {
+        Then({Task(PipelineAction::kGlobalAdjust, kInvalidImageId, /*force=*/1),
+              Task(PipelineAction::kRetry), Task(PipelineAction::kMergeAny)});
+        return;
+      }
+    }
+  }
+}
+
+void StreamingReconstructor::RunGlobalAdjust(bool force) {
+  const size_t registered = mapper_.NumRegisteredImages();
+  if (!force &&
+      (static_cast<int>(registered) < options_.global_ba_min_images ||
+       static_cast<double>(registered) <
+           options_.global_ba_growth * static_cast<double>(state_.images_at_last_global_ba))) {
+    return;
+  }
+  if (registered < 2) return;
+  if (options_.background_global_ba && !state_.finishing) {
+    // After a merge (forced) the running one started from models that no longer exist.
+    if (force) DiscardBackgroundAdjustment();
+    if (!background_) StartBackgroundAdjustment();
+    return;
+  }
+  DiscardBackgroundAdjustment();  // This one supersedes it.
+  Timer timer;
+  BundleAdjustmentOptions growing = options_.bundle_adjustment;
+  growing.max_num_iterations = options_.global_ba_max_iterations;
+  growing.function_tolerance = options_.global_ba_function_tolerance;
+  mapper_.AdjustGlobalBundle(growing);
+  state_.times.global_ba += timer.ElapsedSeconds();
+  state_.images_at_last_global_ba = registered;
+  Then({Task(PipelineAction::kRetriangulate)});
+}
+
+void StreamingReconstructor::RunCollectAdjustment(bool wait) {
+  if (!background_) return;
+  if (!wait && names_.size() < background_->apply_at_frames) return;  // Not due yet.
+  const std::unique_ptr<BackgroundAdjustment> job = std::move(background_);
+  Timer timer;
+  const bool waited = !job->summary;
+  job->Wait();
+  if (waited) {
+    state_.times.global_ba += timer.ElapsedSeconds();  // What the frame path waited.
+    state_.times.global_ba_background += job->summary->seconds;
+  }
+  if (!job->summary->usable || job->structure != state_.structure_changes) {
+    spdlog::debug(
+        "background global adjustment dropped: {}",
+        !job->summary->usable ? job->summary->message : "models merged or lost images meanwhile");
+    state_.images_at_last_global_ba = job->previous_images;  // Due again.
+    return;
+  }
+  timer.Restart();
+  TakeInAdjustment(
+      job->values, [this](image_t id) { return mapper_.ModelOf(id); }, graph_, &reconstruction_);
+  state_.times.global_ba += timer.ElapsedSeconds();
+  ++state_.times.background_adjustments_applied;
+  spdlog::debug("background global adjustment taken in: {} images, {:.3f} -> {:.3f} px, {:.2f} s",
+                job->values.poses.size(), job->summary->initial_rms_px, job->summary->final_rms_px,
+                job->summary->seconds);
+  Then({Task(PipelineAction::kRetriangulate)});
+}
+
+void StreamingReconstructor::RunRetriangulate() {
+  const size_t dropped = DropInconsistentImages();
+  Timer timer;
+  mapper_.FilterPoints(options_.mapper);
+  state_.times.filtering += timer.ElapsedSeconds();
+  // Keypoints that failed earlier checks may pass with refined poses.
+  timer.Restart();
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    if (image.registered) mapper_.TriangulateImage(id, options_.mapper);
+  }
+  state_.times.triangulation += timer.ElapsedSeconds();
+  if (dropped > 0) Then({Task(PipelineAction::kRetry)});
+}
+
+void StreamingReconstructor::RunRetry() {
+  if (!HasModel()) return;
+  // The deferred frame with the most 2D-3D correspondences (ties: the later one) registers
+  // next; a registration queues the next retry, so the rest are ranked again on the grown
+  // model.
+  image_t best = kInvalidImageId;
+  size_t best_visible = 0;
+  for (const auto& [id, reason] : state_.pending) {
+    if (state_.attempts[id] >= kMaxAttemptsPerFrame) continue;
+    const size_t visible = mapper_.NumVisibleCorrespondences(id);
+    if (static_cast<int>(visible) >= options_.mapper.abs_pose_min_num_inliers &&
+        visible >= best_visible) {
+      best = id;
+      best_visible = visible;
+    }
+  }
+  if (best != kInvalidImageId) Then({Task(PipelineAction::kRegister, best)});
+}
+
+void StreamingReconstructor::RunRematch() {
+  if (!HasModel()) return;
+  const size_t registered = mapper_.NumRegisteredImages();
+  std::vector<image_t> due;
+  for (const image_t id : Unplaced()) {
+    const auto it = state_.rematched_at.find(id);
+    const size_t last = it == state_.rematched_at.end() ? 0 : it->second;
+    if (registered >= last + static_cast<size_t>(options_.rematch_after_new_images)) {
+      due.push_back(id);
+    }
+  }
+  const size_t count = std::min<size_t>(options_.max_rematched_per_frame, due.size());
+  bool retry = false;
+  for (size_t n = 0; n < count; ++n) {
+    const image_t id = due[(state_.rematch_cursor + n) % due.size()];
+    // New pairs can let a pending frame register, or a secondary model merge.
+    if (!RematchImage(id)) continue;
+    if (state_.pending.count(id)) {
+      retry = true;
+    } else {
+      Then({Task(PipelineAction::kMerge, id)});
+    }
+  }
+  state_.rematch_cursor += count;
+  if (retry) Then({Task(PipelineAction::kRetry)});
+}
+
+void StreamingReconstructor::RunReleaseSmallModels() {
+  // Models that could not be merged with the largest give their frames back: one by one they
+  // may join it (registering needs fewer shared points than merging); the rest form models
+  // again in the final re-matching.
+  const std::vector<model_t> models = ModelsBySize();
+  for (size_t rank = 1; rank < models.size(); ++rank) {
+    ReleaseModel(models[rank], "in a model that did not merge");
+  }
+}
+
+void StreamingReconstructor::ReleaseModel(model_t model, const std::string& reason) {
+  std::vector<image_t> members;
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    if (mapper_.ModelOf(id) == model) members.push_back(id);
+  }
+  ++state_.structure_changes;
+  for (const image_t member : members) {
+    if (mapper_.ModelOf(member) == kNoModel) continue;  // Went with the model's last image.
+    for (const image_t id : mapper_.DeregisterImage(member)) {
+      state_.pending[id] = reason;
+      state_.attempts.erase(id);
+    }
+  }
+}
+
+void StreamingReconstructor::RunFinalRematch(uint32_t round) {
+  // Last chance for deferred frames: each is re-matched against the images it has not seen,
+  // then retried; frames that still fit no model start new ones. Again while that places
+  // frames or merges models (pending frames + models goes down).
+  const uint64_t progress_measure = state_.pending.size() + mapper_.ModelSizes().size();
+  if (round > 0 && progress_measure >= state_.final_progress) return;
+  if (round >= kMaxFinalRounds) return;
+  state_.final_progress = progress_measure;
+  state_.attempts.clear();
+  bool retry = false;
+  for (const image_t id : Unplaced()) {
+    if (!HasModel() || !RematchImage(id)) continue;
+    if (state_.pending.count(id)) {
+      retry = true;
+    } else {
+      Then({Task(PipelineAction::kMerge, id)});
+    }
+  }
+  if (retry) Then({Task(PipelineAction::kRetry)});
+  Then({Task(PipelineAction::kInitialise),
+        Task(PipelineAction::kFinalRematch, kInvalidImageId, round + 1)});
+}
+
+void StreamingReconstructor::RunFinalAdjust() {
+  if (HasModel()) {
+    Timer timer;
+    mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
+    state_.times.global_ba += timer.ElapsedSeconds();
+    mapper_.FilterPoints(options_.mapper);
+  }
+  for (const auto& [id, point] : reconstruction_.Points3D()) {
+    reconstruction_.GetPoint3D(id).color = ColorOf(point);
+  }
+  state_.finishing = false;
+}
+
+// --- helpers --------------------------------------------------------------------------------
 
 device_t StreamingReconstructor::DeviceFor(const Device& device) {
   const std::string key = device.StableKey();
@@ -73,117 +760,6 @@ camera_t StreamingReconstructor::CameraFor(const FrameInput& frame, device_t dev
   return camera.camera_id;
 }
 
-FrameResult StreamingReconstructor::AddFrame(const FrameInput& frame, const Progress& progress) {
-  PZ_CHECK(!frame.image.empty()) << "frame " << frame.name << " has no pixels";
-  PZ_CHECK(!frame.gravity || frame.gravity->allFinite())
-      << "frame " << frame.name << " has a non-finite gravity";
-  PZ_CHECK(names_.count(frame.name) == 0) << "frame " << frame.name << " was already added";
-  arrival_.Restart();
-  arriving_seconds_to_snapshot_ = 0.0;
-  FrameResult result;
-  progress.ThrowIfCancelled();
-
-  // Features.
-  Timer timer;
-  const FeatureSet features = ExtractFeatures(frame.image, options_.features);
-  times_.extraction += timer.ElapsedSeconds();
-  result.num_features = features.size();
-
-  const device_t device_id = DeviceFor(frame.device);
-  Image image;
-  image.image_id = reconstruction_.NextImageId();
-  image.name = frame.name;
-  image.camera_id = CameraFor(frame, device_id);
-  image.device_id = device_id;
-  image.session_id = frame.session;
-  image.capture_time = frame.capture_time;
-  image.points2D.reserve(features.size());
-  std::vector<std::array<uint8_t, 3>> colors;
-  colors.reserve(features.size());
-  for (const Eigen::Vector2d& xy : features.keypoints) {
-    image.points2D.push_back({xy, kInvalidPoint3DId});
-    const int x = std::clamp(static_cast<int>(xy.x()), 0, frame.image.cols - 1);
-    const int y = std::clamp(static_cast<int>(xy.y()), 0, frame.image.rows - 1);
-    if (frame.image.channels() == 3) {
-      const cv::Vec3b bgr = frame.image.at<cv::Vec3b>(y, x);
-      colors.push_back({bgr[2], bgr[1], bgr[0]});
-    } else {
-      const uint8_t grey = frame.image.at<uint8_t>(y, x);
-      colors.push_back({grey, grey, grey});
-    }
-  }
-  const image_t image_id = image.image_id;
-  result.image_id = image_id;
-  arriving_ = image_id;
-  reconstruction_.AddImage(std::move(image));
-  graph_.AddImage(image_id, features.size());
-  names_[frame.name] = image_id;
-  descriptors_[image_id] = features.descriptors;
-  colors_[image_id] = std::move(colors);
-  camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
-  if (frame.gravity && frame.gravity->norm() > 0) {
-    mapper_.SetGravity(image_id, frame.gravity->normalized());
-  }
-
-  // Candidates: the most similar images of the job, whatever device took them, plus the
-  // same device's latest frames. Small jobs match everything.
-  timer.Restart();
-  std::set<image_t> candidates;
-  if (static_cast<int>(retrieval_.size()) <
-      std::max(options_.retrieval.min_training_images, options_.num_retrieved_images)) {
-    for (const auto& [other, descriptors] : descriptors_) {
-      if (other != image_id) candidates.insert(other);
-    }
-  } else {
-    for (const auto& [other, score] :
-         retrieval_.Query(features.descriptors, options_.num_retrieved_images)) {
-      candidates.insert(other);
-    }
-  }
-  std::vector<image_t>& own = device_frames_[device_id];
-  for (size_t i = own.size() > static_cast<size_t>(options_.num_sequential_images)
-                      ? own.size() - options_.num_sequential_images
-                      : 0;
-       i < own.size(); ++i) {
-    candidates.insert(own[i]);
-  }
-  own.push_back(image_id);
-  retrieval_.Add(image_id, features.descriptors);
-  times_.retrieval += timer.ElapsedSeconds();
-  progress.ThrowIfCancelled();
-
-  MatchAgainst(image_id, std::vector<image_t>(candidates.begin(), candidates.end()));
-  result.num_verified_pairs = graph_.Neighbours(image_id).size();
-  progress.ThrowIfCancelled();
-
-  // Register into a model, or start one (with frames that could not join any), or defer.
-  pending_[image_id] = "no model yet";
-  if (HasModel() && TryRegister(image_id)) {
-    result.registered = true;
-    result.status = "registered";
-    RetryPending();
-  } else if (mapper_.NumVisibleCorrespondences(image_id) <
-                 static_cast<size_t>(options_.mapper.abs_pose_min_num_inliers) &&
-             TryInitialise(PendingNeighbourhood(image_id))) {
-    result.registered = reconstruction_.GetImage(image_id).registered;
-    result.status = result.registered ? "started a model" : "deferred: " + pending_[image_id];
-  } else {
-    result.status = "deferred: " + pending_[image_id];
-  }
-  if (RematchPending()) RetryPending();
-  if (background_ && names_.size() >= background_->apply_at_frames) {
-    CollectBackgroundAdjustment(false);
-  }
-  PublishSnapshot();
-  arriving_ = kInvalidImageId;
-  result.seconds = arrival_.ElapsedSeconds();
-  result.seconds_to_snapshot = arriving_seconds_to_snapshot_;
-  if (result.seconds_to_snapshot == 0.0 && InLargestModel(image_id)) {
-    result.seconds_to_snapshot = result.seconds;
-  }
-  return result;
-}
-
 size_t StreamingReconstructor::MatchAgainst(image_t image_id,
                                             const std::vector<image_t>& candidates) {
   struct PairResult {
@@ -213,10 +789,10 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
   size_t verified = 0;
   for (size_t i = 0; i < candidates.size(); ++i) {
     // Summed over pairs: CPU time of the stage, not wall time.
-    times_.matching += results[i].match_seconds;
-    times_.verification += results[i].verify_seconds;
-    matched_[image_id].insert(candidates[i]);
-    matched_[candidates[i]].insert(image_id);
+    state_.times.matching += results[i].match_seconds;
+    state_.times.verification += results[i].verify_seconds;
+    state_.matched[image_id].insert(candidates[i]);
+    state_.matched[candidates[i]].insert(image_id);
     const TwoViewGeometry& geometry = results[i].geometry;
     if (geometry.IsValid()) {
       // Relative rotations are kept for pairs with known intrinsics and parallax (for pose
@@ -231,8 +807,8 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
 }
 
 bool StreamingReconstructor::RematchImage(image_t image_id) {
-  rematched_at_[image_id] = mapper_.NumRegisteredImages();
-  const std::set<image_t>& tried = matched_[image_id];
+  state_.rematched_at[image_id] = mapper_.NumRegisteredImages();
+  const std::set<image_t>& tried = state_.matched[image_id];
   std::vector<image_t> exclude(tried.begin(), tried.end());
   exclude.push_back(image_id);
   std::vector<image_t> candidates;
@@ -246,7 +822,7 @@ bool StreamingReconstructor::RematchImage(image_t image_id) {
 std::set<image_t> StreamingReconstructor::Unplaced() const {
   // Pending frames, and frames of models other than the largest (not merged yet).
   std::set<image_t> unplaced;
-  for (const auto& [id, reason] : pending_) unplaced.insert(id);
+  for (const auto& [id, reason] : state_.pending) unplaced.insert(id);
   const std::vector<model_t> models = ModelsBySize();
   for (size_t rank = 1; rank < models.size(); ++rank) {
     for (const auto& [id, image] : reconstruction_.Images()) {
@@ -256,77 +832,27 @@ std::set<image_t> StreamingReconstructor::Unplaced() const {
   return unplaced;
 }
 
-bool StreamingReconstructor::RematchPending() {
-  if (!HasModel()) return false;
-  const size_t registered = mapper_.NumRegisteredImages();
-  std::vector<image_t> due;
-  for (image_t id : Unplaced()) {
-    const auto it = rematched_at_.find(id);
-    const size_t last = it == rematched_at_.end() ? 0 : it->second;
-    if (registered >= last + static_cast<size_t>(options_.rematch_after_new_images)) {
-      due.push_back(id);
-    }
+std::set<image_t> StreamingReconstructor::PendingNeighbourhood(image_t image_id) const {
+  std::set<image_t> candidates{image_id};
+  for (const auto& [other, count] : graph_.Neighbours(image_id)) {
+    if (state_.pending.count(other)) candidates.insert(other);
   }
-  bool gained = false;
-  const size_t count = std::min<size_t>(options_.max_rematched_per_frame, due.size());
-  for (size_t n = 0; n < count; ++n) {
-    const image_t id = due[(rematch_cursor_ + n) % due.size()];
-    // New pairs can let a pending frame register, or a secondary model merge.
-    if (RematchImage(id)) gained |= pending_.count(id) > 0 || TryMerge(id);
-  }
-  rematch_cursor_ += count;
-  return gained;
+  return candidates;
 }
 
-bool StreamingReconstructor::TryRegister(image_t image_id) {
+bool StreamingReconstructor::MergePair(model_t a, model_t b) {
+  // The smaller model moves into the larger's frame.
+  std::map<model_t, size_t> sizes = mapper_.ModelSizes();
+  const model_t into = sizes[a] >= sizes[b] ? a : b;
+  const model_t from = into == a ? b : a;
   Timer timer;
-  const RegistrationResult registration =
-      mapper_.RegisterImage(image_id, options_.mapper, options_.bundle_adjustment);
-  times_.registration += timer.ElapsedSeconds();
-  if (!registration.success) {
-    spdlog::debug("deferred {}: {}", reconstruction_.GetImage(image_id).name, registration.reason);
-    pending_[image_id] = registration.reason;
-    return false;
-  }
-  pending_.erase(image_id);
-  AfterRegistration(image_id);
-  // The checks after the local adjustment may have unregistered it again.
-  if (!reconstruction_.GetImage(image_id).registered) return false;
-  TryMerge(image_id);
+  const bool merged = mapper_.MergeModels(into, from, options_.mapper);
+  state_.times.registration += timer.ElapsedSeconds();
+  if (!merged) return false;
+  ++state_.structure_changes;
+  spdlog::debug("merged model {} ({} images) into model {} ({} images)", from, sizes[from], into,
+                sizes[into]);
   return true;
-}
-
-void StreamingReconstructor::AfterRegistration(image_t image_id) {
-  Timer timer;
-  mapper_.TriangulateImage(image_id, options_.mapper);
-  times_.triangulation += timer.ElapsedSeconds();
-  // The arriving frame is shown at once with its pose from registration; the local
-  // adjustment below refines it and the next snapshot shows that.
-  if (image_id == arriving_ && arriving_seconds_to_snapshot_ == 0.0 && InLargestModel(image_id)) {
-    PublishSnapshot();
-    arriving_seconds_to_snapshot_ = arrival_.ElapsedSeconds();
-  }
-  timer.Restart();
-  BundleAdjustmentOptions local_options = options_.bundle_adjustment;
-  local_options.max_num_iterations = options_.local_ba_max_iterations;
-  const BundleAdjustmentSummary local =
-      mapper_.AdjustLocalBundle(image_id, options_.mapper, local_options);
-  times_.local_ba += timer.ElapsedSeconds();
-  spdlog::debug("local BA of {}: {} residuals, {} iterations, {:.3f} -> {:.3f} px, {:.3f} s",
-                reconstruction_.GetImage(image_id).name, local.num_residual_blocks,
-                local.num_iterations, local.initial_rms_px, local.final_rms_px, local.seconds);
-  timer.Restart();
-  std::set<point3D_t> local_points;
-  for (const Point2D& p : reconstruction_.GetImage(image_id).points2D) {
-    if (p.HasPoint3D()) local_points.insert(p.point3D_id);
-  }
-  mapper_.FilterPoints(options_.mapper, local_points);
-  times_.filtering += timer.ElapsedSeconds();
-  // The new image may reveal that a neighbour registered earlier through wrong matches.
-  std::set<image_t> neighbourhood{image_id};
-  for (const auto& [other, count] : graph_.Neighbours(image_id)) neighbourhood.insert(other);
-  DropInconsistentImages(neighbourhood);
-  MaybeGlobalAdjust(false);
 }
 
 size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& among) {
@@ -340,149 +866,14 @@ size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& a
     const std::string reason = "unregistered: pose disagreed with its neighbours by " +
                                std::to_string(worst->second) + " deg";
     spdlog::debug("{} {}", reconstruction_.GetImage(worst->first).name, reason);
-    ++structure_changes_;
+    ++state_.structure_changes;
     for (const image_t id : mapper_.DeregisterImage(worst->first)) {
-      pending_[id] = id == worst->first ? reason : "unregistered: its model lost its other images";
+      state_.pending[id] =
+          id == worst->first ? reason : "unregistered: its model lost its other images";
       ++dropped;
     }
   }
   return dropped;
-}
-
-std::set<image_t> StreamingReconstructor::PendingNeighbourhood(image_t image_id) const {
-  std::set<image_t> candidates{image_id};
-  for (const auto& [other, count] : graph_.Neighbours(image_id)) {
-    if (pending_.count(other)) candidates.insert(other);
-  }
-  return candidates;
-}
-
-bool StreamingReconstructor::TryInitialise(const std::set<image_t>& candidates) {
-  if (candidates.size() < 2) return false;
-  Timer timer;
-  const auto pair = mapper_.FindInitialPair(options_.mapper, options_.two_view, candidates);
-  if (!pair ||
-      !mapper_.InitializeFromPair(pair->first, pair->second, options_.mapper, options_.two_view)) {
-    times_.registration += timer.ElapsedSeconds();
-    return false;
-  }
-  times_.registration += timer.ElapsedSeconds();
-  spdlog::debug("model {} started from {} and {}", mapper_.ModelOf(pair->first),
-                reconstruction_.GetImage(pair->first).name,
-                reconstruction_.GetImage(pair->second).name);
-  pending_.erase(pair->first);
-  pending_.erase(pair->second);
-  // Adjust the new pair alone (the local set is the whole new model).
-  timer.Restart();
-  mapper_.AdjustLocalBundle(pair->second, options_.mapper, options_.bundle_adjustment);
-  times_.local_ba += timer.ElapsedSeconds();
-  std::set<point3D_t> points;
-  for (const Point2D& p : reconstruction_.GetImage(pair->second).points2D) {
-    if (p.HasPoint3D()) points.insert(p.point3D_id);
-  }
-  mapper_.FilterPoints(options_.mapper, points);
-  if (images_at_last_global_ba_ == 0) images_at_last_global_ba_ = 2;
-  RetryPending();
-  return true;
-}
-
-bool StreamingReconstructor::TryMerge(image_t image_id) {
-  const model_t own = mapper_.ModelOf(image_id);
-  if (own == kNoModel) return false;
-  const std::map<model_t, size_t> links = mapper_.LinksToOtherModels(image_id);
-  const auto best = std::max_element(
-      links.begin(), links.end(), [](const auto& a, const auto& b) { return a.second < b.second; });
-  if (best != links.end()) {
-    spdlog::trace("{} (model {}) links {} points of model {}",
-                  reconstruction_.GetImage(image_id).name, own, best->second, best->first);
-  }
-  if (best == links.end() ||
-      static_cast<int>(best->second) < options_.mapper.merge_min_num_points) {
-    return false;
-  }
-  return MergePair(own, best->first);
-}
-
-bool StreamingReconstructor::MergePair(model_t a, model_t b) {
-  // The smaller model moves into the larger's frame.
-  std::map<model_t, size_t> sizes = mapper_.ModelSizes();
-  const model_t into = sizes[a] >= sizes[b] ? a : b;
-  const model_t from = into == a ? b : a;
-  Timer timer;
-  const bool merged = mapper_.MergeModels(into, from, options_.mapper);
-  times_.registration += timer.ElapsedSeconds();
-  if (!merged) return false;
-  ++structure_changes_;
-  spdlog::debug("merged model {} ({} images) into model {} ({} images)", from, sizes[from], into,
-                sizes[into]);
-  MaybeGlobalAdjust(true);
-  RetryPending();
-  return true;
-}
-
-void StreamingReconstructor::RetryPending() {
-  // A frame registered here may unregister a neighbour (pose checks) which may then register
-  // and unregister it in turn: each frame registers at most a few times per call.
-  constexpr int kMaxRegistrationsPerFrame = 3;
-  std::map<image_t, int> registrations;
-  bool progress = true;
-  while (progress && !pending_.empty()) {
-    progress = false;
-    std::vector<std::pair<size_t, image_t>> ranked;
-    for (const auto& [id, reason] : pending_) {
-      if (registrations[id] >= kMaxRegistrationsPerFrame) continue;
-      const size_t visible = mapper_.NumVisibleCorrespondences(id);
-      if (static_cast<int>(visible) >= options_.mapper.abs_pose_min_num_inliers) {
-        ranked.emplace_back(visible, id);
-      }
-    }
-    std::sort(ranked.rbegin(), ranked.rend());
-    for (const auto& [visible, id] : ranked) {
-      ++registrations[id];  // Attempts count too: a failed one is not retried in this pass.
-      if (TryRegister(id)) {
-        progress = true;
-        break;  // The model changed: re-rank the rest.
-      }
-    }
-  }
-}
-
-void StreamingReconstructor::MaybeGlobalAdjust(bool force) {
-  const size_t registered = mapper_.NumRegisteredImages();
-  if (!force && (static_cast<int>(registered) < options_.global_ba_min_images ||
-                 static_cast<double>(registered) <
-                     options_.global_ba_growth * static_cast<double>(images_at_last_global_ba_))) {
-    return;
-  }
-  if (options_.background_global_ba && !finishing_) {
-    // After a merge (forced) the running one started from models that no longer exist.
-    if (force) CollectBackgroundAdjustment(/*discard=*/true);
-    if (!background_) StartBackgroundAdjustment();
-    return;
-  }
-  CollectBackgroundAdjustment(/*discard=*/true);  // This one supersedes it.
-  Timer timer;
-  BundleAdjustmentOptions growing = options_.bundle_adjustment;
-  growing.max_num_iterations = options_.global_ba_max_iterations;
-  growing.function_tolerance = options_.global_ba_function_tolerance;
-  mapper_.AdjustGlobalBundle(growing);
-  times_.global_ba += timer.ElapsedSeconds();
-  images_at_last_global_ba_ = registered;
-  AfterGlobalAdjustment();
-}
-
-void StreamingReconstructor::AfterGlobalAdjustment() {
-  const size_t dropped = DropInconsistentImages();
-  Timer timer;
-  mapper_.FilterPoints(options_.mapper);
-  times_.filtering += timer.ElapsedSeconds();
-  // Retriangulate: keypoints that failed earlier checks may pass with refined poses.
-  timer.Restart();
-  for (const auto& [id, image] : reconstruction_.Images()) {
-    if (image.registered) mapper_.TriangulateImage(id, options_.mapper);
-  }
-  times_.triangulation += timer.ElapsedSeconds();
-  if (dropped > 0) RetryPending();
 }
 
 void StreamingReconstructor::StartBackgroundAdjustment() {
@@ -490,13 +881,13 @@ void StreamingReconstructor::StartBackgroundAdjustment() {
   auto job = std::make_unique<BackgroundAdjustment>();
   job->model = reconstruction_;
   job->config = mapper_.GlobalBundleConfig();
-  job->structure = structure_changes_;
-  job->previous_images = images_at_last_global_ba_;
+  job->structure = state_.structure_changes;
+  job->previous_images = state_.images_at_last_global_ba;
   job->apply_at_frames =
       names_.size() +
       std::max<size_t>(2, static_cast<size_t>(std::ceil(options_.background_ba_apply_after *
                                                         static_cast<double>(registered))));
-  images_at_last_global_ba_ = registered;
+  state_.images_at_last_global_ba = registered;
   BundleAdjustmentOptions growing = options_.bundle_adjustment;
   growing.max_num_iterations = options_.global_ba_max_iterations;
   growing.function_tolerance = options_.global_ba_function_tolerance;
@@ -511,150 +902,17 @@ void StreamingReconstructor::StartBackgroundAdjustment() {
   background_ = std::move(job);
 }
 
-void StreamingReconstructor::CollectBackgroundAdjustment(bool discard) {
+void StreamingReconstructor::DiscardBackgroundAdjustment() {
   if (!background_) return;
   const std::unique_ptr<BackgroundAdjustment> job = std::move(background_);
-  if (discard) job->stop = true;
-  Timer timer;
-  const BundleAdjustmentSummary summary = job->done.get();
-  times_.global_ba += timer.ElapsedSeconds();  // What the frame path waited.
-  times_.global_ba_background += summary.seconds;
-  if (discard || !summary.usable || job->structure != structure_changes_) {
-    spdlog::debug("background global adjustment dropped: {}",
-                  discard           ? "superseded"
-                  : !summary.usable ? summary.message
-                                    : "models merged or lost images meanwhile");
-    if (!discard) images_at_last_global_ba_ = job->previous_images;  // Due again.
-    return;
-  }
-  timer.Restart();
-  const Reconstruction& adjusted = job->model;
-  // Each adjusted image moves its surroundings by new-world-from-old-world.
-  std::map<image_t, Rigid3d> correction;
-  for (const auto& [id, image] : adjusted.Images()) {
-    if (!image.registered) continue;
-    Image& live = reconstruction_.GetImage(id);
-    if (!live.registered) continue;
-    correction[id] = image.cam_from_world.Inverse() * live.cam_from_world;
-    live.cam_from_world = image.cam_from_world;
-  }
-  // Images registered meanwhile keep their pose relative to their best-connected adjusted
-  // neighbour of the same model (none: a model started meanwhile, left as it is).
-  std::map<image_t, Rigid3d> added;
-  for (const auto& [id, image] : reconstruction_.Images()) {
-    if (!image.registered || correction.count(id)) continue;
-    const model_t model = mapper_.ModelOf(id);
-    image_t best = kInvalidImageId;
-    size_t best_count = 0;
-    for (const auto& [other, count] : graph_.Neighbours(id)) {
-      if (count > best_count && correction.count(other) && mapper_.ModelOf(other) == model) {
-        best = other;
-        best_count = count;
-      }
-    }
-    if (best == kInvalidImageId) continue;
-    added[id] = correction.at(best);
-    Rigid3d& pose = reconstruction_.GetImage(id).cam_from_world;
-    pose = pose * correction.at(best).Inverse();
-  }
-  correction.merge(added);
-  for (const auto& [id, camera] : adjusted.Cameras()) {
-    reconstruction_.GetCamera(id).params = camera.params;
-  }
-  // Points: the adjusted position, or (new ones) moved with their first corrected observer.
-  for (const auto& [id, point] : reconstruction_.Points3D()) {
-    Point3D& live = reconstruction_.GetPoint3D(id);
-    if (adjusted.ExistsPoint3D(id)) {
-      live.xyz = adjusted.GetPoint3D(id).xyz;
-      continue;
-    }
-    for (const TrackElement& e : point.track) {
-      if (const auto it = correction.find(e.image_id); it != correction.end()) {
-        live.xyz = it->second * live.xyz;
-        break;
-      }
-    }
-  }
-  reconstruction_.UpdatePointErrors();
-  times_.global_ba += timer.ElapsedSeconds();
-  ++times_.background_adjustments_applied;
-  spdlog::debug("background global adjustment taken in: {} images, {:.3f} -> {:.3f} px, {:.2f} s",
-                job->config.images().size(), summary.initial_rms_px, summary.final_rms_px,
-                summary.seconds);
-  AfterGlobalAdjustment();
-}
-
-void StreamingReconstructor::Finish(const Progress& progress) {
-  progress.BeginStage("final adjustment", 3);
-  CollectBackgroundAdjustment(false);
-  // From here on every adjustment runs in place (also when cancelled half-way).
-  finishing_ = true;
-  const struct Reset {
-    bool& flag;
-    ~Reset() { flag = false; }
-  } reset{finishing_};
-  // Models that could not be merged with the largest give their frames back: one by one they
-  // may join it (registering needs fewer shared points than merging); the rest form models
-  // again below.
-  const std::vector<model_t> models = ModelsBySize();
-  for (size_t rank = 1; rank < models.size(); ++rank) {
-    std::vector<image_t> members;
-    for (const auto& [id, image] : reconstruction_.Images()) {
-      if (mapper_.ModelOf(id) == models[rank]) members.push_back(id);
-    }
-    for (const image_t member : members) {
-      if (mapper_.ModelOf(member) == kNoModel) continue;  // Went with the model's last image.
-      ++structure_changes_;
-      for (const image_t id : mapper_.DeregisterImage(member)) {
-        pending_[id] = "in a model that did not merge";
-      }
-    }
-  }
-  RetryPending();
-  // Last chance for deferred frames: re-match each against the images it has not seen,
-  // while that keeps registering frames; frames that still fit no model start new ones.
-  constexpr int kMaxRounds = 10;  // Each round must place a frame; bounded all the same.
-  for (int round = 0, gained = 1; gained && round < kMaxRounds; ++round) {
-    progress.ThrowIfCancelled();
-    gained = 0;
-    for (const image_t id : Unplaced()) {
-      if (!HasModel() || !RematchImage(id)) continue;
-      if (pending_.count(id)) {
-        RetryPending();
-        gained |= !pending_.count(id);
-      } else {
-        gained |= TryMerge(id);
-      }
-    }
-    std::set<image_t> unplaced;
-    for (const auto& [id, reason] : pending_) unplaced.insert(id);
-    gained |= TryInitialise(unplaced);
-  }
-  // Models that overlap but were not merged on the way (the largest pairs first).
-  for (bool merged = true; merged;) {
-    progress.ThrowIfCancelled();
-    merged = false;
-    const std::vector<model_t> ranked = ModelsBySize();
-    for (size_t i = 0; i < ranked.size() && !merged; ++i) {
-      for (size_t j = i + 1; j < ranked.size() && !merged; ++j) {
-        merged = MergePair(ranked[i], ranked[j]);
-      }
-    }
-  }
-  progress.Advance();
-  if (HasModel()) {
-    MaybeGlobalAdjust(true);
-    progress.Advance();
+  if (!job->summary) {
+    job->stop = true;
     Timer timer;
-    mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
-    times_.global_ba += timer.ElapsedSeconds();
-    mapper_.FilterPoints(options_.mapper);
+    job->Wait();
+    state_.times.global_ba += timer.ElapsedSeconds();
+    state_.times.global_ba_background += job->summary->seconds;
   }
-  for (const auto& [id, point] : reconstruction_.Points3D()) {
-    reconstruction_.GetPoint3D(id).color = ColorOf(point);
-  }
-  progress.EndStage();
-  PublishSnapshot();
+  spdlog::debug("background global adjustment dropped: superseded");
 }
 
 std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) const {
@@ -737,7 +995,7 @@ bool StreamingReconstructor::InLargestModel(image_t image_id) const {
 void StreamingReconstructor::PublishSnapshot() {
   const Timer timer;
   auto snapshot = std::make_shared<ModelSnapshot>();
-  snapshot->version = ++version_;
+  snapshot->version = ++state_.snapshot_version;
   snapshot->devices = reconstruction_.Devices();
   snapshot->num_frames = reconstruction_.Images().size();
   // The largest model; the others (not merged yet) are only counted.
@@ -766,8 +1024,43 @@ void StreamingReconstructor::PublishSnapshot() {
     std::lock_guard lock(snapshot_mutex_);
     snapshot_ = std::move(snapshot);
   }
-  times_.snapshot += timer.ElapsedSeconds();
-  if (on_snapshot_) on_snapshot_();
+  state_.times.snapshot += timer.ElapsedSeconds();
+  published_ = true;
+  // The arriving frame's record: shown now if not before, and its state so far.
+  if (arriving_.image_id != kInvalidImageId) {
+    const bool registered = reconstruction_.GetImage(arriving_.image_id).registered;
+    arriving_.registered = registered;
+    if (arriving_.seconds_to_snapshot == 0.0 && InLargestModel(arriving_.image_id)) {
+      arriving_.seconds_to_snapshot = arrival_.ElapsedSeconds();
+    }
+    arriving_.seconds = arrival_.ElapsedSeconds();
+    if (!registered) {
+      const auto it = state_.pending.find(arriving_.image_id);
+      arriving_.status =
+          "deferred: " + (it != state_.pending.end() ? it->second : std::string("unregistered"));
+    } else if (arriving_.status.empty() || arriving_.status == "deferred") {
+      arriving_.status = "registered";
+    }
+  }
+}
+
+std::vector<FrameStateChange> StreamingReconstructor::FrameStateChanges() {
+  const auto snapshot = LatestSnapshot();
+  std::set<image_t> shown;
+  for (const auto& camera : snapshot->cameras) shown.insert(camera.image_id);
+  std::vector<FrameStateChange> changes;
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    FrameStateChange state{id, image.name, shown.count(id) > 0, ""};
+    if (!state.registered) {
+      const auto it = state_.pending.find(id);
+      state.reason = it != state_.pending.end() ? it->second : "in a separate model";
+    }
+    const auto last = reported_.find(id);
+    if (last != reported_.end() && last->second == state) continue;
+    reported_[id] = state;
+    changes.push_back(std::move(state));
+  }
+  return changes;
 }
 
 }  // namespace piazza

@@ -5,15 +5,19 @@
 //
 // Policy lives here (which images to match, when to initialise, when to run global bundle
 // adjustment, when to retry deferred frames); the algorithms live in IncrementalMapper and
-// core/features. Not thread-safe: one thread calls AddFrame/Finish; any thread may call
+// core/features. It is one flat loop: Submit and SubmitFinish queue steps (PipelineAction),
+// Step runs the next one, which may queue follow-ups, and hands back what it published
+// (FrameOutcome). Not thread-safe: one thread submits and steps; any thread may call
 // LatestSnapshot().
 
 #include <opencv2/core.hpp>
 
 #include <atomic>
+#include <deque>
 #include <filesystem>
 #include <functional>
 #include <future>
+#include <initializer_list>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -66,6 +70,10 @@ struct StreamingOptions {
   // need be, so the outcome does not depend on timing; images and points added meanwhile move
   // with their best-connected adjusted neighbour. It is dropped when models merged or lost
   // images meanwhile (a merge starts a new one). Those in Finish run in place.
+  // Two models that overlap (a frame of one links merge_min_num_points of the other's
+  // points) but whose shared points no similarity explains: the smaller, when it has at most
+  // this many images, gives its frames back to register one by one into the larger.
+  int reregister_max_images = 60;
   bool background_global_ba = true;
   double background_ba_apply_after = 0.15;
   int background_ba_threads = 1;
@@ -89,8 +97,8 @@ struct FrameInput {
 
 struct FrameResult {
   image_t image_id = kInvalidImageId;
-  bool registered = false;  // Registered on arrival (it may still register later).
-  std::string status;       // "registered", "initialised", "deferred: ..."
+  bool registered = false;  // Registered once its steps ran (it may still register later).
+  std::string status;       // "registered", "started a model", "deferred: <reason>"
   size_t num_features = 0;
   size_t num_verified_pairs = 0;
   // From arrival to the first snapshot that shows the frame in the largest model (published
@@ -145,6 +153,89 @@ struct StageTimes {
   size_t background_adjustments_applied = 0;
 };
 
+// The steps of the pipeline loop. Each runs on its own, may queue follow-up steps, and
+// never calls another step directly.
+enum class PipelineAction : uint8_t {
+  kExtract,             // Features of the next submitted frame; its image joins the job.
+  kMatch,               // Candidates (retrieval + the device's latest), matching, verification.
+  kRegister,            // PnP into the model it sees most, triangulation, an early snapshot.
+  kInitialise,          // A new model from the best pair of the image's pending neighbourhood.
+  kLocalAdjust,         // Local bundle adjustment around a new image, filtering, pose checks.
+  kMerge,               // The image's model with the model it links to most, when they agree.
+  kMergeAny,            // Any two models that overlap (when finishing).
+  kGlobalAdjust,        // When due (always after a merge): on a copy in the background while
+                        // streaming, in place when finishing.
+  kCollectAdjustment,   // Takes a background adjustment in once it is due.
+  kRetriangulate,       // After a global adjustment: pose checks, filtering, retriangulation.
+  kRetry,               // Registers the deferred frame with the most 2D-3D correspondences.
+  kRematch,             // Re-matches a few unplaced frames against images they have not seen.
+  kReleaseSmallModels,  // (Finish) frames of models that did not merge go back to pending.
+  kFinalRematch,        // (Finish) every unplaced frame re-matched, retried or initialised.
+  kFinalAdjust,         // (Finish) the last global adjustment, filtering, point colours.
+  kPublish,             // A snapshot of the largest model.
+};
+const char* PipelineActionName(PipelineAction action);
+
+struct PipelineTask {
+  PipelineAction action = PipelineAction::kPublish;
+  image_t image_id = kInvalidImageId;  // The image the step is about, if any.
+  uint32_t count = 0;                  // kGlobalAdjust: 1 = forced; kFinalRematch: round.
+  bool operator==(const PipelineTask&) const = default;
+};
+
+// The pipeline's own bookkeeping beside the model: what a checkpoint must hold to go on
+// exactly where it stopped. Serialised by one function for save and load (checkpoint.cc).
+struct PipelineState {
+  std::map<image_t, std::string> pending;        // Frames not registered, with the last reason.
+  std::map<image_t, std::set<image_t>> matched;  // Pairs already tried, both ways.
+  std::map<image_t, uint64_t> rematched_at;      // Registered images at an image's last re-match.
+  uint64_t rematch_cursor = 0;                   // Round-robin position among due re-matches.
+  uint64_t images_at_last_global_ba = 0;
+  uint64_t structure_changes = 0;  // Merges, and registered images removed.
+  uint64_t snapshot_version = 0;
+  bool finishing = false;       // Finish is running: adjustments run in place.
+  uint64_t final_progress = 0;  // Pending frames + models at the last final re-matching round.
+  // Registration attempts per frame since the last frame arrived (bounds the retries).
+  std::map<image_t, uint32_t> attempts;
+  StageTimes times;
+};
+
+// A frame's state as readers see it: in the largest model, or waiting with the reason.
+struct FrameStateChange {
+  image_t image_id = kInvalidImageId;
+  std::string name;
+  bool registered = false;  // In the largest model (the one snapshots show).
+  std::string reason;       // Why not, when not.
+  bool operator==(const FrameStateChange&) const = default;
+};
+
+// What one step of the loop produced, for the caller to pass on (the hub writes frame
+// states to its store and tells viewers). Filled only when the step published a snapshot.
+struct FrameOutcome {
+  PipelineAction action = PipelineAction::kPublish;
+  std::shared_ptr<const ModelSnapshot> snapshot;  // New since the last step, else null.
+  std::vector<FrameStateChange> changes;          // Frames whose state changed since then.
+};
+
+// The values a global adjustment computed on a copy of the model: what is taken in.
+struct AdjustedValues {
+  std::map<image_t, Rigid3d> poses;                    // cam_from_world of adjusted images.
+  std::map<camera_t, std::vector<double>> intrinsics;  // Cameras with an adjusted image.
+  std::map<point3D_t, Eigen::Vector3d> points;
+};
+// The values of `adjusted` (a copy after its adjustment) for the images of `config` (those in
+// the problem), their cameras, and every point of the copy.
+AdjustedValues ValuesOfAdjustment(const Reconstruction& adjusted,
+                                  const BundleAdjustmentConfig& config);
+// Takes an adjustment's values into `live`, which went on growing meanwhile: adjusted images,
+// cameras and points take their values; images registered meanwhile keep their pose relative
+// to their best-connected adjusted neighbour of the same model (`model_of`, `neighbours`),
+// and points added meanwhile move with their first corrected observer. Cameras that were not
+// in the adjustment (first registered meanwhile) keep their live intrinsics.
+void TakeInAdjustment(const AdjustedValues& adjusted,
+                      const std::function<model_t(image_t)>& model_of,
+                      const CorrespondenceGraph& graph, Reconstruction* live);
+
 class StreamingReconstructor {
  public:
   explicit StreamingReconstructor(const StreamingOptions& options = {});
@@ -152,22 +243,41 @@ class StreamingReconstructor {
   StreamingReconstructor(const StreamingReconstructor&) = delete;
   StreamingReconstructor& operator=(const StreamingReconstructor&) = delete;
 
-  // Processes one frame: features, retrieval, matching and verification, then initialise or
-  // register (or defer), triangulate, adjust; retries deferred frames after a change and
-  // publishes a snapshot. Throws CheckError for an empty image or a duplicate name.
+  // --- the loop ---------------------------------------------------------------------------
+  // Queues a frame (its features are extracted by the first step). Throws CheckError for an
+  // empty image, a non-finite gravity or a duplicate name.
+  void Submit(FrameInput frame);
+  // Queues the final steps: models that did not merge give their frames back, every
+  // deferred frame is re-matched and retried, models are merged, a last global adjustment.
+  void SubmitFinish();
+  // Runs the next step; false when nothing was queued. `outcome` (optional) receives what it
+  // published. Steps of a submitted frame run in order before the next frame's.
+  bool Step(FrameOutcome* outcome = nullptr);
+  bool Idle() const { return queue_.empty(); }
+  // Drops the queued steps (after a step threw): the frame being processed stays pending.
+  void DropQueued();
+  // Frame states against the latest snapshot that changed since the last call (every frame
+  // on the first call); Step hands them out with each snapshot.
+  std::vector<FrameStateChange> FrameStateChanges();
+  // The last submitted frame's result so far (complete once its steps ran).
+  const FrameResult& last_frame() const { return arriving_; }
+
+  // Submit + steps until idle: features, retrieval, matching and verification, then
+  // initialise or register (or defer), triangulate, adjust, merge, retry deferred frames and
+  // publish a snapshot. Cancellation (checked between steps) drops the frame's queued steps
+  // and throws; the frame stays pending.
   FrameResult AddFrame(const FrameInput& frame, const Progress& progress = {});
-  // Final global adjustment, a last retry of deferred frames, filtering.
+  // SubmitFinish + steps until idle.
   void Finish(const Progress& progress = {});
 
   std::shared_ptr<const ModelSnapshot> LatestSnapshot() const;
-  // Called on the thread that runs AddFrame/Finish right after each new snapshot (the hub
-  // tells phones and viewers then, without waiting for the rest of AddFrame).
-  void OnSnapshot(std::function<void()> listener) { on_snapshot_ = std::move(listener); }
 
   // Checkpoints: everything needed to go on later, in `dir`. Each frame's features are
-  // written once (features/<image id>.bin); the rest (model, matches, pending frames) to
-  // state.bin, last and atomically, so an interrupted save leaves the previous checkpoint
-  // usable. SIFT descriptors are stored as 16-bit floats, ORB ones as their bytes. Throws
+  // written once (features/<image id>.bin); the rest (model, matches, the pipeline state and
+  // a background adjustment not taken in yet) to state.bin, last and atomically, so an
+  // interrupted save leaves the previous checkpoint usable. SIFT descriptors are stored as
+  // 16-bit floats (they are rounded so on extraction, so a resumed run matches as the
+  // uninterrupted one does), ORB ones as their bytes. Only between frames (Idle()). Throws
   // IoError when it cannot write.
   void SaveCheckpoint(const std::filesystem::path& dir);
   // Restores a reconstructor saved by SaveCheckpoint, with `options` (normally those it
@@ -181,47 +291,74 @@ class StreamingReconstructor {
   size_t NumModels() const { return mapper_.ModelSizes().size(); }
   // Model `rank` (0 = the largest) alone: a copy in which only its images are registered.
   Reconstruction Model(size_t rank = 0) const;
-  const StageTimes& stage_times() const { return times_; }
+  const StageTimes& stage_times() const { return state_.times; }
+  const PipelineState& state() const { return state_; }
   FeatureType feature_type() const { return options_.features.type; }
   // Frames not registered (yet), with the last reason.
-  std::map<image_t, std::string> PendingFrames() const { return pending_; }
+  const std::map<image_t, std::string>& PendingFrames() const { return state_.pending; }
 
  private:
+  // A global adjustment running on a copy of the model beside the frames.
+  struct BackgroundAdjustment {
+    Reconstruction model;  // The copy being adjusted.
+    BundleAdjustmentConfig config;
+    std::future<BundleAdjustmentSummary> done;
+    std::atomic<bool> stop{false};
+    uint64_t apply_at_frames = 0;  // Taken in when this many frames have arrived.
+    uint64_t structure = 0;        // PipelineState::structure_changes when it started.
+    uint64_t previous_images = 0;  // PipelineState::images_at_last_global_ba before it started.
+    // Once finished (Wait), or as restored from a checkpoint.
+    std::optional<BundleAdjustmentSummary> summary;
+    AdjustedValues values;
+    // Waits for the result and keeps its values (the copy is released).
+    void Wait();
+  };
+  struct CheckpointState;
   static std::unique_ptr<StreamingReconstructor> LoadCheckpointUnchecked(
       const std::filesystem::path& dir, const StreamingOptions& options);
+
+  // --- the steps (see PipelineAction) -------------------------------------------------------
+  void RunExtract();
+  void RunMatch(image_t image_id);
+  void RunRegister(image_t image_id);
+  void RunInitialise(image_t image_id);
+  void RunLocalAdjust(image_t image_id);
+  void RunMerge(image_t image_id);
+  void RunMergeAny();
+  void RunGlobalAdjust(bool force);
+  void RunCollectAdjustment(bool wait);
+  void RunRetriangulate();
+  void RunRetry();
+  void RunRematch();
+  void RunReleaseSmallModels();
+  void RunFinalRematch(uint32_t round);
+  void RunFinalAdjust();
+  // Follow-up steps run next, in the order given (depth first, as nested calls would).
+  void Then(std::initializer_list<PipelineTask> tasks);
+
+  // --- helpers the steps share ---------------------------------------------------------------
   device_t DeviceFor(const Device& device);
   camera_t CameraFor(const FrameInput& frame, device_t device_id);
   // Matches and verifies the image against the candidates; returns the pairs verified.
   size_t MatchAgainst(image_t image_id, const std::vector<image_t>& candidates);
-  // Frames not in the largest model: pending ones and those of other models.
-  std::set<image_t> Unplaced() const;
-  // Re-matches a few unplaced frames (pending, or in a model other than the largest);
-  // true if that may let frames register.
-  bool RematchPending();
   // Matches one frame with the most similar registered images it was not matched with.
   bool RematchImage(image_t image_id);
-  bool TryRegister(image_t image_id);
-  void AfterRegistration(image_t image_id);
-  // Starts a model from the best pair among `candidates` (unregistered images).
-  bool TryInitialise(const std::set<image_t>& candidates);
+  // Frames not in the largest model: pending ones and those of other models.
+  std::set<image_t> Unplaced() const;
   // The image and its pending (unregistered) neighbours in the graph.
   std::set<image_t> PendingNeighbourhood(image_t image_id) const;
-  // Merges the image's model with the other model it links to most, when enough.
-  bool TryMerge(image_t image_id);
+  // Unregisters every image of the model; they go back to the pending frames with `reason`
+  // and may register again one by one.
+  void ReleaseModel(model_t model, const std::string& reason);
+  // Merges models a and b (the smaller into the larger); false when they do not agree.
   bool MergePair(model_t a, model_t b);
   bool HasModel() const { return mapper_.NumRegisteredImages() > 0; }
-  void RetryPending();
   // Unregisters images whose poses disagree with their neighbours' two-view rotations (the
   // worst first, re-checking after each), among `among` (all when empty); they go back to
   // the pending frames. Returns how many.
   size_t DropInconsistentImages(const std::set<image_t>& among = {});
-  void MaybeGlobalAdjust(bool force);
-  // Filtering, pose checks and retriangulation after a global adjustment.
-  void AfterGlobalAdjustment();
   void StartBackgroundAdjustment();
-  // Waits for the background adjustment and takes its result in (unless `discard`, or the
-  // models changed meanwhile).
-  void CollectBackgroundAdjustment(bool discard);
+  void DiscardBackgroundAdjustment();
   void PublishSnapshot();
   bool InLargestModel(image_t image_id) const;
   std::vector<model_t> ModelsBySize() const;  // Largest first.
@@ -233,41 +370,28 @@ class StreamingReconstructor {
   IncrementalMapper mapper_;
   ImageRetrieval retrieval_;
   CalibrationGroups groups_;
+  PipelineState state_;
   std::map<image_t, cv::Mat> descriptors_;
   std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
   std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
   std::set<image_t> features_saved_;      // Feature files already in the checkpoint folder.
   std::map<device_t, std::vector<image_t>> device_frames_;
   std::map<std::string, image_t> names_;
-  std::map<image_t, std::string> pending_;
-  std::map<image_t, std::set<image_t>> matched_;  // Pairs already tried, both ways.
-  // Registered images when a deferred frame was last re-matched.
-  std::map<image_t, size_t> rematched_at_;
-  size_t rematch_cursor_ = 0;
-  size_t images_at_last_global_ba_ = 0;
-  StageTimes times_;
-  // The frame AddFrame is working on, and when it arrived.
-  image_t arriving_ = kInvalidImageId;
+
+  // The loop: steps to run, frames waiting for their features.
+  std::deque<PipelineTask> queue_;
+  std::vector<PipelineTask> follow_ups_;
+  std::deque<FrameInput> inbox_;
+  bool published_ = false;                        // The running step published a snapshot.
+  std::map<image_t, FrameStateChange> reported_;  // Frame states last handed out.
+
+  // The frame being processed (AddFrame's result) and when it was submitted.
+  FrameResult arriving_;
   Timer arrival_;
-  double arriving_seconds_to_snapshot_ = 0.0;
 
   mutable std::mutex snapshot_mutex_;
   std::shared_ptr<const ModelSnapshot> snapshot_;
-  uint64_t version_ = 0;
-  std::function<void()> on_snapshot_;
-
-  struct BackgroundAdjustment {
-    Reconstruction model;  // The copy being adjusted.
-    BundleAdjustmentConfig config;
-    std::future<BundleAdjustmentSummary> done;
-    std::atomic<bool> stop{false};
-    size_t apply_at_frames = 0;  // Taken in when this many frames have arrived.
-    uint64_t structure = 0;      // structure_changes_ when it started.
-    size_t previous_images = 0;  // images_at_last_global_ba_ before it started.
-  };
   std::unique_ptr<BackgroundAdjustment> background_;
-  uint64_t structure_changes_ = 0;  // Merges, and registered images removed.
-  bool finishing_ = false;          // In Finish: adjustments run in place.
 };
 
 }  // namespace piazza

@@ -9,7 +9,9 @@
 #include <sstream>
 
 #include <ceres/gradient_checker.h>
+#include <opencv2/core.hpp>
 
+#include "core/sfm/absolute_pose.h"
 #include "core/sfm/bundle_adjustment.h"
 #include "core/sfm/reprojection_cost.h"
 #include "core/sfm/streaming_reconstructor.h"
@@ -189,30 +191,26 @@ StreamingOptions FixedIntrinsics(FeatureType features = FeatureType::kSift) {
   return streaming;
 }
 
-// Streams every frame (with its true intrinsics, held fixed) and finishes.
+// Streams every frame (with its true intrinsics, held fixed) step by step, tracing the
+// snapshots each frame's steps publish, and finishes.
 std::unique_ptr<StreamingReconstructor> ReconstructWithKnownCameras(
     const RenderedDataset& rendered, std::vector<FrameTrace>* traces = nullptr) {
-  const StreamingOptions streaming = FixedIntrinsics();
-  auto reconstructor = std::make_unique<StreamingReconstructor>(streaming);
-  FrameTrace trace;
-  const std::string* arriving = nullptr;
-  reconstructor->OnSnapshot([&] {
-    if (arriving == nullptr) return;
-    const auto snapshot = reconstructor->LatestSnapshot();
-    const bool shown =
-        std::any_of(snapshot->cameras.begin(), snapshot->cameras.end(),
-                    [&](const ModelSnapshot::CameraView& c) { return c.name == *arriving; });
-    if (shown && trace.first_showing_it < 0) trace.first_showing_it = trace.snapshots;
-    ++trace.snapshots;
-  });
+  auto reconstructor = std::make_unique<StreamingReconstructor>(FixedIntrinsics());
   for (const FrameInput& frame : rendered.frames) {
-    trace = {};
-    arriving = &frame.name;
-    trace.result = reconstructor->AddFrame(frame);
-    arriving = nullptr;
+    FrameTrace trace;
+    reconstructor->Submit(frame);
+    FrameOutcome outcome;
+    while (reconstructor->Step(&outcome)) {
+      if (!outcome.snapshot) continue;
+      const auto& cameras = outcome.snapshot->cameras;
+      const bool shown = std::any_of(cameras.begin(), cameras.end(),
+                                     [&](const auto& c) { return c.name == frame.name; });
+      if (shown && trace.first_showing_it < 0) trace.first_showing_it = trace.snapshots;
+      ++trace.snapshots;
+    }
+    trace.result = reconstructor->last_frame();
     if (traces) traces->push_back(trace);
   }
-  reconstructor->OnSnapshot({});
   reconstructor->Finish();
   return reconstructor;
 }
@@ -638,6 +636,167 @@ TEST(StreamingReconstructorTest, DamagedCheckpointsAreRefused) {
     EXPECT_NE(std::string(error.what()).find("2.bin"), std::string::npos) << error.what();
   }
   std::filesystem::remove_all(dir);
+}
+
+// Four phones filming the building at once (arcs of 200 degrees starting 90 degrees apart,
+// 16 frames each, no focal length given), their frames arriving interleaved by capture time.
+// Each phone starts a model of its own; once frames link them they become one while the
+// capture goes on: after 30 frames are registered the model shown holds at least 90 % of
+// the registered frames at every snapshot, and every frame ends in the one model.
+TEST(StreamingReconstructorTest, InterleavedPhonesShareOneLiveModel) {
+  synthetic::SyntheticOptions options;
+  options.phones.num_phones = 4;
+  options.phones.frames_per_phone = 16;
+  options.phones.arc_degrees = 200.0;
+  RenderedDataset rendered = RenderDataset(options, 0.0);
+  for (FrameInput& frame : rendered.frames) frame.focal_px.reset();  // Guessed, searched.
+  StreamingReconstructor reconstructor;
+  size_t most_models = 0;
+  double lowest_share = 1.0;
+  std::string lowest_at;
+  for (const FrameInput& frame : rendered.frames) {
+    reconstructor.Submit(frame);
+    FrameOutcome outcome;
+    while (reconstructor.Step(&outcome)) {
+      if (!outcome.snapshot) continue;
+      most_models = std::max(most_models, outcome.snapshot->num_models);
+      size_t registered = 0;
+      for (const auto& [id, image] : reconstructor.reconstruction().Images()) {
+        registered += image.registered ? 1 : 0;
+      }
+      if (registered < 30) continue;
+      const double share = static_cast<double>(outcome.snapshot->cameras.size()) / registered;
+      if (share < lowest_share) {
+        lowest_share = share;
+        lowest_at = frame.name + " (" + PipelineActionName(outcome.action) + ")";
+      }
+    }
+  }
+  reconstructor.Finish();
+  std::printf("live model: up to %zu models, lowest share of the registered frames %.3f at %s\n",
+              most_models, lowest_share, lowest_at.c_str());
+  EXPECT_GE(most_models, 2u) << "the phones start on different sides";
+  EXPECT_GE(lowest_share, 0.9);
+  ASSERT_EQ(reconstructor.NumModels(), 1u);
+  const Reconstruction model = reconstructor.Model();
+  const double scene_size = rendered.dataset.scene.size;
+  const PoseErrors errors = ReportAccuracy("interleaved phones", model, rendered.frames.size(),
+                                           TruePoses(rendered.dataset.truth), scene_size);
+  EXPECT_EQ(model.Statistics().num_registered_images, rendered.frames.size());
+  EXPECT_LT(errors.max_rotation_deg, 0.5);
+  EXPECT_LT(errors.max_center_error, 0.005 * scene_size);
+}
+
+// The values of a background adjustment are those of the images in its problem: a camera
+// first registered after the copy was taken keeps the intrinsics it has now (its focal length
+// searched at registration), not the guess the copy held. Before the fix every camera of the
+// copy was written back.
+TEST(StreamingReconstructorTest, BackgroundAdjustmentKeepsIntrinsicsOfLaterCameras) {
+  synthetic::SyntheticOptions options = BuildingWalk(2);
+  options.phones.frames_per_phone = 3;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const Reconstruction& truth = dataset.truth;
+  ASSERT_EQ(truth.Cameras().size(), 2u);
+  const camera_t first_camera = truth.Cameras().begin()->first;
+  const camera_t later_camera = std::next(truth.Cameras().begin())->first;
+
+  // The copy: only the first phone's images were registered when it was taken, and the
+  // later camera held a guess.
+  Reconstruction copy = truth;
+  copy.GetCamera(later_camera).params[0] *= 1.3;
+  BundleAdjustmentConfig config;
+  for (const auto& [id, image] : copy.Images()) {
+    if (image.camera_id == first_camera) config.AddImage(id);
+  }
+  copy.GetCamera(first_camera).params[0] *= 1.01;  // What the adjustment changed.
+  const AdjustedValues values = ValuesOfAdjustment(copy, config);
+  EXPECT_EQ(values.intrinsics.size(), 1u);
+  EXPECT_TRUE(values.intrinsics.count(first_camera));
+
+  Reconstruction live = truth;  // Meanwhile the later camera registered at its true focal.
+  CorrespondenceGraph graph;
+  for (const auto& [id, image] : live.Images()) graph.AddImage(id, image.points2D.size());
+  TakeInAdjustment(
+      values, [](image_t) { return model_t{1}; }, graph, &live);
+  EXPECT_EQ(live.GetCamera(later_camera).params, truth.GetCamera(later_camera).params);
+  EXPECT_DOUBLE_EQ(live.GetCamera(first_camera).params[0],
+                   1.01 * truth.GetCamera(first_camera).params[0]);
+}
+
+// P3P in RANSAC with an explicit seed: 40 % outliers, the pose is found, and the same seed
+// gives the same inliers and pose whatever OpenCV's global generator did in between.
+TEST(AbsolutePoseTest, SeededRansacIsRepeatableAndFindsThePose) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> uniform(-1.0, 1.0);
+  const Rigid3d truth(
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized())),
+      Eigen::Vector3d(0.2, -0.1, 4.0));
+  std::vector<cv::Point3d> points;
+  std::vector<cv::Point2d> image_points;
+  for (int i = 0; i < 200; ++i) {
+    const Eigen::Vector3d xyz(uniform(rng), uniform(rng), uniform(rng));
+    const Eigen::Vector3d in_cam = truth * xyz;
+    Eigen::Vector2d uv = in_cam.hnormalized();
+    if (i % 5 < 2) uv = Eigen::Vector2d(uniform(rng), uniform(rng)) * 0.3;  // Outlier.
+    points.emplace_back(xyz.x(), xyz.y(), xyz.z());
+    image_points.emplace_back(uv.x(), uv.y());
+  }
+  AbsolutePoseRansacOptions options;
+  options.max_error = 0.002;
+  options.seed = 11;
+  const auto first = EstimateAbsolutePoseRansac(points, image_points, options);
+  cv::theRNG().state = 12345;  // What other code may do to OpenCV's generator.
+  cv::randu(cv::Mat(10, 10, CV_64F), 0, 1);
+  const auto second = EstimateAbsolutePoseRansac(points, image_points, options);
+  ASSERT_TRUE(first && second);
+  EXPECT_EQ(first->inliers, second->inliers);
+  EXPECT_EQ(first->num_iterations, second->num_iterations);
+  EXPECT_EQ(first->cam_from_world.rotation.coeffs(), second->cam_from_world.rotation.coeffs());
+  EXPECT_EQ(first->inliers.size(), 120u);  // Every true correspondence, no outlier.
+  EXPECT_LT(RotationAngleDeg(first->cam_from_world.rotation, truth.rotation), 1e-6);
+  EXPECT_LT((first->cam_from_world.translation - truth.translation).norm(), 1e-6);
+  options.seed = 12;  // Another seed draws other samples and still finds it.
+  const auto other = EstimateAbsolutePoseRansac(points, image_points, options);
+  ASSERT_TRUE(other);
+  EXPECT_EQ(other->inliers.size(), 120u);
+  EXPECT_LT(RotationAngleDeg(other->cam_from_world.rotation, truth.rotation), 1e-6);
+}
+
+// A checkpoint taken after any frame k (with a background adjustment possibly in flight)
+// resumes into the model the uninterrupted run builds: same frames registered, same poses
+// and points within rounding.
+TEST(StreamingReconstructorTest, CheckpointAtAnyFrameResumesToTheSameModel) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  const StreamingOptions streaming = FixedIntrinsics();
+  StreamingReconstructor uninterrupted(streaming);
+  for (const FrameInput& frame : rendered.frames) uninterrupted.AddFrame(frame);
+  uninterrupted.Finish();
+  const Reconstruction expected = uninterrupted.Model();
+  const double scene_size = rendered.dataset.scene.size;
+  for (const size_t k : {4, 9, 15}) {
+    SCOPED_TRACE(k);
+    const auto dir = piazza::testing::FreshTempDir("checkpoint_k");
+    {
+      StreamingReconstructor first(streaming);
+      for (size_t i = 0; i < k; ++i) first.AddFrame(rendered.frames[i]);
+      first.SaveCheckpoint(dir);
+    }
+    const auto resumed = StreamingReconstructor::LoadCheckpoint(dir, streaming);
+    for (size_t i = k; i < rendered.frames.size(); ++i) resumed->AddFrame(rendered.frames[i]);
+    resumed->Finish();
+    const Reconstruction model = resumed->Model();
+    EXPECT_EQ(model.Statistics().num_registered_images,
+              expected.Statistics().num_registered_images);
+    EXPECT_EQ(model.Statistics().num_points3D, expected.Statistics().num_points3D);
+    EXPECT_EQ(model.Statistics().num_observations, expected.Statistics().num_observations);
+    const PoseErrors errors = CompareToTruth(model, TruePoses(expected));
+    std::printf("resumed after frame %zu: %zu compared, max rot %.2e deg, max centre %.2e\n", k,
+                errors.num_compared, errors.max_rotation_deg, errors.max_center_error / scene_size);
+    EXPECT_EQ(errors.num_compared, expected.Statistics().num_registered_images);
+    EXPECT_LT(errors.max_rotation_deg, 1e-6);
+    EXPECT_LT(errors.max_center_error, 1e-6 * scene_size);
+    std::filesystem::remove_all(dir);
+  }
 }
 
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).
