@@ -119,26 +119,49 @@ std::optional<AbsolutePoseRansacResult> EstimateAbsolutePoseRansac(
     }
   }
   if (!best) return std::nullopt;
-  // Refine on the inliers (Levenberg-Marquardt on the reprojection error), then take the
-  // inliers of the refined pose when they are at least as many.
-  std::vector<cv::Point3d> inlier_points;
-  std::vector<cv::Point2d> inlier_image;
-  for (const int i : best->inliers) {
-    inlier_points.push_back(points[i]);
-    inlier_image.push_back(image_points[i]);
-  }
-  cv::Mat rvec, tvec;
-  PoseToRodrigues(best->cam_from_world, &rvec, &tvec);
-  cv::solvePnPRefineLM(inlier_points, inlier_image, identity, cv::noArray(), rvec, tvec);
-  const Rigid3d refined = PoseFromRodrigues(rvec, tvec);
-  double cost = 0.0;
-  std::vector<int> refined_inliers =
-      InliersOf(refined, points, image_points, options.max_error, &cost);
-  if (refined.translation.allFinite() && refined_inliers.size() >= best->inliers.size()) {
+  best->num_iterations = iteration;
+  // Local optimisation: a pose from all the inliers (EPnP, Lepetit et al. 2009; kept when it
+  // explains them better than the minimal sample's), refined by Levenberg-Marquardt on the
+  // reprojection error to convergence (the focal-length / distance trade-off of a narrow view
+  // is a long, flat valley), then the refined pose's inliers, and again while that keeps at
+  // least as many.
+  const cv::TermCriteria converged(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 100, 1e-12);
+  for (int round = 0; round < 3; ++round) {
+    std::vector<cv::Point3d> inlier_points;
+    std::vector<cv::Point2d> inlier_image;
+    for (const int i : best->inliers) {
+      inlier_points.push_back(points[i]);
+      inlier_image.push_back(image_points[i]);
+    }
+    cv::Mat rvec, tvec;
+    PoseToRodrigues(best->cam_from_world, &rvec, &tvec);
+    if (round == 0) {
+      cv::Mat epnp_rvec, epnp_tvec;
+      if (cv::solvePnP(inlier_points, inlier_image, identity, cv::noArray(), epnp_rvec, epnp_tvec,
+                       false, cv::SOLVEPNP_EPNP)) {
+        const Rigid3d epnp = PoseFromRodrigues(epnp_rvec, epnp_tvec);
+        double epnp_cost = 0.0, sample_cost = 0.0;
+        InliersOf(epnp, inlier_points, inlier_image, options.max_error, &epnp_cost);
+        InliersOf(best->cam_from_world, inlier_points, inlier_image, options.max_error,
+                  &sample_cost);
+        if (epnp.translation.allFinite() && epnp_cost < sample_cost) {
+          rvec = epnp_rvec;
+          tvec = epnp_tvec;
+        }
+      }
+    }
+    cv::solvePnPRefineLM(inlier_points, inlier_image, identity, cv::noArray(), rvec, tvec,
+                         converged);
+    const Rigid3d refined = PoseFromRodrigues(rvec, tvec);
+    double cost = 0.0;
+    std::vector<int> refined_inliers =
+        InliersOf(refined, points, image_points, options.max_error, &cost);
+    if (!refined.translation.allFinite() || refined_inliers.size() < best->inliers.size()) break;
+    const bool same = refined_inliers == best->inliers;
     best->cam_from_world = refined;
     best->inliers = std::move(refined_inliers);
+    if (same) break;
   }
-  best->num_iterations = iteration;
   return best;
 }
 

@@ -274,7 +274,8 @@ void Serialize(Archive& ar, FeatureRecord& record, BinaryReader* reader) {
   ar.Count(count, "keypoint count", 19);
   uint32_t length = static_cast<uint32_t>(record.descriptors.cols);
   ar.Value(length, "descriptor length");
-  uint8_t type = record.descriptors.type() == CV_8U ? 1 : 0;
+  // Files without the type byte ("PZFEAT01") hold SIFT.
+  uint8_t type = !Archive::kLoading && record.descriptors.type() == CV_8U ? 1 : 0;
   if (has_type) ar.Value(type, "descriptor type");
   if constexpr (Archive::kLoading) {
     if (length > 4096) ar.Fail("implausible descriptor length");
