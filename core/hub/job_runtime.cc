@@ -274,7 +274,9 @@ void JobRuntime::Process(row_t frame_id) {
     return;
   }
   if (++since_checkpoint_ >= static_cast<size_t>(options_.checkpoint_every_frames)) {
-    Checkpoint();
+    // The frames do not wait for a background adjustment in flight: after a crash the
+    // resumed job runs that adjustment again.
+    Checkpoint(/*wait_for_adjustment=*/false);
   }
 }
 
@@ -332,9 +334,9 @@ void JobRuntime::Apply(const FrameOutcome& outcome) {
   }
 }
 
-void JobRuntime::Checkpoint() {
+void JobRuntime::Checkpoint(bool wait_for_adjustment) {
   if (!reconstructor_) return;
-  reconstructor_->SaveCheckpoint(dir_ / "checkpoint");
+  reconstructor_->SaveCheckpoint(dir_ / "checkpoint", wait_for_adjustment);
   since_checkpoint_ = 0;
 }
 

@@ -73,7 +73,7 @@ class JobRuntime {
   void RunSteps();
   // Writes changed frame states to the store and publishes the events of one outcome.
   void Apply(const FrameOutcome& outcome);
-  void Checkpoint();
+  void Checkpoint(bool wait_for_adjustment = true);
   FrameInput LoadFrame(const FrameRecord& record);
 
   HubStore& store_;

@@ -16,7 +16,9 @@
 
 #include <opencv2/core.hpp>
 
+#include <chrono>
 #include <cstring>
+#include <future>
 
 #include <spdlog/spdlog.h>
 
@@ -370,7 +372,7 @@ struct StreamingReconstructor::CheckpointState {
   }
 };
 
-void StreamingReconstructor::SaveCheckpoint(const fs::path& dir) {
+void StreamingReconstructor::SaveCheckpoint(const fs::path& dir, bool wait_for_adjustment) {
   PZ_CHECK(Idle()) << "a checkpoint is taken between frames";
   EnsureDirectory(dir / "features");
   // Features: once per frame (they never change).
@@ -399,18 +401,29 @@ void StreamingReconstructor::SaveCheckpoint(const fs::path& dir) {
                            graph_.RelativeRotations(key.first, key.second)});
   }
   state.mapper = mapper_.GetState();
-  state.pipeline = state_;
+  uint64_t images_at_last_global_ba = state_.images_at_last_global_ba;
   if (background_) {
-    // Its result is saved rather than dropped, so the resumed run takes it in at the same
-    // frame as an uninterrupted one.
-    if (!background_->summary) {
-      background_->Wait();
-      state_.times.global_ba_background += background_->summary->seconds;
+    const bool finished =
+        background_->summary ||
+        background_->done.wait_for(std::chrono::seconds(0)) == std::future_status::ready;
+    if (finished || wait_for_adjustment) {
+      // Its result is saved rather than dropped, so the resumed run takes it in at the same
+      // frame as an uninterrupted one.
+      if (!background_->summary) {
+        background_->Wait();
+        state_.times.global_ba_background += background_->summary->seconds;
+      }
+      state.background = BackgroundRecord{background_->apply_at_frames, background_->structure,
+                                          background_->previous_images, *background_->summary,
+                                          background_->values};
+    } else {
+      // Still running and not waited for: a resumed run does not have it, so there it is due
+      // again.
+      images_at_last_global_ba = background_->previous_images;
     }
-    state.background =
-        BackgroundRecord{background_->apply_at_frames, background_->structure,
-                         background_->previous_images, *background_->summary, background_->values};
   }
+  state.pipeline = state_;
+  state.pipeline.images_at_last_global_ba = images_at_last_global_ba;
   BinaryWriter writer;
   SaveArchive ar(&writer);
   state.Serialize(ar);

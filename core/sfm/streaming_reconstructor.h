@@ -277,9 +277,11 @@ class StreamingReconstructor {
   // a background adjustment not taken in yet) to state.bin, last and atomically, so an
   // interrupted save leaves the previous checkpoint usable. SIFT descriptors are stored as
   // 16-bit floats (they are rounded so on extraction, so a resumed run matches as the
-  // uninterrupted one does), ORB ones as their bytes. Only between frames (Idle()). Throws
-  // IoError when it cannot write.
-  void SaveCheckpoint(const std::filesystem::path& dir);
+  // uninterrupted one does), ORB ones as their bytes. Only between frames (Idle()). A
+  // background adjustment still running is waited for when `wait_for_adjustment` (so the
+  // resumed run equals the uninterrupted one), else left out (the resumed run adjusts again;
+  // the frame path does not wait). Throws IoError when it cannot write.
+  void SaveCheckpoint(const std::filesystem::path& dir, bool wait_for_adjustment = true);
   // Restores a reconstructor saved by SaveCheckpoint, with `options` (normally those it
   // ran with), except the feature type, which is the checkpoint's (new frames must be
   // matched with the old ones). Throws IoError naming the file for a missing, truncated or

@@ -799,6 +799,23 @@ TEST(StreamingReconstructorTest, CheckpointAtAnyFrameResumesToTheSameModel) {
     EXPECT_LT(errors.max_center_error, 1e-6 * scene_size);
     std::filesystem::remove_all(dir);
   }
+  // The hub's periodic checkpoints do not wait for an adjustment in flight: the resumed run
+  // adjusts again and ends in a model as good, though not the same to the last digit.
+  const auto dir = piazza::testing::FreshTempDir("checkpoint_nowait");
+  {
+    StreamingReconstructor first(streaming);
+    for (size_t i = 0; i < 12; ++i) first.AddFrame(rendered.frames[i]);
+    first.SaveCheckpoint(dir, /*wait_for_adjustment=*/false);
+  }
+  const auto resumed = StreamingReconstructor::LoadCheckpoint(dir, streaming);
+  for (size_t i = 12; i < rendered.frames.size(); ++i) resumed->AddFrame(rendered.frames[i]);
+  resumed->Finish();
+  const Reconstruction model = resumed->Model();
+  const PoseErrors errors = CompareToTruth(model, TruePoses(rendered.dataset.truth));
+  EXPECT_EQ(model.Statistics().num_registered_images, rendered.frames.size());
+  EXPECT_LT(errors.max_rotation_deg, 0.1);
+  EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
+  std::filesystem::remove_all(dir);
 }
 
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).
