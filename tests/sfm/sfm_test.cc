@@ -621,6 +621,31 @@ TEST(StreamingReconstructorTest, DamagedCheckpointsAreRefused) {
     }
   }
   WriteFileAtomic(dir / "state.bin", state);
+  {
+    // A state written before the pipeline loop ("PZSTATE1") is the same records without the
+    // loop's counters and background adjustment at the end: it is still read. Finished, so
+    // no background adjustment is pending.
+    StreamingReconstructor finished(streaming);
+    for (const FrameInput& frame : rendered.frames) finished.AddFrame(frame);
+    finished.Finish();
+    const auto v1_dir = piazza::testing::FreshTempDir("checkpoint_v1");
+    finished.SaveCheckpoint(v1_dir);
+    std::string v1 = ReadFileToString(v1_dir / "state.bin");
+    // structure changes, final progress (8 + 8), finishing flag (1), attempts (8 + 8 each),
+    // background flag (1).
+    const size_t tail = 8 + 8 + 1 + 8 + 8 * finished.state().attempts.size() + 1;
+    ASSERT_GT(v1.size(), tail);
+    v1.resize(v1.size() - tail);
+    v1[7] = '1';
+    WriteFileAtomic(v1_dir / "state.bin", v1);
+    std::unique_ptr<StreamingReconstructor> restored;
+    ASSERT_NO_THROW(restored = StreamingReconstructor::LoadCheckpoint(v1_dir, streaming));
+    EXPECT_EQ(restored->PendingFrames(), finished.PendingFrames());
+    EXPECT_EQ(restored->reconstruction().Statistics().num_observations,
+              finished.reconstruction().Statistics().num_observations);
+    EXPECT_EQ(restored->LatestSnapshot()->version, finished.LatestSnapshot()->version);
+    std::filesystem::remove_all(v1_dir);
+  }
   // Feature files written before ORB ("PZFEAT01", no descriptor type byte) are still read.
   const std::string current = ReadFileToString(dir / "features" / "1.bin");
   std::string v1 = current;
