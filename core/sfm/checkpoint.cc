@@ -266,7 +266,7 @@ struct FeatureRecord {
   cv::Mat descriptors;  // CV_32F (SIFT) or CV_8U (ORB) rows.
 };
 
-// Throws IoError for a file that is not a features file of `expected` (when given).
+// One features file. Loading throws IoError for a file that is not one (signature, sizes, type).
 template <typename Archive>
 void Serialize(Archive& ar, FeatureRecord& record, BinaryReader* reader) {
   static const char* const kMagics[] = {kFeaturesMagic, kFeaturesMagicV1};

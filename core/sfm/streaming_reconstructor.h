@@ -180,7 +180,6 @@ struct PipelineTask {
   PipelineAction action = PipelineAction::kPublish;
   image_t image_id = kInvalidImageId;  // The image the step is about, if any.
   uint32_t count = 0;                  // kGlobalAdjust: 1 = forced; kFinalRematch: round.
-  bool operator==(const PipelineTask&) const = default;
 };
 
 // The pipeline's own bookkeeping beside the model: what a checkpoint must hold to go on
