@@ -204,14 +204,11 @@ void JobRuntime::Run() {
       continue;
     }
     if (stopping_) break;
-    const row_t frame_id = queue_.front();
-    queue_.pop_front();
     busy_ = true;
     lock.unlock();
-    Guarded("frame " + std::to_string(frame_id), [&] { Process(frame_id); });
+    Guarded("frames", [&] { ProcessQueued(); });
     lock.lock();
     busy_ = false;
-    ++processed_;
     idle_changed_.notify_all();
   }
   lock.unlock();
@@ -256,24 +253,80 @@ FrameInput JobRuntime::LoadFrame(const FrameRecord& record) {
   return input;
 }
 
-void JobRuntime::Process(row_t frame_id) {
+std::optional<row_t> JobRuntime::TakeQueued() {
+  std::lock_guard lock(mutex_);
+  // A stop or an export waiting ends the run at the next frame boundary.
+  if (queue_.empty() || stopping_ || !tasks_.empty()) return std::nullopt;
+  const row_t frame_id = queue_.front();
+  queue_.pop_front();
+  ++processed_;
+  return frame_id;
+}
+
+bool JobRuntime::SubmitFrame(row_t frame_id) {
   const auto record = store_.FrameById(frame_id);
-  if (!record) return;
+  if (!record) return false;
   frame_of_name_[EngineImageName(*record)] = frame_id;
   try {
     reconstructor_->Submit(LoadFrame(*record));
-    RunSteps();
+    return true;
+  } catch (const std::exception& error) {  // IoError (no file, no image), CheckError
+    MarkFailed(frame_id, error.what());
+    return false;
+  }
+}
+
+void JobRuntime::MarkFailed(row_t frame_id, const std::string& why) {
+  spdlog::warn("job '{}': frame {} failed: {}", job_.name, frame_id, why);
+  store_.SetFrameStates({{frame_id, {FrameState::kFailed, why}}});
+  states_[frame_id] = {FrameState::kFailed, why};
+}
+
+void JobRuntime::ProcessQueued() {
+  // The next frame is submitted as soon as the engine took up the previous one, so its
+  // features are extracted (on their own thread) while the previous frame is matched,
+  // registered and adjusted. Up to a checkpoint's worth of frames per run; then the steps
+  // are drained and the checkpoint written.
+  const size_t limit = static_cast<size_t>(std::max(1, options_.checkpoint_every_frames));
+  size_t taken = 0;
+  auto feed = [&] {
+    while (reconstructor_->NumWaitingFrames() == 0 && taken < limit) {
+      const std::optional<row_t> frame_id = TakeQueued();
+      if (!frame_id) return;
+      ++taken;
+      SubmitFrame(*frame_id);
+    }
+  };
+  try {
+    feed();
+    FrameOutcome outcome;
+    while (reconstructor_->Step(&outcome)) {
+      if (outcome.snapshot) Apply(outcome);
+      feed();
+    }
     const FrameResult& result = reconstructor_->last_frame();
-    spdlog::debug("job '{}': frame {} {} ({:.2f} s)", job_.name, record->client_id, result.status,
-                  result.seconds);
+    spdlog::debug("job '{}': frame {} {} ({:.2f} s)", job_.name, reconstructor_->current_frame(),
+                  result.status, result.seconds);
   } catch (const std::exception& error) {  // IoError, CheckError, cv::Exception
+    // The frame whose step threw failed; frames submitted after it were not taken up yet and
+    // go back to the front of the queue.
+    const std::vector<std::string> waiting = reconstructor_->WaitingFrames();
     reconstructor_->DropQueued();
-    spdlog::warn("job '{}': frame {} failed: {}", job_.name, record->client_id, error.what());
-    store_.SetFrameStates({{frame_id, {FrameState::kFailed, error.what()}}});
-    states_[frame_id] = {FrameState::kFailed, error.what()};
+    {
+      std::lock_guard lock(mutex_);
+      for (auto name = waiting.rbegin(); name != waiting.rend(); ++name) {
+        const auto frame = frame_of_name_.find(*name);
+        if (frame == frame_of_name_.end()) continue;
+        queue_.push_front(frame->second);
+        --processed_;
+      }
+    }
+    const auto failed = frame_of_name_.find(reconstructor_->current_frame());
+    if (failed != frame_of_name_.end()) MarkFailed(failed->second, error.what());
     return;
   }
-  if (++since_checkpoint_ >= static_cast<size_t>(options_.checkpoint_every_frames)) {
+  since_checkpoint_ += taken;
+  if (since_checkpoint_ >= limit) {
     // The frames do not wait for a background adjustment in flight: after a crash the
     // resumed job runs that adjustment again.
     Checkpoint(/*wait_for_adjustment=*/false);

@@ -12,6 +12,8 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
+#include <string>
 #include <thread>
 
 #include "core/hub/events.h"
@@ -67,7 +69,14 @@ class JobRuntime {
  private:
   void Run();
   void Guarded(const std::string& what, const std::function<void()>& work);
-  void Process(row_t frame_id);
+  // Feeds queued frames to the engine and runs its steps, until the queue is empty, a
+  // checkpoint is due, or a stop or an export waits.
+  void ProcessQueued();
+  // The next queued frame (counted as processed), or none when the run should end.
+  std::optional<row_t> TakeQueued();
+  // Loads and submits a stored frame; false (the frame marked failed) when it cannot.
+  bool SubmitFrame(row_t frame_id);
+  void MarkFailed(row_t frame_id, const std::string& why);
   void FinishModel();
   // Runs the engine's queued steps, applying each outcome.
   void RunSteps();

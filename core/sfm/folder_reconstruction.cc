@@ -4,6 +4,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <algorithm>
+#include <map>
 #include <optional>
 #include <span>
 
@@ -113,55 +114,67 @@ FolderReconstructionSummary ReconstructFolders(
   const Timer timer;
   nlohmann::json failures = nlohmann::json::array();
   nlohmann::json frames = nlohmann::json::array();  // Per frame: latency and model size.
-  size_t done = 0;
-  for (const auto& [source, file] : order) {
-    progress.ThrowIfCancelled();
-    ++done;
-    FolderFrame line;
-    line.index = done;
-    line.total = order.size();
-    FrameInput frame;
-    frame.name = fs::relative(*file, source->root).generic_string();
-    line.name = frame.name;
-    // Read once: the pixels, and the focal length the EXIF block records.
-    std::string bytes;
-    try {
-      bytes = ReadFileToString(*file);
-    } catch (const IoError&) {
-      bytes.clear();
+  // Reads the next readable frame of `order` (unreadable ones are reported and skipped).
+  size_t next = 0;
+  std::map<std::string, std::optional<double>> exif_focals;
+  auto read_next = [&]() -> std::optional<FrameInput> {
+    while (next < order.size()) {
+      const auto& [source, file] = order[next++];
+      FrameInput frame;
+      frame.name = fs::relative(*file, source->root).generic_string();
+      // Read once: the pixels, and the focal length the EXIF block records.
+      std::string bytes;
+      try {
+        bytes = ReadFileToString(*file);
+      } catch (const IoError&) {
+        bytes.clear();
+      }
+      const std::span<const uint8_t> data(reinterpret_cast<const uint8_t*>(bytes.data()),
+                                          bytes.size());
+      if (!bytes.empty()) {
+        frame.image = cv::imdecode(cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1,
+                                           const_cast<uint8_t*>(data.data())),
+                                   cv::IMREAD_COLOR);
+      }
+      if (frame.image.empty()) {
+        failures.push_back({{"name", frame.name}, {"reason", "unreadable image"}});
+        FolderFrame line;
+        line.index = next;
+        line.total = order.size();
+        line.name = frame.name;
+        line.status = "unreadable image, skipped";
+        if (on_frame) on_frame(line);
+        continue;
+      }
+      frame.device = DeviceFromName(source->device);
+      frame.capture_time = static_cast<double>(next);
+      std::optional<double> exif_focal;
+      if (const auto exif = ReadExifFocal(data)) {
+        exif_focal = ExifFocalPx(*exif, static_cast<size_t>(frame.image.cols),
+                                 static_cast<size_t>(frame.image.rows));
+      }
+      if (args.focal_px > 0) {
+        frame.focal_px = args.focal_px;
+      } else if (exif_focal) {
+        frame.focal_px = exif_focal;
+      }
+      exif_focals[frame.name] = exif_focal;
+      return frame;
     }
-    const std::span<const uint8_t> data(reinterpret_cast<const uint8_t*>(bytes.data()),
-                                        bytes.size());
-    if (!bytes.empty()) {
-      frame.image = cv::imdecode(
-          cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<uint8_t*>(data.data())),
-          cv::IMREAD_COLOR);
-    }
-    if (frame.image.empty()) {
-      failures.push_back({{"name", frame.name}, {"reason", "unreadable image"}});
-      line.status = "unreadable image, skipped";
-      if (on_frame) on_frame(line);
-      continue;
-    }
-    frame.device = DeviceFromName(source->device);
-    frame.capture_time = static_cast<double>(done);
-    std::optional<double> exif_focal;
-    if (const auto exif = ReadExifFocal(data)) {
-      exif_focal = ExifFocalPx(*exif, static_cast<size_t>(frame.image.cols),
-                               static_cast<size_t>(frame.image.rows));
-    }
-    if (args.focal_px > 0) {
-      frame.focal_px = args.focal_px;
-    } else if (exif_focal) {
-      frame.focal_px = exif_focal;
-    }
-    const FrameResult result = reconstructor.AddFrame(frame);
+    return std::nullopt;
+  };
+  std::map<std::string, size_t> index_of;  // Frame name -> its position in `order`.
+  // Reports the frame whose steps just ran.
+  auto report_frame = [&] {
+    const FrameResult& result = reconstructor.last_frame();
+    const std::string& name = reconstructor.current_frame();
     const auto snapshot = reconstructor.LatestSnapshot();
     size_t registered = 0;  // In every model; the snapshot shows the largest.
     for (const auto& [id, image] : reconstructor.reconstruction().Images()) {
       registered += image.registered ? 1 : 0;
     }
-    frames.push_back({{"name", frame.name},
+    const std::optional<double>& exif_focal = exif_focals[name];
+    frames.push_back({{"name", name},
                       {"status", result.status},
                       {"seconds", result.seconds},
                       {"seconds_to_snapshot", result.seconds_to_snapshot},
@@ -169,6 +182,10 @@ FolderReconstructionSummary ReconstructFolders(
                       {"model_images", snapshot->cameras.size()},
                       {"models", snapshot->num_models},
                       {"registered_images", registered}});
+    FolderFrame line;
+    line.index = index_of[name];
+    line.total = order.size();
+    line.name = name;
     line.status = result.status;
     line.num_features = result.num_features;
     line.num_pairs = result.num_verified_pairs;
@@ -176,6 +193,32 @@ FolderReconstructionSummary ReconstructFolders(
     line.model_images = snapshot->cameras.size();
     line.model_points = snapshot->points.size();
     if (on_frame) on_frame(line);
+  };
+  // The next frame is submitted as soon as the engine took up the previous one, so its
+  // features are extracted while the previous one is matched, registered and adjusted.
+  auto feed = [&] {
+    if (reconstructor.NumWaitingFrames() > 0) return;
+    if (std::optional<FrameInput> frame = read_next()) {
+      index_of[frame->name] = next;
+      reconstructor.Submit(std::move(*frame));
+    }
+  };
+  try {
+    feed();
+    while (!reconstructor.Idle()) {
+      progress.ThrowIfCancelled();
+      // A frame's steps are done when the next frame's first step comes up.
+      if (reconstructor.NextAction() == PipelineAction::kExtract &&
+          !reconstructor.current_frame().empty()) {
+        report_frame();
+      }
+      reconstructor.Step();
+      feed();
+    }
+    if (!reconstructor.current_frame().empty()) report_frame();
+  } catch (...) {
+    reconstructor.DropQueued();
+    throw;
   }
   reconstructor.Finish(progress);
 

@@ -168,10 +168,18 @@ void StreamingReconstructor::Submit(FrameInput frame) {
   PZ_CHECK(!frame.gravity || frame.gravity->allFinite())
       << "frame " << frame.name << " has a non-finite gravity";
   const bool queued = std::any_of(inbox_.begin(), inbox_.end(),
-                                  [&](const FrameInput& f) { return f.name == frame.name; });
+                                  [&](const Submitted& f) { return f.frame.name == frame.name; });
   PZ_CHECK(names_.count(frame.name) == 0 && !queued)
       << "frame " << frame.name << " was already added";
-  inbox_.push_back(std::move(frame));
+  Submitted submitted;
+  submitted.features = std::async(
+      std::launch::async, [image = frame.image, options = options_.features] {
+        Timer timer;
+        FeatureSet features = ExtractFeatures(image, options);
+        return std::pair{std::move(features), timer.ElapsedSeconds()};
+      });
+  submitted.frame = std::move(frame);
+  inbox_.push_back(std::move(submitted));
   queue_.push_back(Task(PipelineAction::kExtract));
 }
 
@@ -263,6 +271,12 @@ bool StreamingReconstructor::Step(FrameOutcome* outcome) {
   return true;
 }
 
+std::vector<std::string> StreamingReconstructor::WaitingFrames() const {
+  std::vector<std::string> names;
+  for (const Submitted& submitted : inbox_) names.push_back(submitted.frame.name);
+  return names;
+}
+
 void StreamingReconstructor::DropQueued() {
   queue_.clear();
   inbox_.clear();
@@ -307,12 +321,14 @@ void StreamingReconstructor::Finish(const Progress& progress) {
 
 void StreamingReconstructor::RunExtract() {
   PZ_CHECK(!inbox_.empty());
-  const FrameInput frame = std::move(inbox_.front());
+  Submitted submitted = std::move(inbox_.front());
   inbox_.pop_front();
+  const FrameInput& frame = submitted.frame;
+  current_frame_ = frame.name;
   arrival_.Restart();
   arriving_ = {};
-  Timer timer;
-  FeatureSet features = ExtractFeatures(frame.image, options_.features);
+  auto [features, extraction_seconds] = submitted.features.get();
+  state_.times.extraction += extraction_seconds;
   if (features.descriptors.type() == CV_32F) {
     // Rounded to half precision, as checkpoints store them: a resumed job matches its new
     // frames against exactly the descriptors the uninterrupted one would.
@@ -320,7 +336,6 @@ void StreamingReconstructor::RunExtract() {
     features.descriptors.convertTo(half, CV_16F);
     half.convertTo(features.descriptors, CV_32F);
   }
-  state_.times.extraction += timer.ElapsedSeconds();
   arriving_.num_features = features.size();
 
   const device_t device_id = DeviceFor(frame.device);

@@ -59,10 +59,13 @@ struct StreamingOptions {
   // with yet (most similar first), so a frame that arrived before its neighbours joins later.
   int max_rematched_per_frame = 2;
   int rematch_after_new_images = 4;  // ... once this many images registered since its last try.
-  int local_ba_max_iterations = 10;
-  // Global adjustments while the model grows stop earlier than the final one.
-  int global_ba_max_iterations = 50;
-  double global_ba_function_tolerance = 1e-5;
+  // Local adjustments start from a pose and points that already fit: a few iterations take
+  // most of the reduction (measured: 5 instead of 10 halves their time, same final poses).
+  int local_ba_max_iterations = 5;
+  // Global adjustments while the model grows stop earlier than the final one (which runs to
+  // convergence): they keep the growing model from drifting, the final one makes it exact.
+  int global_ba_max_iterations = 20;
+  double global_ba_function_tolerance = 1e-4;
   int global_ba_min_images = 5;
   // Global adjustments of the growing model run on a copy of it, on their own thread, while
   // frames keep arriving. The result is taken in once `background_ba_apply_after` times the
@@ -243,8 +246,11 @@ class StreamingReconstructor {
   StreamingReconstructor& operator=(const StreamingReconstructor&) = delete;
 
   // --- the loop ---------------------------------------------------------------------------
-  // Queues a frame (its features are extracted by the first step). Throws CheckError for an
-  // empty image, a non-finite gravity or a duplicate name.
+  // Queues a frame. Its features are extracted at once on a thread of their own, while the
+  // steps of frames submitted before it run; its first step takes them (and rethrows what the
+  // extraction threw). So a caller that submits the next frame before draining the steps of
+  // the current one keeps both cores busy; the results do not depend on it. Throws CheckError
+  // for an empty image, a non-finite gravity or a duplicate name.
   void Submit(FrameInput frame);
   // Queues the final steps: models that did not merge give their frames back, every
   // deferred frame is re-matched and retried, models are merged, a last global adjustment.
@@ -253,13 +259,22 @@ class StreamingReconstructor {
   // published. Steps of a submitted frame run in order before the next frame's.
   bool Step(FrameOutcome* outcome = nullptr);
   bool Idle() const { return queue_.empty(); }
+  // The step Step() runs next (none when idle).
+  std::optional<PipelineAction> NextAction() const {
+    return queue_.empty() ? std::nullopt : std::optional(queue_.front().action);
+  }
+  // Frames submitted whose first step has not run yet, in order.
+  size_t NumWaitingFrames() const { return inbox_.size(); }
+  std::vector<std::string> WaitingFrames() const;
   // Drops the queued steps (after a step threw): the frame being processed stays pending.
   void DropQueued();
   // Frame states against the latest snapshot that changed since the last call (every frame
   // on the first call); Step hands them out with each snapshot.
   std::vector<FrameStateChange> FrameStateChanges();
-  // The last submitted frame's result so far (complete once its steps ran).
+  // The result so far of the frame whose steps run (or ran last): complete once they ran.
   const FrameResult& last_frame() const { return arriving_; }
+  // The name of that frame (empty before the first): when a step throws, the frame it failed.
+  const std::string& current_frame() const { return current_frame_; }
 
   // Submit + steps until idle: features, retrieval, matching and verification, then
   // initialise or register (or defer), triangulate, adjust, merge, retry deferred frames and
@@ -382,7 +397,12 @@ class StreamingReconstructor {
   // The loop: steps to run, frames waiting for their features.
   std::deque<PipelineTask> queue_;
   std::vector<PipelineTask> follow_ups_;
-  std::deque<FrameInput> inbox_;
+  struct Submitted {
+    FrameInput frame;
+    std::future<std::pair<FeatureSet, double>> features;  // With the extraction's seconds.
+  };
+  std::deque<Submitted> inbox_;
+  std::string current_frame_;
   bool published_ = false;                        // The running step published a snapshot.
   std::map<image_t, FrameStateChange> reported_;  // Frame states last handed out.
 
