@@ -132,9 +132,9 @@ FolderReconstructionSummary ReconstructFolders(
       const std::span<const uint8_t> data(reinterpret_cast<const uint8_t*>(bytes.data()),
                                           bytes.size());
       if (!bytes.empty()) {
-        frame.image = cv::imdecode(cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1,
-                                           const_cast<uint8_t*>(data.data())),
-                                   cv::IMREAD_COLOR);
+        frame.image = cv::imdecode(
+            cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<uint8_t*>(data.data())),
+            cv::IMREAD_COLOR);
       }
       if (frame.image.empty()) {
         failures.push_back({{"name", frame.name}, {"reason", "unreadable image"}});

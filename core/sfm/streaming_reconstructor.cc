@@ -172,8 +172,8 @@ void StreamingReconstructor::Submit(FrameInput frame) {
   PZ_CHECK(names_.count(frame.name) == 0 && !queued)
       << "frame " << frame.name << " was already added";
   Submitted submitted;
-  submitted.features = std::async(
-      std::launch::async, [image = frame.image, options = options_.features] {
+  submitted.features =
+      std::async(std::launch::async, [image = frame.image, options = options_.features] {
         Timer timer;
         FeatureSet features = ExtractFeatures(image, options);
         return std::pair{std::move(features), timer.ElapsedSeconds()};
