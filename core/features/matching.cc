@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <utility>
 
 #include "core/util/check.h"
 
@@ -155,6 +156,89 @@ bool HasAvx2() {
   static const bool has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
   return has;
 }
+
+// --- AVX-512: a GEMM micro-kernel against packed columns --------------------------------------
+// The second set's rows are packed once per pair into panels of kPanelColumns rows stored
+// column by column (panel[k * kPanelColumns + c] = b[panel_start + c][k], zero past the last
+// row), so one 512-bit load holds component k of 16 descriptors. A block of kKernelRows rows
+// of the first set then takes 2 x kKernelRows fused multiply-adds per component, each lane
+// summing one dot product: 24 accumulators, no horizontal sums, nothing leaves registers
+// until the block is done. A panel (16 KiB for 128-float descriptors) stays in L1 while every
+// row of a passes.
+#define PIAZZA_AVX512 __attribute__((target("avx512f")))
+constexpr int kPanelColumns = 32;
+constexpr int kKernelRows = 12;
+
+bool HasAvx512() {
+  static const bool has = __builtin_cpu_supports("avx512f");
+  return has;
+}
+
+int PaddedColumns(int rows_b) {
+  return (rows_b + kPanelColumns - 1) / kPanelColumns * kPanelColumns;
+}
+
+void PackPanels(const cv::Mat& b, std::vector<float>& panels) {
+  const int dim = b.cols;
+  panels.assign(static_cast<size_t>(PaddedColumns(b.rows)) * dim, 0.0f);
+  for (int j = 0; j < b.rows; ++j) {
+    float* column = panels.data() + static_cast<size_t>(j / kPanelColumns) * dim * kPanelColumns +
+                    j % kPanelColumns;
+    const float* row = b.ptr<float>(j);
+    for (int k = 0; k < dim; ++k) column[static_cast<size_t>(k) * kPanelColumns] = row[k];
+  }
+}
+
+// out[r * stride + c] = a_r . b_c for R rows of a and one panel's 32 columns.
+template <int R>
+PIAZZA_AVX512 void Avx512Kernel(const float* a, int dim, const float* panel, float* out,
+                                size_t stride) {
+  __m512 low[R], high[R];
+#pragma GCC unroll 12
+  for (int r = 0; r < R; ++r) low[r] = high[r] = _mm512_setzero_ps();
+  for (int k = 0; k < dim; ++k) {
+    const __m512 b0 = _mm512_loadu_ps(panel + static_cast<size_t>(k) * kPanelColumns);
+    const __m512 b1 = _mm512_loadu_ps(panel + static_cast<size_t>(k) * kPanelColumns + 16);
+#pragma GCC unroll 12
+    for (int r = 0; r < R; ++r) {
+      const __m512 x = _mm512_set1_ps(a[static_cast<size_t>(r) * dim + k]);
+      low[r] = _mm512_fmadd_ps(x, b0, low[r]);
+      high[r] = _mm512_fmadd_ps(x, b1, high[r]);
+    }
+  }
+#pragma GCC unroll 12
+  for (int r = 0; r < R; ++r) {
+    _mm512_storeu_ps(out + r * stride, low[r]);
+    _mm512_storeu_ps(out + r * stride + 16, high[r]);
+  }
+}
+
+template <int... R>
+void Avx512Rest(int rows, const float* a, int dim, const float* panel, float* out, size_t stride,
+                std::integer_sequence<int, R...>) {
+  // rows in [1, kKernelRows): the instantiation for exactly that many rows.
+  ((rows == R + 1 ? Avx512Kernel<R + 1>(a, dim, panel, out, stride) : void()), ...);
+}
+
+// out (rows_a x PaddedColumns(rows_b), row stride `stride`) = a * b^T from packed panels.
+void DotsAvx512(const float* a, int rows_a, const std::vector<float>& panels, int dim, float* out,
+                size_t stride) {
+  const size_t panel_size = static_cast<size_t>(dim) * kPanelColumns;
+  const size_t num_panels = panels.size() / panel_size;
+  for (size_t p = 0; p < num_panels; ++p) {
+    const float* panel = panels.data() + p * panel_size;
+    float* out_panel = out + p * kPanelColumns;
+    int i = 0;
+    for (; i + kKernelRows <= rows_a; i += kKernelRows) {
+      Avx512Kernel<kKernelRows>(a + static_cast<size_t>(i) * dim, dim, panel,
+                                out_panel + i * stride, stride);
+    }
+    if (i < rows_a) {
+      Avx512Rest(rows_a - i, a + static_cast<size_t>(i) * dim, dim, panel, out_panel + i * stride,
+                 stride, std::make_integer_sequence<int, kKernelRows - 1>());
+    }
+  }
+}
 #endif
 
 // The two nearest of every column (row of the second set) so far, as separate arrays.
@@ -239,16 +323,48 @@ PIAZZA_AVX2 NearestTwo ScanRowAvx2(const float* dots, float norm_i, const float*
 }
 #endif
 
-// dots = block * descriptors2^T (rows of dot products), with the AVX2 kernel when the CPU
-// has it and the rows are contiguous, else OpenCV's GEMM.
-void BlockDots(const cv::Mat& block, const cv::Mat& descriptors2, cv::Mat& dots) {
+// The kernel for this pair: the fastest available for kAuto; the portable one when the
+// matrices do not suit the chosen kernel (rows not contiguous, AVX2: length not a multiple of 8).
+MatchKernel Resolve(MatchKernel kernel, const cv::Mat& descriptors1, const cv::Mat& descriptors2) {
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
-  if (HasAvx2() && block.cols % 8 == 0 && block.isContinuous() && descriptors2.isContinuous()) {
+  if (kernel == MatchKernel::kAuto) {
+    kernel = MatchKernelAvailable(MatchKernel::kAvx512) ? MatchKernel::kAvx512
+             : HasAvx2()                                ? MatchKernel::kAvx2
+                                                        : MatchKernel::kPortable;
+  }
+  const bool continuous = descriptors1.isContinuous() && descriptors2.isContinuous();
+  if (kernel == MatchKernel::kAvx512 && !continuous) return MatchKernel::kPortable;
+  if (kernel == MatchKernel::kAvx2 && !(continuous && descriptors1.cols % 8 == 0)) {
+    return MatchKernel::kPortable;
+  }
+  return kernel;
+#else
+  (void)descriptors1;
+  (void)descriptors2;
+  (void)kernel;
+  return MatchKernel::kPortable;
+#endif
+}
+
+// dots = block * descriptors2^T (rows of dot products; with the AVX-512 kernel the rows are
+// padded to whole panels), by the chosen kernel.
+void BlockDots(MatchKernel kernel, const cv::Mat& block, const cv::Mat& descriptors2,
+               const std::vector<float>& panels, cv::Mat& dots) {
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+  if (kernel == MatchKernel::kAvx512) {
+    dots.create(block.rows, PaddedColumns(descriptors2.rows), CV_32F);
+    DotsAvx512(block.ptr<float>(), block.rows, panels, block.cols, dots.ptr<float>(), dots.step1());
+    return;
+  }
+  if (kernel == MatchKernel::kAvx2) {
     dots.create(block.rows, descriptors2.rows, CV_32F);
     DotsAvx2(block.ptr<float>(), block.rows, descriptors2.ptr<float>(), descriptors2.rows,
              block.cols, dots.ptr<float>());
     return;
   }
+#else
+  (void)kernel;
+  (void)panels;
 #endif
   cv::gemm(block, descriptors2, 1.0, cv::noArray(), 0.0, dots, cv::GEMM_2_T);
 }
@@ -261,23 +377,26 @@ void NearestNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descr
                                const MatchOptions& options, std::vector<int>* forward,
                                std::vector<int>* backward) {
   constexpr int kBlockRows = 256;
+  const MatchKernel kernel = Resolve(options.kernel, descriptors1, descriptors2);
   const std::vector<float> norms1 = SquaredNorms(descriptors1);
   const std::vector<float> norms2 = SquaredNorms(descriptors2);
   const int n2 = descriptors2.rows;
   ColumnNearest columns(n2);
   forward->assign(descriptors1.rows, kNoMatch);
   thread_local cv::Mat dots;
+  thread_local std::vector<float> panels;
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
-  const bool avx2 = HasAvx2();
+  if (kernel == MatchKernel::kAvx512) PackPanels(descriptors2, panels);
+  const bool vector_scan = kernel == MatchKernel::kAvx2 || kernel == MatchKernel::kAvx512;
 #endif
   for (int start = 0; start < descriptors1.rows; start += kBlockRows) {
     const int stop = std::min(descriptors1.rows, start + kBlockRows);
-    BlockDots(descriptors1.rowRange(start, stop), descriptors2, dots);
+    BlockDots(kernel, descriptors1.rowRange(start, stop), descriptors2, panels, dots);
     for (int i = start; i < stop; ++i) {
       const float* row = dots.ptr<float>(i - start);
       NearestTwo best;
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
-      if (avx2) {
+      if (vector_scan) {
         best = ScanRowAvx2(row, norms1[i], norms2.data(), n2, i, columns);
       } else {
         ScanRow(row, norms1[i], norms2.data(), 0, n2, i, columns, best);
@@ -412,9 +531,28 @@ void HammingNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descr
 
 }  // namespace
 
+bool MatchKernelAvailable(MatchKernel kernel) {
+  switch (kernel) {
+    case MatchKernel::kAuto:
+    case MatchKernel::kPortable:
+      return true;
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+    case MatchKernel::kAvx2:
+      return HasAvx2();
+    case MatchKernel::kAvx512:
+      return HasAvx512() && HasAvx2();  // The row scan after the products is AVX2.
+#else
+    case MatchKernel::kAvx2:
+    case MatchKernel::kAvx512:
+      return false;
+#endif
+  }
+  return false;
+}
+
 bool MatchOptions::Check() const {
-  return max_ratio > 0 && max_ratio <= 1 && max_distance > 0 && max_ratio_hamming > 0 &&
-         max_ratio_hamming <= 1 && max_hamming_distance >= 0;
+  return MatchKernelAvailable(kernel) && max_ratio > 0 && max_ratio <= 1 && max_distance > 0 &&
+         max_ratio_hamming > 0 && max_ratio_hamming <= 1 && max_hamming_distance >= 0;
 }
 
 std::vector<FeatureMatch> MatchFeatures(const cv::Mat& descriptors1, const cv::Mat& descriptors2,

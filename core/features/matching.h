@@ -18,6 +18,16 @@ struct FeatureMatch {
   bool operator==(const FeatureMatch&) const = default;
 };
 
+// Kernels for the dot products of float descriptors. kAuto takes the fastest the CPU has;
+// tests and benchmarks pin one to compare them (Check() fails for one the CPU lacks).
+enum class MatchKernel {
+  kAuto,
+  kPortable,  // OpenCV's GEMM.
+  kAvx2,      // AVX2 + FMA, 3 x 4 blocks of dot products.
+  kAvx512,    // AVX-512F, 12 x 32 blocks against packed columns (a GEMM micro-kernel).
+};
+bool MatchKernelAvailable(MatchKernel kernel);
+
 struct MatchOptions {
   // Lowe's ratio test: best / second-best L2 distance must be below this (0, 1].
   double max_ratio = 0.8;
@@ -30,6 +40,7 @@ struct MatchOptions {
   int max_hamming_distance = 64;
   // Keep only mutual nearest neighbours, each passing both tests in its own direction.
   bool cross_check = true;
+  MatchKernel kernel = MatchKernel::kAuto;
   bool Check() const;
 };
 

@@ -44,16 +44,31 @@ BENCHMARK_CAPTURE(BM_Extract1280x720, orb, FeatureType::kOrb)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 
-void BM_MatchTwoFrames(benchmark::State& state, FeatureType type) {
+void BM_MatchTwoFrames(benchmark::State& state, FeatureType type, MatchKernel kernel) {
+  MatchOptions options;
+  options.kernel = kernel;
+  if (!MatchKernelAvailable(kernel)) {
+    state.SkipWithError("kernel not available on this CPU");
+    return;
+  }
   const FeatureSet a = ExtractFeatures(Frames().first, OptionsOf(type));
   const FeatureSet b = ExtractFeatures(Frames().second, OptionsOf(type));
   size_t matches = 0;
-  for (auto _ : state) matches = MatchFeatures(a.descriptors, b.descriptors).size();
+  for (auto _ : state) matches = MatchFeatures(a.descriptors, b.descriptors, options).size();
   state.counters["features"] = static_cast<double>(a.size());
   state.counters["matches"] = static_cast<double>(matches);
 }
-BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift, FeatureType::kSift)->Unit(benchmark::kMillisecond);
-BENCHMARK_CAPTURE(BM_MatchTwoFrames, orb, FeatureType::kOrb)->Unit(benchmark::kMillisecond);
+// sift: the kernel the engine uses on this CPU; the others pinned for comparison.
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift, FeatureType::kSift, MatchKernel::kAuto)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_avx512, FeatureType::kSift, MatchKernel::kAvx512)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_avx2, FeatureType::kSift, MatchKernel::kAvx2)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_portable, FeatureType::kSift, MatchKernel::kPortable)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, orb, FeatureType::kOrb, MatchKernel::kAuto)
+    ->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace piazza

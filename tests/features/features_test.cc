@@ -413,6 +413,29 @@ TEST(FeatureMatchingTest, AgreesWithAPlainSearchInDoublePrecision) {
   }
   EXPECT_GE(expected.size(), 190u);
   EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, options), expected);
+  // Every kernel this CPU has gives the same matches, on whole and on partial blocks (301 and
+  // 259 rows are no multiples of the kernels' 3 x 4, 12 x 32 and 256-row blocks), and on
+  // rows that are not contiguous in memory (the portable path).
+  int kernels = 0;
+  for (const MatchKernel kernel :
+       {MatchKernel::kPortable, MatchKernel::kAvx2, MatchKernel::kAvx512}) {
+    if (!MatchKernelAvailable(kernel)) continue;
+    ++kernels;
+    MatchOptions pinned = options;
+    pinned.kernel = kernel;
+    EXPECT_EQ(MatchFeatures(descriptors1, descriptors2, pinned), expected)
+        << "kernel " << static_cast<int>(kernel);
+  }
+  EXPECT_GE(kernels, 1);
+  // The first half of a 256-column matrix: rows not contiguous.
+  cv::Mat doubled(descriptors1.rows, 256, CV_32F, cv::Scalar(0));
+  descriptors1.copyTo(doubled.colRange(0, 128));
+  const cv::Mat wide = doubled.colRange(0, 128);
+  ASSERT_FALSE(wide.isContinuous());
+  MatchOptions avx = options;
+  avx.kernel =
+      MatchKernelAvailable(MatchKernel::kAvx512) ? MatchKernel::kAvx512 : MatchKernel::kAuto;
+  EXPECT_EQ(MatchFeatures(wide, descriptors2, avx), expected);
 }
 
 TEST(FeatureMatchingTest, MutualMatchesAreASubsetOfOneWayMatchesAndMostlyCorrect) {
