@@ -4,6 +4,10 @@
 
 #if defined(__x86_64__) && defined(__GNUC__)
 #include <immintrin.h>
+#if defined(__linux__)
+#include <sys/syscall.h>
+#include <unistd.h>
+#endif
 #define PIAZZA_HAVE_AVX2_KERNEL 1
 #endif
 
@@ -220,6 +224,174 @@ void Avx512Rest(int rows, const float* a, int dim, const float* panel, float* ou
   ((rows == R + 1 ? Avx512Kernel<R + 1>(a, dim, panel, out, stride) : void()), ...);
 }
 
+// --- AMX: tiles of bfloat16 products summed in float -------------------------------------------
+// TDPBF16PS multiplies a 16 x 32 tile of bfloat16 (16 rows of the first set, 32 components)
+// with a 32 x 16 one (32 components of 16 rows of the second set, pairs of components
+// interleaved as the instruction wants) into a 16 x 16 tile of float sums. Rows of both sets
+// are split into bfloat16 parts (ToBfloat16Parts) and padded with zero rows to whole 32-row
+// blocks; each step holds 2 x 2 result tiles, two of each input.
+#define PIAZZA_AMX __attribute__((target("amx-tile,amx-bf16,avx512f,avx512bf16")))
+// GCC 12 warns inside its own AVX-512 intrinsics (an "undefined" source operand, by design),
+// down to the row scan below.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+constexpr int kAmxRows = 32;  // Rows of either set per 2 x 2 tiles.
+
+bool HasAmx() {
+  static const bool has = [] {
+    if (!__builtin_cpu_supports("amx-tile") || !__builtin_cpu_supports("amx-bf16") ||
+        !__builtin_cpu_supports("avx512bf16")) {
+      return false;
+    }
+#if defined(__linux__)
+    // Linux hands out the tile state only on request (once per process).
+    constexpr long kRequestPermission = 0x1023;  // ARCH_REQ_XCOMP_PERM
+    constexpr long kTileData = 18;               // XFEATURE_XTILEDATA
+    return syscall(SYS_arch_prctl, kRequestPermission, kTileData) == 0;
+#else
+    return false;
+#endif
+  }();
+  return has;
+}
+
+struct TileConfig {
+  uint8_t palette = 1;
+  uint8_t start_row = 0;
+  uint8_t reserved[14] = {};
+  uint16_t bytes_per_row[16] = {};
+  uint8_t rows[16] = {};
+};
+
+// Each row x of `m` split into bfloat16 parts, x = hi + lo + (what neither holds: below 2^-16
+// of x), written as three blocks of m.cols components, in the order `parts` gives (0: hi,
+// 1: lo); rows_padded rows, zeros past m.rows. With [hi, lo, hi] for one set and [hi, hi, lo]
+// for the other, one product of 3 m.cols components is a.b less a_lo.b_lo: a float's
+// accuracy from bfloat16 tiles. (The engine's descriptors are rounded to half precision, 11
+// significant bits, which hi and lo hold exactly.)
+PIAZZA_AMX void ToBfloat16Parts(const cv::Mat& m, int rows_padded, const std::array<int, 3>& parts,
+                                std::vector<uint16_t>& out) {
+  const int dim = m.cols;
+  const size_t width = static_cast<size_t>(3) * dim;
+  out.assign(static_cast<size_t>(rows_padded) * width, 0);
+  for (int i = 0; i < m.rows; ++i) {
+    const float* row = m.ptr<float>(i);
+    uint16_t* dst = out.data() + static_cast<size_t>(i) * width;
+    for (int k = 0; k < dim; k += 32) {
+      const __m512 x0 = _mm512_loadu_ps(row + k), x1 = _mm512_loadu_ps(row + k + 16);
+      const __m512bh hi = _mm512_cvtne2ps_pbh(x1, x0);
+      const __m512i hi_bits = reinterpret_cast<const __m512i&>(hi);
+      // hi back to float: each bfloat16 is the upper half of its float.
+      const __m512 hi0 = _mm512_castsi512_ps(
+          _mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_castsi512_si256(hi_bits)), 16));
+      const __m512 hi1 = _mm512_castsi512_ps(
+          _mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_extracti64x4_epi64(hi_bits, 1)), 16));
+      const __m512bh lo = _mm512_cvtne2ps_pbh(_mm512_sub_ps(x1, hi1), _mm512_sub_ps(x0, hi0));
+      for (int block = 0; block < 3; ++block) {
+        const __m512bh& part = parts[block] == 0 ? hi : lo;
+        _mm512_storeu_si512(dst + static_cast<size_t>(block) * dim + k,
+                            reinterpret_cast<const __m512i&>(part));
+      }
+    }
+  }
+}
+
+// B tiles: for every 16 rows of the second set (bfloat16, row-major) and every 32 components,
+// one 16 x 64-byte tile whose row p holds components 2p and 2p+1 of each of the 16 rows.
+void PackTiles(const std::vector<uint16_t>& rows, int num_rows, int dim,
+               std::vector<uint32_t>& out) {
+  const int chunks = dim / 32;
+  out.assign(static_cast<size_t>(num_rows / 16) * chunks * 256, 0);
+  const uint32_t* pairs = reinterpret_cast<const uint32_t*>(rows.data());  // Two components.
+  const int pairs_per_row = dim / 2;
+  for (int j = 0; j < num_rows; ++j) {
+    uint32_t* block = out.data() + static_cast<size_t>(j / 16) * chunks * 256;
+    for (int p = 0; p < pairs_per_row; ++p) {
+      block[(p / 16) * 256 + (p % 16) * 16 + j % 16] =
+          pairs[static_cast<size_t>(j) * pairs_per_row + p];
+    }
+  }
+}
+
+// out[r * stride + c] = a_r . b_c for rows [0, rows_a) of a (a multiple of 32; bfloat16 rows)
+// and every column of the packed tiles (cols, a multiple of 32).
+PIAZZA_AMX void DotsAmx(const uint16_t* a, int rows_a, const uint32_t* tiles, int cols, int dim,
+                        float* out, size_t stride) {
+  TileConfig config;
+  for (int t = 0; t < 8; ++t) {
+    config.rows[t] = 16;
+    config.bytes_per_row[t] = 64;
+  }
+  _tile_loadconfig(&config);
+  const int chunks = dim / 32;
+  const size_t a_stride = static_cast<size_t>(dim) * sizeof(uint16_t);
+  const size_t out_stride = stride * sizeof(float);
+  for (int c = 0; c < cols; c += kAmxRows) {
+    const uint32_t* b0 = tiles + static_cast<size_t>(c / 16) * chunks * 256;
+    const uint32_t* b1 = b0 + static_cast<size_t>(chunks) * 256;
+    for (int r = 0; r < rows_a; r += kAmxRows) {
+      const uint16_t* a0 = a + static_cast<size_t>(r) * dim;
+      const uint16_t* a1 = a0 + static_cast<size_t>(16) * dim;
+      _tile_zero(0);
+      _tile_zero(1);
+      _tile_zero(2);
+      _tile_zero(3);
+      for (int k = 0; k < chunks; ++k) {
+        _tile_loadd(4, a0 + k * 32, a_stride);
+        _tile_loadd(5, a1 + k * 32, a_stride);
+        _tile_loadd(6, b0 + k * 256, 64);
+        _tile_loadd(7, b1 + k * 256, 64);
+        _tile_dpbf16ps(0, 4, 6);
+        _tile_dpbf16ps(1, 4, 7);
+        _tile_dpbf16ps(2, 5, 6);
+        _tile_dpbf16ps(3, 5, 7);
+      }
+      float* o = out + static_cast<size_t>(r) * stride + c;
+      _tile_stored(0, o, out_stride);
+      _tile_stored(1, o + 16, out_stride);
+      _tile_stored(2, o + 16 * stride, out_stride);
+      _tile_stored(3, o + 16 * stride + 16, out_stride);
+    }
+  }
+  _tile_release();
+}
+
+// The row scan of ScanRowAvx2 below with 16 lanes and masks (see there).
+PIAZZA_AVX512 int ScanRowAvx512(const float* dots, float norm_i, const float* norms2, int n, int i,
+                                float* columns_best, float* columns_second, int* columns_index,
+                                float* lane_best, float* lane_second, int* lane_index) {
+  const __m512 infinity = _mm512_set1_ps(std::numeric_limits<float>::max());
+  __m512 row_best = infinity, row_second = infinity;
+  __m512i row_index = _mm512_set1_epi32(kNoMatch);
+  __m512i lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  const __m512i sixteen = _mm512_set1_epi32(16);
+  const __m512 norm = _mm512_set1_ps(norm_i);
+  const __m512 minus_two = _mm512_set1_ps(-2.0f);
+  const __m512i row_id = _mm512_set1_epi32(i);
+  int j = 0;
+  for (; j + 16 <= n; j += 16, lanes = _mm512_add_epi32(lanes, sixteen)) {
+    const __m512 squared = _mm512_fmadd_ps(minus_two, _mm512_loadu_ps(dots + j),
+                                           _mm512_add_ps(norm, _mm512_loadu_ps(norms2 + j)));
+    const __mmask16 row_closer = _mm512_cmp_ps_mask(squared, row_best, _CMP_LT_OQ);
+    row_second = _mm512_mask_mov_ps(_mm512_min_ps(row_second, squared), row_closer, row_best);
+    row_index = _mm512_mask_mov_epi32(row_index, row_closer, lanes);
+    row_best = _mm512_mask_mov_ps(row_best, row_closer, squared);
+
+    const __m512 best = _mm512_loadu_ps(columns_best + j);
+    const __m512 second = _mm512_loadu_ps(columns_second + j);
+    const __mmask16 closer = _mm512_cmp_ps_mask(squared, best, _CMP_LT_OQ);
+    _mm512_storeu_ps(columns_second + j,
+                     _mm512_mask_mov_ps(_mm512_min_ps(second, squared), closer, best));
+    _mm512_mask_storeu_ps(columns_best + j, closer, squared);
+    _mm512_mask_storeu_epi32(columns_index + j, closer, row_id);
+  }
+  _mm512_storeu_ps(lane_best, row_best);
+  _mm512_storeu_ps(lane_second, row_second);
+  _mm512_storeu_si512(lane_index, row_index);
+  return j;
+}
+#pragma GCC diagnostic pop
+
 // out (rows_a x PaddedColumns(rows_b), row stride `stride`) = a * b^T from packed panels.
 void DotsAvx512(const float* a, int rows_a, const std::vector<float>& panels, int dim, float* out,
                 size_t stride) {
@@ -270,6 +442,22 @@ void ScanRow(const float* dots, float norm_i, const float* norms2, int begin, in
   }
 }
 
+// A row's two nearest from per-lane two nearest, merged in index order of the lanes' best so
+// that ties keep the lower index (as the scalar scan does).
+template <int kLanes>
+NearestTwo MergeLanes(const float* lane_best, const float* lane_second, const int* lane_index) {
+  std::array<int, kLanes> order;
+  for (int lane = 0; lane < kLanes; ++lane) order[lane] = lane;
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return lane_index[a] < lane_index[b]; });
+  NearestTwo row;
+  for (const int lane : order) {
+    if (lane_index[lane] != kNoMatch) row.Offer(lane_index[lane], lane_best[lane]);
+    row.OfferSecond(lane_second[lane]);
+  }
+  return row;
+}
+
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
 // The same, eight columns at a time without branches (blends); the row's two nearest are
 // kept per lane and merged at the end. Ties go to the lower index, as in the scalar scan.
@@ -309,16 +497,21 @@ PIAZZA_AVX2 NearestTwo ScanRowAvx2(const float* dots, float norm_i, const float*
   _mm256_store_ps(lane_best, row_best);
   _mm256_store_ps(lane_second, row_second);
   _mm256_store_si256(reinterpret_cast<__m256i*>(lane_index), row_index);
-  // Merge the lanes in index order of their best, so that ties keep the lower index.
-  NearestTwo row;
-  std::array<int, 8> order{0, 1, 2, 3, 4, 5, 6, 7};
-  std::sort(order.begin(), order.end(),
-            [&](int a, int b) { return lane_index[a] < lane_index[b]; });
-  for (const int lane : order) {
-    if (lane_index[lane] != kNoMatch) row.Offer(lane_index[lane], lane_best[lane]);
-    row.OfferSecond(lane_second[lane]);
-  }
+  NearestTwo row = MergeLanes<8>(lane_best, lane_second, lane_index);
   ScanRow(dots, norm_i, norms2, j, n, i, columns, row);  // The last n % 8 columns.
+  return row;
+}
+
+// The same with 16 lanes (AVX-512).
+NearestTwo ScanRowWide(const float* dots, float norm_i, const float* norms2, int n, int i,
+                       ColumnNearest& columns) {
+  float lane_best[16], lane_second[16];
+  int lane_index[16];
+  const int j =
+      ScanRowAvx512(dots, norm_i, norms2, n, i, columns.best.data(), columns.second.data(),
+                    columns.index.data(), lane_best, lane_second, lane_index);
+  NearestTwo row = MergeLanes<16>(lane_best, lane_second, lane_index);
+  ScanRow(dots, norm_i, norms2, j, n, i, columns, row);  // The last n % 16 columns.
   return row;
 }
 #endif
@@ -327,16 +520,17 @@ PIAZZA_AVX2 NearestTwo ScanRowAvx2(const float* dots, float norm_i, const float*
 // matrices do not suit the chosen kernel (rows not contiguous, AVX2: length not a multiple of 8).
 MatchKernel Resolve(MatchKernel kernel, const cv::Mat& descriptors1, const cv::Mat& descriptors2) {
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
+  const int dim = descriptors1.cols;
   if (kernel == MatchKernel::kAuto) {
-    kernel = MatchKernelAvailable(MatchKernel::kAvx512) ? MatchKernel::kAvx512
-             : HasAvx2()                                ? MatchKernel::kAvx2
-                                                        : MatchKernel::kPortable;
+    kernel = MatchKernelAvailable(MatchKernel::kAmx) && dim % 32 == 0 ? MatchKernel::kAmx
+             : MatchKernelAvailable(MatchKernel::kAvx512)             ? MatchKernel::kAvx512
+             : HasAvx2()                                              ? MatchKernel::kAvx2
+                                                                      : MatchKernel::kPortable;
   }
   const bool continuous = descriptors1.isContinuous() && descriptors2.isContinuous();
+  if (kernel == MatchKernel::kAmx && dim % 32 != 0) return MatchKernel::kPortable;
   if (kernel == MatchKernel::kAvx512 && !continuous) return MatchKernel::kPortable;
-  if (kernel == MatchKernel::kAvx2 && !(continuous && descriptors1.cols % 8 == 0)) {
-    return MatchKernel::kPortable;
-  }
+  if (kernel == MatchKernel::kAvx2 && !(continuous && dim % 8 == 0)) return MatchKernel::kPortable;
   return kernel;
 #else
   (void)descriptors1;
@@ -376,27 +570,52 @@ void BlockDots(MatchKernel kernel, const cv::Mat& block, const cv::Mat& descript
 void NearestNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descriptors2,
                                const MatchOptions& options, std::vector<int>* forward,
                                std::vector<int>* backward) {
-  constexpr int kBlockRows = 256;
   const MatchKernel kernel = Resolve(options.kernel, descriptors1, descriptors2);
+  // AMX writes 32-row blocks of products: fewer rows per block keep them in L2.
+  const int block_rows = kernel == MatchKernel::kAmx ? 64 : 256;
   const std::vector<float> norms1 = SquaredNorms(descriptors1);
   const std::vector<float> norms2 = SquaredNorms(descriptors2);
+  const int n1 = descriptors1.rows;
   const int n2 = descriptors2.rows;
   ColumnNearest columns(n2);
-  forward->assign(descriptors1.rows, kNoMatch);
+  forward->assign(n1, kNoMatch);
   thread_local cv::Mat dots;
   thread_local std::vector<float> panels;
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
+  thread_local std::vector<uint16_t> rows1, rows2;
+  thread_local std::vector<uint32_t> tiles;
+  const int dim = descriptors1.cols;
+  auto whole_blocks = [](int rows) { return (rows + kAmxRows - 1) / kAmxRows * kAmxRows; };
+  const int amx_dim = 3 * dim;  // [hi, lo, hi] . [hi, hi, lo]
+  if (kernel == MatchKernel::kAmx) {
+    ToBfloat16Parts(descriptors1, whole_blocks(n1), {0, 1, 0}, rows1);
+    ToBfloat16Parts(descriptors2, whole_blocks(n2), {0, 0, 1}, rows2);
+    PackTiles(rows2, whole_blocks(n2), amx_dim, tiles);
+    dots.create(block_rows, whole_blocks(n2), CV_32F);
+  }
   if (kernel == MatchKernel::kAvx512) PackPanels(descriptors2, panels);
-  const bool vector_scan = kernel == MatchKernel::kAvx2 || kernel == MatchKernel::kAvx512;
+  const bool wide_scan = kernel == MatchKernel::kAvx512 || kernel == MatchKernel::kAmx;
+  const bool vector_scan = wide_scan || kernel == MatchKernel::kAvx2;
 #endif
-  for (int start = 0; start < descriptors1.rows; start += kBlockRows) {
-    const int stop = std::min(descriptors1.rows, start + kBlockRows);
+  for (int start = 0; start < n1; start += block_rows) {
+    const int stop = std::min(n1, start + block_rows);
+#ifdef PIAZZA_HAVE_AVX2_KERNEL
+    if (kernel == MatchKernel::kAmx) {
+      DotsAmx(rows1.data() + static_cast<size_t>(start) * amx_dim, whole_blocks(stop - start),
+              tiles.data(), whole_blocks(n2), amx_dim, dots.ptr<float>(), dots.step1());
+    } else {
+      BlockDots(kernel, descriptors1.rowRange(start, stop), descriptors2, panels, dots);
+    }
+#else
     BlockDots(kernel, descriptors1.rowRange(start, stop), descriptors2, panels, dots);
+#endif
     for (int i = start; i < stop; ++i) {
       const float* row = dots.ptr<float>(i - start);
       NearestTwo best;
 #ifdef PIAZZA_HAVE_AVX2_KERNEL
-      if (vector_scan) {
+      if (wide_scan) {
+        best = ScanRowWide(row, norms1[i], norms2.data(), n2, i, columns);
+      } else if (vector_scan) {
         best = ScanRowAvx2(row, norms1[i], norms2.data(), n2, i, columns);
       } else {
         ScanRow(row, norms1[i], norms2.data(), 0, n2, i, columns, best);
@@ -410,7 +629,7 @@ void NearestNeighboursBothWays(const cv::Mat& descriptors1, const cv::Mat& descr
   backward->assign(n2, kNoMatch);
   for (int j = 0; j < n2; ++j) {
     const NearestTwo column{columns.index[j], columns.best[j], columns.second[j]};
-    (*backward)[j] = column.Accepted(options, descriptors1.rows > 1);
+    (*backward)[j] = column.Accepted(options, n1 > 1);
   }
 }
 
@@ -540,10 +759,13 @@ bool MatchKernelAvailable(MatchKernel kernel) {
     case MatchKernel::kAvx2:
       return HasAvx2();
     case MatchKernel::kAvx512:
-      return HasAvx512() && HasAvx2();  // The row scan after the products is AVX2.
+      return HasAvx512() && HasAvx2();
+    case MatchKernel::kAmx:
+      return HasAmx() && HasAvx512() && HasAvx2();
 #else
     case MatchKernel::kAvx2:
     case MatchKernel::kAvx512:
+    case MatchKernel::kAmx:
       return false;
 #endif
   }

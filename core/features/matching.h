@@ -25,6 +25,9 @@ enum class MatchKernel {
   kPortable,  // OpenCV's GEMM.
   kAvx2,      // AVX2 + FMA, 3 x 4 blocks of dot products.
   kAvx512,    // AVX-512F, 12 x 32 blocks against packed columns (a GEMM micro-kernel).
+  // Intel AMX tiles: each descriptor split into two bfloat16 parts (16 significant bits in
+  // all), three tile products per pair of blocks, summed in float.
+  kAmx,
 };
 bool MatchKernelAvailable(MatchKernel kernel);
 

@@ -61,6 +61,8 @@ void BM_MatchTwoFrames(benchmark::State& state, FeatureType type, MatchKernel ke
 // sift: the kernel the engine uses on this CPU; the others pinned for comparison.
 BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift, FeatureType::kSift, MatchKernel::kAuto)
     ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_amx, FeatureType::kSift, MatchKernel::kAmx)
+    ->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_avx512, FeatureType::kSift, MatchKernel::kAvx512)
     ->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_avx2, FeatureType::kSift, MatchKernel::kAvx2)

@@ -7,6 +7,7 @@
 #include <bitset>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <map>
 #include <numeric>
 #include <random>
@@ -418,7 +419,7 @@ TEST(FeatureMatchingTest, AgreesWithAPlainSearchInDoublePrecision) {
   // rows that are not contiguous in memory (the portable path).
   int kernels = 0;
   for (const MatchKernel kernel :
-       {MatchKernel::kPortable, MatchKernel::kAvx2, MatchKernel::kAvx512}) {
+       {MatchKernel::kPortable, MatchKernel::kAvx2, MatchKernel::kAvx512, MatchKernel::kAmx}) {
     if (!MatchKernelAvailable(kernel)) continue;
     ++kernels;
     MatchOptions pinned = options;
@@ -436,6 +437,34 @@ TEST(FeatureMatchingTest, AgreesWithAPlainSearchInDoublePrecision) {
   avx.kernel =
       MatchKernelAvailable(MatchKernel::kAvx512) ? MatchKernel::kAvx512 : MatchKernel::kAuto;
   EXPECT_EQ(MatchFeatures(wide, descriptors2, avx), expected);
+}
+
+// The AMX kernel splits each descriptor into two bfloat16 parts, which hold the engine's
+// half-precision descriptors exactly, and leaves out only the product of the two low parts
+// (below 2^-16 of a component's product): on real SIFT descriptors of two rendered frames,
+// rounded to half precision as the engine does, it finds the float kernel's matches.
+TEST(FeatureMatchingTest, AmxFindsTheFloatKernelsMatches) {
+  if (!MatchKernelAvailable(MatchKernel::kAmx) || !MatchKernelAvailable(MatchKernel::kAvx512)) {
+    GTEST_SKIP() << "no AMX on this CPU";
+  }
+  auto half = [](const cv::Mat& in) {
+    cv::Mat rounded, out;
+    in.convertTo(rounded, CV_16F);
+    rounded.convertTo(out, CV_32F);
+    return out;
+  };
+  const cv::Mat a = half(Features(ViewId::kFrame10).descriptors);
+  const cv::Mat b = half(Features(ViewId::kFrame11).descriptors);
+  ASSERT_GT(a.rows, 1000);
+  MatchOptions amx, reference;
+  amx.kernel = MatchKernel::kAmx;
+  reference.kernel = MatchKernel::kAvx512;
+  const std::vector<FeatureMatch> expected = MatchFeatures(a, b, reference);
+  EXPECT_GT(expected.size(), 100u);
+  EXPECT_EQ(MatchFeatures(a, b, amx), expected);
+  // Odd sizes: partial 32-row blocks on both sides.
+  const cv::Mat a_part = a.rowRange(0, 1001).clone(), b_part = b.rowRange(3, 970).clone();
+  EXPECT_EQ(MatchFeatures(a_part, b_part, amx), MatchFeatures(a_part, b_part, reference));
 }
 
 TEST(FeatureMatchingTest, MutualMatchesAreASubsetOfOneWayMatchesAndMostlyCorrect) {
