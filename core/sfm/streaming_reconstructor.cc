@@ -172,12 +172,12 @@ void StreamingReconstructor::Submit(FrameInput frame) {
   PZ_CHECK(names_.count(frame.name) == 0 && !queued)
       << "frame " << frame.name << " was already added";
   Submitted submitted;
-  submitted.features =
-      std::async(std::launch::async, [image = frame.image, options = options_.features] {
-        Timer timer;
-        FeatureSet features = ExtractFeatures(image, options);
-        return std::pair{std::move(features), timer.ElapsedSeconds()};
-      });
+  if (!extractor_) extractor_ = std::make_unique<ThreadPool>(1);
+  submitted.features = extractor_->Submit([image = frame.image, options = options_.features] {
+    Timer timer;
+    FeatureSet features = ExtractFeatures(image, options);
+    return std::pair{std::move(features), timer.ElapsedSeconds()};
+  });
   submitted.frame = std::move(frame);
   inbox_.push_back(std::move(submitted));
   queue_.push_back(Task(PipelineAction::kExtract));

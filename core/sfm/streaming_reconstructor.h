@@ -36,6 +36,7 @@
 #include "core/sfm/correspondence_graph.h"
 #include "core/sfm/incremental_mapper.h"
 #include "core/util/progress.h"
+#include "core/util/thread_pool.h"
 #include "core/util/timer.h"
 
 namespace piazza {
@@ -402,6 +403,11 @@ class StreamingReconstructor {
     std::future<std::pair<FeatureSet, double>> features;  // With the extraction's seconds.
   };
   std::deque<Submitted> inbox_;
+  // Extractions run here, one at a time, on one long-lived thread (a thread per frame gave
+  // each its own allocator arena: 0.3 GB more peak memory over 90 frames). The first Submit
+  // starts it, so it inherits the submitting thread's priority (the hub's runtime runs at a
+  // lower one than the network threads).
+  std::unique_ptr<ThreadPool> extractor_;
   std::string current_frame_;
   bool published_ = false;                        // The running step published a snapshot.
   std::map<image_t, FrameStateChange> reported_;  // Frame states last handed out.
