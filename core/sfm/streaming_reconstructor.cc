@@ -597,6 +597,7 @@ void StreamingReconstructor::RunCollectAdjustment(bool wait) {
   if (waited) {
     state_.times.global_ba += timer.ElapsedSeconds();  // What the frame path waited.
     state_.times.global_ba_background += job->summary->seconds;
+    spdlog::debug("waited {:.2f} s for the background global adjustment", timer.ElapsedSeconds());
   }
   if (!job->summary->usable || job->structure != state_.structure_changes) {
     spdlog::debug(

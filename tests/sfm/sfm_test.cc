@@ -843,6 +843,49 @@ TEST(StreamingReconstructorTest, CheckpointAtAnyFrameResumesToTheSameModel) {
   std::filesystem::remove_all(dir);
 }
 
+// Frames submitted ahead (the next frame's features extracted while the previous frame's
+// steps run, as the hub and `piazza reconstruct` feed the engine) give the model that AddFrame
+// one frame at a time gives: the steps run in the same order on the same data.
+TEST(StreamingReconstructorTest, ExtractionAheadGivesTheModelOfOneFrameAtATime) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  const StreamingOptions streaming = FixedIntrinsics();
+  StreamingReconstructor one_at_a_time(streaming);
+  for (const FrameInput& frame : rendered.frames) one_at_a_time.AddFrame(frame);
+  one_at_a_time.Finish();
+  const Reconstruction expected = one_at_a_time.Model();
+
+  StreamingReconstructor ahead(streaming);
+  size_t next = 0;
+  size_t steps_with_a_frame_waiting = 0;
+  auto feed = [&] {
+    if (ahead.NumWaitingFrames() == 0 && next < rendered.frames.size()) {
+      ahead.Submit(rendered.frames[next++]);
+    }
+  };
+  feed();
+  while (!ahead.Idle()) {
+    ahead.Step();
+    feed();
+    if (ahead.NumWaitingFrames() > 0 && !ahead.current_frame().empty()) {
+      ++steps_with_a_frame_waiting;
+    }
+  }
+  ahead.Finish();
+  EXPECT_EQ(next, rendered.frames.size());
+  EXPECT_GT(steps_with_a_frame_waiting, rendered.frames.size());  // It did run ahead.
+  const Reconstruction model = ahead.Model();
+  EXPECT_EQ(model.Statistics().num_registered_images, rendered.frames.size());
+  EXPECT_EQ(model.Statistics().num_points3D, expected.Statistics().num_points3D);
+  EXPECT_EQ(model.Statistics().num_observations, expected.Statistics().num_observations);
+  const PoseErrors errors = CompareToTruth(model, TruePoses(expected));
+  const double scene_size = rendered.dataset.scene.size;
+  std::printf("extraction ahead: %zu compared, max rot %.2e deg, max centre %.2e\n",
+              errors.num_compared, errors.max_rotation_deg, errors.max_center_error / scene_size);
+  EXPECT_EQ(errors.num_compared, rendered.frames.size());
+  EXPECT_LT(errors.max_rotation_deg, 1e-6);
+  EXPECT_LT(errors.max_center_error, 1e-6 * scene_size);
+}
+
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).
 TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
   const auto dir = piazza::testing::DatasetsDir() / "middlebury" / "templeSparseRing";
