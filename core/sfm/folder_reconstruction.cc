@@ -47,8 +47,11 @@ struct Source {
 std::vector<Source> CollectSources(const FolderReconstructionOptions& args) {
   std::vector<Source> sources;
   for (size_t i = 0; i < args.images.size(); ++i) {
-    const fs::path& dir = args.images[i];
-    if (!fs::is_directory(dir)) throw IoError(dir, "is not a folder");
+    if (!fs::is_directory(args.images[i])) throw IoError(args.images[i], "is not a folder");
+    // Absolute, so that a folder given as "images" or "images/" has a parent to name its
+    // frames from ("images/0001.jpg") and a name for its device.
+    fs::path dir = fs::absolute(args.images[i]).lexically_normal();
+    if (!dir.has_filename() && dir.has_parent_path()) dir = dir.parent_path();
     std::vector<fs::path> files = ImagesIn(dir);
     if (!files.empty()) {
       const std::string device =

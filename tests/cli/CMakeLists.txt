@@ -37,6 +37,14 @@ add_test(NAME cli.synth_colmap_roundtrip
           -P ${CMAKE_CURRENT_SOURCE_DIR}/synth_colmap_roundtrip.cmake)
 set_tests_properties(cli.synth_colmap_roundtrip PROPERTIES LABELS "cli;colmap" TIMEOUT 300)
 
+# Folders given relative to the working directory (with and without a trailing slash).
+add_test(NAME cli.reconstruct_relative_folder
+  COMMAND ${CMAKE_COMMAND}
+          -DPIAZZA=$<TARGET_FILE:piazza>
+          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/relative_folder
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/reconstruct_relative_folder.cmake)
+set_tests_properties(cli.reconstruct_relative_folder PROPERTIES LABELS cli TIMEOUT 300)
+
 # The built-in default without a display: `piazza` with no arguments makes the demo scene in
 # the data folder and streams its three phones through a loopback hub into one model.
 add_test(NAME cli.default_demo
