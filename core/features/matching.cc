@@ -528,7 +528,8 @@ MatchKernel Resolve(MatchKernel kernel, const cv::Mat& descriptors1, const cv::M
                                                                       : MatchKernel::kPortable;
   }
   const bool continuous = descriptors1.isContinuous() && descriptors2.isContinuous();
-  if (kernel == MatchKernel::kAmx && dim % 32 != 0) return MatchKernel::kPortable;
+  // (HasAmx also asks the kernel for the tile state: it must have run before any tile use.)
+  if (kernel == MatchKernel::kAmx && (dim % 32 != 0 || !HasAmx())) return MatchKernel::kPortable;
   if (kernel == MatchKernel::kAvx512 && !continuous) return MatchKernel::kPortable;
   if (kernel == MatchKernel::kAvx2 && !(continuous && dim % 8 == 0)) return MatchKernel::kPortable;
   return kernel;
