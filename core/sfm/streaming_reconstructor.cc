@@ -964,16 +964,22 @@ std::shared_ptr<const ModelSnapshot> StreamingReconstructor::LatestSnapshot() co
   return snapshot_;
 }
 
-ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id,
-                                       const Point3D& point) {
+namespace {
+
+// A point's view, with each observing image's device from `device_of(image_id)`.
+template <typename DeviceOf>
+ModelSnapshot::PointView PointViewOf(point3D_t id, const Point3D& point,
+                                     const DeviceOf& device_of) {
   ModelSnapshot::PointView view;
   view.id = id;
   view.xyz = point.xyz;
   view.color = point.color;
   view.error = static_cast<float>(point.error);
   view.track_length = static_cast<uint32_t>(point.track.size());
+  view.devices.reserve(point.track.size());
+  view.images.reserve(point.track.size());
   for (const TrackElement& e : point.track) {
-    view.devices.push_back(model.GetImage(e.image_id).device_id);
+    view.devices.push_back(device_of(e.image_id));
     view.images.push_back(e.image_id);
   }
   for (auto* list : {&view.devices, &view.images}) {
@@ -981,6 +987,14 @@ ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id
     list->erase(std::unique(list->begin(), list->end()), list->end());
   }
   return view;
+}
+
+}  // namespace
+
+ModelSnapshot::PointView MakePointView(const Reconstruction& model, point3D_t id,
+                                       const Point3D& point) {
+  return PointViewOf(id, point,
+                     [&](image_t image_id) { return model.GetImage(image_id).device_id; });
 }
 
 std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model) {
@@ -1023,18 +1037,46 @@ void StreamingReconstructor::PublishSnapshot() {
     snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
                                  image.cam_from_world, reconstruction_.GetCamera(image.camera_id)});
   }
+  // Per image, its model, device and keypoint colours in a table indexed by id (the engine
+  // numbers images 1, 2, 3, ...), so that the work per point and per observation below looks
+  // nothing up in the model's maps: it is the one part of a frame's steps that grows with
+  // the whole model.
+  struct ImageEntry {
+    model_t model = kNoModel;
+    device_t device = 0;
+    const std::vector<std::array<uint8_t, 3>>* colors = nullptr;
+  };
+  const auto& images = reconstruction_.Images();
+  std::vector<ImageEntry> table(images.empty() ? 0 : images.rbegin()->first + 1);
+  for (const auto& [id, image] : images) {
+    const auto colors = colors_.find(id);
+    table[id] = {mapper_.ModelOf(id), image.device_id,
+                 colors == colors_.end() ? nullptr : &colors->second};
+  }
   // The point views (tens of thousands, each with its sorted device and image lists) are
   // built on the shared pool.
   std::vector<std::pair<point3D_t, const Point3D*>> points;
   points.reserve(reconstruction_.Points3D().size());
   for (const auto& [id, point] : reconstruction_.Points3D()) {
-    if (mapper_.ModelOfPoint(id) == shown) points.emplace_back(id, &point);
+    // A point's track lies in one model (tracks never cross models).
+    if (table.at(point.track.front().image_id).model == shown) points.emplace_back(id, &point);
   }
   snapshot->points.resize(points.size());
   ThreadPool::Shared().ParallelFor(0, points.size(), [&](size_t i) {
+    const Point3D& point = *points[i].second;
     ModelSnapshot::PointView& view = snapshot->points[i];
-    view = MakePointView(reconstruction_, points[i].first, *points[i].second);
-    view.color = ColorOf(*points[i].second);
+    view = PointViewOf(points[i].first, point, [&](image_t id) { return table[id].device; });
+    // Mean colour of the keypoints observing the point (as ColorOf).
+    std::array<int, 3> sum = {0, 0, 0};
+    for (const TrackElement& e : point.track) {
+      const ImageEntry& entry = table[e.image_id];
+      PZ_CHECK(entry.colors != nullptr) << "no colours for image " << e.image_id;
+      const auto& color = entry.colors->at(e.point2D_idx);
+      for (int c = 0; c < 3; ++c) sum[c] += color[c];
+    }
+    const int n = static_cast<int>(point.track.size());
+    view.color = {static_cast<uint8_t>(sum[0] / n), static_cast<uint8_t>(sum[1] / n),
+                  static_cast<uint8_t>(sum[2] / n)};
   });
   {
     std::lock_guard lock(snapshot_mutex_);
