@@ -931,16 +931,27 @@ void StreamingReconstructor::DiscardBackgroundAdjustment() {
   spdlog::debug("background global adjustment dropped: superseded");
 }
 
-std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) const {
-  // Mean colour of the keypoints observing the point.
+namespace {
+
+// Mean colour of the keypoints observing the point; `colors_of(image_id)` gives an image's
+// keypoint colours.
+template <typename ColorsOf>
+std::array<uint8_t, 3> MeanColor(const Point3D& point, const ColorsOf& colors_of) {
   std::array<int, 3> sum = {0, 0, 0};
   for (const TrackElement& e : point.track) {
-    const auto& color = colors_.at(e.image_id).at(e.point2D_idx);
+    const auto& color = colors_of(e.image_id).at(e.point2D_idx);
     for (int c = 0; c < 3; ++c) sum[c] += color[c];
   }
   const int n = static_cast<int>(point.track.size());
   return {static_cast<uint8_t>(sum[0] / n), static_cast<uint8_t>(sum[1] / n),
           static_cast<uint8_t>(sum[2] / n)};
+}
+
+}  // namespace
+
+std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) const {
+  return MeanColor(
+      point, [&](image_t id) -> const auto& { return colors_.at(id); });
 }
 
 std::vector<model_t> StreamingReconstructor::ModelsBySize() const {
@@ -1066,17 +1077,11 @@ void StreamingReconstructor::PublishSnapshot() {
     const Point3D& point = *points[i].second;
     ModelSnapshot::PointView& view = snapshot->points[i];
     view = PointViewOf(points[i].first, point, [&](image_t id) { return table[id].device; });
-    // Mean colour of the keypoints observing the point (as ColorOf).
-    std::array<int, 3> sum = {0, 0, 0};
-    for (const TrackElement& e : point.track) {
-      const ImageEntry& entry = table[e.image_id];
-      PZ_CHECK(entry.colors != nullptr) << "no colours for image " << e.image_id;
-      const auto& color = entry.colors->at(e.point2D_idx);
-      for (int c = 0; c < 3; ++c) sum[c] += color[c];
-    }
-    const int n = static_cast<int>(point.track.size());
-    view.color = {static_cast<uint8_t>(sum[0] / n), static_cast<uint8_t>(sum[1] / n),
-                  static_cast<uint8_t>(sum[2] / n)};
+    view.color = MeanColor(
+        point, [&](image_t id) -> const auto& {
+          PZ_CHECK(table[id].colors != nullptr) << "no colours for image " << id;
+          return *table[id].colors;
+        });
   });
   {
     std::lock_guard lock(snapshot_mutex_);
