@@ -1,5 +1,6 @@
 piazza_add_executable(piazza
   SOURCES
+    compare_commands.cc
     gui_command.cc
     hub_commands.cc
     main.cc
@@ -8,6 +9,7 @@ piazza_add_executable(piazza
     reconstruct_command.cc
     synth_commands.cc
   LIBS
+    piazza_compare
     piazza_scene
     piazza_synthetic
     piazza_sfm

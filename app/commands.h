@@ -19,6 +19,8 @@ void RegisterReconstructCommand(CLI::App& app);
 // serve, user add, export (hub_commands.cc) and phone (phone_command.cc).
 void RegisterHubCommands(CLI::App& app);
 void RegisterPhoneCommand(CLI::App& app);
+// align, compare, clean (compare_commands.cc).
+void RegisterCompareCommands(CLI::App& app);
 
 // The first line of a file holding a secret (a password), without the line end.
 std::string ReadSecretFile(const std::filesystem::path& file);

@@ -47,6 +47,7 @@ int main(int argc, char** argv) {
   piazza::app::RegisterReconstructCommand(app);
   piazza::app::RegisterHubCommands(app);
   piazza::app::RegisterPhoneCommand(app);
+  piazza::app::RegisterCompareCommands(app);
   piazza::app::RegisterGuiCommand(app);
   app.parse_complete_callback([&] { piazza::InitLogging(log_level); });
   try {

@@ -110,7 +110,8 @@ void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
   } else {
     std::vector<float> values;
     if (!cloud.fields.empty()) {
-      values = cloud.fields.front().values;
+      const std::vector<double>& field = cloud.fields.front().values;
+      values.assign(field.begin(), field.end());
     } else {
       for (const auto& p : cloud.points) values.push_back(static_cast<float>(p.z()));
     }

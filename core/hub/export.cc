@@ -18,7 +18,7 @@ ExportFormat ExportFormatFromName(const std::string& name) {
 
 PointCloud SparseCloud(const Reconstruction& model) {
   PointCloud cloud;
-  std::vector<float> track_length, error, devices;
+  std::vector<double> track_length, error, devices;
   for (const auto& [id, point] : model.Points3D()) {
     cloud.points.push_back(point.xyz);
     cloud.colors.push_back(point.color);

@@ -73,7 +73,9 @@ bool IsSpace(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\v' ||
 // Splits `line` at runs of whitespace, and of commas too when `commas`.
 std::vector<std::string_view> Tokenize(std::string_view line, bool commas = false) {
   std::vector<std::string_view> tokens;
-  const auto is_separator = [commas](char c) { return IsSpace(c) || (commas && c == ','); };
+  const auto is_separator = [commas](char c) {
+    return IsSpace(c) || (commas && (c == ',' || c == ';'));
+  };
   size_t i = 0;
   while (i < line.size()) {
     while (i < line.size() && is_separator(line[i])) ++i;
@@ -207,7 +209,7 @@ struct VertexLayout {
       for (int i = 0; i < 3; ++i) rgb[i] = ToColor(row[(*color)[i]], color_is_float[i]);
     }
     for (size_t i = 0; i < fields.size(); ++i) {
-      cloud->fields[i].values.push_back(static_cast<float>(row[fields[i]]));
+      cloud->fields[i].values.push_back(row[fields[i]]);
     }
   }
 };
@@ -414,6 +416,43 @@ bool EqualsIgnoreCase(std::string_view a, std::string_view b) {
   });
 }
 
+// A header line of a text cloud: its first field names the x coordinate ("x", "X", "//X",
+// quoted or not), so a mistyped number on the first data line is still reported as one.
+bool IsHeaderLine(std::string_view line) {
+  while (!line.empty() && (line.front() == '"' || line.front() == '\'' || IsSpace(line.front()))) {
+    line.remove_prefix(1);
+  }
+  return !line.empty() && (line.front() == 'x' || line.front() == 'X');
+}
+
+// Splits a header at commas or semicolons when it has any (names may hold spaces there, as
+// CloudCompare's "M3C2 distance"), else at whitespace; quotes around names are removed.
+std::vector<std::string> SplitHeader(std::string_view line) {
+  const bool delimited = line.find_first_of(",;") != std::string_view::npos;
+  std::vector<std::string> names;
+  size_t start = 0;
+  while (start <= line.size()) {
+    size_t end = delimited ? line.find_first_of(",;", start) : start;
+    if (!delimited) {
+      while (start < line.size() && IsSpace(line[start])) ++start;
+      end = start;
+      while (end < line.size() && !IsSpace(line[end])) ++end;
+      if (end == start) break;
+    }
+    end = std::min(end, line.size());
+    std::string_view name = line.substr(start, end - start);
+    while (!name.empty() && IsSpace(name.front())) name.remove_prefix(1);
+    while (!name.empty() && IsSpace(name.back())) name.remove_suffix(1);
+    if (name.size() >= 2 && (name.front() == '"' || name.front() == '\'') &&
+        name.back() == name.front()) {
+      name = name.substr(1, name.size() - 2);
+    }
+    names.emplace_back(name);
+    start = end + 1;
+  }
+  return names;
+}
+
 }  // namespace
 
 PointCloud ReadPly(const fs::path& path) {
@@ -477,11 +516,20 @@ void WritePly(const fs::path& path, const PointCloud& cloud, PlyFormat format,
   }
   if (cloud.HasNormals()) out += "property float nx\nproperty float ny\nproperty float nz\n";
   if (cloud.HasColors()) out += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-  for (const ScalarField& field : cloud.fields) out += "property float " + field.name + "\n";
+  // A field is stored as float when every value survives the round trip (NaN included),
+  // else as double (GPS times, large counts).
+  std::vector<bool> wide(cloud.fields.size(), false);
+  for (size_t f = 0; f < cloud.fields.size(); ++f) {
+    wide[f] = std::any_of(cloud.fields[f].values.begin(), cloud.fields[f].values.end(),
+                          [](double v) { return static_cast<double>(static_cast<float>(v)) != v &&
+                                                !std::isnan(v); });
+    out += std::string("property ") + (wide[f] ? "double " : "float ") + cloud.fields[f].name +
+           "\n";
+  }
   out += "end_header\n";
 
   const size_t row_size = (float_coordinates ? 12 : 24) + (cloud.HasNormals() ? 12 : 0) +
-                          (cloud.HasColors() ? 3 : 0) + 4 * cloud.fields.size();
+                          (cloud.HasColors() ? 3 : 0) + 8 * cloud.fields.size();
   out.reserve(out.size() + cloud.size() * (ascii ? 2 * row_size + 8 : row_size));
   for (size_t i = 0; i < cloud.size(); ++i) {
     bool first = true;
@@ -504,7 +552,13 @@ void WritePly(const fs::path& path, const PointCloud& cloud, PlyFormat format,
     if (cloud.HasColors()) {
       for (int k = 0; k < 3; ++k) emit(cloud.colors[i][k]);
     }
-    for (const ScalarField& field : cloud.fields) emit(field.values[i]);
+    for (size_t f = 0; f < cloud.fields.size(); ++f) {
+      if (wide[f]) {
+        emit(cloud.fields[f].values[i]);
+      } else {
+        emit(static_cast<float>(cloud.fields[f].values[i]));
+      }
+    }
     if (ascii) out += '\n';
   }
   WriteFileAtomic(path, out);
@@ -531,6 +585,14 @@ PointCloud ReadXyz(const fs::path& path) {
     const std::string where = "line " + std::to_string(line_number) + ": ";
     const std::vector<std::string_view> tokens = Tokenize(line, true);
     values.resize(tokens.size());
+    bool numeric = true;
+    for (size_t i = 0; i < tokens.size() && numeric; ++i) {
+      numeric = ParseNumber(tokens[i], &values[i]);
+    }
+    if (!numeric && columns == 0 && names.empty() && IsHeaderLine(line)) {
+      names = SplitHeader(line);  // "X,Y,Z,..." or "x y z ..." as PDAL and CloudCompare write.
+      continue;
+    }
     for (size_t i = 0; i < tokens.size(); ++i) {
       if (!ParseNumber(tokens[i], &values[i])) {
         throw IoError(path, where + "invalid number " + Quote(tokens[i]));
@@ -571,7 +633,7 @@ PointCloud ReadXyz(const fs::path& path) {
     }
     const size_t first_field = has_colors ? 6 : 3;
     for (size_t f = 0; f < cloud.fields.size(); ++f) {
-      cloud.fields[f].values.push_back(static_cast<float>(values[first_field + f]));
+      cloud.fields[f].values.push_back(values[first_field + f]);
     }
   }
   return cloud;

@@ -18,15 +18,18 @@ enum class PlyFormat { kAscii, kBinaryLittleEndian };
 PointCloud ReadPly(const std::filesystem::path& path);
 
 // Writes x, y, z as double (or float when `float_coordinates`), normals as float, colours as
-// uchar, scalar fields as float, atomically (see WriteFileAtomic). Throws CheckError for an
+// uchar, scalar fields as float (as double when a value would not survive float), atomically (see WriteFileAtomic). Throws CheckError for an
 // inconsistent cloud and IoError when the file cannot be written.
 void WritePly(const std::filesystem::path& path, const PointCloud& cloud, PlyFormat format,
               bool float_coordinates = false);
 
-// ASCII XYZ: one point per line, "x y z" then optionally "r g b" (0-255) and further
-// numeric columns (named "field3", "field4", ... unless a "//X Y Z ..." header names them);
-// separators are spaces, tabs or commas; blank lines and lines starting with '#' or '//'
-// are skipped. Throws IoError with the line number for a malformed line.
+// Text clouds (XYZ, TXT, CSV, ASC): one point per line, "x y z" then optionally "r g b"
+// (0-255) and further numeric columns (named "field3", "field4", ... unless a header names
+// them). A header is a "//X Y Z ..." line or, before the first data line, a line whose first
+// name is x or X ("X,Y,Z,Intensity" or quoted "\"X\",\"Y\",\"Z\"" as PDAL and CloudCompare
+// write; names split at commas or semicolons when there are any). Separators are spaces,
+// tabs, commas or semicolons; blank lines and lines starting with '#' or '//' are skipped.
+// Throws IoError with the line number for a malformed line.
 PointCloud ReadXyz(const std::filesystem::path& path);
 
 }  // namespace piazza

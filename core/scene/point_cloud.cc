@@ -11,11 +11,11 @@ const ScalarField* PointCloud::FindField(const std::string& name) const {
   return nullptr;
 }
 
-ScalarField& PointCloud::AddField(const std::string& name, float fill) {
+ScalarField& PointCloud::AddField(const std::string& name, double fill) {
   for (ScalarField& field : fields) {
     if (field.name == name) return field;
   }
-  fields.push_back({name, std::vector<float>(points.size(), fill)});
+  fields.push_back({name, std::vector<double>(points.size(), fill)});
   return fields.back();
 }
 

@@ -13,7 +13,7 @@ namespace piazza {
 
 struct ScalarField {
   std::string name;
-  std::vector<float> values;  // One per point.
+  std::vector<double> values;  // One per point; double so GPS times and counts stay exact.
 };
 
 struct PointCloud {
@@ -30,7 +30,7 @@ struct PointCloud {
   // nullptr when absent.
   const ScalarField* FindField(const std::string& name) const;
   // Adds a field filled with `fill`, or returns the existing one with that name.
-  ScalarField& AddField(const std::string& name, float fill = 0.0f);
+  ScalarField& AddField(const std::string& name, double fill = 0.0);
 
   // Throws CheckError if normals, colours or fields do not have one entry per point.
   void CheckConsistent() const;

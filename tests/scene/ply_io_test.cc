@@ -114,7 +114,7 @@ void ExpectSameCloud(const PointCloud& expected, const PointCloud& actual) {
     EXPECT_EQ(actual.fields[f].name, expected.fields[f].name);
     ASSERT_EQ(actual.fields[f].values.size(), expected.size());
     for (size_t i = 0; i < expected.size(); ++i) {
-      const float a = actual.fields[f].values[i], e = expected.fields[f].values[i];
+      const double a = actual.fields[f].values[i], e = expected.fields[f].values[i];
       EXPECT_TRUE(a == e || (std::isnan(a) && std::isnan(e))) << "field " << f << " point " << i;
     }
   }
@@ -245,7 +245,7 @@ TEST(PlyIoTest, ReadsAsciiWithFaceElementAndListProperties) {
   EXPECT_FALSE(cloud.HasColors());
   ASSERT_EQ(cloud.fields.size(), 1u);
   EXPECT_EQ(cloud.fields[0].name, "intensity");
-  EXPECT_EQ(cloud.fields[0].values, (std::vector<float>{100, 65535, 0}));
+  EXPECT_EQ(cloud.fields[0].values, (std::vector<double>{100, 65535, 0}));
   fs::remove(path);
 }
 
@@ -297,11 +297,11 @@ TEST(PlyIoTest, ReadsBinaryBigEndian) {
   EXPECT_EQ(cloud.points[1], Eigen::Vector3d(1.1, -2.5, 1e10));
   ASSERT_EQ(cloud.fields.size(), 4u);
   EXPECT_EQ(cloud.fields[0].name, "intensity");
-  EXPECT_EQ(cloud.fields[0].values, (std::vector<float>{-300, -300}));
-  EXPECT_EQ(cloud.fields[1].values, (std::vector<float>{4e9f, 4e9f}));
-  EXPECT_EQ(cloud.fields[2].values, (std::vector<float>{0.25f, 0.25f}));
+  EXPECT_EQ(cloud.fields[0].values, (std::vector<double>{-300, -300}));
+  EXPECT_EQ(cloud.fields[1].values, (std::vector<double>{4e9, 4e9}));
+  EXPECT_EQ(cloud.fields[2].values, (std::vector<double>{0.25f, 0.25f}));
   EXPECT_EQ(cloud.fields[3].name, "offset");
-  EXPECT_EQ(cloud.fields[3].values, (std::vector<float>{-5, -5}));
+  EXPECT_EQ(cloud.fields[3].values, (std::vector<double>{-5, -5}));
   fs::remove(path);
 }
 
@@ -328,7 +328,7 @@ TEST(PlyIoTest, ScalesFloatColors) {
   EXPECT_EQ(cloud.colors[1], (std::array<uint8_t, 3>{255, 0, 0}));
   EXPECT_EQ(cloud.colors[2], (std::array<uint8_t, 3>{51, 255, 0}));
   ASSERT_NE(cloud.FindField("alpha"), nullptr);
-  EXPECT_EQ(cloud.FindField("alpha")->values, (std::vector<float>{255, 0, 9}));
+  EXPECT_EQ(cloud.FindField("alpha")->values, (std::vector<double>{255, 0, 9}));
   fs::remove(path);
 }
 
@@ -498,7 +498,7 @@ TEST(XyzIoTest, ReadsCloudCompareHeader) {
   EXPECT_EQ(cloud.colors[1], (std::array<uint8_t, 3>{255, 0, 13}));
   ASSERT_EQ(cloud.fields.size(), 2u);
   EXPECT_EQ(cloud.fields[0].name, "Intensity");
-  EXPECT_EQ(cloud.fields[0].values, (std::vector<float>{0.5f, -1}));
+  EXPECT_EQ(cloud.fields[0].values, (std::vector<double>{0.5f, -1}));
   EXPECT_EQ(cloud.fields[1].name, "field7");  // The duplicate name is replaced.
   fs::remove(path);
 }
@@ -509,7 +509,7 @@ TEST(XyzIoTest, HeaderWithoutColorNamesMakesFields) {
   EXPECT_FALSE(cloud.HasColors());
   ASSERT_EQ(cloud.fields.size(), 3u);
   EXPECT_EQ(cloud.fields[2].name, "Nz");
-  EXPECT_EQ(cloud.fields[2].values, std::vector<float>{1});
+  EXPECT_EQ(cloud.fields[2].values, std::vector<double>{1});
   fs::remove(path);
 }
 
@@ -521,7 +521,7 @@ TEST(XyzIoTest, ReadsWithoutHeader) {
   EXPECT_EQ(cloud.colors[1], (std::array<uint8_t, 3>{40, 50, 60}));
   ASSERT_EQ(cloud.fields.size(), 1u);
   EXPECT_EQ(cloud.fields[0].name, "field6");
-  EXPECT_EQ(cloud.fields[0].values, (std::vector<float>{0.25f, 0.5f}));
+  EXPECT_EQ(cloud.fields[0].values, (std::vector<double>{0.25f, 0.5f}));
 
   const fs::path uncolored = WriteTemp("1 2 3 0.1 20 30\n", ".xyz");  // 0.1 is not a colour.
   cloud = ReadXyz(uncolored);

@@ -1,0 +1,343 @@
+#include "core/compare/alignment.h"
+
+#include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <sstream>
+#include <string>
+
+#include "core/compare/cloud_io.h"
+#include "core/geometry/similarity.h"
+#include "core/util/check.h"
+#include "core/util/file.h"
+#include "core/util/thread_pool.h"
+
+namespace piazza {
+namespace {
+
+// Indices of at most `max_points` points spread evenly over the cloud.
+std::vector<size_t> Subsample(size_t size, size_t max_points) {
+  std::vector<size_t> indices;
+  const size_t count = std::min(size, std::max<size_t>(max_points, 1));
+  indices.reserve(count);
+  for (size_t i = 0; i < count; ++i) indices.push_back(i * size / count);
+  return indices;
+}
+
+struct Moments {
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+};
+
+Moments MomentsOf(const std::vector<Eigen::Vector3d>& points, const std::vector<size_t>& subset) {
+  Moments m;
+  for (const size_t i : subset) m.centroid += points[i];
+  m.centroid /= static_cast<double>(subset.size());
+  for (const size_t i : subset) {
+    const Eigen::Vector3d d = points[i] - m.centroid;
+    m.covariance += d * d.transpose();
+  }
+  m.covariance /= static_cast<double>(subset.size());
+  return m;
+}
+
+// Extent of the points, for the parameter-change test.
+double ExtentOf(const std::vector<Eigen::Vector3d>& points, const std::vector<size_t>& subset) {
+  Eigen::Vector3d min = points[subset[0]], max = points[subset[0]];
+  for (const size_t i : subset) {
+    min = min.cwiseMin(points[i]);
+    max = max.cwiseMax(points[i]);
+  }
+  return std::max((max - min).norm(), 1e-12);
+}
+
+// How far `a` and `b` move a point at distance `extent` from the cloud's centre, relative.
+double ParameterChange(const Sim3d& a, const Sim3d& b, const Eigen::Vector3d& centre,
+                       double extent) {
+  double change = 0.0;
+  for (int k = 0; k < 3; ++k) {
+    for (const double sign : {-1.0, 1.0}) {
+      const Eigen::Vector3d p = centre + sign * extent * Eigen::Vector3d::Unit(k);
+      change = std::max(change, ((a * p) - (b * p)).norm());
+    }
+  }
+  return change / (extent * a.scale);
+}
+
+// The reference normal at a point from its `k` nearest neighbours (PCA); zero if degenerate.
+Eigen::Vector3d NormalAt(const SpatialIndex& reference, const Eigen::Vector3d& point, int k) {
+  thread_local std::vector<int> indices;
+  thread_local std::vector<float> distances;
+  if (reference.Nearest(point, k, &indices, &distances) < 3) return Eigen::Vector3d::Zero();
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const int i : indices) mean += reference.points()[i];
+  mean /= static_cast<double>(indices.size());
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+  for (const int i : indices) {
+    const Eigen::Vector3d d = reference.points()[i] - mean;
+    covariance += d * d.transpose();
+  }
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(covariance);
+  if (solver.eigenvalues()(1) <= 0.0) return Eigen::Vector3d::Zero();
+  return solver.eigenvectors().col(0);
+}
+
+}  // namespace
+
+void IcpOptions::Check() const {
+  PZ_CHECK(overlap > 0.0 && overlap <= 1.0) << "overlap must be in (0, 1], got " << overlap;
+  PZ_CHECK(min_scale > 0.0 && min_scale <= 1.0 && max_scale >= 1.0)
+      << "scale bounds must hold 1: " << min_scale << ".." << max_scale;
+  PZ_CHECK_GT(max_iterations, 0);
+  PZ_CHECK(rms_tolerance >= 0.0 && parameter_tolerance >= 0.0);
+  PZ_CHECK_GE(max_points, 3u);
+  PZ_CHECK_GE(point_to_plane_iterations, 0);
+  PZ_CHECK_GE(normal_neighbors, 3);
+}
+
+std::string AlignmentResult::Summary() const {
+  const double angle =
+      Eigen::AngleAxisd(reference_from_cloud.rotation).angle() * 180.0 / 3.14159265358979323846;
+  char text[256];
+  std::snprintf(text, sizeof(text),
+                "RMS %.6g over %zu pairs (overlap %.1f %%), scale %.9g, rotation %.4f deg, %d "
+                "iterations, %s%s",
+                rms, pairs, 100.0 * overlap, reference_from_cloud.scale, angle, iterations,
+                converged ? "converged" : "NOT converged", scale_at_bound ? ", SCALE AT A BOUND" : "");
+  return text;
+}
+
+std::optional<Sim3d> AlignFromPairs(std::span<const Eigen::Vector3d> cloud_points,
+                                    std::span<const Eigen::Vector3d> reference_points,
+                                    bool estimate_scale) {
+  PZ_CHECK_EQ(cloud_points.size(), reference_points.size());
+  return EstimateSim3d(cloud_points, reference_points, estimate_scale);
+}
+
+AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
+                         const Sim3d& initial, const IcpOptions& options,
+                         const Progress& progress) {
+  options.Check();
+  PZ_CHECK_GE(reference.size(), 3u) << "the reference has fewer than 3 points";
+  PZ_CHECK_GE(cloud.size(), 3u) << "the cloud to align has fewer than 3 points";
+  const std::vector<size_t> subset = Subsample(cloud.size(), options.max_points);
+  const Moments moments = MomentsOf(cloud.points, subset);
+  const double extent = ExtentOf(cloud.points, subset);
+
+  AlignmentResult result;
+  result.reference_from_cloud = initial;
+  std::vector<int> nearest(subset.size());
+  std::vector<double> distances(subset.size());
+  std::vector<Eigen::Vector3d> moved(subset.size());
+  std::vector<size_t> order(subset.size());
+  std::vector<Eigen::Vector3d> src, dst;
+  double previous_rms = std::numeric_limits<double>::infinity();
+  const int total_iterations = options.max_iterations + options.point_to_plane_iterations;
+  progress.BeginStage("aligning (ICP)", static_cast<size_t>(total_iterations));
+
+  // Pairs each moved point with its nearest reference point; keeps the closest share.
+  const auto match = [&](const Sim3d& transform) {
+    ThreadPool::Shared().ParallelFor(0, subset.size(), [&](size_t i) {
+      thread_local std::vector<int> indices;
+      thread_local std::vector<float> squared;
+      moved[i] = transform * cloud.points[subset[i]];
+      if (reference.Nearest(moved[i], 1, &indices, &squared) == 0) {
+        nearest[i] = -1;
+        distances[i] = std::numeric_limits<double>::infinity();
+        return;
+      }
+      nearest[i] = indices[0];
+      distances[i] = (reference.points()[indices[0]] - moved[i]).norm();
+    });
+    for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+    const size_t keep = std::max<size_t>(
+        3, static_cast<size_t>(std::ceil(options.overlap * static_cast<double>(subset.size()))));
+    const size_t kept = std::min(keep, subset.size());
+    std::nth_element(order.begin(), order.begin() + static_cast<long>(kept - 1), order.end(),
+                     [&](size_t a, size_t b) { return distances[a] < distances[b]; });
+    order.resize(kept);
+    double sum = 0.0;
+    for (const size_t i : order) sum += distances[i] * distances[i];
+    result.pairs = kept;
+    result.rms = std::sqrt(sum / static_cast<double>(kept));
+    size_t within = 0;
+    for (const double d : distances) within += d <= 3.0 * result.rms;
+    result.overlap = static_cast<double>(within) / static_cast<double>(subset.size());
+  };
+
+  for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
+    progress.ThrowIfCancelled();
+    order.resize(subset.size());
+    match(result.reference_from_cloud);
+    result.iterations = iteration + 1;
+    src.clear();
+    dst.clear();
+    for (const size_t i : order) {
+      src.push_back(cloud.points[subset[i]] - moments.centroid);
+      dst.push_back(reference.points()[nearest[i]] - moments.centroid);
+    }
+    const std::optional<Sim3d> local = EstimateSim3d(src, dst, options.estimate_scale);
+    if (!local) break;  // Degenerate pairs: keep the last transform (not converged).
+    // x_ref - c = local * (x - c)  =>  x_ref = local * x + (c - local * c).
+    Sim3d next = *local;
+    next.translation += moments.centroid - (*local) * moments.centroid;
+    result.scale_at_bound = false;
+    if (next.scale < options.min_scale || next.scale > options.max_scale) {
+      next.scale = std::clamp(next.scale, options.min_scale, options.max_scale);
+      result.scale_at_bound = true;
+    }
+    const double change =
+        ParameterChange(next, result.reference_from_cloud, moments.centroid, extent);
+    result.reference_from_cloud = next;
+    progress.Advance();
+    const double rms_change = std::abs(previous_rms - result.rms) / std::max(result.rms, 1e-300);
+    previous_rms = result.rms;
+    if (change < options.parameter_tolerance || rms_change < options.rms_tolerance) {
+      result.converged = true;
+      break;
+    }
+  }
+
+  // Rigid point-to-plane refinement (linearised, Gauss-Newton).
+  for (int iteration = 0; iteration < options.point_to_plane_iterations; ++iteration) {
+    progress.ThrowIfCancelled();
+    order.resize(subset.size());
+    match(result.reference_from_cloud);
+    std::vector<Eigen::Vector3d> normals(order.size());
+    ThreadPool::Shared().ParallelFor(0, order.size(), [&](size_t k) {
+      normals[k] =
+          NormalAt(reference, reference.points()[nearest[order[k]]], options.normal_neighbors);
+    });
+    Eigen::Matrix<double, 6, 6> lhs = Eigen::Matrix<double, 6, 6>::Zero();
+    Eigen::Matrix<double, 6, 1> rhs = Eigen::Matrix<double, 6, 1>::Zero();
+    for (size_t k = 0; k < order.size(); ++k) {
+      const Eigen::Vector3d& n = normals[k];
+      if (n.isZero()) continue;
+      const Eigen::Vector3d p = moved[order[k]] - moments.centroid;
+      const Eigen::Vector3d q = reference.points()[nearest[order[k]]] - moments.centroid;
+      Eigen::Matrix<double, 6, 1> jacobian;
+      jacobian << p.cross(n), n;
+      const double residual = (p - q).dot(n);
+      lhs += jacobian * jacobian.transpose();
+      rhs -= jacobian * residual;
+    }
+    const Eigen::Matrix<double, 6, 1> delta = lhs.ldlt().solve(rhs);
+    if (!delta.allFinite()) break;
+    const double angle = delta.head<3>().norm();
+    const Eigen::Quaterniond rotation =
+        angle > 0.0 ? Eigen::Quaterniond(Eigen::AngleAxisd(angle, delta.head<3>() / angle))
+                    : Eigen::Quaterniond::Identity();
+    // Around the centroid: x' = c + R (x - c) + t.
+    const Sim3d step(1.0, rotation, moments.centroid - rotation * moments.centroid + delta.tail<3>());
+    const Sim3d next = step * result.reference_from_cloud;
+    const double change =
+        ParameterChange(next, result.reference_from_cloud, moments.centroid, extent);
+    result.reference_from_cloud = next;
+    result.iterations += 1;
+    progress.Advance();
+    if (change < options.parameter_tolerance) break;
+  }
+  order.resize(subset.size());
+  match(result.reference_from_cloud);  // Report the final transform's RMS and overlap.
+  progress.EndStage();
+  return result;
+}
+
+Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
+                     const IcpOptions& options) {
+  options.Check();
+  PZ_CHECK_GE(reference.size(), 3u);
+  PZ_CHECK_GE(cloud.size(), 3u);
+  const Moments ref = MomentsOf(reference.points(),
+                                Subsample(reference.size(), options.max_points));
+  const Moments own = MomentsOf(cloud.points, Subsample(cloud.size(), options.max_points));
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> ref_axes(ref.covariance);
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> own_axes(own.covariance);
+  double scale = 1.0;
+  if (options.estimate_scale && own.covariance.trace() > 0.0) {
+    scale = std::sqrt(ref.covariance.trace() / own.covariance.trace());
+    scale = std::clamp(scale, options.min_scale, options.max_scale);
+  }
+  IcpOptions quick = options;
+  quick.max_iterations = 15;
+  quick.point_to_plane_iterations = 0;
+  quick.max_points = std::min<size_t>(options.max_points, 5000);
+  Sim3d best;
+  double best_rms = std::numeric_limits<double>::infinity();
+  for (const Eigen::Vector3d& signs : {Eigen::Vector3d(1, 1, 1), Eigen::Vector3d(-1, -1, 1),
+                                      Eigen::Vector3d(-1, 1, -1), Eigen::Vector3d(1, -1, -1)}) {
+    Eigen::Matrix3d own_basis = own_axes.eigenvectors();
+    Eigen::Matrix3d ref_basis = ref_axes.eigenvectors();
+    if (own_basis.determinant() < 0) own_basis.col(0) *= -1.0;
+    if (ref_basis.determinant() < 0) ref_basis.col(0) *= -1.0;
+    const Eigen::Matrix3d rotation = ref_basis * signs.asDiagonal() * own_basis.transpose();
+    const Eigen::Quaterniond q(rotation);
+    const Sim3d candidate(scale, q.normalized(), ref.centroid - scale * (q * own.centroid));
+    const AlignmentResult trial = AlignIcp(reference, cloud, candidate, quick);
+    if (trial.rms < best_rms) {
+      best_rms = trial.rms;
+      best = trial.reference_from_cloud;
+    }
+  }
+  return best;
+}
+
+void ReadPointPairs(const std::filesystem::path& path, std::vector<Eigen::Vector3d>* cloud_points,
+                    std::vector<Eigen::Vector3d>* reference_points) {
+  const std::string text = ReadFileToString(path);
+  std::istringstream lines(text);
+  std::string line;
+  cloud_points->clear();
+  reference_points->clear();
+  for (size_t number = 1; std::getline(lines, line); ++number) {
+    std::replace_if(
+        line.begin(), line.end(), [](char c) { return c == ',' || c == ';' || c == '\t'; }, ' ');
+    std::istringstream fields(line);
+    std::vector<double> values;
+    std::string token;
+    bool numeric = true;
+    while (fields >> token) {
+      char* end = nullptr;
+      const double value = std::strtod(token.c_str(), &end);
+      numeric = numeric && end != token.c_str() && *end == '\0' && std::isfinite(value);
+      values.push_back(value);
+    }
+    if (values.empty() || line.front() == '#') continue;
+    if (!numeric && cloud_points->empty() && number == 1) continue;  // A header line.
+    if (!numeric || values.size() != 6) {
+      throw IoError(path, "line " + std::to_string(number) +
+                              ": expected six numbers 'x y z X Y Z' (cloud point, reference point)");
+    }
+    cloud_points->emplace_back(values[0], values[1], values[2]);
+    reference_points->emplace_back(values[3], values[4], values[5]);
+  }
+  if (cloud_points->size() < 3) {
+    throw IoError(path, "needs at least 3 point pairs, found " +
+                            std::to_string(cloud_points->size()));
+  }
+}
+
+std::string FormatMatrix(const Eigen::Matrix4d& matrix) {
+  std::string text;
+  char number[64];
+  for (int r = 0; r < 4; ++r) {
+    for (int c = 0; c < 4; ++c) {
+      std::snprintf(number, sizeof(number), "%.12f", matrix(r, c));
+      text += number;
+      text += c < 3 ? " " : "\n";
+    }
+  }
+  return text;
+}
+
+void TransformCloud(const Sim3d& transform, PointCloud* cloud) {
+  for (Eigen::Vector3d& p : cloud->points) p = transform * p;
+  const Eigen::Matrix3f rotation = transform.rotation.toRotationMatrix().cast<float>();
+  for (Eigen::Vector3f& n : cloud->normals) n = rotation * n;
+}
+
+}  // namespace piazza

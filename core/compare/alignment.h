@@ -1,0 +1,83 @@
+#pragma once
+// Alignment of a cloud to a reference survey: a coarse similarity from point pairs (picked
+// or given) or from the clouds' moments, then ICP with scale (Umeyama per iteration,
+// trimmed to an overlap ratio, scale bounds), then an optional rigid point-to-plane
+// refinement. Everything is reported (RMS, overlap, scale, the 4x4 matrix) so a surveyor
+// can judge the fit; a fit that cannot be verified (too few pairs, scale at a bound, no
+// convergence) says so in the result instead of passing as good.
+
+#include <Eigen/Core>
+
+#include <filesystem>
+#include <optional>
+#include <span>
+#include <string>
+
+#include "core/compare/spatial_index.h"
+#include "core/geometry/rigid3.h"
+#include "core/scene/point_cloud.h"
+#include "core/util/progress.h"
+
+namespace piazza {
+
+struct IcpOptions {
+  bool estimate_scale = true;
+  // Fraction of the (subsampled) aligned cloud's points that overlap the reference: each
+  // iteration keeps that share of the closest pairs (trimmed ICP). 1 keeps all.
+  double overlap = 1.0;
+  double min_scale = 1e-3;  // Bounds on the scale; a fit that reaches one is flagged.
+  double max_scale = 1e3;
+  int max_iterations = 100;
+  // Stop when the RMS changes by less than this fraction, or the transform moves a point
+  // at the cloud's extent by less than this fraction of the extent.
+  double rms_tolerance = 1e-7;
+  double parameter_tolerance = 1e-8;
+  size_t max_points = 100000;  // Of the aligned cloud used per iteration (evenly spread).
+  // After the similarity ICP: rigid point-to-plane iterations against the reference's
+  // normals (estimated from `normal_neighbors` points when it has none). 0 skips.
+  int point_to_plane_iterations = 0;
+  int normal_neighbors = 12;
+
+  void Check() const;  // Throws CheckError for values out of range.
+};
+
+struct AlignmentResult {
+  Sim3d reference_from_cloud;  // x_ref = s R x_cloud + t.
+  double rms = 0.0;            // Of the kept pairs, in reference units.
+  double overlap = 0.0;        // Share of the used points within the kept pairs' distance.
+  size_t pairs = 0;            // Kept pairs in the last iteration.
+  int iterations = 0;
+  bool converged = false;
+  bool scale_at_bound = false;
+  std::string Summary() const;  // RMS, scale, rotation angle, iterations, convergence.
+};
+
+// From >= 3 corresponding points (cloud -> reference); nullopt when degenerate.
+std::optional<Sim3d> AlignFromPairs(std::span<const Eigen::Vector3d> cloud_points,
+                                    std::span<const Eigen::Vector3d> reference_points,
+                                    bool estimate_scale);
+
+// Coarse alignment without pairs: centroids, principal axes and extents (scale from the
+// ratio of the extents when `estimate_scale`). The axes' sign ambiguity is resolved by
+// trying the four proper rotations with a short ICP each and keeping the best.
+Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
+                     const IcpOptions& options);
+
+// ICP from `initial`. Progress is one step per iteration; cancellable.
+AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
+                         const Sim3d& initial, const IcpOptions& options,
+                         const Progress& progress = Progress());
+
+// Reads point pairs from a CSV/text file: one pair per line "x y z X Y Z" (cloud point,
+// then reference point; commas, spaces or semicolons; a header line is skipped).
+// Throws IoError naming the line.
+void ReadPointPairs(const std::filesystem::path& path, std::vector<Eigen::Vector3d>* cloud_points,
+                    std::vector<Eigen::Vector3d>* reference_points);
+
+// CloudCompare's transformation text: the 4x4 matrix, four rows of four numbers.
+std::string FormatMatrix(const Eigen::Matrix4d& matrix);
+
+// Applies `transform` to points and normals (in place).
+void TransformCloud(const Sim3d& transform, PointCloud* cloud);
+
+}  // namespace piazza
