@@ -70,7 +70,7 @@ void RegisterAlignCommand(CLI::App& app) {
     bool rigid = false;
     double overlap = 1.0;
     int iterations = 100;
-    int point_to_plane = 0;
+    int point_to_plane = 30;
     double min_scale = 1e-3, max_scale = 1e3;
     bool force = false;
   };
@@ -89,7 +89,7 @@ void RegisterAlignCommand(CLI::App& app) {
       ->capture_default_str();
   command->add_option("--max-iterations", args->iterations)->capture_default_str();
   command->add_option("--point-to-plane", args->point_to_plane,
-                      "Rigid point-to-plane iterations after the similarity ICP")
+                      "Point-to-plane iterations after the point-to-point ICP (0: none)")
       ->capture_default_str();
   command->add_option("--min-scale", args->min_scale)->capture_default_str();
   command->add_option("--max-scale", args->max_scale)->capture_default_str();

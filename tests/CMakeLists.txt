@@ -14,6 +14,10 @@ piazza_add_gtest(scene_test
   LABELS unit)
 target_compile_definitions(scene_test PRIVATE
   PIAZZA_COLMAP_EXECUTABLE="${PIAZZA_COLMAP_EXECUTABLE}")
+piazza_add_gtest(compare_test
+  SOURCES compare/compare_test.cc
+  LIBS piazza_compare
+  LABELS unit)
 piazza_add_gtest(synthetic_test
   SOURCES synthetic/synthetic_test.cc
   LIBS piazza_synthetic opencv_features2d opencv_imgcodecs

@@ -176,15 +176,19 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     result.iterations = iteration + 1;
     src.clear();
     dst.clear();
+    // Without scale estimation the scale stays the initial one (a rigid fit of pre-scaled
+    // points).
+    const double fixed_scale = options.estimate_scale ? 1.0 : initial.scale;
     for (const size_t i : order) {
-      src.push_back(cloud.points[subset[i]] - moments.centroid);
+      src.push_back(fixed_scale * (cloud.points[subset[i]] - moments.centroid));
       dst.push_back(reference.points()[nearest[i]] - moments.centroid);
     }
-    const std::optional<Sim3d> local = EstimateSim3d(src, dst, options.estimate_scale);
+    std::optional<Sim3d> local = EstimateSim3d(src, dst, options.estimate_scale);
     if (!local) break;  // Degenerate pairs: keep the last transform (not converged).
-    // x_ref - c = local * (x - c)  =>  x_ref = local * x + (c - local * c).
+    local->scale *= fixed_scale;
+    // x_ref - c = local * (x - c)  =>  x_ref = local * x + (c - s R c).
     Sim3d next = *local;
-    next.translation += moments.centroid - (*local) * moments.centroid;
+    next.translation += moments.centroid - local->scale * (local->rotation * moments.centroid);
     result.scale_at_bound = false;
     if (next.scale < options.min_scale || next.scale > options.max_scale) {
       next.scale = std::clamp(next.scale, options.min_scale, options.max_scale);
@@ -201,8 +205,13 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
       break;
     }
   }
+  if (options.point_to_plane_iterations > 0) result.converged = false;  // Decided below.
+  Sim3d two_back = result.reference_from_cloud;
 
-  // Rigid point-to-plane refinement (linearised, Gauss-Newton).
+  // Point-to-plane refinement (linearised, Gauss-Newton) with the same degrees of freedom:
+  // point-to-point pairs between two samplings of a surface are biased by the spacing of
+  // the points (a few millimetres of scale on a terrain); distances to the tangent planes
+  // are not.
   for (int iteration = 0; iteration < options.point_to_plane_iterations; ++iteration) {
     progress.ThrowIfCancelled();
     order.resize(subset.size());
@@ -212,34 +221,51 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
       normals[k] =
           NormalAt(reference, reference.points()[nearest[order[k]]], options.normal_neighbors);
     });
-    Eigen::Matrix<double, 6, 6> lhs = Eigen::Matrix<double, 6, 6>::Zero();
-    Eigen::Matrix<double, 6, 1> rhs = Eigen::Matrix<double, 6, 1>::Zero();
+    const Eigen::Vector3d centre = result.reference_from_cloud * moments.centroid;
+    constexpr int kMaxDof = 7;  // Rotation, translation, log scale.
+    const int dof = options.estimate_scale ? 7 : 6;
+    Eigen::Matrix<double, kMaxDof, kMaxDof> lhs = Eigen::Matrix<double, kMaxDof, kMaxDof>::Zero();
+    Eigen::Matrix<double, kMaxDof, 1> rhs = Eigen::Matrix<double, kMaxDof, 1>::Zero();
     for (size_t k = 0; k < order.size(); ++k) {
       const Eigen::Vector3d& n = normals[k];
       if (n.isZero()) continue;
-      const Eigen::Vector3d p = moved[order[k]] - moments.centroid;
-      const Eigen::Vector3d q = reference.points()[nearest[order[k]]] - moments.centroid;
-      Eigen::Matrix<double, 6, 1> jacobian;
-      jacobian << p.cross(n), n;
+      const Eigen::Vector3d p = moved[order[k]] - centre;
+      const Eigen::Vector3d q = reference.points()[nearest[order[k]]] - centre;
+      Eigen::Matrix<double, kMaxDof, 1> jacobian;
+      jacobian << p.cross(n), n, p.dot(n);
       const double residual = (p - q).dot(n);
       lhs += jacobian * jacobian.transpose();
       rhs -= jacobian * residual;
     }
-    const Eigen::Matrix<double, 6, 1> delta = lhs.ldlt().solve(rhs);
+    Eigen::Matrix<double, kMaxDof, 1> delta = Eigen::Matrix<double, kMaxDof, 1>::Zero();
+    delta.head(dof) = lhs.topLeftCorner(dof, dof).ldlt().solve(rhs.head(dof));
     if (!delta.allFinite()) break;
     const double angle = delta.head<3>().norm();
     const Eigen::Quaterniond rotation =
         angle > 0.0 ? Eigen::Quaterniond(Eigen::AngleAxisd(angle, delta.head<3>() / angle))
                     : Eigen::Quaterniond::Identity();
-    // Around the centroid: x' = c + R (x - c) + t.
-    const Sim3d step(1.0, rotation, moments.centroid - rotation * moments.centroid + delta.tail<3>());
-    const Sim3d next = step * result.reference_from_cloud;
+    // Around the centre: x' = c + e^sigma R (x - c) + t.
+    const double scale = std::exp(delta(6));
+    const Sim3d step(scale, rotation,
+                     centre - scale * (rotation * centre) + delta.segment<3>(3));
+    Sim3d next = step * result.reference_from_cloud;
+    if (next.scale < options.min_scale || next.scale > options.max_scale) {
+      next.scale = std::clamp(next.scale, options.min_scale, options.max_scale);
+      result.scale_at_bound = true;
+    }
     const double change =
         ParameterChange(next, result.reference_from_cloud, moments.centroid, extent);
+    const Sim3d previous = result.reference_from_cloud;
     result.reference_from_cloud = next;
     result.iterations += 1;
     progress.Advance();
-    if (change < options.parameter_tolerance) break;
+    // Converged, or alternating between two sets of pairs that fit equally well.
+    const double cycle = ParameterChange(next, two_back, moments.centroid, extent);
+    two_back = previous;
+    if (change < options.parameter_tolerance || cycle < options.parameter_tolerance) {
+      result.converged = true;
+      break;
+    }
   }
   order.resize(subset.size());
   match(result.reference_from_cloud);  // Report the final transform's RMS and overlap.
@@ -265,22 +291,30 @@ Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
   IcpOptions quick = options;
   quick.max_iterations = 15;
   quick.point_to_plane_iterations = 0;
-  quick.max_points = std::min<size_t>(options.max_points, 5000);
+  quick.max_points = std::min<size_t>(options.max_points, 2000);
+  // The principal axes fix the frame up to their signs and, for a cloud whose two largest
+  // extents are alike (a square terrain patch), up to a turn about the smallest axis: try
+  // 12 turns about it, each with the smallest axis up and down, a short ICP each.
+  Eigen::Matrix3d own_basis = own_axes.eigenvectors();  // Columns: smallest axis first.
+  Eigen::Matrix3d ref_basis = ref_axes.eigenvectors();
+  if (own_basis.determinant() < 0) own_basis.col(2) *= -1.0;
+  if (ref_basis.determinant() < 0) ref_basis.col(2) *= -1.0;
   Sim3d best;
   double best_rms = std::numeric_limits<double>::infinity();
-  for (const Eigen::Vector3d& signs : {Eigen::Vector3d(1, 1, 1), Eigen::Vector3d(-1, -1, 1),
-                                      Eigen::Vector3d(-1, 1, -1), Eigen::Vector3d(1, -1, -1)}) {
-    Eigen::Matrix3d own_basis = own_axes.eigenvectors();
-    Eigen::Matrix3d ref_basis = ref_axes.eigenvectors();
-    if (own_basis.determinant() < 0) own_basis.col(0) *= -1.0;
-    if (ref_basis.determinant() < 0) ref_basis.col(0) *= -1.0;
-    const Eigen::Matrix3d rotation = ref_basis * signs.asDiagonal() * own_basis.transpose();
-    const Eigen::Quaterniond q(rotation);
-    const Sim3d candidate(scale, q.normalized(), ref.centroid - scale * (q * own.centroid));
-    const AlignmentResult trial = AlignIcp(reference, cloud, candidate, quick);
-    if (trial.rms < best_rms) {
-      best_rms = trial.rms;
-      best = trial.reference_from_cloud;
+  constexpr int kTurns = 12;
+  for (const double flip : {0.0, M_PI}) {
+    for (int turn = 0; turn < kTurns; ++turn) {
+      const Eigen::Matrix3d in_axes =
+          (Eigen::AngleAxisd(2.0 * M_PI * turn / kTurns, Eigen::Vector3d::UnitX()) *
+           Eigen::AngleAxisd(flip, Eigen::Vector3d::UnitZ()))
+              .toRotationMatrix();
+      const Eigen::Quaterniond q(Eigen::Matrix3d(ref_basis * in_axes * own_basis.transpose()));
+      const Sim3d candidate(scale, q.normalized(), ref.centroid - scale * (q * own.centroid));
+      const AlignmentResult trial = AlignIcp(reference, cloud, candidate, quick);
+      if (trial.rms < best_rms) {
+        best_rms = trial.rms;
+        best = trial.reference_from_cloud;
+      }
     }
   }
   return best;

@@ -31,11 +31,13 @@ struct IcpOptions {
   // Stop when the RMS changes by less than this fraction, or the transform moves a point
   // at the cloud's extent by less than this fraction of the extent.
   double rms_tolerance = 1e-7;
-  double parameter_tolerance = 1e-8;
+  double parameter_tolerance = 1e-6;
   size_t max_points = 100000;  // Of the aligned cloud used per iteration (evenly spread).
-  // After the similarity ICP: rigid point-to-plane iterations against the reference's
-  // normals (estimated from `normal_neighbors` points when it has none). 0 skips.
-  int point_to_plane_iterations = 0;
+  // After the point-to-point ICP: point-to-plane iterations (with the scale too when
+  // `estimate_scale`) against the reference's normals, estimated from `normal_neighbors`
+  // points. They remove the bias of point-to-point pairs between two samplings of one
+  // surface. 0 skips.
+  int point_to_plane_iterations = 30;
   int normal_neighbors = 12;
 
   void Check() const;  // Throws CheckError for values out of range.

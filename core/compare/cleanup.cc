@@ -103,7 +103,9 @@ Indices VoxelFilter(const std::vector<Eigen::Vector3d>& points, double size,
   PZ_CHECK(size > 0.0) << "voxel size must be positive";
   const Indices candidates = AllOrSubset(points.size(), subset);
   if (candidates.empty()) return {};
-  const Eigen::Vector3d origin = points[candidates[0]];
+  // The grid starts at the bounding box's corner (as PCL's VoxelGrid does).
+  Eigen::Vector3d origin = points[candidates[0]];
+  for (const size_t i : candidates) origin = origin.cwiseMin(points[i]);
   struct Voxel {
     Eigen::Vector3d sum = Eigen::Vector3d::Zero();
     size_t count = 0;

@@ -161,8 +161,9 @@ void GatherCylinder(const SpatialIndex& index, const Eigen::Vector3d& point,
   const double ball = std::sqrt(radius * radius + 0.25 * thickness * thickness);
   const double r2 = radius * radius;
   for (int k = 0; k < slabs; ++k) {
+    // Bounds computed the same way for a slab and its neighbour, so they tile exactly.
     const double low = -half_length + thickness * k;
-    const double high = k + 1 == slabs ? half_length : low + thickness;
+    const double high = k + 1 == slabs ? half_length : -half_length + thickness * (k + 1);
     index.Radius(point + (low + 0.5 * thickness) * normal, ball * (1.0 + 1e-9), &neighbors);
     for (const int j : neighbors) {
       const Eigen::Vector3d d = index.points()[j] - point;
