@@ -38,8 +38,10 @@ std::vector<double> ParseList(const std::string& text, const std::string& option
     start = end + 1;
   }
   if (count > 0 && values.size() != count) {
-    throw CLI::ValidationError(option, "expects " + std::to_string(count) + " comma-separated "
-                                       "numbers, got '" + text + "'");
+    throw CLI::ValidationError(option, "expects " + std::to_string(count) +
+                                           " comma-separated "
+                                           "numbers, got '" +
+                                           text + "'");
   }
   return values;
 }
@@ -78,18 +80,19 @@ void RegisterAlignCommand(CLI::App& app) {
   command->add_option("--reference", args->reference, "Reference cloud (LAS, PLY, text)")
       ->required();
   command->add_option("--cloud", args->cloud, "Cloud to move onto the reference")->required();
-  command->add_option("--output", args->output, "Aligned cloud (format by extension)")
-      ->required();
+  command->add_option("--output", args->output, "Aligned cloud (format by extension)")->required();
   command->add_option("--pairs", args->pairs,
                       "Point pairs for the coarse fit: lines 'x y z X Y Z' (cloud, reference)");
   command->add_flag("--rigid", args->rigid, "Keep the scale at 1 (default: estimate it)");
-  command->add_option("--overlap", args->overlap,
-                      "Share of the cloud that overlaps the reference (trimmed ICP)")
+  command
+      ->add_option("--overlap", args->overlap,
+                   "Share of the cloud that overlaps the reference (trimmed ICP)")
       ->check(CLI::Range(0.01, 1.0))
       ->capture_default_str();
   command->add_option("--max-iterations", args->iterations)->capture_default_str();
-  command->add_option("--point-to-plane", args->point_to_plane,
-                      "Point-to-plane iterations after the point-to-point ICP (0: none)")
+  command
+      ->add_option("--point-to-plane", args->point_to_plane,
+                   "Point-to-plane iterations after the point-to-point ICP (0: none)")
       ->capture_default_str();
   command->add_option("--min-scale", args->min_scale)->capture_default_str();
   command->add_option("--max-scale", args->max_scale)->capture_default_str();
@@ -161,8 +164,7 @@ void RegisterCompareCommand(CLI::App& app) {
     int min_points = 5;
   };
   auto args = std::make_shared<Args>();
-  command->add_option("--reference", args->reference, "Cloud 1 (the reference epoch)")
-      ->required();
+  command->add_option("--reference", args->reference, "Cloud 1 (the reference epoch)")->required();
   command->add_option("--compared", args->compared, "Cloud 2 (the compared epoch)")->required();
   auto* core = command->add_option("--core", args->core, "Core points file");
   auto* spacing = command->add_option("--core-spacing", args->core_spacing,
@@ -178,28 +180,30 @@ void RegisterCompareCommand(CLI::App& app) {
   auto* pd = command->add_option("--projection-diameter", args->projection_diameter,
                                  "Cylinder DIAMETER (CloudCompare's 'projection scale')");
   cr->excludes(pd);
-  auto* hl = command->add_option("--cylinder-half-length", args->half_length,
-                                 "Cylinder HALF-length");
+  auto* hl =
+      command->add_option("--cylinder-half-length", args->half_length, "Cylinder HALF-length");
   auto* md = command->add_option("--max-depth", args->max_depth,
                                  "Cylinder half-length (CloudCompare's 'max depth')");
   hl->excludes(md);
-  command->add_option("--orientation", args->orientation,
-                      "Normal orientation: +x -x +y -y +z -z origin away sensors")
+  command
+      ->add_option("--orientation", args->orientation,
+                   "Normal orientation: +x -x +y -y +z -z origin away sensors")
       ->capture_default_str();
   command->add_option("--origin", args->origin, "X,Y,Z for --orientation origin/away");
   command->add_option("--sensors", args->sensors,
                       "Sensor positions for --orientation sensors: a COLMAP model folder (its "
                       "camera centres) or a cloud file");
-  command->add_option("--registration-error", args->registration_error,
-                      "Added to the level of detection (same units as the clouds)")
+  command
+      ->add_option("--registration-error", args->registration_error,
+                   "Added to the level of detection (same units as the clouds)")
       ->capture_default_str();
   command->add_flag("--median", args->median, "Median and interquartile range instead of mean");
   command->add_flag("--single-pass", args->single_pass,
                     "Search the whole cylinder at once (no progressive extension)");
   command->add_flag("--core-normals", args->core_normals,
                     "Estimate normals on the core points instead of the reference");
-  command->add_option("--min-points", args->min_points,
-                      "Points per cylinder for a level of detection")
+  command
+      ->add_option("--min-points", args->min_points, "Points per cylinder for a level of detection")
       ->capture_default_str();
   command->add_option("--output", args->output, "Core points with the M3C2 fields (PLY, LAS, CSV)")
       ->required();
@@ -260,8 +264,8 @@ void RegisterCompareCommand(CLI::App& app) {
     } else {
       core_points = cloud1.points;
     }
-    std::fprintf(stderr, "cloud 1 %zu points, cloud 2 %zu points, %zu core points\n",
-                 cloud1.size(), cloud2.size(), core_points.size());
+    std::fprintf(stderr, "cloud 1 %zu points, cloud 2 %zu points, %zu core points\n", cloud1.size(),
+                 cloud2.size(), core_points.size());
     const PointCloud result = ComputeM3c2(cloud1, cloud2, core_points, options,
                                           Progress(MakeConsoleProgress(), CancelToken()));
     WriteCloud(args->output, result);
@@ -282,8 +286,7 @@ void RegisterCleanCommand(CLI::App& app) {
   };
   auto args = std::make_shared<Args>();
   command->add_option("--input", args->input, "Cloud to clean (LAS, PLY, text)")->required();
-  command->add_option("--output", args->output, "Cleaned cloud (format by extension)")
-      ->required();
+  command->add_option("--output", args->output, "Cleaned cloud (format by extension)")->required();
   command->add_option("--crop", args->crop, "XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX: keep inside the box");
   command->add_option("--sor", args->sor, "K,NSIGMA: statistical outlier removal");
   command->add_option("--radius", args->radius, "R,MIN: keep points with MIN neighbours in R");
@@ -299,7 +302,8 @@ void RegisterCleanCommand(CLI::App& app) {
     if (!sor.empty() && (sor[0] < 1 || sor[0] != std::floor(sor[0]) || sor[1] < 0)) {
       throw CLI::ValidationError("--sor", "K must be a positive integer and NSIGMA >= 0");
     }
-    if (!radius.empty() && (radius[0] <= 0 || radius[1] < 0 || radius[1] != std::floor(radius[1]))) {
+    if (!radius.empty() &&
+        (radius[0] <= 0 || radius[1] < 0 || radius[1] != std::floor(radius[1]))) {
       throw CLI::ValidationError("--radius", "R must be positive and MIN a count >= 0");
     }
     if (args->voxel < 0.0) throw CLI::ValidationError("--voxel", "must be positive");

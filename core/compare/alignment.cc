@@ -107,7 +107,8 @@ std::string AlignmentResult::Summary() const {
                 "RMS %.6g over %zu pairs (overlap %.1f %%), scale %.9g, rotation %.4f deg, %d "
                 "iterations, %s%s",
                 rms, pairs, 100.0 * overlap, reference_from_cloud.scale, angle, iterations,
-                converged ? "converged" : "NOT converged", scale_at_bound ? ", SCALE AT A BOUND" : "");
+                converged ? "converged" : "NOT converged",
+                scale_at_bound ? ", SCALE AT A BOUND" : "");
   return text;
 }
 
@@ -246,8 +247,7 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
                     : Eigen::Quaterniond::Identity();
     // Around the centre: x' = c + e^sigma R (x - c) + t.
     const double scale = std::exp(delta(6));
-    const Sim3d step(scale, rotation,
-                     centre - scale * (rotation * centre) + delta.segment<3>(3));
+    const Sim3d step(scale, rotation, centre - scale * (rotation * centre) + delta.segment<3>(3));
     Sim3d next = step * result.reference_from_cloud;
     if (next.scale < options.min_scale || next.scale > options.max_scale) {
       next.scale = std::clamp(next.scale, options.min_scale, options.max_scale);
@@ -278,8 +278,8 @@ Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
   options.Check();
   PZ_CHECK_GE(reference.size(), 3u);
   PZ_CHECK_GE(cloud.size(), 3u);
-  const Moments ref = MomentsOf(reference.points(),
-                                Subsample(reference.size(), options.max_points));
+  const Moments ref =
+      MomentsOf(reference.points(), Subsample(reference.size(), options.max_points));
   const Moments own = MomentsOf(cloud.points, Subsample(cloud.size(), options.max_points));
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> ref_axes(ref.covariance);
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> own_axes(own.covariance);
@@ -343,15 +343,16 @@ void ReadPointPairs(const std::filesystem::path& path, std::vector<Eigen::Vector
     if (values.empty() || line.front() == '#') continue;
     if (!numeric && cloud_points->empty() && number == 1) continue;  // A header line.
     if (!numeric || values.size() != 6) {
-      throw IoError(path, "line " + std::to_string(number) +
-                              ": expected six numbers 'x y z X Y Z' (cloud point, reference point)");
+      throw IoError(path,
+                    "line " + std::to_string(number) +
+                        ": expected six numbers 'x y z X Y Z' (cloud point, reference point)");
     }
     cloud_points->emplace_back(values[0], values[1], values[2]);
     reference_points->emplace_back(values[3], values[4], values[5]);
   }
   if (cloud_points->size() < 3) {
-    throw IoError(path, "needs at least 3 point pairs, found " +
-                            std::to_string(cloud_points->size()));
+    throw IoError(path,
+                  "needs at least 3 point pairs, found " + std::to_string(cloud_points->size()));
   }
 }
 

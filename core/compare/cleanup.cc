@@ -187,7 +187,8 @@ Indices CropPolygonFilter(const std::vector<Eigen::Vector3d>& points,
     for (size_t a = 0, b = polygon.size() - 1; a < polygon.size(); b = a++) {
       const Eigen::Vector2d& p = polygon[a];
       const Eigen::Vector2d& q = polygon[b];
-      if ((p.y() > y) != (q.y() > y) && x < (q.x() - p.x()) * (y - p.y()) / (q.y() - p.y()) + p.x()) {
+      if ((p.y() > y) != (q.y() > y) &&
+          x < (q.x() - p.x()) * (y - p.y()) / (q.y() - p.y()) + p.x()) {
         inside = !inside;
       }
     }

@@ -133,7 +133,8 @@ void WriteCloud(const fs::path& path, const PointCloud& cloud, const LasHeader* 
         return;
       }
       PointCloud renamed = cloud;
-      for (ScalarField& field : renamed.fields) std::replace(field.name.begin(), field.name.end(), ' ', '_');
+      for (ScalarField& field : renamed.fields)
+        std::replace(field.name.begin(), field.name.end(), ' ', '_');
       WritePly(path, renamed, PlyFormat::kBinaryLittleEndian);
       return;
     }

@@ -44,11 +44,22 @@ enum Attribute {
   kNir,
   kNumAttributes
 };
-constexpr const char* kAttributeNames[kNumAttributes] = {
-    "intensity", "return_number",  "number_of_returns", "scan_direction", "edge_of_flight_line",
-    "classification", "synthetic", "keypoint",        "withheld",       "overlap",
-    "scanner_channel", "scan_angle", "user_data",     "point_source_id", "gps_time",
-    "nir"};
+constexpr const char* kAttributeNames[kNumAttributes] = {"intensity",
+                                                         "return_number",
+                                                         "number_of_returns",
+                                                         "scan_direction",
+                                                         "edge_of_flight_line",
+                                                         "classification",
+                                                         "synthetic",
+                                                         "keypoint",
+                                                         "withheld",
+                                                         "overlap",
+                                                         "scanner_channel",
+                                                         "scan_angle",
+                                                         "user_data",
+                                                         "point_source_id",
+                                                         "gps_time",
+                                                         "nir"};
 using Attributes = std::array<double, kNumAttributes>;
 
 // Where the optional parts of a point record are, by format (-1: absent).
@@ -163,9 +174,9 @@ unsigned Bits(const Attributes& a, Attribute attribute, unsigned max) {
 void Encode(const Attributes& a, const Layout& layout, char* record) {
   Store<uint16_t>(record + 12, static_cast<uint16_t>(Bits(a, kIntensity, 65535)));
   if (layout.legacy) {
-    record[14] = static_cast<char>(Bits(a, kReturnNumber, 7) | Bits(a, kNumberOfReturns, 7) << 3 |
-                                   Bits(a, kScanDirection, 1) << 6 |
-                                   Bits(a, kEdgeOfFlightLine, 1) << 7);
+    record[14] =
+        static_cast<char>(Bits(a, kReturnNumber, 7) | Bits(a, kNumberOfReturns, 7) << 3 |
+                          Bits(a, kScanDirection, 1) << 6 | Bits(a, kEdgeOfFlightLine, 1) << 7);
     record[15] = static_cast<char>(Bits(a, kClassification, 31) | Bits(a, kSynthetic, 1) << 5 |
                                    Bits(a, kKeypoint, 1) << 6 | Bits(a, kWithheld, 1) << 7);
     const double angle = std::round(a[kScanAngle]);
@@ -175,11 +186,10 @@ void Encode(const Attributes& a, const Layout& layout, char* record) {
     Store<uint16_t>(record + 18, static_cast<uint16_t>(Bits(a, kPointSourceId, 65535)));
   } else {
     record[14] = static_cast<char>(Bits(a, kReturnNumber, 15) | Bits(a, kNumberOfReturns, 15) << 4);
-    record[15] = static_cast<char>(Bits(a, kSynthetic, 1) | Bits(a, kKeypoint, 1) << 1 |
-                                   Bits(a, kWithheld, 1) << 2 | Bits(a, kOverlap, 1) << 3 |
-                                   Bits(a, kScannerChannel, 3) << 4 |
-                                   Bits(a, kScanDirection, 1) << 6 |
-                                   Bits(a, kEdgeOfFlightLine, 1) << 7);
+    record[15] = static_cast<char>(
+        Bits(a, kSynthetic, 1) | Bits(a, kKeypoint, 1) << 1 | Bits(a, kWithheld, 1) << 2 |
+        Bits(a, kOverlap, 1) << 3 | Bits(a, kScannerChannel, 3) << 4 |
+        Bits(a, kScanDirection, 1) << 6 | Bits(a, kEdgeOfFlightLine, 1) << 7);
     record[16] = static_cast<char>(Bits(a, kClassification, 255));
     record[17] = static_cast<char>(Bits(a, kUserData, 255));
     const double steps = std::round(a[kScanAngle] / kScanAngleUnit);
@@ -196,7 +206,8 @@ void Encode(const Attributes& a, const Layout& layout, char* record) {
 // One field of the extra bytes of a record, as an extra bytes descriptor describes it.
 struct ExtraField {
   std::string name;
-  int type = 0;  // 1-10: uchar, char, ushort, short, ulong, long, ulonglong, longlong, float, double.
+  int type =
+      0;  // 1-10: uchar, char, ushort, short, ulong, long, ulonglong, longlong, float, double.
   size_t offset = 0;  // In the record.
   double scale = 1.0;
   double add = 0.0;
@@ -317,8 +328,8 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
   }
   if (format_byte > 10) throw fail("unknown point data format " + std::to_string(format_byte));
   header.point_format = format_byte;
-  const size_t min_header =
-      header.version_minor >= 4 ? kHeaderSize14
+  const size_t min_header = header.version_minor >= 4
+                                ? kHeaderSize14
                                 : (header.version_minor == 3 ? kHeaderSize13 : kHeaderSize12);
   if (header_size < min_header || header_size > file.size()) {
     throw fail("header size " + std::to_string(header_size) + " is wrong for LAS 1." +
@@ -379,8 +390,8 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
     vlr.data.assign(h + pos, length);
     pos += length;
     if (vlr.user_id == kSpecUserId && vlr.record_id == kExtraBytesRecordId) {
-      extra_fields = ParseExtraBytes(path, vlr.data, extra_bytes, layout.size,
-                                     &header.skipped_extra_bytes);
+      extra_fields =
+          ParseExtraBytes(path, vlr.data, extra_bytes, layout.size, &header.skipped_extra_bytes);
       has_descriptor = true;
     } else {
       header.vlrs.push_back(std::move(vlr));
@@ -392,8 +403,7 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
   cloud.points.resize(count);
   std::array<std::vector<double>, kNumAttributes> attributes;
   for (auto& values : attributes) values.resize(count);
-  std::vector<std::vector<double>> extra_values(extra_fields.size(),
-                                                std::vector<double>(count));
+  std::vector<std::vector<double>> extra_values(extra_fields.size(), std::vector<double>(count));
   std::vector<std::array<uint16_t, 3>> rgb16(layout.rgb >= 0 ? count : 0);
   Attributes decoded{};
   for (uint64_t i = 0; i < count; ++i) {
@@ -419,8 +429,8 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
     cloud.colors.resize(count);
     for (uint64_t i = 0; i < count; ++i) {
       for (int c = 0; c < 3; ++c) {
-        cloud.colors[i][c] = static_cast<uint8_t>(header.colors_16bit ? rgb16[i][c] >> 8
-                                                                      : rgb16[i][c]);
+        cloud.colors[i][c] =
+            static_cast<uint8_t>(header.colors_16bit ? rgb16[i][c] >> 8 : rgb16[i][c]);
       }
     }
   }
@@ -498,8 +508,8 @@ void WriteLas(const fs::path& path, const PointCloud& cloud, const LasWriteOptio
       max = max.cwiseMax(p);
     }
   }
-  Eigen::Vector3d offset = options.offset.value_or(
-      ((min / 1000.0).array().floor() * 1000.0).matrix());
+  Eigen::Vector3d offset =
+      options.offset.value_or(((min / 1000.0).array().floor() * 1000.0).matrix());
   Eigen::Vector3d scale = options.scale;
   constexpr double kIntRange = 2147483000.0;
   for (int k = 0; k < 3; ++k) {
@@ -575,8 +585,9 @@ void WriteLas(const fs::path& path, const PointCloud& cloud, const LasWriteOptio
   for (uint64_t i = 0; i < count; ++i) {
     char* record = h + point_offset + i * record_length;
     for (int k = 0; k < 3; ++k) {
-      Store<int32_t>(record + 4 * k, static_cast<int32_t>(std::llround(
-                                         (cloud.points[i][k] - offset[k]) / scale[k])));
+      Store<int32_t>(
+          record + 4 * k,
+          static_cast<int32_t>(std::llround((cloud.points[i][k] - offset[k]) / scale[k])));
     }
     for (int a = 0; a < kNumAttributes; ++a) {
       values[a] = fields[a] != nullptr ? fields[a]->values[i] : 0.0;

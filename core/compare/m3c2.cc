@@ -177,8 +177,7 @@ void GatherCylinder(const SpatialIndex& index, const Eigen::Vector3d& point,
 }
 
 // The statistic of one cloud's cylinder, with CloudCompare's progressive search when set.
-Statistic CylinderStatistic(std::vector<double>& along, const M3c2Options& options,
-                            size_t* count) {
+Statistic CylinderStatistic(std::vector<double>& along, const M3c2Options& options, size_t* count) {
   if (!options.progressive || along.empty()) {
     *count = along.size();
     return ComputeStatistic(along, options.median);
@@ -210,9 +209,12 @@ Statistic CylinderStatistic(std::vector<double>& along, const M3c2Options& optio
 
 NormalOrientation ParseNormalOrientation(const std::string& text) {
   static const std::pair<const char*, NormalOrientation> kNames[] = {
-      {"+x", NormalOrientation::kPlusX},   {"-x", NormalOrientation::kMinusX},
-      {"+y", NormalOrientation::kPlusY},   {"-y", NormalOrientation::kMinusY},
-      {"+z", NormalOrientation::kPlusZ},   {"-z", NormalOrientation::kMinusZ},
+      {"+x", NormalOrientation::kPlusX},
+      {"-x", NormalOrientation::kMinusX},
+      {"+y", NormalOrientation::kPlusY},
+      {"-y", NormalOrientation::kMinusY},
+      {"+z", NormalOrientation::kPlusZ},
+      {"-z", NormalOrientation::kMinusZ},
       {"origin", NormalOrientation::kTowardsOrigin},
       {"away", NormalOrientation::kAwayFromOrigin},
       {"sensors", NormalOrientation::kTowardsSensors}};
@@ -290,7 +292,7 @@ PointCloud ComputeM3c2(const PointCloud& cloud1, const PointCloud& cloud2,
       const auto min_points = static_cast<size_t>(options.min_points_for_stats);
       if (n1 >= min_points && n2 >= min_points) {
         const double lod = 1.96 * (std::sqrt(s1.spread * s1.spread / static_cast<double>(n1) +
-                                              s2.spread * s2.spread / static_cast<double>(n2)) +
+                                             s2.spread * s2.spread / static_cast<double>(n2)) +
                                    options.registration_error);
         uncertainty[i] = lod;
         significant[i] = std::abs(distance[i]) > lod ? 1.0 : 0.0;

@@ -41,9 +41,9 @@ enum class NormalOrientation {
   kMinusY,
   kPlusZ,
   kMinusZ,
-  kTowardsOrigin,    // Towards `origin`.
-  kAwayFromOrigin,   // Away from `origin`.
-  kTowardsSensors,   // Towards the nearest of `sensors` (e.g. Piazza's camera centres).
+  kTowardsOrigin,   // Towards `origin`.
+  kAwayFromOrigin,  // Away from `origin`.
+  kTowardsSensors,  // Towards the nearest of `sensors` (e.g. Piazza's camera centres).
 };
 
 // "+x", "-x", ..., "-z", "origin", "away", "sensors"; throws CheckError for anything else.
@@ -77,8 +77,8 @@ PointCloud ComputeM3c2(const PointCloud& cloud1, const PointCloud& cloud2,
 
 struct M3c2Summary {
   size_t core_points = 0;
-  size_t valid = 0;        // Finite distance.
-  size_t with_lod = 0;     // Finite uncertainty.
+  size_t valid = 0;     // Finite distance.
+  size_t with_lod = 0;  // Finite uncertainty.
   size_t significant = 0;
   double mean = 0.0, std = 0.0, median = 0.0, min = 0.0, max = 0.0;
   double mean_lod = 0.0;

@@ -18,8 +18,7 @@ pcl::PointXYZ ToPcl(const Eigen::Vector3d& point, const Eigen::Vector3d& shift) 
 
 }  // namespace
 
-SpatialIndex::SpatialIndex(const std::vector<Eigen::Vector3d>& points,
-                           const Eigen::Vector3d& shift)
+SpatialIndex::SpatialIndex(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& shift)
     : points_(points), shift_(shift), tree_(std::make_unique<Tree>()) {
   if (points.empty()) return;
   auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>();

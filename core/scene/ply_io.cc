@@ -520,11 +520,11 @@ void WritePly(const fs::path& path, const PointCloud& cloud, PlyFormat format,
   // else as double (GPS times, large counts).
   std::vector<bool> wide(cloud.fields.size(), false);
   for (size_t f = 0; f < cloud.fields.size(); ++f) {
-    wide[f] = std::any_of(cloud.fields[f].values.begin(), cloud.fields[f].values.end(),
-                          [](double v) { return static_cast<double>(static_cast<float>(v)) != v &&
-                                                !std::isnan(v); });
-    out += std::string("property ") + (wide[f] ? "double " : "float ") + cloud.fields[f].name +
-           "\n";
+    wide[f] = std::any_of(
+        cloud.fields[f].values.begin(), cloud.fields[f].values.end(),
+        [](double v) { return static_cast<double>(static_cast<float>(v)) != v && !std::isnan(v); });
+    out +=
+        std::string("property ") + (wide[f] ? "double " : "float ") + cloud.fields[f].name + "\n";
   }
   out += "end_header\n";
 

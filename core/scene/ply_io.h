@@ -18,8 +18,9 @@ enum class PlyFormat { kAscii, kBinaryLittleEndian };
 PointCloud ReadPly(const std::filesystem::path& path);
 
 // Writes x, y, z as double (or float when `float_coordinates`), normals as float, colours as
-// uchar, scalar fields as float (as double when a value would not survive float), atomically (see WriteFileAtomic). Throws CheckError for an
-// inconsistent cloud and IoError when the file cannot be written.
+// uchar, scalar fields as float (as double when a value would not survive float), atomically (see
+// WriteFileAtomic). Throws CheckError for an inconsistent cloud and IoError when the file cannot be
+// written.
 void WritePly(const std::filesystem::path& path, const PointCloud& cloud, PlyFormat format,
               bool float_coordinates = false);
 

@@ -30,7 +30,8 @@ namespace {
 namespace fs = std::filesystem;
 
 fs::path TempPath(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("piazza_compare_test_" + std::to_string(getpid()));
+  const fs::path dir =
+      fs::temp_directory_path() / ("piazza_compare_test_" + std::to_string(getpid()));
   fs::create_directories(dir);
   return dir / name;
 }
@@ -104,8 +105,7 @@ TEST(M3c2Test, TwoNoisyPlanesATenthApartGiveATenthWithTheSampleLevelOfDetection)
     EXPECT_GT(result.normals[i].z(), 0.99f);   // Oriented +Z.
     EXPECT_EQ(significant[i], 1.0);
     // The level of detection is the formula applied to the reported samples.
-    const double expected =
-        1.96 * std::sqrt(s1[i] * s1[i] / n1[i] + s2[i] * s2[i] / n2[i]);
+    const double expected = 1.96 * std::sqrt(s1[i] * s1[i] / n1[i] + s2[i] * s2[i] / n2[i]);
     EXPECT_NEAR(lod[i], expected, 1e-12) << i;
     EXPECT_NEAR(s1[i], 0.01, 0.004) << i;
   }
@@ -228,8 +228,8 @@ TEST(M3c2Test, MultiScaleNormalsPickThePlanarScale) {
   options.normal_radii = {0.15, 0.5, 1.0};
   options.cylinder_radius = 0.2;
   options.cylinder_half_length = 0.5;
-  const PointCloud result = ComputeM3c2(cloud, cloud, {tilt * Eigen::Vector3d(0.5, 0.5, 0)},
-                                        options);
+  const PointCloud result =
+      ComputeM3c2(cloud, cloud, {tilt * Eigen::Vector3d(0.5, 0.5, 0)}, options);
   const Eigen::Vector3d expected = tilt * Eigen::Vector3d::UnitZ();
   EXPECT_GT(std::abs(result.normals[0].cast<double>().dot(expected)), 0.999);
   EXPECT_NEAR(Field(result, "M3C2 distance")[0], 0.0, 1e-9);  // A cloud against itself.
@@ -309,8 +309,9 @@ TEST(AlignmentTest, IcpWithScaleRecoversAKnownSimilarityAtThirtyPercentOverlap) 
   const PointCloud reference = TerrainPatch(0.0, 10.0, 0.05, 0.002, 12);
   // The cloud covers x in [7, 17]: 30 % of each cloud overlaps the other.
   PointCloud cloud = TerrainPatch(7.0, 17.0, 0.07, 0.002, 13);
-  const Sim3d truth(1.7, Eigen::Quaterniond(Eigen::AngleAxisd(
-                             20.0 * M_PI / 180.0, Eigen::Vector3d(0.3, -0.5, 1.0).normalized())),
+  const Sim3d truth(1.7,
+                    Eigen::Quaterniond(Eigen::AngleAxisd(
+                        20.0 * M_PI / 180.0, Eigen::Vector3d(0.3, -0.5, 1.0).normalized())),
                     Eigen::Vector3d(12.0, -4.0, 2.5));
   // The cloud lives in its own frame: x_cloud = truth^-1 * x_ref.
   TransformCloud(truth.Inverse(), &cloud);
@@ -318,8 +319,8 @@ TEST(AlignmentTest, IcpWithScaleRecoversAKnownSimilarityAtThirtyPercentOverlap) 
   std::mt19937 rng(14);
   std::normal_distribution<double> click(0.0, 0.05);
   std::vector<Eigen::Vector3d> picked_cloud, picked_reference;
-  for (const Eigen::Vector2d& xy : {Eigen::Vector2d(7.5, 1.0), Eigen::Vector2d(9.5, 5.0),
-                                   Eigen::Vector2d(8.0, 9.0)}) {
+  for (const Eigen::Vector2d& xy :
+       {Eigen::Vector2d(7.5, 1.0), Eigen::Vector2d(9.5, 5.0), Eigen::Vector2d(8.0, 9.0)}) {
     const Eigen::Vector3d p(xy.x(), xy.y(), Terrain(xy.x(), xy.y()));
     picked_reference.push_back(p + Eigen::Vector3d(click(rng), click(rng), click(rng)));
     picked_cloud.push_back(truth.Inverse() * p);
@@ -360,8 +361,9 @@ TEST(AlignmentTest, IcpWithScaleRecoversAKnownSimilarityAtThirtyPercentOverlap) 
 TEST(AlignmentTest, MomentsThenIcpRecoverAFullOverlapWithoutPairs) {
   const PointCloud reference = TerrainPatch(0.0, 10.0, 0.08, 0.002, 15);
   PointCloud cloud = TerrainPatch(0.0, 10.0, 0.1, 0.002, 16);
-  const Sim3d truth(0.6, Eigen::Quaterniond(Eigen::AngleAxisd(2.5, Eigen::Vector3d(0.2, 0.1, 1.0).normalized())),
-                    Eigen::Vector3d(-3.0, 8.0, 1.0));
+  const Sim3d truth(
+      0.6, Eigen::Quaterniond(Eigen::AngleAxisd(2.5, Eigen::Vector3d(0.2, 0.1, 1.0).normalized())),
+      Eigen::Vector3d(-3.0, 8.0, 1.0));
   TransformCloud(truth.Inverse(), &cloud);
   const SpatialIndex index(reference.points, Eigen::Vector3d::Zero());
   IcpOptions options;
@@ -400,11 +402,10 @@ PointCloud LasCloud(size_t count, const Eigen::Vector3d& origin, bool colors) {
   PointCloud cloud;
   for (size_t i = 0; i < count; ++i) {
     // On the millimetre grid, so the round trip is exact.
-    cloud.points.push_back(origin + (Eigen::Vector3d(coord(rng), coord(rng), coord(rng)) * 1000.0)
-                                        .array()
-                                        .round()
-                                        .matrix() /
-                                        1000.0);
+    cloud.points.push_back(
+        origin +
+        (Eigen::Vector3d(coord(rng), coord(rng), coord(rng)) * 1000.0).array().round().matrix() /
+            1000.0);
     if (colors) {
       cloud.colors.push_back({static_cast<uint8_t>(i % 256), static_cast<uint8_t>(3 * i % 256),
                               static_cast<uint8_t>(255 - i % 256)});
@@ -437,8 +438,8 @@ void ExpectSamePoints(const PointCloud& expected, const PointCloud& actual, doub
 TEST(LasIoTest, EveryPointFormatRoundTripsItsAttributes) {
   const Eigen::Vector3d utm(512345.0, 5412345.0, 300.0);  // Georeferenced: mm must survive.
   for (int format = 0; format <= 10; ++format) {
-    const bool colors = format == 2 || format == 3 || format == 5 || format == 7 ||
-                        format == 8 || format == 10;
+    const bool colors =
+        format == 2 || format == 3 || format == 5 || format == 7 || format == 8 || format == 10;
     const bool gps = format != 0 && format != 2;
     PointCloud cloud = LasCloud(500, utm, colors);
     if (!gps) cloud.fields.erase(cloud.fields.begin() + 4);
@@ -542,7 +543,7 @@ TEST(LasIoTest, DamagedAndUnsupportedFilesGiveClearErrors) {
   header_size[94] = 10;
   header_size[95] = 0;
   expect_error(header_size, "header_size.las", "header size");
-  expect_error(std::string(bytes.begin(), bytes.begin() + 227) , "no_points.las", "");
+  expect_error(std::string(bytes.begin(), bytes.begin() + 227), "no_points.las", "");
   // Every single-byte corruption of the header either reads a consistent cloud or throws.
   for (size_t offset = 0; offset < 227; ++offset) {
     std::string damaged = bytes;
