@@ -57,6 +57,7 @@ if(PIAZZA_BUILD_TESTS)
 endif()
 
 find_program(PIAZZA_COLMAP_EXECUTABLE colmap)
+find_program(PIAZZA_CLOUDCOMPARE_EXECUTABLE CloudCompare)
 
 # The shared datasets live beside the project (../shared/datasets); tests skip cleanly
 # when the folder is absent.

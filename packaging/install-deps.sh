@@ -21,7 +21,7 @@ packages=(
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
   # peers and test tools
-  colmap xvfb xauth openssl
+  colmap cloudcompare xvfb xauth openssl
 )
 
 missing=()

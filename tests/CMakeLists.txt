@@ -18,6 +18,8 @@ piazza_add_gtest(compare_test
   SOURCES compare/compare_test.cc
   LIBS piazza_compare
   LABELS unit)
+target_compile_definitions(compare_test PRIVATE
+  PIAZZA_CLOUDCOMPARE_EXECUTABLE="${PIAZZA_CLOUDCOMPARE_EXECUTABLE}")
 piazza_add_gtest(synthetic_test
   SOURCES synthetic/synthetic_test.cc
   LIBS piazza_synthetic opencv_features2d opencv_imgcodecs

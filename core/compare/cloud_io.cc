@@ -5,6 +5,7 @@
 #include <charconv>
 #include <cmath>
 #include <string>
+#include <string_view>
 
 #include "core/scene/ply_io.h"
 #include "core/util/check.h"
@@ -14,6 +15,9 @@ namespace piazza {
 namespace {
 
 namespace fs = std::filesystem;
+
+// CloudCompare loads a PLY property as a scalar field only with this prefix.
+constexpr std::string_view kPlyFieldPrefix = "scalar_";
 
 std::string LowerExtension(const fs::path& path) {
   std::string ext = path.extension().string();
@@ -108,6 +112,11 @@ CloudFile ReadCloudFile(const fs::path& path) {
       break;
     case CloudFormat::kPly:
       file.cloud = ReadPly(path);
+      for (ScalarField& field : file.cloud.fields) {
+        if (field.name.starts_with(kPlyFieldPrefix) && field.name.size() > kPlyFieldPrefix.size()) {
+          field.name.erase(0, kPlyFieldPrefix.size());
+        }
+      }
       break;
     case CloudFormat::kText:
       file.cloud = ReadXyz(path);
@@ -125,16 +134,16 @@ void WriteCloud(const fs::path& path, const PointCloud& cloud, const LasHeader* 
       WriteLas(path, cloud, las != nullptr ? LasWriteOptionsLike(*las) : LasWriteOptions{});
       return;
     case CloudFormat::kPly: {
-      const bool spaced = std::any_of(cloud.fields.begin(), cloud.fields.end(), [](const auto& f) {
-        return f.name.find(' ') != std::string::npos;
-      });
-      if (!spaced) {
-        WritePly(path, cloud, PlyFormat::kBinaryLittleEndian);
-        return;
-      }
-      PointCloud renamed = cloud;
-      for (ScalarField& field : renamed.fields)
+      // CloudCompare's PLY convention: scalar fields as "scalar_NAME", spaces as '_'.
+      PointCloud renamed;
+      renamed.points = cloud.points;  // A copy: clouds are written once per command.
+      renamed.normals = cloud.normals;
+      renamed.colors = cloud.colors;
+      renamed.fields = cloud.fields;
+      for (ScalarField& field : renamed.fields) {
         std::replace(field.name.begin(), field.name.end(), ' ', '_');
+        field.name.insert(0, kPlyFieldPrefix);
+      }
       WritePly(path, renamed, PlyFormat::kBinaryLittleEndian);
       return;
     }

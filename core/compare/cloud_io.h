@@ -33,8 +33,10 @@ struct CloudFile {
 CloudFile ReadCloudFile(const std::filesystem::path& path);
 PointCloud ReadCloud(const std::filesystem::path& path);
 
-// Writes by extension, atomically: PLY binary with double coordinates (field names with
-// spaces get underscores: "M3C2 distance" -> "M3C2_distance", as CloudCompare writes them),
+// Reading a PLY drops CloudCompare's "scalar_" prefix from field names.
+//
+// Writes by extension, atomically: PLY binary with double coordinates and fields named as
+// CloudCompare writes and reads them ("M3C2 distance" -> "scalar_M3C2_distance"),
 // LAS (like `las` when given: same format, scale, offset and coordinate system records),
 // or CSV text with a header line (x,y,z[,red,green,blue][,nx,ny,nz],fields...; NaN as
 // "nan").

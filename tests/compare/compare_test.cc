@@ -13,6 +13,7 @@
 #include <fstream>
 #include <numeric>
 #include <random>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -269,6 +270,76 @@ TEST(M3c2Test, SharedPlanesDatasetShowsATenthDown) {
   EXPECT_NEAR(summary.median, -0.100, 0.003);
   EXPECT_LT(summary.max - summary.min, 0.02);
   EXPECT_GT(summary.significant, cloud1.size() * 9 / 10);
+}
+
+// Splits a CSV line at commas.
+std::vector<std::string> SplitCsv(const std::string& line) {
+  std::vector<std::string> cells;
+  size_t start = 0;
+  while (start <= line.size()) {
+    const size_t end = std::min(line.find(',', start), line.size());
+    cells.push_back(line.substr(start, end - start));
+    start = end + 1;
+  }
+  return cells;
+}
+
+TEST(CloudCompareInteropTest, CloudCompareReadsTheM3c2FieldsOfPiazzasPly) {
+  const std::string cloudcompare = PIAZZA_CLOUDCOMPARE_EXECUTABLE;
+  if (cloudcompare.empty() || cloudcompare.ends_with("NOTFOUND")) {
+    GTEST_SKIP() << "CloudCompare is not installed";
+  }
+  const PointCloud cloud1 = NoisyPlane(2.0, 0.1, 0.0, 0.005, 21);
+  const PointCloud cloud2 = NoisyPlane(2.0, 0.1, 0.05, 0.005, 22);
+  std::vector<Eigen::Vector3d> core = {{0, 0, 0}, {1, 1, 0}, {-1, 0.5, 0}, {30, 30, 0}};
+  M3c2Options options = PlaneOptions();
+  const PointCloud result = ComputeM3c2(cloud1, cloud2, core, options);
+  const fs::path dir = TempPath("cloudcompare");
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  WriteCloud(dir / "m3c2.ply", result);
+  const std::string command = "cd '" + dir.string() + "' && QT_QPA_PLATFORM=offscreen '" +
+                              cloudcompare +
+                              "' -SILENT -AUTO_SAVE OFF -O m3c2.ply -C_EXPORT_FMT ASC -PREC 12 "
+                              "-SEP COMMA -ADD_HEADER -SAVE_CLOUDS > cloudcompare.log 2>&1";
+  ASSERT_EQ(std::system(command.c_str()), 0) << ReadFileToString(dir / "cloudcompare.log");
+  fs::path exported;
+  for (const auto& entry : fs::directory_iterator(dir)) {
+    if (entry.path().extension() == ".asc") exported = entry.path();
+  }
+  ASSERT_FALSE(exported.empty()) << ReadFileToString(dir / "cloudcompare.log");
+  std::istringstream lines(ReadFileToString(exported));
+  std::string line;
+  ASSERT_TRUE(std::getline(lines, line));
+  ASSERT_TRUE(line.starts_with("//"));
+  const std::vector<std::string> header = SplitCsv(line.substr(2));
+  // CloudCompare shows "scalar_M3C2_distance" as "M3C2 distance", as its plugin names it.
+  const auto column = [&](const std::string& name) {
+    const auto it = std::find(header.begin(), header.end(), name);
+    EXPECT_NE(it, header.end()) << name << " not in " << line;
+    return static_cast<size_t>(it - header.begin());
+  };
+  const size_t distance = column("M3C2 distance");
+  const size_t uncertainty = column("distance uncertainty");
+  const size_t count1 = column("Npoints cloud1");
+  column("significant change");
+  column("STD cloud2");
+  const auto& ours = Field(result, "M3C2 distance");
+  const auto& our_lod = Field(result, "distance uncertainty");
+  const auto& our_count = Field(result, "Npoints_cloud1");
+  for (size_t i = 0; i < core.size(); ++i) {
+    ASSERT_TRUE(std::getline(lines, line)) << "row " << i;
+    const std::vector<std::string> cells = SplitCsv(line);
+    ASSERT_EQ(cells.size(), header.size());
+    EXPECT_NEAR(std::stod(cells[0]), core[i].x(), 1e-6);
+    const auto same = [](double a, double b) {
+      return (std::isnan(a) && std::isnan(b)) || std::abs(a - b) <= 1e-6 * (1 + std::abs(b));
+    };
+    EXPECT_TRUE(same(std::stod(cells[distance]), ours[i])) << i << ": " << line;
+    EXPECT_TRUE(same(std::stod(cells[uncertainty]), our_lod[i])) << i << ": " << line;
+    EXPECT_EQ(std::stod(cells[count1]), our_count[i]) << i;
+  }
+  fs::remove_all(dir);
 }
 
 // A terrain with bumps of several sizes, so that no shift or rotation of it fits itself.
@@ -583,9 +654,11 @@ TEST(CloudIoTest, TextCloudsWithQuotedHeadersAndEmptyOrNaNInput) {
   const PointCloud back = ReadCloud(out);
   EXPECT_TRUE(std::isnan(back.FindField("M3C2 distance")->values[0]));
   EXPECT_EQ(back.FindField("M3C2 distance")->values[1], -0.1);
-  // PLY gets CloudCompare's underscores.
+  // PLY gets CloudCompare's prefix and underscores; the prefix goes on reading.
   const fs::path ply = TempPath("out.ply");
   WriteCloud(ply, result);
+  EXPECT_NE(ReadFileToString(ply).find("property double scalar_M3C2_distance\n"),
+            std::string::npos);
   EXPECT_NE(ReadCloud(ply).FindField("M3C2_distance"), nullptr);
 
   WriteFileAtomic(csv, "x,y,z\n");
