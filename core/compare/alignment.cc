@@ -361,7 +361,7 @@ std::string FormatMatrix(const Eigen::Matrix4d& matrix) {
   char number[64];
   for (int r = 0; r < 4; ++r) {
     for (int c = 0; c < 4; ++c) {
-      std::snprintf(number, sizeof(number), "%.12f", matrix(r, c));
+      std::snprintf(number, sizeof(number), "%.12f", matrix(r, c) + 0.0);  // + 0.0: no -0.
       text += number;
       text += c < 3 ? " " : "\n";
     }

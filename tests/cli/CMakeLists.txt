@@ -52,3 +52,11 @@ add_test(NAME cli.default_demo
           PIAZZA_DATA=${CMAKE_CURRENT_BINARY_DIR}/default_data $<TARGET_FILE:piazza>)
 set_tests_properties(cli.default_demo PROPERTIES LABELS cli TIMEOUT 600
                      PASS_REGULAR_EXPRESSION "registered images: (5[0-9]|60), from 3 devices")
+
+# align, compare and clean with relative paths, and their refusals of bad input.
+add_test(NAME cli.compare_tools
+  COMMAND ${CMAKE_COMMAND}
+          -DPIAZZA=$<TARGET_FILE:piazza>
+          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/compare_tools
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/compare_tools.cmake)
+set_tests_properties(cli.compare_tools PROPERTIES LABELS cli TIMEOUT 300)
