@@ -14,6 +14,7 @@
 #include "core/geometry/similarity.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
+#include "core/util/logging.h"
 #include "core/util/thread_pool.h"
 
 namespace piazza {
@@ -170,6 +171,13 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     result.overlap = static_cast<double>(within) / static_cast<double>(subset.size());
   };
 
+  // Point-to-point pairs converge slowly near the end; when point-to-plane iterations
+  // follow, they take over once the RMS settles to 0.1 %.
+  const bool handover = options.point_to_plane_iterations > 0;
+  const double point_rms_tolerance =
+      handover ? std::max(options.rms_tolerance, 1e-3) : options.rms_tolerance;
+  const double point_parameter_tolerance =
+      handover ? std::max(options.parameter_tolerance, 1e-3) : options.parameter_tolerance;
   for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
     progress.ThrowIfCancelled();
     order.resize(subset.size());
@@ -201,13 +209,19 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     progress.Advance();
     const double rms_change = std::abs(previous_rms - result.rms) / std::max(result.rms, 1e-300);
     previous_rms = result.rms;
-    if (change < options.parameter_tolerance || rms_change < options.rms_tolerance) {
+    spdlog::debug("ICP point-to-point {}: RMS {:.6g}, scale {:.9g}, change {:.3g}", iteration,
+                  result.rms, next.scale, change);
+    if (change < point_parameter_tolerance || rms_change < point_rms_tolerance) {
       result.converged = true;
       break;
     }
   }
   if (options.point_to_plane_iterations > 0) result.converged = false;  // Decided below.
   Sim3d two_back = result.reference_from_cloud;
+  std::vector<Eigen::Vector3d> reference_normals(
+      options.point_to_plane_iterations > 0 ? reference.size() : 0);
+  std::vector<char> has_normal(reference_normals.size(), 0);
+  std::vector<size_t> missing;
 
   // Point-to-plane refinement (linearised, Gauss-Newton) with the same degrees of freedom:
   // point-to-point pairs between two samplings of a surface are biased by the spacing of
@@ -217,10 +231,19 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     progress.ThrowIfCancelled();
     order.resize(subset.size());
     match(result.reference_from_cloud);
-    std::vector<Eigen::Vector3d> normals(order.size());
-    ThreadPool::Shared().ParallelFor(0, order.size(), [&](size_t k) {
-      normals[k] =
-          NormalAt(reference, reference.points()[nearest[order[k]]], options.normal_neighbors);
+    // Normals of the reference points paired for the first time (the pairs change little
+    // from one iteration to the next).
+    missing.clear();
+    for (const size_t i : order) {
+      const auto r = static_cast<size_t>(nearest[i]);
+      if (!has_normal[r]) {
+        has_normal[r] = 1;
+        missing.push_back(r);
+      }
+    }
+    ThreadPool::Shared().ParallelFor(0, missing.size(), [&](size_t m) {
+      reference_normals[missing[m]] =
+          NormalAt(reference, reference.points()[missing[m]], options.normal_neighbors);
     });
     const Eigen::Vector3d centre = result.reference_from_cloud * moments.centroid;
     constexpr int kMaxDof = 7;  // Rotation, translation, log scale.
@@ -228,7 +251,7 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     Eigen::Matrix<double, kMaxDof, kMaxDof> lhs = Eigen::Matrix<double, kMaxDof, kMaxDof>::Zero();
     Eigen::Matrix<double, kMaxDof, 1> rhs = Eigen::Matrix<double, kMaxDof, 1>::Zero();
     for (size_t k = 0; k < order.size(); ++k) {
-      const Eigen::Vector3d& n = normals[k];
+      const Eigen::Vector3d& n = reference_normals[static_cast<size_t>(nearest[order[k]])];
       if (n.isZero()) continue;
       const Eigen::Vector3d p = moved[order[k]] - centre;
       const Eigen::Vector3d q = reference.points()[nearest[order[k]]] - centre;
@@ -259,6 +282,8 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     result.reference_from_cloud = next;
     result.iterations += 1;
     progress.Advance();
+    spdlog::debug("ICP point-to-plane {}: RMS {:.6g}, scale {:.9g}, change {:.3g}", iteration,
+                  result.rms, next.scale, change);
     // Converged, or alternating between two sets of pairs that fit equally well.
     const double cycle = ParameterChange(next, two_back, moments.centroid, extent);
     two_back = previous;
@@ -288,19 +313,20 @@ Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
     scale = std::sqrt(ref.covariance.trace() / own.covariance.trace());
     scale = std::clamp(scale, options.min_scale, options.max_scale);
   }
-  IcpOptions quick = options;
-  quick.max_iterations = 15;
-  quick.point_to_plane_iterations = 0;
-  quick.max_points = std::min<size_t>(options.max_points, 2000);
   // The principal axes fix the frame up to their signs and, for a cloud whose two largest
   // extents are alike (a square terrain patch), up to a turn about the smallest axis: try
-  // 12 turns about it, each with the smallest axis up and down, a short ICP each.
+  // 12 turns about it, each with the smallest axis up and down. Each candidate gets a very
+  // short ICP on few points (queries far from the surface are the expensive ones), the
+  // three best a longer one.
   Eigen::Matrix3d own_basis = own_axes.eigenvectors();  // Columns: smallest axis first.
   Eigen::Matrix3d ref_basis = ref_axes.eigenvectors();
   if (own_basis.determinant() < 0) own_basis.col(2) *= -1.0;
   if (ref_basis.determinant() < 0) ref_basis.col(2) *= -1.0;
-  Sim3d best;
-  double best_rms = std::numeric_limits<double>::infinity();
+  IcpOptions screen = options;
+  screen.max_iterations = 6;
+  screen.point_to_plane_iterations = 0;
+  screen.max_points = std::min<size_t>(options.max_points, 500);
+  std::vector<AlignmentResult> trials;
   constexpr int kTurns = 12;
   for (const double flip : {0.0, M_PI}) {
     for (int turn = 0; turn < kTurns; ++turn) {
@@ -310,11 +336,23 @@ Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
               .toRotationMatrix();
       const Eigen::Quaterniond q(Eigen::Matrix3d(ref_basis * in_axes * own_basis.transpose()));
       const Sim3d candidate(scale, q.normalized(), ref.centroid - scale * (q * own.centroid));
-      const AlignmentResult trial = AlignIcp(reference, cloud, candidate, quick);
-      if (trial.rms < best_rms) {
-        best_rms = trial.rms;
-        best = trial.reference_from_cloud;
-      }
+      trials.push_back(AlignIcp(reference, cloud, candidate, screen));
+    }
+  }
+  constexpr size_t kRefined = 3;
+  std::partial_sort(trials.begin(), trials.begin() + kRefined, trials.end(),
+                    [](const AlignmentResult& a, const AlignmentResult& b) { return a.rms < b.rms; });
+  IcpOptions refine = screen;
+  refine.max_iterations = 15;
+  refine.max_points = std::min<size_t>(options.max_points, 2000);
+  Sim3d best;
+  double best_rms = std::numeric_limits<double>::infinity();
+  for (size_t t = 0; t < kRefined; ++t) {
+    const AlignmentResult trial =
+        AlignIcp(reference, cloud, trials[t].reference_from_cloud, refine);
+    if (trial.rms < best_rms) {
+      best_rms = trial.rms;
+      best = trial.reference_from_cloud;
     }
   }
   return best;

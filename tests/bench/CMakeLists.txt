@@ -19,3 +19,6 @@ piazza_add_executable(features_bench
 piazza_add_executable(ba_bench
   SOURCES ba_bench.cc
   LIBS piazza_sfm benchmark::benchmark)
+piazza_add_executable(compare_bench
+  SOURCES compare_bench.cc
+  LIBS piazza_compare benchmark::benchmark)

@@ -236,6 +236,28 @@ TEST(M3c2Test, MultiScaleNormalsPickThePlanarScale) {
   EXPECT_NEAR(Field(result, "M3C2 distance")[0], 0.0, 1e-9);  // A cloud against itself.
 }
 
+TEST(M3c2Test, GeoreferencedCoordinatesGiveTheSameDistances) {
+  // UTM-sized coordinates (10^5 - 10^6 m): in float they would be quantised to 6 cm; the
+  // global shift keeps the millimetres.
+  PointCloud cloud1 = NoisyPlane(3.0, 0.05, 0.0, 0.003, 23);
+  PointCloud cloud2 = NoisyPlane(3.0, 0.05, 0.02, 0.003, 24);
+  std::vector<Eigen::Vector3d> core = {{0, 0, 0}, {1, -1, 0}, {-2, 1.5, 0}};
+  const M3c2Options options = PlaneOptions();
+  const PointCloud local = ComputeM3c2(cloud1, cloud2, core, options);
+  const Eigen::Vector3d utm(512345.0, 5412345.0, 312.0);
+  for (PointCloud* cloud : {&cloud1, &cloud2}) {
+    for (Eigen::Vector3d& p : cloud->points) p += utm;
+  }
+  for (Eigen::Vector3d& p : core) p += utm;
+  EXPECT_NE(GlobalShiftFor(cloud1), Eigen::Vector3d::Zero());
+  const PointCloud shifted = ComputeM3c2(cloud1, cloud2, core, options);
+  for (size_t i = 0; i < core.size(); ++i) {
+    EXPECT_NEAR(Field(shifted, "M3C2 distance")[i], Field(local, "M3C2 distance")[i], 1e-6);
+    EXPECT_EQ(Field(shifted, "Npoints_cloud2")[i], Field(local, "Npoints_cloud2")[i]);
+    EXPECT_EQ(shifted.points[i], core[i]);  // Written back in the coordinates given.
+  }
+}
+
 TEST(M3c2Test, BadOptionsAreRefused) {
   M3c2Options options = PlaneOptions();
   options.normal_radii.clear();
