@@ -39,7 +39,11 @@ void RegisterGuiCommand(CLI::App& app) {
       ->add_option("--job", options->model_dir,
                    "Show a reconstruction folder (a COLMAP model in DIR or DIR/sparse)")
       ->check(CLI::ExistingDirectory);
-  command->add_option("--cloud", options->cloud, "Show a PLY cloud in the Dense pane")
+  command->add_option("--cloud", options->cloud, "Show a cloud (PLY, LAS, text) in the Dense pane")
+      ->check(CLI::ExistingFile);
+  command
+      ->add_option("--deviation", options->deviation,
+                   "Show an M3C2 result (from `piazza compare`) in the Deviation pane")
       ->check(CLI::ExistingFile);
   command->add_option("--screenshot", options->screenshot,
                       "Save the window to FILE (PNG) and quit");

@@ -7,6 +7,8 @@ piazza_add_library(piazza_ui
   SOURCES
     dense_pane.cc
     dense_pane.h
+    deviation_pane.cc
+    deviation_pane.h
     gui.cc
     hub_controller.cc
     hub_controller.h
@@ -20,6 +22,7 @@ piazza_add_library(piazza_ui
     vtk_view.cc
     vtk_view.h
   PUBLIC
+    piazza_compare
     piazza_hub
     piazza_sfm
     piazza_scene

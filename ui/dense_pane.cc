@@ -16,7 +16,7 @@
 #include <thread>
 #include <vector>
 
-#include "core/scene/ply_io.h"
+#include "core/compare/cloud_io.h"
 #include "ui/palette.h"
 #include "ui/point_cells.h"
 
@@ -74,7 +74,7 @@ void DensePane::Load(const std::filesystem::path& path) {
   const QString title = QString::fromStdString(path.filename().string());
   loaders_.emplace_back([this, path, title, generation] {
     try {
-      auto cloud = std::make_shared<PointCloud>(ReadPly(path));
+      auto cloud = std::make_shared<PointCloud>(ReadCloud(path));
       QMetaObject::invokeMethod(
           this,
           [this, cloud, title, generation] {

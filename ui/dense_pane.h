@@ -1,5 +1,5 @@
 #pragma once
-// The Dense pane: any PLY cloud (a dense result, a reference survey, an M3C2 map). Points
+// The Dense pane: any cloud, PLY, LAS or text (a dense result, a reference survey). Points
 // keep their RGB colours; a cloud without colours is coloured by its first scalar field (a
 // deviation map), else by elevation, on a ramp over the 2nd to 98th percentile. Loading
 // runs on a worker thread; the cloud appears when it is read (the latest request wins).

@@ -12,7 +12,8 @@ struct GuiOptions {
   bool start_hub = false;            // Start the hub's server at once.
   bool demo = false;                 // Run the demo at once (starts the hub).
   std::filesystem::path model_dir;   // A reconstruction folder to show (--job).
-  std::filesystem::path cloud;       // A PLY cloud for the Dense pane.
+  std::filesystem::path cloud;       // A cloud (PLY, LAS, text) for the Dense pane.
+  std::filesystem::path deviation;   // An M3C2 result for the Deviation pane.
   std::filesystem::path screenshot;  // Save the window here and quit ...
   double after_seconds = 2.0;        // ... after this long.
   bool remember = true;              // Use the saved settings (QSettings).

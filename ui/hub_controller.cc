@@ -9,6 +9,8 @@
 
 #include <algorithm>
 
+#include "core/compare/cleanup.h"
+#include "core/compare/cloud_io.h"
 #include "core/sfm/folder_reconstruction.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -421,6 +423,44 @@ int HubController::ReconstructFolder(const fs::path& images, const fs::path& out
         const QString dir = QString::fromStdString(output.string());
         QMetaObject::invokeMethod(
             this, [this, dir] { emit folderReconstructed(dir); }, Qt::QueuedConnection);
+      });
+}
+
+int HubController::CompareClouds(const fs::path& reference, const fs::path& compared,
+                                 const M3c2Options& options, double core_spacing,
+                                 const fs::path& output) {
+  options.Check();  // Bad parameters fail here, on the GUI thread, before a task starts.
+  return StartTask(
+      "Compare " + QString::fromStdString(compared.filename().string()) + " with " +
+          QString::fromStdString(reference.filename().string()),
+      [this, reference, compared, options, core_spacing, output](int id, Task& task) {
+        const Progress progress(
+            [this, id](const ProgressEvent& event) {
+              ReportProgress(id, static_cast<int>(event.done), static_cast<int>(event.total),
+                             QString::fromStdString(event.stage));
+            },
+            task.cancel);
+        ReportProgress(id, 0, 0, "reading the clouds");
+        const PointCloud cloud1 = ReadCloud(reference);
+        const PointCloud cloud2 = ReadCloud(compared);
+        progress.ThrowIfCancelled();
+        std::vector<Eigen::Vector3d> core;
+        if (core_spacing > 0) {
+          for (const size_t i : SpacingFilter(cloud1.points, core_spacing)) {
+            core.push_back(cloud1.points[i]);
+          }
+        } else {
+          core = cloud1.points;
+        }
+        const PointCloud result = ComputeM3c2(cloud1, cloud2, core, options, progress);
+        WriteCloud(output, result);
+        const std::string summary = FormatM3c2Summary(SummarizeM3c2(result));
+        spdlog::info("compared {} with {}: {}", compared.string(), reference.string(),
+                     summary.substr(0, summary.find('\n')));
+        const QString file = QString::fromStdString(output.string());
+        const QString text = QString::fromStdString(summary);
+        QMetaObject::invokeMethod(
+            this, [this, file, text] { emit cloudsCompared(file, text); }, Qt::QueuedConnection);
       });
 }
 

@@ -15,6 +15,7 @@
 #include <optional>
 #include <thread>
 
+#include "core/compare/m3c2.h"
 #include "core/hub/hub.h"
 #include "core/util/progress.h"
 
@@ -75,6 +76,11 @@ class HubController : public QObject {
   int Export(hub::row_t job_id, hub::ExportFormat format, const std::filesystem::path& path);
   // `piazza reconstruct` in a task (no hub needed): emits folderReconstructed when written.
   int ReconstructFolder(const std::filesystem::path& images, const std::filesystem::path& output);
+  // `piazza compare` in a task: M3C2 of `compared` against `reference`, core points at
+  // `core_spacing` (0: every reference point); writes `output` and emits cloudsCompared.
+  int CompareClouds(const std::filesystem::path& reference, const std::filesystem::path& compared,
+                    const M3c2Options& options, double core_spacing,
+                    const std::filesystem::path& output);
   void Cancel(int task);
   size_t NumRunningTasks() const;
 
@@ -91,6 +97,7 @@ class HubController : public QObject {
   void taskProgress(int task, int done, int total, const QString& text);
   void taskFinished(int task, const QString& error);  // Empty error: success.
   void folderReconstructed(const QString& output);
+  void cloudsCompared(const QString& output, const QString& summary);
 
  private:
   struct Task {

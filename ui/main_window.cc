@@ -4,10 +4,14 @@
 
 #include <QAction>
 #include <QApplication>
+#include <QCheckBox>
 #include <QCloseEvent>
 #include <QComboBox>
 #include <QDateTime>
+#include <QDialog>
+#include <QDialogButtonBox>
 #include <QDockWidget>
+#include <QDoubleSpinBox>
 #include <QFileDialog>
 #include <QFormLayout>
 #include <QHBoxLayout>
@@ -38,6 +42,7 @@
 #include "core/scene/colmap_io.h"
 #include "core/util/logging.h"
 #include "ui/dense_pane.h"
+#include "ui/deviation_pane.h"
 #include "ui/palette.h"
 #include "ui/qr_code.h"
 #include "ui/sparse_pane.h"
@@ -97,7 +102,9 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   sparse_ = new SparsePane(tabs_);
   dense_ = new DensePane(tabs_);
   tabs_->addTab(sparse_, "Sparse");
+  deviation_ = new DeviationPane(tabs_);
   tabs_->addTab(dense_, "Dense");
+  tabs_->addTab(deviation_, "Deviation");
   setCentralWidget(tabs_);
 
   BuildDocks();
@@ -146,6 +153,21 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   });
   connect(dense_, &DensePane::failed, this,
           [this](const QString& message) { ShowError("Cannot read the cloud", message); });
+  connect(deviation_, &DeviationPane::loaded, this,
+          [this](const QString& title, qulonglong points) {
+            spdlog::info("deviation map {} loaded: {} core points", title.toStdString(), points);
+            const std::string summary = FormatM3c2Summary(SummarizeM3c2(*deviation_->result()));
+            deviation_summary_->setText(title.toHtmlEscaped() + ": " +
+                                        QString::fromStdString(summary).section('\n', 0, 1));
+            tabs_->setCurrentWidget(deviation_);
+          });
+  connect(deviation_, &DeviationPane::failed, this,
+          [this](const QString& message) { ShowError("Cannot show the deviation map", message); });
+  connect(deviation_, &DeviationPane::pointPicked, this, &MainWindow::ShowDeviationPoint);
+  connect(controller_.get(), &HubController::cloudsCompared, this,
+          [this](const QString& output, const QString& /*summary*/) {
+            OpenDeviationMap(output.toStdString());  // The summary shows once it is loaded.
+          });
 
   if (options_.remember) {
     QSettings settings;
@@ -159,6 +181,7 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   }
   if (!options_.model_dir.empty()) OpenModelFolder(options_.model_dir);
   if (!options_.cloud.empty()) OpenCloud(options_.cloud);
+  if (!options_.deviation.empty()) OpenDeviationMap(options_.deviation);
   demo_pending_ = options_.demo;
   hub_status_->setText("opening " + QString::fromStdString(options_.data_dir.string()) + " ...");
   controller_->Open();
@@ -179,7 +202,12 @@ void MainWindow::BuildActions() {
   QAction* open_model =
       file->addAction("Open &reconstruction folder...", this, &MainWindow::OpenModelDialog);
   open_model->setShortcut(QKeySequence::Open);
-  file->addAction("Open PLY &cloud...", this, &MainWindow::OpenCloudDialog);
+  file->addAction("Open &cloud (PLY, LAS, text)...", this, &MainWindow::OpenCloudDialog);
+  file->addAction("Open &deviation map...", this, [this] {
+    const QString path = QFileDialog::getOpenFileName(this, "Open an M3C2 result", "",
+                                                      "Clouds (*.ply *.las *.csv *.txt *.xyz)");
+    if (!path.isEmpty()) OpenDeviationMap(path.toStdString());
+  });
   file->addAction("Re&construct a folder...", this, &MainWindow::ReconstructFolderDialog);
   file->addAction("&Export model...", this, &MainWindow::ExportModel);
   file->addSeparator();
@@ -226,9 +254,14 @@ void MainWindow::BuildActions() {
   start_action_->setEnabled(false);
   stop_action_->setEnabled(false);
 
+  QMenu* inspect = menuBar()->addMenu("&Compare");
+  inspect->addAction("&M3C2 distances...", this, &MainWindow::CompareDialog);
+
   QMenu* view = menuBar()->addMenu("&View");
   view->addAction("&Reset view", this, [this] {
-    if (tabs_->currentWidget() == dense_) {
+    if (tabs_->currentWidget() == deviation_) {
+      deviation_->ResetCamera();
+    } else if (tabs_->currentWidget() == dense_) {
       dense_->ResetCamera();
     } else {
       sparse_->ResetCamera();
@@ -322,6 +355,41 @@ void MainWindow::BuildDocks() {
   inspector_dock->setObjectName("InspectorDock");
   inspector_dock->setWidget(inspector);
   addDockWidget(Qt::RightDockWidgetArea, inspector_dock);
+
+  // Deviation: colour range, significance filter, histogram, summary of the shown map.
+  auto* deviation_widget = new QWidget(this);
+  auto* deviation_layout = new QVBoxLayout(deviation_widget);
+  auto* range_row = new QHBoxLayout();
+  auto* range = new QDoubleSpinBox(deviation_widget);
+  range->setObjectName("deviationRange");
+  range->setDecimals(4);
+  range->setRange(1e-6, 1e6);
+  range->setPrefix("+- ");
+  range->setToolTip("Colour range: distances beyond it get the end colours");
+  auto* significant = new QCheckBox("Significant only", deviation_widget);
+  significant->setObjectName("significantOnly");
+  significant->setToolTip("Grey out changes below the level of detection (LoD95)");
+  range_row->addWidget(new QLabel("Range", deviation_widget));
+  range_row->addWidget(range, 1);
+  range_row->addWidget(significant);
+  histogram_ = new DeviationHistogram(deviation_, deviation_widget);
+  deviation_summary_ =
+      new QLabel("Compare > M3C2 distances, or File > Open deviation map.", deviation_widget);
+  deviation_summary_->setWordWrap(true);
+  deviation_summary_->setTextInteractionFlags(Qt::TextSelectableByMouse);
+  deviation_layout->addLayout(range_row);
+  deviation_layout->addWidget(histogram_, 1);
+  deviation_layout->addWidget(deviation_summary_);
+  connect(range, &QDoubleSpinBox::valueChanged, deviation_, &DeviationPane::SetRange);
+  connect(significant, &QCheckBox::toggled, deviation_, &DeviationPane::SetSignificantOnly);
+  connect(deviation_, &DeviationPane::changed, range, [this, range] {
+    const QSignalBlocker block(range);
+    range->setValue(deviation_->range());
+  });
+  auto* deviation_dock = new QDockWidget("Deviation", this);
+  deviation_dock->setObjectName("DeviationDock");
+  deviation_dock->setWidget(deviation_widget);
+  addDockWidget(Qt::RightDockWidgetArea, deviation_dock);
 
   // Progress of running work.
   auto* tasks = new QWidget(this);
@@ -506,6 +574,104 @@ bool MainWindow::OpenModelFolder(const fs::path& dir) {
 
 void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }
 
+void MainWindow::OpenDeviationMap(const fs::path& file) { deviation_->Load(file); }
+
+int MainWindow::CompareClouds(const fs::path& reference, const fs::path& compared,
+                              const M3c2Options& options, double core_spacing,
+                              const fs::path& output) {
+  return controller_->CompareClouds(reference, compared, options, core_spacing, output);
+}
+
+void MainWindow::CompareDialog() {
+  // The same parameters as `piazza compare`, with the kind of each size in its label.
+  QDialog dialog(this);
+  dialog.setWindowTitle("M3C2 distances");
+  auto* form = new QFormLayout(&dialog);
+  const auto file_row = [&](const QString& label, bool save) {
+    auto* row = new QHBoxLayout();
+    auto* edit = new QLineEdit(&dialog);
+    auto* browse = new QPushButton("...", &dialog);
+    connect(browse, &QPushButton::clicked, &dialog, [this, edit, save, label] {
+      const QString filter = "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts)";
+      const QString path = save ? QFileDialog::getSaveFileName(this, label, "", filter)
+                                : QFileDialog::getOpenFileName(this, label, "", filter);
+      if (!path.isEmpty()) edit->setText(path);
+    });
+    row->addWidget(edit, 1);
+    row->addWidget(browse);
+    form->addRow(label, row);
+    return edit;
+  };
+  const auto size_box = [&](const QString& label, double value) {
+    auto* box = new QDoubleSpinBox(&dialog);
+    box->setDecimals(4);
+    box->setRange(0.0, 1e6);
+    box->setValue(value);
+    form->addRow(label, box);
+    return box;
+  };
+  QLineEdit* reference = file_row("Reference (cloud 1)", false);
+  QLineEdit* compared = file_row("Compared (cloud 2)", false);
+  QDoubleSpinBox* normal = size_box("Normal RADIUS", 0.5);
+  QDoubleSpinBox* cylinder = size_box("Cylinder RADIUS", 0.25);
+  QDoubleSpinBox* depth = size_box("Cylinder HALF-length (max depth)", 1.0);
+  QDoubleSpinBox* spacing = size_box("Core point spacing (0: every point)", 0.0);
+  QDoubleSpinBox* registration = size_box("Registration error", 0.0);
+  auto* orientation = new QComboBox(&dialog);
+  orientation->addItems({"+z", "-z", "+x", "-x", "+y", "-y"});
+  form->addRow("Normals towards", orientation);
+  auto* median = new QCheckBox("Median and interquartile range", &dialog);
+  form->addRow("", median);
+  QLineEdit* output = file_row("Result", true);
+  auto* buttons = new QDialogButtonBox(QDialogButtonBox::Ok | QDialogButtonBox::Cancel, &dialog);
+  connect(buttons, &QDialogButtonBox::accepted, &dialog, &QDialog::accept);
+  connect(buttons, &QDialogButtonBox::rejected, &dialog, &QDialog::reject);
+  form->addRow(buttons);
+  if (dialog.exec() != QDialog::Accepted) return;
+  M3c2Options options;
+  options.normal_radii = {normal->value()};
+  options.cylinder_radius = cylinder->value();
+  options.cylinder_half_length = depth->value();
+  options.registration_error = registration->value();
+  options.median = median->isChecked();
+  options.orientation = ParseNormalOrientation(orientation->currentText().toStdString());
+  try {
+    if (reference->text().isEmpty() || compared->text().isEmpty() || output->text().isEmpty()) {
+      throw std::runtime_error("give both clouds and the result file");
+    }
+    CompareClouds(reference->text().toStdString(), compared->text().toStdString(), options,
+                  spacing->value(), output->text().toStdString());
+  } catch (const std::exception& error) {
+    ShowError("Cannot compare the clouds", error.what());
+  }
+}
+
+void MainWindow::ShowDeviationPoint(int index) {
+  const PointCloud* result = deviation_->result();
+  if (result == nullptr || index < 0 || static_cast<size_t>(index) >= result->size()) return;
+  const auto i = static_cast<size_t>(index);
+  const Eigen::Vector3d& p = result->points[i];
+  QString text = QString("<b>Core point %1</b><br>x %2, y %3, z %4")
+                     .arg(index)
+                     .arg(p.x(), 0, 'f', 4)
+                     .arg(p.y(), 0, 'f', 4)
+                     .arg(p.z(), 0, 'f', 4);
+  for (const ScalarField& field : result->fields) {
+    text += QString("<br>%1: %2")
+                .arg(QString::fromStdString(field.name).toHtmlEscaped())
+                .arg(field.values[i], 0, 'g', 6);
+  }
+  if (result->HasNormals()) {
+    const Eigen::Vector3f& n = result->normals[i];
+    text += QString("<br>normal: %1 %2 %3")
+                .arg(n.x(), 0, 'f', 4)
+                .arg(n.y(), 0, 'f', 4)
+                .arg(n.z(), 0, 'f', 4);
+  }
+  inspector_image_->clear();
+  inspector_text_->setText(text);
+}
+
 void MainWindow::ReconstructFolderDialog() {
   const QString images = QFileDialog::getExistingDirectory(
       this, "Images to reconstruct (a folder, or a folder of one subfolder per device)");
@@ -526,7 +692,8 @@ void MainWindow::OpenModelDialog() {
 }
 
 void MainWindow::OpenCloudDialog() {
-  const QString file = QFileDialog::getOpenFileName(this, "Open a PLY cloud", "", "PLY (*.ply)");
+  const QString file = QFileDialog::getOpenFileName(
+      this, "Open a cloud", "", "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts)");
   if (!file.isEmpty()) OpenCloud(file.toStdString());
 }
 

@@ -27,6 +27,8 @@ class QAction;
 namespace piazza::ui {
 
 class DensePane;
+class DeviationHistogram;
+class DeviationPane;
 class SparsePane;
 
 struct MainWindowOptions {
@@ -36,7 +38,8 @@ struct MainWindowOptions {
   bool start_server = false;        // Start the hub's server once the data folder is open.
   bool demo = false;                // Run the demo once the server is up (starts it if needed).
   std::filesystem::path model_dir;  // A reconstruction folder (COLMAP model) to show.
-  std::filesystem::path cloud;      // A PLY cloud for the Dense pane.
+  std::filesystem::path cloud;      // A cloud (PLY, LAS, text) for the Dense pane.
+  std::filesystem::path deviation;  // An M3C2 result for the Deviation pane.
   bool remember = true;             // Read and write QSettings (tests turn it off).
 };
 
@@ -50,6 +53,8 @@ class MainWindow : public QMainWindow {
   HubController& controller() { return *controller_; }
   SparsePane& sparse() { return *sparse_; }
   DensePane& dense() { return *dense_; }
+  DeviationPane& deviation() { return *deviation_; }
+  DeviationHistogram& histogram() { return *histogram_; }
   QTableWidget& devices() { return *devices_; }
   QListWidget& jobs() { return *jobs_; }
   // The job shown in the Sparse pane (0: none, or a folder's model).
@@ -58,6 +63,12 @@ class MainWindow : public QMainWindow {
   // Shows a reconstruction folder (COLMAP model in DIR or DIR/sparse).
   bool OpenModelFolder(const std::filesystem::path& dir);
   void OpenCloud(const std::filesystem::path& file);
+  // Shows an M3C2 result (as `piazza compare` writes it) in the Deviation pane.
+  void OpenDeviationMap(const std::filesystem::path& file);
+  // Runs M3C2 in a task (Compare > M3C2 distances...); the result opens when written.
+  int CompareClouds(const std::filesystem::path& reference, const std::filesystem::path& compared,
+                    const M3c2Options& options, double core_spacing,
+                    const std::filesystem::path& output);
   void AppendLog(const QString& line);
 
  signals:
@@ -87,12 +98,17 @@ class MainWindow : public QMainWindow {
   void OpenModelDialog();
   void ReconstructFolderDialog();
   void OpenCloudDialog();
+  void CompareDialog();
+  void ShowDeviationPoint(int index);
   void ShowError(const QString& what, const QString& message);
 
   MainWindowOptions options_;
   std::unique_ptr<HubController> controller_;
   SparsePane* sparse_ = nullptr;
   DensePane* dense_ = nullptr;
+  DeviationPane* deviation_ = nullptr;
+  DeviationHistogram* histogram_ = nullptr;
+  QLabel* deviation_summary_ = nullptr;
   QTabWidget* tabs_ = nullptr;
   QListWidget* jobs_ = nullptr;
   QTableWidget* devices_ = nullptr;

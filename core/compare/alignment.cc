@@ -340,8 +340,9 @@ Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
     }
   }
   constexpr size_t kRefined = 3;
-  std::partial_sort(trials.begin(), trials.begin() + kRefined, trials.end(),
-                    [](const AlignmentResult& a, const AlignmentResult& b) { return a.rms < b.rms; });
+  std::partial_sort(
+      trials.begin(), trials.begin() + kRefined, trials.end(),
+      [](const AlignmentResult& a, const AlignmentResult& b) { return a.rms < b.rms; });
   IcpOptions refine = screen;
   refine.max_iterations = 15;
   refine.max_points = std::min<size_t>(options.max_points, 2000);

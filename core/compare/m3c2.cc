@@ -312,23 +312,29 @@ PointCloud ComputeM3c2(const PointCloud& cloud1, const PointCloud& cloud2,
   return result;
 }
 
+const ScalarField* FindM3c2Field(const PointCloud& result, const std::string& name) {
+  if (const ScalarField* field = result.FindField(name)) return field;
+  std::string underscored = name;
+  std::replace(underscored.begin(), underscored.end(), ' ', '_');
+  return result.FindField(underscored);
+}
+
 M3c2Summary SummarizeM3c2(const PointCloud& result, int bins) {
   M3c2Summary summary;
   summary.core_points = result.size();
-  const ScalarField* distance = result.FindField(kDistance);
-  const ScalarField* uncertainty = result.FindField(kUncertainty);
-  const ScalarField* significant = result.FindField(kSignificant);
-  PZ_CHECK(distance != nullptr && uncertainty != nullptr && significant != nullptr)
-      << "not an M3C2 result (no '" << kDistance << "' field)";
+  const ScalarField* distance = FindM3c2Field(result, kDistance);
+  const ScalarField* uncertainty = FindM3c2Field(result, kUncertainty);
+  const ScalarField* significant = FindM3c2Field(result, kSignificant);
+  PZ_CHECK(distance != nullptr) << "not an M3C2 result (no '" << kDistance << "' field)";
   std::vector<double> valid;
   double lod_sum = 0.0;
   for (size_t i = 0; i < result.size(); ++i) {
     if (std::isfinite(distance->values[i])) valid.push_back(distance->values[i]);
-    if (std::isfinite(uncertainty->values[i])) {
+    if (uncertainty != nullptr && std::isfinite(uncertainty->values[i])) {
       ++summary.with_lod;
       lod_sum += uncertainty->values[i];
     }
-    summary.significant += significant->values[i] > 0.5;
+    summary.significant += significant != nullptr && significant->values[i] > 0.5;
   }
   summary.valid = valid.size();
   if (summary.with_lod > 0) summary.mean_lod = lod_sum / static_cast<double>(summary.with_lod);

@@ -75,6 +75,10 @@ PointCloud ComputeM3c2(const PointCloud& cloud1, const PointCloud& cloud2,
                        const std::vector<Eigen::Vector3d>& core_points, const M3c2Options& options,
                        const Progress& progress = Progress());
 
+// The field `name` ("M3C2 distance") of a result, also when read back from a PLY that
+// spells it CloudCompare's way ("M3C2_distance"); nullptr when absent.
+const ScalarField* FindM3c2Field(const PointCloud& result, const std::string& name);
+
 struct M3c2Summary {
   size_t core_points = 0;
   size_t valid = 0;     // Finite distance.
@@ -86,6 +90,7 @@ struct M3c2Summary {
   std::vector<size_t> histogram;
 };
 
+// Throws CheckError when `result` has no M3C2 distance (the other fields may be absent).
 M3c2Summary SummarizeM3c2(const PointCloud& result, int bins = 20);
 std::string FormatM3c2Summary(const M3c2Summary& summary);
 

@@ -61,8 +61,8 @@ int Generate(const fs::path& dir) {
   // 1 M points of epoch 2 moved by a known similarity, for the alignment.
   PointCloud moving;
   const Sim3d truth(1.02,
-                    Eigen::Quaterniond(Eigen::AngleAxisd(5.0 * M_PI / 180.0,
-                                                         Eigen::Vector3d(0.1, 0.2, 1).normalized())),
+                    Eigen::Quaterniond(Eigen::AngleAxisd(
+                        5.0 * M_PI / 180.0, Eigen::Vector3d(0.1, 0.2, 1).normalized())),
                     Eigen::Vector3d(1.5, -2.0, 0.3));
   for (size_t i = 0; i < epoch2.size(); i += 2) {
     moving.points.push_back(truth.Inverse() * epoch2.points[i]);
@@ -74,9 +74,10 @@ int Generate(const fs::path& dir) {
   std::uniform_real_distribution<double> lift(0.5, 5.0);
   for (size_t i = 0; i < noisy.size(); i += 100) noisy.points[i].z() += lift(rng);
   WriteCloud(dir / "noisy5m.ply", noisy);
-  std::printf("wrote epoch1.ply, epoch2.ply (2 M each), core.ply (100 k), moving.ply (1 M), "
-              "noisy5m.ply (5 M) to %s\n",
-              dir.string().c_str());
+  std::printf(
+      "wrote epoch1.ply, epoch2.ply (2 M each), core.ply (100 k), moving.ply (1 M), "
+      "noisy5m.ply (5 M) to %s\n",
+      dir.string().c_str());
   return 0;
 }
 

@@ -15,9 +15,13 @@
 
 #include <cmath>
 #include <filesystem>
+#include <numeric>
 
+#include "core/compare/cloud_io.h"
+#include "core/compare/m3c2.h"
 #include "core/scene/colmap_io.h"
 #include "core/synthetic/dataset.h"
+#include "ui/deviation_pane.h"
 #include "ui/hub_controller.h"
 #include "ui/main_window.h"
 #include "ui/sparse_pane.h"
@@ -103,6 +107,95 @@ class GuiTest : public QObject {
     QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier, click);
     QCOMPARE(picked.count(), 1);
     QCOMPARE(picked.first().at(0).toInt(), 7);
+  }
+
+  // Compare > M3C2 distances: the twin of `piazza compare` runs as a task; the Deviation
+  // pane shows the result on the diverging map (a raised patch red, a lowered one blue,
+  // points without a distance grey), "significant only" greys out the unchanged plane, the
+  // histogram counts every core point with a distance and a click picks a core point.
+  void deviation() {
+    const fs::path root = fs::path(dir_.path().toStdString()) / "deviation";
+    fs::create_directories(root);
+    piazza::PointCloud before, after;
+    for (int i = -40; i <= 40; ++i) {
+      for (int j = -40; j <= 40; ++j) {
+        const double x = 0.05 * i, y = 0.05 * j;
+        // Deterministic sub-millimetre roughness instead of noise.
+        const double rough = 0.0005 * std::sin(13.0 * x + 7.0 * y);
+        before.points.emplace_back(x, y, rough);
+        const double change = x > 0.8 ? 0.2 : (x < -0.8 ? -0.2 : 0.0);
+        if (y < 1.5) after.points.emplace_back(x + 0.01, y, change + rough);  // y >= 1.5: gone.
+      }
+    }
+    piazza::WriteCloud(root / "before.ply", before);
+    piazza::WriteCloud(root / "after.las", after);
+
+    piazza::ui::MainWindowOptions options;
+    options.data_dir = root / "data";
+    options.remember = false;
+    MainWindow window(options);
+    window.resize(1200, 800);
+    window.show();
+    QVERIFY(QTest::qWaitForWindowExposed(&window));
+    QSignalSpy compared(&window.controller(), &HubController::cloudsCompared);
+    QSignalSpy finished(&window.controller(), &HubController::taskFinished);
+    piazza::M3c2Options m3c2;
+    m3c2.normal_radii = {0.2};
+    m3c2.cylinder_radius = 0.1;
+    m3c2.cylinder_half_length = 0.5;
+    window.CompareClouds(root / "before.ply", root / "after.las", m3c2, 0.1, root / "m3c2.ply");
+    QVERIFY(finished.wait(120000));
+    QCOMPARE(finished.first().at(1).toString(), QString());
+    QCOMPARE(compared.count(), 1);
+    piazza::ui::DeviationPane& pane = window.deviation();
+    QTRY_VERIFY_WITH_TIMEOUT(pane.result() != nullptr, 30000);
+    const piazza::PointCloud& result = *pane.result();
+    QVERIFY(result.size() > 200);
+    QVERIFY(std::abs(pane.range() - 0.2) < 0.005);  // The 98th percentile of |d|: 0.2.
+
+    const auto count = [&](const QImage& image, auto predicate) {
+      size_t n = 0;
+      for (int y = 0; y < image.height(); ++y) {
+        for (int x = 0; x < image.width(); ++x) n += predicate(QColor(image.pixel(x, y)));
+      }
+      return n;
+    };
+    const auto red = [](const QColor& c) { return c.red() > 150 && c.blue() < 80; };
+    const auto blue = [](const QColor& c) { return c.blue() > 150 && c.red() < 100; };
+    const auto light = [](const QColor& c) {
+      return c.red() > 160 && c.red() < 190 && c.green() > 160 && c.green() < 190 &&
+             c.blue() > 160 && c.blue() < 190;
+    };
+    const QImage map = pane.RenderImage(QSize(600, 400));
+    QVERIFY(count(map, red) > 300);
+    QVERIFY(count(map, blue) > 300);
+    const size_t light_before = count(map, light);
+    pane.SetSignificantOnly(true);
+    const QImage significant = pane.RenderImage(QSize(600, 400));
+    QVERIFY(count(significant, light) > light_before + 300);  // The unchanged middle.
+    QVERIFY(count(significant, red) > 300);                   // Changes stay coloured.
+
+    const auto& counts = window.histogram().counts();
+    const std::vector<double>& distance = result.FindField("M3C2_distance")->values;
+    const size_t valid = static_cast<size_t>(
+        std::count_if(distance.begin(), distance.end(), [](double d) { return std::isfinite(d); }));
+    QVERIFY(valid < result.size());  // The strip cloud 2 lacks has no distance.
+    QCOMPARE(std::accumulate(counts.begin(), counts.end(), size_t{0}), valid);
+
+    // A click on a core point picks it.
+    QSignalSpy picked(&pane, &piazza::ui::DeviationPane::pointPicked);
+    const Eigen::Vector3d& target = result.points[result.size() / 2];
+    pane.renderer()->SetWorldPoint(target.x(), target.y(), target.z(), 1.0);
+    pane.renderer()->WorldToDisplay();
+    double display[3];
+    pane.renderer()->GetDisplayPoint(display);
+    const qreal ratio = pane.devicePixelRatioF();
+    QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier,
+                      QPoint(static_cast<int>(display[0] / ratio),
+                             static_cast<int>(pane.height() - display[1] / ratio)));
+    QCOMPARE(picked.count(), 1);
+    const Eigen::Vector3d& hit = result.points[static_cast<size_t>(picked.first().at(0).toInt())];
+    QVERIFY((hit - target).norm() < 0.15);
   }
 
   // File > Reconstruct a folder: the batch twin of `piazza reconstruct` runs as a task and
