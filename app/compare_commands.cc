@@ -140,7 +140,24 @@ void RegisterAlignCommand(CLI::App& app) {
           "--max-iterations");
     }
     TransformCloud(result.reference_from_cloud, &cloud.cloud);
-    WriteCloud(args->output, cloud.cloud, cloud.las ? &*cloud.las : nullptr);
+    // The points now live in the reference's frame: a LAS output takes the reference's
+    // scale, offset and coordinate system (the cloud's own point format and attributes).
+    std::optional<LasHeader> header;
+    if (cloud.las) {
+      header = *cloud.las;
+      header->vlrs.clear();
+      header->global_encoding = 0;
+      header->scale = Eigen::Vector3d::Zero();  // Chosen to fit, unless the reference has one.
+    }
+    if (reference.las) {
+      if (!header) header.emplace();
+      header->point_format = cloud.las ? cloud.las->point_format : reference.las->point_format;
+      header->scale = reference.las->scale;
+      header->offset = reference.las->offset;
+      header->vlrs = reference.las->vlrs;
+      header->global_encoding = reference.las->global_encoding;
+    }
+    WriteCloud(args->output, cloud.cloud, header ? &*header : nullptr);
     if (!args->matrix.empty()) {
       WriteFileAtomic(args->matrix, FormatMatrix(result.reference_from_cloud.ToMatrix()));
     }
@@ -299,12 +316,14 @@ void RegisterCleanCommand(CLI::App& app) {
     if (!args->crop.empty()) crop = ParseList(args->crop, "--crop", 6);
     if (!args->sor.empty()) sor = ParseList(args->sor, "--sor", 2);
     if (!args->radius.empty()) radius = ParseList(args->radius, "--radius", 2);
-    if (!sor.empty() && (sor[0] < 1 || sor[0] != std::floor(sor[0]) || sor[1] < 0)) {
-      throw CLI::ValidationError("--sor", "K must be a positive integer and NSIGMA >= 0");
+    if (!sor.empty() &&
+        (sor[0] < 1 || sor[0] > 10000 || sor[0] != std::floor(sor[0]) || sor[1] < 0)) {
+      throw CLI::ValidationError("--sor",
+                                 "K must be a positive integer up to 10000 and NSIGMA >= 0");
     }
-    if (!radius.empty() &&
-        (radius[0] <= 0 || radius[1] < 0 || radius[1] != std::floor(radius[1]))) {
-      throw CLI::ValidationError("--radius", "R must be positive and MIN a count >= 0");
+    if (!radius.empty() && (radius[0] <= 0 || radius[1] < 0 || radius[1] > 1e6 ||
+                            radius[1] != std::floor(radius[1]))) {
+      throw CLI::ValidationError("--radius", "R must be positive and MIN a count up to 10^6");
     }
     if (args->voxel < 0.0) throw CLI::ValidationError("--voxel", "must be positive");
     Timer timer;

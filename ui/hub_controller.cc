@@ -429,7 +429,15 @@ int HubController::ReconstructFolder(const fs::path& images, const fs::path& out
 int HubController::CompareClouds(const fs::path& reference, const fs::path& compared,
                                  const M3c2Options& options, double core_spacing,
                                  const fs::path& output) {
-  options.Check();  // Bad parameters fail here, on the GUI thread, before a task starts.
+  // Bad parameters and outputs fail here, on the GUI thread, before a task starts.
+  options.Check();
+  CloudFormatOf(output);  // Throws for an unknown extension.
+  for (const fs::path& input : {reference, compared}) {
+    std::error_code error;
+    if (fs::equivalent(input, output, error)) {
+      throw IoError(output, "is an input of the comparison; choose another result file");
+    }
+  }
   return StartTask(
       "Compare " + QString::fromStdString(compared.filename().string()) + " with " +
           QString::fromStdString(reference.filename().string()),

@@ -69,7 +69,16 @@ double ParameterChange(const Sim3d& a, const Sim3d& b, const Eigen::Vector3d& ce
   return change / (extent * a.scale);
 }
 
-// The reference normal at a point from its `k` nearest neighbours (PCA); zero if degenerate.
+// Clamps the scale into the bounds keeping where `anchor` (the cloud's centroid) goes: a
+// clamped scale with the old translation would move the whole cloud.
+void ClampScale(const IcpOptions& options, const Eigen::Vector3d& anchor, Sim3d* transform) {
+  const Eigen::Vector3d target = *transform * anchor;
+  transform->scale = std::clamp(transform->scale, options.min_scale, options.max_scale);
+  transform->translation = target - transform->scale * (transform->rotation * anchor);
+}
+
+// The reference normal at a point from its `k` nearest neighbours (PCA); zero if degenerate
+// (coincident or collinear neighbours, e.g. along one scan line).
 Eigen::Vector3d NormalAt(const SpatialIndex& reference, const Eigen::Vector3d& point, int k) {
   thread_local std::vector<int> indices;
   thread_local std::vector<float> distances;
@@ -83,7 +92,7 @@ Eigen::Vector3d NormalAt(const SpatialIndex& reference, const Eigen::Vector3d& p
     covariance += d * d.transpose();
   }
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(covariance);
-  if (solver.eigenvalues()(1) <= 0.0) return Eigen::Vector3d::Zero();
+  if (!(solver.eigenvalues()(1) > 1e-6 * solver.eigenvalues()(2))) return Eigen::Vector3d::Zero();
   return solver.eigenvectors().col(0);
 }
 
@@ -200,7 +209,7 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     next.translation += moments.centroid - local->scale * (local->rotation * moments.centroid);
     result.scale_at_bound = false;
     if (next.scale < options.min_scale || next.scale > options.max_scale) {
-      next.scale = std::clamp(next.scale, options.min_scale, options.max_scale);
+      ClampScale(options, moments.centroid, &next);
       result.scale_at_bound = true;
     }
     const double change =
@@ -250,9 +259,11 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     const int dof = options.estimate_scale ? 7 : 6;
     Eigen::Matrix<double, kMaxDof, kMaxDof> lhs = Eigen::Matrix<double, kMaxDof, kMaxDof>::Zero();
     Eigen::Matrix<double, kMaxDof, 1> rhs = Eigen::Matrix<double, kMaxDof, 1>::Zero();
+    size_t with_normals = 0;
     for (size_t k = 0; k < order.size(); ++k) {
       const Eigen::Vector3d& n = reference_normals[static_cast<size_t>(nearest[order[k]])];
       if (n.isZero()) continue;
+      ++with_normals;
       const Eigen::Vector3d p = moved[order[k]] - centre;
       const Eigen::Vector3d q = reference.points()[nearest[order[k]]] - centre;
       Eigen::Matrix<double, kMaxDof, 1> jacobian;
@@ -261,6 +272,8 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
       lhs += jacobian * jacobian.transpose();
       rhs -= jacobian * residual;
     }
+    // Too few tangent planes to fix 6-7 parameters: stop, not converged.
+    if (with_normals < std::max<size_t>(100, order.size() / 10)) break;
     Eigen::Matrix<double, kMaxDof, 1> delta = Eigen::Matrix<double, kMaxDof, 1>::Zero();
     delta.head(dof) = lhs.topLeftCorner(dof, dof).ldlt().solve(rhs.head(dof));
     if (!delta.allFinite()) break;
@@ -273,7 +286,7 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     const Sim3d step(scale, rotation, centre - scale * (rotation * centre) + delta.segment<3>(3));
     Sim3d next = step * result.reference_from_cloud;
     if (next.scale < options.min_scale || next.scale > options.max_scale) {
-      next.scale = std::clamp(next.scale, options.min_scale, options.max_scale);
+      ClampScale(options, moments.centroid, &next);
       result.scale_at_bound = true;
     }
     const double change =
@@ -367,6 +380,9 @@ void ReadPointPairs(const std::filesystem::path& path, std::vector<Eigen::Vector
   cloud_points->clear();
   reference_points->clear();
   for (size_t number = 1; std::getline(lines, line); ++number) {
+    if (number == 1 && line.starts_with("\xEF\xBB\xBF")) line.erase(0, 3);  // A UTF-8 mark.
+    const size_t first = line.find_first_not_of(" \t\r");
+    if (first == std::string::npos || line[first] == '#') continue;
     std::replace_if(
         line.begin(), line.end(), [](char c) { return c == ',' || c == ';' || c == '\t'; }, ' ');
     std::istringstream fields(line);
@@ -379,8 +395,8 @@ void ReadPointPairs(const std::filesystem::path& path, std::vector<Eigen::Vector
       numeric = numeric && end != token.c_str() && *end == '\0' && std::isfinite(value);
       values.push_back(value);
     }
-    if (values.empty() || line.front() == '#') continue;
-    if (!numeric && cloud_points->empty() && number == 1) continue;  // A header line.
+    if (values.empty()) continue;
+    if (!numeric && cloud_points->empty()) continue;  // A header line before the pairs.
     if (!numeric || values.size() != 6) {
       throw IoError(path,
                     "line " + std::to_string(number) +

@@ -24,11 +24,38 @@ struct VoxelKey {
 };
 
 struct VoxelHash {
-  size_t operator()(const VoxelKey& key) const {
-    return static_cast<size_t>(key.x * 73856093) ^ static_cast<size_t>(key.y * 19349663) ^
-           static_cast<size_t>(key.z * 83492791);
+  size_t operator()(const VoxelKey& key) const {  // Unsigned: wrapping is defined.
+    return static_cast<size_t>(static_cast<uint64_t>(key.x) * 73856093u ^
+                               static_cast<uint64_t>(key.y) * 19349663u ^
+                               static_cast<uint64_t>(key.z) * 83492791u);
   }
 };
+
+// Refuses a cell size so small against the points' extent that cell indices would not fit
+// (or the grid would be one cell per point many times over).
+void CheckCellSize(const std::vector<Eigen::Vector3d>& points, const Indices& subset, double size,
+                   const char* what) {
+  if (subset.empty()) return;
+  Eigen::Vector3d min = points[subset[0]], max = min;
+  for (const size_t i : subset) {
+    min = min.cwiseMin(points[i]);
+    max = max.cwiseMax(points[i]);
+  }
+  PZ_CHECK((max - min).maxCoeff() / size < 1e9)
+      << what << " " << size << " is too small for the cloud's extent " << (max - min).maxCoeff();
+}
+
+// fn(i) for i in [0, n) on the shared pool in chunks; progress per chunk; cancellable.
+template <typename Fn>
+void ForEachInChunks(size_t n, const Progress& progress, Fn fn) {
+  constexpr size_t kChunk = 4096;
+  ThreadPool::Shared().ParallelFor(0, (n + kChunk - 1) / kChunk, [&](size_t chunk) {
+    progress.ThrowIfCancelled();
+    const size_t end = std::min(n, (chunk + 1) * kChunk);
+    for (size_t i = chunk * kChunk; i < end; ++i) fn(i);
+    progress.Advance(end - chunk * kChunk);
+  });
+}
 
 VoxelKey KeyOf(const Eigen::Vector3d& point, const Eigen::Vector3d& origin, double size) {
   const Eigen::Vector3d cell = ((point - origin) / size).array().floor();
@@ -40,12 +67,12 @@ VoxelKey KeyOf(const Eigen::Vector3d& point, const Eigen::Vector3d& origin, doub
 
 Indices StatisticalOutlierFilter(const SpatialIndex& index, int k, double n_sigma,
                                  const Indices* subset, const Progress& progress) {
-  PZ_CHECK_GT(k, 0) << "SOR needs k >= 1 neighbours";
+  PZ_CHECK(k > 0 && k <= 10000) << "SOR needs 1 to 10000 neighbours, got " << k;
   PZ_CHECK(n_sigma >= 0.0) << "SOR needs n_sigma >= 0";
   const Indices candidates = AllOrSubset(index.size(), subset);
   std::vector<double> mean_distance(candidates.size(), 0.0);
   progress.BeginStage("statistical outlier filter", candidates.size());
-  ThreadPool::Shared().ParallelFor(0, candidates.size(), [&](size_t c) {
+  ForEachInChunks(candidates.size(), progress, [&](size_t c) {
     thread_local std::vector<int> neighbors;
     thread_local std::vector<float> squared;
     // k + 1: the point itself comes first.
@@ -58,7 +85,6 @@ Indices StatisticalOutlierFilter(const SpatialIndex& index, int k, double n_sigm
       if (++used == k) break;
     }
     mean_distance[c] = used > 0 ? sum / used : 0.0;
-    if (c % 4096 == 0) progress.Advance(4096);
   });
   progress.EndStage();
   if (candidates.empty()) return {};
@@ -79,15 +105,15 @@ Indices StatisticalOutlierFilter(const SpatialIndex& index, int k, double n_sigm
 Indices RadiusOutlierFilter(const SpatialIndex& index, double radius, int min_neighbors,
                             const Indices* subset, const Progress& progress) {
   PZ_CHECK(radius > 0.0) << "radius filter needs a positive radius";
-  PZ_CHECK_GE(min_neighbors, 0);
+  PZ_CHECK(min_neighbors >= 0 && min_neighbors <= 1000000)
+      << "radius filter needs 0 to 10^6 neighbours, got " << min_neighbors;
   const Indices candidates = AllOrSubset(index.size(), subset);
   std::vector<char> keep(candidates.size(), 0);
   progress.BeginStage("radius outlier filter", candidates.size());
-  ThreadPool::Shared().ParallelFor(0, candidates.size(), [&](size_t c) {
+  ForEachInChunks(candidates.size(), progress, [&](size_t c) {
     thread_local std::vector<int> neighbors;
     const size_t found = index.Radius(index.points()[candidates[c]], radius, &neighbors);
     keep[c] = found >= static_cast<size_t>(min_neighbors) + 1;  // Itself included.
-    if (c % 4096 == 0) progress.Advance(4096);
   });
   progress.EndStage();
   Indices kept;
@@ -103,6 +129,7 @@ Indices VoxelFilter(const std::vector<Eigen::Vector3d>& points, double size,
   PZ_CHECK(size > 0.0) << "voxel size must be positive";
   const Indices candidates = AllOrSubset(points.size(), subset);
   if (candidates.empty()) return {};
+  CheckCellSize(points, candidates, size, "voxel size");
   // The grid starts at the bounding box's corner (as PCL's VoxelGrid does).
   Eigen::Vector3d origin = points[candidates[0]];
   for (const size_t i : candidates) origin = origin.cwiseMin(points[i]);
@@ -137,6 +164,7 @@ Indices VoxelFilter(const std::vector<Eigen::Vector3d>& points, double size,
 Indices SpacingFilter(const std::vector<Eigen::Vector3d>& points, double spacing) {
   PZ_CHECK(spacing > 0.0) << "core point spacing must be positive";
   if (points.empty()) return {};
+  CheckCellSize(points, AllOrSubset(points.size(), nullptr), spacing, "spacing");
   const Eigen::Vector3d origin = points[0];
   std::unordered_map<VoxelKey, std::vector<size_t>, VoxelHash> grid;
   Indices kept;
@@ -209,6 +237,9 @@ PointCloud SelectPoints(const PointCloud& cloud, const Indices& indices) {
   }
   if (cloud.HasColors()) {
     for (const size_t i : indices) out.colors.push_back(cloud.colors[i]);
+  }
+  if (!cloud.colors16.empty()) {
+    for (const size_t i : indices) out.colors16.push_back(cloud.colors16[i]);
   }
   for (const ScalarField& field : cloud.fields) {
     ScalarField& copy = out.fields.emplace_back();

@@ -260,6 +260,9 @@ std::vector<ExtraField> ParseExtraBytes(const fs::path& path, std::string_view d
     size_t size = ExtraTypeSize(type);
     if (type == 0) {
       size = options;  // Undocumented bytes: options holds their count.
+    } else if (type > 30) {
+      throw IoError(path, "extra bytes descriptor " + std::to_string(d + 1) +
+                              " has unknown data type " + std::to_string(type));
     } else if (type > 10) {
       const int base = (type - 1) % 10 + 1;  // 11-20: pairs, 21-30: triples (deprecated).
       size = ExtraTypeSize(base) * (type <= 20 ? 2 : 3);
@@ -390,6 +393,7 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
     vlr.data.assign(h + pos, length);
     pos += length;
     if (vlr.user_id == kSpecUserId && vlr.record_id == kExtraBytesRecordId) {
+      if (has_descriptor) throw fail("more than one extra bytes record");
       extra_fields =
           ParseExtraBytes(path, vlr.data, extra_bytes, layout.size, &header.skipped_extra_bytes);
       has_descriptor = true;
@@ -398,6 +402,34 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
     }
   }
   if (!has_descriptor) header.skipped_extra_bytes = extra_bytes;
+  // LAS 1.4 extended records after the points: a coordinate system may live there. Kept
+  // when it fits a plain record (waveform data, 65535 "LASF_Spec", is not kept).
+  if (header.version_minor >= 4) {
+    uint64_t evlr = Load<uint64_t>(h + 235);
+    const uint32_t num_evlrs = Load<uint32_t>(h + 243);
+    constexpr size_t kEvlrHeaderSize = 60;
+    for (uint32_t v = 0; v < num_evlrs && evlr != 0; ++v) {
+      if (evlr > file.size() || file.size() - evlr < kEvlrHeaderSize) {
+        throw fail("extended variable length record " + std::to_string(v + 1) +
+                   " lies outside the file");
+      }
+      LasVlr record;
+      record.user_id = LoadText(h + evlr + 2, 16);
+      record.record_id = Load<uint16_t>(h + evlr + 18);
+      const uint64_t length = Load<uint64_t>(h + evlr + 20);
+      record.description = LoadText(h + evlr + 28, 32);
+      if (length > file.size() - evlr - kEvlrHeaderSize) {
+        throw fail("extended variable length record " + std::to_string(v + 1) +
+                   " runs past the end of the file");
+      }
+      const bool waveform = record.user_id == kSpecUserId && record.record_id == 65535;
+      if (!waveform && length <= 65535) {
+        record.data.assign(h + evlr + kEvlrHeaderSize, length);
+        header.vlrs.push_back(std::move(record));
+      }
+      evlr += kEvlrHeaderSize + length;
+    }
+  }
 
   PointCloud cloud;
   cloud.points.resize(count);
@@ -433,6 +465,7 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
             static_cast<uint8_t>(header.colors_16bit ? rgb16[i][c] >> 8 : rgb16[i][c]);
       }
     }
+    cloud.colors16 = std::move(rgb16);  // Written back as they were.
   }
   for (int a = 0; a < kNumAttributes; ++a) {
     const bool used = std::any_of(attributes[a].begin(), attributes[a].end(),
@@ -441,6 +474,11 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
   }
   for (size_t f = 0; f < extra_fields.size(); ++f) {
     std::string name = extra_fields[f].name;
+    // A name taken by a standard attribute (even one not created because it is all zero)
+    // would be written into that attribute: keep the extra field apart.
+    const bool standard = std::find(std::begin(kAttributeNames), std::end(kAttributeNames), name) !=
+                          std::end(kAttributeNames);
+    if (standard) name = "extra_" + name;
     if (name.empty() || cloud.FindField(name) != nullptr) name = "extra_" + std::to_string(f);
     cloud.fields.push_back({name, std::move(extra_values[f])});
   }
@@ -451,11 +489,14 @@ PointCloud ReadLas(const fs::path& path, LasHeader* header_out) {
 LasWriteOptions LasWriteOptionsLike(const LasHeader& header) {
   LasWriteOptions options;
   options.point_format = header.point_format;
-  options.scale = header.scale;
-  options.offset = header.offset;
+  if (header.scale.minCoeff() > 0.0) {  // A zero scale: choose scale and offset to fit.
+    options.scale = header.scale;
+    options.offset = header.offset;
+  }
   options.vlrs = header.vlrs;
   options.file_source_id = header.file_source_id;
   options.global_encoding = header.global_encoding;
+  options.version_minor = header.version_minor;
   if (!header.system_identifier.empty()) options.system_identifier = header.system_identifier;
   return options;
 }
@@ -480,7 +521,13 @@ void WriteLas(const fs::path& path, const PointCloud& cloud, const LasWriteOptio
   constexpr int kWithoutWaves[] = {0, 1, 2, 3, 1, 3, 6, 7, 8, 6, 8};
   format = kWithoutWaves[format];
   const Layout layout = LayoutOf(format);
-  const uint8_t version_minor = layout.legacy ? 2 : 4;
+  // Formats 0-5 keep the version asked for (1.2 by default); 6-10 and a WKT coordinate
+  // system (global encoding bit 4) need 1.4. Bits 1-2 (waveform packets) are cleared: the
+  // packets are not written.
+  const auto global_encoding =
+      static_cast<uint16_t>((options.global_encoding & ~0x6u) | (layout.legacy ? 0u : 16u));
+  uint8_t version_minor = std::clamp<uint8_t>(options.version_minor, 2, 4);
+  if (!layout.legacy || (global_encoding & 16)) version_minor = 4;
   PZ_CHECK(layout.legacy == false || count <= std::numeric_limits<uint32_t>::max())
       << "more than 2^32 - 1 points need LAS 1.4 (point format 6-10)";
 
@@ -528,14 +575,15 @@ void WriteLas(const fs::path& path, const PointCloud& cloud, const LasWriteOptio
     for (const LasVlr& vlr : options.vlrs) bytes += kVlrHeaderSize + vlr.data.size();
     return bytes;
   }();
-  const size_t header_size = version_minor >= 4 ? kHeaderSize14 : kHeaderSize12;
+  const size_t header_size = version_minor >= 4   ? kHeaderSize14
+                             : version_minor == 3 ? kHeaderSize13
+                                                  : kHeaderSize12;
   const size_t point_offset = header_size + vlr_bytes;
   out.assign(point_offset + count * record_length, '\0');
   char* h = out.data();
   std::memcpy(h, "LASF", 4);
-  // Bit 4: the coordinate system is WKT, which formats 6-10 require.
   Store<uint16_t>(h + 4, options.file_source_id);
-  Store<uint16_t>(h + 6, static_cast<uint16_t>(options.global_encoding | (layout.legacy ? 0 : 16)));
+  Store<uint16_t>(h + 6, global_encoding);
   h[24] = 1;
   h[25] = static_cast<char>(version_minor);
   StoreText(h + 26, 32, options.system_identifier);
@@ -580,6 +628,15 @@ void WriteLas(const fs::path& path, const PointCloud& cloud, const LasWriteOptio
     write_vlr(kSpecUserId, kExtraBytesRecordId, "Extra Bytes", descriptors);
   }
 
+  // The 16-bit colours read from a LAS file, unless the 8-bit ones were changed since.
+  bool wide_colors = cloud.colors16.size() == cloud.size() && cloud.HasColors();
+  for (size_t i = 0; wide_colors && i < cloud.size(); ++i) {
+    for (int c = 0; c < 3; ++c) {
+      const auto top = static_cast<uint8_t>(cloud.colors16[i][c] >> 8);
+      const auto low = static_cast<uint8_t>(cloud.colors16[i][c]);
+      wide_colors = wide_colors && (cloud.colors[i][c] == top || cloud.colors[i][c] == low);
+    }
+  }
   std::array<uint64_t, 15> by_return{};
   Attributes values{};
   for (uint64_t i = 0; i < count; ++i) {
@@ -595,7 +652,11 @@ void WriteLas(const fs::path& path, const PointCloud& cloud, const LasWriteOptio
     Encode(values, layout, record);
     const auto return_number = static_cast<size_t>(values[kReturnNumber]);
     if (return_number >= 1 && return_number <= 15) ++by_return[return_number - 1];
-    if (layout.rgb >= 0 && cloud.HasColors()) {
+    if (layout.rgb >= 0 && wide_colors) {
+      for (int c = 0; c < 3; ++c) {
+        Store<uint16_t>(record + layout.rgb + 2 * c, cloud.colors16[i][c]);
+      }
+    } else if (layout.rgb >= 0 && cloud.HasColors()) {
       for (int c = 0; c < 3; ++c) {
         Store<uint16_t>(record + layout.rgb + 2 * c,
                         static_cast<uint16_t>(cloud.colors[i][c] * 257));  // 255 -> 65535.

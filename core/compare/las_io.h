@@ -7,10 +7,12 @@
 // fields named after the specification: intensity, classification, return_number,
 // number_of_returns, scan_direction, edge_of_flight_line, synthetic, keypoint, withheld,
 // overlap, scanner_channel, scan_angle (degrees), user_data, point_source_id, gps_time, nir,
-// and one field per "extra bytes" descriptor (LAS 1.4 VLR 4). A field that is zero for every
-// point is not created. Waveform packets are skipped. The header facts a writer needs to
-// give the same file back (version, format, scale, offset, the variable length records
-// holding the coordinate system) come in LasHeader.
+// and one field per "extra bytes" descriptor (LAS 1.4 VLR 4; a name taken by a standard
+// attribute gets an "extra_" prefix). A field that is zero for every point is not created.
+// 16-bit colours are also kept whole (PointCloud::colors16). Waveform packets are skipped;
+// LAS 1.4 extended records small enough for a plain record (a WKT CRS) are kept. The header facts a
+// writer needs to give the same file back (version, format, scale, offset, the variable length
+// records holding the coordinate system) come in LasHeader.
 //
 // Compressed LAZ and E57 files are refused with a message saying what to convert them to;
 // malformed headers, counts that do not fit the file and truncated records throw IoError
@@ -50,6 +52,7 @@ struct LasHeader {
   Eigen::Vector3d max = Eigen::Vector3d::Zero();
   bool colors_16bit = true;        // RGB stored scaled to 0..65535 (as the spec says).
   std::vector<LasVlr> vlrs;        // Without the extra bytes descriptor (rebuilt on write).
+                                   // Extended records are written back as plain ones.
   size_t skipped_extra_bytes = 0;  // Per record, bytes no descriptor explains.
 };
 
@@ -69,10 +72,12 @@ struct LasWriteOptions {
   std::string system_identifier = "Piazza";
   uint16_t file_source_id = 0;
   uint16_t global_encoding = 0;  // GPS time kind and CRS kind bits, as the source had them.
+  uint8_t version_minor = 2;     // For formats 0-5 (1.2-1.4); formats 6-10 are always 1.4.
 };
 
 // Builds options that give back a file like the one `header` describes (same format,
-// scale, offset, records).
+// version, scale, offset, records); a zero scale in `header` leaves scale and offset to
+// the writer.
 LasWriteOptions LasWriteOptionsLike(const LasHeader& header);
 
 // Writes atomically. Scalar fields with LAS names go to their record fields (values out of

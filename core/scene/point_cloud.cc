@@ -22,6 +22,7 @@ ScalarField& PointCloud::AddField(const std::string& name, double fill) {
 void PointCloud::CheckConsistent() const {
   PZ_CHECK(normals.empty() || normals.size() == points.size()) << "normals";
   PZ_CHECK(colors.empty() || colors.size() == points.size()) << "colors";
+  PZ_CHECK(colors16.empty() || colors16.size() == points.size()) << "colors16";
   for (const ScalarField& field : fields) {
     PZ_CHECK_EQ(field.values.size(), points.size()) << "field " << field.name;
   }

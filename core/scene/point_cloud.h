@@ -20,7 +20,11 @@ struct PointCloud {
   std::vector<Eigen::Vector3d> points;
   std::vector<Eigen::Vector3f> normals;        // Empty or one per point (unit length).
   std::vector<std::array<uint8_t, 3>> colors;  // Empty or one per point (RGB).
-  std::vector<ScalarField> fields;             // Each with one value per point.
+  // The full 16-bit RGB a LAS file carried (empty otherwise), so that writing the points
+  // back loses nothing; `colors` holds their top bytes. Writers that take it check that
+  // it still has one entry per point.
+  std::vector<std::array<uint16_t, 3>> colors16;
+  std::vector<ScalarField> fields;  // Each with one value per point.
 
   size_t size() const { return points.size(); }
   bool empty() const { return points.empty(); }

@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <numeric>
@@ -258,6 +259,34 @@ TEST(M3c2Test, GeoreferencedCoordinatesGiveTheSameDistances) {
   }
 }
 
+TEST(M3c2Test, NormalsPointTowardsTheSensorsOrAnOrigin) {
+  // A vertical wall (x = 0) seen from cameras at x = -5: normals towards the sensors point
+  // to -x, and a wall 5 cm closer to the cameras (x = -0.05) is a positive distance.
+  PointCloud wall1, wall2;
+  for (double y = -2.0; y <= 2.0; y += 0.05) {
+    for (double z = 0.0; z <= 3.0; z += 0.05) {
+      wall1.points.emplace_back(0.0005 * std::sin(9 * y + 5 * z), y, z);
+      wall2.points.emplace_back(-0.05 + 0.0005 * std::sin(9 * y + 5 * z), y + 0.01, z);
+    }
+  }
+  M3c2Options options = PlaneOptions();
+  options.orientation = NormalOrientation::kTowardsSensors;
+  options.sensors = {{-5.0, -3.0, 1.5}, {-5.0, 3.0, 1.5}, {-6.0, 0.0, 1.0}};
+  const std::vector<Eigen::Vector3d> core = {{0, 0, 1.5}, {0, 1, 0.5}, {0, -1.5, 2.5}};
+  const PointCloud result = ComputeM3c2(wall1, wall2, core, options);
+  for (size_t i = 0; i < core.size(); ++i) {
+    EXPECT_LT(result.normals[i].x(), -0.99f) << i;
+    EXPECT_NEAR(Field(result, "M3C2 distance")[i], 0.05, 0.002) << i;
+  }
+  options.orientation = NormalOrientation::kAwayFromOrigin;
+  options.origin = Eigen::Vector3d(-5, 0, 1.5);  // Away from the cameras' side: +x.
+  const PointCloud away = ComputeM3c2(wall1, wall2, core, options);
+  for (size_t i = 0; i < core.size(); ++i) {
+    EXPECT_GT(away.normals[i].x(), 0.99f) << i;
+    EXPECT_NEAR(Field(away, "M3C2 distance")[i], -0.05, 0.002) << i;
+  }
+}
+
 TEST(M3c2Test, BadOptionsAreRefused) {
   M3c2Options options = PlaneOptions();
   options.normal_radii.clear();
@@ -469,6 +498,31 @@ TEST(AlignmentTest, MomentsThenIcpRecoverAFullOverlapWithoutPairs) {
   EXPECT_LT(e.translation, 1e-3) << result.Summary();
 }
 
+TEST(AlignmentTest, AScaleAtItsBoundIsFlaggedAndKeepsTheCloudInPlace) {
+  // Georeferenced: the reference in UTM-sized coordinates, the cloud the same terrain
+  // scaled by 1 / 1.7 about the UTM origin (so its own coordinates are large too).
+  const Eigen::Vector3d utm(500000, 5000000, 10);
+  PointCloud reference = TerrainPatch(0.0, 10.0, 0.1, 0.002, 25);
+  for (Eigen::Vector3d& p : reference.points) p += utm;
+  PointCloud cloud = TerrainPatch(0.0, 10.0, 0.12, 0.002, 26);
+  for (Eigen::Vector3d& p : cloud.points) p = (p + utm) / 1.7;
+  const Sim3d truth(1.7, Eigen::Quaterniond::Identity(), Eigen::Vector3d::Zero());
+  const SpatialIndex index(reference.points, GlobalShiftFor(reference));
+  IcpOptions options;
+  options.max_scale = 1.5;  // Below the truth: the fit must say so.
+  options.max_iterations = 3;
+  options.point_to_plane_iterations = 0;
+  const AlignmentResult result = AlignIcp(index, cloud, truth, options);
+  EXPECT_TRUE(result.scale_at_bound) << result.Summary();
+  EXPECT_EQ(result.reference_from_cloud.scale, 1.5);
+  // Clamping keeps the cloud's centre on the reference; with the unclamped translation it
+  // would land 600 km away.
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3d& p : cloud.points) centre += p;
+  centre /= static_cast<double>(cloud.size());
+  EXPECT_LT((result.reference_from_cloud * centre - truth * centre).norm(), 1.0);
+}
+
 TEST(AlignmentTest, PointPairsFileAndMatrixText) {
   const fs::path path = TempPath("pairs.csv");
   WriteFileAtomic(path, "x,y,z,X,Y,Z\n0,0,0,1,0,0\n1,0,0,3,0,0\n0,1,0,1,2,0\n0,0,1,1,0,2\n");
@@ -485,6 +539,12 @@ TEST(AlignmentTest, PointPairsFileAndMatrixText) {
       << matrix;
   WriteFileAtomic(path, "0,0,0,1,0,0\n1,0,0\n");
   EXPECT_THROW(ReadPointPairs(path, &from, &to), IoError);
+  // A byte order mark, comments (also indented) and blank lines are fine.
+  WriteFileAtomic(path,
+                  "\xEF\xBB\xBF# picked in the GUI\n0 0 0 1 0 0\n  # second\n\n1 0 0 3 0 0\n"
+                  "0 1 0 1 2 0\n");
+  ReadPointPairs(path, &from, &to);
+  EXPECT_EQ(from.size(), 3u);
   fs::remove(path);
 }
 
@@ -603,6 +663,87 @@ TEST(LasIoTest, ExtraFieldsAndCoordinateSystemRecordsSurvive) {
   fs::remove(again);
 }
 
+TEST(LasIoTest, SixteenBitColoursVersionsAndExtendedRecordsSurvive) {
+  PointCloud cloud = LasCloud(64, Eigen::Vector3d(100, 200, 10), true);
+  for (size_t i = 0; i < cloud.size(); ++i) {
+    const auto v = static_cast<uint16_t>(0x1234 + 977 * i);
+    cloud.colors16.push_back({v, static_cast<uint16_t>(v ^ 0x0f0f), static_cast<uint16_t>(~v)});
+    for (int c = 0; c < 3; ++c)
+      cloud.colors[i][c] = static_cast<uint8_t>(cloud.colors16[i][c] >> 8);
+  }
+  // An extra field with a standard attribute's name stays an extra field.
+  cloud.fields.erase(cloud.fields.begin() + 1);  // No "classification" attribute...
+  LasWriteOptions options;
+  options.point_format = 3;
+  options.version_minor = 3;
+  const fs::path path = TempPath("colours16.las");
+  WriteLas(path, cloud, options);
+  LasHeader header;
+  PointCloud back = ReadLas(path, &header);
+  EXPECT_EQ(header.version_minor, 3);
+  EXPECT_EQ(back.colors16, cloud.colors16);  // Every bit of the 16-bit colours.
+  EXPECT_EQ(back.colors, cloud.colors);
+  // Written again (as `piazza clean` does): the same 16 bits.
+  const fs::path again = TempPath("colours16_again.las");
+  WriteCloud(again, SelectPoints(back, {0, 5, 63}), &header);
+  const PointCloud three = ReadLas(again);
+  EXPECT_EQ(three.colors16[2], cloud.colors16[63]);
+
+  // A LAS 1.4 file whose coordinate system is an extended record after the points.
+  PointCloud plain = LasCloud(10, Eigen::Vector3d::Zero(), false);
+  options = LasWriteOptions();
+  options.point_format = 6;
+  WriteLas(path, plain, options);
+  std::string bytes = ReadFileToString(path);
+  const uint64_t evlr_start = bytes.size();
+  const std::string wkt = "GEOGCS[\"WGS 84\"]";
+  std::string evlr(60, '\0');
+  std::memcpy(evlr.data() + 2, "LASF_Projection", 15);
+  const uint16_t record_id = 2112;
+  std::memcpy(evlr.data() + 18, &record_id, 2);
+  const uint64_t length = wkt.size();
+  std::memcpy(evlr.data() + 20, &length, 8);
+  bytes += evlr + wkt;
+  std::memcpy(bytes.data() + 235, &evlr_start, 8);
+  const uint32_t one = 1;
+  std::memcpy(bytes.data() + 243, &one, 4);
+  WriteFileAtomic(path, bytes);
+  LasHeader with_evlr;
+  EXPECT_EQ(ReadLas(path, &with_evlr).size(), 10u);
+  ASSERT_EQ(with_evlr.vlrs.size(), 1u);
+  EXPECT_EQ(with_evlr.vlrs[0].data, wkt);
+  // An extended record pointer past the end is refused, not followed.
+  const uint64_t beyond = bytes.size() + 10;
+  std::memcpy(bytes.data() + 235, &beyond, 8);
+  WriteFileAtomic(path, bytes);
+  EXPECT_THROW(ReadLas(path), IoError);
+  fs::remove(path);
+  fs::remove(again);
+}
+
+TEST(LasIoTest, AnExtraFieldNamedLikeAStandardAttributeStaysApart) {
+  PointCloud cloud;
+  for (int i = 0; i < 5; ++i) cloud.points.emplace_back(i, 2 * i, 3 * i);
+  cloud.AddField("classification").values = {1, 2, 3, 4, 5};  // Goes to the record byte.
+  const fs::path path = TempPath("names.las");
+  WriteLas(path, cloud);
+  // Patch the file: an extra bytes field called "classification" would shadow the record
+  // byte; read as "extra_classification".
+  PointCloud with_extra = cloud;
+  with_extra.AddField("user_value").values = {9, 9, 9, 9, 9};
+  WriteLas(path, with_extra);
+  std::string bytes = ReadFileToString(path);
+  const size_t name = bytes.find("user_value");
+  ASSERT_NE(name, std::string::npos);
+  std::memcpy(bytes.data() + name, "classification", 15);
+  WriteFileAtomic(path, bytes);
+  const PointCloud back = ReadLas(path);
+  ASSERT_NE(back.FindField("extra_classification"), nullptr);
+  EXPECT_EQ(back.FindField("extra_classification")->values[0], 9.0);
+  EXPECT_EQ(back.FindField("classification")->values[4], 5.0);
+  fs::remove(path);
+}
+
 TEST(LasIoTest, DamagedAndUnsupportedFilesGiveClearErrors) {
   const PointCloud cloud = LasCloud(50, Eigen::Vector3d::Zero(), false);
   const fs::path path = TempPath("good.las");
@@ -710,6 +851,7 @@ TEST(CleanupTest, FiltersKeepWhatTheyShould) {
   const Indices triangle =
       CropPolygonFilter(cloud.points, {{-2, -2}, {2, -2}, {-2, 2}});  // Half the square.
   EXPECT_NEAR(static_cast<double>(triangle.size()) / plane, 0.5, 0.05);
+  EXPECT_THROW(VoxelFilter(cloud.points, 1e-12), CheckError);  // Cells that cannot be indexed.
   const Indices spaced = SpacingFilter(cloud.points, 0.3);
   for (size_t a = 0; a < spaced.size(); ++a) {
     for (size_t b = a + 1; b < spaced.size(); ++b) {
