@@ -11,6 +11,7 @@
 #include "core/compare/cleanup.h"
 #include "core/compare/cloud_io.h"
 #include "core/compare/m3c2.h"
+#include "core/compare/workflows.h"
 #include "core/scene/colmap_io.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
@@ -103,64 +104,24 @@ void RegisterAlignCommand(CLI::App& app) {
     RefuseOverwrite(args->output, args->force);
     if (!args->matrix.empty()) RefuseOverwrite(args->matrix, args->force);
     Timer timer;
-    const CloudFile reference = ReadCloudFile(args->reference);
-    CloudFile cloud = ReadCloudFile(args->cloud);
-    std::fprintf(stderr, "reference %zu points, cloud %zu points\n", reference.cloud.size(),
-                 cloud.cloud.size());
-    IcpOptions options;
-    options.estimate_scale = !args->rigid;
-    options.overlap = args->overlap;
-    options.max_iterations = args->iterations;
-    options.point_to_plane_iterations = args->point_to_plane;
-    options.min_scale = args->min_scale;
-    options.max_scale = args->max_scale;
-    options.Check();
-    const SpatialIndex index(reference.cloud.points, GlobalShiftFor(reference.cloud));
-    Sim3d initial;
-    if (!args->pairs.empty()) {
-      std::vector<Eigen::Vector3d> from, to;
-      ReadPointPairs(args->pairs, &from, &to);
-      const std::optional<Sim3d> coarse = AlignFromPairs(from, to, options.estimate_scale);
-      if (!coarse) throw IoError(args->pairs, "the point pairs are degenerate (collinear?)");
-      initial = *coarse;
-      std::fprintf(stderr, "coarse fit from %zu pairs: scale %.9g\n", from.size(), initial.scale);
-    } else {
-      initial = AlignByMoments(index, cloud.cloud, options);
-      std::fprintf(stderr, "coarse fit from moments: scale %.9g\n", initial.scale);
-    }
-    const AlignmentResult result = AlignIcp(index, cloud.cloud, initial, options,
-                                            Progress(MakeConsoleProgress(), CancelToken()));
-    std::printf("%s\n", result.Summary().c_str());
-    std::printf("%s", FormatMatrix(result.reference_from_cloud.ToMatrix()).c_str());
-    if (!result.converged || result.scale_at_bound) {
-      throw std::runtime_error(
-          "the alignment is not verified (" +
-          std::string(!result.converged ? "ICP did not converge" : "the scale hit a bound") +
-          "); nothing written. Give point pairs (--pairs), a better --overlap, or more "
-          "--max-iterations");
-    }
-    TransformCloud(result.reference_from_cloud, &cloud.cloud);
-    // The points now live in the reference's frame: a LAS output takes the reference's
-    // scale, offset and coordinate system (the cloud's own point format and attributes).
-    std::optional<LasHeader> header;
-    if (cloud.las) {
-      header = *cloud.las;
-      header->vlrs.clear();
-      header->global_encoding = 0;
-      header->scale = Eigen::Vector3d::Zero();  // Chosen to fit, unless the reference has one.
-    }
-    if (reference.las) {
-      if (!header) header.emplace();
-      header->point_format = cloud.las ? cloud.las->point_format : reference.las->point_format;
-      header->scale = reference.las->scale;
-      header->offset = reference.las->offset;
-      header->vlrs = reference.las->vlrs;
-      header->global_encoding = reference.las->global_encoding;
-    }
-    WriteCloud(args->output, cloud.cloud, header ? &*header : nullptr);
-    if (!args->matrix.empty()) {
-      WriteFileAtomic(args->matrix, FormatMatrix(result.reference_from_cloud.ToMatrix()));
-    }
+    AlignFilesRequest request;
+    request.reference = args->reference;
+    request.cloud = args->cloud;
+    request.output = args->output;
+    request.pairs = args->pairs;
+    request.matrix = args->matrix;
+    request.icp.estimate_scale = !args->rigid;
+    request.icp.overlap = args->overlap;
+    request.icp.max_iterations = args->iterations;
+    request.icp.point_to_plane_iterations = args->point_to_plane;
+    request.icp.min_scale = args->min_scale;
+    request.icp.max_scale = args->max_scale;
+    const AlignFilesOutcome outcome = AlignCloudFiles(
+        request, Progress(MakeConsoleProgress(), CancelToken()),
+        [](const std::string& line) { std::fprintf(stderr, "%s\n", line.c_str()); });
+    std::printf("%s\n", outcome.result.Summary().c_str());
+    std::printf("%s", FormatMatrix(outcome.result.reference_from_cloud.ToMatrix()).c_str());
+    if (!outcome.written) throw std::runtime_error(outcome.refusal);
     std::printf("wrote %s (%.1f s)\n", args->output.string().c_str(), timer.ElapsedSeconds());
   });
 }
@@ -269,24 +230,17 @@ void RegisterCompareCommand(CLI::App& app) {
     options.Check();
 
     Timer timer;
-    const PointCloud cloud1 = ReadCloud(args->reference);
-    const PointCloud cloud2 = ReadCloud(args->compared);
-    std::vector<Eigen::Vector3d> core_points;
-    if (!args->core.empty()) {
-      core_points = ReadCloud(args->core).points;
-    } else if (args->core_spacing > 0.0) {
-      for (const size_t i : SpacingFilter(cloud1.points, args->core_spacing)) {
-        core_points.push_back(cloud1.points[i]);
-      }
-    } else {
-      core_points = cloud1.points;
-    }
-    std::fprintf(stderr, "cloud 1 %zu points, cloud 2 %zu points, %zu core points\n", cloud1.size(),
-                 cloud2.size(), core_points.size());
-    const PointCloud result = ComputeM3c2(cloud1, cloud2, core_points, options,
-                                          Progress(MakeConsoleProgress(), CancelToken()));
-    WriteCloud(args->output, result);
-    if (!args->csv.empty()) WriteM3c2Csv(args->csv, result);
+    M3c2FilesRequest request;
+    request.reference = args->reference;
+    request.compared = args->compared;
+    request.output = args->output;
+    request.core = args->core;
+    request.core_spacing = args->core_spacing;
+    request.csv = args->csv;
+    request.options = options;
+    const PointCloud result = CompareCloudFiles(
+        request, Progress(MakeConsoleProgress(), CancelToken()),
+        [](const std::string& line) { std::fprintf(stderr, "%s\n", line.c_str()); });
     std::printf("%s", FormatM3c2Summary(SummarizeM3c2(result)).c_str());
     std::printf("wrote %s (%.1f s)\n", args->output.string().c_str(), timer.ElapsedSeconds());
   });

@@ -9,8 +9,8 @@
 
 #include <algorithm>
 
-#include "core/compare/cleanup.h"
 #include "core/compare/cloud_io.h"
+#include "core/compare/workflows.h"
 #include "core/sfm/folder_reconstruction.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -404,12 +404,7 @@ int HubController::ReconstructFolder(const fs::path& images, const fs::path& out
         FolderReconstructionOptions options;
         options.images = {images};
         options.output = output;
-        const Progress progress(
-            [this, id](const ProgressEvent& event) {
-              ReportProgress(id, static_cast<int>(event.done), static_cast<int>(event.total),
-                             QString::fromStdString(event.stage));
-            },
-            task.cancel);
+        const Progress progress = TaskProgress(id, task);
         const FolderReconstructionSummary summary = ReconstructFolders(
             options,
             [this, id](const FolderFrame& frame) {
@@ -432,44 +427,57 @@ int HubController::CompareClouds(const fs::path& reference, const fs::path& comp
   // Bad parameters and outputs fail here, on the GUI thread, before a task starts.
   options.Check();
   CloudFormatOf(output);  // Throws for an unknown extension.
-  for (const fs::path& input : {reference, compared}) {
-    std::error_code error;
-    if (fs::equivalent(input, output, error)) {
-      throw IoError(output, "is an input of the comparison; choose another result file");
-    }
-  }
+  M3c2FilesRequest request;
+  request.reference = reference;
+  request.compared = compared;
+  request.output = output;
+  request.core_spacing = core_spacing;
+  request.options = options;
   return StartTask(
       "Compare " + QString::fromStdString(compared.filename().string()) + " with " +
           QString::fromStdString(reference.filename().string()),
-      [this, reference, compared, options, core_spacing, output](int id, Task& task) {
-        const Progress progress(
-            [this, id](const ProgressEvent& event) {
-              ReportProgress(id, static_cast<int>(event.done), static_cast<int>(event.total),
-                             QString::fromStdString(event.stage));
-            },
-            task.cancel);
-        ReportProgress(id, 0, 0, "reading the clouds");
-        const PointCloud cloud1 = ReadCloud(reference);
-        const PointCloud cloud2 = ReadCloud(compared);
-        progress.ThrowIfCancelled();
-        std::vector<Eigen::Vector3d> core;
-        if (core_spacing > 0) {
-          for (const size_t i : SpacingFilter(cloud1.points, core_spacing)) {
-            core.push_back(cloud1.points[i]);
-          }
-        } else {
-          core = cloud1.points;
-        }
-        const PointCloud result = ComputeM3c2(cloud1, cloud2, core, options, progress);
-        WriteCloud(output, result);
+      [this, request](int id, Task& task) {
+        const PointCloud result =
+            CompareCloudFiles(request, TaskProgress(id, task),
+                              [](const std::string& line) { spdlog::info("{}", line); });
         const std::string summary = FormatM3c2Summary(SummarizeM3c2(result));
-        spdlog::info("compared {} with {}: {}", compared.string(), reference.string(),
-                     summary.substr(0, summary.find('\n')));
-        const QString file = QString::fromStdString(output.string());
+        spdlog::info("compared {} with {}: {}", request.compared.string(),
+                     request.reference.string(), summary.substr(0, summary.find('\n')));
+        const QString file = QString::fromStdString(request.output.string());
         const QString text = QString::fromStdString(summary);
         QMetaObject::invokeMethod(
             this, [this, file, text] { emit cloudsCompared(file, text); }, Qt::QueuedConnection);
       });
+}
+
+int HubController::AlignClouds(const AlignFilesRequest& request) {
+  request.icp.Check();
+  CloudFormatOf(request.output);
+  return StartTask(
+      "Align " + QString::fromStdString(request.cloud.filename().string()) + " to " +
+          QString::fromStdString(request.reference.filename().string()),
+      [this, request](int id, Task& task) {
+        const AlignFilesOutcome outcome =
+            AlignCloudFiles(request, TaskProgress(id, task),
+                            [](const std::string& line) { spdlog::info("{}", line); });
+        spdlog::info("alignment of {}: {}", request.cloud.string(), outcome.result.Summary());
+        if (!outcome.written) throw std::runtime_error(outcome.refusal);
+        const QString file = QString::fromStdString(request.output.string());
+        const QString text =
+            QString::fromStdString(outcome.result.Summary() + "\n" +
+                                   FormatMatrix(outcome.result.reference_from_cloud.ToMatrix()));
+        QMetaObject::invokeMethod(
+            this, [this, file, text] { emit cloudsAligned(file, text); }, Qt::QueuedConnection);
+      });
+}
+
+Progress HubController::TaskProgress(int id, Task& task) {
+  return Progress(
+      [this, id](const ProgressEvent& event) {
+        ReportProgress(id, static_cast<int>(event.done), static_cast<int>(event.total),
+                       QString::fromStdString(event.stage));
+      },
+      task.cancel);
 }
 
 }  // namespace piazza::ui

@@ -16,6 +16,7 @@
 #include <thread>
 
 #include "core/compare/m3c2.h"
+#include "core/compare/workflows.h"
 #include "core/hub/hub.h"
 #include "core/util/progress.h"
 
@@ -81,6 +82,9 @@ class HubController : public QObject {
   int CompareClouds(const std::filesystem::path& reference, const std::filesystem::path& compared,
                     const M3c2Options& options, double core_spacing,
                     const std::filesystem::path& output);
+  // `piazza align` in a task: writes request.output only for a verified fit (else the task
+  // fails with the reason) and emits cloudsAligned with the summary and the matrix.
+  int AlignClouds(const AlignFilesRequest& request);
   void Cancel(int task);
   size_t NumRunningTasks() const;
 
@@ -98,6 +102,7 @@ class HubController : public QObject {
   void taskFinished(int task, const QString& error);  // Empty error: success.
   void folderReconstructed(const QString& output);
   void cloudsCompared(const QString& output, const QString& summary);
+  void cloudsAligned(const QString& output, const QString& summary);
 
  private:
   struct Task {
@@ -110,6 +115,8 @@ class HubController : public QObject {
   using Work = std::function<void(int id, Task& task)>;
   int StartTask(const QString& title, Work work, std::function<void()> on_cancel = {});
   void ReportProgress(int task, int done, int total, const QString& text);
+  // A Progress that reports to the task's row and stops at the task's cancel token.
+  Progress TaskProgress(int id, Task& task);
   void JoinTask(int task);
 
   std::filesystem::path data_dir_;

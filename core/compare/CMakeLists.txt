@@ -7,6 +7,7 @@ piazza_add_library(piazza_compare
     las_io.cc
     m3c2.cc
     spatial_index.cc
+    workflows.cc
   PUBLIC
     piazza_scene
     piazza_geometry
