@@ -10,7 +10,17 @@
 #include <vtkRenderer.h>
 #include <vtkUnsignedCharArray.h>
 
+#include <vtkCamera.h>
+#include <vtkMatrix4x4.h>
+
 #include <QMetaObject>
+#include <QMouseEvent>
+#include <QRubberBand>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+
+#include <cmath>
 
 #include <algorithm>
 #include <thread>
@@ -94,19 +104,18 @@ void DensePane::Load(const std::filesystem::path& path) {
 }
 
 void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
+  cloud_ = std::make_shared<const PointCloud>(cloud);
+  edit_ = std::make_unique<CloudEdit>(cloud.size());
+  selection_.clear();
   const auto n = static_cast<vtkIdType>(cloud.size());
   vtkNew<vtkPoints> points;
   points->SetDataTypeToFloat();
   points->SetNumberOfPoints(n);
   for (vtkIdType i = 0; i < n; ++i)
     points->SetPoint(i, cloud.points[static_cast<size_t>(i)].data());
-  vtkNew<vtkUnsignedCharArray> colors;
-  colors->SetNumberOfComponents(3);
-  colors->SetNumberOfTuples(n);
+  base_colors_.resize(cloud.size());
   if (cloud.HasColors()) {
-    for (vtkIdType i = 0; i < n; ++i) {
-      colors->SetTypedTuple(i, cloud.colors[static_cast<size_t>(i)].data());
-    }
+    base_colors_ = cloud.colors;
   } else {
     std::vector<float> values;
     if (!cloud.fields.empty()) {
@@ -116,23 +125,166 @@ void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
       for (const auto& p : cloud.points) values.push_back(static_cast<float>(p.z()));
     }
     const auto [low, high] = RobustRange(values);
-    for (vtkIdType i = 0; i < n; ++i) {
-      const Rgb color = RampColor((values[static_cast<size_t>(i)] - low) / (high - low));
-      colors->SetTypedTuple(i, color.data());
+    for (size_t i = 0; i < cloud.size(); ++i) {
+      base_colors_[i] = RampColor((values[i] - low) / (high - low));
     }
   }
   data_->SetPoints(points);
-  data_->SetVerts(VertexCells(n));
-  data_->GetPointData()->SetScalars(colors);
-  data_->Modified();
   lod_data_->SetPoints(points);
-  lod_data_->SetVerts(VertexCells(n, InteractiveStep(n)));
-  lod_data_->GetPointData()->SetScalars(colors);
-  lod_data_->Modified();
   num_points_ = cloud.size();
   title_ = title;
+  ShowKept();
   ResetCamera();
   emit loaded(title_, static_cast<qulonglong>(num_points_));
+}
+
+const Indices& DensePane::Kept() const {
+  static const Indices kNone;
+  return edit_ ? edit_->Kept() : kNone;
+}
+
+PointCloud DensePane::KeptCloud() const {
+  return cloud_ ? SelectPoints(*cloud_, Kept()) : PointCloud();
+}
+
+void DensePane::ShowKept() {
+  const Indices& kept = Kept();
+  const auto n = static_cast<vtkIdType>(kept.size());
+  vtkNew<vtkCellArray> verts;
+  vtkNew<vtkCellArray> lod_verts;
+  const vtkIdType step = InteractiveStep(n);
+  for (vtkIdType k = 0; k < n; ++k) {
+    const auto id = static_cast<vtkIdType>(kept[static_cast<size_t>(k)]);
+    verts->InsertNextCell(1, &id);
+    if (k % step == 0) lod_verts->InsertNextCell(1, &id);
+  }
+  vtkNew<vtkUnsignedCharArray> colors;
+  colors->SetNumberOfComponents(3);
+  colors->SetNumberOfTuples(static_cast<vtkIdType>(base_colors_.size()));
+  for (size_t i = 0; i < base_colors_.size(); ++i) {
+    colors->SetTypedTuple(static_cast<vtkIdType>(i), base_colors_[i].data());
+  }
+  const Rgb highlight = SharedPointColor();
+  for (const size_t i : selection_)
+    colors->SetTypedTuple(static_cast<vtkIdType>(i), highlight.data());
+  data_->SetVerts(verts);
+  data_->GetPointData()->SetScalars(colors);
+  data_->Modified();
+  lod_data_->SetVerts(lod_verts);
+  lod_data_->GetPointData()->SetScalars(colors);
+  lod_data_->Modified();
+  RequestRender();
+  emit editChanged(static_cast<qulonglong>(kept.size()),
+                   static_cast<qulonglong>(selection_.size()));
+}
+
+void DensePane::SetSelectMode(bool on) {
+  select_mode_ = on;
+  setCursor(on ? Qt::CrossCursor : Qt::ArrowCursor);
+}
+
+size_t DensePane::SelectInPolygon(const QPolygon& polygon) {
+  if (!cloud_) return 0;
+  // The kept points projected with the camera's composite matrix (world -> normalised
+  // view), then to widget coordinates: one matrix product per point, no VTK call per point.
+  const double aspect = static_cast<double>(width()) / std::max(1, height());
+  vtkMatrix4x4* matrix =
+      renderer()->GetActiveCamera()->GetCompositeProjectionTransformMatrix(aspect, -1, 1);
+  Eigen::Matrix4d m;
+  for (int r = 0; r < 4; ++r) {
+    for (int c = 0; c < 4; ++c) m(r, c) = matrix->GetElement(r, c);
+  }
+  const QRect bounds = polygon.boundingRect();
+  Indices selected;
+  for (const size_t i : Kept()) {
+    const Eigen::Vector4d p = m * cloud_->points[i].homogeneous();
+    if (!(p.w() > 0)) continue;  // Behind the camera.
+    const double x = (p.x() / p.w() + 1.0) * 0.5 * width();
+    const double y = (1.0 - p.y() / p.w()) * 0.5 * height();
+    const QPoint point(static_cast<int>(std::lround(x)), static_cast<int>(std::lround(y)));
+    if (bounds.contains(point) && polygon.containsPoint(point, Qt::OddEvenFill)) {
+      selected.push_back(i);
+    }
+  }
+  SelectIndices(selected);
+  return selection_.size();
+}
+
+size_t DensePane::SelectInRect(const QRect& rect) {
+  return SelectInPolygon(QPolygon(rect.normalized(), /*closed=*/true));
+}
+
+void DensePane::SelectIndices(const Indices& indices) {
+  selection_.clear();
+  const Indices& kept = Kept();
+  Indices sorted = indices;
+  std::sort(sorted.begin(), sorted.end());
+  std::set_intersection(sorted.begin(), sorted.end(), kept.begin(), kept.end(),
+                        std::back_inserter(selection_));
+  ShowKept();
+}
+
+void DensePane::ClearSelection() { SelectIndices({}); }
+
+void DensePane::DeleteSelection() {
+  if (!edit_ || selection_.empty()) return;
+  edit_->Remove(selection_);
+  selection_.clear();
+  ShowKept();
+}
+
+void DensePane::KeepSelection() {
+  if (!edit_ || selection_.empty()) return;
+  edit_->Apply(selection_);
+  selection_.clear();
+  ShowKept();
+}
+
+void DensePane::ApplyKept(Indices kept) {
+  if (!edit_) return;
+  edit_->Apply(std::move(kept));
+  selection_.clear();
+  ShowKept();
+}
+
+bool DensePane::CanUndo() const { return edit_ && edit_->CanUndo(); }
+bool DensePane::CanRedo() const { return edit_ && edit_->CanRedo(); }
+
+void DensePane::Undo() {
+  if (!CanUndo()) return;
+  edit_->Undo();
+  selection_.clear();
+  ShowKept();
+}
+
+void DensePane::Redo() {
+  if (!CanRedo()) return;
+  edit_->Redo();
+  selection_.clear();
+  ShowKept();
+}
+
+void DensePane::mousePressEvent(QMouseEvent* event) {
+  if (!select_mode_ || event->button() != Qt::LeftButton) return VtkView::mousePressEvent(event);
+  band_origin_ = event->position().toPoint();
+  if (band_ == nullptr) band_ = new QRubberBand(QRubberBand::Rectangle, this);
+  band_->setGeometry(QRect(band_origin_, QSize()));
+  band_->show();
+}
+
+void DensePane::mouseMoveEvent(QMouseEvent* event) {
+  if (!select_mode_ || band_ == nullptr || !band_->isVisible()) {
+    return VtkView::mouseMoveEvent(event);
+  }
+  band_->setGeometry(QRect(band_origin_, event->position().toPoint()).normalized());
+}
+
+void DensePane::mouseReleaseEvent(QMouseEvent* event) {
+  if (!select_mode_ || band_ == nullptr || !band_->isVisible()) {
+    return VtkView::mouseReleaseEvent(event);
+  }
+  band_->hide();
+  SelectInRect(QRect(band_origin_, event->position().toPoint()));
 }
 
 }  // namespace piazza::ui

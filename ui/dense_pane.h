@@ -6,16 +6,21 @@
 
 #include <vtkNew.h>
 
+#include <QPolygon>
+#include <QRect>
 #include <QString>
 
+#include <array>
 #include <filesystem>
 #include <memory>
 #include <thread>
 #include <vector>
 
+#include "core/compare/cleanup.h"
 #include "core/scene/point_cloud.h"
 #include "ui/vtk_view.h"
 
+class QRubberBand;
 class vtkActor;
 class vtkPolyData;
 
@@ -30,19 +35,50 @@ class DensePane : public VtkView {
 
   // Reads the file on a worker thread; emits loaded() or failed().
   void Load(const std::filesystem::path& path);
-  // Shows a cloud already in memory (GUI thread).
+  // Shows a cloud already in memory (GUI thread); its edit history starts afresh.
   void SetCloud(const PointCloud& cloud, const QString& title);
   size_t NumPoints() const { return num_points_; }
   const QString& title() const { return title_; }
+  // The cloud as loaded (null before), and the points the edits keep of it.
+  const PointCloud* cloud() const { return cloud_.get(); }
+  const Indices& Kept() const;
+  PointCloud KeptCloud() const;
+
+  // Cleanup. A selection is a set of kept points (drawn yellow); deleting it, cropping or
+  // filtering replaces the kept set; every step can be undone and redone.
+  // Rubber-band selection mode: a left drag selects instead of rotating.
+  void SetSelectMode(bool on);
+  bool select_mode() const { return select_mode_; }
+  // Selects the kept points drawn inside `rect` (widget coordinates); returns their count.
+  size_t SelectInRect(const QRect& rect);
+  // Selects the kept points inside `polygon` (widget coordinates).
+  size_t SelectInPolygon(const QPolygon& polygon);
+  void SelectIndices(const Indices& indices);
+  void ClearSelection();
+  const Indices& selection() const { return selection_; }
+  void DeleteSelection();
+  void KeepSelection();
+  // Replaces the kept set with `kept` (a filter's answer over Kept()).
+  void ApplyKept(Indices kept);
+  bool CanUndo() const;
+  bool CanRedo() const;
+  void Undo();
+  void Redo();
 
  signals:
   void loaded(const QString& title, qulonglong points);
   void failed(const QString& message);
+  void editChanged(qulonglong kept, qulonglong selected);
 
  protected:
   void SetInteracting(bool interacting) override;
+  void mousePressEvent(QMouseEvent* event) override;
+  void mouseMoveEvent(QMouseEvent* event) override;
+  void mouseReleaseEvent(QMouseEvent* event) override;
 
  private:
+  void ShowKept();  // Rebuilds the drawn vertices and colours from the edit state.
+
   vtkNew<vtkPolyData> data_;
   vtkNew<vtkActor> actor_;
   vtkNew<vtkPolyData> lod_data_;  // Every k-th point, drawn while dragging.
@@ -51,6 +87,13 @@ class DensePane : public VtkView {
   uint64_t generation_ = 0;  // Of the latest Load (GUI thread only).
   std::vector<std::thread> loaders_;
   QString title_;
+  std::shared_ptr<const PointCloud> cloud_;
+  std::unique_ptr<CloudEdit> edit_;
+  std::vector<std::array<uint8_t, 3>> base_colors_;  // Per point of cloud_.
+  Indices selection_;                                // Sorted, a subset of Kept().
+  bool select_mode_ = false;
+  QRubberBand* band_ = nullptr;
+  QPoint band_origin_;
 };
 
 }  // namespace piazza::ui

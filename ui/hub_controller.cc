@@ -471,6 +471,11 @@ int HubController::AlignClouds(const AlignFilesRequest& request) {
       });
 }
 
+int HubController::RunTask(const QString& title, std::function<void(const Progress&)> work) {
+  return StartTask(
+      title, [this, work = std::move(work)](int id, Task& task) { work(TaskProgress(id, task)); });
+}
+
 Progress HubController::TaskProgress(int id, Task& task) {
   return Progress(
       [this, id](const ProgressEvent& event) {

@@ -85,6 +85,9 @@ class HubController : public QObject {
   // `piazza align` in a task: writes request.output only for a verified fit (else the task
   // fails with the reason) and emits cloudsAligned with the summary and the matrix.
   int AlignClouds(const AlignFilesRequest& request);
+  // Any other long work of the window (cleanup filters, exports) as a task with a progress
+  // row and a Cancel button; `work` runs on the task's thread.
+  int RunTask(const QString& title, std::function<void(const Progress&)> work);
   void Cancel(int task);
   size_t NumRunningTasks() const;
 

@@ -19,9 +19,11 @@
 #include <QInputDialog>
 #include <QJsonDocument>
 #include <QJsonObject>
+#include <QKeySequence>
 #include <QLabel>
 #include <QLineEdit>
 #include <QListWidget>
+#include <QMenu>
 #include <QMenuBar>
 #include <QMessageBox>
 #include <QPlainTextEdit>
@@ -29,6 +31,7 @@
 #include <QPushButton>
 #include <QScrollArea>
 #include <QSettings>
+#include <QSpinBox>
 #include <QStatusBar>
 #include <QTabWidget>
 #include <QTableWidget>
@@ -39,6 +42,8 @@
 #include <mutex>
 #include <numeric>
 
+#include "core/compare/cleanup.h"
+#include "core/compare/cloud_io.h"
 #include "core/scene/colmap_io.h"
 #include "core/util/logging.h"
 #include "ui/dense_pane.h"
@@ -164,6 +169,11 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   connect(deviation_, &DeviationPane::failed, this,
           [this](const QString& message) { ShowError("Cannot show the deviation map", message); });
   connect(deviation_, &DeviationPane::pointPicked, this, &MainWindow::ShowDeviationPoint);
+  connect(controller_.get(), &HubController::cloudsAligned, this,
+          [this](const QString& output, const QString& summary) {
+            for (const QString& line : summary.split('\n', Qt::SkipEmptyParts)) AppendLog(line);
+            OpenCloud(output.toStdString());
+          });
   connect(controller_.get(), &HubController::cloudsCompared, this,
           [this](const QString& output, const QString& /*summary*/) {
             OpenDeviationMap(output.toStdString());  // The summary shows once it is loaded.
@@ -254,7 +264,11 @@ void MainWindow::BuildActions() {
   start_action_->setEnabled(false);
   stop_action_->setEnabled(false);
 
+  QMenu* edit = menuBar()->addMenu("&Edit");
+  BuildCleanupActions(edit);
+
   QMenu* inspect = menuBar()->addMenu("&Compare");
+  inspect->addAction("&Align a cloud to a reference...", this, &MainWindow::AlignDialog);
   inspect->addAction("&M3C2 distances...", this, &MainWindow::CompareDialog);
 
   QMenu* view = menuBar()->addMenu("&View");
@@ -643,6 +657,227 @@ void MainWindow::CompareDialog() {
                   spacing->value(), output->text().toStdString());
   } catch (const std::exception& error) {
     ShowError("Cannot compare the clouds", error.what());
+  }
+}
+
+void MainWindow::BuildCleanupActions(QMenu* menu) {
+  // The Dense pane's cleanup: the twins of `piazza clean` plus interactive selection.
+  QAction* select = menu->addAction("&Select (rubber band)");
+  select->setCheckable(true);
+  select->setShortcut(QKeySequence("S"));
+  connect(select, &QAction::toggled, this, [this](bool on) {
+    dense_->SetSelectMode(on);
+    if (on) tabs_->setCurrentWidget(dense_);
+  });
+  QAction* remove =
+      menu->addAction("&Delete selection", this, [this] { dense_->DeleteSelection(); });
+  remove->setShortcut(QKeySequence::Delete);
+  menu->addAction("&Keep selection only", this, [this] { dense_->KeepSelection(); });
+  QAction* clear = menu->addAction("C&lear selection", this, [this] { dense_->ClearSelection(); });
+  clear->setShortcut(QKeySequence(Qt::Key_Escape));
+  menu->addSeparator();
+  QAction* undo = menu->addAction("&Undo", this, [this] { dense_->Undo(); });
+  undo->setShortcut(QKeySequence::Undo);
+  QAction* redo = menu->addAction("&Redo", this, [this] { dense_->Redo(); });
+  redo->setShortcut(QKeySequence("Ctrl+Shift+Z"));
+  menu->addSeparator();
+  menu->addAction("Statistical &outlier removal...", this, &MainWindow::SorDialog);
+  menu->addAction("&Crop box...", this, &MainWindow::CropDialog);
+  menu->addAction("&Export cleaned cloud...", this, &MainWindow::ExportCleanedCloud);
+  connect(dense_, &DensePane::editChanged, this,
+          [this, undo, redo](qulonglong kept, qulonglong selected) {
+            undo->setEnabled(dense_->CanUndo());
+            redo->setEnabled(dense_->CanRedo());
+            statusBar()->showMessage(QString("%1: %2 of %3 points kept, %4 selected")
+                                         .arg(dense_->title())
+                                         .arg(kept)
+                                         .arg(dense_->NumPoints())
+                                         .arg(selected));
+          });
+}
+
+int MainWindow::RunSor(int k, double n_sigma, bool preview) {
+  if (dense_->cloud() == nullptr) throw std::runtime_error("open a cloud in the Dense pane first");
+  auto kept = std::make_shared<Indices>(dense_->Kept());
+  if (preview && kept->size() > 250000) {
+    Indices sample;
+    for (size_t j = 0; j < 250000; ++j) sample.push_back((*kept)[j * kept->size() / 250000]);
+    *kept = std::move(sample);
+  }
+  auto points = std::make_shared<std::vector<Eigen::Vector3d>>();
+  points->reserve(kept->size());
+  for (const size_t i : *kept) points->push_back(dense_->cloud()->points[i]);
+  const QPointer<DensePane> pane(dense_);
+  const PointCloud* shown = dense_->cloud();
+  return controller_->RunTask(
+      preview ? "Outlier preview" : "Statistical outlier removal",
+      [pane, shown, kept, points, k, n_sigma, preview](const Progress& progress) {
+        const SpatialIndex index(*points, Eigen::Vector3d::Zero());
+        const Indices inliers = StatisticalOutlierFilter(index, k, n_sigma, nullptr, progress);
+        auto answer = std::make_shared<Indices>();  // In cloud indices.
+        if (preview) {                              // The outliers, to be selected.
+          std::vector<char> inlier(kept->size(), 0);
+          for (const size_t j : inliers) inlier[j] = 1;
+          for (size_t j = 0; j < kept->size(); ++j) {
+            if (!inlier[j]) answer->push_back((*kept)[j]);
+          }
+        } else {
+          for (const size_t j : inliers) answer->push_back((*kept)[j]);
+        }
+        if (pane.isNull()) return;
+        QMetaObject::invokeMethod(
+            pane,
+            [pane, shown, answer, preview] {
+              if (pane.isNull() || pane->cloud() != shown) return;  // Another cloud meanwhile.
+              if (preview) {
+                pane->SelectIndices(*answer);
+              } else {
+                pane->ApplyKept(*answer);
+              }
+            },
+            Qt::QueuedConnection);
+      });
+}
+
+void MainWindow::SorDialog() {
+  QDialog dialog(this);
+  dialog.setWindowTitle("Statistical outlier removal");
+  auto* form = new QFormLayout(&dialog);
+  auto* k = new QSpinBox(&dialog);
+  k->setRange(1, 10000);
+  k->setValue(6);
+  auto* sigma = new QDoubleSpinBox(&dialog);
+  sigma->setRange(0.0, 100.0);
+  sigma->setValue(1.0);
+  form->addRow("Neighbours (k)", k);
+  form->addRow("Standard deviations", sigma);
+  auto* buttons = new QDialogButtonBox(&dialog);
+  QPushButton* preview =
+      buttons->addButton("Preview (select outliers)", QDialogButtonBox::ActionRole);
+  buttons->addButton("Apply", QDialogButtonBox::AcceptRole);
+  buttons->addButton(QDialogButtonBox::Close);
+  connect(preview, &QPushButton::clicked, &dialog, [this, k, sigma] {
+    try {
+      RunSor(k->value(), sigma->value(), true);
+    } catch (const std::exception& error) {
+      ShowError("Cannot filter", error.what());
+    }
+  });
+  connect(buttons, &QDialogButtonBox::accepted, &dialog, &QDialog::accept);
+  connect(buttons, &QDialogButtonBox::rejected, &dialog, &QDialog::reject);
+  form->addRow(buttons);
+  if (dialog.exec() != QDialog::Accepted) return;
+  try {
+    RunSor(k->value(), sigma->value(), false);
+  } catch (const std::exception& error) {
+    ShowError("Cannot filter", error.what());
+  }
+}
+
+void MainWindow::CropDialog() {
+  const PointCloud* cloud = dense_->cloud();
+  if (cloud == nullptr || dense_->Kept().empty()) {
+    ShowError("Cannot crop", "open a cloud in the Dense pane first");
+    return;
+  }
+  Eigen::Vector3d min = cloud->points[dense_->Kept().front()], max = min;
+  for (const size_t i : dense_->Kept()) {
+    min = min.cwiseMin(cloud->points[i]);
+    max = max.cwiseMax(cloud->points[i]);
+  }
+  QDialog dialog(this);
+  dialog.setWindowTitle("Crop box");
+  auto* form = new QFormLayout(&dialog);
+  std::array<QDoubleSpinBox*, 6> boxes{};
+  const char* names[6] = {"X min", "Y min", "Z min", "X max", "Y max", "Z max"};
+  for (int b = 0; b < 6; ++b) {
+    boxes[b] = new QDoubleSpinBox(&dialog);
+    boxes[b]->setDecimals(4);
+    boxes[b]->setRange(-1e9, 1e9);
+    boxes[b]->setValue(b < 3 ? min[b] : max[b - 3]);
+    form->addRow(names[b], boxes[b]);
+  }
+  auto* buttons = new QDialogButtonBox(QDialogButtonBox::Ok | QDialogButtonBox::Cancel, &dialog);
+  connect(buttons, &QDialogButtonBox::accepted, &dialog, &QDialog::accept);
+  connect(buttons, &QDialogButtonBox::rejected, &dialog, &QDialog::reject);
+  form->addRow(buttons);
+  if (dialog.exec() != QDialog::Accepted) return;
+  const Eigen::Vector3d low(boxes[0]->value(), boxes[1]->value(), boxes[2]->value());
+  const Eigen::Vector3d high(boxes[3]->value(), boxes[4]->value(), boxes[5]->value());
+  try {
+    dense_->ApplyKept(CropBoxFilter(cloud->points, low, high, &dense_->Kept()));
+  } catch (const std::exception& error) {
+    ShowError("Cannot crop", error.what());
+  }
+}
+
+void MainWindow::ExportCleanedCloud() {
+  if (dense_->cloud() == nullptr) {
+    ShowError("Cannot export", "open a cloud in the Dense pane first");
+    return;
+  }
+  const QString path = QFileDialog::getSaveFileName(this, "Export the kept points", "",
+                                                    "Clouds (*.ply *.las *.csv *.txt *.xyz)");
+  if (path.isEmpty()) return;
+  auto kept = std::make_shared<const PointCloud>(dense_->KeptCloud());
+  const fs::path file = path.toStdString();
+  controller_->RunTask("Export " + QString::fromStdString(file.filename().string()),
+                       [kept, file](const Progress&) {
+                         WriteCloud(file, *kept);
+                         spdlog::info("wrote {} points to {}", kept->size(), file.string());
+                       });
+}
+
+void MainWindow::AlignDialog() {
+  QDialog dialog(this);
+  dialog.setWindowTitle("Align a cloud to a reference");
+  auto* form = new QFormLayout(&dialog);
+  const auto file_row = [&](const QString& label, bool save) {
+    auto* row = new QHBoxLayout();
+    auto* line = new QLineEdit(&dialog);
+    auto* browse = new QPushButton("...", &dialog);
+    connect(browse, &QPushButton::clicked, &dialog, [this, line, save, label] {
+      const QString filter = "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts);;All files (*)";
+      const QString path = save ? QFileDialog::getSaveFileName(this, label, "", filter)
+                                : QFileDialog::getOpenFileName(this, label, "", filter);
+      if (!path.isEmpty()) line->setText(path);
+    });
+    row->addWidget(line, 1);
+    row->addWidget(browse);
+    form->addRow(label, row);
+    return line;
+  };
+  QLineEdit* reference = file_row("Reference survey", false);
+  QLineEdit* cloud = file_row("Cloud to move", false);
+  QLineEdit* pairs = file_row("Point pairs (optional: x y z X Y Z)", false);
+  auto* scale = new QCheckBox("Estimate the scale", &dialog);
+  scale->setChecked(true);
+  form->addRow("", scale);
+  auto* overlap = new QDoubleSpinBox(&dialog);
+  overlap->setRange(0.01, 1.0);
+  overlap->setSingleStep(0.05);
+  overlap->setValue(1.0);
+  form->addRow("Overlap share", overlap);
+  QLineEdit* output = file_row("Aligned cloud", true);
+  auto* buttons = new QDialogButtonBox(QDialogButtonBox::Ok | QDialogButtonBox::Cancel, &dialog);
+  connect(buttons, &QDialogButtonBox::accepted, &dialog, &QDialog::accept);
+  connect(buttons, &QDialogButtonBox::rejected, &dialog, &QDialog::reject);
+  form->addRow(buttons);
+  if (dialog.exec() != QDialog::Accepted) return;
+  AlignFilesRequest request;
+  request.reference = reference->text().toStdString();
+  request.cloud = cloud->text().toStdString();
+  request.pairs = pairs->text().toStdString();
+  request.output = output->text().toStdString();
+  request.icp.estimate_scale = scale->isChecked();
+  request.icp.overlap = overlap->value();
+  try {
+    if (request.reference.empty() || request.cloud.empty() || request.output.empty()) {
+      throw std::runtime_error("give the reference, the cloud and the output file");
+    }
+    controller_->AlignClouds(request);
+  } catch (const std::exception& error) {
+    ShowError("Cannot align", error.what());
   }
 }
 

@@ -23,6 +23,7 @@ class QTimer;
 class QVBoxLayout;
 class QProgressBar;
 class QAction;
+class QMenu;
 
 namespace piazza::ui {
 
@@ -66,6 +67,10 @@ class MainWindow : public QMainWindow {
   // Shows an M3C2 result (as `piazza compare` writes it) in the Deviation pane.
   void OpenDeviationMap(const std::filesystem::path& file);
   // Runs M3C2 in a task (Compare > M3C2 distances...); the result opens when written.
+  // Statistical outlier removal of the Dense pane's kept points in a task (the pane's kept
+  // set changes when it is done); with `preview`, on an evenly spread subsample of at most
+  // 250 000 kept points whose outliers are only selected, for a quick look.
+  int RunSor(int k, double n_sigma, bool preview);
   int CompareClouds(const std::filesystem::path& reference, const std::filesystem::path& compared,
                     const M3c2Options& options, double core_spacing,
                     const std::filesystem::path& output);
@@ -99,6 +104,11 @@ class MainWindow : public QMainWindow {
   void ReconstructFolderDialog();
   void OpenCloudDialog();
   void CompareDialog();
+  void AlignDialog();
+  void BuildCleanupActions(QMenu* menu);
+  void SorDialog();
+  void CropDialog();
+  void ExportCleanedCloud();
   void ShowDeviationPoint(int index);
   void ShowError(const QString& what, const QString& message);
 

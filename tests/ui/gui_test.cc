@@ -12,6 +12,7 @@
 #include <QtTest>
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 
 #include <cmath>
 #include <filesystem>
@@ -19,8 +20,10 @@
 
 #include "core/compare/cloud_io.h"
 #include "core/compare/m3c2.h"
+#include "core/compare/workflows.h"
 #include "core/scene/colmap_io.h"
 #include "core/synthetic/dataset.h"
+#include "ui/dense_pane.h"
 #include "ui/deviation_pane.h"
 #include "ui/hub_controller.h"
 #include "ui/main_window.h"
@@ -196,6 +199,84 @@ class GuiTest : public QObject {
     QCOMPARE(picked.count(), 1);
     const Eigen::Vector3d& hit = result.points[static_cast<size_t>(picked.first().at(0).toInt())];
     QVERIFY((hit - target).norm() < 0.15);
+  }
+
+  // Edit > cleanup in the Dense pane: rubber-band selection, delete, undo and redo, SOR as
+  // a task; Compare > Align as a task opens the aligned cloud.
+  void cleanupAndAlign() {
+    const fs::path root = fs::path(dir_.path().toStdString()) / "cleanup";
+    fs::create_directories(root);
+    piazza::PointCloud cloud;
+    for (int i = -30; i <= 30; ++i) {
+      for (int j = -30; j <= 30; ++j) {
+        const double x = 0.1 * i, y = 0.1 * j;
+        cloud.points.emplace_back(x, y, 0.3 * std::sin(x) * std::cos(1.3 * y) + 0.05 * x * y);
+      }
+    }
+    const size_t surface = cloud.size();
+    for (int k = 0; k < 30; ++k) cloud.points.emplace_back(-2.5 + 0.17 * k, 0.4, 1.5 + 0.05 * k);
+
+    piazza::ui::MainWindowOptions options;
+    options.data_dir = root / "data";
+    options.remember = false;
+    MainWindow window(options);
+    window.resize(1200, 800);
+    window.show();
+    QVERIFY(QTest::qWaitForWindowExposed(&window));
+    piazza::ui::DensePane& pane = window.dense();
+    pane.SetCloud(cloud, "surface");
+    QCOMPARE(pane.Kept().size(), cloud.size());
+
+    // The whole view selects every point; its left half about half of them.
+    QCOMPARE(pane.SelectInRect(pane.rect()), cloud.size());
+    const size_t left = pane.SelectInRect(QRect(0, 0, pane.width() / 2, pane.height()));
+    QVERIFY(left > cloud.size() / 4 && left < cloud.size() * 3 / 4);
+    pane.DeleteSelection();
+    QCOMPARE(pane.Kept().size(), cloud.size() - left);
+    QVERIFY(pane.selection().empty());
+    pane.Undo();
+    QCOMPARE(pane.Kept().size(), cloud.size());
+    pane.Redo();
+    QCOMPARE(pane.Kept().size(), cloud.size() - left);
+    pane.Undo();
+
+    // Statistical outlier removal in a task: the 30 points off the surface go.
+    QSignalSpy finished(&window.controller(), &HubController::taskFinished);
+    window.RunSor(8, 2.0, /*preview=*/false);
+    QVERIFY(finished.wait(60000));
+    QCOMPARE(finished.first().at(1).toString(), QString());
+    QTRY_VERIFY(pane.Kept().size() < cloud.size());
+    QVERIFY(pane.Kept().back() < surface);             // Every outlier removed...
+    QVERIFY(pane.Kept().size() > surface * 95 / 100);  // ... and little of the surface.
+    QCOMPARE(pane.KeptCloud().size(), pane.Kept().size());
+
+    // Align: the surface moved by a similarity, aligned back by the task.
+    piazza::PointCloud moved;
+    const piazza::Sim3d truth(1.3,
+                              Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitZ())),
+                              Eigen::Vector3d(4, -2, 1));
+    for (size_t i = 0; i < surface; ++i) moved.points.push_back(truth.Inverse() * cloud.points[i]);
+    piazza::PointCloud reference(cloud);
+    reference.points.resize(surface);
+    piazza::WriteCloud(root / "reference.ply", reference);
+    piazza::WriteCloud(root / "moved.xyz", moved);
+    piazza::AlignFilesRequest request;
+    request.reference = root / "reference.ply";
+    request.cloud = root / "moved.xyz";
+    request.output = root / "aligned.ply";
+    QSignalSpy aligned(&window.controller(), &HubController::cloudsAligned);
+    finished.clear();
+    window.controller().AlignClouds(request);
+    QVERIFY(finished.wait(120000));
+    QCOMPARE(finished.first().at(1).toString(), QString());
+    QCOMPARE(aligned.count(), 1);
+    QVERIFY(aligned.first().at(1).toString().contains("scale 1.3"));
+    QTRY_COMPARE_WITH_TIMEOUT(pane.title(), QString("aligned.ply"), 30000);
+    const piazza::PointCloud back = piazza::ReadCloud(root / "aligned.ply");
+    double worst = 0;
+    for (size_t i = 0; i < surface; ++i)
+      worst = std::max(worst, (back.points[i] - cloud.points[i]).norm());
+    QVERIFY(worst < 1e-3);
   }
 
   // File > Reconstruct a folder: the batch twin of `piazza reconstruct` runs as a task and
