@@ -13,8 +13,11 @@
 #include <vtkCamera.h>
 #include <vtkMatrix4x4.h>
 
+#include <QKeyEvent>
 #include <QMetaObject>
 #include <QMouseEvent>
+#include <QPainter>
+#include <QPen>
 #include <QRubberBand>
 
 #include <Eigen/Core>
@@ -180,7 +183,18 @@ void DensePane::ShowKept() {
 
 void DensePane::SetSelectMode(bool on) {
   select_mode_ = on;
+  if (on) polygon_mode_ = false;
+  polygon_.clear();
   setCursor(on ? Qt::CrossCursor : Qt::ArrowCursor);
+  update();
+}
+
+void DensePane::SetPolygonMode(bool on) {
+  polygon_mode_ = on;
+  if (on) select_mode_ = false;
+  polygon_.clear();
+  setCursor(on ? Qt::CrossCursor : Qt::ArrowCursor);
+  update();
 }
 
 size_t DensePane::SelectInPolygon(const QPolygon& polygon) {
@@ -264,7 +278,44 @@ void DensePane::Redo() {
   ShowKept();
 }
 
+void DensePane::mouseDoubleClickEvent(QMouseEvent* event) {
+  if (!polygon_mode_) return VtkView::mouseDoubleClickEvent(event);
+  // The double click places the last vertex (its press may or may not have come first).
+  if (polygon_.isEmpty() || polygon_.last() != event->position().toPoint()) {
+    polygon_ << event->position().toPoint();
+  }
+  if (polygon_.size() >= 3) SelectInPolygon(polygon_);
+  polygon_.clear();
+  update();
+}
+
+void DensePane::keyPressEvent(QKeyEvent* event) {
+  if (polygon_mode_ && event->key() == Qt::Key_Escape) {
+    polygon_.clear();
+    update();
+    return;
+  }
+  VtkView::keyPressEvent(event);
+}
+
+void DensePane::paintEvent(QPaintEvent* event) {
+  VtkView::paintEvent(event);
+  if (!polygon_mode_ || polygon_.isEmpty()) return;
+  QPainter painter(this);
+  painter.setPen(QPen(QColor(255, 221, 0), 1.5));
+  painter.drawPolyline(polygon_);
+  for (const QPoint& vertex : polygon_) painter.drawEllipse(vertex, 3, 3);
+}
+
 void DensePane::mousePressEvent(QMouseEvent* event) {
+  if (polygon_mode_ && event->button() == Qt::LeftButton) {
+    // A double click sends press, release, double-click, release: one vertex per click.
+    if (polygon_.isEmpty() || polygon_.last() != event->position().toPoint()) {
+      polygon_ << event->position().toPoint();
+    }
+    update();
+    return;
+  }
   if (!select_mode_ || event->button() != Qt::LeftButton) return VtkView::mousePressEvent(event);
   band_origin_ = event->position().toPoint();
   if (band_ == nullptr) band_ = new QRubberBand(QRubberBand::Rectangle, this);
@@ -280,6 +331,7 @@ void DensePane::mouseMoveEvent(QMouseEvent* event) {
 }
 
 void DensePane::mouseReleaseEvent(QMouseEvent* event) {
+  if (polygon_mode_ && event->button() == Qt::LeftButton) return;
   if (!select_mode_ || band_ == nullptr || !band_->isVisible()) {
     return VtkView::mouseReleaseEvent(event);
   }

@@ -49,6 +49,10 @@ class DensePane : public VtkView {
   // Rubber-band selection mode: a left drag selects instead of rotating.
   void SetSelectMode(bool on);
   bool select_mode() const { return select_mode_; }
+  // Polygon selection mode: clicks add vertices, a double click closes the polygon and
+  // selects what it holds, Escape drops it.
+  void SetPolygonMode(bool on);
+  bool polygon_mode() const { return polygon_mode_; }
   // Selects the kept points drawn inside `rect` (widget coordinates); returns their count.
   size_t SelectInRect(const QRect& rect);
   // Selects the kept points inside `polygon` (widget coordinates).
@@ -75,6 +79,9 @@ class DensePane : public VtkView {
   void mousePressEvent(QMouseEvent* event) override;
   void mouseMoveEvent(QMouseEvent* event) override;
   void mouseReleaseEvent(QMouseEvent* event) override;
+  void mouseDoubleClickEvent(QMouseEvent* event) override;
+  void keyPressEvent(QKeyEvent* event) override;
+  void paintEvent(QPaintEvent* event) override;
 
  private:
   void ShowKept();  // Rebuilds the drawn vertices and colours from the edit state.
@@ -92,6 +99,8 @@ class DensePane : public VtkView {
   std::vector<std::array<uint8_t, 3>> base_colors_;  // Per point of cloud_.
   Indices selection_;                                // Sorted, a subset of Kept().
   bool select_mode_ = false;
+  bool polygon_mode_ = false;
+  QPolygon polygon_;  // Vertices placed so far (widget coordinates).
   QRubberBand* band_ = nullptr;
   QPoint band_origin_;
 };

@@ -154,6 +154,13 @@ void DeviationPane::SetRange(double range) {
   Recolor();
 }
 
+void DeviationPane::SetUnits(const QString& name, double factor) {
+  if (!(factor > 0)) return;
+  units_ = name;
+  units_factor_ = factor;
+  Recolor();
+}
+
 void DeviationPane::SetSignificantOnly(bool on) {
   significant_only_ = on;
   Recolor();
@@ -176,8 +183,10 @@ void DeviationPane::Recolor() {
   }
   data_->GetPointData()->SetScalars(colors);
   data_->Modified();
-  lookup_->SetTableRange(-range_, range_);
-  scalar_bar_->SetTitle(significant_only_ ? "M3C2 distance\n(significant)" : "M3C2 distance");
+  lookup_->SetTableRange(-range_ * units_factor_, range_ * units_factor_);
+  const std::string title =
+      "M3C2 distance [" + units_.toStdString() + "]" + (significant_only_ ? "\n(significant)" : "");
+  scalar_bar_->SetTitle(title.c_str());
   RequestRender();
   emit changed();
 }

@@ -46,6 +46,9 @@ class DeviationPane : public VtkView {
   // Colours span [-range, +range] (clamped beyond). Default: the 98th percentile of |d|.
   void SetRange(double range);
   double range() const { return range_; }
+  // The units of the clouds' coordinates for the scalar bar: its labels are the distances
+  // times `factor` ("mm", 1000 shows metres as millimetres). Default: metres.
+  void SetUnits(const QString& name, double factor);
   void SetSignificantOnly(bool on);
   bool significant_only() const { return significant_only_; }
   // The colour a distance is drawn with (for the histogram and the tests).
@@ -71,6 +74,8 @@ class DeviationPane : public VtkView {
   const std::vector<double>* distance_ = nullptr;     // Into result_.
   const std::vector<double>* significant_ = nullptr;  // Into result_; may be null.
   double range_ = 1.0;
+  QString units_ = "m";
+  double units_factor_ = 1.0;
   bool significant_only_ = false;
   uint64_t generation_ = 0;
   std::vector<std::thread> loaders_;

@@ -383,9 +383,22 @@ void MainWindow::BuildDocks() {
   auto* significant = new QCheckBox("Significant only", deviation_widget);
   significant->setObjectName("significantOnly");
   significant->setToolTip("Grey out changes below the level of detection (LoD95)");
+  auto* units = new QComboBox(deviation_widget);
+  units->setObjectName("deviationUnits");
+  units->setToolTip("Units of the clouds' coordinates, for the scalar bar");
+  units->addItems({"m", "cm", "mm", "ft", "units"});
   range_row->addWidget(new QLabel("Range", deviation_widget));
   range_row->addWidget(range, 1);
+  range_row->addWidget(units);
   range_row->addWidget(significant);
+  connect(units, &QComboBox::currentTextChanged, deviation_, [this](const QString& name) {
+    // Shown in the chosen unit, the coordinates being in metres ("units": as they are).
+    const double factor = name == "cm"   ? 100.0
+                          : name == "mm" ? 1000.0
+                          : name == "ft" ? 1.0 / 0.3048
+                                         : 1.0;
+    deviation_->SetUnits(name == "units" ? "cloud units" : name, factor);
+  });
   histogram_ = new DeviationHistogram(deviation_, deviation_widget);
   deviation_summary_ =
       new QLabel("Compare > M3C2 distances, or File > Open deviation map.", deviation_widget);
@@ -668,6 +681,23 @@ void MainWindow::BuildCleanupActions(QMenu* menu) {
   connect(select, &QAction::toggled, this, [this](bool on) {
     dense_->SetSelectMode(on);
     if (on) tabs_->setCurrentWidget(dense_);
+  });
+  QAction* polygon = menu->addAction("Select (&polygon: click vertices, double-click closes)");
+  polygon->setCheckable(true);
+  polygon->setShortcut(QKeySequence("P"));
+  connect(polygon, &QAction::toggled, this, [this, select](bool on) {
+    if (on) {
+      const QSignalBlocker block(select);
+      select->setChecked(false);
+      tabs_->setCurrentWidget(dense_);
+    }
+    dense_->SetPolygonMode(on);
+  });
+  connect(select, &QAction::toggled, this, [polygon](bool on) {
+    if (on) {
+      const QSignalBlocker block(polygon);
+      polygon->setChecked(false);
+    }
   });
   QAction* remove =
       menu->addAction("&Delete selection", this, [this] { dense_->DeleteSelection(); });

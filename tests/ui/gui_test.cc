@@ -231,6 +231,18 @@ class GuiTest : public QObject {
     QCOMPARE(pane.SelectInRect(pane.rect()), cloud.size());
     const size_t left = pane.SelectInRect(QRect(0, 0, pane.width() / 2, pane.height()));
     QVERIFY(left > cloud.size() / 4 && left < cloud.size() * 3 / 4);
+    // A polygon drawn by clicks over the right half, closed by a double click, selects the
+    // points inside it.
+    pane.SetPolygonMode(true);
+    const int w = pane.width(), h = pane.height();
+    for (const QPoint& vertex : {QPoint(w / 2 + 2, 1), QPoint(w - 1, 1), QPoint(w - 1, h - 1)}) {
+      QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier, vertex);
+    }
+    QTest::mouseDClick(&pane, Qt::LeftButton, Qt::NoModifier, QPoint(w / 2 + 2, h - 1));
+    const size_t right = pane.selection().size();
+    QVERIFY(right > cloud.size() / 4 && right < cloud.size() * 3 / 4);
+    pane.SetPolygonMode(false);
+    QCOMPARE(pane.SelectInRect(QRect(0, 0, pane.width() / 2, pane.height())), left);
     pane.DeleteSelection();
     QCOMPARE(pane.Kept().size(), cloud.size() - left);
     QVERIFY(pane.selection().empty());
