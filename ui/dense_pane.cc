@@ -12,6 +12,7 @@
 
 #include <vtkCamera.h>
 #include <vtkMatrix4x4.h>
+#include <vtkPointPicker.h>
 
 #include <QKeyEvent>
 #include <QMetaObject>
@@ -112,7 +113,7 @@ void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
   selection_.clear();
   const auto n = static_cast<vtkIdType>(cloud.size());
   vtkNew<vtkPoints> points;
-  points->SetDataTypeToFloat();
+  points->SetDataTypeToDouble();  // Georeferenced coordinates would be centimetres off in float.
   points->SetNumberOfPoints(n);
   for (vtkIdType i = 0; i < n; ++i)
     points->SetPoint(i, cloud.points[static_cast<size_t>(i)].data());
@@ -276,6 +277,17 @@ void DensePane::Redo() {
   edit_->Redo();
   selection_.clear();
   ShowKept();
+}
+
+void DensePane::Pick(int x, int y) {
+  if (!cloud_) return;
+  vtkNew<vtkPointPicker> picker;
+  picker->SetTolerance(0.01);
+  if (!picker->Pick(x, y, 0, renderer()) || picker->GetActor() != actor_.Get()) return;
+  const vtkIdType id = picker->GetPointId();
+  if (id < 0 || static_cast<size_t>(id) >= cloud_->size()) return;
+  const Eigen::Vector3d& p = cloud_->points[static_cast<size_t>(id)];  // Double precision.
+  emit pointPicked(static_cast<qulonglong>(id), p.x(), p.y(), p.z());
 }
 
 void DensePane::mouseDoubleClickEvent(QMouseEvent* event) {

@@ -73,9 +73,12 @@ class DensePane : public VtkView {
   void loaded(const QString& title, qulonglong points);
   void failed(const QString& message);
   void editChanged(qulonglong kept, qulonglong selected);
+  // A click (outside the selection modes) on a kept point: its index and coordinates.
+  void pointPicked(qulonglong index, double x, double y, double z);
 
  protected:
   void SetInteracting(bool interacting) override;
+  void Pick(int x, int y) override;
   void mousePressEvent(QMouseEvent* event) override;
   void mouseMoveEvent(QMouseEvent* event) override;
   void mouseReleaseEvent(QMouseEvent* event) override;

@@ -45,6 +45,7 @@
 #include "core/compare/cleanup.h"
 #include "core/compare/cloud_io.h"
 #include "core/scene/colmap_io.h"
+#include "core/util/file.h"
 #include "core/util/logging.h"
 #include "ui/dense_pane.h"
 #include "ui/deviation_pane.h"
@@ -417,6 +418,8 @@ void MainWindow::BuildDocks() {
   deviation_dock->setObjectName("DeviationDock");
   deviation_dock->setWidget(deviation_widget);
   addDockWidget(Qt::RightDockWidgetArea, deviation_dock);
+
+  BuildPairsDock();
 
   // Progress of running work.
   auto* tasks = new QWidget(this);
@@ -858,6 +861,123 @@ void MainWindow::ExportCleanedCloud() {
                        });
 }
 
+void MainWindow::BuildPairsDock() {
+  // Pairs for the coarse alignment: click points on the cloud to align (shown in the Dense
+  // pane), then the same places on the reference, in the same order.
+  auto* widget = new QWidget(this);
+  auto* layout = new QVBoxLayout(widget);
+  pick_target_ = new QComboBox(widget);
+  pick_target_->setObjectName("pickTarget");
+  pick_target_->addItems(
+      {"Clicks pick nothing", "Clicks pick cloud points", "Clicks pick reference points"});
+  pairs_table_ = new QTableWidget(0, 2, widget);
+  pairs_table_->setObjectName("pairs");
+  pairs_table_->setHorizontalHeaderLabels({"Cloud point", "Reference point"});
+  pairs_table_->horizontalHeader()->setSectionResizeMode(QHeaderView::Stretch);
+  pairs_table_->setEditTriggers(QAbstractItemView::NoEditTriggers);
+  auto* buttons = new QHBoxLayout();
+  auto* undo = new QPushButton("Remove last", widget);
+  auto* clear = new QPushButton("Clear", widget);
+  auto* save = new QPushButton("Save...", widget);
+  buttons->addWidget(undo);
+  buttons->addWidget(clear);
+  buttons->addWidget(save);
+  layout->addWidget(pick_target_);
+  layout->addWidget(pairs_table_, 1);
+  layout->addLayout(buttons);
+  const auto refresh = [this] {
+    const size_t rows = std::max(picked_cloud_.size(), picked_reference_.size());
+    pairs_table_->setRowCount(static_cast<int>(rows));
+    const auto text = [](const Eigen::Vector3d& p) {
+      return QString("%1 %2 %3").arg(p.x(), 0, 'f', 3).arg(p.y(), 0, 'f', 3).arg(p.z(), 0, 'f', 3);
+    };
+    for (size_t r = 0; r < rows; ++r) {
+      pairs_table_->setItem(
+          static_cast<int>(r), 0,
+          new QTableWidgetItem(r < picked_cloud_.size() ? text(picked_cloud_[r]) : ""));
+      pairs_table_->setItem(
+          static_cast<int>(r), 1,
+          new QTableWidgetItem(r < picked_reference_.size() ? text(picked_reference_[r]) : ""));
+    }
+  };
+  connect(undo, &QPushButton::clicked, this, [this, refresh] {
+    auto& list = pick_target_->currentIndex() == 2 ? picked_reference_ : picked_cloud_;
+    if (!list.empty()) list.pop_back();
+    refresh();
+  });
+  connect(clear, &QPushButton::clicked, this, [this, refresh] {
+    picked_cloud_.clear();
+    picked_reference_.clear();
+    refresh();
+  });
+  connect(save, &QPushButton::clicked, this, [this] {
+    const QString path =
+        QFileDialog::getSaveFileName(this, "Save the alignment pairs", "", "Pairs (*.txt *.csv)");
+    if (path.isEmpty()) return;
+    try {
+      WritePickedPairs(path.toStdString());
+    } catch (const std::exception& error) {
+      ShowError("Cannot save the pairs", error.what());
+    }
+  });
+  connect(dense_, &DensePane::pointPicked, this,
+          [this, refresh](qulonglong index, double x, double y, double z) {
+            OnDensePointPicked(index, x, y, z);
+            refresh();
+          });
+  auto* dock = new QDockWidget("Alignment pairs", this);
+  dock->setObjectName("PairsDock");
+  dock->setWidget(widget);
+  addDockWidget(Qt::RightDockWidgetArea, dock);
+  dock->hide();  // View > Alignment pairs, or Compare > Align.
+}
+
+void MainWindow::OnDensePointPicked(qulonglong index, double x, double y, double z) {
+  const Eigen::Vector3d point(x, y, z);
+  switch (pick_target_->currentIndex()) {
+    case 1:
+      picked_cloud_.push_back(point);
+      break;
+    case 2:
+      picked_reference_.push_back(point);
+      break;
+    default:
+      inspector_image_->clear();
+      inspector_text_->setText(QString("<b>Point %1</b> of %2<br>%3 %4 %5")
+                                   .arg(index)
+                                   .arg(dense_->title().toHtmlEscaped())
+                                   .arg(x, 0, 'f', 4)
+                                   .arg(y, 0, 'f', 4)
+                                   .arg(z, 0, 'f', 4));
+      return;
+  }
+  spdlog::info("picked {} point {}: {:.4f} {:.4f} {:.4f}",
+               pick_target_->currentIndex() == 1 ? "cloud" : "reference", index, x, y, z);
+}
+
+size_t MainWindow::NumPickedPairs() const {
+  return std::min(picked_cloud_.size(), picked_reference_.size());
+}
+
+void MainWindow::WritePickedPairs(const fs::path& file) const {
+  if (NumPickedPairs() < 3) {
+    throw std::runtime_error(
+        "pick at least 3 pairs (cloud point, then the same place on the "
+        "reference), " +
+        std::to_string(NumPickedPairs()) + " so far");
+  }
+  std::string text = "# cloud x y z, reference X Y Z (picked in Piazza)\n";
+  char line[256];
+  for (size_t i = 0; i < NumPickedPairs(); ++i) {
+    const Eigen::Vector3d& a = picked_cloud_[i];
+    const Eigen::Vector3d& b = picked_reference_[i];
+    std::snprintf(line, sizeof(line), "%.6f %.6f %.6f %.6f %.6f %.6f\n", a.x(), a.y(), a.z(), b.x(),
+                  b.y(), b.z());
+    text += line;
+  }
+  WriteFileAtomic(file, text);
+}
+
 void MainWindow::AlignDialog() {
   QDialog dialog(this);
   dialog.setWindowTitle("Align a cloud to a reference");
@@ -880,6 +1000,15 @@ void MainWindow::AlignDialog() {
   QLineEdit* reference = file_row("Reference survey", false);
   QLineEdit* cloud = file_row("Cloud to move", false);
   QLineEdit* pairs = file_row("Point pairs (optional: x y z X Y Z)", false);
+  if (NumPickedPairs() >= 3) {  // Pairs picked in the Dense pane are used by default.
+    const fs::path picked = options_.data_dir / "picked_pairs.txt";
+    try {
+      WritePickedPairs(picked);
+      pairs->setText(QString::fromStdString(picked.string()));
+    } catch (const std::exception& error) {
+      spdlog::warn("cannot write the picked pairs: {}", error.what());
+    }
+  }
   auto* scale = new QCheckBox("Estimate the scale", &dialog);
   scale->setChecked(true);
   form->addRow("", scale);

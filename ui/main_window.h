@@ -7,9 +7,12 @@
 #include <QMainWindow>
 #include <QPointer>
 
+#include <Eigen/Core>
+
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <vector>
 
 #include "ui/hub_controller.h"
 
@@ -66,6 +69,10 @@ class MainWindow : public QMainWindow {
   void OpenCloud(const std::filesystem::path& file);
   // Shows an M3C2 result (as `piazza compare` writes it) in the Deviation pane.
   void OpenDeviationMap(const std::filesystem::path& file);
+  // Alignment pairs picked so far (cloud point, reference point), complete pairs only.
+  size_t NumPickedPairs() const;
+  // Writes the picked pairs as `piazza align --pairs` reads them; throws with < 3 pairs.
+  void WritePickedPairs(const std::filesystem::path& file) const;
   // Runs M3C2 in a task (Compare > M3C2 distances...); the result opens when written.
   // Statistical outlier removal of the Dense pane's kept points in a task (the pane's kept
   // set changes when it is done); with `preview`, on an evenly spread subsample of at most
@@ -105,6 +112,8 @@ class MainWindow : public QMainWindow {
   void OpenCloudDialog();
   void CompareDialog();
   void AlignDialog();
+  void BuildPairsDock();
+  void OnDensePointPicked(qulonglong index, double x, double y, double z);
   void BuildCleanupActions(QMenu* menu);
   void SorDialog();
   void CropDialog();
@@ -119,6 +128,10 @@ class MainWindow : public QMainWindow {
   DeviationPane* deviation_ = nullptr;
   DeviationHistogram* histogram_ = nullptr;
   QLabel* deviation_summary_ = nullptr;
+  // Alignment pairs picked in the Dense pane: cloud points and reference points, in order.
+  QTableWidget* pairs_table_ = nullptr;
+  QComboBox* pick_target_ = nullptr;  // What a click in the Dense pane adds.
+  std::vector<Eigen::Vector3d> picked_cloud_, picked_reference_;
   QTabWidget* tabs_ = nullptr;
   QListWidget* jobs_ = nullptr;
   QTableWidget* devices_ = nullptr;

@@ -6,6 +6,7 @@
 #include <vtkCamera.h>
 #include <vtkRenderer.h>
 
+#include <QComboBox>
 #include <QSignalSpy>
 #include <QTableWidget>
 #include <QTemporaryDir>
@@ -272,10 +273,42 @@ class GuiTest : public QObject {
     reference.points.resize(surface);
     piazza::WriteCloud(root / "reference.ply", reference);
     piazza::WriteCloud(root / "moved.xyz", moved);
+    // Pairs picked by clicks: three points on the moved cloud, then the same places on the
+    // reference (Alignment pairs dock).
+    const auto click_at = [&pane](const Eigen::Vector3d& p) {
+      pane.renderer()->SetWorldPoint(p.x(), p.y(), p.z(), 1.0);
+      pane.renderer()->WorldToDisplay();
+      double display[3];
+      pane.renderer()->GetDisplayPoint(display);
+      const qreal ratio = pane.devicePixelRatioF();
+      QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier,
+                        QPoint(static_cast<int>(display[0] / ratio),
+                               static_cast<int>(pane.height() - display[1] / ratio)));
+    };
+    auto* target = window.findChild<QComboBox*>("pickTarget");
+    QVERIFY(target != nullptr);
+    const size_t picks[3] = {100, surface / 2 + 7, surface - 200};
+    pane.SetCloud(moved, "moved");
+    target->setCurrentIndex(1);
+    for (const size_t i : picks) click_at(moved.points[i]);
+    pane.SetCloud(reference, "reference");
+    target->setCurrentIndex(2);
+    for (const size_t i : picks) click_at(reference.points[i]);
+    QCOMPARE(window.NumPickedPairs(), size_t{3});
+    window.WritePickedPairs(root / "pairs.txt");
+    std::vector<Eigen::Vector3d> from, to;
+    piazza::ReadPointPairs(root / "pairs.txt", &from, &to);
+    QCOMPARE(from.size(), size_t{3});
+    for (int k = 0; k < 3; ++k) {  // The picker finds a point within a few spacings.
+      QVERIFY((from[k] - moved.points[picks[k]]).norm() < 0.5);
+      QVERIFY((to[k] - reference.points[picks[k]]).norm() < 0.5);
+    }
+
     piazza::AlignFilesRequest request;
     request.reference = root / "reference.ply";
     request.cloud = root / "moved.xyz";
     request.output = root / "aligned.ply";
+    request.pairs = root / "pairs.txt";
     QSignalSpy aligned(&window.controller(), &HubController::cloudsAligned);
     finished.clear();
     window.controller().AlignClouds(request);
