@@ -10,6 +10,8 @@
 #include <vtkRenderer.h>
 #include <vtkUnsignedCharArray.h>
 
+#include <vtkBoxRepresentation.h>
+#include <vtkBoxWidget2.h>
 #include <vtkCamera.h>
 #include <vtkMatrix4x4.h>
 #include <vtkPointPicker.h>
@@ -260,6 +262,59 @@ void DensePane::ApplyKept(Indices kept) {
   edit_->Apply(std::move(kept));
   selection_.clear();
   ShowKept();
+}
+
+void DensePane::ShowCropBox(bool on) {
+  if (!on || !cloud_ || Kept().empty()) {
+    box_widget_->Off();
+    RequestRender();
+    return;
+  }
+  Eigen::Vector3d min = cloud_->points[Kept().front()], max = min;
+  for (const size_t i : Kept()) {
+    min = min.cwiseMin(cloud_->points[i]);
+    max = max.cwiseMax(cloud_->points[i]);
+  }
+  const double pad = 1e-3 * std::max(1e-9, (max - min).norm());
+  double placed[6];
+  for (int k = 0; k < 3; ++k) {
+    placed[2 * k] = min[k] - pad;
+    placed[2 * k + 1] = max[k] + pad;
+  }
+  box_representation_->SetPlaceFactor(1.0);
+  box_representation_->PlaceWidget(placed);
+  box_widget_->SetInteractor(interactor());
+  box_widget_->SetRepresentation(box_representation_);
+  box_widget_->On();
+  RequestRender();
+}
+
+bool DensePane::crop_box_shown() const { return box_widget_->GetEnabled() != 0; }
+
+size_t DensePane::ApplyCropBox() {
+  if (!crop_box_shown() || !cloud_) return Kept().size();
+  // The box as it is now (moved, scaled, maybe rotated): its corners 0 (min corner), 1, 3
+  // and 4 span its three edges; a point is inside when its coordinates along them are in
+  // [0, 1].
+  vtkNew<vtkPolyData> box;
+  box_representation_->GetPolyData(box);
+  Eigen::Vector3d corner[8];
+  for (int c = 0; c < 8; ++c) box->GetPoint(c, corner[c].data());
+  const Eigen::Vector3d edges[3] = {corner[1] - corner[0], corner[3] - corner[0],
+                                    corner[4] - corner[0]};
+  Indices inside;
+  for (const size_t i : Kept()) {
+    const Eigen::Vector3d d = cloud_->points[i] - corner[0];
+    bool in = true;
+    for (const Eigen::Vector3d& edge : edges) {
+      const double t = d.dot(edge) / std::max(edge.squaredNorm(), 1e-300);
+      in = in && t >= 0.0 && t <= 1.0;
+    }
+    if (in) inside.push_back(i);
+  }
+  ShowCropBox(false);
+  ApplyKept(std::move(inside));
+  return Kept().size();
 }
 
 bool DensePane::CanUndo() const { return edit_ && edit_->CanUndo(); }

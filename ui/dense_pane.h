@@ -22,6 +22,8 @@
 
 class QRubberBand;
 class vtkActor;
+class vtkBoxRepresentation;
+class vtkBoxWidget2;
 class vtkPolyData;
 
 namespace piazza::ui {
@@ -64,6 +66,12 @@ class DensePane : public VtkView {
   void KeepSelection();
   // Replaces the kept set with `kept` (a filter's answer over Kept()).
   void ApplyKept(Indices kept);
+  // A crop box (VTK's box widget: drag its faces, handles and centre; it may be rotated)
+  // placed around the kept points; ApplyCropBox keeps the points inside it and hides it.
+  void ShowCropBox(bool on);
+  bool crop_box_shown() const;
+  size_t ApplyCropBox();
+  vtkBoxRepresentation* crop_box() const { return box_representation_.Get(); }
   bool CanUndo() const;
   bool CanRedo() const;
   void Undo();
@@ -104,6 +112,8 @@ class DensePane : public VtkView {
   bool select_mode_ = false;
   bool polygon_mode_ = false;
   QPolygon polygon_;  // Vertices placed so far (widget coordinates).
+  vtkNew<vtkBoxRepresentation> box_representation_;
+  vtkNew<vtkBoxWidget2> box_widget_;
   QRubberBand* band_ = nullptr;
   QPoint band_origin_;
 };

@@ -715,7 +715,18 @@ void MainWindow::BuildCleanupActions(QMenu* menu) {
   redo->setShortcut(QKeySequence("Ctrl+Shift+Z"));
   menu->addSeparator();
   menu->addAction("Statistical &outlier removal...", this, &MainWindow::SorDialog);
-  menu->addAction("&Crop box...", this, &MainWindow::CropDialog);
+  QAction* box = menu->addAction("Crop &box (drag it, then Apply crop box)");
+  box->setCheckable(true);
+  connect(box, &QAction::toggled, this, [this](bool on) {
+    if (on) tabs_->setCurrentWidget(dense_);
+    dense_->ShowCropBox(on);
+  });
+  menu->addAction("&Apply crop box", this, [this, box] {
+    dense_->ApplyCropBox();
+    const QSignalBlocker block(box);
+    box->setChecked(false);
+  });
+  menu->addAction("Crop box by &numbers...", this, &MainWindow::CropDialog);
   menu->addAction("&Export cleaned cloud...", this, &MainWindow::ExportCleanedCloud);
   connect(dense_, &DensePane::editChanged, this,
           [this, undo, redo](qulonglong kept, qulonglong selected) {

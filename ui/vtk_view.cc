@@ -44,6 +44,7 @@ VtkView::~VtkView() {
 
 vtkRenderer* VtkView::renderer() const { return renderer_.Get(); }
 vtkRenderWindow* VtkView::renderWindow() const { return window_.Get(); }
+vtkRenderWindowInteractor* VtkView::interactor() const { return interactor_.Get(); }
 
 void VtkView::RequestRender() {
   dirty_ = true;

@@ -19,6 +19,7 @@
 class vtkGenericRenderWindowInteractor;
 class vtkInteractorStyleTrackballCamera;
 class vtkRenderWindow;
+class vtkRenderWindowInteractor;
 class vtkRenderer;
 
 namespace piazza::ui {
@@ -32,6 +33,8 @@ class VtkView : public QWidget {
 
   vtkRenderer* renderer() const;
   vtkRenderWindow* renderWindow() const;
+  // The interactor the Qt events are forwarded to (for VTK widgets such as a crop box).
+  vtkRenderWindowInteractor* interactor() const;
   // Marks the scene changed; the next paint renders it.
   void RequestRender();
   // Fits the camera to what is shown; the view follows the content again (see below).

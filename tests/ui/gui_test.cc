@@ -3,6 +3,7 @@
 // synthetic phone streams its frames through it, and the devices dock and the Sparse pane
 // follow until the pane shows the final model.
 
+#include <vtkBoxRepresentation.h>
 #include <vtkCamera.h>
 #include <vtkRenderer.h>
 
@@ -252,6 +253,24 @@ class GuiTest : public QObject {
     pane.Redo();
     QCOMPARE(pane.Kept().size(), cloud.size() - left);
     pane.Undo();
+
+    // The crop box widget: placed around the kept points, shrunk to the half x < 0 and
+    // applied, it keeps that half.
+    pane.ShowCropBox(true);
+    QVERIFY(pane.crop_box_shown());
+    double bounds[6];
+    std::copy(pane.crop_box()->GetBounds(), pane.crop_box()->GetBounds() + 6, bounds);
+    bounds[1] = 0.5 * (bounds[0] + bounds[1]);  // x max to the middle.
+    pane.crop_box()->PlaceWidget(bounds);
+    const size_t half = static_cast<size_t>(
+        std::count_if(cloud.points.begin(), cloud.points.end(), [&](const Eigen::Vector3d& p) {
+          return p.x() >= bounds[0] && p.x() <= bounds[1] && p.y() >= bounds[2] &&
+                 p.y() <= bounds[3] && p.z() >= bounds[4] && p.z() <= bounds[5];
+        }));
+    QCOMPARE(pane.ApplyCropBox(), half);
+    QVERIFY(!pane.crop_box_shown());
+    pane.Undo();
+    QCOMPARE(pane.Kept().size(), cloud.size());
 
     // Statistical outlier removal in a task: the 30 points off the surface go.
     QSignalSpy finished(&window.controller(), &HubController::taskFinished);
