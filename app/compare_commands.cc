@@ -47,6 +47,9 @@ std::vector<double> ParseList(const std::string& text, const std::string& option
   return values;
 }
 
+// Progress lines of the workflows go to stderr.
+void PrintLine(const std::string& line) { std::fprintf(stderr, "%s\n", line.c_str()); }
+
 void RefuseOverwrite(const fs::path& output, bool force) {
   if (fs::exists(output) && !force) throw IoError(output, "exists; pass --force to overwrite it");
 }
@@ -116,9 +119,8 @@ void RegisterAlignCommand(CLI::App& app) {
     request.icp.point_to_plane_iterations = args->point_to_plane;
     request.icp.min_scale = args->min_scale;
     request.icp.max_scale = args->max_scale;
-    const AlignFilesOutcome outcome = AlignCloudFiles(
-        request, Progress(MakeConsoleProgress(), CancelToken()),
-        [](const std::string& line) { std::fprintf(stderr, "%s\n", line.c_str()); });
+    const AlignFilesOutcome outcome =
+        AlignCloudFiles(request, Progress(MakeConsoleProgress(), CancelToken()), PrintLine);
     std::printf("%s\n", outcome.result.Summary().c_str());
     std::printf("%s", FormatMatrix(outcome.result.reference_from_cloud.ToMatrix()).c_str());
     if (!outcome.written) throw std::runtime_error(outcome.refusal);
@@ -238,9 +240,8 @@ void RegisterCompareCommand(CLI::App& app) {
     request.core_spacing = args->core_spacing;
     request.csv = args->csv;
     request.options = options;
-    const PointCloud result = CompareCloudFiles(
-        request, Progress(MakeConsoleProgress(), CancelToken()),
-        [](const std::string& line) { std::fprintf(stderr, "%s\n", line.c_str()); });
+    const PointCloud result =
+        CompareCloudFiles(request, Progress(MakeConsoleProgress(), CancelToken()), PrintLine);
     std::printf("%s", FormatM3c2Summary(SummarizeM3c2(result)).c_str());
     std::printf("wrote %s (%.1f s)\n", args->output.string().c_str(), timer.ElapsedSeconds());
   });

@@ -5,6 +5,8 @@ pkg_check_modules(QRENCODE REQUIRED IMPORTED_TARGET libqrencode)
 
 piazza_add_library(piazza_ui
   SOURCES
+    cloud_loader.cc
+    cloud_loader.h
     dense_pane.cc
     dense_pane.h
     deviation_pane.cc

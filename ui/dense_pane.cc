@@ -77,40 +77,24 @@ void DensePane::SetInteracting(bool interacting) {
   lod_actor_->SetVisibility(lighter);
 }
 
-DensePane::~DensePane() {
-  for (std::thread& loader : loaders_) {
-    if (loader.joinable()) loader.join();
-  }
-}
+DensePane::~DensePane() = default;
 
 void DensePane::Load(const std::filesystem::path& path) {
-  // The latest request wins: a slow earlier read that ends later is dropped. The threads are
-  // joined when the pane goes, so they never post to a destroyed pane.
-  const uint64_t generation = ++generation_;
-  const QString title = QString::fromStdString(path.filename().string());
-  loaders_.emplace_back([this, path, title, generation] {
-    try {
-      auto cloud = std::make_shared<PointCloud>(ReadCloud(path));
-      QMetaObject::invokeMethod(
-          this,
-          [this, cloud, title, generation] {
-            if (generation == generation_) SetCloud(*cloud, title);
-          },
-          Qt::QueuedConnection);
-    } catch (const std::exception& error) {
-      const QString message = QString::fromStdString(error.what());
-      QMetaObject::invokeMethod(
-          this,
-          [this, message, generation] {
-            if (generation == generation_) emit failed(message);
-          },
-          Qt::QueuedConnection);
-    }
-  });
+  loader_.Load(
+      path,
+      [this](std::shared_ptr<const PointCloud> cloud, const QString& title) {
+        SetCloud(std::move(cloud), title);
+      },
+      [this](const QString& message) { emit failed(message); });
 }
 
 void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
-  cloud_ = std::make_shared<const PointCloud>(cloud);
+  SetCloud(std::make_shared<const PointCloud>(cloud), title);
+}
+
+void DensePane::SetCloud(std::shared_ptr<const PointCloud> shown, const QString& title) {
+  cloud_ = std::move(shown);
+  const PointCloud& cloud = *cloud_;
   edit_ = std::make_unique<CloudEdit>(cloud.size());
   selection_.clear();
   const auto n = static_cast<vtkIdType>(cloud.size());

@@ -18,6 +18,7 @@
 
 #include "core/compare/cleanup.h"
 #include "core/scene/point_cloud.h"
+#include "ui/cloud_loader.h"
 #include "ui/vtk_view.h"
 
 class QRubberBand;
@@ -39,6 +40,7 @@ class DensePane : public VtkView {
   void Load(const std::filesystem::path& path);
   // Shows a cloud already in memory (GUI thread); its edit history starts afresh.
   void SetCloud(const PointCloud& cloud, const QString& title);
+  void SetCloud(std::shared_ptr<const PointCloud> cloud, const QString& title);
   size_t NumPoints() const { return num_points_; }
   const QString& title() const { return title_; }
   // The cloud as loaded (null before), and the points the edits keep of it.
@@ -102,8 +104,6 @@ class DensePane : public VtkView {
   vtkNew<vtkPolyData> lod_data_;  // Every k-th point, drawn while dragging.
   vtkNew<vtkActor> lod_actor_;
   size_t num_points_ = 0;
-  uint64_t generation_ = 0;  // Of the latest Load (GUI thread only).
-  std::vector<std::thread> loaders_;
   QString title_;
   std::shared_ptr<const PointCloud> cloud_;
   std::unique_ptr<CloudEdit> edit_;
@@ -116,6 +116,7 @@ class DensePane : public VtkView {
   vtkNew<vtkBoxWidget2> box_widget_;
   QRubberBand* band_ = nullptr;
   QPoint band_origin_;
+  CloudLoader loader_{this};  // Last: joined first, before the members it reaches.
 };
 
 }  // namespace piazza::ui

@@ -81,34 +81,15 @@ DeviationPane::DeviationPane(QWidget* parent) : VtkView(parent) {
   renderer()->AddActor2D(scalar_bar_);
 }
 
-DeviationPane::~DeviationPane() {
-  for (std::thread& loader : loaders_) {
-    if (loader.joinable()) loader.join();
-  }
-}
+DeviationPane::~DeviationPane() = default;
 
 void DeviationPane::Load(const std::filesystem::path& path) {
-  const uint64_t generation = ++generation_;
-  const QString title = QString::fromStdString(path.filename().string());
-  loaders_.emplace_back([this, path, title, generation] {
-    try {
-      auto cloud = std::make_shared<const PointCloud>(ReadCloud(path));
-      QMetaObject::invokeMethod(
-          this,
-          [this, cloud, title, generation] {
-            if (generation == generation_) SetResult(cloud, title);
-          },
-          Qt::QueuedConnection);
-    } catch (const std::exception& error) {
-      const QString message = QString::fromStdString(error.what());
-      QMetaObject::invokeMethod(
-          this,
-          [this, message, generation] {
-            if (generation == generation_) emit failed(message);
-          },
-          Qt::QueuedConnection);
-    }
-  });
+  loader_.Load(
+      path,
+      [this](std::shared_ptr<const PointCloud> cloud, const QString& title) {
+        SetResult(std::move(cloud), title);
+      },
+      [this](const QString& message) { emit failed(message); });
 }
 
 void DeviationPane::SetResult(std::shared_ptr<const PointCloud> result, const QString& title) {

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "core/scene/point_cloud.h"
+#include "ui/cloud_loader.h"
 #include "ui/vtk_view.h"
 
 class vtkActor;
@@ -77,9 +78,8 @@ class DeviationPane : public VtkView {
   QString units_ = "m";
   double units_factor_ = 1.0;
   bool significant_only_ = false;
-  uint64_t generation_ = 0;
-  std::vector<std::thread> loaders_;
   QString title_;
+  CloudLoader loader_{this};  // Last: joined first, before the members it reaches.
 };
 
 // A histogram of a deviation pane's distances within its range (outliers in the end bins),

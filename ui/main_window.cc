@@ -95,6 +95,25 @@ QIcon Swatch(const Rgb& color) {
   return QIcon(pixmap);
 }
 
+// A form row with a path field and a "..." button that browses for a cloud file to open or
+// (with `save`) to write; returns the field.
+QLineEdit* AddFileRow(QWidget* parent, QFormLayout* form, const QString& label, bool save) {
+  auto* row = new QHBoxLayout();
+  auto* line = new QLineEdit(form->parentWidget());
+  auto* browse = new QPushButton("...", form->parentWidget());
+  QObject::connect(
+      browse, &QPushButton::clicked, form->parentWidget(), [parent, line, save, label] {
+        const QString filter = "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts);;All files (*)";
+        const QString path = save ? QFileDialog::getSaveFileName(parent, label, "", filter)
+                                  : QFileDialog::getOpenFileName(parent, label, "", filter);
+        if (!path.isEmpty()) line->setText(path);
+      });
+  row->addWidget(line, 1);
+  row->addWidget(browse);
+  form->addRow(label, row);
+  return line;
+}
+
 }  // namespace
 
 MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
@@ -617,21 +636,6 @@ void MainWindow::CompareDialog() {
   QDialog dialog(this);
   dialog.setWindowTitle("M3C2 distances");
   auto* form = new QFormLayout(&dialog);
-  const auto file_row = [&](const QString& label, bool save) {
-    auto* row = new QHBoxLayout();
-    auto* edit = new QLineEdit(&dialog);
-    auto* browse = new QPushButton("...", &dialog);
-    connect(browse, &QPushButton::clicked, &dialog, [this, edit, save, label] {
-      const QString filter = "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts)";
-      const QString path = save ? QFileDialog::getSaveFileName(this, label, "", filter)
-                                : QFileDialog::getOpenFileName(this, label, "", filter);
-      if (!path.isEmpty()) edit->setText(path);
-    });
-    row->addWidget(edit, 1);
-    row->addWidget(browse);
-    form->addRow(label, row);
-    return edit;
-  };
   const auto size_box = [&](const QString& label, double value) {
     auto* box = new QDoubleSpinBox(&dialog);
     box->setDecimals(4);
@@ -640,8 +644,8 @@ void MainWindow::CompareDialog() {
     form->addRow(label, box);
     return box;
   };
-  QLineEdit* reference = file_row("Reference (cloud 1)", false);
-  QLineEdit* compared = file_row("Compared (cloud 2)", false);
+  QLineEdit* reference = AddFileRow(this, form, "Reference (cloud 1)", false);
+  QLineEdit* compared = AddFileRow(this, form, "Compared (cloud 2)", false);
   QDoubleSpinBox* normal = size_box("Normal RADIUS", 0.5);
   QDoubleSpinBox* cylinder = size_box("Cylinder RADIUS", 0.25);
   QDoubleSpinBox* depth = size_box("Cylinder HALF-length (max depth)", 1.0);
@@ -652,7 +656,7 @@ void MainWindow::CompareDialog() {
   form->addRow("Normals towards", orientation);
   auto* median = new QCheckBox("Median and interquartile range", &dialog);
   form->addRow("", median);
-  QLineEdit* output = file_row("Result", true);
+  QLineEdit* output = AddFileRow(this, form, "Result", true);
   auto* buttons = new QDialogButtonBox(QDialogButtonBox::Ok | QDialogButtonBox::Cancel, &dialog);
   connect(buttons, &QDialogButtonBox::accepted, &dialog, &QDialog::accept);
   connect(buttons, &QDialogButtonBox::rejected, &dialog, &QDialog::reject);
@@ -993,24 +997,9 @@ void MainWindow::AlignDialog() {
   QDialog dialog(this);
   dialog.setWindowTitle("Align a cloud to a reference");
   auto* form = new QFormLayout(&dialog);
-  const auto file_row = [&](const QString& label, bool save) {
-    auto* row = new QHBoxLayout();
-    auto* line = new QLineEdit(&dialog);
-    auto* browse = new QPushButton("...", &dialog);
-    connect(browse, &QPushButton::clicked, &dialog, [this, line, save, label] {
-      const QString filter = "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts);;All files (*)";
-      const QString path = save ? QFileDialog::getSaveFileName(this, label, "", filter)
-                                : QFileDialog::getOpenFileName(this, label, "", filter);
-      if (!path.isEmpty()) line->setText(path);
-    });
-    row->addWidget(line, 1);
-    row->addWidget(browse);
-    form->addRow(label, row);
-    return line;
-  };
-  QLineEdit* reference = file_row("Reference survey", false);
-  QLineEdit* cloud = file_row("Cloud to move", false);
-  QLineEdit* pairs = file_row("Point pairs (optional: x y z X Y Z)", false);
+  QLineEdit* reference = AddFileRow(this, form, "Reference survey", false);
+  QLineEdit* cloud = AddFileRow(this, form, "Cloud to move", false);
+  QLineEdit* pairs = AddFileRow(this, form, "Point pairs (optional: x y z X Y Z)", false);
   if (NumPickedPairs() >= 3) {  // Pairs picked in the Dense pane are used by default.
     const fs::path picked = options_.data_dir / "picked_pairs.txt";
     try {
@@ -1028,7 +1017,7 @@ void MainWindow::AlignDialog() {
   overlap->setSingleStep(0.05);
   overlap->setValue(1.0);
   form->addRow("Overlap share", overlap);
-  QLineEdit* output = file_row("Aligned cloud", true);
+  QLineEdit* output = AddFileRow(this, form, "Aligned cloud", true);
   auto* buttons = new QDialogButtonBox(QDialogButtonBox::Ok | QDialogButtonBox::Cancel, &dialog);
   connect(buttons, &QDialogButtonBox::accepted, &dialog, &QDialog::accept);
   connect(buttons, &QDialogButtonBox::rejected, &dialog, &QDialog::reject);

@@ -1,24 +1,6 @@
 # `piazza compare`, `align` and `clean` on small clouds written here, with paths relative to
 # the working directory, plus their refusals of bad input.
-function(run dir)
-  execute_process(COMMAND ${ARGN} WORKING_DIRECTORY ${dir} OUTPUT_VARIABLE out
-                  ERROR_VARIABLE err RESULT_VARIABLE status)
-  if(NOT status EQUAL 0)
-    message(FATAL_ERROR "failed (${status}): ${ARGN}\n${out}\n${err}")
-  endif()
-  set(output "${out}${err}" PARENT_SCOPE)
-endfunction()
-
-function(expect_failure dir regex)
-  execute_process(COMMAND ${ARGN} WORKING_DIRECTORY ${dir} OUTPUT_VARIABLE out
-                  ERROR_VARIABLE err RESULT_VARIABLE status)
-  if(status EQUAL 0)
-    message(FATAL_ERROR "expected a failure: ${ARGN}\n${out}\n${err}")
-  endif()
-  if(NOT "${out}${err}" MATCHES "${regex}")
-    message(FATAL_ERROR "expected '${regex}' from: ${ARGN}\n${out}\n${err}")
-  endif()
-endfunction()
+include(${CMAKE_CURRENT_LIST_DIR}/cli_helpers.cmake)
 
 file(REMOVE_RECURSE ${WORK_DIR})
 file(MAKE_DIRECTORY ${WORK_DIR})

@@ -1,14 +1,7 @@
 # `piazza reconstruct` on a folder given by its bare name, with a trailing slash and as
 # "./name": frames are named after the folder ("phone1/frame_0000.jpg") and the run
 # registers them (it once stopped at the first frame with an empty name).
-function(run dir)
-  execute_process(COMMAND ${ARGN} WORKING_DIRECTORY ${dir} OUTPUT_VARIABLE out
-                  ERROR_VARIABLE err RESULT_VARIABLE status)
-  if(NOT status EQUAL 0)
-    message(FATAL_ERROR "failed (${status}): ${ARGN}\n${out}\n${err}")
-  endif()
-  set(output "${out}${err}" PARENT_SCOPE)
-endfunction()
+include(${CMAKE_CURRENT_LIST_DIR}/cli_helpers.cmake)
 
 file(REMOVE_RECURSE ${WORK_DIR})
 file(MAKE_DIRECTORY ${WORK_DIR})

@@ -36,6 +36,18 @@ using piazza::ui::HubController;
 using piazza::ui::MainWindow;
 using piazza::ui::SparsePane;
 
+// A left click where the world point `p` is drawn in `view`.
+void ClickAt(piazza::ui::VtkView& view, const Eigen::Vector3d& p) {
+  view.renderer()->SetWorldPoint(p.x(), p.y(), p.z(), 1.0);
+  view.renderer()->WorldToDisplay();
+  double display[3];
+  view.renderer()->GetDisplayPoint(display);
+  const qreal ratio = view.devicePixelRatioF();
+  QTest::mouseClick(&view, Qt::LeftButton, Qt::NoModifier,
+                    QPoint(static_cast<int>(display[0] / ratio),
+                           static_cast<int>(view.height() - display[1] / ratio)));
+}
+
 class GuiTest : public QObject {
   Q_OBJECT
 
@@ -102,14 +114,7 @@ class GuiTest : public QObject {
     QSignalSpy picked(&pane, &SparsePane::cameraPicked);
     const auto& view = pane.shown()->cameras[7];
     const Eigen::Vector3d apex = view.cam_from_world.Inverse().translation;
-    pane.renderer()->SetWorldPoint(apex.x(), apex.y(), apex.z(), 1.0);
-    pane.renderer()->WorldToDisplay();
-    double display[3];
-    pane.renderer()->GetDisplayPoint(display);
-    const qreal ratio = pane.devicePixelRatioF();
-    const QPoint click(static_cast<int>(display[0] / ratio),
-                       static_cast<int>(pane.height() - display[1] / ratio));
-    QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier, click);
+    ClickAt(pane, apex);
     QCOMPARE(picked.count(), 1);
     QCOMPARE(picked.first().at(0).toInt(), 7);
   }
@@ -190,14 +195,7 @@ class GuiTest : public QObject {
     // A click on a core point picks it.
     QSignalSpy picked(&pane, &piazza::ui::DeviationPane::pointPicked);
     const Eigen::Vector3d& target = result.points[result.size() / 2];
-    pane.renderer()->SetWorldPoint(target.x(), target.y(), target.z(), 1.0);
-    pane.renderer()->WorldToDisplay();
-    double display[3];
-    pane.renderer()->GetDisplayPoint(display);
-    const qreal ratio = pane.devicePixelRatioF();
-    QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier,
-                      QPoint(static_cast<int>(display[0] / ratio),
-                             static_cast<int>(pane.height() - display[1] / ratio)));
+    ClickAt(pane, target);
     QCOMPARE(picked.count(), 1);
     const Eigen::Vector3d& hit = result.points[static_cast<size_t>(picked.first().at(0).toInt())];
     QVERIFY((hit - target).norm() < 0.15);
@@ -294,16 +292,7 @@ class GuiTest : public QObject {
     piazza::WriteCloud(root / "moved.xyz", moved);
     // Pairs picked by clicks: three points on the moved cloud, then the same places on the
     // reference (Alignment pairs dock).
-    const auto click_at = [&pane](const Eigen::Vector3d& p) {
-      pane.renderer()->SetWorldPoint(p.x(), p.y(), p.z(), 1.0);
-      pane.renderer()->WorldToDisplay();
-      double display[3];
-      pane.renderer()->GetDisplayPoint(display);
-      const qreal ratio = pane.devicePixelRatioF();
-      QTest::mouseClick(&pane, Qt::LeftButton, Qt::NoModifier,
-                        QPoint(static_cast<int>(display[0] / ratio),
-                               static_cast<int>(pane.height() - display[1] / ratio)));
-    };
+    const auto click_at = [&pane](const Eigen::Vector3d& p) { ClickAt(pane, p); };
     auto* target = window.findChild<QComboBox*>("pickTarget");
     QVERIFY(target != nullptr);
     const size_t picks[3] = {100, surface / 2 + 7, surface - 200};
