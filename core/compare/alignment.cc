@@ -9,6 +9,7 @@
 #include <limits>
 #include <sstream>
 #include <string>
+#include <unordered_map>
 
 #include "core/compare/cloud_io.h"
 #include "core/geometry/similarity.h"
@@ -227,10 +228,11 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
   }
   if (options.point_to_plane_iterations > 0) result.converged = false;  // Decided below.
   Sim3d two_back = result.reference_from_cloud;
-  std::vector<Eigen::Vector3d> reference_normals(
-      options.point_to_plane_iterations > 0 ? reference.size() : 0);
-  std::vector<char> has_normal(reference_normals.size(), 0);
+  // Normals of the reference points paired so far (the pairs change little from one
+  // iteration to the next), keyed by point: memory grows with the pairs, not the reference.
+  std::unordered_map<size_t, Eigen::Vector3d> reference_normals;
   std::vector<size_t> missing;
+  std::vector<Eigen::Vector3d> computed;
 
   // Point-to-plane refinement (linearised, Gauss-Newton) with the same degrees of freedom:
   // point-to-point pairs between two samplings of a surface are biased by the spacing of
@@ -240,20 +242,16 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     progress.ThrowIfCancelled();
     order.resize(subset.size());
     match(result.reference_from_cloud);
-    // Normals of the reference points paired for the first time (the pairs change little
-    // from one iteration to the next).
     missing.clear();
     for (const size_t i : order) {
       const auto r = static_cast<size_t>(nearest[i]);
-      if (!has_normal[r]) {
-        has_normal[r] = 1;
-        missing.push_back(r);
-      }
+      if (reference_normals.emplace(r, Eigen::Vector3d::Zero()).second) missing.push_back(r);
     }
+    computed.resize(missing.size());
     ThreadPool::Shared().ParallelFor(0, missing.size(), [&](size_t m) {
-      reference_normals[missing[m]] =
-          NormalAt(reference, reference.points()[missing[m]], options.normal_neighbors);
+      computed[m] = NormalAt(reference, reference.points()[missing[m]], options.normal_neighbors);
     });
+    for (size_t m = 0; m < missing.size(); ++m) reference_normals[missing[m]] = computed[m];
     const Eigen::Vector3d centre = result.reference_from_cloud * moments.centroid;
     constexpr int kMaxDof = 7;  // Rotation, translation, log scale.
     const int dof = options.estimate_scale ? 7 : 6;
@@ -261,7 +259,7 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     Eigen::Matrix<double, kMaxDof, 1> rhs = Eigen::Matrix<double, kMaxDof, 1>::Zero();
     size_t with_normals = 0;
     for (size_t k = 0; k < order.size(); ++k) {
-      const Eigen::Vector3d& n = reference_normals[static_cast<size_t>(nearest[order[k]])];
+      const Eigen::Vector3d& n = reference_normals.at(static_cast<size_t>(nearest[order[k]]));
       if (n.isZero()) continue;
       ++with_normals;
       const Eigen::Vector3d p = moved[order[k]] - centre;

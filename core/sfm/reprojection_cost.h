@@ -9,7 +9,7 @@
 // forward-mode jets over its own inputs (u, v and its parameters). Against Ceres' automatic
 // differentiation of the whole residual this halves the size of the jets and skips the
 // rotation of dual numbers, which made the residual the largest single cost of an
-// adjustment. tests/sfm/bundle_adjustment_test.cc checks the Jacobians with Ceres'
+// adjustment. tests/sfm/sfm_test.cc (ReprojectionCostTest) checks the Jacobians with Ceres'
 // GradientChecker.
 
 #include <ceres/jet.h>

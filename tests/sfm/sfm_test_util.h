@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <limits>
 #include <map>
 #include <vector>
 
@@ -14,12 +15,15 @@
 
 namespace piazza::testing {
 
+// Errors start at +infinity: when nothing can be compared (fewer than 3 registered images,
+// a degenerate alignment) every bound on them fails instead of passing on zeros.
 struct PoseErrors {
+  static constexpr double kNone = std::numeric_limits<double>::infinity();
   size_t num_compared = 0;
-  double max_rotation_deg = 0.0;
-  double median_rotation_deg = 0.0;
-  double max_center_error = 0.0;  // In the truth's units.
-  double median_center_error = 0.0;
+  double max_rotation_deg = kNone;
+  double median_rotation_deg = kNone;
+  double max_center_error = kNone;  // In the truth's units.
+  double median_center_error = kNone;
   std::vector<std::pair<double, std::string>> worst;  // Largest rotation errors, deg.
   Sim3d truth_from_estimate;                          // The alignment used.
 };
