@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "core/capture/frame_selector.h"
+#include "core/hub/events.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 #include "core/util/progress.h"
@@ -293,11 +294,11 @@ class PhoneClient::Impl {
     const nlohmann::json event = nlohmann::json::parse(message, nullptr, false);
     if (!event.is_object()) return;
     std::lock_guard lock(mutex_);
-    if (event.value("type", "") == "frames_registered") {
+    if (event.value("type", "") == hub::event_type::kFramesRegistered) {
       for (const auto& id : event.value("frames", nlohmann::json::array())) {
         if (id.is_number_integer()) registered_.insert(id.get<int64_t>());
       }
-    } else if (event.value("type", "") == "model_updated") {
+    } else if (event.value("type", "") == hub::event_type::kModelUpdated) {
       progress_.cameras = event.value("cameras", 0);
       progress_.points = event.value("points", 0);
     }

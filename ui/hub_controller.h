@@ -97,7 +97,7 @@ class HubController : public QObject {
   void serverStarted(const QString& url, const QString& fingerprint);
   void serverStopped();
   void serverFailed(const QString& message);
-  // A hub event: "frame_received", "frames_registered", "model_updated", "device_joined".
+  // A hub event: its type is one of hub::event_type.
   void hubEvent(qint64 job, const QString& type, const QString& json);
   void jobsChanged();
   void taskStarted(int task, const QString& title);

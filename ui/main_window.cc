@@ -511,7 +511,7 @@ void MainWindow::OnServerStopped() {
 }
 
 void MainWindow::OnHubEvent(qint64 job, const QString& type, const QString& /*json*/) {
-  if (type == "frame_received" || type == "device_joined") {
+  if (type == hub::event_type::kFrameReceived || type == hub::event_type::kDeviceJoined) {
     bool known = false;
     for (int i = 0; i < jobs_->count(); ++i) {
       known |= jobs_->item(i)->data(Qt::UserRole).toLongLong() == job;
@@ -519,7 +519,7 @@ void MainWindow::OnHubEvent(qint64 job, const QString& type, const QString& /*js
     if (!known) RefreshJobs();
   }
   if (job != current_job_) return;
-  if (type == "model_updated") sparse_->SetSnapshot(controller_->Snapshot(job));
+  if (type == hub::event_type::kModelUpdated) sparse_->SetSnapshot(controller_->Snapshot(job));
   if (!devices_timer_->isActive()) devices_timer_->start();
 }
 

@@ -15,9 +15,17 @@
 
 namespace piazza::hub {
 
+// The event types on the wire (docs/protocol.md), named once for publishers and readers.
+namespace event_type {
+inline constexpr const char* kDeviceJoined = "device_joined";          // A session started.
+inline constexpr const char* kFrameReceived = "frame_received";        // A frame was stored.
+inline constexpr const char* kFramesRegistered = "frames_registered";  // Frames got poses.
+inline constexpr const char* kModelUpdated = "model_updated";          // A new snapshot.
+}  // namespace event_type
+
 struct HubEvent {
   row_t job_id = 0;
-  std::string type;  // "frame_received", "frame_registered", "model_updated", "device_joined"
+  std::string type;  // One of event_type.
   nlohmann::json data;
   // {"type": ..., "job": ..., ...data} as sent to clients.
   std::string ToJson() const;

@@ -198,7 +198,7 @@ SessionRecord Hub::StartSession(const User& user, row_t job_id, row_t device_id)
   spdlog::info("job '{}': session {} started by '{}' on {} {}", job.name, session.id, user.name,
                device->manufacturer, device->model);
   events_.Publish({job_id,
-                   "device_joined",
+                   event_type::kDeviceJoined,
                    {{"session", session.id},
                     {"device", device->id},
                     {"user", user.name},
@@ -276,7 +276,7 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
                  user.name, upload.bytes.size());
     if (options_.start_runtimes) RuntimeFor(job).Enqueue(result.frame.id);
     events_.Publish({job_id,
-                     "frame_received",
+                     event_type::kFrameReceived,
                      {{"frame", result.frame.id},
                       {"client_id", frame.client_id},
                       {"device", frame.device_id}}});

@@ -372,13 +372,13 @@ void JobRuntime::Apply(const FrameOutcome& outcome) {
   }
   store_.SetFrameStates(changes);
   if (!registered.empty()) {
-    events_.Publish({job_.id, "frames_registered", {{"frames", registered}}});
+    events_.Publish({job_.id, event_type::kFramesRegistered, {{"frames", registered}}});
   }
   const auto& snapshot = outcome.snapshot;
   if (snapshot && snapshot->version != announced_version_) {
     announced_version_ = snapshot->version;
     events_.Publish({job_.id,
-                     "model_updated",
+                     event_type::kModelUpdated,
                      {{"version", snapshot->version},
                       {"cameras", snapshot->cameras.size()},
                       {"points", snapshot->points.size()},
