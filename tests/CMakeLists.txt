@@ -53,3 +53,7 @@ add_subdirectory(bench)
 add_subdirectory(link_check)
 add_subdirectory(cli)
 add_subdirectory(ui)
+piazza_add_gtest(dense_test
+  SOURCES dense/dense_test.cc
+  LIBS piazza_dense piazza_compare piazza_synthetic opencv_imgcodecs opencv_imgproc
+  LABELS dense)

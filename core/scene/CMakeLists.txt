@@ -2,6 +2,7 @@ piazza_add_library(piazza_scene
   SOURCES
     camera.cc
     colmap_io.cc
+    dense_map_io.cc
     device.cc
     exif.cc
     ply_io.cc

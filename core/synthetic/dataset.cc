@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "core/scene/colmap_io.h"
+#include "core/scene/dense_map_io.h"
 #include "core/scene/ply_io.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
@@ -135,39 +136,18 @@ SyntheticDataset MakeSyntheticDataset(const SyntheticOptions& options) {
 
 void WriteDepthMap(const fs::path& path, const cv::Mat& depth) {
   PZ_CHECK_EQ(depth.type(), CV_32FC1);
-  std::string data = std::to_string(depth.cols) + "&" + std::to_string(depth.rows) + "&1&";
-  const size_t header = data.size();
-  data.resize(header + sizeof(float) * depth.total());
+  DenseMap map(depth.cols, depth.rows, 1);
   for (int y = 0; y < depth.rows; ++y) {
-    std::memcpy(data.data() + header + sizeof(float) * y * depth.cols, depth.ptr<float>(y),
-                sizeof(float) * depth.cols);
+    std::memcpy(&map.At(y, 0), depth.ptr<float>(y), sizeof(float) * depth.cols);
   }
-  WriteFileAtomic(path, data);
+  WriteDenseMap(path, map);
 }
 
 cv::Mat ReadDepthMap(const fs::path& path) {
-  const std::string data = ReadFileToString(path);
-  size_t offset = 0;
-  int fields[3] = {0, 0, 0};
-  for (int& field : fields) {
-    const size_t amp = data.find('&', offset);
-    if (amp == std::string::npos || amp - offset > 10) throw IoError(path, "bad depth map header");
-    try {
-      field = std::stoi(data.substr(offset, amp - offset));
-    } catch (const std::exception&) {
-      throw IoError(path, "bad depth map header");
-    }
-    offset = amp + 1;
-  }
-  const auto [width, height, channels] = fields;
-  if (width <= 0 || height <= 0 || channels != 1) throw IoError(path, "bad depth map size");
-  const size_t expected = sizeof(float) * static_cast<size_t>(width) * static_cast<size_t>(height);
-  if (data.size() - offset != expected) {
-    throw IoError(path, "depth map has " + std::to_string(data.size() - offset) +
-                            " data bytes, expected " + std::to_string(expected));
-  }
-  cv::Mat depth(height, width, CV_32FC1);
-  std::memcpy(depth.data, data.data() + offset, expected);
+  DenseMap map = ReadDenseMap(path);
+  if (map.channels != 1) throw IoError(path, "a depth map has one channel");
+  cv::Mat depth(map.height, map.width, CV_32FC1);
+  std::memcpy(depth.data, map.data.data(), sizeof(float) * map.data.size());
   return depth;
 }
 

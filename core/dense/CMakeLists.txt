@@ -1,0 +1,19 @@
+# Multi-view stereo on the CPU: undistortion, source views, PatchMatch, fusion.
+piazza_add_library(piazza_dense
+  SOURCES
+    densify.cc
+    fusion.cc
+    patch_match.cc
+    undistortion.cc
+    view_selection.cc
+  PUBLIC
+    piazza_scene
+    piazza_geometry
+    piazza_util
+    opencv_core
+    Eigen3::Eigen
+  PRIVATE
+    piazza_compare
+    opencv_imgproc
+    opencv_imgcodecs
+)

@@ -1,0 +1,351 @@
+#include "core/dense/densify.h"
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <cstring>
+#include <map>
+#include <sstream>
+
+#include "core/compare/cloud_io.h"
+#include "core/dense/undistortion.h"
+#include "core/scene/colmap_io.h"
+#include "core/scene/dense_map_io.h"
+#include "core/util/check.h"
+#include "core/util/file.h"
+#include "core/util/logging.h"
+#include "core/util/timer.h"
+
+namespace piazza::dense {
+namespace fs = std::filesystem;
+namespace {
+
+DenseMap ToDenseMap(const cv::Mat& mat) {
+  PZ_CHECK(mat.depth() == CV_32F);
+  DenseMap map(mat.cols, mat.rows, mat.channels());
+  for (int y = 0; y < mat.rows; ++y) {
+    const float* row = mat.ptr<float>(y);
+    for (int x = 0; x < mat.cols; ++x) {
+      for (int c = 0; c < mat.channels(); ++c) map.At(y, x, c) = row[x * mat.channels() + c];
+    }
+  }
+  return map;
+}
+
+cv::Mat FromDenseMap(const DenseMap& map) {
+  cv::Mat mat(map.height, map.width, CV_32FC(map.channels));
+  for (int y = 0; y < map.height; ++y) {
+    float* row = mat.ptr<float>(y);
+    for (int x = 0; x < map.width; ++x) {
+      for (int c = 0; c < map.channels; ++c) row[x * map.channels + c] = map.At(y, x, c);
+    }
+  }
+  return mat;
+}
+
+void WriteMat(const fs::path& path, const cv::Mat& mat) {
+  EnsureDirectory(path.parent_path());
+  WriteDenseMap(path, ToDenseMap(mat));
+}
+
+// The map at `path` if it exists with the expected size and channels; empty otherwise.
+cv::Mat ReadMatIfValid(const fs::path& path, cv::Size size, int channels) {
+  if (!fs::exists(path)) return {};
+  try {
+    const DenseMap map = ReadDenseMap(path);
+    if (map.width != size.width || map.height != size.height || map.channels != channels) return {};
+    return FromDenseMap(map);
+  } catch (const IoError& error) {
+    spdlog::warn("recomputing {}: {}", path.string(), error.what());
+    return {};
+  }
+}
+
+cv::Mat ReadMat(const fs::path& path, cv::Size size, int channels) {
+  cv::Mat mat = ReadMatIfValid(path, size, channels);
+  if (mat.empty()) throw IoError(path, "missing or damaged dense map");
+  return mat;
+}
+
+struct ViewState {
+  const Image* image = nullptr;
+  const Camera* camera = nullptr;  // Undistorted.
+  ViewSelection selection;
+  cv::Mat gray;  // CV_8UC1, undistorted.
+  StereoView Stereo() const {
+    StereoView view;
+    gray.convertTo(view.gray, CV_32FC1);
+    Eigen::Matrix3d k = camera->CalibrationMatrix();
+    k(0, 2) -= 0.5;  // COLMAP pixel centres at +0.5, OpenCV's at the integer.
+    k(1, 2) -= 0.5;
+    view.calibration = k.cast<float>();
+    view.rotation = image->cam_from_world.rotation.toRotationMatrix().cast<float>();
+    view.translation = image->cam_from_world.translation.cast<float>();
+    return view;
+  }
+};
+
+std::string Signature(const Reconstruction& model, const std::vector<ViewState>& views,
+                      const DenseOptions& options) {
+  std::ostringstream out;
+  out.precision(17);
+  const PatchMatchOptions& p = options.patch_match;
+  out << "piazza-dense 1\n"
+      << "max_image_size " << options.max_image_size << "\n"
+      << "patch_match " << p.window_radius << " " << p.window_step << " " << p.sigma_spatial << " "
+      << p.sigma_color << " " << p.num_iterations << " " << p.num_fine_iterations << " "
+      << p.coarse_max_size << " " << p.good_cost << " " << p.bad_cost << " " << p.min_good << " "
+      << p.max_bad << " " << p.weight_sigma << " " << p.perturbation << " " << p.geom_weight << " "
+      << p.geom_max_error << "\n"
+      << "filter " << options.filter.max_cost << " " << options.filter.min_consistent_views << " "
+      << options.filter.max_reprojection_px << " " << options.filter.max_relative_depth << "\n";
+  for (const ViewState& view : views) {
+    const Rigid3d& pose = view.image->cam_from_world;
+    out << view.image->name << " " << pose.rotation.coeffs().transpose() << " "
+        << pose.translation.transpose();
+    for (const double param : view.camera->params) out << " " << param;
+    out << " |";
+    for (const image_t source : view.selection.sources) out << " " << model.GetImage(source).name;
+    out << " " << view.selection.depth_min << " " << view.selection.depth_max << "\n";
+  }
+  return out.str();
+}
+
+}  // namespace
+
+DenseSummary Densify(const Reconstruction& input, const fs::path& images_root,
+                     const fs::path& workspace, const DenseOptions& options,
+                     const Progress& progress) {
+  PZ_CHECK(options.Check());
+  Timer timer;
+  DenseSummary summary;
+  const Reconstruction model = UndistortReconstruction(input, options.max_image_size);
+  summary.num_views = model.Images().size();
+  if (model.Images().size() < 2) {
+    throw CheckError("dense matching needs at least 2 registered views; the model has " +
+                     std::to_string(model.Images().size()));
+  }
+  // Undistort every view (the images are needed whole: each is a source for others).
+  std::vector<ViewState> views;
+  std::map<image_t, size_t> index_of;
+  progress.BeginStage("undistorting images", model.Images().size());
+  for (const auto& [id, image] : model.Images()) {
+    progress.ThrowIfCancelled();
+    const fs::path source_path = images_root / image.name;
+    if (!fs::exists(source_path)) throw IoError(source_path, "image of the model not found");
+    const cv::Mat original = cv::imread(source_path.string(), cv::IMREAD_COLOR);
+    if (original.empty()) throw IoError(source_path, "cannot decode the image");
+    const Camera& camera = input.GetCamera(image.camera_id);
+    if (static_cast<size_t>(original.cols) != camera.width ||
+        static_cast<size_t>(original.rows) != camera.height) {
+      throw IoError(source_path, "image is " + std::to_string(original.cols) + "x" +
+                                     std::to_string(original.rows) + " but its camera " +
+                                     std::to_string(camera.camera_id) + " is " +
+                                     std::to_string(camera.width) + "x" +
+                                     std::to_string(camera.height));
+    }
+    const Camera& pinhole = model.GetCamera(image.camera_id);
+    const cv::Mat undistorted = UndistortImage(original, camera, pinhole);
+    const fs::path out_path = workspace / "images" / image.name;
+    EnsureDirectory(out_path.parent_path());
+    std::vector<uint8_t> encoded;
+    const std::string ext = fs::path(image.name).extension().string();
+    if (!cv::imencode(ext.empty() ? ".png" : ext, undistorted, encoded,
+                      {cv::IMWRITE_JPEG_QUALITY, 95})) {
+      throw IoError(out_path, "cannot encode the undistorted image");
+    }
+    WriteFileAtomic(out_path, std::string_view(reinterpret_cast<const char*>(encoded.data()),
+                                               encoded.size()));
+    ViewState view;
+    view.image = &image;
+    view.camera = &pinhole;
+    cv::cvtColor(undistorted, view.gray, cv::COLOR_BGR2GRAY);
+    index_of[id] = views.size();
+    views.push_back(std::move(view));
+    progress.Advance();
+  }
+  progress.EndStage();
+  WriteColmapModel(model, workspace / "sparse", ModelFormat::kBinary);
+
+  const std::vector<ViewSelection> selections = SelectViews(model, options.selection);
+  for (const ViewSelection& selection : selections) views[index_of.at(selection.image_id)].selection = selection;
+  {
+    std::string patch_match_cfg, fusion_cfg;
+    for (const ViewState& view : views) {
+      if (!view.selection.usable) {
+        summary.skipped.push_back(view.image->name + ": " + view.selection.reason);
+        continue;
+      }
+      patch_match_cfg += view.image->name + "\n";
+      for (size_t i = 0; i < view.selection.sources.size(); ++i) {
+        patch_match_cfg += (i ? ", " : "") + model.GetImage(view.selection.sources[i]).name;
+      }
+      patch_match_cfg += "\n";
+      fusion_cfg += view.image->name + "\n";
+    }
+    EnsureDirectory(workspace / "stereo");
+    WriteFileAtomic(workspace / "stereo" / "patch-match.cfg", patch_match_cfg);
+    WriteFileAtomic(workspace / "stereo" / "fusion.cfg", fusion_cfg);
+  }
+  const fs::path stereo = workspace / "stereo";
+  const fs::path signature_path = stereo / "piazza-dense.txt";
+  const std::string signature = Signature(model, views, options);
+  const bool reuse = fs::exists(signature_path) && ReadFileToString(signature_path) == signature;
+  if (!reuse) {
+    for (const char* sub : {"depth_maps", "normal_maps", "cost_maps", "raw"}) {
+      fs::remove_all(stereo / sub);
+    }
+    WriteFileAtomic(signature_path, signature);
+  }
+  auto map_path = [&](const char* kind, const std::string& name, const char* pass) {
+    return stereo / kind / (name + "." + pass + ".bin");
+  };
+  auto sources_of = [&](const ViewState& view) {
+    std::vector<const ViewState*> sources;
+    for (const image_t id : view.selection.sources) sources.push_back(&views[index_of.at(id)]);
+    return sources;
+  };
+  std::vector<ViewState*> usable;
+  for (ViewState& view : views) {
+    if (view.selection.usable) usable.push_back(&view);
+  }
+
+  // Photometric pass.
+  progress.BeginStage("photometric depth maps", usable.size());
+  for (ViewState* view : usable) {
+    progress.ThrowIfCancelled();
+    const std::string& name = view->image->name;
+    const cv::Size size = view->gray.size();
+    const bool done = !ReadMatIfValid(map_path("depth_maps", name, "photometric"), size, 1).empty() &&
+                      !ReadMatIfValid(map_path("normal_maps", name, "photometric"), size, 3).empty() &&
+                      !ReadMatIfValid(map_path("cost_maps", name, "photometric"), size, 1).empty();
+    if (!done) {
+      std::vector<StereoView> sources;
+      for (const ViewState* source : sources_of(*view)) sources.push_back(source->Stereo());
+      const DepthNormalMap map = EstimateDepthMap(
+          view->Stereo(), sources, static_cast<float>(view->selection.depth_min),
+          static_cast<float>(view->selection.depth_max), options.patch_match, progress);
+      WriteMat(map_path("normal_maps", name, "photometric"), map.normal);
+      WriteMat(map_path("cost_maps", name, "photometric"), map.cost);
+      WriteMat(map_path("depth_maps", name, "photometric"), map.depth);
+    }
+    progress.Advance();
+  }
+  progress.EndStage();
+
+  // Geometric pass against the sources' photometric depths, kept raw until every view has
+  // one, then filtered against the sources' raw geometric depths.
+  progress.BeginStage("geometric depth maps", usable.size());
+  for (ViewState* view : usable) {
+    progress.ThrowIfCancelled();
+    const std::string& name = view->image->name;
+    const cv::Size size = view->gray.size();
+    const bool final_done =
+        !ReadMatIfValid(map_path("depth_maps", name, "geometric"), size, 1).empty() &&
+        !ReadMatIfValid(map_path("normal_maps", name, "geometric"), size, 3).empty();
+    const bool raw_done = !ReadMatIfValid(map_path("raw", name, "depth"), size, 1).empty() &&
+                          !ReadMatIfValid(map_path("raw", name, "normal"), size, 3).empty() &&
+                          !ReadMatIfValid(map_path("raw", name, "cost"), size, 1).empty();
+    if (!final_done && !raw_done) {
+      std::vector<StereoView> sources;
+      for (const ViewState* source : sources_of(*view)) {
+        StereoView stereo_source = source->Stereo();
+        stereo_source.depth = ReadMat(map_path("depth_maps", source->image->name, "photometric"),
+                                      source->gray.size(), 1);
+        sources.push_back(std::move(stereo_source));
+      }
+      DepthNormalMap initial;
+      initial.depth = ReadMat(map_path("depth_maps", name, "photometric"), size, 1);
+      initial.normal = ReadMat(map_path("normal_maps", name, "photometric"), size, 3);
+      const DepthNormalMap map = RefineGeometric(
+          view->Stereo(), sources, initial, static_cast<float>(view->selection.depth_min),
+          static_cast<float>(view->selection.depth_max), options.patch_match, progress);
+      WriteMat(map_path("raw", name, "normal"), map.normal);
+      WriteMat(map_path("raw", name, "cost"), map.cost);
+      WriteMat(map_path("raw", name, "depth"), map.depth);
+    }
+    progress.Advance();
+  }
+  progress.EndStage();
+
+  progress.BeginStage("filtering depth maps", usable.size());
+  double valid_sum = 0.0;
+  for (ViewState* view : usable) {
+    progress.ThrowIfCancelled();
+    const std::string& name = view->image->name;
+    const cv::Size size = view->gray.size();
+    cv::Mat final_depth = ReadMatIfValid(map_path("depth_maps", name, "geometric"), size, 1);
+    if (final_depth.empty() ||
+        ReadMatIfValid(map_path("normal_maps", name, "geometric"), size, 3).empty()) {
+      DepthNormalMap map;
+      map.depth = ReadMat(map_path("raw", name, "depth"), size, 1);
+      map.normal = ReadMat(map_path("raw", name, "normal"), size, 3);
+      map.cost = ReadMat(map_path("raw", name, "cost"), size, 1);
+      std::vector<StereoView> sources;
+      for (const ViewState* source : sources_of(*view)) {
+        StereoView stereo_source = source->Stereo();
+        stereo_source.depth = ReadMat(map_path("raw", source->image->name, "depth"),
+                                      source->gray.size(), 1);
+        sources.push_back(std::move(stereo_source));
+      }
+      FilterDepthMap(&map, view->Stereo(), sources, options.filter);
+      WriteMat(map_path("cost_maps", name, "geometric"), map.cost);
+      WriteMat(map_path("normal_maps", name, "geometric"), map.normal);
+      WriteMat(map_path("depth_maps", name, "geometric"), map.depth);
+      final_depth = map.depth;
+    } else {
+      ++summary.num_reused;
+    }
+    valid_sum += static_cast<double>(cv::countNonZero(final_depth > 0)) /
+                 static_cast<double>(final_depth.total());
+    progress.Advance();
+  }
+  progress.EndStage();
+  summary.num_depth_maps = usable.size();
+  summary.mean_valid_fraction = usable.empty() ? 0.0 : valid_sum / usable.size();
+
+  // Fusion over each view's sources and the views that use it as a source.
+  std::vector<FusionView> fusion_views;
+  std::map<image_t, int> fusion_index;
+  for (ViewState* view : usable) {
+    fusion_index[view->image->image_id] = static_cast<int>(fusion_views.size());
+    const std::string& name = view->image->name;
+    const cv::Size size = view->gray.size();
+    const StereoView stereo_view = view->Stereo();
+    FusionView fusion;
+    fusion.calibration = stereo_view.calibration;
+    fusion.rotation = stereo_view.rotation;
+    fusion.translation = stereo_view.translation;
+    fusion.depth = ReadMat(map_path("depth_maps", name, "geometric"), size, 1);
+    fusion.normal = ReadMat(map_path("normal_maps", name, "geometric"), size, 3);
+    fusion.cost = ReadMatIfValid(map_path("cost_maps", name, "geometric"), size, 1);
+    fusion.color = cv::imread((workspace / "images" / name).string(), cv::IMREAD_COLOR);
+    if (fusion.color.size() != size) throw IoError(workspace / "images" / name, "undistorted image unreadable");
+    fusion.device_id = view->image->device_id;
+    fusion_views.push_back(std::move(fusion));
+  }
+  for (ViewState* view : usable) {
+    FusionView& fusion = fusion_views[fusion_index.at(view->image->image_id)];
+    for (const image_t source : view->selection.sources) {
+      if (!fusion_index.count(source)) continue;
+      const int j = fusion_index.at(source);
+      auto& mine = fusion.neighbors;
+      if (std::find(mine.begin(), mine.end(), j) == mine.end()) mine.push_back(j);
+      auto& theirs = fusion_views[j].neighbors;
+      const int i = fusion_index.at(view->image->image_id);
+      if (std::find(theirs.begin(), theirs.end(), i) == theirs.end()) theirs.push_back(i);
+    }
+  }
+  const PointCloud cloud = FuseDepthMaps(fusion_views, options.fusion, progress);
+  summary.num_points = cloud.size();
+  summary.cloud = workspace / "dense.ply";
+  if (cloud.empty()) {
+    throw CheckError("fusion found no point seen consistently by " +
+                     std::to_string(options.fusion.min_num_views) + " views");
+  }
+  WriteCloud(summary.cloud, cloud);
+  summary.seconds = timer.ElapsedSeconds();
+  return summary;
+}
+
+}  // namespace piazza::dense

@@ -1,0 +1,58 @@
+#pragma once
+// The dense pipeline behind `piazza dense`: undistortion into a COLMAP dense workspace,
+// source-view selection, photometric then geometric PatchMatch per view, filtering, and
+// fusion into DIR/dense.ply.
+//
+// The workspace is COLMAP's layout, so COLMAP's own tools read it:
+//   images/NAME                       undistorted images
+//   sparse/                           the undistorted model (PINHOLE cameras, binary)
+//   stereo/patch-match.cfg, fusion.cfg
+//   stereo/depth_maps/NAME.photometric.bin, NAME.geometric.bin
+//   stereo/normal_maps/NAME.photometric.bin, NAME.geometric.bin
+// plus Piazza's own stereo/cost_maps/ (photometric cost per pixel), stereo/raw/ (geometric
+// maps before filtering) and stereo/piazza-dense.txt (what the maps were computed from:
+// a rerun with the same model and options reuses every finished map, any change recomputes).
+
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "core/dense/fusion.h"
+#include "core/dense/patch_match.h"
+#include "core/dense/view_selection.h"
+#include "core/scene/reconstruction.h"
+#include "core/util/progress.h"
+
+namespace piazza::dense {
+
+struct DenseOptions {
+  int max_image_size = 1600;  // Longer side of the undistorted images, pixels (<= 0: full).
+  ViewSelectionOptions selection;
+  PatchMatchOptions patch_match;
+  DepthFilterOptions filter;
+  FusionOptions fusion;
+  bool Check() const {
+    return selection.Check() && patch_match.Check() && filter.Check() && fusion.Check();
+  }
+};
+
+struct DenseSummary {
+  size_t num_views = 0;        // Registered views of the model.
+  size_t num_depth_maps = 0;   // Views that got a depth map.
+  size_t num_reused = 0;       // Of those, maps a previous run had finished.
+  std::vector<std::string> skipped;  // "NAME: reason" for views without a depth map.
+  size_t num_points = 0;       // In the fused cloud.
+  double mean_valid_fraction = 0.0;  // Pixels kept after filtering, mean over maps.
+  double seconds = 0.0;
+  std::filesystem::path cloud;  // workspace / "dense.ply"
+};
+
+// Runs the pipeline on `model` (image names relative to `images_root`). Throws IoError for
+// an image that is missing, unreadable or of another size than its camera, CheckError for a
+// model with fewer than two registered views or invalid options, and Cancelled when
+// cancelled (finished maps stay for the next run).
+DenseSummary Densify(const Reconstruction& model, const std::filesystem::path& images_root,
+                     const std::filesystem::path& workspace, const DenseOptions& options,
+                     const Progress& progress = {});
+
+}  // namespace piazza::dense

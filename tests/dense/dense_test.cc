@@ -1,0 +1,438 @@
+// Tests of core/dense: COLMAP dense map files, undistortion, view selection, PatchMatch
+// depth maps against the renderer's true depth, the fused cloud against the true surface,
+// reruns, cancellation and bad input.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <numeric>
+
+#include "core/compare/cloud_io.h"
+#include "core/compare/spatial_index.h"
+#include "core/dense/densify.h"
+#include "core/dense/undistortion.h"
+#include "core/dense/view_selection.h"
+#include "core/scene/colmap_io.h"
+#include "core/scene/dense_map_io.h"
+#include "core/synthetic/dataset.h"
+#include "core/util/check.h"
+#include "core/util/file.h"
+
+namespace piazza {
+namespace {
+
+namespace fs = std::filesystem;
+
+fs::path TempDir(const std::string& name) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("piazza_dense_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+double Percentile(std::vector<double> values, double q) {
+  if (values.empty()) return std::numeric_limits<double>::infinity();
+  const size_t k = std::min(values.size() - 1, static_cast<size_t>(q * (values.size() - 1)));
+  std::nth_element(values.begin(), values.begin() + static_cast<long>(k), values.end());
+  return values[k];
+}
+
+// Phone cameras scaled to `scale` of their resolution (distortion kept).
+Camera ScaleCamera(const Camera& camera, double scale) {
+  Camera scaled = camera;
+  scaled.width = static_cast<size_t>(std::lround(camera.width * scale));
+  scaled.height = static_cast<size_t>(std::lround(camera.height * scale));
+  scaled.params[0] *= scale;
+  scaled.params[1] *= scale;
+  scaled.params[2] *= scale;
+  return scaled;
+}
+
+// A synthetic capture written as images/NAME with its true model (RADIAL phone cameras).
+struct DenseScene {
+  synthetic::SyntheticDataset dataset;
+  Reconstruction truth;
+  fs::path images;
+};
+
+DenseScene MakeDenseScene(const fs::path& dir, int phones, int frames, double scale,
+                          const std::string& preset = "building") {
+  synthetic::SyntheticOptions options;
+  options.preset = preset;
+  options.seed = 7;
+  options.phones.num_phones = phones;
+  options.phones.frames_per_phone = frames;
+  options.phones.arc_degrees = 150.0;
+  DenseScene scene{synthetic::MakeSyntheticDataset(options), {}, dir / "images"};
+  for (synthetic::VirtualPhone& phone : scene.dataset.phones) {
+    phone.camera = ScaleCamera(phone.camera, scale);
+    scene.dataset.truth.GetCamera(phone.camera.camera_id) = phone.camera;
+  }
+  scene.truth = scene.dataset.truth;
+  const synthetic::Renderer renderer(scene.dataset.scene);
+  for (const synthetic::SyntheticFrame& frame : scene.dataset.frames) {
+    const synthetic::VirtualPhone& phone = scene.dataset.phones[frame.phone];
+    const cv::Mat image = renderer.Render(phone.camera, phone.cams_from_world[frame.index]).image;
+    const fs::path path = scene.images / frame.name;
+    fs::create_directories(path.parent_path());
+    cv::imwrite(path.string(), image, {cv::IMWRITE_JPEG_QUALITY, 95});
+  }
+  return scene;
+}
+
+double DistanceToSurface(const synthetic::Scene& scene, const Eigen::Vector3d& p) {
+  double best = std::numeric_limits<double>::infinity();
+  for (const synthetic::Quad& quad : scene.quads) {
+    const Eigen::Vector3d d = p - quad.origin;
+    const double s = std::clamp(d.dot(quad.u_axis), 0.0, quad.u_length);
+    const double t = std::clamp(d.dot(quad.v_axis), 0.0, quad.v_length);
+    best = std::min(best, (p - (quad.origin + s * quad.u_axis + t * quad.v_axis)).norm());
+  }
+  return best;
+}
+
+TEST(DenseMapTest, RoundTripChannelMajorAndErrors) {
+  const fs::path dir = TempDir("map");
+  DenseMap map(4, 3, 3);
+  for (size_t i = 0; i < map.data.size(); ++i) map.data[i] = 0.25f * static_cast<float>(i);
+  WriteDenseMap(dir / "n.bin", map);
+  const std::string bytes = ReadFileToString(dir / "n.bin");
+  ASSERT_EQ(bytes.substr(0, 6), "4&3&3&");
+  const DenseMap back = ReadDenseMap(dir / "n.bin");
+  EXPECT_EQ(back.data, map.data);
+  // Channel-major as COLMAP's mvs::Mat: channel 1 of pixel (row 0, col 1) is value 12 + 1.
+  EXPECT_FLOAT_EQ(back.At(0, 1, 1), 0.25f * 13);
+  WriteFileAtomic(dir / "short.bin", bytes.substr(0, bytes.size() - 4));
+  EXPECT_THROW(ReadDenseMap(dir / "short.bin"), IoError);
+  WriteFileAtomic(dir / "header.bin", "4&-3&1&");
+  EXPECT_THROW(ReadDenseMap(dir / "header.bin"), IoError);
+  WriteFileAtomic(dir / "huge.bin", "100000&100000&3&");
+  EXPECT_THROW(ReadDenseMap(dir / "huge.bin"), IoError);
+  fs::remove_all(dir);
+}
+
+TEST(UndistortionTest, MatchesARenderingThroughThePinholeCamera) {
+  synthetic::SyntheticOptions options;
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 1;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const Camera camera = ScaleCamera(dataset.phones[0].camera, 0.5);
+  ASSERT_NE(camera.params[3], 0.0);  // The phone's lens has distortion.
+  const Camera pinhole = dense::UndistortedCamera(camera, 0);
+  EXPECT_EQ(pinhole.model_id, CameraModelId::kPinhole);
+  EXPECT_EQ(pinhole.width, camera.width);
+  const synthetic::Renderer renderer(dataset.scene);
+  const Rigid3d& pose = dataset.phones[0].cams_from_world[0];
+  synthetic::RenderOptions render;
+  render.supersampling = 2;
+  const cv::Mat distorted = renderer.Render(camera, pose, render).image;
+  const cv::Mat straight = renderer.Render(pinhole, pose, render).image;
+  const cv::Mat undistorted = dense::UndistortImage(distorted, camera, pinhole);
+  // Compare away from the border (pixels of the straight image outside the lens' view).
+  const cv::Rect inner(20, 20, straight.cols - 40, straight.rows - 40);
+  cv::Mat a, b;
+  cv::cvtColor(undistorted(inner), a, cv::COLOR_BGR2GRAY);
+  cv::cvtColor(straight(inner), b, cv::COLOR_BGR2GRAY);
+  cv::Mat diff;
+  cv::absdiff(a, b, diff);
+  const double error = cv::mean(diff)[0];
+  EXPECT_LT(error, 4.0);
+  // Against the rendering shifted by two pixels the difference is much larger: the
+  // comparison can fail.
+  cv::Mat gray_shifted;
+  cv::cvtColor(straight(inner + cv::Point(2, 0)), gray_shifted, cv::COLOR_BGR2GRAY);
+  cv::absdiff(a, gray_shifted, diff);
+  EXPECT_GT(cv::mean(diff)[0], 2.0 * error);
+  // Scaled: the focal length follows the size.
+  const Camera small = dense::UndistortedCamera(camera, 320);
+  EXPECT_EQ(std::max(small.width, small.height), 320u);
+  EXPECT_NEAR(small.params[0] / camera.params[0],
+              static_cast<double>(small.width) / camera.width, 1e-12);
+  EXPECT_THROW(dense::UndistortImage(distorted, ScaleCamera(camera, 0.5), pinhole), CheckError);
+}
+
+
+// Three phones filming the building, rendered at half resolution, densified once.
+class DenseSceneTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new fs::path(TempDir("scene"));
+    scene_ = new DenseScene(MakeDenseScene(*dir_, 3, 12, 0.35));
+    options_ = new dense::DenseOptions();
+    summary_ = new dense::DenseSummary(
+        dense::Densify(scene_->truth, scene_->images, *dir_ / "dense", *options_));
+  }
+  static void TearDownTestSuite() {
+    // PIAZZA_KEEP_TEST_OUTPUT=1 keeps the workspace for a look at the maps.
+    if (std::getenv("PIAZZA_KEEP_TEST_OUTPUT") == nullptr) fs::remove_all(*dir_);
+    delete summary_;
+    delete options_;
+    delete scene_;
+    delete dir_;
+  }
+  static fs::path* dir_;
+  static DenseScene* scene_;
+  static dense::DenseOptions* options_;
+  static dense::DenseSummary* summary_;
+};
+fs::path* DenseSceneTest::dir_ = nullptr;
+DenseScene* DenseSceneTest::scene_ = nullptr;
+dense::DenseOptions* DenseSceneTest::options_ = nullptr;
+dense::DenseSummary* DenseSceneTest::summary_ = nullptr;
+
+TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
+  const fs::path workspace = *dir_ / "dense";
+  const Reconstruction undistorted = ReadColmapModel(workspace / "sparse");
+  ASSERT_EQ(undistorted.Images().size(), scene_->truth.Images().size());
+  for (const auto& [id, camera] : undistorted.Cameras()) {
+    EXPECT_EQ(camera.model_id, CameraModelId::kPinhole);
+  }
+  ASSERT_EQ(summary_->num_depth_maps, summary_->num_views) << summary_->skipped.size();
+  const synthetic::Renderer renderer(scene_->dataset.scene);
+  std::vector<double> errors;
+  size_t textured = 0, valid = 0;
+  double worst_view_valid = 1.0;
+  for (const auto& [id, image] : undistorted.Images()) {
+    const Camera& camera = undistorted.GetCamera(image.camera_id);
+    const cv::Mat truth = renderer.Render(camera, image.cam_from_world).depth;
+    const DenseMap map = ReadDenseMap(workspace / "stereo/depth_maps" / (image.name + ".geometric.bin"));
+    ASSERT_EQ(map.width, truth.cols);
+    ASSERT_EQ(map.height, truth.rows);
+    cv::Mat gray = cv::imread((workspace / "images" / image.name).string(), cv::IMREAD_GRAYSCALE);
+    ASSERT_FALSE(gray.empty());
+    gray.convertTo(gray, CV_32F);
+    cv::Mat mean, mean_sq;
+    cv::blur(gray, mean, cv::Size(7, 7));
+    cv::blur(gray.mul(gray), mean_sq, cv::Size(7, 7));
+    size_t view_textured = 0, view_valid = 0;
+    for (int y = 8; y < truth.rows - 8; ++y) {
+      for (int x = 8; x < truth.cols - 8; ++x) {
+        const float true_depth = truth.at<float>(y, x);
+        if (true_depth <= 0) continue;
+        const float variance = mean_sq.at<float>(y, x) - mean.at<float>(y, x) * mean.at<float>(y, x);
+        if (variance < 9.0f) continue;  // Textured: grey-level std of 3 or more.
+        ++view_textured;
+        const float depth = map.At(y, x);
+        if (depth <= 0) continue;
+        ++view_valid;
+        errors.push_back(std::abs(depth - true_depth) / true_depth);
+      }
+    }
+    textured += view_textured;
+    valid += view_valid;
+    if (view_textured > 0) {
+      worst_view_valid = std::min(worst_view_valid, static_cast<double>(view_valid) / view_textured);
+    }
+  }
+  const double median = Percentile(errors, 0.5);
+  const double p95 = Percentile(errors, 0.95);
+  const double fraction = static_cast<double>(valid) / static_cast<double>(textured);
+  std::printf("depth maps: %zu textured pixels, %.1f %% valid (worst view %.1f %%), relative "
+              "error median %.4f %% p95 %.3f %% max %.2f %%\n",
+              textured, 100 * fraction, 100 * worst_view_valid, 100 * median, 100 * p95,
+              100 * Percentile(errors, 1.0));
+  EXPECT_LE(median, 0.005);
+  EXPECT_LE(p95, 0.03);
+  EXPECT_GE(fraction, 0.80);
+}
+
+TEST_F(DenseSceneTest, FusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades) {
+  const PointCloud cloud = ReadCloud(summary_->cloud);
+  ASSERT_GT(cloud.size(), 10000u);
+  ASSERT_TRUE(cloud.HasNormals());
+  ASSERT_TRUE(cloud.HasColors());
+  const ScalarField* views = cloud.FindField("num_views");
+  const ScalarField* devices = cloud.FindField("num_devices");
+  ASSERT_NE(views, nullptr);
+  ASSERT_NE(devices, nullptr);
+  ASSERT_NE(cloud.FindField("confidence"), nullptr);
+  const synthetic::Scene& scene = scene_->dataset.scene;
+  const double extent = scene.size;
+  std::vector<double> distances;
+  size_t multi_device = 0;
+  for (size_t i = 0; i < cloud.size(); ++i) {
+    distances.push_back(DistanceToSurface(scene, cloud.points[i]));
+    EXPECT_GE(views->values[i], options_->fusion.min_num_views);
+    if (devices->values[i] >= 2) ++multi_device;
+  }
+  const double median = Percentile(distances, 0.5) / extent;
+  const double p90 = Percentile(distances, 0.9) / extent;
+  // Completeness over facade samples that at least three views see.
+  const Reconstruction& truth = scene_->truth;
+  const synthetic::Renderer renderer(scene);
+  std::vector<std::pair<const Image*, cv::Mat>> depths;
+  for (const auto& [id, image] : truth.Images()) {
+    const Camera pinhole = dense::UndistortedCamera(truth.GetCamera(image.camera_id), 0);
+    depths.emplace_back(&image, renderer.Render(pinhole, image.cam_from_world).depth);
+  }
+  const PointCloud samples = scene.SampleSurface(extent / 400.0, 3.0 * scene.subject_radius);
+  SpatialIndex index(cloud.points, Eigen::Vector3d::Zero());
+  std::vector<int> found;
+  size_t seen = 0, covered = 0;
+  for (size_t s = 0; s < samples.size(); ++s) {
+    if (std::abs(samples.normals[s].z()) > 0.1f) continue;  // Facades only.
+    int visible = 0;
+    for (const auto& [image, depth] : depths) {
+      const Camera pinhole = dense::UndistortedCamera(truth.GetCamera(image->camera_id), 0);
+      const Eigen::Vector3d in_cam = image->cam_from_world * samples.points[s];
+      if (in_cam.z() <= 0) continue;
+      const Eigen::Vector2d xy = pinhole.ImgFromCam(in_cam.hnormalized());
+      const int u = static_cast<int>(xy.x()), v = static_cast<int>(xy.y());
+      if (u < 8 || v < 8 || u >= depth.cols - 8 || v >= depth.rows - 8) continue;
+      if (std::abs(depth.at<float>(v, u) - in_cam.z()) < 0.005 * in_cam.z()) ++visible;
+    }
+    if (visible < 3) continue;
+    ++seen;
+    if (index.Radius(samples.points[s], 0.0025 * extent, &found) > 0) ++covered;
+  }
+  const double completeness = static_cast<double>(covered) / static_cast<double>(seen);
+  std::printf("fused: %zu points (%zu from two or more devices), distance to the surface "
+              "median %.4f %% p90 %.4f %% max %.3f %% of %.1f m; completeness %.1f %% of %zu "
+              "facade samples\n",
+              cloud.size(), multi_device, 100 * median, 100 * p90,
+              100 * Percentile(distances, 1.0) / extent, extent, 100 * completeness, seen);
+  EXPECT_LE(median, 0.001);
+  EXPECT_LE(p90, 0.005);
+  EXPECT_GE(completeness, 0.80);
+  EXPECT_GT(multi_device, cloud.size() / 20);
+}
+
+TEST_F(DenseSceneTest, WorkspaceIsColmapsLayout) {
+  const fs::path workspace = *dir_ / "dense";
+  const std::string cfg = ReadFileToString(workspace / "stereo/patch-match.cfg");
+  const std::string fusion = ReadFileToString(workspace / "stereo/fusion.cfg");
+  const Reconstruction undistorted = ReadColmapModel(workspace / "sparse");
+  for (const auto& [id, image] : undistorted.Images()) {
+    const Camera& camera = undistorted.GetCamera(image.camera_id);
+    EXPECT_TRUE(fs::exists(workspace / "images" / image.name));
+    EXPECT_NE(fusion.find(image.name + "\n"), std::string::npos);
+    EXPECT_NE(cfg.find(image.name + "\n"), std::string::npos);
+    const DenseMap normals = ReadDenseMap(workspace / "stereo/normal_maps" / (image.name + ".geometric.bin"));
+    EXPECT_EQ(normals.channels, 3);
+    // Normals are unit vectors facing the camera where there is a depth.
+    const DenseMap depth = ReadDenseMap(workspace / "stereo/depth_maps" / (image.name + ".geometric.bin"));
+    size_t checked = 0;
+    for (int y = 0; y < depth.height; y += 7) {
+      for (int x = 0; x < depth.width; x += 7) {
+        if (depth.At(y, x) <= 0) continue;
+        const Eigen::Vector3f n(normals.At(y, x, 0), normals.At(y, x, 1), normals.At(y, x, 2));
+        EXPECT_NEAR(n.norm(), 1.0f, 1e-3f);
+        const Eigen::Vector2d uv = camera.CamFromImg(Eigen::Vector2d(x + 0.5, y + 0.5));
+        EXPECT_LT(n.dot(Eigen::Vector3f(uv.x(), uv.y(), 1.0f)), 0.0f);
+        ++checked;
+      }
+    }
+    EXPECT_GT(checked, 0u);
+  }
+}
+
+TEST_F(DenseSceneTest, RerunReusesEveryMap) {
+  const dense::DenseSummary again =
+      dense::Densify(scene_->truth, scene_->images, *dir_ / "dense", *options_);
+  EXPECT_EQ(again.num_reused, summary_->num_depth_maps);
+  EXPECT_EQ(again.num_points, summary_->num_points);
+  EXPECT_LT(again.seconds, 0.5 * summary_->seconds);
+}
+
+TEST(DenseTest, BadInputIsRefusedWithTheReason) {
+  const fs::path dir = TempDir("bad");
+  DenseScene scene = MakeDenseScene(dir, 1, 3, 0.25);
+  dense::DenseOptions options;
+  // A missing image: the error names it.
+  const std::string name = scene.truth.Images().begin()->second.name;
+  fs::rename(scene.images / name, dir / "moved.jpg");
+  try {
+    dense::Densify(scene.truth, scene.images, dir / "ws", options);
+    ADD_FAILURE() << "a missing image was accepted";
+  } catch (const IoError& error) {
+    EXPECT_NE(std::string(error.what()).find(name), std::string::npos) << error.what();
+  }
+  // An image of another size than its camera.
+  cv::Mat small = cv::imread((dir / "moved.jpg").string());
+  cv::resize(small, small, cv::Size(small.cols / 2, small.rows / 2));
+  cv::imwrite((scene.images / name).string(), small);
+  try {
+    dense::Densify(scene.truth, scene.images, dir / "ws", options);
+    ADD_FAILURE() << "an image of the wrong size was accepted";
+  } catch (const IoError& error) {
+    EXPECT_NE(std::string(error.what()).find("but its camera"), std::string::npos) << error.what();
+  }
+  // Unreadable bytes.
+  WriteFileAtomic(scene.images / name, "not an image");
+  EXPECT_THROW(dense::Densify(scene.truth, scene.images, dir / "ws", options), IoError);
+  // Fewer than two registered views.
+  Reconstruction one = scene.truth;
+  for (auto& [id, image] : one.Images()) {
+    if (id != one.Images().begin()->first) one.GetImage(id).registered = false;
+  }
+  EXPECT_THROW(dense::Densify(one, scene.images, dir / "ws", options), CheckError);
+  EXPECT_FALSE(fs::exists(dir / "ws" / "dense.ply"));
+  fs::remove_all(dir);
+}
+
+TEST(DenseTest, CancelStopsAndKeepsFinishedMaps) {
+  const fs::path dir = TempDir("cancel");
+  DenseScene scene = MakeDenseScene(dir, 1, 4, 0.25);
+  dense::DenseOptions options;
+  CancelToken token;
+  size_t maps_done = 0;
+  Progress progress(
+      [&](const ProgressEvent& event) {
+        if (event.stage == "photometric depth maps" && event.done >= 2) {
+          maps_done = event.done;
+          token.Cancel();
+        }
+      },
+      token);
+  EXPECT_THROW(dense::Densify(scene.truth, scene.images, dir / "ws", options, progress), Cancelled);
+  EXPECT_GE(maps_done, 2u);
+  EXPECT_FALSE(fs::exists(dir / "ws" / "dense.ply"));
+  size_t finished = 0;
+  for (const auto& entry : fs::recursive_directory_iterator(dir / "ws" / "stereo" / "depth_maps")) {
+    if (entry.path().string().ends_with(".photometric.bin")) ++finished;
+  }
+  EXPECT_GE(finished, 2u);
+  fs::remove_all(dir);
+}
+
+TEST(ViewSelectionTest, SourcesShareThePointsAndTheRangeHoldsTheDepths) {
+  synthetic::SyntheticOptions options;
+  options.phones.frames_per_phone = 8;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  dense::ViewSelectionOptions selection_options;
+  const std::vector<dense::ViewSelection> selections =
+      dense::SelectViews(dataset.truth, selection_options);
+  ASSERT_EQ(selections.size(), dataset.truth.Images().size());
+  size_t usable = 0;
+  for (const dense::ViewSelection& selection : selections) {
+    if (!selection.usable) {
+      EXPECT_FALSE(selection.reason.empty());
+      continue;
+    }
+    ++usable;
+    EXPECT_GE(selection.sources.size(), 2u);
+    EXPECT_LE(selection.sources.size(), 5u);
+    EXPECT_TRUE(std::is_sorted(selection.scores.rbegin(), selection.scores.rend()));
+    const Image& image = dataset.truth.GetImage(selection.image_id);
+    for (const image_t source : selection.sources) EXPECT_NE(source, selection.image_id);
+    // The range is the 1st to 99th percentile with a margin: nearly every point is inside.
+    size_t inside = 0, total = 0;
+    for (const Point2D& point : image.points2D) {
+      if (!point.HasPoint3D()) continue;
+      const double depth = (image.cam_from_world * dataset.truth.GetPoint3D(point.point3D_id).xyz).z();
+      ++total;
+      if (depth >= selection.depth_min && depth <= selection.depth_max) ++inside;
+    }
+    EXPECT_GE(static_cast<double>(inside), 0.98 * static_cast<double>(total));
+  }
+  EXPECT_GE(usable, selections.size() * 9 / 10);
+}
+
+}  // namespace
+}  // namespace piazza
