@@ -1,6 +1,7 @@
 piazza_add_executable(piazza
   SOURCES
     compare_commands.cc
+    dense_command.cc
     gui_command.cc
     hub_commands.cc
     main.cc
@@ -10,6 +11,7 @@ piazza_add_executable(piazza
     synth_commands.cc
   LIBS
     piazza_compare
+    piazza_dense
     piazza_scene
     piazza_synthetic
     piazza_sfm

@@ -16,6 +16,17 @@ void RegisterConvertCommand(CLI::App& app);
 void RegisterSynthCommand(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
 void RegisterReconstructCommand(CLI::App& app);
+// dense (dense_command.cc); reconstruct --dense runs it after the sparse model.
+struct DenseArgs {
+  int max_image_size = 1600;
+  int views = 5;
+  int threads = 0;
+};
+// Adds PREFIXmax-image-size, PREFIXviews and PREFIXthreads.
+void AddDenseOptions(CLI::App* command, DenseArgs* args, const std::string& prefix);
+void RunDense(const std::filesystem::path& sparse, const std::filesystem::path& images,
+              const std::filesystem::path& output, const DenseArgs& args);
+void RegisterDenseCommand(CLI::App& app);
 // serve, user add, export (hub_commands.cc) and phone (phone_command.cc).
 void RegisterHubCommands(CLI::App& app);
 void RegisterPhoneCommand(CLI::App& app);

@@ -45,6 +45,7 @@ int main(int argc, char** argv) {
   piazza::app::RegisterSynthCommand(app);
   piazza::app::RegisterDemoCommand(app);
   piazza::app::RegisterReconstructCommand(app);
+  piazza::app::RegisterDenseCommand(app);
   piazza::app::RegisterHubCommands(app);
   piazza::app::RegisterPhoneCommand(app);
   piazza::app::RegisterCompareCommands(app);

@@ -22,6 +22,8 @@ struct ReconstructArgs {
   int max_features = 3000;
   std::string features = "sift";
   bool force = false;
+  bool dense = false;
+  DenseArgs dense_args;
 };
 
 void RunReconstruct(const ReconstructArgs& args) {
@@ -59,6 +61,13 @@ void RunReconstruct(const ReconstructArgs& args) {
               summary.mean_reprojection_error_px, summary.seconds);
   std::printf("model: %s\nreport: %s\n", summary.model_dir.string().c_str(),
               summary.report.string().c_str());
+  if (args.dense) {
+    if (summary.images_root.empty()) {
+      throw CLI::ValidationError("--dense", "the --images folders have no common parent; run "
+                                            "`piazza dense --images ROOT` on the model instead");
+    }
+    RunDense(summary.model_dir, summary.images_root, args.output / "dense", args.dense_args);
+  }
 }
 
 }  // namespace
@@ -95,6 +104,9 @@ void RegisterReconstructCommand(CLI::App& app) {
       ->check(CLI::IsMember({"sift", "orb"}))
       ->capture_default_str();
   command->add_flag("--force", args->force, "Overwrite an existing model in the output folder");
+  command->add_flag("--dense", args->dense,
+                    "Then compute the dense cloud (OUTPUT/dense/dense.ply, as `piazza dense`)");
+  AddDenseOptions(command, &args->dense_args, "--dense-");
   command->callback([args] { RunReconstruct(*args); });
 }
 

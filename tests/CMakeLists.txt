@@ -57,3 +57,5 @@ piazza_add_gtest(dense_test
   SOURCES dense/dense_test.cc
   LIBS piazza_dense piazza_compare piazza_synthetic opencv_imgcodecs opencv_imgproc
   LABELS dense)
+target_compile_definitions(dense_test PRIVATE
+  PIAZZA_COLMAP_EXECUTABLE="${PIAZZA_COLMAP_EXECUTABLE}")

@@ -94,7 +94,7 @@ std::string Signature(const Reconstruction& model, const std::vector<ViewState>&
       << "max_image_size " << options.max_image_size << "\n"
       << "patch_match " << p.window_radius << " " << p.window_step << " " << p.sigma_spatial << " "
       << p.sigma_color << " " << p.num_iterations << " " << p.num_fine_iterations << " "
-      << p.coarse_max_size << " " << p.good_cost << " " << p.bad_cost << " " << p.min_good << " "
+      << p.num_geometric_iterations << " " << p.coarse_max_size << " " << p.good_cost << " " << p.bad_cost << " " << p.min_good << " "
       << p.max_bad << " " << p.weight_sigma << " " << p.perturbation << " " << p.geom_weight << " "
       << p.geom_max_error << "\n"
       << "filter " << options.filter.max_cost << " " << options.filter.min_consistent_views << " "

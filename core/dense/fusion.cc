@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <deque>
 #include <set>
 
 #include "core/util/check.h"
@@ -33,65 +34,92 @@ PointCloud FuseDepthMaps(const std::vector<FusionView>& views, const FusionOptio
   struct Member {
     int view;
     int x, y;
-    Eigen::Vector3d point;
-    Eigen::Vector3d normal;
+    Eigen::Vector3f point;  // World frame.
+    Eigen::Vector3f normal;
+  };
+  struct Pending {
+    int view;
+    int x, y;
+    int level;
+  };
+  auto back_project = [&](int v, int x, int y, Eigen::Vector3f* point, Eigen::Vector3f* normal) {
+    const FusionView& view = views[v];
+    const float depth = view.depth.at<float>(y, x);
+    const Eigen::Vector3f in_cam =
+        depth * (inverses[v] * Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), 1));
+    *point = view.rotation.transpose() * (in_cam - view.translation);
+    const cv::Vec3f n = view.normal.at<cv::Vec3f>(y, x);
+    *normal = view.rotation.transpose() * Eigen::Vector3f(n[0], n[1], n[2]);
   };
   std::vector<Member> members;
+  std::deque<Pending> queue;
+  std::vector<float> xs, ys, zs;
+  std::set<int> member_views;
   progress.BeginStage("fusing depth maps", views.size());
   for (size_t i = 0; i < views.size(); ++i) {
     progress.ThrowIfCancelled();
-    const FusionView& ref = views[i];
-    const Eigen::Matrix3f ref_rotation_t = ref.rotation.transpose();
-    for (int y = 0; y < ref.depth.rows; ++y) {
-      for (int x = 0; x < ref.depth.cols; ++x) {
-        const float depth = ref.depth.at<float>(y, x);
-        if (depth <= 0 || used[i].at<uint8_t>(y, x)) continue;
-        const Eigen::Vector3f in_ref =
-            depth * (inverses[i] * Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), 1));
-        const Eigen::Vector3f world = ref_rotation_t * (in_ref - ref.translation);
-        const cv::Vec3f n = ref.normal.at<cv::Vec3f>(y, x);
-        const Eigen::Vector3f normal = ref_rotation_t * Eigen::Vector3f(n[0], n[1], n[2]);
+    const FusionView& first = views[i];
+    for (int y = 0; y < first.depth.rows; ++y) {
+      for (int x = 0; x < first.depth.cols; ++x) {
+        if (first.depth.at<float>(y, x) <= 0 || used[i].at<uint8_t>(y, x)) continue;
+        // Grow the cluster from this pixel through the views that overlap, as COLMAP's
+        // fusion does: every member agrees with the first pixel's point and normal.
         members.clear();
-        members.push_back({static_cast<int>(i), x, y, world.cast<double>(), normal.cast<double>()});
-        for (const int j : ref.neighbors) {
-          const FusionView& other = views[j];
-          const Eigen::Vector3f in_other = other.rotation * world + other.translation;
-          if (in_other.z() <= 0) continue;
-          const Eigen::Vector3f p = other.calibration * in_other;
-          const int u = static_cast<int>(std::lround(p.x() / p.z()));
-          const int v = static_cast<int>(std::lround(p.y() / p.z()));
-          if (u < 0 || v < 0 || u >= other.depth.cols || v >= other.depth.rows) continue;
-          if (used[j].at<uint8_t>(v, u)) continue;
-          const float other_depth = other.depth.at<float>(v, u);
-          if (other_depth <= 0) continue;
-          // The depth check at the projection itself, not at the pixel centre: on a slanted
-          // surface the centre's depth differs by the slope.
-          const float depth_there = SampleDepth(other.depth, p.x() / p.z(), p.y() / p.z());
-          if (std::abs(depth_there - in_other.z()) > options.max_relative_depth * depth_there) continue;
-          const Eigen::Vector3f other_cam =
-              other_depth * (inverses[j] * Eigen::Vector3f(static_cast<float>(u), static_cast<float>(v), 1));
-          const Eigen::Vector3f other_world = other.rotation.transpose() * (other_cam - other.translation);
-          const Eigen::Vector3f back = ref.calibration * (ref.rotation * other_world + ref.translation);
-          if (back.z() <= 0) continue;
-          const float dx = back.x() / back.z() - static_cast<float>(x);
-          const float dy = back.y() / back.z() - static_cast<float>(y);
-          if (std::hypot(dx, dy) > options.max_reprojection_px) continue;
-          const cv::Vec3f on = other.normal.at<cv::Vec3f>(v, u);
-          const Eigen::Vector3f other_normal = other.rotation.transpose() * Eigen::Vector3f(on[0], on[1], on[2]);
-          if (other_normal.dot(normal) < min_cos) continue;
-          members.push_back({j, u, v, other_world.cast<double>(), other_normal.cast<double>()});
+        queue.clear();
+        queue.push_back({static_cast<int>(i), x, y, 0});
+        while (!queue.empty()) {
+          const Pending pending = queue.front();
+          queue.pop_front();
+          const FusionView& view = views[pending.view];
+          if (used[pending.view].at<uint8_t>(pending.y, pending.x)) continue;
+          const float depth = view.depth.at<float>(pending.y, pending.x);
+          if (depth <= 0) continue;
+          Member member{pending.view, pending.x, pending.y, {}, {}};
+          back_project(pending.view, pending.x, pending.y, &member.point, &member.normal);
+          if (!members.empty()) {
+            const Member& ref = members.front();
+            const Eigen::Vector3f in_view = view.rotation * ref.point + view.translation;
+            if (in_view.z() <= 0) continue;
+            if (std::abs(in_view.z() - depth) > options.max_relative_depth * depth) continue;
+            const Eigen::Vector3f p = view.calibration * in_view;
+            if (std::hypot(p.x() / p.z() - pending.x, p.y() / p.z() - pending.y) >
+                options.max_reprojection_px) {
+              continue;
+            }
+            if (member.normal.dot(ref.normal) < min_cos) continue;
+          }
+          used[pending.view].at<uint8_t>(pending.y, pending.x) = 1;
+          members.push_back(member);
+          if (pending.level >= options.max_traversal_depth) continue;
+          for (const int j : view.neighbors) {
+            const FusionView& other = views[j];
+            const Eigen::Vector3f in_other = other.rotation * member.point + other.translation;
+            if (in_other.z() <= 0) continue;
+            const Eigen::Vector3f p = other.calibration * in_other;
+            const int u = static_cast<int>(std::lround(p.x() / p.z()));
+            const int v = static_cast<int>(std::lround(p.y() / p.z()));
+            if (u < 0 || v < 0 || u >= other.depth.cols || v >= other.depth.rows) continue;
+            if (used[j].at<uint8_t>(v, u) || other.depth.at<float>(v, u) <= 0) continue;
+            queue.push_back({j, u, v, pending.level + 1});
+          }
         }
-        if (static_cast<int>(members.size()) < options.min_num_views) continue;
-        Eigen::Vector3d sum_point = Eigen::Vector3d::Zero(), sum_normal = Eigen::Vector3d::Zero();
-        Eigen::Vector3d sum_color = Eigen::Vector3d::Zero();
+        member_views.clear();
+        for (const Member& m : members) member_views.insert(m.view);
+        if (static_cast<int>(member_views.size()) < options.min_num_views) continue;
+        // The point is the per-coordinate median (robust to a stray member), as COLMAP's.
+        xs.clear();
+        ys.clear();
+        zs.clear();
+        Eigen::Vector3d sum_normal = Eigen::Vector3d::Zero(), sum_color = Eigen::Vector3d::Zero();
         double sum_ncc = 0.0;
         int num_costs = 0;
         std::set<device_t> devices;
         for (const Member& m : members) {
           const FusionView& view = views[m.view];
-          used[m.view].at<uint8_t>(m.y, m.x) = 1;
-          sum_point += m.point;
-          sum_normal += m.normal;
+          xs.push_back(m.point.x());
+          ys.push_back(m.point.y());
+          zs.push_back(m.point.z());
+          sum_normal += m.normal.cast<double>();
           const cv::Vec3b bgr = view.color.at<cv::Vec3b>(m.y, m.x);
           sum_color += Eigen::Vector3d(bgr[2], bgr[1], bgr[0]);
           if (!view.cost.empty()) {
@@ -100,15 +128,18 @@ PointCloud FuseDepthMaps(const std::vector<FusionView>& views, const FusionOptio
           }
           devices.insert(view.device_id);
         }
-        const double count = static_cast<double>(members.size());
-        cloud.points.push_back(sum_point / count);
-        const Eigen::Vector3d mean_normal = sum_normal.normalized();
-        cloud.normals.push_back(mean_normal.cast<float>());
-        const Eigen::Vector3d color = sum_color / count;
+        auto median = [](std::vector<float>& values) {
+          const auto mid = values.begin() + static_cast<long>(values.size() / 2);
+          std::nth_element(values.begin(), mid, values.end());
+          return static_cast<double>(*mid);
+        };
+        cloud.points.emplace_back(median(xs), median(ys), median(zs));
+        cloud.normals.push_back(sum_normal.normalized().cast<float>());
+        const Eigen::Vector3d color = sum_color / static_cast<double>(members.size());
         cloud.colors.push_back({static_cast<uint8_t>(std::lround(color.x())),
                                 static_cast<uint8_t>(std::lround(color.y())),
                                 static_cast<uint8_t>(std::lround(color.z()))});
-        num_views.values.push_back(count);
+        num_views.values.push_back(static_cast<double>(member_views.size()));
         num_devices.values.push_back(static_cast<double>(devices.size()));
         confidence.values.push_back(num_costs > 0 ? std::clamp(sum_ncc / num_costs, 0.0, 1.0) : 0.0);
       }

@@ -1,8 +1,9 @@
 #pragma once
-// Fusion of filtered depth maps into one point cloud, as COLMAP's stereo_fusion does: a
-// pixel's point is confirmed by the neighbouring views whose depth maps see the same
-// surface (reprojection, depth and normal agree); the points of a consistent cluster are
-// merged into one and their pixels are not used again.
+// Fusion of filtered depth maps into one point cloud, as COLMAP's stereo_fusion does: from
+// each unused pixel a cluster grows through the overlapping views (the pixel a member
+// projects to joins when its depth, reprojection and normal agree with the first pixel's),
+// and a cluster seen by enough views becomes one point (the median of its members). Every
+// pixel joins at most one cluster.
 
 #include <opencv2/core.hpp>
 
@@ -22,8 +23,9 @@ struct FusionOptions {
   double max_reprojection_px = 2.0;   // COLMAP's default.
   double max_relative_depth = 0.01;   // COLMAP's default.
   double max_normal_deg = 10.0;       // COLMAP's default.
+  int max_traversal_depth = 100;      // COLMAP's default.
   bool Check() const {
-    return min_num_views >= 1 && max_reprojection_px > 0 && max_relative_depth > 0 &&
+    return min_num_views >= 1 && max_traversal_depth >= 0 && max_reprojection_px > 0 && max_relative_depth > 0 &&
            max_normal_deg > 0 && max_normal_deg <= 180;
   }
 };

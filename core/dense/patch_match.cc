@@ -83,7 +83,14 @@ struct SourceGeometry {
   Eigen::Vector3f translation;  // src_from_ref
   Eigen::Matrix3f calibration;
   Eigen::Matrix3f calibration_inverse;
+  // The plane homography is K_s (R - t n^T / d) K_r^-1 = A - b c^T with c = K_r^-T n / d.
+  Eigen::Matrix<float, 3, 3, Eigen::RowMajor> homography_a;
+  Eigen::Vector3f homography_b;
   const cv::Mat* gray = nullptr;
+  const float* pixels = nullptr;
+  int step = 0;
+  float max_u = 0.0f;
+  float max_v = 0.0f;
   const cv::Mat* depth = nullptr;
 };
 
@@ -228,6 +235,12 @@ class PatchMatcher {
       g.calibration = source.calibration;
       g.calibration_inverse = source.calibration.inverse();
       g.gray = &source.gray;
+      g.pixels = source.gray.ptr<float>(0);
+      g.step = static_cast<int>(source.gray.step1());
+      g.max_u = static_cast<float>(source.gray.cols - 1);
+      g.max_v = static_cast<float>(source.gray.rows - 1);
+      g.homography_a = g.calibration * g.rotation * calibration_inverse_;
+      g.homography_b = g.calibration * g.translation;
       if (geometric) {
         PZ_CHECK(!source.depth.empty() && source.depth.type() == CV_32FC1);
         g.depth = &source.depth;
@@ -415,20 +428,18 @@ class PatchMatcher {
     const Eigen::Vector3f point = h.depth * Ray(x, y);
     const float distance = -h.normal.dot(point);  // Plane: n . X + distance = 0.
     if (distance <= 1e-6f) return kMaxCost;
-    const Eigen::Matrix3f homography =
-        s.calibration * (s.rotation - s.translation * h.normal.transpose() / distance) *
-        calibration_inverse_;
-    const cv::Mat& image = *s.gray;
+    const Eigen::Vector3f c = calibration_inverse_.transpose() * h.normal / distance;
     float hm[9];
     for (int r = 0; r < 3; ++r) {
-      for (int c = 0; c < 3; ++c) hm[3 * r + c] = homography(r, c);
+      for (int col = 0; col < 3; ++col) {
+        hm[3 * r + col] = s.homography_a(r, col) - s.homography_b[r] * c[col];
+      }
     }
     WindowSums sums;
     const auto kernel = HasAvx2() ? WindowSumsAvx2 : WindowSumsScalar;
     if (!kernel(hm, static_cast<float>(x), static_cast<float>(y), offset_x_, offset_y_,
-                patch.weight, patch.value, padded_samples_, image.ptr<float>(0),
-                static_cast<int>(image.step1()), static_cast<float>(image.cols - 1),
-                static_cast<float>(image.rows - 1), &sums)) {
+                patch.weight, patch.value, padded_samples_, s.pixels, s.step, s.max_u, s.max_v,
+                &sums)) {
       return kMaxCost;
     }
     const float sum = sums.sum, sum_ss = sums.sum_ss, sum_rs = sums.sum_rs;
@@ -503,7 +514,20 @@ class PatchMatcher {
     float photo[kMaxCandidates][kMaxViews];
     float total[kMaxCandidates][kMaxViews];
     for (int k = 0; k < num_candidates; ++k) {
+      // Converged neighbours often carry the same hypothesis: score it once.
+      int same = -1;
+      for (int m = 0; m < k && same < 0; ++m) {
+        if (candidates[m].depth == candidates[k].depth &&
+            candidates[m].normal == candidates[k].normal) {
+          same = m;
+        }
+      }
       for (int j = 0; j < n; ++j) {
+        if (same >= 0) {
+          photo[k][j] = photo[same][j];
+          total[k][j] = total[same][j];
+          continue;
+        }
         photo[k][j] = PhotometricCost(patch, x, y, candidates[k], j);
         total[k][j] = photo[k][j] + GeometricTerm(x, y, candidates[k].depth, j);
       }
@@ -688,7 +712,7 @@ DepthNormalMap RefineGeometric(const StereoView& reference, const std::vector<St
   PZ_CHECK_EQ(initial.depth.rows, reference.gray.rows);
   PatchMatcher matcher(reference, sources, depth_min, depth_max, options, true);
   matcher.Initialise(&initial);
-  const int sweeps = std::max(1, options.num_fine_iterations);
+  const int sweeps = options.num_geometric_iterations;
   for (int i = 0; i < sweeps; ++i) {
     progress.ThrowIfCancelled();
     matcher.Sweep(options.num_iterations + i);

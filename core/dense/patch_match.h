@@ -26,6 +26,7 @@ struct PatchMatchOptions {
   float sigma_color = 3.0f;     // Grey levels (0..255).
   int num_iterations = 3;       // Red-black sweeps at the coarsest level.
   int num_fine_iterations = 2;  // Sweeps at each finer level (started from the coarser map).
+  int num_geometric_iterations = 1;  // Sweeps of the geometric pass.
   int coarse_max_size = 640;    // The pyramid adds levels until the coarsest fits this.
   // ACMH's view selection: a source view counts for a pixel when more than `min_good` of
   // the candidate hypotheses score below `good_cost` on it and fewer than `max_bad` above
@@ -43,7 +44,7 @@ struct PatchMatchOptions {
   bool Check() const {
     return window_radius >= 1 && window_step >= 1 && window_step <= window_radius &&
            sigma_spatial > 0 && sigma_color > 0 && num_iterations >= 1 &&
-           num_fine_iterations >= 0 && coarse_max_size >= 32 && good_cost < bad_cost &&
+           num_fine_iterations >= 0 && num_geometric_iterations >= 1 && coarse_max_size >= 32 && good_cost < bad_cost &&
            min_good >= 0 && max_bad >= 1 && weight_sigma > 0 && perturbation > 0 &&
            geom_weight >= 0 && geom_max_error > 0;
   }
@@ -76,8 +77,8 @@ DepthNormalMap EstimateDepthMap(const StereoView& reference,
                                 const Progress& progress = {});
 
 // The geometric pass: `initial` (this view's photometric map) refined for
-// `num_fine_iterations` sweeps (at least one) with the geometric term; every source needs
-// its depth map.
+// `num_geometric_iterations` sweeps with the geometric term; every source needs its depth
+// map.
 DepthNormalMap RefineGeometric(const StereoView& reference, const std::vector<StereoView>& sources,
                                const DepthNormalMap& initial, float depth_min, float depth_max,
                                const PatchMatchOptions& options, const Progress& progress = {});

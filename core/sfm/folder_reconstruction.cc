@@ -295,6 +295,10 @@ FolderReconstructionSummary ReconstructFolders(
   summary.seconds = timer.ElapsedSeconds();
   summary.model_dir = args.output / "sparse";
   summary.report = args.output / "report.json";
+  summary.images_root = sources.front().root;
+  for (const Source& source : sources) {
+    if (source.root != summary.images_root) summary.images_root.clear();
+  }
   return summary;
 }
 

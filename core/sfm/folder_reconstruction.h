@@ -48,6 +48,8 @@ struct FolderReconstructionSummary {
   double seconds = 0.0;
   std::filesystem::path model_dir;  // OUTPUT/sparse
   std::filesystem::path report;     // OUTPUT/report.json
+  // The folder image names are relative to, when every source shares one (else empty).
+  std::filesystem::path images_root;
 };
 
 // True for the image extensions read (.jpg, .jpeg, .png, .tif, .tiff, .ppm, .pgm, .bmp).

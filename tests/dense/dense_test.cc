@@ -332,6 +332,40 @@ TEST_F(DenseSceneTest, WorkspaceIsColmapsLayout) {
   }
 }
 
+// COLMAP's own fusion reads Piazza's workspace (maps, model, images) and agrees with
+// Piazza's fusion at the same minimum number of views.
+TEST_F(DenseSceneTest, ColmapFusesPiazzasWorkspace) {
+  const std::string colmap = PIAZZA_COLMAP_EXECUTABLE;
+  if (colmap.empty() || colmap.ends_with("NOTFOUND")) GTEST_SKIP() << "colmap not installed";
+  const fs::path workspace = *dir_ / "dense";
+  const fs::path output = *dir_ / "colmap_fused.ply";
+  const std::string command = colmap + " stereo_fusion --workspace_path " + workspace.string() +
+                              " --input_type geometric --output_path " + output.string() +
+                              " --StereoFusion.min_num_pixels " +
+                              std::to_string(options_->fusion.min_num_views) + " > " +
+                              (*dir_ / "colmap.log").string() + " 2>&1";
+  ASSERT_EQ(std::system(command.c_str()), 0) << ReadFileToString(*dir_ / "colmap.log");
+  const PointCloud theirs = ReadCloud(output);
+  const PointCloud ours = ReadCloud(summary_->cloud);
+  const double ratio = static_cast<double>(theirs.size()) / static_cast<double>(ours.size());
+  SpatialIndex index(ours.points, Eigen::Vector3d::Zero());
+  std::vector<int> nearest;
+  std::vector<float> squared;
+  std::vector<double> distances;
+  for (const Eigen::Vector3d& point : theirs.points) {
+    ASSERT_EQ(index.Nearest(point, 1, &nearest, &squared), 1u);
+    distances.push_back(std::sqrt(squared[0]));
+  }
+  const double extent = scene_->dataset.scene.size;
+  const double median = Percentile(distances, 0.5) / extent;
+  std::printf("colmap stereo_fusion: %zu points, Piazza %zu (ratio %.2f); median distance "
+              "%.4f %% of the extent\n",
+              theirs.size(), ours.size(), ratio, 100 * median);
+  EXPECT_GE(ratio, 0.5);
+  EXPECT_LE(ratio, 2.0);
+  EXPECT_LT(median, 0.002);
+}
+
 TEST_F(DenseSceneTest, RerunReusesEveryMap) {
   const dense::DenseSummary again =
       dense::Densify(scene_->truth, scene_->images, *dir_ / "dense", *options_);
