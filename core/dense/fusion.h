@@ -17,9 +17,11 @@
 namespace piazza::dense {
 
 struct FusionOptions {
-  // Views in a cluster, the reference included. COLMAP's default is 5 with 10-20 source
-  // views per map; Piazza matches 5 sources per view, so 3.
-  int min_num_views = 3;
+  // Distinct views in a cluster. Each pixel of a filtered map already agrees with two of
+  // its sources (DepthFilterOptions::min_consistent_views), so two views here mean at least
+  // three views saw the surface. (COLMAP counts pixels, 5 by default, with 10-20 sources
+  // per map and no such filter.)
+  int min_num_views = 2;
   double max_reprojection_px = 2.0;   // COLMAP's default.
   double max_relative_depth = 0.01;   // COLMAP's default.
   double max_normal_deg = 10.0;       // COLMAP's default.

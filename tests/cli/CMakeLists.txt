@@ -60,3 +60,11 @@ add_test(NAME cli.compare_tools
           -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/compare_tools
           -P ${CMAKE_CURRENT_SOURCE_DIR}/compare_tools.cmake)
 set_tests_properties(cli.compare_tools PROPERTIES LABELS cli TIMEOUT 300)
+
+# piazza dense and reconstruct --dense on a small synthetic capture.
+add_test(NAME cli.dense_command
+  COMMAND ${CMAKE_COMMAND}
+          -DPIAZZA=$<TARGET_FILE:piazza>
+          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/dense_command
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/dense_command.cmake)
+set_tests_properties(cli.dense_command PROPERTIES LABELS "cli;dense" TIMEOUT 600)

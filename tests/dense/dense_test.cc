@@ -234,11 +234,12 @@ TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
   const double p95 = Percentile(errors, 0.95);
   const double fraction = static_cast<double>(valid) / static_cast<double>(textured);
   std::printf("depth maps: %zu textured pixels, %.1f %% valid (worst view %.1f %%), relative "
-              "error median %.4f %% p95 %.3f %% max %.2f %%\n",
+              "error median %.4f %% p95 %.3f %% p99 %.2f %% max %.2f %%\n",
               textured, 100 * fraction, 100 * worst_view_valid, 100 * median, 100 * p95,
-              100 * Percentile(errors, 1.0));
+              100 * Percentile(errors, 0.99), 100 * Percentile(errors, 1.0));
   EXPECT_LE(median, 0.005);
   EXPECT_LE(p95, 0.03);
+  EXPECT_LE(Percentile(errors, 0.99), 0.05);  // The worst percent of pixels, bounded too.
   EXPECT_GE(fraction, 0.80);
 }
 
@@ -293,12 +294,13 @@ TEST_F(DenseSceneTest, FusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades) {
   }
   const double completeness = static_cast<double>(covered) / static_cast<double>(seen);
   std::printf("fused: %zu points (%zu from two or more devices), distance to the surface "
-              "median %.4f %% p90 %.4f %% max %.3f %% of %.1f m; completeness %.1f %% of %zu "
+              "median %.4f %% p90 %.4f %% p99 %.3f %% max %.3f %% of %.1f m; completeness %.1f %% of %zu "
               "facade samples\n",
               cloud.size(), multi_device, 100 * median, 100 * p90,
-              100 * Percentile(distances, 1.0) / extent, extent, 100 * completeness, seen);
+              100 * Percentile(distances, 0.99) / extent, 100 * Percentile(distances, 1.0) / extent, extent, 100 * completeness, seen);
   EXPECT_LE(median, 0.001);
   EXPECT_LE(p90, 0.005);
+  EXPECT_LE(Percentile(distances, 0.99) / extent, 0.01);
   EXPECT_GE(completeness, 0.80);
   EXPECT_GT(multi_device, cloud.size() / 20);
 }
