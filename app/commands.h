@@ -27,6 +27,7 @@ void AddDenseOptions(CLI::App* command, DenseArgs* args, const std::string& pref
 void RunDense(const std::filesystem::path& sparse, const std::filesystem::path& images,
               const std::filesystem::path& output, const DenseArgs& args);
 void RegisterDenseCommand(CLI::App& app);
+void RegisterMeshCommand(CLI::App& app);
 // serve, user add, export (hub_commands.cc) and phone (phone_command.cc).
 void RegisterHubCommands(CLI::App& app);
 void RegisterPhoneCommand(CLI::App& app);

@@ -3,8 +3,11 @@
 #include <cstdio>
 
 #include "app/commands.h"
+#include "core/compare/cloud_io.h"
 #include "core/dense/densify.h"
+#include "core/dense/mesh.h"
 #include "core/scene/colmap_io.h"
+#include "core/util/check.h"
 #include "core/util/file.h"
 
 namespace piazza::app {
@@ -71,6 +74,42 @@ void RegisterDenseCommand(CLI::App& app) {
       ->required();
   AddDenseOptions(command, &args->dense, "--");
   command->callback([args] { RunDense(args->sparse, args->images, args->output, args->dense); });
+}
+
+void RegisterMeshCommand(CLI::App& app) {
+  CLI::App* command = app.add_subcommand(
+      "mesh", "Surface mesh from a dense cloud: screened Poisson, trimmed by sample density");
+  struct Args {
+    fs::path input, output;
+    dense::MeshOptions options;
+  };
+  auto args = std::make_shared<Args>();
+  command->add_option("--input", args->input, "Cloud with normals (PLY, e.g. dense.ply)")
+      ->required();
+  command->add_option("--output", args->output, "Mesh to write (PLY)")->required();
+  command->add_option("--depth", args->options.depth, "Octree depth of the Poisson solve")
+      ->check(CLI::Range(4, 14))
+      ->capture_default_str();
+  command
+      ->add_option("--trim", args->options.trim_min_points,
+                   "Keep a vertex when at least this many cloud points lie within two point "
+                   "spacings of it (0: no trimming)")
+      ->check(CLI::Range(0, 1000))
+      ->capture_default_str();
+  command->callback([args] {
+    const PointCloud cloud = ReadCloud(args->input);
+    dense::MeshSummary summary;
+    const dense::Mesh mesh = dense::PoissonMesh(cloud, args->options, &summary,
+                                                Progress(MakeConsoleProgress(), CancelToken()));
+    if (mesh.faces.empty()) {
+      throw CheckError("trimming left no face; lower --trim or densify more views");
+    }
+    dense::WriteMeshPly(args->output, mesh);
+    std::printf("mesh: %zu vertices, %zu faces (Poisson %zu vertices, %zu faces before "
+                "trimming; point spacing %.4g)\n%s\n",
+                mesh.vertices.size(), mesh.faces.size(), summary.poisson_vertices,
+                summary.poisson_faces, summary.point_spacing, args->output.string().c_str());
+  });
 }
 
 }  // namespace piazza::app

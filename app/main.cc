@@ -46,6 +46,7 @@ int main(int argc, char** argv) {
   piazza::app::RegisterDemoCommand(app);
   piazza::app::RegisterReconstructCommand(app);
   piazza::app::RegisterDenseCommand(app);
+  piazza::app::RegisterMeshCommand(app);
   piazza::app::RegisterHubCommands(app);
   piazza::app::RegisterPhoneCommand(app);
   piazza::app::RegisterCompareCommands(app);

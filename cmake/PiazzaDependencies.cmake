@@ -34,7 +34,7 @@ endforeach()
 # next to Qt6 stops CMake ("INTERFACE_QT_MAJOR_VERSION of Qt5::Core does not agree").
 # The PCL libraries Piazza uses need no VTK at run time, so strip VTK::* from every
 # pcl_* target right after finding PCL.
-find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search octree features registration filters io)
+find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search octree features registration filters io surface)
 # PCL also creates targets for its internal dependencies (pcl_2d, ...) that are not in
 # PCL_LIBRARIES, so walk every imported pcl_* target of this directory.
 get_directory_property(_imported_targets IMPORTED_TARGETS)

@@ -3,6 +3,7 @@ piazza_add_library(piazza_dense
   SOURCES
     densify.cc
     fusion.cc
+    mesh.cc
     patch_match.cc
     undistortion.cc
     view_selection.cc
@@ -14,6 +15,8 @@ piazza_add_library(piazza_dense
     Eigen3::Eigen
   PRIVATE
     piazza_compare
+    pcl_surface
+    pcl_common
     opencv_imgproc
     opencv_imgcodecs
 )

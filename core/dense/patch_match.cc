@@ -86,6 +86,9 @@ struct SourceGeometry {
   // The plane homography is K_s (R - t n^T / d) K_r^-1 = A - b c^T with c = K_r^-T n / d.
   Eigen::Matrix<float, 3, 3, Eigen::RowMajor> homography_a;
   Eigen::Vector3f homography_b;
+  // Back from the source: K_r R^T K_s^-1 and K_r R^T t.
+  Eigen::Matrix<float, 3, 3, Eigen::RowMajor> back_c;
+  Eigen::Vector3f back_d;
   const cv::Mat* gray = nullptr;
   const float* pixels = nullptr;
   int step = 0;
@@ -241,6 +244,8 @@ class PatchMatcher {
       g.max_v = static_cast<float>(source.gray.rows - 1);
       g.homography_a = g.calibration * g.rotation * calibration_inverse_;
       g.homography_b = g.calibration * g.translation;
+      g.back_c = reference.calibration * g.rotation.transpose() * g.calibration_inverse;
+      g.back_d = reference.calibration * g.rotation.transpose() * g.translation;
       if (geometric) {
         PZ_CHECK(!source.depth.empty() && source.depth.type() == CV_32FC1);
         g.depth = &source.depth;
@@ -321,10 +326,12 @@ class PatchMatcher {
     });
   }
 
-  void Sweep(int iteration) {
+  // `explore`: also try random depths and normals (the coarsest level, which starts from
+  // random hypotheses); finer levels and the geometric pass only perturb what they have.
+  void Sweep(int iteration, bool explore) {
     for (int color = 0; color < 2; ++color) {
       Parallel([&](int y) {
-        for (int x = (y + color) & 1; x < width_; x += 2) UpdatePixel(x, y, iteration);
+        for (int x = (y + color) & 1; x < width_; x += 2) UpdatePixel(x, y, iteration, explore);
       });
     }
   }
@@ -452,20 +459,20 @@ class PatchMatcher {
   }
 
   // Forward-backward reprojection error through the source's depth map, in pixels.
+  // Forward-backward reprojection error through the source's depth map, in pixels: the
+  // pixel at `depth` goes to the source (A (x, y, 1) depth + b), takes the source's depth
+  // there, and comes back (C (u, v, 1) depth_s - d).
   float ForwardBackwardError(int x, int y, float depth, const SourceGeometry& s) const {
-    const Eigen::Vector3f point = depth * Ray(x, y);
-    const Eigen::Vector3f in_source = s.rotation * point + s.translation;
-    if (in_source.z() <= 0) return std::numeric_limits<float>::infinity();
-    const Eigen::Vector3f projected = s.calibration * in_source;
+    const Eigen::Vector3f pixel(static_cast<float>(x), static_cast<float>(y), 1.0f);
+    const Eigen::Vector3f projected = depth * (s.homography_a * pixel) + s.homography_b;
+    if (projected.z() <= 0) return std::numeric_limits<float>::infinity();
     const float u = projected.x() / projected.z(), v = projected.y() / projected.z();
     const float source_depth = SampleDepth(*s.depth, u, v);
     if (source_depth <= 0) return std::numeric_limits<float>::infinity();
-    const Eigen::Vector3f back = s.calibration_inverse * Eigen::Vector3f(u, v, 1) * source_depth;
-    const Eigen::Vector3f in_reference = s.rotation.transpose() * (back - s.translation);
-    if (in_reference.z() <= 0) return std::numeric_limits<float>::infinity();
-    const Eigen::Vector3f reprojected = ref_.calibration * in_reference;
-    const float dx = reprojected.x() / reprojected.z() - static_cast<float>(x);
-    const float dy = reprojected.y() / reprojected.z() - static_cast<float>(y);
+    const Eigen::Vector3f back = source_depth * (s.back_c * Eigen::Vector3f(u, v, 1.0f)) - s.back_d;
+    if (back.z() <= 0) return std::numeric_limits<float>::infinity();
+    const float dx = back.x() / back.z() - static_cast<float>(x);
+    const float dy = back.y() / back.z() - static_cast<float>(y);
     return std::sqrt(dx * dx + dy * dy);
   }
 
@@ -486,7 +493,7 @@ class PatchMatcher {
     return weight_sum > 0 ? sum / weight_sum : kMaxCost;
   }
 
-  void UpdatePixel(int x, int y, int iteration) {
+  void UpdatePixel(int x, int y, int iteration, bool explore) {
     Patch patch;
     if (!MakePatch(x, y, &patch)) return;
     const size_t idx = Index(x, y);
@@ -525,11 +532,9 @@ class PatchMatcher {
       for (int j = 0; j < n; ++j) {
         if (same >= 0) {
           photo[k][j] = photo[same][j];
-          total[k][j] = total[same][j];
           continue;
         }
         photo[k][j] = PhotometricCost(patch, x, y, candidates[k], j);
-        total[k][j] = photo[k][j] + GeometricTerm(x, y, candidates[k].depth, j);
       }
     }
 
@@ -562,6 +567,13 @@ class PatchMatcher {
     }
     if (mask == 0) return;
 
+    // The geometric term, for the views that count only.
+    for (int k = 0; k < num_candidates; ++k) {
+      for (int j = 0; j < n; ++j) {
+        total[k][j] = weights[j] > 0 ? photo[k][j] + GeometricTerm(x, y, candidates[k].depth, j)
+                                     : photo[k][j];
+      }
+    }
     int best_k = 0;
     float best_total = std::numeric_limits<float>::infinity();
     for (int k = 0; k < num_candidates; ++k) {
@@ -595,7 +607,8 @@ class PatchMatcher {
     trials[3] = {perturbed_depth, current.normal};
     trials[4] = {current.depth, perturbed_normal};
     trials[5] = {perturbed_depth, perturbed_normal};
-    for (const Hypothesis& trial : trials) {
+    for (int t = explore ? 0 : 3; t < 6; ++t) {
+      const Hypothesis& trial = trials[t];
       float trial_photo[kMaxViews], trial_total[kMaxViews];
       for (int j = 0; j < n; ++j) {
         if (weights[j] <= 0) {
@@ -697,7 +710,7 @@ DepthNormalMap EstimateDepthMap(const StereoView& reference,
     const int sweeps = level == levels ? options.num_iterations : options.num_fine_iterations;
     for (int i = 0; i < sweeps; ++i) {
       progress.ThrowIfCancelled();
-      matcher.Sweep(level == levels ? i : i + 1);
+      matcher.Sweep(level == levels ? i : i + 1, level == levels);
     }
     previous = matcher.Result();
   }
@@ -715,7 +728,7 @@ DepthNormalMap RefineGeometric(const StereoView& reference, const std::vector<St
   const int sweeps = options.num_geometric_iterations;
   for (int i = 0; i < sweeps; ++i) {
     progress.ThrowIfCancelled();
-    matcher.Sweep(options.num_iterations + i);
+    matcher.Sweep(options.num_iterations + i, false);
   }
   return matcher.Result();
 }

@@ -25,9 +25,9 @@ struct PatchMatchOptions {
   float sigma_spatial = 5.0f;   // Bilateral weight: exp(-r / (2 s^2) - |dI| / (2 c^2)).
   float sigma_color = 3.0f;     // Grey levels (0..255).
   int num_iterations = 3;       // Red-black sweeps at the coarsest level.
-  int num_fine_iterations = 2;  // Sweeps at each finer level (started from the coarser map).
+  int num_fine_iterations = 1;  // Sweeps at each finer level (started from the coarser map).
   int num_geometric_iterations = 1;  // Sweeps of the geometric pass.
-  int coarse_max_size = 640;    // The pyramid adds levels until the coarsest fits this.
+  int coarse_max_size = 400;    // The pyramid adds levels until the coarsest fits this.
   // ACMH's view selection: a source view counts for a pixel when more than `min_good` of
   // the candidate hypotheses score below `good_cost` on it and fewer than `max_bad` above
   // `bad_cost`; its weight is exp(-cost^2 / (2 weight_sigma^2)) averaged over the good ones.

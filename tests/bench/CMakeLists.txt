@@ -22,3 +22,6 @@ piazza_add_executable(ba_bench
 piazza_add_executable(compare_bench
   SOURCES compare_bench.cc
   LIBS piazza_compare benchmark::benchmark)
+piazza_add_executable(dense_bench
+  SOURCES dense_bench.cc
+  LIBS piazza_dense piazza_synthetic opencv_imgproc)

@@ -15,6 +15,7 @@
 #include "core/compare/cloud_io.h"
 #include "core/compare/spatial_index.h"
 #include "core/dense/densify.h"
+#include "core/dense/mesh.h"
 #include "core/dense/undistortion.h"
 #include "core/dense/view_selection.h"
 #include "core/scene/colmap_io.h"
@@ -435,6 +436,53 @@ TEST(DenseTest, CancelStopsAndKeepsFinishedMaps) {
   }
   EXPECT_GE(finished, 2u);
   fs::remove_all(dir);
+}
+
+// Poisson on samples of a hemisphere (outward normals): the mesh lies on the sphere, and
+// trimming removes the surface Poisson invents over the open side.
+TEST(MeshTest, PoissonOnAHemisphereIsTrimmedToTheSamples) {
+  PointCloud cloud;
+  const double radius = 2.0;
+  const Eigen::Vector3d center(500.0, -300.0, 40.0);  // Away from the origin on purpose.
+  for (int i = 0; i < 120; ++i) {
+    for (int j = 0; j < 240; ++j) {
+      const double theta = 0.5 * M_PI * (i + 0.5) / 120.0;  // Upper half only.
+      const double phi = 2.0 * M_PI * j / 240.0;
+      const Eigen::Vector3d n(std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi),
+                              std::cos(theta));
+      cloud.points.push_back(center + radius * n);
+      cloud.normals.push_back(n.cast<float>());
+      cloud.colors.push_back({200, 100, static_cast<uint8_t>(i)});
+    }
+  }
+  dense::MeshOptions options;
+  options.depth = 7;
+  dense::MeshSummary summary;
+  const dense::Mesh mesh = dense::PoissonMesh(cloud, options, &summary);
+  ASSERT_GT(mesh.faces.size(), 1000u);
+  ASSERT_EQ(mesh.colors.size(), mesh.vertices.size());
+  double worst = 0.0, lowest = 1e9;
+  for (const Eigen::Vector3d& v : mesh.vertices) {
+    worst = std::max(worst, std::abs((v - center).norm() - radius));
+    lowest = std::min(lowest, v.z() - center.z());
+  }
+  std::printf("hemisphere mesh: %zu of %zu Poisson vertices kept, worst radial error %.4f, "
+              "lowest %.3f\n",
+              mesh.vertices.size(), summary.poisson_vertices, worst, lowest);
+  EXPECT_LT(worst, 0.02 * radius);
+  EXPECT_GT(lowest, -0.1 * radius);  // Nothing left far below the samples.
+  EXPECT_LT(mesh.vertices.size(), summary.poisson_vertices);
+  for (const auto& face : mesh.faces) {
+    for (const int v : face) ASSERT_LT(static_cast<size_t>(v), mesh.vertices.size());
+  }
+  const fs::path dir = TempDir("mesh");
+  dense::WriteMeshPly(dir / "mesh.ply", mesh);
+  const std::string bytes = ReadFileToString(dir / "mesh.ply");
+  EXPECT_NE(bytes.find("element face " + std::to_string(mesh.faces.size())), std::string::npos);
+  fs::remove_all(dir);
+  PointCloud bare = cloud;
+  bare.normals.clear();
+  EXPECT_THROW(dense::PoissonMesh(bare, options), CheckError);
 }
 
 TEST(ViewSelectionTest, SourcesShareThePointsAndTheRangeHoldsTheDepths) {
