@@ -205,9 +205,12 @@ void RegisterHubCommands(CLI::App& app) {
   auto output = std::make_shared<fs::path>();
   exporter->add_option("--data", *export_data, "Data folder of the hub")->capture_default_str();
   exporter->add_option("--job", *job, "Job name")->required();
-  exporter->add_option("--format", *format, "colmap-txt, colmap-bin or ply")
+  exporter
+      ->add_option("--format", *format,
+                   "colmap-txt, colmap-bin, ply (sparse points) or dense-ply (the latest dense "
+                   "cloud)")
       ->capture_default_str()
-      ->check(CLI::IsMember({"colmap-txt", "colmap-bin", "ply"}));
+      ->check(CLI::IsMember({"colmap-txt", "colmap-bin", "ply", "dense-ply"}));
   exporter->add_option("--output", *output, "Folder (COLMAP) or file (PLY) to write")->required();
   exporter->callback([=] {
     hub::HubOptions options;

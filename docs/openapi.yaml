@@ -17,6 +17,18 @@ components:
   securitySchemes:
     bearer: {type: http, scheme: bearer}
   schemas:
+    DenseStatus:
+      type: object
+      properties:
+        running: {type: boolean}
+        has_cloud: {type: boolean}
+        version: {type: integer, description: Model version of the finished cloud}
+        points: {type: integer}
+        running_version: {type: integer}
+        stage: {type: string}
+        done: {type: integer}
+        total: {type: integer}
+        error: {type: string}
     Error:
       type: object
       required: [error]
@@ -246,7 +258,7 @@ paths:
   /api/v1/jobs/{job}/export:
     parameters:
       - {name: job, in: path, required: true, schema: {type: integer}}
-      - {name: format, in: query, required: true, schema: {type: string, enum: [colmap-txt, colmap-bin, ply]}}
+      - {name: format, in: query, required: true, schema: {type: string, enum: [colmap-txt, colmap-bin, ply, dense-ply]}}
     get:
       responses:
         "200":
@@ -255,6 +267,31 @@ paths:
             application/x-tar: {schema: {type: string, format: binary}}
             application/octet-stream: {schema: {type: string, format: binary}}
         "400": {$ref: "#/components/responses/BadRequest"}
+  /api/v1/jobs/{job}/dense:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    post:
+      summary: Start densifying the job's current model in the background
+      responses:
+        "202": {description: Started, content: {application/json: {schema: {$ref: "#/components/schemas/DenseStatus"}}}}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "404": {description: The job has no model yet}
+        "409": {description: A run is going on}
+        "422": {description: Fewer than two registered frames}
+    get:
+      summary: The latest finished dense cloud
+      responses:
+        "200":
+          description: Binary PLY (double xyz, normals, RGB, scalar_num_views, scalar_num_devices, scalar_confidence)
+          headers:
+            X-Piazza-Model-Version: {schema: {type: integer}}
+          content:
+            application/octet-stream: {schema: {type: string, format: binary}}
+        "404": {description: No dense cloud yet}
+  /api/v1/jobs/{job}/dense/status:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      responses:
+        "200": {description: The densification status, content: {application/json: {schema: {$ref: "#/components/schemas/DenseStatus"}}}}
   /api/v1/jobs/{job}/invitations:
     parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
     post:

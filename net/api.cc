@@ -97,9 +97,10 @@ bool ApiRouter::IsSlow(const HttpRequest& request) {
            path.compare(path.size() - suffix.size(), suffix.size(), suffix) == 0;
   };
   if (request.method == "POST") {
-    return path == "/api/v1/login" || path == "/api/v1/users" || ends_with("/invitations");
+    return path == "/api/v1/login" || path == "/api/v1/users" || ends_with("/invitations") ||
+           ends_with("/dense");  // Waits for the job thread to copy the model.
   }
-  return request.method == "GET" && ends_with("/export");
+  return request.method == "GET" && (ends_with("/export") || ends_with("/dense"));
 }
 
 HttpResponse ApiRouter::Handle(const HttpRequest& request) {
@@ -257,7 +258,7 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     HttpResponse response;
     try {
       hub_.Export(user, job_id, kind, temp);
-      if (kind == hub::ExportFormat::kPly) {
+      if (kind == hub::ExportFormat::kPly || kind == hub::ExportFormat::kDensePly) {
         response.content_type = "application/octet-stream";
         response.body = ReadFileToString(temp);
         response.headers.emplace_back(
@@ -280,6 +281,38 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     }
     std::filesystem::remove_all(temp);
     return response;
+  }
+  if (sub == "dense") {
+    auto status_json = [](const hub::DenseStatus& status) {
+      json answer = {{"running", status.running}, {"has_cloud", status.has_cloud},
+                     {"version", status.version}, {"points", status.points}};
+      if (status.running) {
+        answer["running_version"] = status.running_version;
+        answer["stage"] = status.stage;
+        answer["done"] = status.done;
+        answer["total"] = status.total;
+      }
+      if (!status.error.empty()) answer["error"] = status.error;
+      return answer;
+    };
+    if (segments.size() == 5 && method == "POST") {
+      return Json(202, status_json(hub_.StartDense(user, job_id)));
+    }
+    if (segments.size() == 6 && segments[5] == "status" && method == "GET") {
+      return Json(200, status_json(hub_.DenseStatusOf(user, job_id)));
+    }
+    if (segments.size() == 5 && method == "GET") {
+      const auto [path, version] = hub_.DenseCloud(user, job_id);
+      HttpResponse response;
+      response.status = 200;
+      response.content_type = "application/octet-stream";
+      response.body = ReadFileToString(path);
+      response.headers.emplace_back("X-Piazza-Model-Version", std::to_string(version));
+      response.headers.emplace_back(
+          "Content-Disposition", "attachment; filename=\"" + DownloadName(job.name) + "-dense.ply\"");
+      return response;
+    }
+    return Error(405, "use POST (start) or GET (the cloud) on /dense, GET on /dense/status");
   }
   if (sub == "invitations" && segments.size() == 5 && method == "POST") {
     const json body = ParseJsonObject(request.body);

@@ -116,6 +116,14 @@ std::string Signature(const Reconstruction& model, const std::vector<ViewState>&
 DenseSummary Densify(const Reconstruction& input, const fs::path& images_root,
                      const fs::path& workspace, const DenseOptions& options,
                      const Progress& progress) {
+  return Densify(
+      input, [&images_root](const Image& image) { return images_root / image.name; }, workspace,
+      options, progress);
+}
+
+DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
+                     const fs::path& workspace, const DenseOptions& options,
+                     const Progress& progress) {
   PZ_CHECK(options.Check());
   Timer timer;
   DenseSummary summary;
@@ -131,7 +139,7 @@ DenseSummary Densify(const Reconstruction& input, const fs::path& images_root,
   progress.BeginStage("undistorting images", model.Images().size());
   for (const auto& [id, image] : model.Images()) {
     progress.ThrowIfCancelled();
-    const fs::path source_path = images_root / image.name;
+    const fs::path source_path = locate(image);
     if (!fs::exists(source_path)) throw IoError(source_path, "image of the model not found");
     const cv::Mat original = cv::imread(source_path.string(), cv::IMREAD_COLOR);
     if (original.empty()) throw IoError(source_path, "cannot decode the image");

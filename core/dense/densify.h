@@ -14,6 +14,7 @@
 // a rerun with the same model and options reuses every finished map, any change recomputes).
 
 #include <filesystem>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -52,6 +53,12 @@ struct DenseSummary {
 // model with fewer than two registered views or invalid options, and Cancelled when
 // cancelled (finished maps stay for the next run).
 DenseSummary Densify(const Reconstruction& model, const std::filesystem::path& images_root,
+                     const std::filesystem::path& workspace, const DenseOptions& options,
+                     const Progress& progress = {});
+
+// Where the file of an image of the model is (the hub stores frames under other names).
+using ImageLocator = std::function<std::filesystem::path(const Image& image)>;
+DenseSummary Densify(const Reconstruction& model, const ImageLocator& locate,
                      const std::filesystem::path& workspace, const DenseOptions& options,
                      const Progress& progress = {});
 

@@ -5,6 +5,7 @@ find_package(CURL REQUIRED)  # SMTP for invitations
 
 piazza_add_library(piazza_hub
   SOURCES
+    dense_job.cc
     events.cc
     export.cc
     hub.cc
@@ -13,6 +14,7 @@ piazza_add_library(piazza_hub
     sqlite.cc
     store.cc
   PUBLIC
+    piazza_dense
     piazza_sfm
     piazza_scene
     piazza_util

@@ -21,6 +21,9 @@ inline constexpr const char* kDeviceJoined = "device_joined";          // A sess
 inline constexpr const char* kFrameReceived = "frame_received";        // A frame was stored.
 inline constexpr const char* kFramesRegistered = "frames_registered";  // Frames got poses.
 inline constexpr const char* kModelUpdated = "model_updated";          // A new snapshot.
+inline constexpr const char* kDenseProgress = "dense_progress";  // Densification: stage, done.
+inline constexpr const char* kDenseFinished = "dense_finished";  // A new dense cloud.
+inline constexpr const char* kDenseFailed = "dense_failed";      // Densification stopped.
 }  // namespace event_type
 
 struct HubEvent {

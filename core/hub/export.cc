@@ -1,5 +1,7 @@
 #include "core/hub/export.h"
 
+#include "core/util/check.h"
+
 #include <set>
 
 #include "core/hub/errors.h"
@@ -12,8 +14,9 @@ ExportFormat ExportFormatFromName(const std::string& name) {
   if (name == "colmap-txt") return ExportFormat::kColmapText;
   if (name == "colmap-bin") return ExportFormat::kColmapBinary;
   if (name == "ply") return ExportFormat::kPly;
-  throw HubError(ErrorKind::kBadRequest,
-                 "unknown export format '" + name + "' (colmap-txt, colmap-bin or ply)");
+  if (name == "dense-ply") return ExportFormat::kDensePly;
+  throw HubError(ErrorKind::kBadRequest, "unknown export format '" + name +
+                                             "' (colmap-txt, colmap-bin, ply or dense-ply)");
 }
 
 PointCloud SparseCloud(const Reconstruction& model) {
@@ -48,6 +51,8 @@ void ExportModel(const Reconstruction& model, ExportFormat format,
     case ExportFormat::kPly:
       WritePly(path, SparseCloud(model), PlyFormat::kBinaryLittleEndian, true);
       break;
+    case ExportFormat::kDensePly:
+      throw CheckError("the dense cloud is not part of the sparse model");
   }
 }
 

@@ -10,13 +10,15 @@
 
 namespace piazza::hub {
 
-enum class ExportFormat { kColmapText, kColmapBinary, kPly };
-// "colmap-txt", "colmap-bin" or "ply"; throws HubError(kBadRequest) otherwise.
+// kDensePly is the job's latest dense cloud (a file of its own, not part of the model).
+enum class ExportFormat { kColmapText, kColmapBinary, kPly, kDensePly };
+// "colmap-txt", "colmap-bin", "ply" or "dense-ply"; throws HubError(kBadRequest) otherwise.
 ExportFormat ExportFormatFromName(const std::string& name);
 
 // The model's points with colours and per-point fields.
 PointCloud SparseCloud(const Reconstruction& model);
-// COLMAP formats write a folder at `path`; PLY writes a file.
+// COLMAP formats write a folder at `path`; PLY writes a file. kDensePly is refused here
+// (CheckError): the hub copies the dense cloud file.
 void ExportModel(const Reconstruction& model, ExportFormat format,
                  const std::filesystem::path& path);
 

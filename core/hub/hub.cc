@@ -68,6 +68,10 @@ LocalAccount Hub::EnsureLocalAccount() {
 }
 
 void Hub::Stop() {
+  {
+    std::lock_guard lock(dense_mutex_);
+    dense_.clear();  // Cancels runs going on; finished maps stay for the next run.
+  }
   std::lock_guard lock(runtimes_mutex_);
   for (auto& [id, runtime] : runtimes_) runtime->Stop();
 }
@@ -309,6 +313,11 @@ RuntimeStatus Hub::Status(const User& user, row_t job_id) {
 void Hub::Export(const User& user, row_t job_id, ExportFormat format,
                  const std::filesystem::path& path) {
   OpenJob(user, job_id);
+  if (format == ExportFormat::kDensePly) {
+    std::filesystem::copy_file(DenseCloud(user, job_id).first, path,
+                               std::filesystem::copy_options::overwrite_existing);
+    return;
+  }
   JobRuntime* runtime = Runtime(job_id);
   if (!runtime) throw HubError(ErrorKind::kNotFound, "reconstruction is not running");
   const auto snapshot = runtime->Snapshot();
@@ -322,6 +331,14 @@ void Hub::ExportOffline(const std::string& job_name, ExportFormat format,
                         const std::filesystem::path& path) {
   const auto job = store_.JobByName(job_name);
   if (!job) throw HubError(ErrorKind::kNotFound, "no job named '" + job_name + "'");
+  if (format == ExportFormat::kDensePly) {
+    const std::filesystem::path cloud = JobDir(job->id) / "dense" / "dense.ply";
+    if (!std::filesystem::exists(cloud)) {
+      throw HubError(ErrorKind::kNotFound, "job '" + job_name + "' has no dense cloud yet");
+    }
+    std::filesystem::copy_file(cloud, path, std::filesystem::copy_options::overwrite_existing);
+    return;
+  }
   const std::filesystem::path checkpoint = JobDir(job->id) / "checkpoint";
   if (!std::filesystem::exists(checkpoint / "state.bin")) {
     throw HubError(ErrorKind::kNotFound,
@@ -330,6 +347,58 @@ void Hub::ExportOffline(const std::string& job_name, ExportFormat format,
   const auto reconstructor =
       StreamingReconstructor::LoadCheckpoint(checkpoint, options_.runtime.streaming);
   ExportModel(reconstructor->Model(0), format, path);
+}
+
+DenseJob& Hub::DenseFor(row_t job_id) {
+  std::lock_guard lock(dense_mutex_);
+  std::unique_ptr<DenseJob>& dense = dense_[job_id];
+  if (!dense) dense = std::make_unique<DenseJob>(events_, job_id, JobDir(job_id), options_.dense);
+  return *dense;
+}
+
+DenseStatus Hub::StartDense(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  JobRuntime* runtime = Runtime(job_id);
+  if (!runtime) throw HubError(ErrorKind::kNotFound, "reconstruction is not running");
+  const auto snapshot = runtime->Snapshot();
+  if (!snapshot || snapshot->cameras.empty()) {
+    throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) + " has no model yet");
+  }
+  auto [model, version] = runtime->CopyModel();
+  size_t registered = 0;
+  for (const auto& [id, image] : model.Images()) registered += image.registered ? 1 : 0;
+  if (registered < 2) {
+    throw HubError(ErrorKind::kUnprocessable,
+                   "densification needs a model with at least 2 registered frames; job " +
+                       std::to_string(job_id) + " has " + std::to_string(registered));
+  }
+  std::map<std::string, std::filesystem::path> files;
+  const std::filesystem::path job_dir = JobDir(job_id);
+  for (const FrameRecord& frame : store_.Frames(job_id)) {
+    files[EngineImageName(frame)] = job_dir / frame.file;
+  }
+  DenseFor(job_id).Start(std::move(model), version,
+                         [files = std::move(files)](const Image& image) {
+                           const auto found = files.find(image.name);
+                           return found == files.end() ? std::filesystem::path(image.name)
+                                                       : found->second;
+                         });
+  return DenseFor(job_id).Status();
+}
+
+DenseStatus Hub::DenseStatusOf(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  return DenseFor(job_id).Status();
+}
+
+std::pair<std::filesystem::path, uint64_t> Hub::DenseCloud(const User& user, row_t job_id) {
+  const DenseStatus status = DenseStatusOf(user, job_id);
+  if (!status.has_cloud) {
+    throw HubError(ErrorKind::kNotFound,
+                   "job " + std::to_string(job_id) + " has no dense cloud yet" +
+                       (status.running ? " (densification is running)" : ""));
+  }
+  return {DenseFor(job_id).CloudPath(), status.version};
 }
 
 }  // namespace piazza::hub

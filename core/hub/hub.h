@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "core/hub/dense_job.h"
 #include "core/hub/errors.h"
 #include "core/hub/events.h"
 #include "core/hub/frame_upload.h"
@@ -30,6 +31,7 @@ struct HubOptions {
   std::string public_url;  // Base of invitation links, e.g. "http://192.168.1.10:8080".
   SmtpOptions smtp;        // Invitations are mailed when set; the link is returned either way.
   RuntimeOptions runtime;
+  dense::DenseOptions dense;   // For POST /jobs/{id}/dense.
   bool start_runtimes = true;  // false: offline use (user add, export) without reconstruction.
 };
 
@@ -109,9 +111,19 @@ class Hub {
   void ExportOffline(const std::string& job_name, ExportFormat format,
                      const std::filesystem::path& path);
 
+  // --- dense clouds
+  // Starts densifying the job's current model in the background (owner or contributor).
+  // kNotFound without a model, kUnprocessable with fewer than two registered views,
+  // kConflict while a run is going on.
+  DenseStatus StartDense(const User& user, row_t job_id);
+  DenseStatus DenseStatusOf(const User& user, row_t job_id);
+  // The latest finished cloud (PLY) and its model version; kNotFound when there is none.
+  std::pair<std::filesystem::path, uint64_t> DenseCloud(const User& user, row_t job_id);
+
   std::filesystem::path JobDir(row_t job_id) const;
 
  private:
+  DenseJob& DenseFor(row_t job_id);
   JobRuntime& RuntimeFor(const Job& job);
 
   HubOptions options_;
@@ -119,6 +131,8 @@ class Hub {
   EventBus events_;
   std::mutex runtimes_mutex_;
   std::map<row_t, std::unique_ptr<JobRuntime>> runtimes_;
+  std::mutex dense_mutex_;
+  std::map<row_t, std::unique_ptr<DenseJob>> dense_;
 };
 
 // True for a client frame id the hub accepts: [A-Za-z0-9._-], 1 to 128 characters.

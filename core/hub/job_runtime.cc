@@ -158,6 +158,25 @@ void JobRuntime::Export(ExportFormat format, const std::filesystem::path& path) 
   result.get();
 }
 
+std::pair<Reconstruction, uint64_t> JobRuntime::CopyModel() {
+  auto done = std::make_shared<std::promise<std::pair<Reconstruction, uint64_t>>>();
+  auto result = done->get_future();
+  {
+    std::lock_guard lock(mutex_);
+    PZ_CHECK(thread_.joinable() && !stopping_) << "job runtime not running";
+    tasks_.push_back([this, done] {
+      try {
+        const auto snapshot = reconstructor_->LatestSnapshot();
+        done->set_value({reconstructor_->Model(0), snapshot ? snapshot->version : 0});
+      } catch (...) {
+        done->set_exception(std::current_exception());
+      }
+    });
+  }
+  wake_.notify_all();
+  return result.get();
+}
+
 void JobRuntime::Guarded(const std::string& what, const std::function<void()>& work) {
   // Nothing may escape the thread (std::terminate): a full disk or a database error is
   // logged, the frame stays stored and pending, and the job goes on.

@@ -63,6 +63,9 @@ class JobRuntime {
   // Writes the largest model, on the runtime thread; blocks until written. Throws what the
   // writer throws.
   void Export(ExportFormat format, const std::filesystem::path& path);
+  // A copy of the largest model, taken on the job's thread between frames, and the version
+  // of the latest snapshot then.
+  std::pair<Reconstruction, uint64_t> CopyModel();
   const Job& job() const { return job_; }
   const std::filesystem::path& dir() const { return dir_; }
 

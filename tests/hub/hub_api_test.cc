@@ -18,6 +18,8 @@
 #include <random>
 #include <thread>
 
+#include "core/scene/ply_io.h"
+#include "core/synthetic/dataset.h"
 #include "core/util/file.h"
 #include "net/client.h"
 #include "net/server.h"
@@ -307,6 +309,97 @@ TEST_F(HubApiTest, EventsArriveOverTheWebSocket) {
   EXPECT_THROW(net::EventStream(anonymous, "/api/v1/jobs/" + std::to_string(job) + "/events",
                                 [](const std::string&) {}),
                net::ConnectionError);
+}
+
+// POST /dense densifies the job's current model in the background; progress comes as events,
+// GET /dense/status follows it, GET /dense returns the cloud; only the job's members see it.
+TEST_F(HubApiTest, DensifiesTheJobsModelAndServesTheCloud) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "dense");
+  const std::string base = "/api/v1/jobs/" + std::to_string(job);
+  EXPECT_EQ(alice.Get(base + "/dense").status, 404);
+  EXPECT_EQ(alice.PostJson(base + "/dense", json::object()).status, 404);  // No model yet.
+
+  synthetic::SyntheticOptions options;
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 8;
+  options.phones.arc_degrees = 50;
+  synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const synthetic::Renderer renderer(dataset.scene);
+  Camera camera = dataset.phones[0].camera;
+  camera.width /= 2;
+  camera.height /= 2;
+  for (const int i : {0, 1, 2}) camera.params[i] /= 2;
+  const int64_t session = StartSession(alice, job, "D");
+  for (int i = 0; i < 8; ++i) {
+    const cv::Mat image = renderer.Render(camera, dataset.phones[0].cams_from_world[i]).image;
+    std::vector<uchar> jpeg;
+    cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 95});
+    const json meta = {{"frame_id", "d" + std::to_string(i)},
+                       {"session", session},
+                       {"capture_time", 0.5 * i},
+                       {"focal_px", camera.params[0]}};
+    ASSERT_EQ(Upload(alice, job, meta, std::string(jpeg.begin(), jpeg.end())).status, 201);
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
+  int registered = 0;
+  while (std::chrono::steady_clock::now() < deadline) {
+    const json status = alice.Get(base).Json();
+    registered = status["frames"]["registered"].get<int>();
+    if (registered >= 6 && status["idle"].get<bool>()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+  ASSERT_GE(registered, 6);
+
+  std::mutex mutex;
+  std::vector<json> events;
+  net::EventStream stream(alice, base + "/events", [&](const std::string& message) {
+    std::lock_guard lock(mutex);
+    events.push_back(json::parse(message));
+  });
+  const auto started = alice.PostJson(base + "/dense", json::object());
+  ASSERT_EQ(started.status, 202) << started.body;
+  EXPECT_TRUE(started.Json()["running"].get<bool>());
+  const auto again = alice.PostJson(base + "/dense", json::object());
+  EXPECT_EQ(again.status, 409) << again.body;
+  json status;
+  while (std::chrono::steady_clock::now() < deadline + std::chrono::seconds(120)) {
+    status = alice.Get(base + "/dense/status").Json();
+    if (!status["running"].get<bool>()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+  ASSERT_FALSE(status["running"].get<bool>());
+  ASSERT_TRUE(status["has_cloud"].get<bool>()) << status.dump();
+  EXPECT_FALSE(status.contains("error")) << status.dump();
+  EXPECT_GT(status["version"].get<int64_t>(), 0);
+  const size_t points = status["points"].get<size_t>();
+  EXPECT_GT(points, 1000u);
+
+  const auto cloud = alice.Get(base + "/dense");
+  ASSERT_EQ(cloud.status, 200);
+  ASSERT_EQ(cloud.body.rfind("ply\n", 0), 0u);
+  WriteFileAtomic(dir_ / "dense.ply", cloud.body);
+  EXPECT_EQ(ReadPly(dir_ / "dense.ply").size(), points);
+  // `piazza export --format dense-ply` and the export endpoint give the same file.
+  hub_->ExportOffline("dense", hub::ExportFormat::kDensePly, dir_ / "exported.ply");
+  EXPECT_EQ(ReadFileToString(dir_ / "exported.ply"), cloud.body);
+  EXPECT_EQ(alice.Get(base + "/export?format=dense-ply").body, cloud.body);
+  EXPECT_THROW(hub_->ExportOffline("live", hub::ExportFormat::kDensePly, dir_ / "x.ply"),
+               hub::HubError);
+  stream.Close();
+  {
+    std::lock_guard lock(mutex);
+    size_t progress = 0, finished = 0;
+    for (const json& event : events) {
+      if (event["type"] == "dense_progress") ++progress;
+      if (event["type"] == "dense_finished") ++finished;
+    }
+    EXPECT_GT(progress, 0u);
+    EXPECT_EQ(finished, 1u);
+  }
+  net::HubClient bob = LoggedIn("bob");
+  EXPECT_EQ(bob.Get(base + "/dense").status, 403);
+  EXPECT_EQ(bob.PostJson(base + "/dense", json::object()).status, 403);
 }
 
 TEST_F(HubApiTest, AClientThatStallsIsDisconnected) {
