@@ -1,5 +1,8 @@
 #include "ui/hub_controller.h"
 
+#include "core/dense/densify.h"
+#include "core/scene/colmap_io.h"
+
 #include <arpa/inet.h>
 #include <ifaddrs.h>
 #include <netinet/in.h>
@@ -11,6 +14,8 @@
 
 #include "core/compare/cloud_io.h"
 #include "core/compare/workflows.h"
+#include "core/dense/densify.h"
+#include "core/scene/colmap_io.h"
 #include "core/sfm/folder_reconstruction.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -395,6 +400,75 @@ int HubController::Export(hub::row_t job_id, hub::ExportFormat format, const fs:
                      runtime->Export(format, path);
                      ReportProgress(id, 1, 1, "written");
                    });
+}
+
+int HubController::DensifyFolder(const fs::path& model,
+                                 const std::vector<fs::path>& image_roots,
+                                 const fs::path& workspace) {
+  return StartTask(
+      "Densify " + QString::fromStdString(workspace.parent_path().filename().string()),
+      [this, model, image_roots, workspace](int id, Task& task) {
+        const Reconstruction reconstruction = ReadColmapModel(model);
+        // The first root that holds the model's first registered image.
+        fs::path images_root;
+        std::string tried;
+        for (const auto& [image_id, image] : reconstruction.Images()) {
+          if (!image.registered) continue;
+          for (const fs::path& root : image_roots) {
+            if (fs::exists(root / image.name)) {
+              images_root = root;
+              break;
+            }
+            tried += (tried.empty() ? "" : ", ") + root.string();
+          }
+          if (images_root.empty()) {
+            throw std::runtime_error("the model's images (e.g. " + image.name +
+                                     ") are not under " + tried +
+                                     "; run `piazza dense --images FOLDER` instead");
+          }
+          break;
+        }
+        const dense::DenseSummary summary = dense::Densify(
+            reconstruction, images_root, workspace, dense::DenseOptions(), TaskProgress(id, task));
+        const QString cloud = QString::fromStdString(summary.cloud.string());
+        const QString text = QString("%1 points from %2 of %3 views")
+                                 .arg(summary.num_points)
+                                 .arg(summary.num_depth_maps)
+                                 .arg(summary.num_views);
+        QMetaObject::invokeMethod(
+            this, [this, cloud, text] { emit densified(cloud, text); }, Qt::QueuedConnection);
+      });
+}
+
+int HubController::DensifyJob(hub::row_t job_id) {
+  if (!hub_) throw std::runtime_error("no data folder open");
+  hub::Hub* hub = hub_.get();
+  const hub::User user = account_.user;
+  return StartTask(
+      "Densify job " + QString::number(job_id),
+      [this, hub, user, job_id](int id, Task& task) {
+        hub->StartDense(user, job_id);
+        for (;;) {
+          if (task.cancel.IsCancelled()) {
+            hub->CancelDense(user, job_id);
+            throw Cancelled();
+          }
+          const hub::DenseStatus status = hub->DenseStatusOf(user, job_id);
+          if (!status.running) {
+            if (!status.error.empty()) throw std::runtime_error(status.error);
+            const auto [cloud, version] = hub->DenseCloud(user, job_id);
+            const QString path = QString::fromStdString(cloud.string());
+            const QString text =
+                QString("%1 points, model version %2").arg(status.points).arg(version);
+            QMetaObject::invokeMethod(
+                this, [this, path, text] { emit densified(path, text); }, Qt::QueuedConnection);
+            return;
+          }
+          ReportProgress(id, static_cast<int>(status.done), static_cast<int>(status.total),
+                         QString::fromStdString(status.stage));
+          std::this_thread::sleep_for(std::chrono::milliseconds(100));
+        }
+      });
 }
 
 int HubController::ReconstructFolder(const fs::path& images, const fs::path& output) {

@@ -85,6 +85,14 @@ class HubController : public QObject {
   // `piazza align` in a task: writes request.output only for a verified fit (else the task
   // fails with the reason) and emits cloudsAligned with the summary and the matrix.
   int AlignClouds(const AlignFilesRequest& request);
+  // `piazza dense` in a task on the COLMAP model in `model`, its images under the first of
+  // `image_roots` that holds them, into `workspace`: emits densified with the cloud.
+  int DensifyFolder(const std::filesystem::path& model,
+                    const std::vector<std::filesystem::path>& image_roots,
+                    const std::filesystem::path& workspace);
+  // The job's current model densified by the embedded hub (as POST /jobs/{id}/dense), its
+  // progress followed in a task; Cancel stops the hub's run. Emits densified when done.
+  int DensifyJob(hub::row_t job_id);
   // Any other long work of the window (cleanup filters, exports) as a task with a progress
   // row and a Cancel button; `work` runs on the task's thread.
   int RunTask(const QString& title, std::function<void(const Progress&)> work);
@@ -106,6 +114,7 @@ class HubController : public QObject {
   void folderReconstructed(const QString& output);
   void cloudsCompared(const QString& output, const QString& summary);
   void cloudsAligned(const QString& output, const QString& summary);
+  void densified(const QString& cloud, const QString& summary);
 
  private:
   struct Task {

@@ -194,6 +194,12 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
             for (const QString& line : summary.split('\n', Qt::SkipEmptyParts)) AppendLog(line);
             OpenCloud(output.toStdString());
           });
+  connect(controller_.get(), &HubController::densified, this,
+          [this](const QString& cloud, const QString& summary) {
+            dense_->Load(cloud.toStdString());
+            tabs_->setCurrentWidget(dense_);
+            statusBar()->showMessage("Dense cloud: " + summary, 10000);
+          });
   connect(controller_.get(), &HubController::cloudsCompared, this,
           [this](const QString& output, const QString& /*summary*/) {
             OpenDeviationMap(output.toStdString());  // The summary shows once it is loaded.
@@ -286,6 +292,9 @@ void MainWindow::BuildActions() {
 
   QMenu* edit = menuBar()->addMenu("&Edit");
   BuildCleanupActions(edit);
+
+  QMenu* dense_menu = menuBar()->addMenu("&Dense");
+  dense_menu->addAction("&Densify", QKeySequence("Ctrl+D"), this, [this] { Densify(); });
 
   QMenu* inspect = menuBar()->addMenu("&Compare");
   inspect->addAction("&Align a cloud to a reference...", this, &MainWindow::AlignDialog);
@@ -622,6 +631,25 @@ bool MainWindow::OpenModelFolder(const fs::path& dir) {
 }
 
 void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }
+
+int MainWindow::Densify() {
+  try {
+    if (current_job_ != 0) return controller_->DensifyJob(current_job_);
+    if (model_dir_.empty()) {
+      ShowError("Densify", "Open a job or a reconstruction folder first.");
+      return 0;
+    }
+    fs::path model = model_dir_;
+    for (const fs::path& candidate : {model_dir_ / "sparse", model_dir_ / "sparse" / "0"}) {
+      if (!DetectModelFormat(model) && DetectModelFormat(candidate)) model = candidate;
+    }
+    return controller_->DensifyFolder(model, {model_dir_ / "images", model_dir_},
+                                      model_dir_ / "dense");
+  } catch (const std::exception& error) {
+    ShowError("Densify", error.what());
+    return 0;
+  }
+}
 
 void MainWindow::OpenDeviationMap(const fs::path& file) { deviation_->Load(file); }
 

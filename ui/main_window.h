@@ -67,6 +67,10 @@ class MainWindow : public QMainWindow {
   // Shows a reconstruction folder (COLMAP model in DIR or DIR/sparse).
   bool OpenModelFolder(const std::filesystem::path& dir);
   void OpenCloud(const std::filesystem::path& file);
+  // Dense > Densify: the current job through the hub, else the opened reconstruction
+  // folder (its images under FOLDER/images or FOLDER; the workspace in FOLDER/dense). The
+  // Dense pane shows the cloud when it is done. Returns the task id, or 0 with nothing open.
+  int Densify();
   // Shows an M3C2 result (as `piazza compare` writes it) in the Deviation pane.
   void OpenDeviationMap(const std::filesystem::path& file);
   // Alignment pairs picked so far (cloud point, reference point), complete pairs only.

@@ -24,7 +24,7 @@ DenseJob::DenseJob(EventBus& events, row_t job_id, fs::path job_dir, dense::Dens
 }
 
 DenseJob::~DenseJob() {
-  cancel_.Cancel();
+  Cancel();
   if (thread_.joinable()) thread_.join();
 }
 
@@ -41,7 +41,13 @@ void DenseJob::Start(Reconstruction model, uint64_t version, dense::ImageLocator
   status_.stage.clear();
   status_.done = status_.total = 0;
   status_.error.clear();
+  cancel_ = CancelToken();  // A fresh flag: an earlier Cancel() does not stop this run.
   thread_ = std::thread(&DenseJob::Run, this, std::move(model), version, std::move(locate));
+}
+
+void DenseJob::Cancel() {
+  std::lock_guard lock(mutex_);
+  cancel_.Cancel();
 }
 
 DenseStatus DenseJob::Status() const {
@@ -58,6 +64,11 @@ void DenseJob::Publish(const char* type, nlohmann::json data) {
 }
 
 void DenseJob::Run(Reconstruction model, uint64_t version, dense::ImageLocator locate) {
+  CancelToken cancel;
+  {
+    std::lock_guard lock(mutex_);
+    cancel = cancel_;
+  }
   // Progress events at most twice a second, plus every stage change.
   auto last = std::chrono::steady_clock::now() - std::chrono::seconds(1);
   std::string last_stage;
@@ -79,7 +90,7 @@ void DenseJob::Run(Reconstruction model, uint64_t version, dense::ImageLocator l
                                                 {"total", event.total}});
         }
       },
-      cancel_);
+      cancel);
   try {
     EnsureDirectory(dir_);
     const dense::DenseSummary summary = dense::Densify(model, locate, dir_, options_, progress);

@@ -38,6 +38,8 @@ class DenseJob {
   // Starts a run on `model`; HubError(kConflict) when one is going on.
   void Start(Reconstruction model, uint64_t version, dense::ImageLocator locate);
   DenseStatus Status() const;
+  // Stops a run going on at its next safe point (finished maps stay for the next run).
+  void Cancel();
   std::filesystem::path CloudPath() const { return dir_ / "dense.ply"; }
 
  private:

@@ -391,6 +391,11 @@ DenseStatus Hub::DenseStatusOf(const User& user, row_t job_id) {
   return DenseFor(job_id).Status();
 }
 
+void Hub::CancelDense(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  DenseFor(job_id).Cancel();
+}
+
 std::pair<std::filesystem::path, uint64_t> Hub::DenseCloud(const User& user, row_t job_id) {
   const DenseStatus status = DenseStatusOf(user, job_id);
   if (!status.has_cloud) {

@@ -117,6 +117,7 @@ class Hub {
   // kConflict while a run is going on.
   DenseStatus StartDense(const User& user, row_t job_id);
   DenseStatus DenseStatusOf(const User& user, row_t job_id);
+  void CancelDense(const User& user, row_t job_id);
   // The latest finished cloud (PLY) and its model version; kNotFound when there is none.
   std::pair<std::filesystem::path, uint64_t> DenseCloud(const User& user, row_t job_id);
 

@@ -352,6 +352,36 @@ class GuiTest : public QObject {
     QCOMPARE(window.current_job(), piazza::hub::row_t{0});
   }
 
+  // Dense > Densify on an opened reconstruction folder: `piazza dense` runs as a task and
+  // the Dense pane shows the fused cloud.
+  void densifyFolder() {
+    piazza::synthetic::SyntheticOptions scene_options;
+    scene_options.preset = "object";
+    scene_options.phones.num_phones = 1;
+    scene_options.phones.frames_per_phone = 4;
+    scene_options.phones.arc_degrees = 30;
+    scene_options.write_depth = false;
+    const fs::path scene = fs::path(dir_.path().toStdString()) / "dense-scene";
+    piazza::synthetic::WriteSyntheticDataset(
+        piazza::synthetic::MakeSyntheticDataset(scene_options), scene);
+    piazza::ui::MainWindowOptions options;
+    options.data_dir = fs::path(dir_.path().toStdString()) / "data-dense";
+    options.remember = false;
+    MainWindow window(options);
+    window.show();
+    QVERIFY(QTest::qWaitForWindowExposed(&window));
+    QCOMPARE(window.Densify(), 0);  // Nothing open: a message, no task.
+    QVERIFY(window.OpenModelFolder(scene));
+    QSignalSpy densified(&window.controller(), &HubController::densified);
+    QSignalSpy finished(&window.controller(), &HubController::taskFinished);
+    QVERIFY(window.Densify() > 0);
+    QVERIFY(finished.wait(300000));
+    QCOMPARE(finished.at(0).at(1).toString(), QString());
+    QCOMPARE(densified.count(), 1);
+    QVERIFY(fs::is_regular_file(scene / "dense" / "dense.ply"));
+    QTRY_VERIFY_WITH_TIMEOUT(window.dense().NumPoints() > 10000, 20000);
+  }
+
   void streamIntoWindow() {
     piazza::ui::MainWindowOptions options;
     options.data_dir = fs::path(dir_.path().toStdString()) / "data";
