@@ -19,18 +19,20 @@ void PrintDenseSummary(const dense::DenseSummary& summary) {
   for (const std::string& skipped : summary.skipped) {
     std::fprintf(stderr, "no depth map: %s\n", skipped.c_str());
   }
-  std::printf("depth maps %zu of %zu views (%zu reused), %.1f %% of pixels kept after "
-              "filtering; fused %zu points in %.1f s\ncloud: %s\n",
-              summary.num_depth_maps, summary.num_views, summary.num_reused,
-              100.0 * summary.mean_valid_fraction, summary.num_points, summary.seconds,
-              summary.cloud.string().c_str());
+  std::printf(
+      "depth maps %zu of %zu views (%zu reused), %.1f %% of pixels kept after "
+      "filtering; fused %zu points in %.1f s\ncloud: %s\n",
+      summary.num_depth_maps, summary.num_views, summary.num_reused,
+      100.0 * summary.mean_valid_fraction, summary.num_points, summary.seconds,
+      summary.cloud.string().c_str());
 }
 
 }  // namespace
 
 void AddDenseOptions(CLI::App* command, DenseArgs* args, const std::string& prefix) {
-  command->add_option(prefix + "max-image-size", args->max_image_size,
-                      "Longer side of the undistorted images the depth maps are computed on")
+  command
+      ->add_option(prefix + "max-image-size", args->max_image_size,
+                   "Longer side of the undistorted images the depth maps are computed on")
       ->check(CLI::Range(64, 100000))
       ->capture_default_str();
   command->add_option(prefix + "views", args->views, "Source views per depth map")
@@ -105,10 +107,11 @@ void RegisterMeshCommand(CLI::App& app) {
       throw CheckError("trimming left no face; lower --trim or densify more views");
     }
     dense::WriteMeshPly(args->output, mesh);
-    std::printf("mesh: %zu vertices, %zu faces (Poisson %zu vertices, %zu faces before "
-                "trimming; point spacing %.4g)\n%s\n",
-                mesh.vertices.size(), mesh.faces.size(), summary.poisson_vertices,
-                summary.poisson_faces, summary.point_spacing, args->output.string().c_str());
+    std::printf(
+        "mesh: %zu vertices, %zu faces (Poisson %zu vertices, %zu faces before "
+        "trimming; point spacing %.4g)\n%s\n",
+        mesh.vertices.size(), mesh.faces.size(), summary.poisson_vertices, summary.poisson_faces,
+        summary.point_spacing, args->output.string().c_str());
   });
 }
 

@@ -63,8 +63,9 @@ void RunReconstruct(const ReconstructArgs& args) {
               summary.report.string().c_str());
   if (args.dense) {
     if (summary.images_root.empty()) {
-      throw CLI::ValidationError("--dense", "the --images folders have no common parent; run "
-                                            "`piazza dense --images ROOT` on the model instead");
+      throw CLI::ValidationError("--dense",
+                                 "the --images folders have no common parent; run "
+                                 "`piazza dense --images ROOT` on the model instead");
     }
     RunDense(summary.model_dir, summary.images_root, args.output / "dense", args.dense_args);
   }

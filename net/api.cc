@@ -284,8 +284,10 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
   }
   if (sub == "dense") {
     auto status_json = [](const hub::DenseStatus& status) {
-      json answer = {{"running", status.running}, {"has_cloud", status.has_cloud},
-                     {"version", status.version}, {"points", status.points}};
+      json answer = {{"running", status.running},
+                     {"has_cloud", status.has_cloud},
+                     {"version", status.version},
+                     {"points", status.points}};
       if (status.running) {
         answer["running_version"] = status.running_version;
         answer["stage"] = status.stage;
@@ -309,7 +311,8 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
       response.body = ReadFileToString(path);
       response.headers.emplace_back("X-Piazza-Model-Version", std::to_string(version));
       response.headers.emplace_back(
-          "Content-Disposition", "attachment; filename=\"" + DownloadName(job.name) + "-dense.ply\"");
+          "Content-Disposition",
+          "attachment; filename=\"" + DownloadName(job.name) + "-dense.ply\"");
       return response;
     }
     return Error(405, "use POST (start) or GET (the cloud) on /dense, GET on /dense/status");

@@ -402,8 +402,7 @@ int HubController::Export(hub::row_t job_id, hub::ExportFormat format, const fs:
                    });
 }
 
-int HubController::DensifyFolder(const fs::path& model,
-                                 const std::vector<fs::path>& image_roots,
+int HubController::DensifyFolder(const fs::path& model, const std::vector<fs::path>& image_roots,
                                  const fs::path& workspace) {
   return StartTask(
       "Densify " + QString::fromStdString(workspace.parent_path().filename().string()),
@@ -422,9 +421,8 @@ int HubController::DensifyFolder(const fs::path& model,
             tried += (tried.empty() ? "" : ", ") + root.string();
           }
           if (images_root.empty()) {
-            throw std::runtime_error("the model's images (e.g. " + image.name +
-                                     ") are not under " + tried +
-                                     "; run `piazza dense --images FOLDER` instead");
+            throw std::runtime_error("the model's images (e.g. " + image.name + ") are not under " +
+                                     tried + "; run `piazza dense --images FOLDER` instead");
           }
           break;
         }
@@ -444,31 +442,29 @@ int HubController::DensifyJob(hub::row_t job_id) {
   if (!hub_) throw std::runtime_error("no data folder open");
   hub::Hub* hub = hub_.get();
   const hub::User user = account_.user;
-  return StartTask(
-      "Densify job " + QString::number(job_id),
-      [this, hub, user, job_id](int id, Task& task) {
-        hub->StartDense(user, job_id);
-        for (;;) {
-          if (task.cancel.IsCancelled()) {
-            hub->CancelDense(user, job_id);
-            throw Cancelled();
-          }
-          const hub::DenseStatus status = hub->DenseStatusOf(user, job_id);
-          if (!status.running) {
-            if (!status.error.empty()) throw std::runtime_error(status.error);
-            const auto [cloud, version] = hub->DenseCloud(user, job_id);
-            const QString path = QString::fromStdString(cloud.string());
-            const QString text =
-                QString("%1 points, model version %2").arg(status.points).arg(version);
-            QMetaObject::invokeMethod(
-                this, [this, path, text] { emit densified(path, text); }, Qt::QueuedConnection);
-            return;
-          }
-          ReportProgress(id, static_cast<int>(status.done), static_cast<int>(status.total),
-                         QString::fromStdString(status.stage));
-          std::this_thread::sleep_for(std::chrono::milliseconds(100));
-        }
-      });
+  return StartTask("Densify job " + QString::number(job_id), [this, hub, user, job_id](int id,
+                                                                                       Task& task) {
+    hub->StartDense(user, job_id);
+    for (;;) {
+      if (task.cancel.IsCancelled()) {
+        hub->CancelDense(user, job_id);
+        throw Cancelled();
+      }
+      const hub::DenseStatus status = hub->DenseStatusOf(user, job_id);
+      if (!status.running) {
+        if (!status.error.empty()) throw std::runtime_error(status.error);
+        const auto [cloud, version] = hub->DenseCloud(user, job_id);
+        const QString path = QString::fromStdString(cloud.string());
+        const QString text = QString("%1 points, model version %2").arg(status.points).arg(version);
+        QMetaObject::invokeMethod(
+            this, [this, path, text] { emit densified(path, text); }, Qt::QueuedConnection);
+        return;
+      }
+      ReportProgress(id, static_cast<int>(status.done), static_cast<int>(status.total),
+                     QString::fromStdString(status.stage));
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  });
 }
 
 int HubController::ReconstructFolder(const fs::path& images, const fs::path& output) {

@@ -94,9 +94,9 @@ std::string Signature(const Reconstruction& model, const std::vector<ViewState>&
       << "max_image_size " << options.max_image_size << "\n"
       << "patch_match " << p.window_radius << " " << p.window_step << " " << p.sigma_spatial << " "
       << p.sigma_color << " " << p.num_iterations << " " << p.num_fine_iterations << " "
-      << p.num_geometric_iterations << " " << p.coarse_max_size << " " << p.good_cost << " " << p.bad_cost << " " << p.min_good << " "
-      << p.max_bad << " " << p.weight_sigma << " " << p.perturbation << " " << p.geom_weight << " "
-      << p.geom_max_error << "\n"
+      << p.num_geometric_iterations << " " << p.coarse_max_size << " " << p.good_cost << " "
+      << p.bad_cost << " " << p.min_good << " " << p.max_bad << " " << p.weight_sigma << " "
+      << p.perturbation << " " << p.geom_weight << " " << p.geom_max_error << "\n"
       << "filter " << options.filter.max_cost << " " << options.filter.min_consistent_views << " "
       << options.filter.max_reprojection_px << " " << options.filter.max_relative_depth << "\n";
   for (const ViewState& view : views) {
@@ -162,8 +162,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
                       {cv::IMWRITE_JPEG_QUALITY, 95})) {
       throw IoError(out_path, "cannot encode the undistorted image");
     }
-    WriteFileAtomic(out_path, std::string_view(reinterpret_cast<const char*>(encoded.data()),
-                                               encoded.size()));
+    WriteFileAtomic(
+        out_path, std::string_view(reinterpret_cast<const char*>(encoded.data()), encoded.size()));
     ViewState view;
     view.image = &image;
     view.camera = &pinhole;
@@ -176,7 +176,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   WriteColmapModel(model, workspace / "sparse", ModelFormat::kBinary);
 
   const std::vector<ViewSelection> selections = SelectViews(model, options.selection);
-  for (const ViewSelection& selection : selections) views[index_of.at(selection.image_id)].selection = selection;
+  for (const ViewSelection& selection : selections)
+    views[index_of.at(selection.image_id)].selection = selection;
   {
     std::string patch_match_cfg, fusion_cfg;
     for (const ViewState& view : views) {
@@ -224,9 +225,10 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
-    const bool done = !ReadMatIfValid(map_path("depth_maps", name, "photometric"), size, 1).empty() &&
-                      !ReadMatIfValid(map_path("normal_maps", name, "photometric"), size, 3).empty() &&
-                      !ReadMatIfValid(map_path("cost_maps", name, "photometric"), size, 1).empty();
+    const bool done =
+        !ReadMatIfValid(map_path("depth_maps", name, "photometric"), size, 1).empty() &&
+        !ReadMatIfValid(map_path("normal_maps", name, "photometric"), size, 3).empty() &&
+        !ReadMatIfValid(map_path("cost_maps", name, "photometric"), size, 1).empty();
     if (!done) {
       std::vector<StereoView> sources;
       for (const ViewState* source : sources_of(*view)) sources.push_back(source->Stereo());
@@ -292,8 +294,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
       std::vector<StereoView> sources;
       for (const ViewState* source : sources_of(*view)) {
         StereoView stereo_source = source->Stereo();
-        stereo_source.depth = ReadMat(map_path("raw", source->image->name, "depth"),
-                                      source->gray.size(), 1);
+        stereo_source.depth =
+            ReadMat(map_path("raw", source->image->name, "depth"), source->gray.size(), 1);
         sources.push_back(std::move(stereo_source));
       }
       FilterDepthMap(&map, view->Stereo(), sources, options.filter);
@@ -328,7 +330,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     fusion.normal = ReadMat(map_path("normal_maps", name, "geometric"), size, 3);
     fusion.cost = ReadMatIfValid(map_path("cost_maps", name, "geometric"), size, 1);
     fusion.color = cv::imread((workspace / "images" / name).string(), cv::IMREAD_COLOR);
-    if (fusion.color.size() != size) throw IoError(workspace / "images" / name, "undistorted image unreadable");
+    if (fusion.color.size() != size)
+      throw IoError(workspace / "images" / name, "undistorted image unreadable");
     fusion.device_id = view->image->device_id;
     fusion_views.push_back(std::move(fusion));
   }

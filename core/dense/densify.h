@@ -38,11 +38,11 @@ struct DenseOptions {
 };
 
 struct DenseSummary {
-  size_t num_views = 0;        // Registered views of the model.
-  size_t num_depth_maps = 0;   // Views that got a depth map.
-  size_t num_reused = 0;       // Of those, maps a previous run had finished.
+  size_t num_views = 0;              // Registered views of the model.
+  size_t num_depth_maps = 0;         // Views that got a depth map.
+  size_t num_reused = 0;             // Of those, maps a previous run had finished.
   std::vector<std::string> skipped;  // "NAME: reason" for views without a depth map.
-  size_t num_points = 0;       // In the fused cloud.
+  size_t num_points = 0;             // In the fused cloud.
   double mean_valid_fraction = 0.0;  // Pixels kept after filtering, mean over maps.
   double seconds = 0.0;
   std::filesystem::path cloud;  // workspace / "dense.ply"

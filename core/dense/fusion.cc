@@ -141,7 +141,8 @@ PointCloud FuseDepthMaps(const std::vector<FusionView>& views, const FusionOptio
                                 static_cast<uint8_t>(std::lround(color.z()))});
         num_views.values.push_back(static_cast<double>(member_views.size()));
         num_devices.values.push_back(static_cast<double>(devices.size()));
-        confidence.values.push_back(num_costs > 0 ? std::clamp(sum_ncc / num_costs, 0.0, 1.0) : 0.0);
+        confidence.values.push_back(num_costs > 0 ? std::clamp(sum_ncc / num_costs, 0.0, 1.0)
+                                                  : 0.0);
       }
     }
     progress.Advance();

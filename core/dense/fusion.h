@@ -22,13 +22,13 @@ struct FusionOptions {
   // three views saw the surface. (COLMAP counts pixels, 5 by default, with 10-20 sources
   // per map and no such filter.)
   int min_num_views = 2;
-  double max_reprojection_px = 2.0;   // COLMAP's default.
-  double max_relative_depth = 0.01;   // COLMAP's default.
-  double max_normal_deg = 10.0;       // COLMAP's default.
-  int max_traversal_depth = 100;      // COLMAP's default.
+  double max_reprojection_px = 2.0;  // COLMAP's default.
+  double max_relative_depth = 0.01;  // COLMAP's default.
+  double max_normal_deg = 10.0;      // COLMAP's default.
+  int max_traversal_depth = 100;     // COLMAP's default.
   bool Check() const {
-    return min_num_views >= 1 && max_traversal_depth >= 0 && max_reprojection_px > 0 && max_relative_depth > 0 &&
-           max_normal_deg > 0 && max_normal_deg <= 180;
+    return min_num_views >= 1 && max_traversal_depth >= 0 && max_reprojection_px > 0 &&
+           max_relative_depth > 0 && max_normal_deg > 0 && max_normal_deg <= 180;
   }
 };
 

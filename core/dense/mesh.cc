@@ -104,7 +104,8 @@ void WriteMeshPly(const std::filesystem::path& path, const Mesh& mesh) {
   std::string out = "ply\nformat binary_little_endian 1.0\ncomment written by Piazza\n";
   out += "element vertex " + std::to_string(mesh.vertices.size()) + "\n";
   out += "property double x\nproperty double y\nproperty double z\n";
-  if (!mesh.colors.empty()) out += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+  if (!mesh.colors.empty())
+    out += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
   out += "element face " + std::to_string(mesh.faces.size()) + "\n";
   out += "property list uchar int vertex_indices\nend_header\n";
   auto append = [&out](const void* data, size_t size) {

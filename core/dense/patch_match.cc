@@ -62,10 +62,18 @@ std::array<std::vector<Eigen::Vector2i>, 8> CheckerboardRegions() {
     for (const Eigen::Vector2i& o : up) {
       const int a = o.x(), b = -o.y();  // b > 0 along the direction.
       switch (direction) {
-        case 0: out.emplace_back(a, -b); break;  // up
-        case 1: out.emplace_back(a, b); break;   // down
-        case 2: out.emplace_back(-b, a); break;  // left
-        default: out.emplace_back(b, a); break;  // right
+        case 0:
+          out.emplace_back(a, -b);
+          break;  // up
+        case 1:
+          out.emplace_back(a, b);
+          break;  // down
+        case 2:
+          out.emplace_back(-b, a);
+          break;  // left
+        default:
+          out.emplace_back(b, a);
+          break;  // right
       }
     }
     return out;
@@ -125,9 +133,9 @@ struct WindowSums {
 
 #define PIAZZA_AVX2 __attribute__((target("avx2,fma")))
 
-PIAZZA_AVX2 bool WindowSumsAvx2(const float* h, float x, float y, const float* dx,
-                                const float* dy, const float* weight, const float* value,
-                                int count, const float* data, int step, float max_u, float max_v,
+PIAZZA_AVX2 bool WindowSumsAvx2(const float* h, float x, float y, const float* dx, const float* dy,
+                                const float* weight, const float* value, int count,
+                                const float* data, int step, float max_u, float max_v,
                                 WindowSums* out) {
   const __m256 h00 = _mm256_set1_ps(h[0]), h01 = _mm256_set1_ps(h[1]), h02 = _mm256_set1_ps(h[2]);
   const __m256 h10 = _mm256_set1_ps(h[3]), h11 = _mm256_set1_ps(h[4]), h12 = _mm256_set1_ps(h[5]);
@@ -214,9 +222,8 @@ bool HasAvx2() {
 
 class PatchMatcher {
  public:
-  PatchMatcher(const StereoView& reference, const std::vector<StereoView>& sources,
-               float depth_min, float depth_max, const PatchMatchOptions& options,
-               bool geometric)
+  PatchMatcher(const StereoView& reference, const std::vector<StereoView>& sources, float depth_min,
+               float depth_max, const PatchMatchOptions& options, bool geometric)
       : ref_(reference),
         options_(options),
         geometric_(geometric),
@@ -347,7 +354,8 @@ class PatchMatcher {
         const bool valid = photo_[idx] < kMaxCost;
         map.depth.at<float>(y, x) = valid ? depth_[idx] : 0.0f;
         const Eigen::Vector3f& n = normal_[idx];
-        map.normal.at<cv::Vec3f>(y, x) = valid ? cv::Vec3f(n.x(), n.y(), n.z()) : cv::Vec3f(0, 0, 0);
+        map.normal.at<cv::Vec3f>(y, x) =
+            valid ? cv::Vec3f(n.x(), n.y(), n.z()) : cv::Vec3f(0, 0, 0);
         map.cost.at<float>(y, x) = photo_[idx];
       }
     }
@@ -376,8 +384,7 @@ class PatchMatcher {
     }
     if (options_.threads > 1 && !pool_) pool_ = std::make_unique<ThreadPool>(options_.threads - 1);
     ThreadPool& pool = pool_ ? *pool_ : ThreadPool::Shared();
-    pool.ParallelFor(0, static_cast<size_t>(height_),
-                     [&](size_t y) { fn(static_cast<int>(y)); });
+    pool.ParallelFor(0, static_cast<size_t>(height_), [&](size_t y) { fn(static_cast<int>(y)); });
   }
 
   Eigen::Vector3f Ray(int x, int y) const {
@@ -539,7 +546,8 @@ class PatchMatcher {
     }
 
     // View selection from the cost matrix (ACMH).
-    const float good = options_.good_cost * std::exp(-static_cast<float>(iteration * iteration) / 90.0f);
+    const float good =
+        options_.good_cost * std::exp(-static_cast<float>(iteration * iteration) / 90.0f);
     float weights[kMaxViews];
     uint32_t mask = 0;
     for (int j = 0; j < n; ++j) {
@@ -588,13 +596,13 @@ class PatchMatcher {
 
     // Refinement: random and perturbed depths and normals, alone and together.
     Random random(x, y, static_cast<uint32_t>(iteration + 1));
-    const float scale = std::max(0.005f, options_.perturbation / static_cast<float>(1 << std::min(iteration, 8)));
+    const float scale =
+        std::max(0.005f, options_.perturbation / static_cast<float>(1 << std::min(iteration, 8)));
     Hypothesis trials[6];
     const float random_depth = RandomDepth(&random);
     const Eigen::Vector3f random_normal = RandomNormal(x, y, &random);
-    const float perturbed_depth =
-        std::clamp(current.depth * (1.0f + scale * (2.0f * random.Uniform() - 1.0f)), depth_min_,
-                   depth_max_);
+    const float perturbed_depth = std::clamp(
+        current.depth * (1.0f + scale * (2.0f * random.Uniform() - 1.0f)), depth_min_, depth_max_);
     Eigen::Vector3f perturbed_normal =
         (current.normal + scale * static_cast<float>(M_PI) *
                               Eigen::Vector3f(2 * random.Uniform() - 1, 2 * random.Uniform() - 1,
@@ -680,9 +688,8 @@ float SampleDepth(const cv::Mat& depth, float u, float v) {
   return depth.at<float>(vi, ui);
 }
 
-DepthNormalMap EstimateDepthMap(const StereoView& reference,
-                                const std::vector<StereoView>& sources, float depth_min,
-                                float depth_max, const PatchMatchOptions& options,
+DepthNormalMap EstimateDepthMap(const StereoView& reference, const std::vector<StereoView>& sources,
+                                float depth_min, float depth_max, const PatchMatchOptions& options,
                                 const Progress& progress) {
   PZ_CHECK(options.Check());
   PZ_CHECK(!sources.empty());
@@ -696,13 +703,13 @@ DepthNormalMap EstimateDepthMap(const StereoView& reference,
       return cv::Size(std::max(1, static_cast<int>(std::lround(view.gray.cols * factor))),
                       std::max(1, static_cast<int>(std::lround(view.gray.rows * factor))));
     };
-    StereoView ref_level = level == 0 ? reference : ScaleView(reference, size_at(reference).width,
-                                                              size_at(reference).height);
+    StereoView ref_level =
+        level == 0 ? reference
+                   : ScaleView(reference, size_at(reference).width, size_at(reference).height);
     std::vector<StereoView> source_levels;
     for (const StereoView& source : sources) {
-      source_levels.push_back(level == 0 ? source
-                                         : ScaleView(source, size_at(source).width,
-                                                     size_at(source).height));
+      source_levels.push_back(
+          level == 0 ? source : ScaleView(source, size_at(source).width, size_at(source).height));
       source_levels.back().depth = cv::Mat();
     }
     PatchMatcher matcher(ref_level, source_levels, depth_min, depth_max, options, false);
@@ -764,7 +771,8 @@ size_t FilterDepthMap(DepthNormalMap* map, const StereoView& reference,
       bool keep = map->cost.at<float>(y, x) <= options.max_cost;
       if (keep && options.min_consistent_views > 0) {
         const Eigen::Vector3f point =
-            depth * (calibration_inverse * Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), 1));
+            depth * (calibration_inverse *
+                     Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), 1));
         int consistent = 0;
         for (const Geometry& g : geometry) {
           const Eigen::Vector3f in_source = g.rotation * point + g.translation;
@@ -773,12 +781,16 @@ size_t FilterDepthMap(DepthNormalMap* map, const StereoView& reference,
           const float u = p.x() / p.z(), v = p.y() / p.z();
           const float source_depth = SampleDepth(*g.depth, u, v);
           if (source_depth <= 0) continue;
-          if (std::abs(source_depth - in_source.z()) > options.max_relative_depth * source_depth) continue;
-          const Eigen::Vector3f back = g.calibration_inverse * Eigen::Vector3f(u, v, 1) * source_depth;
+          if (std::abs(source_depth - in_source.z()) > options.max_relative_depth * source_depth)
+            continue;
+          const Eigen::Vector3f back =
+              g.calibration_inverse * Eigen::Vector3f(u, v, 1) * source_depth;
           const Eigen::Vector3f in_reference = g.rotation.transpose() * (back - g.translation);
           const Eigen::Vector3f q = reference.calibration * in_reference;
-          const float dx = q.x() / q.z() - static_cast<float>(x), dy = q.y() / q.z() - static_cast<float>(y);
-          if (dx * dx + dy * dy <= options.max_reprojection_px * options.max_reprojection_px) ++consistent;
+          const float dx = q.x() / q.z() - static_cast<float>(x),
+                      dy = q.y() / q.z() - static_cast<float>(y);
+          if (dx * dx + dy * dy <= options.max_reprojection_px * options.max_reprojection_px)
+            ++consistent;
         }
         keep = consistent >= options.min_consistent_views;
       }

@@ -27,7 +27,7 @@ struct PatchMatchOptions {
   int num_iterations = 3;       // Red-black sweeps at the coarsest level.
   int num_fine_iterations = 1;  // Sweeps at each finer level (started from the coarser map).
   int num_geometric_iterations = 1;  // Sweeps of the geometric pass.
-  int coarse_max_size = 400;    // The pyramid adds levels until the coarsest fits this.
+  int coarse_max_size = 400;         // The pyramid adds levels until the coarsest fits this.
   // ACMH's view selection: a source view counts for a pixel when more than `min_good` of
   // the candidate hypotheses score below `good_cost` on it and fewer than `max_bad` above
   // `bad_cost`; its weight is exp(-cost^2 / (2 weight_sigma^2)) averaged over the good ones.
@@ -44,15 +44,15 @@ struct PatchMatchOptions {
   bool Check() const {
     return window_radius >= 1 && window_step >= 1 && window_step <= window_radius &&
            sigma_spatial > 0 && sigma_color > 0 && num_iterations >= 1 &&
-           num_fine_iterations >= 0 && num_geometric_iterations >= 1 && coarse_max_size >= 32 && good_cost < bad_cost &&
-           min_good >= 0 && max_bad >= 1 && weight_sigma > 0 && perturbation > 0 &&
-           geom_weight >= 0 && geom_max_error > 0;
+           num_fine_iterations >= 0 && num_geometric_iterations >= 1 && coarse_max_size >= 32 &&
+           good_cost < bad_cost && min_good >= 0 && max_bad >= 1 && weight_sigma > 0 &&
+           perturbation > 0 && geom_weight >= 0 && geom_max_error > 0;
   }
 };
 
 // One undistorted view at the working resolution.
 struct StereoView {
-  cv::Mat gray;  // CV_32FC1, grey levels 0..255.
+  cv::Mat gray;                                               // CV_32FC1, grey levels 0..255.
   Eigen::Matrix3f calibration = Eigen::Matrix3f::Identity();  // OpenCV pixel convention.
   Eigen::Matrix3f rotation = Eigen::Matrix3f::Identity();     // cam_from_world.
   Eigen::Vector3f translation = Eigen::Vector3f::Zero();
@@ -71,9 +71,8 @@ struct DepthNormalMap {
 // Photometric PatchMatch from random hypotheses, coarse to fine. `sources` must not be
 // empty; depths are searched in [depth_min, depth_max]. Cancellation is checked between
 // sweeps.
-DepthNormalMap EstimateDepthMap(const StereoView& reference,
-                                const std::vector<StereoView>& sources, float depth_min,
-                                float depth_max, const PatchMatchOptions& options,
+DepthNormalMap EstimateDepthMap(const StereoView& reference, const std::vector<StereoView>& sources,
+                                float depth_min, float depth_max, const PatchMatchOptions& options,
                                 const Progress& progress = {});
 
 // The geometric pass: `initial` (this view's photometric map) refined for
@@ -89,8 +88,8 @@ DepthNormalMap RefineGeometric(const StereoView& reference, const std::vector<St
 float SampleDepth(const cv::Mat& depth, float u, float v);
 
 struct DepthFilterOptions {
-  float max_cost = 0.5f;           // Photometric part of the aggregated cost, at most.
-  int min_consistent_views = 2;    // Sources whose depth maps agree with the pixel.
+  float max_cost = 0.5f;             // Photometric part of the aggregated cost, at most.
+  int min_consistent_views = 2;      // Sources whose depth maps agree with the pixel.
   float max_reprojection_px = 1.0f;  // Forward-backward error of an agreeing source.
   float max_relative_depth = 0.01f;  // Relative depth difference of an agreeing source.
   bool Check() const {

@@ -56,8 +56,7 @@ std::vector<ViewSelection> SelectViews(const Reconstruction& model,
       const Eigen::Vector3d ray_a = (point.xyz - centers[seen[a]]).normalized();
       for (size_t b = a + 1; b < seen.size(); ++b) {
         const Eigen::Vector3d ray_b = (point.xyz - centers[seen[b]]).normalized();
-        const double angle =
-            std::acos(std::clamp(ray_a.dot(ray_b), -1.0, 1.0)) * 180.0 / M_PI;
+        const double angle = std::acos(std::clamp(ray_a.dot(ray_b), -1.0, 1.0)) * 180.0 / M_PI;
         PairStats& stats = pairs[{seen[a], seen[b]}];
         stats.score += AngleWeight(angle, options.ideal_triangulation_deg);
         stats.angles.push_back(angle);

@@ -31,9 +31,9 @@ DenseJob::~DenseJob() {
 void DenseJob::Start(Reconstruction model, uint64_t version, dense::ImageLocator locate) {
   std::lock_guard lock(mutex_);
   if (status_.running) {
-    throw HubError(ErrorKind::kConflict,
-                   "densification of model version " + std::to_string(status_.running_version) +
-                       " is running; wait for it to finish");
+    throw HubError(ErrorKind::kConflict, "densification of model version " +
+                                             std::to_string(status_.running_version) +
+                                             " is running; wait for it to finish");
   }
   if (thread_.joinable()) thread_.join();  // The previous run has finished.
   status_.running = true;
@@ -81,13 +81,14 @@ void DenseJob::Run(Reconstruction model, uint64_t version, dense::ImageLocator l
           status_.total = event.total;
         }
         const auto now = std::chrono::steady_clock::now();
-        if (event.stage != last_stage || event.finished || now - last > std::chrono::milliseconds(500)) {
+        if (event.stage != last_stage || event.finished ||
+            now - last > std::chrono::milliseconds(500)) {
           last = now;
           last_stage = event.stage;
           Publish(event_type::kDenseProgress, {{"version", version},
-                                                {"stage", event.stage},
-                                                {"done", event.done},
-                                                {"total", event.total}});
+                                               {"stage", event.stage},
+                                               {"done", event.done},
+                                               {"total", event.total}});
         }
       },
       cancel);
@@ -102,8 +103,9 @@ void DenseJob::Run(Reconstruction model, uint64_t version, dense::ImageLocator l
       status_.version = version;
       status_.points = summary.num_points;
     }
-    spdlog::info("job {}: dense cloud of model version {}: {} points from {} depth maps in {:.1f} s",
-                 job_id_, version, summary.num_points, summary.num_depth_maps, summary.seconds);
+    spdlog::info(
+        "job {}: dense cloud of model version {}: {} points from {} depth maps in {:.1f} s",
+        job_id_, version, summary.num_points, summary.num_depth_maps, summary.seconds);
     Publish(event_type::kDenseFinished,
             {{"version", version}, {"points", summary.num_points}, {"seconds", summary.seconds}});
   } catch (const std::exception& error) {

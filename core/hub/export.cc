@@ -15,8 +15,8 @@ ExportFormat ExportFormatFromName(const std::string& name) {
   if (name == "colmap-bin") return ExportFormat::kColmapBinary;
   if (name == "ply") return ExportFormat::kPly;
   if (name == "dense-ply") return ExportFormat::kDensePly;
-  throw HubError(ErrorKind::kBadRequest, "unknown export format '" + name +
-                                             "' (colmap-txt, colmap-bin, ply or dense-ply)");
+  throw HubError(ErrorKind::kBadRequest,
+                 "unknown export format '" + name + "' (colmap-txt, colmap-bin, ply or dense-ply)");
 }
 
 PointCloud SparseCloud(const Reconstruction& model) {

@@ -377,12 +377,10 @@ DenseStatus Hub::StartDense(const User& user, row_t job_id) {
   for (const FrameRecord& frame : store_.Frames(job_id)) {
     files[EngineImageName(frame)] = job_dir / frame.file;
   }
-  DenseFor(job_id).Start(std::move(model), version,
-                         [files = std::move(files)](const Image& image) {
-                           const auto found = files.find(image.name);
-                           return found == files.end() ? std::filesystem::path(image.name)
-                                                       : found->second;
-                         });
+  DenseFor(job_id).Start(std::move(model), version, [files = std::move(files)](const Image& image) {
+    const auto found = files.find(image.name);
+    return found == files.end() ? std::filesystem::path(image.name) : found->second;
+  });
   return DenseFor(job_id).Status();
 }
 
@@ -399,9 +397,9 @@ void Hub::CancelDense(const User& user, row_t job_id) {
 std::pair<std::filesystem::path, uint64_t> Hub::DenseCloud(const User& user, row_t job_id) {
   const DenseStatus status = DenseStatusOf(user, job_id);
   if (!status.has_cloud) {
-    throw HubError(ErrorKind::kNotFound,
-                   "job " + std::to_string(job_id) + " has no dense cloud yet" +
-                       (status.running ? " (densification is running)" : ""));
+    throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) +
+                                             " has no dense cloud yet" +
+                                             (status.running ? " (densification is running)" : ""));
   }
   return {DenseFor(job_id).CloudPath(), status.version};
 }

@@ -51,7 +51,8 @@ int main(int argc, char** argv) {
   const auto& phone = dataset.phones[0];
   const int ref = 10;
   cv::Mat truth;
-  const dense::StereoView reference = MakeView(renderer, camera, phone.cams_from_world[ref], &truth);
+  const dense::StereoView reference =
+      MakeView(renderer, camera, phone.cams_from_world[ref], &truth);
   std::vector<dense::StereoView> sources;
   for (const int i : {ref - 2, ref - 1, ref + 1, ref + 2}) {
     sources.push_back(MakeView(renderer, camera, phone.cams_from_world[i], nullptr));
@@ -101,10 +102,10 @@ int main(int argc, char** argv) {
       }
     }
     std::sort(errors.begin(), errors.end());
-    const size_t within = static_cast<size_t>(
-        std::lower_bound(errors.begin(), errors.end(), 0.01f) - errors.begin());
-    std::printf("%s: median relative error %.4f %%, %.1f %% of surface pixels within 1 %%\n",
-                label, errors.empty() ? 0.0 : 100.0 * errors[errors.size() / 2],
+    const size_t within =
+        static_cast<size_t>(std::lower_bound(errors.begin(), errors.end(), 0.01f) - errors.begin());
+    std::printf("%s: median relative error %.4f %%, %.1f %% of surface pixels within 1 %%\n", label,
+                errors.empty() ? 0.0 : 100.0 * errors[errors.size() / 2],
                 100.0 * static_cast<double>(within) / static_cast<double>(surface));
   };
   std::printf("%d x %d (%.2f MP), 4 sources: photometric %.2f s, geometric %.2f s, total %.2f s\n",

@@ -153,11 +153,10 @@ TEST(UndistortionTest, MatchesARenderingThroughThePinholeCamera) {
   // Scaled: the focal length follows the size.
   const Camera small = dense::UndistortedCamera(camera, 320);
   EXPECT_EQ(std::max(small.width, small.height), 320u);
-  EXPECT_NEAR(small.params[0] / camera.params[0],
-              static_cast<double>(small.width) / camera.width, 1e-12);
+  EXPECT_NEAR(small.params[0] / camera.params[0], static_cast<double>(small.width) / camera.width,
+              1e-12);
   EXPECT_THROW(dense::UndistortImage(distorted, ScaleCamera(camera, 0.5), pinhole), CheckError);
 }
-
 
 // Three phones filming the building, rendered at half resolution, densified once.
 class DenseSceneTest : public ::testing::Test {
@@ -202,7 +201,8 @@ TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
   for (const auto& [id, image] : undistorted.Images()) {
     const Camera& camera = undistorted.GetCamera(image.camera_id);
     const cv::Mat truth = renderer.Render(camera, image.cam_from_world).depth;
-    const DenseMap map = ReadDenseMap(workspace / "stereo/depth_maps" / (image.name + ".geometric.bin"));
+    const DenseMap map =
+        ReadDenseMap(workspace / "stereo/depth_maps" / (image.name + ".geometric.bin"));
     ASSERT_EQ(map.width, truth.cols);
     ASSERT_EQ(map.height, truth.rows);
     cv::Mat gray = cv::imread((workspace / "images" / image.name).string(), cv::IMREAD_GRAYSCALE);
@@ -216,7 +216,8 @@ TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
       for (int x = 8; x < truth.cols - 8; ++x) {
         const float true_depth = truth.at<float>(y, x);
         if (true_depth <= 0) continue;
-        const float variance = mean_sq.at<float>(y, x) - mean.at<float>(y, x) * mean.at<float>(y, x);
+        const float variance =
+            mean_sq.at<float>(y, x) - mean.at<float>(y, x) * mean.at<float>(y, x);
         if (variance < 9.0f) continue;  // Textured: grey-level std of 3 or more.
         ++view_textured;
         const float depth = map.At(y, x);
@@ -228,16 +229,18 @@ TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
     textured += view_textured;
     valid += view_valid;
     if (view_textured > 0) {
-      worst_view_valid = std::min(worst_view_valid, static_cast<double>(view_valid) / view_textured);
+      worst_view_valid =
+          std::min(worst_view_valid, static_cast<double>(view_valid) / view_textured);
     }
   }
   const double median = Percentile(errors, 0.5);
   const double p95 = Percentile(errors, 0.95);
   const double fraction = static_cast<double>(valid) / static_cast<double>(textured);
-  std::printf("depth maps: %zu textured pixels, %.1f %% valid (worst view %.1f %%), relative "
-              "error median %.4f %% p95 %.3f %% p99 %.2f %% max %.2f %%\n",
-              textured, 100 * fraction, 100 * worst_view_valid, 100 * median, 100 * p95,
-              100 * Percentile(errors, 0.99), 100 * Percentile(errors, 1.0));
+  std::printf(
+      "depth maps: %zu textured pixels, %.1f %% valid (worst view %.1f %%), relative "
+      "error median %.4f %% p95 %.3f %% p99 %.2f %% max %.2f %%\n",
+      textured, 100 * fraction, 100 * worst_view_valid, 100 * median, 100 * p95,
+      100 * Percentile(errors, 0.99), 100 * Percentile(errors, 1.0));
   EXPECT_LE(median, 0.005);
   EXPECT_LE(p95, 0.03);
   EXPECT_LE(Percentile(errors, 0.99), 0.05);  // The worst percent of pixels, bounded too.
@@ -294,11 +297,13 @@ TEST_F(DenseSceneTest, FusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades) {
     if (index.Radius(samples.points[s], 0.0025 * extent, &found) > 0) ++covered;
   }
   const double completeness = static_cast<double>(covered) / static_cast<double>(seen);
-  std::printf("fused: %zu points (%zu from two or more devices), distance to the surface "
-              "median %.4f %% p90 %.4f %% p99 %.3f %% max %.3f %% of %.1f m; completeness %.1f %% of %zu "
-              "facade samples\n",
-              cloud.size(), multi_device, 100 * median, 100 * p90,
-              100 * Percentile(distances, 0.99) / extent, 100 * Percentile(distances, 1.0) / extent, extent, 100 * completeness, seen);
+  std::printf(
+      "fused: %zu points (%zu from two or more devices), distance to the surface "
+      "median %.4f %% p90 %.4f %% p99 %.3f %% max %.3f %% of %.1f m; completeness %.1f %% of %zu "
+      "facade samples\n",
+      cloud.size(), multi_device, 100 * median, 100 * p90,
+      100 * Percentile(distances, 0.99) / extent, 100 * Percentile(distances, 1.0) / extent, extent,
+      100 * completeness, seen);
   EXPECT_LE(median, 0.001);
   EXPECT_LE(p90, 0.005);
   EXPECT_LE(Percentile(distances, 0.99) / extent, 0.01);
@@ -316,10 +321,12 @@ TEST_F(DenseSceneTest, WorkspaceIsColmapsLayout) {
     EXPECT_TRUE(fs::exists(workspace / "images" / image.name));
     EXPECT_NE(fusion.find(image.name + "\n"), std::string::npos);
     EXPECT_NE(cfg.find(image.name + "\n"), std::string::npos);
-    const DenseMap normals = ReadDenseMap(workspace / "stereo/normal_maps" / (image.name + ".geometric.bin"));
+    const DenseMap normals =
+        ReadDenseMap(workspace / "stereo/normal_maps" / (image.name + ".geometric.bin"));
     EXPECT_EQ(normals.channels, 3);
     // Normals are unit vectors facing the camera where there is a depth.
-    const DenseMap depth = ReadDenseMap(workspace / "stereo/depth_maps" / (image.name + ".geometric.bin"));
+    const DenseMap depth =
+        ReadDenseMap(workspace / "stereo/depth_maps" / (image.name + ".geometric.bin"));
     size_t checked = 0;
     for (int y = 0; y < depth.height; y += 7) {
       for (int x = 0; x < depth.width; x += 7) {
@@ -361,9 +368,10 @@ TEST_F(DenseSceneTest, ColmapFusesPiazzasWorkspace) {
   }
   const double extent = scene_->dataset.scene.size;
   const double median = Percentile(distances, 0.5) / extent;
-  std::printf("colmap stereo_fusion: %zu points, Piazza %zu (ratio %.2f); median distance "
-              "%.4f %% of the extent\n",
-              theirs.size(), ours.size(), ratio, 100 * median);
+  std::printf(
+      "colmap stereo_fusion: %zu points, Piazza %zu (ratio %.2f); median distance "
+      "%.4f %% of the extent\n",
+      theirs.size(), ours.size(), ratio, 100 * median);
   EXPECT_GE(ratio, 0.5);
   EXPECT_LE(ratio, 2.0);
   EXPECT_LT(median, 0.002);
@@ -466,9 +474,10 @@ TEST(MeshTest, PoissonOnAHemisphereIsTrimmedToTheSamples) {
     worst = std::max(worst, std::abs((v - center).norm() - radius));
     lowest = std::min(lowest, v.z() - center.z());
   }
-  std::printf("hemisphere mesh: %zu of %zu Poisson vertices kept, worst radial error %.4f, "
-              "lowest %.3f\n",
-              mesh.vertices.size(), summary.poisson_vertices, worst, lowest);
+  std::printf(
+      "hemisphere mesh: %zu of %zu Poisson vertices kept, worst radial error %.4f, "
+      "lowest %.3f\n",
+      mesh.vertices.size(), summary.poisson_vertices, worst, lowest);
   EXPECT_LT(worst, 0.02 * radius);
   EXPECT_GT(lowest, -0.1 * radius);  // Nothing left far below the samples.
   EXPECT_LT(mesh.vertices.size(), summary.poisson_vertices);
@@ -509,7 +518,8 @@ TEST(ViewSelectionTest, SourcesShareThePointsAndTheRangeHoldsTheDepths) {
     size_t inside = 0, total = 0;
     for (const Point2D& point : image.points2D) {
       if (!point.HasPoint3D()) continue;
-      const double depth = (image.cam_from_world * dataset.truth.GetPoint3D(point.point3D_id).xyz).z();
+      const double depth =
+          (image.cam_from_world * dataset.truth.GetPoint3D(point.point3D_id).xyz).z();
       ++total;
       if (depth >= selection.depth_min && depth <= selection.depth_max) ++inside;
     }

@@ -362,8 +362,8 @@ class GuiTest : public QObject {
     scene_options.phones.arc_degrees = 30;
     scene_options.write_depth = false;
     const fs::path scene = fs::path(dir_.path().toStdString()) / "dense-scene";
-    piazza::synthetic::WriteSyntheticDataset(
-        piazza::synthetic::MakeSyntheticDataset(scene_options), scene);
+    piazza::synthetic::WriteSyntheticDataset(piazza::synthetic::MakeSyntheticDataset(scene_options),
+                                             scene);
     piazza::ui::MainWindowOptions options;
     options.data_dir = fs::path(dir_.path().toStdString()) / "data-dense";
     options.remember = false;
