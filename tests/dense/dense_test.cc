@@ -159,8 +159,10 @@ TEST(UndistortionTest, MatchesARenderingThroughThePinholeCamera) {
 }
 
 // Three phones filming the building, rendered at half resolution, densified once.
+// CTest runs every test in a process of its own, so the scene's checks share one test (one
+// densification) instead of repeating the run for each.
 class DenseSceneTest : public ::testing::Test {
- protected:
+ public:
   static void SetUpTestSuite() {
     dir_ = new fs::path(TempDir("scene"));
     scene_ = new DenseScene(MakeDenseScene(*dir_, 3, 12, 0.35));
@@ -186,7 +188,10 @@ DenseScene* DenseSceneTest::scene_ = nullptr;
 dense::DenseOptions* DenseSceneTest::options_ = nullptr;
 dense::DenseSummary* DenseSceneTest::summary_ = nullptr;
 
-TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
+void CheckDepthMapsMatchTheTrueDepth([[maybe_unused]] fs::path* dir_,
+                                     [[maybe_unused]] DenseScene* scene_,
+                                     [[maybe_unused]] dense::DenseOptions* options_,
+                                     [[maybe_unused]] dense::DenseSummary* summary_) {
   const fs::path workspace = *dir_ / "dense";
   const Reconstruction undistorted = ReadColmapModel(workspace / "sparse");
   ASSERT_EQ(undistorted.Images().size(), scene_->truth.Images().size());
@@ -247,7 +252,10 @@ TEST_F(DenseSceneTest, DepthMapsMatchTheTrueDepth) {
   EXPECT_GE(fraction, 0.80);
 }
 
-TEST_F(DenseSceneTest, FusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades) {
+void CheckFusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades(
+    [[maybe_unused]] fs::path* dir_, [[maybe_unused]] DenseScene* scene_,
+    [[maybe_unused]] dense::DenseOptions* options_,
+    [[maybe_unused]] dense::DenseSummary* summary_) {
   const PointCloud cloud = ReadCloud(summary_->cloud);
   ASSERT_GT(cloud.size(), 10000u);
   ASSERT_TRUE(cloud.HasNormals());
@@ -311,7 +319,10 @@ TEST_F(DenseSceneTest, FusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades) {
   EXPECT_GT(multi_device, cloud.size() / 20);
 }
 
-TEST_F(DenseSceneTest, WorkspaceIsColmapsLayout) {
+void CheckWorkspaceIsColmapsLayout([[maybe_unused]] fs::path* dir_,
+                                   [[maybe_unused]] DenseScene* scene_,
+                                   [[maybe_unused]] dense::DenseOptions* options_,
+                                   [[maybe_unused]] dense::DenseSummary* summary_) {
   const fs::path workspace = *dir_ / "dense";
   const std::string cfg = ReadFileToString(workspace / "stereo/patch-match.cfg");
   const std::string fusion = ReadFileToString(workspace / "stereo/fusion.cfg");
@@ -344,9 +355,15 @@ TEST_F(DenseSceneTest, WorkspaceIsColmapsLayout) {
 
 // COLMAP's own fusion reads Piazza's workspace (maps, model, images) and agrees with
 // Piazza's fusion at the same minimum number of views.
-TEST_F(DenseSceneTest, ColmapFusesPiazzasWorkspace) {
+void CheckColmapFusesPiazzasWorkspace([[maybe_unused]] fs::path* dir_,
+                                      [[maybe_unused]] DenseScene* scene_,
+                                      [[maybe_unused]] dense::DenseOptions* options_,
+                                      [[maybe_unused]] dense::DenseSummary* summary_) {
   const std::string colmap = PIAZZA_COLMAP_EXECUTABLE;
-  if (colmap.empty() || colmap.ends_with("NOTFOUND")) GTEST_SKIP() << "colmap not installed";
+  if (colmap.empty() || colmap.ends_with("NOTFOUND")) {
+    std::printf("colmap not installed: the interoperability check is skipped\n");
+    return;
+  }
   const fs::path workspace = *dir_ / "dense";
   const fs::path output = *dir_ / "colmap_fused.ply";
   const std::string command = colmap + " stereo_fusion --workspace_path " + workspace.string() +
@@ -377,12 +394,27 @@ TEST_F(DenseSceneTest, ColmapFusesPiazzasWorkspace) {
   EXPECT_LT(median, 0.002);
 }
 
-TEST_F(DenseSceneTest, RerunReusesEveryMap) {
+void CheckRerunReusesEveryMap([[maybe_unused]] fs::path* dir_, [[maybe_unused]] DenseScene* scene_,
+                              [[maybe_unused]] dense::DenseOptions* options_,
+                              [[maybe_unused]] dense::DenseSummary* summary_) {
   const dense::DenseSummary again =
       dense::Densify(scene_->truth, scene_->images, *dir_ / "dense", *options_);
   EXPECT_EQ(again.num_reused, summary_->num_depth_maps);
   EXPECT_EQ(again.num_points, summary_->num_points);
   EXPECT_LT(again.seconds, 0.5 * summary_->seconds);
+}
+
+TEST_F(DenseSceneTest, DepthMapsCloudWorkspaceInteropAndRerun) {
+  const auto run = [](const char* what, auto check) {
+    SCOPED_TRACE(what);
+    check(dir_, scene_, options_, summary_);
+  };
+  run("depth maps against the true depth", CheckDepthMapsMatchTheTrueDepth);
+  run("fused cloud against the true surface",
+      CheckFusedCloudLiesOnTheTrueSurfaceAndCoversTheFacades);
+  run("COLMAP's workspace layout", CheckWorkspaceIsColmapsLayout);
+  run("colmap stereo_fusion on the workspace", CheckColmapFusesPiazzasWorkspace);
+  run("a rerun reuses every map", CheckRerunReusesEveryMap);
 }
 
 TEST(DenseTest, BadInputIsRefusedWithTheReason) {
