@@ -214,6 +214,20 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     for (const image_t id : view.selection.sources) sources.push_back(&views[index_of.at(id)]);
     return sources;
   };
+  // A view's sources as stereo views, each with its depth map of `kind`/`pass` when given.
+  auto stereo_sources = [&](const ViewState& view, const char* kind = nullptr,
+                            const char* pass = nullptr) {
+    std::vector<StereoView> sources;
+    for (const ViewState* source : sources_of(view)) {
+      StereoView stereo_source = source->Stereo();
+      if (kind != nullptr) {
+        stereo_source.depth =
+            ReadMat(map_path(kind, source->image->name, pass), source->gray.size(), 1);
+      }
+      sources.push_back(std::move(stereo_source));
+    }
+    return sources;
+  };
   std::vector<ViewState*> usable;
   for (ViewState& view : views) {
     if (view.selection.usable) usable.push_back(&view);
@@ -230,10 +244,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
         !ReadMatIfValid(map_path("normal_maps", name, "photometric"), size, 3).empty() &&
         !ReadMatIfValid(map_path("cost_maps", name, "photometric"), size, 1).empty();
     if (!done) {
-      std::vector<StereoView> sources;
-      for (const ViewState* source : sources_of(*view)) sources.push_back(source->Stereo());
       const DepthNormalMap map = EstimateDepthMap(
-          view->Stereo(), sources, static_cast<float>(view->selection.depth_min),
+          view->Stereo(), stereo_sources(*view), static_cast<float>(view->selection.depth_min),
           static_cast<float>(view->selection.depth_max), options.patch_match, progress);
       WriteMat(map_path("normal_maps", name, "photometric"), map.normal);
       WriteMat(map_path("cost_maps", name, "photometric"), map.cost);
@@ -257,13 +269,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
                           !ReadMatIfValid(map_path("raw", name, "normal"), size, 3).empty() &&
                           !ReadMatIfValid(map_path("raw", name, "cost"), size, 1).empty();
     if (!final_done && !raw_done) {
-      std::vector<StereoView> sources;
-      for (const ViewState* source : sources_of(*view)) {
-        StereoView stereo_source = source->Stereo();
-        stereo_source.depth = ReadMat(map_path("depth_maps", source->image->name, "photometric"),
-                                      source->gray.size(), 1);
-        sources.push_back(std::move(stereo_source));
-      }
+      const std::vector<StereoView> sources = stereo_sources(*view, "depth_maps", "photometric");
       DepthNormalMap initial;
       initial.depth = ReadMat(map_path("depth_maps", name, "photometric"), size, 1);
       initial.normal = ReadMat(map_path("normal_maps", name, "photometric"), size, 3);
@@ -291,13 +297,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
       map.depth = ReadMat(map_path("raw", name, "depth"), size, 1);
       map.normal = ReadMat(map_path("raw", name, "normal"), size, 3);
       map.cost = ReadMat(map_path("raw", name, "cost"), size, 1);
-      std::vector<StereoView> sources;
-      for (const ViewState* source : sources_of(*view)) {
-        StereoView stereo_source = source->Stereo();
-        stereo_source.depth =
-            ReadMat(map_path("raw", source->image->name, "depth"), source->gray.size(), 1);
-        sources.push_back(std::move(stereo_source));
-      }
+      const std::vector<StereoView> sources = stereo_sources(*view, "raw", "depth");
       FilterDepthMap(&map, view->Stereo(), sources, options.filter);
       WriteMat(map_path("cost_maps", name, "geometric"), map.cost);
       WriteMat(map_path("normal_maps", name, "geometric"), map.normal);

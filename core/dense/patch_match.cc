@@ -105,6 +105,29 @@ struct SourceGeometry {
   const cv::Mat* depth = nullptr;
 };
 
+// What a source needs for the costs and the geometric checks against `reference`
+// (`reference_inverse` is its inverse calibration).
+SourceGeometry MakeSourceGeometry(const StereoView& reference,
+                                  const Eigen::Matrix3f& reference_inverse,
+                                  const StereoView& source) {
+  SourceGeometry g;
+  g.rotation = source.rotation * reference.rotation.transpose();
+  g.translation = source.translation - g.rotation * reference.translation;
+  g.calibration = source.calibration;
+  g.calibration_inverse = source.calibration.inverse();
+  g.gray = &source.gray;
+  g.pixels = source.gray.empty() ? nullptr : source.gray.ptr<float>(0);
+  g.step = static_cast<int>(source.gray.step1());
+  g.max_u = static_cast<float>(source.gray.cols - 1);
+  g.max_v = static_cast<float>(source.gray.rows - 1);
+  g.homography_a = g.calibration * g.rotation * reference_inverse;
+  g.homography_b = g.calibration * g.translation;
+  g.back_c = reference.calibration * g.rotation.transpose() * g.calibration_inverse;
+  g.back_d = reference.calibration * g.rotation.transpose() * g.translation;
+  g.depth = source.depth.empty() ? nullptr : &source.depth;
+  return g;
+}
+
 StereoView ScaleView(const StereoView& view, int width, int height) {
   StereoView scaled;
   cv::resize(view.gray, scaled.gray, cv::Size(width, height), 0, 0, cv::INTER_AREA);
@@ -239,24 +262,10 @@ class PatchMatcher {
     calibration_inverse_ = reference.calibration.inverse();
     for (const StereoView& source : sources) {
       PZ_CHECK_EQ(source.gray.type(), CV_32FC1);
-      SourceGeometry g;
-      g.rotation = source.rotation * reference.rotation.transpose();
-      g.translation = source.translation - g.rotation * reference.translation;
-      g.calibration = source.calibration;
-      g.calibration_inverse = source.calibration.inverse();
-      g.gray = &source.gray;
-      g.pixels = source.gray.ptr<float>(0);
-      g.step = static_cast<int>(source.gray.step1());
-      g.max_u = static_cast<float>(source.gray.cols - 1);
-      g.max_v = static_cast<float>(source.gray.rows - 1);
-      g.homography_a = g.calibration * g.rotation * calibration_inverse_;
-      g.homography_b = g.calibration * g.translation;
-      g.back_c = reference.calibration * g.rotation.transpose() * g.calibration_inverse;
-      g.back_d = reference.calibration * g.rotation.transpose() * g.translation;
       if (geometric) {
         PZ_CHECK(!source.depth.empty() && source.depth.type() == CV_32FC1);
-        g.depth = &source.depth;
       }
+      SourceGeometry g = MakeSourceGeometry(reference, calibration_inverse_, source);
       sources_.push_back(g);
     }
     for (int dy = -options.window_radius; dy <= options.window_radius; dy += options.window_step) {
@@ -744,22 +753,11 @@ size_t FilterDepthMap(DepthNormalMap* map, const StereoView& reference,
                       const std::vector<StereoView>& sources, const DepthFilterOptions& options) {
   PZ_CHECK(options.Check());
   const Eigen::Matrix3f calibration_inverse = reference.calibration.inverse();
-  struct Geometry {
-    Eigen::Matrix3f rotation;
-    Eigen::Vector3f translation;
-    Eigen::Matrix3f calibration, calibration_inverse;
-    const cv::Mat* depth;
-  };
-  std::vector<Geometry> geometry;
+  std::vector<SourceGeometry> geometry;
   for (const StereoView& source : sources) {
-    if (source.depth.empty()) continue;
-    Geometry g;
-    g.rotation = source.rotation * reference.rotation.transpose();
-    g.translation = source.translation - g.rotation * reference.translation;
-    g.calibration = source.calibration;
-    g.calibration_inverse = source.calibration.inverse();
-    g.depth = &source.depth;
-    geometry.push_back(g);
+    if (!source.depth.empty()) {
+      geometry.push_back(MakeSourceGeometry(reference, calibration_inverse, source));
+    }
   }
   std::atomic<size_t> kept{0};
   ThreadPool::Shared().ParallelFor(0, static_cast<size_t>(map->depth.rows), [&](size_t row) {
@@ -774,7 +772,7 @@ size_t FilterDepthMap(DepthNormalMap* map, const StereoView& reference,
             depth * (calibration_inverse *
                      Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), 1));
         int consistent = 0;
-        for (const Geometry& g : geometry) {
+        for (const SourceGeometry& g : geometry) {
           const Eigen::Vector3f in_source = g.rotation * point + g.translation;
           if (in_source.z() <= 0) continue;
           const Eigen::Vector3f p = g.calibration * in_source;
