@@ -14,6 +14,7 @@
 //   had not been taken in yet. "PZSTATE1" files (before the pipeline loop) end after the
 //   pipeline's stage times and are still read.
 
+#include <cmath>
 #include <opencv2/core.hpp>
 
 #include <chrono>
@@ -145,7 +146,12 @@ void Serialize(Archive& ar, point3D_t& id, Point3D& point) {
   ar.Value(id, "point id");
   SerializeVector3(ar, point.xyz, "point coordinate");
   for (uint8_t& c : point.color) ar.Value(c, "point colour");
-  ar.Value(point.error, "point error");
+  // An observation behind its camera makes the error +inf until the next filtering removes
+  // the point. The loader refuses non-finite values, so such an error is saved as unknown
+  // (-1) and recomputed after loading; the live model is left as it is.
+  double error = std::isfinite(point.error) ? point.error : -1.0;
+  ar.Value(error, "point error");
+  if constexpr (Archive::kLoading) point.error = error;
   SerializeVector(ar, point.track, "track length", 8, [](Archive& a, TrackElement& e) {
     a.Value(e.image_id, "track image");
     a.Value(e.point2D_idx, "track keypoint");
