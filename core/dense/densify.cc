@@ -67,6 +67,33 @@ cv::Mat ReadMat(const fs::path& path, cv::Size size, int channels) {
   return mat;
 }
 
+// The three maps a pass writes for a view: depth, normal, photometric cost.
+struct MapFiles {
+  fs::path depth, normal, cost;
+};
+
+// True when all three are on disk, whole and of the view's size.
+bool HasMaps(const MapFiles& files, cv::Size size) {
+  return !ReadMatIfValid(files.depth, size, 1).empty() &&
+         !ReadMatIfValid(files.normal, size, 3).empty() &&
+         !ReadMatIfValid(files.cost, size, 1).empty();
+}
+
+DepthNormalMap ReadMaps(const MapFiles& files, cv::Size size) {
+  DepthNormalMap map;
+  map.depth = ReadMat(files.depth, size, 1);
+  map.normal = ReadMat(files.normal, size, 3);
+  map.cost = ReadMat(files.cost, size, 1);
+  return map;
+}
+
+// The depth map last: a depth map on disk means its normal and cost maps are there too.
+void WriteMaps(const MapFiles& files, const DepthNormalMap& map) {
+  WriteMat(files.normal, map.normal);
+  WriteMat(files.cost, map.cost);
+  WriteMat(files.depth, map.depth);
+}
+
 struct ViewState {
   const Image* image = nullptr;
   const Camera* camera = nullptr;  // Undistorted.
@@ -209,6 +236,16 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   auto map_path = [&](const char* kind, const std::string& name, const char* pass) {
     return stereo / kind / (name + "." + pass + ".bin");
   };
+  // Photometric and geometric (filtered) maps in COLMAP's folders; raw (unfiltered
+  // geometric) ones in Piazza's.
+  auto pass_files = [&](const std::string& name, const char* pass) {
+    return MapFiles{map_path("depth_maps", name, pass), map_path("normal_maps", name, pass),
+                    map_path("cost_maps", name, pass)};
+  };
+  auto raw_files = [&](const std::string& name) {
+    return MapFiles{map_path("raw", name, "depth"), map_path("raw", name, "normal"),
+                    map_path("raw", name, "cost")};
+  };
   auto sources_of = [&](const ViewState& view) {
     std::vector<const ViewState*> sources;
     for (const image_t id : view.selection.sources) sources.push_back(&views[index_of.at(id)]);
@@ -239,17 +276,11 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
-    const bool done =
-        !ReadMatIfValid(map_path("depth_maps", name, "photometric"), size, 1).empty() &&
-        !ReadMatIfValid(map_path("normal_maps", name, "photometric"), size, 3).empty() &&
-        !ReadMatIfValid(map_path("cost_maps", name, "photometric"), size, 1).empty();
-    if (!done) {
+    if (!HasMaps(pass_files(name, "photometric"), size)) {
       const DepthNormalMap map = EstimateDepthMap(
           view->Stereo(), stereo_sources(*view), static_cast<float>(view->selection.depth_min),
           static_cast<float>(view->selection.depth_max), options.patch_match, progress);
-      WriteMat(map_path("normal_maps", name, "photometric"), map.normal);
-      WriteMat(map_path("cost_maps", name, "photometric"), map.cost);
-      WriteMat(map_path("depth_maps", name, "photometric"), map.depth);
+      WriteMaps(pass_files(name, "photometric"), map);
     }
     progress.Advance();
   }
@@ -262,13 +293,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
-    const bool final_done =
-        !ReadMatIfValid(map_path("depth_maps", name, "geometric"), size, 1).empty() &&
-        !ReadMatIfValid(map_path("normal_maps", name, "geometric"), size, 3).empty();
-    const bool raw_done = !ReadMatIfValid(map_path("raw", name, "depth"), size, 1).empty() &&
-                          !ReadMatIfValid(map_path("raw", name, "normal"), size, 3).empty() &&
-                          !ReadMatIfValid(map_path("raw", name, "cost"), size, 1).empty();
-    if (!final_done && !raw_done) {
+    if (!HasMaps(pass_files(name, "geometric"), size) && !HasMaps(raw_files(name), size)) {
       const std::vector<StereoView> sources = stereo_sources(*view, "depth_maps", "photometric");
       DepthNormalMap initial;
       initial.depth = ReadMat(map_path("depth_maps", name, "photometric"), size, 1);
@@ -276,9 +301,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
       const DepthNormalMap map = RefineGeometric(
           view->Stereo(), sources, initial, static_cast<float>(view->selection.depth_min),
           static_cast<float>(view->selection.depth_max), options.patch_match, progress);
-      WriteMat(map_path("raw", name, "normal"), map.normal);
-      WriteMat(map_path("raw", name, "cost"), map.cost);
-      WriteMat(map_path("raw", name, "depth"), map.depth);
+      WriteMaps(raw_files(name), map);
     }
     progress.Advance();
   }
@@ -290,21 +313,17 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
-    cv::Mat final_depth = ReadMatIfValid(map_path("depth_maps", name, "geometric"), size, 1);
-    if (final_depth.empty() ||
-        ReadMatIfValid(map_path("normal_maps", name, "geometric"), size, 3).empty()) {
-      DepthNormalMap map;
-      map.depth = ReadMat(map_path("raw", name, "depth"), size, 1);
-      map.normal = ReadMat(map_path("raw", name, "normal"), size, 3);
-      map.cost = ReadMat(map_path("raw", name, "cost"), size, 1);
+    const MapFiles final_files = pass_files(name, "geometric");
+    cv::Mat final_depth;
+    if (HasMaps(final_files, size)) {
+      final_depth = ReadMat(final_files.depth, size, 1);
+      ++summary.num_reused;
+    } else {
+      DepthNormalMap map = ReadMaps(raw_files(name), size);
       const std::vector<StereoView> sources = stereo_sources(*view, "raw", "depth");
       FilterDepthMap(&map, view->Stereo(), sources, options.filter);
-      WriteMat(map_path("cost_maps", name, "geometric"), map.cost);
-      WriteMat(map_path("normal_maps", name, "geometric"), map.normal);
-      WriteMat(map_path("depth_maps", name, "geometric"), map.depth);
+      WriteMaps(final_files, map);
       final_depth = map.depth;
-    } else {
-      ++summary.num_reused;
     }
     valid_sum += static_cast<double>(cv::countNonZero(final_depth > 0)) /
                  static_cast<double>(final_depth.total());
@@ -326,9 +345,10 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     fusion.calibration = stereo_view.calibration;
     fusion.rotation = stereo_view.rotation;
     fusion.translation = stereo_view.translation;
-    fusion.depth = ReadMat(map_path("depth_maps", name, "geometric"), size, 1);
-    fusion.normal = ReadMat(map_path("normal_maps", name, "geometric"), size, 3);
-    fusion.cost = ReadMatIfValid(map_path("cost_maps", name, "geometric"), size, 1);
+    DepthNormalMap maps = ReadMaps(pass_files(name, "geometric"), size);
+    fusion.depth = std::move(maps.depth);
+    fusion.normal = std::move(maps.normal);
+    fusion.cost = std::move(maps.cost);
     fusion.color = cv::imread((workspace / "images" / name).string(), cv::IMREAD_COLOR);
     if (fusion.color.size() != size)
       throw IoError(workspace / "images" / name, "undistorted image unreadable");
