@@ -29,6 +29,9 @@ struct ServeArgs {
   int workers = 4;
   double read_timeout_s = 30;
   bool tls = false;
+  bool live_dense = false;
+  double live_dense_interval_s = 10;
+  int dense_max_image_size = 1600;
   std::string features = "sift";
   std::string smtp_url, smtp_from = "piazza@localhost", smtp_user;
   fs::path smtp_password_file;
@@ -63,6 +66,9 @@ int Serve(const ServeArgs& args) {
   options.max_upload_bytes = static_cast<size_t>(args.max_upload_mb * 1024 * 1024);
   options.public_url = args.public_url;
   options.runtime.streaming.features.type = *FeatureTypeFromName(args.features);  // Checked.
+  options.live_dense = args.live_dense;
+  options.live_dense_interval_s = args.live_dense_interval_s;
+  options.dense.max_image_size = args.dense_max_image_size;
   options.smtp.url = args.smtp_url;
   options.smtp.from = args.smtp_from;
   options.smtp.user = args.smtp_user;
@@ -162,6 +168,20 @@ void RegisterHubCommands(CLI::App& app) {
       ->add_option("--smtp-password-file", serve->smtp_password_file,
                    "File whose first line is the SMTP password")
       ->check(CLI::ExistingFile);
+  command->add_flag("--live-dense", serve->live_dense,
+                    "Densify each job in the background while frames arrive, at low priority: "
+                    "views whose poses have settled get depth maps, the cloud is republished "
+                    "as it grows");
+  command
+      ->add_option("--live-dense-interval", serve->live_dense_interval_s,
+                   "Seconds between two live densification rounds, at least")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 3600.0));
+  command
+      ->add_option("--dense-max-image-size", serve->dense_max_image_size,
+                   "Longer side of the images depth maps are computed on, pixels")
+      ->capture_default_str()
+      ->check(CLI::Range(64, 16384));
   command->add_flag("--tls", serve->tls,
                     "Serve HTTPS with a self-signed certificate kept in DATA/tls (made on first "
                     "start; its fingerprint is printed)");

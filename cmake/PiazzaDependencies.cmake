@@ -22,7 +22,7 @@ find_package(Qt6 6.4 REQUIRED COMPONENTS Core Gui Widgets OpenGL OpenGLWidgets T
 # Only the VTK modules Piazza renders with are named; never ${VTK_LIBRARIES}, which holds
 # VTK::GUISupportQt, a Qt5 widget on Debian.
 set(PIAZZA_VTK_COMPONENTS CommonCore CommonDataModel CommonColor FiltersSources
-    InteractionStyle InteractionWidgets RenderingCore RenderingOpenGL2 RenderingFreeType RenderingAnnotation IOImage)
+    InteractionStyle InteractionWidgets RenderingCore RenderingOpenGL2 RenderingFreeType RenderingAnnotation IOImage IOPLY FiltersCore)
 find_package(VTK 9.1 REQUIRED COMPONENTS ${PIAZZA_VTK_COMPONENTS})
 set(PIAZZA_VTK_TARGETS "")
 foreach(_component IN LISTS PIAZZA_VTK_COMPONENTS)

@@ -271,6 +271,10 @@ paths:
     parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
     post:
       summary: Start densifying the job's current model in the background
+      description: >-
+        Maps of views that have not moved since an earlier run are reused. With
+        `piazza serve --live-dense` densification runs by itself as frames arrive; this then
+        asks the background loop for a round (202).
       responses:
         "202": {description: Started, content: {application/json: {schema: {$ref: "#/components/schemas/DenseStatus"}}}}
         "403": {$ref: "#/components/responses/Forbidden"}
@@ -316,7 +320,7 @@ paths:
   /api/v1/jobs/{job}/events:
     parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
     get:
-      summary: WebSocket of the job's events (device_joined, frame_received, frames_registered, model_updated)
+      summary: WebSocket of the job's events (device_joined, frame_received, frames_registered, model_updated, dense_progress, dense_finished, dense_failed; see docs/protocol.md)
       responses:
         "101": {description: Switching protocols}
         "401": {$ref: "#/components/responses/Unauthorized"}

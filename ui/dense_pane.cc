@@ -10,6 +10,13 @@
 #include <vtkRenderer.h>
 #include <vtkUnsignedCharArray.h>
 
+#include <vtkEDLShading.h>
+#include <vtkOpenGLRenderer.h>
+#include <vtkPLYReader.h>
+#include <vtkPolyDataNormals.h>
+#include <vtkRenderStepsPass.h>
+#include <vtkRenderWindow.h>
+
 #include <vtkBoxRepresentation.h>
 #include <vtkBoxWidget2.h>
 #include <vtkCamera.h>
@@ -29,6 +36,7 @@
 #include <cmath>
 
 #include <algorithm>
+#include <stdexcept>
 #include <thread>
 #include <vector>
 
@@ -69,17 +77,22 @@ DensePane::DensePane(QWidget* parent) : VtkView(parent) {
   lod_actor_->GetProperty()->LightingOff();
   lod_actor_->VisibilityOff();
   renderer()->AddActor(lod_actor_);
+  mesh_actor_->VisibilityOff();
+  renderer()->AddActor(mesh_actor_);
 }
 
 void DensePane::SetInteracting(bool interacting) {
   const bool lighter = interacting && static_cast<vtkIdType>(num_points_) > kInteractivePoints;
-  actor_->SetVisibility(!lighter);
-  lod_actor_->SetVisibility(lighter);
+  actor_->SetVisibility(points_visible_ && !lighter);
+  lod_actor_->SetVisibility(points_visible_ && lighter);
 }
 
-DensePane::~DensePane() = default;
+DensePane::~DensePane() {
+  if (edl_) edl_->ReleaseGraphicsResources(renderWindow());
+}
 
 void DensePane::Load(const std::filesystem::path& path) {
+  source_ = path;
   loader_.Load(
       path,
       [this](std::shared_ptr<const PointCloud> cloud, const QString& title) {
@@ -89,6 +102,7 @@ void DensePane::Load(const std::filesystem::path& path) {
 }
 
 void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
+  source_.clear();
   SetCloud(std::make_shared<const PointCloud>(cloud), title);
 }
 
@@ -103,9 +117,43 @@ void DensePane::SetCloud(std::shared_ptr<const PointCloud> shown, const QString&
   points->SetNumberOfPoints(n);
   for (vtkIdType i = 0; i < n; ++i)
     points->SetPoint(i, cloud.points[static_cast<size_t>(i)].data());
-  base_colors_.resize(cloud.size());
-  if (cloud.HasColors()) {
-    base_colors_ = cloud.colors;
+  if (!ComputeBaseColors(coloring_)) {
+    coloring_ = DenseColoring::kNatural;
+    ComputeBaseColors(coloring_);
+  }
+  data_->SetPoints(points);
+  lod_data_->SetPoints(points);
+  num_points_ = cloud.size();
+  title_ = title;
+  ShowKept();
+  ResetCamera();
+  emit loaded(title_, static_cast<qulonglong>(num_points_));
+}
+
+bool DensePane::ComputeBaseColors(DenseColoring coloring) {
+  const PointCloud& cloud = *cloud_;
+  std::vector<Rgb> colors(cloud.size());
+  if (coloring == DenseColoring::kDevices) {
+    const ScalarField* devices = cloud.FindField("num_devices");
+    if (devices == nullptr) return false;
+    // One device: neutral grey; several: the sparse pane's shared-point colour, brighter
+    // with each further device.
+    const Rgb shared = SharedPointColor();
+    for (size_t i = 0; i < cloud.size(); ++i) {
+      const double n = devices->values[i];
+      if (n < 1.5) {
+        colors[i] = {150, 150, 150};
+      } else {
+        const double t = std::min(1.0, 0.6 + 0.2 * (n - 2.0));
+        for (int c = 0; c < 3; ++c) colors[i][c] = static_cast<uint8_t>(shared[c] * t);
+      }
+    }
+  } else if (coloring == DenseColoring::kConfidence) {
+    const ScalarField* confidence = cloud.FindField("confidence");
+    if (confidence == nullptr) return false;
+    for (size_t i = 0; i < cloud.size(); ++i) colors[i] = RampColor(confidence->values[i]);
+  } else if (cloud.HasColors()) {
+    colors = cloud.colors;
   } else {
     std::vector<float> values;
     if (!cloud.fields.empty()) {
@@ -116,16 +164,81 @@ void DensePane::SetCloud(std::shared_ptr<const PointCloud> shown, const QString&
     }
     const auto [low, high] = RobustRange(values);
     for (size_t i = 0; i < cloud.size(); ++i) {
-      base_colors_[i] = RampColor((values[i] - low) / (high - low));
+      colors[i] = RampColor((values[i] - low) / (high - low));
     }
   }
-  data_->SetPoints(points);
-  lod_data_->SetPoints(points);
-  num_points_ = cloud.size();
-  title_ = title;
-  ShowKept();
-  ResetCamera();
-  emit loaded(title_, static_cast<qulonglong>(num_points_));
+  base_colors_ = std::move(colors);
+  return true;
+}
+
+bool DensePane::SetColoring(DenseColoring coloring) {
+  if (cloud_ && !ComputeBaseColors(coloring)) return false;
+  coloring_ = coloring;
+  if (cloud_) ShowKept();
+  return true;
+}
+
+void DensePane::SetEyeDomeLighting(bool on) {
+  eye_dome_ = on;
+  auto* renderer_gl = vtkOpenGLRenderer::SafeDownCast(renderer());
+  if (renderer_gl == nullptr) return;
+  if (on && !edl_) {
+    vtkNew<vtkRenderStepsPass> steps;
+    edl_ = vtkSmartPointer<vtkEDLShading>::New();
+    edl_->SetDelegatePass(steps);
+    renderer_gl->SetPass(edl_);
+  } else if (!on && edl_) {
+    // The pass owns textures and framebuffers in the window's context: freed there.
+    edl_->ReleaseGraphicsResources(renderWindow());
+    renderer_gl->SetPass(nullptr);
+    edl_ = nullptr;
+  }
+  RequestRender();
+}
+
+void DensePane::SetPointsVisible(bool on) {
+  points_visible_ = on;
+  actor_->SetVisibility(on);
+  lod_actor_->SetVisibility(false);
+  RequestRender();
+}
+
+void DensePane::LoadMesh(const std::filesystem::path& path) {
+  if (path.empty()) {
+    mesh_actor_->VisibilityOff();
+    num_mesh_faces_ = 0;
+    RequestRender();
+    return;
+  }
+  if (!std::filesystem::exists(path)) throw std::runtime_error(path.string() + ": no such file");
+  vtkNew<vtkPLYReader> reader;
+  reader->SetFileName(path.string().c_str());
+  reader->Update();
+  vtkPolyData* mesh = reader->GetOutput();
+  if (mesh == nullptr || mesh->GetNumberOfPolys() == 0) {
+    throw std::runtime_error(path.string() + ": not a PLY mesh (no faces)");
+  }
+  vtkNew<vtkPolyDataNormals> normals;  // Smooth shading across faces.
+  normals->SetInputData(mesh);
+  normals->SplittingOff();
+  normals->ConsistencyOn();
+  normals->Update();
+  vtkNew<vtkPolyDataMapper> mapper;
+  mapper->SetInputConnection(normals->GetOutputPort());
+  // Vertex colours when the mesh has them (Piazza's do), else a light grey.
+  const bool colored = mesh->GetPointData()->GetScalars() != nullptr;
+  mapper->SetScalarVisibility(colored);
+  if (colored) mapper->SetColorModeToDirectScalars();
+  mesh_actor_->SetMapper(mapper);
+  mesh_actor_->GetProperty()->SetColor(0.82, 0.82, 0.80);
+  mesh_actor_->GetProperty()->SetInterpolationToPhong();
+  mesh_actor_->GetProperty()->SetSpecular(0.15);
+  mesh_actor_->GetProperty()->SetSpecularPower(20.0);
+  mesh_actor_->GetProperty()->LightingOn();
+  mesh_actor_->VisibilityOn();
+  num_mesh_faces_ = static_cast<size_t>(mesh->GetNumberOfPolys());
+  if (num_points_ == 0) ResetCamera();
+  RequestRender();
 }
 
 const Indices& DensePane::Kept() const {

@@ -1,10 +1,15 @@
 #pragma once
 // The Dense pane: any cloud, PLY, LAS or text (a dense result, a reference survey). Points
 // keep their RGB colours; a cloud without colours is coloured by its first scalar field (a
-// deviation map), else by elevation, on a ramp over the 2nd to 98th percentile. Loading
-// runs on a worker thread; the cloud appears when it is read (the latest request wins).
+// deviation map), else by elevation, on a ramp over the 2nd to 98th percentile. A dense
+// cloud of Piazza's can instead be coloured by how many devices saw each point or by its
+// photometric confidence. Eye-dome lighting (VTK's EDL pass: darkens each point by how far
+// its neighbours on screen lie in front of it) makes surfaces read in 3D without normals.
+// A mesh (PLY) is drawn shaded with smooth vertex normals. Loading runs on a worker
+// thread; the cloud appears when it is read (the latest request wins).
 
 #include <vtkNew.h>
+#include <vtkSmartPointer.h>
 
 #include <QPolygon>
 #include <QRect>
@@ -25,9 +30,16 @@ class QRubberBand;
 class vtkActor;
 class vtkBoxRepresentation;
 class vtkBoxWidget2;
+class vtkEDLShading;
 class vtkPolyData;
 
 namespace piazza::ui {
+
+enum class DenseColoring {
+  kNatural,     // RGB, else the first scalar field, else elevation.
+  kDevices,     // Number of devices that saw the point (field num_devices).
+  kConfidence,  // Photometric confidence (field confidence), on a ramp over [0, 1].
+};
 
 class DensePane : public VtkView {
   Q_OBJECT
@@ -38,10 +50,22 @@ class DensePane : public VtkView {
 
   // Reads the file on a worker thread; emits loaded() or failed().
   void Load(const std::filesystem::path& path);
+  // The file last given to Load() (empty after SetCloud from memory).
+  const std::filesystem::path& source() const { return source_; }
   // Shows a cloud already in memory (GUI thread); its edit history starts afresh.
   void SetCloud(const PointCloud& cloud, const QString& title);
   void SetCloud(std::shared_ptr<const PointCloud> cloud, const QString& title);
   size_t NumPoints() const { return num_points_; }
+  // False (and the colours unchanged) when the cloud lacks the field the colouring needs.
+  bool SetColoring(DenseColoring coloring);
+  DenseColoring coloring() const { return coloring_; }
+  void SetEyeDomeLighting(bool on);
+  bool eye_dome_lighting() const { return eye_dome_; }
+  // Reads a PLY mesh (GUI thread; throws std::runtime_error naming the file) and shows it
+  // shaded; an empty path removes the mesh.
+  void LoadMesh(const std::filesystem::path& path);
+  size_t NumMeshFaces() const { return num_mesh_faces_; }
+  void SetPointsVisible(bool on);
   const QString& title() const { return title_; }
   // The cloud as loaded (null before), and the points the edits keep of it.
   const PointCloud* cloud() const { return cloud_.get(); }
@@ -98,12 +122,21 @@ class DensePane : public VtkView {
 
  private:
   void ShowKept();  // Rebuilds the drawn vertices and colours from the edit state.
+  // base_colors_ from the cloud and the colouring; false when the field is missing.
+  bool ComputeBaseColors(DenseColoring coloring);
 
   vtkNew<vtkPolyData> data_;
   vtkNew<vtkActor> actor_;
   vtkNew<vtkPolyData> lod_data_;  // Every k-th point, drawn while dragging.
   vtkNew<vtkActor> lod_actor_;
   size_t num_points_ = 0;
+  std::filesystem::path source_;
+  DenseColoring coloring_ = DenseColoring::kNatural;
+  bool eye_dome_ = false;
+  vtkSmartPointer<vtkEDLShading> edl_;
+  bool points_visible_ = true;
+  vtkNew<vtkActor> mesh_actor_;
+  size_t num_mesh_faces_ = 0;
   QString title_;
   std::shared_ptr<const PointCloud> cloud_;
   std::unique_ptr<CloudEdit> edit_;

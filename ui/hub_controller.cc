@@ -87,6 +87,7 @@ void HubController::Open() {
       EnsureDirectory(data_dir_);
       hub::HubOptions options;
       options.data_dir = data_dir_;
+      options.live_dense = live_dense_;
       auto hub = std::make_unique<hub::Hub>(options);
       {
         std::lock_guard lock(opened_mutex_);
@@ -438,6 +439,20 @@ int HubController::DensifyFolder(const fs::path& model, const std::vector<fs::pa
       });
 }
 
+void HubController::SetLiveDense(bool on) {
+  live_dense_ = on;
+  if (hub_) hub_->SetLiveDense(on);
+}
+
+fs::path HubController::DenseCloud(hub::row_t job_id) const {
+  if (!hub_) return {};
+  try {
+    return hub_->DenseCloud(account_.user, job_id).first;
+  } catch (const hub::HubError&) {
+    return {};  // No cloud yet.
+  }
+}
+
 int HubController::DensifyJob(hub::row_t job_id) {
   if (!hub_) throw std::runtime_error("no data folder open");
   hub::Hub* hub = hub_.get();
@@ -445,6 +460,11 @@ int HubController::DensifyJob(hub::row_t job_id) {
   return StartTask("Densify job " + QString::number(job_id), [this, hub, user, job_id](int id,
                                                                                        Task& task) {
     hub->StartDense(user, job_id);
+    if (hub->LiveDense()) {
+      // Live mode: the request wakes the background loop; its cloud comes as an event.
+      ReportProgress(id, 1, 1, "live round requested");
+      return;
+    }
     for (;;) {
       if (task.cancel.IsCancelled()) {
         hub->CancelDense(user, job_id);

@@ -7,6 +7,7 @@
 #include <QObject>
 #include <QString>
 
+#include <atomic>
 #include <filesystem>
 #include <functional>
 #include <map>
@@ -93,6 +94,11 @@ class HubController : public QObject {
   // The job's current model densified by the embedded hub (as POST /jobs/{id}/dense), its
   // progress followed in a task; Cancel stops the hub's run. Emits densified when done.
   int DensifyJob(hub::row_t job_id);
+  // Live densification of the jobs (piazza serve --live-dense); kept for a hub opened later.
+  void SetLiveDense(bool on);
+  bool live_dense() const { return live_dense_; }
+  // The job's latest dense cloud, or empty when it has none.
+  std::filesystem::path DenseCloud(hub::row_t job_id) const;
   // Any other long work of the window (cleanup filters, exports) as a task with a progress
   // row and a Cancel button; `work` runs on the task's thread.
   int RunTask(const QString& title, std::function<void(const Progress&)> work);
@@ -144,6 +150,7 @@ class HubController : public QObject {
   mutable std::mutex tasks_mutex_;
   std::map<int, std::unique_ptr<Task>> tasks_;
   int next_task_ = 1;
+  std::atomic<bool> live_dense_{false};  // Read by the opener thread.
 };
 
 }  // namespace piazza::ui

@@ -3,6 +3,7 @@
 #include <spdlog/sinks/base_sink.h>
 
 #include <QAction>
+#include <QActionGroup>
 #include <QApplication>
 #include <QCheckBox>
 #include <QCloseEvent>
@@ -295,6 +296,47 @@ void MainWindow::BuildActions() {
 
   QMenu* dense_menu = menuBar()->addMenu("&Dense");
   dense_menu->addAction("&Densify", QKeySequence("Ctrl+D"), this, [this] { Densify(); });
+  live_dense_action_ = dense_menu->addAction("&Live densification while phones capture");
+  live_dense_action_->setObjectName("liveDense");
+  live_dense_action_->setCheckable(true);
+  live_dense_action_->setToolTip(
+      "Depth maps of frames whose poses have settled are computed in the background at low "
+      "priority; the job's dense cloud is republished as it grows");
+  connect(live_dense_action_, &QAction::toggled, this, [this](bool on) {
+    controller_->SetLiveDense(on);
+    AppendLog(on ? "Live densification on" : "Live densification off");
+  });
+  dense_menu->addAction("Open &mesh...", this, [this] {
+    const QString mesh =
+        QFileDialog::getOpenFileName(this, "Open a mesh", "", "PLY meshes (*.ply)");
+    if (!mesh.isEmpty()) OpenMesh(mesh.toStdString());
+  });
+  dense_menu->addSeparator();
+  auto* coloring = new QActionGroup(this);
+  const std::pair<const char*, DenseColoring> colorings[] = {
+      {"Colour by &RGB", DenseColoring::kNatural},
+      {"Colour by number of de&vices", DenseColoring::kDevices},
+      {"Colour by &confidence", DenseColoring::kConfidence}};
+  for (const auto& [label, mode] : colorings) {
+    QAction* action = dense_menu->addAction(label);
+    action->setCheckable(true);
+    action->setChecked(mode == DenseColoring::kNatural);
+    coloring->addAction(action);
+    connect(action, &QAction::triggered, this, [this, mode = mode] {
+      if (!dense_->SetColoring(mode)) {
+        ShowError("Colouring", "This cloud has no such field (Piazza's dense clouds have).");
+      }
+    });
+  }
+  QAction* edl = dense_menu->addAction("&Eye-dome lighting");
+  edl->setObjectName("eyeDomeLighting");
+  edl->setCheckable(true);
+  connect(edl, &QAction::toggled, this, [this](bool on) { dense_->SetEyeDomeLighting(on); });
+  edl->setChecked(true);  // Surfaces read in 3D from the start.
+  QAction* points = dense_menu->addAction("Show &points");
+  points->setCheckable(true);
+  points->setChecked(true);
+  connect(points, &QAction::toggled, this, [this](bool on) { dense_->SetPointsVisible(on); });
 
   QMenu* inspect = menuBar()->addMenu("&Compare");
   inspect->addAction("&Align a cloud to a reference...", this, &MainWindow::AlignDialog);
@@ -529,6 +571,15 @@ void MainWindow::OnHubEvent(qint64 job, const QString& type, const QString& /*js
   }
   if (job != current_job_) return;
   if (type == hub::event_type::kModelUpdated) sparse_->SetSnapshot(controller_->Snapshot(job));
+  if (type == hub::event_type::kDenseFinished) {
+    // The job's cloud grew (live densification): shown when the pane is empty or shows the
+    // previous one unedited; never over other work.
+    const std::filesystem::path cloud = controller_->DenseCloud(job);
+    if (!cloud.empty() &&
+        (dense_->NumPoints() == 0 || (dense_->source() == cloud && !dense_->CanUndo()))) {
+      dense_->Load(cloud);
+    }
+  }
   if (!devices_timer_->isActive()) devices_timer_->start();
 }
 
@@ -631,6 +682,21 @@ bool MainWindow::OpenModelFolder(const fs::path& dir) {
 }
 
 void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }
+
+bool MainWindow::OpenMesh(const std::filesystem::path& path) {
+  try {
+    dense_->LoadMesh(path);
+  } catch (const std::exception& error) {
+    ShowError("Cannot open the mesh", error.what());
+    return false;
+  }
+  tabs_->setCurrentWidget(dense_);
+  statusBar()->showMessage(QString("Mesh %1: %2 faces")
+                               .arg(QString::fromStdString(path.filename().string()))
+                               .arg(dense_->NumMeshFaces()),
+                           10000);
+  return true;
+}
 
 int MainWindow::Densify() {
   try {

@@ -71,6 +71,9 @@ class MainWindow : public QMainWindow {
   // folder (its images under FOLDER/images or FOLDER; the workspace in FOLDER/dense). The
   // Dense pane shows the cloud when it is done. Returns the task id, or 0 with nothing open.
   int Densify();
+  // Dense > Open mesh: a PLY mesh shown shaded in the Dense pane; false (with a message) when
+  // it cannot be read.
+  bool OpenMesh(const std::filesystem::path& path);
   // Shows an M3C2 result (as `piazza compare` writes it) in the Deviation pane.
   void OpenDeviationMap(const std::filesystem::path& file);
   // Alignment pairs picked so far (cloud point, reference point), complete pairs only.
@@ -147,6 +150,7 @@ class MainWindow : public QMainWindow {
   QVBoxLayout* tasks_layout_ = nullptr;
   QComboBox* coloring_ = nullptr;
   QLabel* model_status_ = nullptr;
+  QAction* live_dense_action_ = nullptr;
   QAction* start_action_ = nullptr;
   QAction* stop_action_ = nullptr;
   QTimer* devices_timer_ = nullptr;

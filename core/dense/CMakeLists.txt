@@ -3,6 +3,7 @@ piazza_add_library(piazza_dense
   SOURCES
     densify.cc
     fusion.cc
+    map_reuse.cc
     mesh.cc
     patch_match.cc
     undistortion.cc
@@ -19,4 +20,5 @@ piazza_add_library(piazza_dense
     pcl_common
     opencv_imgproc
     opencv_imgcodecs
+    nlohmann_json::nlohmann_json
 )

@@ -3,11 +3,14 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include <algorithm>
 #include <cstring>
 #include <map>
+#include <set>
 #include <sstream>
 
 #include "core/compare/cloud_io.h"
+#include "core/dense/map_reuse.h"
 #include "core/dense/undistortion.h"
 #include "core/scene/colmap_io.h"
 #include "core/scene/dense_map_io.h"
@@ -74,9 +77,9 @@ struct MapFiles {
 
 // True when all three are on disk, whole and of the view's size.
 bool HasMaps(const MapFiles& files, cv::Size size) {
-  return !ReadMatIfValid(files.depth, size, 1).empty() &&
-         !ReadMatIfValid(files.normal, size, 3).empty() &&
-         !ReadMatIfValid(files.cost, size, 1).empty();
+  return IsWholeDenseMap(files.depth, size.width, size.height, 1) &&
+         IsWholeDenseMap(files.normal, size.width, size.height, 3) &&
+         IsWholeDenseMap(files.cost, size.width, size.height, 1);
 }
 
 DepthNormalMap ReadMaps(const MapFiles& files, cv::Size size) {
@@ -112,13 +115,17 @@ struct ViewState {
   }
 };
 
-std::string Signature(const Reconstruction& model, const std::vector<ViewState>& views,
-                      const DenseOptions& options) {
+// Stamp of the options every map depends on: a change of any recomputes them all.
+std::string OptionsStamp(const DenseOptions& options) {
   std::ostringstream out;
   out.precision(17);
   const PatchMatchOptions& p = options.patch_match;
-  out << "piazza-dense 1\n"
+  const ViewSelectionOptions& s = options.selection;
+  out << "piazza-dense 2\n"
       << "max_image_size " << options.max_image_size << "\n"
+      << "selection " << s.max_source_views << " " << s.min_shared_points << " "
+      << s.min_triangulation_deg << " " << s.ideal_triangulation_deg << " " << s.min_depth_points
+      << " " << s.depth_margin << "\n"
       << "patch_match " << p.window_radius << " " << p.window_step << " " << p.sigma_spatial << " "
       << p.sigma_color << " " << p.num_iterations << " " << p.num_fine_iterations << " "
       << p.num_geometric_iterations << " " << p.coarse_max_size << " " << p.good_cost << " "
@@ -126,16 +133,32 @@ std::string Signature(const Reconstruction& model, const std::vector<ViewState>&
       << p.perturbation << " " << p.geom_weight << " " << p.geom_max_error << "\n"
       << "filter " << options.filter.max_cost << " " << options.filter.min_consistent_views << " "
       << options.filter.max_reprojection_px << " " << options.filter.max_relative_depth << "\n";
-  for (const ViewState& view : views) {
-    const Rigid3d& pose = view.image->cam_from_world;
-    out << view.image->name << " " << pose.rotation.coeffs().transpose() << " "
-        << pose.translation.transpose();
-    for (const double param : view.camera->params) out << " " << param;
-    out << " |";
-    for (const image_t source : view.selection.sources) out << " " << model.GetImage(source).name;
-    out << " " << view.selection.depth_min << " " << view.selection.depth_max << "\n";
+  return Stamp(out.str());
+}
+
+// Keeps only sources that get a depth map themselves (the geometric pass reads theirs); a
+// view left without a source gets none either, which may in turn remove it elsewhere.
+void KeepUsableSources(std::vector<ViewSelection>* selections) {
+  for (bool changed = true; changed;) {
+    changed = false;
+    std::set<image_t> usable;
+    for (const ViewSelection& selection : *selections) {
+      if (selection.usable) usable.insert(selection.image_id);
+    }
+    for (ViewSelection& selection : *selections) {
+      if (!selection.usable) continue;
+      for (size_t i = selection.sources.size(); i-- > 0;) {
+        if (usable.count(selection.sources[i])) continue;
+        selection.sources.erase(selection.sources.begin() + static_cast<long>(i));
+        selection.scores.erase(selection.scores.begin() + static_cast<long>(i));
+      }
+      if (selection.sources.empty()) {
+        selection.usable = false;
+        selection.reason = "none of its source views gets a depth map";
+        changed = true;
+      }
+    }
   }
-  return out.str();
 }
 
 }  // namespace
@@ -154,11 +177,51 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   PZ_CHECK(options.Check());
   Timer timer;
   DenseSummary summary;
-  const Reconstruction model = UndistortReconstruction(input, options.max_image_size);
-  summary.num_views = model.Images().size();
+  const fs::path stereo = workspace / "stereo";
+  EnsureDirectory(stereo);
+  const fs::path records_path = stereo / "piazza-views.json";
+  ViewRecords records = ReadViewRecords(records_path);
+  const std::string options_stamp = OptionsStamp(options);
+  if (records.options != options_stamp) {
+    for (const char* sub : {"depth_maps", "normal_maps", "cost_maps", "raw"}) {
+      fs::remove_all(stereo / sub);
+    }
+    fs::remove(stereo / "piazza-dense.txt");  // What earlier versions kept instead.
+    records = ViewRecords();
+    records.options = options_stamp;
+  }
+
+  // Where every registered view is now; in live mode a view that has moved since the last
+  // run (or is new) waits for the next one.
+  Reconstruction settled = input;
+  std::map<std::string, ViewGeometry> current;
+  for (const auto& [id, image] : input.Images()) {
+    if (!image.registered) continue;
+    ++summary.num_views;
+    const Camera& camera = input.GetCamera(image.camera_id);
+    const double scale =
+        static_cast<double>(UndistortedCamera(camera, options.max_image_size).width) /
+        static_cast<double>(camera.width);
+    const ViewGeometry geometry = GeometryOf(input, image, scale);
+    ViewRecord& record = records.views[image.name];
+    if (options.only_settled &&
+        !(record.seen && PixelShift(*record.seen, geometry) <= options.reuse_tolerance_px)) {
+      settled.GetImage(id).registered = false;
+      ++summary.num_unsettled;
+    }
+    record.seen = geometry;
+    current[image.name] = geometry;
+  }
+  WriteViewRecords(records_path, records);  // What was seen counts even if this run fails.
+
+  const Reconstruction model = UndistortReconstruction(settled, options.max_image_size);
   if (model.Images().size() < 2) {
-    throw CheckError("dense matching needs at least 2 registered views; the model has " +
-                     std::to_string(model.Images().size()));
+    throw CheckError(
+        "dense matching needs at least 2 registered views; the model has " +
+        std::to_string(model.Images().size()) +
+        (summary.num_unsettled > 0
+             ? " whose poses have settled (" + std::to_string(summary.num_unsettled) + " moved)"
+             : std::string()));
   }
   // Undistort every view (the images are needed whole: each is a source for others).
   std::vector<ViewState> views;
@@ -202,9 +265,29 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   progress.EndStage();
   WriteColmapModel(model, workspace / "sparse", ModelFormat::kBinary);
 
-  const std::vector<ViewSelection> selections = SelectViews(model, options.selection);
-  for (const ViewSelection& selection : selections)
+  std::vector<ViewSelection> selections = SelectViews(model, options.selection);
+  KeepUsableSources(&selections);
+  std::map<std::string, image_t> usable_by_name;
+  for (const ViewSelection& selection : selections) {
+    if (selection.usable)
+      usable_by_name[model.GetImage(selection.image_id).name] = selection.image_id;
+  }
+  for (ViewSelection& selection : selections) {
+    // A full list of sources the maps on disk were computed with stays while all of them
+    // are still there: a slightly better source is not worth recomputing the view.
+    const ViewRecord& record = records.views[model.GetImage(selection.image_id).name];
+    if (selection.usable &&
+        static_cast<int>(record.sources.size()) == options.selection.max_source_views &&
+        std::all_of(record.sources.begin(), record.sources.end(),
+                    [&](const std::string& name) { return usable_by_name.count(name) > 0; })) {
+      selection.sources.clear();
+      for (const std::string& name : record.sources) {
+        selection.sources.push_back(usable_by_name.at(name));
+      }
+      selection.scores.assign(selection.sources.size(), 0.0);
+    }
     views[index_of.at(selection.image_id)].selection = selection;
+  }
   {
     std::string patch_match_cfg, fusion_cfg;
     for (const ViewState& view : views) {
@@ -219,19 +302,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
       patch_match_cfg += "\n";
       fusion_cfg += view.image->name + "\n";
     }
-    EnsureDirectory(workspace / "stereo");
-    WriteFileAtomic(workspace / "stereo" / "patch-match.cfg", patch_match_cfg);
-    WriteFileAtomic(workspace / "stereo" / "fusion.cfg", fusion_cfg);
-  }
-  const fs::path stereo = workspace / "stereo";
-  const fs::path signature_path = stereo / "piazza-dense.txt";
-  const std::string signature = Signature(model, views, options);
-  const bool reuse = fs::exists(signature_path) && ReadFileToString(signature_path) == signature;
-  if (!reuse) {
-    for (const char* sub : {"depth_maps", "normal_maps", "cost_maps", "raw"}) {
-      fs::remove_all(stereo / sub);
-    }
-    WriteFileAtomic(signature_path, signature);
+    WriteFileAtomic(stereo / "patch-match.cfg", patch_match_cfg);
+    WriteFileAtomic(stereo / "fusion.cfg", fusion_cfg);
   }
   auto map_path = [&](const char* kind, const std::string& name, const char* pass) {
     return stereo / kind / (name + "." + pass + ".bin");
@@ -270,17 +342,69 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     if (view.selection.usable) usable.push_back(&view);
   }
 
+  // Anchors: a view keeps the geometry its maps were computed with while it has moved less
+  // than the tolerance from it. Then the stamps each pass's maps must carry to be reused.
+  for (ViewState* view : usable) {
+    ViewRecord& record = records.views[view->image->name];
+    const ViewGeometry& now = current.at(view->image->name);
+    if (!record.anchor || PixelShift(*record.anchor, now) > options.reuse_tolerance_px) {
+      record.anchor = now;
+    }
+  }
+  std::map<const ViewState*, std::string> photometric_stamp, raw_stamp, filtered_stamp;
+  for (ViewState* view : usable) {
+    std::string text = options_stamp + "\n" + view->image->name + "\n" +
+                       GeometryText(*records.views[view->image->name].anchor) + "\n";
+    for (const ViewState* source : sources_of(*view)) {
+      text += source->image->name + "\n" +
+              GeometryText(*records.views[source->image->name].anchor) + "\n";
+    }
+    photometric_stamp[view] = Stamp(text);
+  }
+  auto chain = [&](std::map<const ViewState*, std::string>& from,
+                   std::map<const ViewState*, std::string>* to) {
+    for (ViewState* view : usable) {
+      std::string text = from.at(view);
+      for (const ViewState* source : sources_of(*view)) text += " " + from.at(source);
+      (*to)[view] = Stamp(text);
+    }
+  };
+  chain(photometric_stamp, &raw_stamp);
+  chain(raw_stamp, &filtered_stamp);
+  // True when the view's maps of a pass must be computed; its stamp is then cleared on disk
+  // first, so a map that is half replaced is never taken for the old one.
+  auto must_compute = [&](std::string ViewRecord::*field, const ViewState* view,
+                          const std::string& stamp, const MapFiles& files) {
+    ViewRecord& record = records.views[view->image->name];
+    if (record.*field == stamp && HasMaps(files, view->gray.size())) return false;
+    if (!(record.*field).empty()) {
+      record.*field = "";
+      WriteViewRecords(records_path, records);
+    }
+    return true;
+  };
+  auto computed = [&](std::string ViewRecord::*field, const ViewState* view,
+                      const std::string& stamp) {
+    ViewRecord& record = records.views[view->image->name];
+    record.*field = stamp;
+    record.sources.clear();
+    for (const ViewState* source : sources_of(*view)) record.sources.push_back(source->image->name);
+    WriteViewRecords(records_path, records);
+  };
+
   // Photometric pass.
   progress.BeginStage("photometric depth maps", usable.size());
   for (ViewState* view : usable) {
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
-    const cv::Size size = view->gray.size();
-    if (!HasMaps(pass_files(name, "photometric"), size)) {
+    const std::string& stamp = photometric_stamp.at(view);
+    if (must_compute(&ViewRecord::photometric, view, stamp, pass_files(name, "photometric"))) {
       const DepthNormalMap map = EstimateDepthMap(
           view->Stereo(), stereo_sources(*view), static_cast<float>(view->selection.depth_min),
           static_cast<float>(view->selection.depth_max), options.patch_match, progress);
       WriteMaps(pass_files(name, "photometric"), map);
+      computed(&ViewRecord::photometric, view, stamp);
+      ++summary.num_photometric_computed;
     }
     progress.Advance();
   }
@@ -293,7 +417,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
-    if (!HasMaps(pass_files(name, "geometric"), size) && !HasMaps(raw_files(name), size)) {
+    const std::string& stamp = raw_stamp.at(view);
+    if (must_compute(&ViewRecord::raw, view, stamp, raw_files(name))) {
       const std::vector<StereoView> sources = stereo_sources(*view, "depth_maps", "photometric");
       DepthNormalMap initial;
       initial.depth = ReadMat(map_path("depth_maps", name, "photometric"), size, 1);
@@ -302,6 +427,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
           view->Stereo(), sources, initial, static_cast<float>(view->selection.depth_min),
           static_cast<float>(view->selection.depth_max), options.patch_match, progress);
       WriteMaps(raw_files(name), map);
+      computed(&ViewRecord::raw, view, stamp);
+      ++summary.num_geometric_computed;
     }
     progress.Advance();
   }
@@ -314,8 +441,9 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
     const MapFiles final_files = pass_files(name, "geometric");
+    const std::string& stamp = filtered_stamp.at(view);
     cv::Mat final_depth;
-    if (HasMaps(final_files, size)) {
+    if (!must_compute(&ViewRecord::filtered, view, stamp, final_files)) {
       final_depth = ReadMat(final_files.depth, size, 1);
       ++summary.num_reused;
     } else {
@@ -323,6 +451,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
       const std::vector<StereoView> sources = stereo_sources(*view, "raw", "depth");
       FilterDepthMap(&map, view->Stereo(), sources, options.filter);
       WriteMaps(final_files, map);
+      computed(&ViewRecord::filtered, view, stamp);
+      ++summary.num_filtered_computed;
       final_depth = map.depth;
     }
     valid_sum += static_cast<double>(cv::countNonZero(final_depth > 0)) /
@@ -332,7 +462,6 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   progress.EndStage();
   summary.num_depth_maps = usable.size();
   summary.mean_valid_fraction = usable.empty() ? 0.0 : valid_sum / usable.size();
-
   // Fusion over each view's sources and the views that use it as a source.
   std::vector<FusionView> fusion_views;
   std::map<image_t, int> fusion_index;

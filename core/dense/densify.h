@@ -10,8 +10,9 @@
 //   stereo/depth_maps/NAME.photometric.bin, NAME.geometric.bin
 //   stereo/normal_maps/NAME.photometric.bin, NAME.geometric.bin
 // plus Piazza's own stereo/cost_maps/ (photometric cost per pixel), stereo/raw/ (geometric
-// maps before filtering) and stereo/piazza-dense.txt (what the maps were computed from:
-// a rerun with the same model and options reuses every finished map, any change recomputes).
+// maps before filtering) and stereo/piazza-views.json (what each map was computed from: a
+// rerun recomputes only the maps of views that moved, or whose sources moved, by more than
+// a pixel; see map_reuse.h).
 
 #include <filesystem>
 #include <functional>
@@ -32,15 +33,25 @@ struct DenseOptions {
   PatchMatchOptions patch_match;
   DepthFilterOptions filter;
   FusionOptions fusion;
+  // A view's maps are kept while it and its sources have moved less than this from the
+  // geometry the maps were computed with (dense-image pixels; see map_reuse.h).
+  double reuse_tolerance_px = 1.0;
+  // Live mode: a view that is new or has moved more than the tolerance since the last run
+  // waits for a later one, so maps are spent on poses that have settled.
+  bool only_settled = false;
   bool Check() const {
-    return selection.Check() && patch_match.Check() && filter.Check() && fusion.Check();
+    return reuse_tolerance_px >= 0 && selection.Check() && patch_match.Check() && filter.Check() &&
+           fusion.Check();
   }
 };
 
 struct DenseSummary {
-  size_t num_views = 0;              // Registered views of the model.
-  size_t num_depth_maps = 0;         // Views that got a depth map.
-  size_t num_reused = 0;             // Of those, maps a previous run had finished.
+  size_t num_views = 0;       // Registered views of the model.
+  size_t num_depth_maps = 0;  // Views that got a depth map.
+  size_t num_reused = 0;      // Of those, maps a previous run had finished.
+  size_t num_unsettled = 0;   // Views left out because they moved (only_settled).
+  // Maps computed by this run, per pass (the rest were reused).
+  size_t num_photometric_computed = 0, num_geometric_computed = 0, num_filtered_computed = 0;
   std::vector<std::string> skipped;  // "NAME: reason" for views without a depth map.
   size_t num_points = 0;             // In the fused cloud.
   double mean_valid_fraction = 0.0;  // Pixels kept after filtering, mean over maps.

@@ -3,6 +3,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <cctype>
+#include <tuple>
 
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -30,6 +31,7 @@ bool IsValidClientId(const std::string& id) {
 Hub::Hub(HubOptions options)
     : options_(std::move(options)),
       store_((EnsureDirectory(options_.data_dir), options_.data_dir)) {
+  live_dense_ = options_.live_dense;
   if (!options_.start_runtimes) return;
   for (const Job& job : store_.AllJobs()) {
     try {
@@ -68,10 +70,12 @@ LocalAccount Hub::EnsureLocalAccount() {
 }
 
 void Hub::Stop() {
+  std::map<row_t, std::unique_ptr<DenseJob>> dense;
   {
     std::lock_guard lock(dense_mutex_);
-    dense_.clear();  // Cancels runs going on; finished maps stay for the next run.
+    dense.swap(dense_);
   }
+  dense.clear();  // Cancels runs going on (outside the lock: a live round may need a model).
   std::lock_guard lock(runtimes_mutex_);
   for (auto& [id, runtime] : runtimes_) runtime->Stop();
 }
@@ -88,6 +92,7 @@ JobRuntime& Hub::RuntimeFor(const Job& job) {
         std::make_unique<JobRuntime>(store_, events_, job, JobDir(job.id), options_.runtime);
     runtime->Start();  // Only a started runtime goes into the map.
     found = runtimes_.emplace(job.id, std::move(runtime)).first;
+    if (live_dense_) StartLiveDense(job.id);
   }
   return *found->second;
 }
@@ -356,17 +361,17 @@ DenseJob& Hub::DenseFor(row_t job_id) {
   return *dense;
 }
 
-DenseStatus Hub::StartDense(const User& user, row_t job_id) {
-  OpenJob(user, job_id);
+DenseInput Hub::DenseInputOf(row_t job_id) {
   JobRuntime* runtime = Runtime(job_id);
   if (!runtime) throw HubError(ErrorKind::kNotFound, "reconstruction is not running");
   const auto snapshot = runtime->Snapshot();
   if (!snapshot || snapshot->cameras.empty()) {
     throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) + " has no model yet");
   }
-  auto [model, version] = runtime->CopyModel();
+  DenseInput input;
+  std::tie(input.model, input.version) = runtime->CopyModel();
   size_t registered = 0;
-  for (const auto& [id, image] : model.Images()) registered += image.registered ? 1 : 0;
+  for (const auto& [id, image] : input.model.Images()) registered += image.registered ? 1 : 0;
   if (registered < 2) {
     throw HubError(ErrorKind::kUnprocessable,
                    "densification needs a model with at least 2 registered frames; job " +
@@ -377,10 +382,41 @@ DenseStatus Hub::StartDense(const User& user, row_t job_id) {
   for (const FrameRecord& frame : store_.Frames(job_id)) {
     files[EngineImageName(frame)] = job_dir / frame.file;
   }
-  DenseFor(job_id).Start(std::move(model), version, [files = std::move(files)](const Image& image) {
+  input.locate = [files = std::move(files)](const Image& image) {
     const auto found = files.find(image.name);
     return found == files.end() ? std::filesystem::path(image.name) : found->second;
-  });
+  };
+  return input;
+}
+
+void Hub::StartLiveDense(row_t job_id) {
+  DenseFor(job_id).StartLive([this, job_id] { return DenseInputOf(job_id); },
+                             options_.live_dense_interval_s);
+}
+
+void Hub::SetLiveDense(bool on) {
+  live_dense_ = on;
+  std::vector<row_t> running;
+  {
+    std::lock_guard lock(runtimes_mutex_);
+    for (const auto& [id, runtime] : runtimes_) running.push_back(id);
+  }
+  for (const row_t job_id : running) {
+    if (on) {
+      StartLiveDense(job_id);
+    } else {
+      DenseFor(job_id).StopLive();
+    }
+  }
+  spdlog::info("live densification {}", on ? "on" : "off");
+}
+
+bool Hub::LiveDense() const { return live_dense_; }
+
+DenseStatus Hub::StartDense(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  DenseInput input = DenseInputOf(job_id);
+  DenseFor(job_id).Start(std::move(input.model), input.version, std::move(input.locate));
   return DenseFor(job_id).Status();
 }
 

@@ -4,6 +4,7 @@
 // exports. net/ maps HTTP requests onto these calls; `piazza user add` and `piazza export`
 // call them offline. Expected failures throw HubError (see errors.h). Thread-safe.
 
+#include <atomic>
 #include <filesystem>
 #include <map>
 #include <memory>
@@ -31,7 +32,9 @@ struct HubOptions {
   std::string public_url;  // Base of invitation links, e.g. "http://192.168.1.10:8080".
   SmtpOptions smtp;        // Invitations are mailed when set; the link is returned either way.
   RuntimeOptions runtime;
-  dense::DenseOptions dense;   // For POST /jobs/{id}/dense.
+  dense::DenseOptions dense;            // For POST /jobs/{id}/dense.
+  bool live_dense = false;              // Densify every job's model in the background as it grows.
+  double live_dense_interval_s = 10.0;  // At least this long between two live rounds.
   bool start_runtimes = true;  // false: offline use (user add, export) without reconstruction.
 };
 
@@ -118,6 +121,9 @@ class Hub {
   DenseStatus StartDense(const User& user, row_t job_id);
   DenseStatus DenseStatusOf(const User& user, row_t job_id);
   void CancelDense(const User& user, row_t job_id);
+  // Live densification of every running job (see HubOptions::live_dense), on or off.
+  void SetLiveDense(bool on);
+  bool LiveDense() const;
   // The latest finished cloud (PLY) and its model version; kNotFound when there is none.
   std::pair<std::filesystem::path, uint64_t> DenseCloud(const User& user, row_t job_id);
 
@@ -125,6 +131,9 @@ class Hub {
 
  private:
   DenseJob& DenseFor(row_t job_id);
+  // The job's current model for densification; HubError as for StartDense.
+  DenseInput DenseInputOf(row_t job_id);
+  void StartLiveDense(row_t job_id);
   JobRuntime& RuntimeFor(const Job& job);
 
   HubOptions options_;
@@ -134,6 +143,7 @@ class Hub {
   std::map<row_t, std::unique_ptr<JobRuntime>> runtimes_;
   std::mutex dense_mutex_;
   std::map<row_t, std::unique_ptr<DenseJob>> dense_;
+  std::atomic<bool> live_dense_{false};
 };
 
 // True for a client frame id the hub accepts: [A-Za-z0-9._-], 1 to 128 characters.

@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <fstream>
 #include <string>
 
 #include "core/util/check.h"
@@ -57,6 +58,22 @@ DenseMap ReadDenseMap(const std::filesystem::path& path) {
     if (!std::isfinite(value)) throw IoError(path, "dense map holds a non-finite value");
   }
   return map;
+}
+
+bool IsWholeDenseMap(const std::filesystem::path& path, int width, int height, int channels) {
+  const std::string expected_header =
+      std::to_string(width) + "&" + std::to_string(height) + "&" + std::to_string(channels) + "&";
+  std::error_code error;
+  const uintmax_t size = std::filesystem::file_size(path, error);
+  if (error || size != expected_header.size() + sizeof(float) * static_cast<uintmax_t>(width) *
+                                                    static_cast<uintmax_t>(height) *
+                                                    static_cast<uintmax_t>(channels)) {
+    return false;
+  }
+  std::ifstream in(path, std::ios::binary);
+  std::string header(expected_header.size(), '\0');
+  return in.read(header.data(), static_cast<std::streamsize>(header.size())) &&
+         header == expected_header;
 }
 
 }  // namespace piazza

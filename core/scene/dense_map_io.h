@@ -30,5 +30,8 @@ void WriteDenseMap(const std::filesystem::path& path, const DenseMap& map);
 // Throws IoError naming the file for a bad header, a size of more than 2^28 values, a data
 // size that does not match the header, or a non-finite value.
 DenseMap ReadDenseMap(const std::filesystem::path& path);
+// True when `path` holds a map of this size whose data is all there (header and file size
+// only, not the values: cheap enough to ask for every map of a workspace).
+bool IsWholeDenseMap(const std::filesystem::path& path, int width, int height, int channels);
 
 }  // namespace piazza

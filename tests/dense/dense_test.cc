@@ -2,7 +2,10 @@
 // depth maps against the renderer's true depth, the fused cloud against the true surface,
 // reruns, cancellation and bad input.
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 #include <unistd.h>
+
+#include <csignal>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -10,7 +13,10 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <map>
 #include <numeric>
+#include <set>
+#include <sstream>
 
 #include "core/compare/cloud_io.h"
 #include "core/compare/spatial_index.h"
@@ -475,6 +481,158 @@ TEST(DenseTest, CancelStopsAndKeepsFinishedMaps) {
     if (entry.path().string().ends_with(".photometric.bin")) ++finished;
   }
   EXPECT_GE(finished, 2u);
+  fs::remove_all(dir);
+}
+
+// The source lists of stereo/patch-match.cfg, by reference view.
+std::map<std::string, std::vector<std::string>> ReadSources(const fs::path& workspace) {
+  std::map<std::string, std::vector<std::string>> sources;
+  std::istringstream in(ReadFileToString(workspace / "stereo" / "patch-match.cfg"));
+  std::string name, list;
+  while (std::getline(in, name) && std::getline(in, list)) {
+    std::vector<std::string>& names = sources[name];
+    std::istringstream items(list);
+    std::string item;
+    while (std::getline(items, item, ','))
+      names.push_back(item.substr(item.find_first_not_of(' ')));
+  }
+  return sources;
+}
+
+// The views whose maps of the next pass depend on `changed`: those and their users.
+std::set<std::string> WithUsers(const std::map<std::string, std::vector<std::string>>& sources,
+                                const std::set<std::string>& changed) {
+  std::set<std::string> result = changed;
+  for (const auto& [view, list] : sources) {
+    for (const std::string& source : list) {
+      if (changed.count(source)) result.insert(view);
+    }
+  }
+  return result;
+}
+
+void Rotate(Image* image, double degrees) {
+  image->cam_from_world.rotation =
+      Eigen::Quaterniond(Eigen::AngleAxisd(degrees * M_PI / 180.0, Eigen::Vector3d::UnitY())) *
+      image->cam_from_world.rotation;
+}
+
+// A rerun on a model where one view moved by 2 degrees and the others by far less than a
+// pixel recomputes that view and the views that use it, pass by pass, and nothing else; a
+// third run recomputes nothing; in live mode a view that moved waits for the next run.
+TEST(DenseTest, RerunRecomputesOnlyTheMapsAMovedViewAffects) {
+  const fs::path dir = TempDir("reuse");
+  DenseScene scene = MakeDenseScene(dir, 1, 10, 0.25);
+  dense::DenseOptions options;
+  options.selection.max_source_views = 3;
+  const fs::path workspace = dir / "ws";
+  const dense::DenseSummary first = dense::Densify(scene.truth, scene.images, workspace, options);
+  ASSERT_GE(first.num_depth_maps, 8u);
+  EXPECT_EQ(first.num_photometric_computed, first.num_depth_maps);
+  EXPECT_EQ(first.num_filtered_computed, first.num_depth_maps);
+  const auto sources_before = ReadSources(workspace);
+
+  Reconstruction moved = scene.truth;
+  std::vector<image_t> ids;
+  for (const auto& [id, image] : moved.Images()) ids.push_back(id);
+  const image_t target = ids[ids.size() / 2];
+  for (const image_t id : ids) Rotate(&moved.GetImage(id), id == target ? 2.0 : 1e-6);
+  const std::string target_name = moved.GetImage(target).name;
+  const dense::DenseSummary second = dense::Densify(moved, scene.images, workspace, options);
+  const auto sources_after = ReadSources(workspace);
+  ASSERT_EQ(second.num_depth_maps, first.num_depth_maps);
+  // Expected: the moved view, the views with it as a source, and any whose list changed;
+  // then each pass adds the views that use one recomputed in the pass before.
+  std::set<std::string> photometric = WithUsers(sources_after, {target_name});
+  for (const auto& [view, list] : sources_after) {
+    if (sources_before.count(view) == 0 || sources_before.at(view) != list)
+      photometric.insert(view);
+  }
+  const std::set<std::string> raw = WithUsers(sources_after, photometric);
+  const std::set<std::string> filtered = WithUsers(sources_after, raw);
+  std::printf("moved 1 of %zu views: recomputed %zu photometric, %zu geometric, %zu filtered\n",
+              second.num_depth_maps, second.num_photometric_computed, second.num_geometric_computed,
+              second.num_filtered_computed);
+  EXPECT_EQ(second.num_photometric_computed, photometric.size());
+  EXPECT_EQ(second.num_geometric_computed, raw.size());
+  EXPECT_EQ(second.num_filtered_computed, filtered.size());
+  EXPECT_LT(second.num_photometric_computed, second.num_depth_maps);  // Something was kept.
+  EXPECT_GT(second.num_points, 0u);
+
+  const dense::DenseSummary third = dense::Densify(moved, scene.images, workspace, options);
+  EXPECT_EQ(
+      third.num_photometric_computed + third.num_geometric_computed + third.num_filtered_computed,
+      0u);
+  EXPECT_EQ(third.num_reused, third.num_depth_maps);
+  EXPECT_EQ(third.num_points, second.num_points);
+
+  // Live mode: the view that moved again sits this run out, then joins.
+  options.only_settled = true;
+  Rotate(&moved.GetImage(target), -2.0);
+  const dense::DenseSummary waiting = dense::Densify(moved, scene.images, workspace, options);
+  EXPECT_EQ(waiting.num_unsettled, 1u);
+  EXPECT_EQ(waiting.num_depth_maps, first.num_depth_maps - 1);
+  EXPECT_EQ(ReadSources(workspace).count(target_name), 0u);
+  const dense::DenseSummary joined = dense::Densify(moved, scene.images, workspace, options);
+  EXPECT_EQ(joined.num_unsettled, 0u);
+  EXPECT_EQ(joined.num_depth_maps, first.num_depth_maps);
+  fs::remove_all(dir);
+}
+
+// A disk that fills up (here: a file size limit, so writes fail with EFBIG as with ENOSPC)
+// while the cloud is written: a clear error naming the file, no partial dense.ply and no
+// temporary file left behind; a map write fails the same way.
+TEST(DenseTest, AFullDiskIsAClearErrorAndLeavesNoPartialFile) {
+  const fs::path dir = TempDir("full");
+  DenseScene scene = MakeDenseScene(dir, 1, 4, 0.25);
+  dense::DenseOptions options;
+  const fs::path workspace = dir / "ws";
+  const dense::DenseSummary summary = dense::Densify(scene.truth, scene.images, workspace, options);
+  const uintmax_t cloud_bytes = fs::file_size(summary.cloud);
+  fs::remove(summary.cloud);
+  uintmax_t largest_other = 0;  // The rerun rewrites the images and the sparse model.
+  for (const auto& entry : fs::recursive_directory_iterator(workspace)) {
+    if (entry.is_regular_file() && entry.path().string().find("_maps") == std::string::npos &&
+        entry.path().string().find("/raw/") == std::string::npos) {
+      largest_other = std::max(largest_other, entry.file_size());
+    }
+  }
+  const uintmax_t limit = cloud_bytes / 2;
+  ASSERT_GT(limit, largest_other) << "the cloud is too small for this test";
+
+  rlimit saved{};
+  ASSERT_EQ(::getrlimit(RLIMIT_FSIZE, &saved), 0);
+  const auto previous_handler = std::signal(SIGXFSZ, SIG_IGN);
+  rlimit limited = saved;
+  limited.rlim_cur = static_cast<rlim_t>(limit);
+  ASSERT_EQ(::setrlimit(RLIMIT_FSIZE, &limited), 0);
+  std::string cloud_error, map_error;
+  try {
+    dense::Densify(scene.truth, scene.images, workspace, options);
+  } catch (const IoError& error) {
+    cloud_error = error.what();
+  }
+  try {
+    WriteDenseMap(dir / "big.bin", DenseMap(1024, static_cast<int>(limit / 4096) + 8, 1));
+  } catch (const IoError& error) {
+    map_error = error.what();
+  }
+  ::setrlimit(RLIMIT_FSIZE, &saved);
+  std::signal(SIGXFSZ, previous_handler);
+
+  EXPECT_NE(cloud_error.find("dense.ply"), std::string::npos) << cloud_error;
+  EXPECT_NE(cloud_error.find("too large"), std::string::npos) << cloud_error;  // EFBIG.
+  EXPECT_FALSE(fs::exists(summary.cloud));
+  EXPECT_NE(map_error.find("big.bin"), std::string::npos) << map_error;
+  EXPECT_FALSE(fs::exists(dir / "big.bin"));
+  for (const auto& entry : fs::recursive_directory_iterator(dir)) {
+    EXPECT_EQ(entry.path().filename().string().find(".tmp"), std::string::npos)
+        << "left behind: " << entry.path();
+  }
+  // With room again the same call finishes, reusing every map.
+  const dense::DenseSummary again = dense::Densify(scene.truth, scene.images, workspace, options);
+  EXPECT_EQ(again.num_reused, again.num_depth_maps);
+  EXPECT_EQ(again.num_points, summary.num_points);
   fs::remove_all(dir);
 }
 

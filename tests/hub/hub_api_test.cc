@@ -49,6 +49,7 @@ class HubApiTest : public ::testing::Test {
     options.data_dir = dir_;
     options.max_upload_bytes = 1u << 20;
     options.public_url = "http://hub.example:8080";
+    Configure(options);
     hub_ = std::make_unique<hub::Hub>(options);
     for (const char* name : {"alice", "bob", "carol"}) {
       hub_->AddUser(name, std::string(name) + "-password", std::string(name) + "@example.org");
@@ -68,6 +69,8 @@ class HubApiTest : public ::testing::Test {
     hub_->Stop();
     std::filesystem::remove_all(dir_);
   }
+
+  virtual void Configure(hub::HubOptions&) {}
 
   net::HubClient Client() { return net::HubClient(server_->url(), 10.0); }
 
@@ -400,6 +403,87 @@ TEST_F(HubApiTest, DensifiesTheJobsModelAndServesTheCloud) {
   net::HubClient bob = LoggedIn("bob");
   EXPECT_EQ(bob.Get(base + "/dense").status, 403);
   EXPECT_EQ(bob.PostJson(base + "/dense", json::object()).status, 403);
+}
+
+// `piazza serve --live-dense`: while frames arrive the cloud is republished as it grows,
+// and a round after more frames recomputes only part of the maps.
+class HubLiveDenseTest : public HubApiTest {
+ protected:
+  void Configure(hub::HubOptions& options) override {
+    options.live_dense = true;
+    options.live_dense_interval_s = 1.0;
+    options.dense.max_image_size = 320;
+  }
+};
+
+TEST_F(HubLiveDenseTest, TheCloudIsRepublishedAsFramesArrive) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "live");
+  std::mutex mutex;
+  std::condition_variable changed;
+  std::vector<json> finished;
+  const uint64_t subscription = hub_->events().Subscribe(job, [&](const hub::HubEvent& event) {
+    if (event.type != hub::event_type::kDenseFinished) return;
+    std::lock_guard lock(mutex);
+    finished.push_back(event.data);
+    changed.notify_all();
+  });
+  synthetic::SyntheticOptions options;
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 14;
+  options.phones.arc_degrees = 80;
+  synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const synthetic::Renderer renderer(dataset.scene);
+  Camera camera = dataset.phones[0].camera;
+  camera.width /= 2;
+  camera.height /= 2;
+  for (const int i : {0, 1, 2}) camera.params[i] /= 2;
+  const int64_t session = StartSession(alice, job, "D");
+  const auto upload = [&](int first, int last) {
+    for (int i = first; i < last; ++i) {
+      const cv::Mat image = renderer.Render(camera, dataset.phones[0].cams_from_world[i]).image;
+      std::vector<uchar> jpeg;
+      cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 95});
+      const json meta = {{"frame_id", "f" + std::to_string(i)},
+                         {"session", session},
+                         {"capture_time", 0.5 * i},
+                         {"focal_px", camera.params[0]}};
+      ASSERT_EQ(Upload(alice, job, meta, std::string(jpeg.begin(), jpeg.end())).status, 201);
+    }
+  };
+  // Waits for a published cloud of at least `views` depth maps; returns it.
+  const auto wait_for = [&](size_t views) {
+    std::unique_lock lock(mutex);
+    json found;
+    changed.wait_for(lock, std::chrono::seconds(240), [&] {
+      for (const json& event : finished) {
+        if (event["views"].get<size_t>() >= views) found = event;
+      }
+      return !found.is_null();
+    });
+    return found;
+  };
+  upload(0, 7);
+  const json first = wait_for(5);
+  ASSERT_FALSE(first.is_null()) << "no live cloud from the first 7 frames";
+  EXPECT_TRUE(first["live"].get<bool>());
+  EXPECT_GT(first["points"].get<size_t>(), 500u);
+  upload(7, 14);
+  const json later = wait_for(12);
+  ASSERT_FALSE(later.is_null()) << "the live cloud did not grow to the next frames";
+  hub_->events().Unsubscribe(subscription);
+  std::printf(
+      "live dense: %zu views -> %zu points, then %zu views (%zu maps computed) -> %zu "
+      "points; %zu clouds published\n",
+      first["views"].get<size_t>(), first["points"].get<size_t>(), later["views"].get<size_t>(),
+      later["computed"].get<size_t>(), later["points"].get<size_t>(), finished.size());
+  EXPECT_GT(later["version"].get<uint64_t>(), first["version"].get<uint64_t>());
+  EXPECT_GT(later["points"].get<size_t>(), first["points"].get<size_t>());
+  // The cloud on GET /dense is the latest one published.
+  const auto cloud = alice.Get("/api/v1/jobs/" + std::to_string(job) + "/dense");
+  ASSERT_EQ(cloud.status, 200);
+  WriteFileAtomic(dir_ / "live.ply", cloud.body);
+  EXPECT_GE(ReadPly(dir_ / "live.ply").size(), later["points"].get<size_t>());
 }
 
 TEST_F(HubApiTest, AClientThatStallsIsDisconnected) {

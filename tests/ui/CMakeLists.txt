@@ -32,7 +32,7 @@ set_tests_properties(render.widget-hidpi PROPERTIES LABELS render TIMEOUT 300
 
 piazza_add_executable(piazza_gui_test
   SOURCES gui_test.cc
-  LIBS piazza_ui piazza_hub piazza_synthetic Qt6::Widgets Qt6::Test)
+  LIBS piazza_ui piazza_hub piazza_dense piazza_synthetic Qt6::Widgets Qt6::Test)
 set_target_properties(piazza_gui_test PROPERTIES AUTOMOC ON)
 add_test(NAME gui.main_window COMMAND ${PIAZZA_XVFB} $<TARGET_FILE:piazza_gui_test>)
 set_tests_properties(gui.main_window PROPERTIES LABELS gui TIMEOUT 600

@@ -23,6 +23,7 @@
 #include "core/compare/cloud_io.h"
 #include "core/compare/m3c2.h"
 #include "core/compare/workflows.h"
+#include "core/dense/mesh.h"
 #include "core/scene/colmap_io.h"
 #include "core/synthetic/dataset.h"
 #include "ui/dense_pane.h"
@@ -350,6 +351,147 @@ class GuiTest : public QObject {
     QVERIFY(fs::is_regular_file(output / "report.json"));
     QTRY_VERIFY_WITH_TIMEOUT(window.sparse().NumCameras() >= 12, 10000);
     QCOMPARE(window.current_job(), piazza::hub::row_t{0});
+  }
+
+  // The Dense pane's colourings (devices, confidence), eye-dome lighting and a shaded mesh.
+  void denseColoringLightingAndMesh() {
+    // A wave, its left half seen by one device and its right half by three, confidence
+    // rising from left to right.
+    piazza::PointCloud cloud;
+    piazza::ScalarField devices{"num_devices", {}}, confidence{"confidence", {}};
+    for (int i = 0; i < 400; ++i) {
+      for (int j = 0; j < 300; ++j) {
+        const double x = i * 0.01, y = j * 0.01;
+        cloud.points.emplace_back(x, y, 0.3 * std::sin(2 * x) * std::cos(3 * y));
+        cloud.colors.push_back({200, 180, 160});
+        devices.values.push_back(i < 200 ? 1.0 : 3.0);
+        confidence.values.push_back(i / 399.0);
+      }
+    }
+    cloud.fields = {devices, confidence};
+    piazza::ui::DensePane pane;
+    pane.resize(640, 480);
+    pane.SetCloud(cloud, "wave");
+    pane.renderer()->GetActiveCamera()->SetPosition(2, 1.5, 8);
+    pane.renderer()->GetActiveCamera()->SetFocalPoint(2, 1.5, 0);
+    pane.renderer()->GetActiveCamera()->SetViewUp(0, 1, 0);
+    pane.renderer()->ResetCamera();
+    const QSize size(640, 480);
+    const auto count = [](const QImage& image, piazza::ui::Rgb rgb, int tolerance) {
+      int n = 0;
+      for (int y = 0; y < image.height(); ++y) {
+        for (int x = 0; x < image.width(); ++x) {
+          const QColor c = image.pixelColor(x, y);
+          n += std::abs(c.red() - rgb[0]) <= tolerance &&
+               std::abs(c.green() - rgb[1]) <= tolerance &&
+               std::abs(c.blue() - rgb[2]) <= tolerance;
+        }
+      }
+      return n;
+    };
+    const QImage natural = pane.RenderImage(size);
+    QVERIFY(count(natural, {200, 180, 160}, 2) > 20000);
+    QVERIFY(pane.SetColoring(piazza::ui::DenseColoring::kDevices));
+    const QImage by_devices = pane.RenderImage(size);
+    const piazza::ui::Rgb shared = piazza::ui::SharedPointColor();
+    const piazza::ui::Rgb three = {static_cast<uint8_t>(shared[0] * 0.8),
+                                   static_cast<uint8_t>(shared[1] * 0.8),
+                                   static_cast<uint8_t>(shared[2] * 0.8)};
+    const int single = count(by_devices, {150, 150, 150}, 2);
+    const int several = count(by_devices, three, 2);
+    std::printf("by devices: %d single-device, %d three-device pixels\n", single, several);
+    QVERIFY(single > 10000 && several > 10000);
+    QVERIFY(std::abs(single - several) < (single + several) / 3);  // Half and half.
+    QVERIFY(pane.SetColoring(piazza::ui::DenseColoring::kConfidence));
+    const QImage by_confidence = pane.RenderImage(size);
+    QVERIFY(count(by_confidence, piazza::ui::RampColor(0.0), 8) > 500);
+    QVERIFY(count(by_confidence, piazza::ui::RampColor(1.0), 8) > 500);
+    // A cloud without the fields keeps its colours and says so.
+    piazza::PointCloud plain;
+    plain.points = cloud.points;
+    pane.SetCloud(plain, "plain");
+    QVERIFY(!pane.SetColoring(piazza::ui::DenseColoring::kDevices));
+
+    // Eye-dome lighting shades the same points by depth discontinuity: most drawn pixels
+    // change, none vanish.
+    pane.SetCloud(cloud, "wave");
+    pane.SetColoring(piazza::ui::DenseColoring::kNatural);
+    pane.renderer()->GetActiveCamera()->SetPosition(6, -3, 3);
+    pane.renderer()->GetActiveCamera()->SetViewUp(0, 0, 1);
+    pane.renderer()->ResetCamera();
+    pane.SetPointsVisible(false);
+    const QImage empty = pane.RenderImage(size);  // The background gradient alone.
+    pane.SetPointsVisible(true);
+    const QImage flat = pane.RenderImage(size);
+    pane.SetEyeDomeLighting(true);
+    const QImage edl = pane.RenderImage(size);
+    pane.SetEyeDomeLighting(false);
+    int drawn_flat = 0, drawn_edl = 0, darker = 0;
+    for (int y = 0; y < flat.height(); ++y) {
+      for (int x = 0; x < flat.width(); ++x) {
+        const QColor a = flat.pixelColor(x, y), b = edl.pixelColor(x, y);
+        const QColor background = empty.pixelColor(x, y);
+        drawn_flat += a != background;
+        drawn_edl += b != background;
+        darker += a != background && qGray(b.rgb()) + 20 < qGray(a.rgb());
+      }
+    }
+    std::printf("eye-dome lighting: %d -> %d drawn pixels, %d darkened\n", drawn_flat, drawn_edl,
+                darker);
+    QVERIFY(drawn_flat > 20000 && drawn_flat < 250000);
+    QVERIFY(drawn_edl > drawn_flat * 0.9);
+    QVERIFY(darker > drawn_flat / 2);  // Shaded by depth against the screen neighbours.
+
+    // A mesh of a sphere, written by Piazza's mesher's writer, drawn shaded: its pixels range
+    // from lit to dark.
+    piazza::dense::Mesh mesh;
+    const int rings = 40, segments = 80;
+    for (int r = 0; r <= rings; ++r) {
+      for (int k = 0; k < segments; ++k) {
+        const double theta = M_PI * r / rings, phi = 2 * M_PI * k / segments;
+        mesh.vertices.emplace_back(2 + std::sin(theta) * std::cos(phi),
+                                   1.5 + std::sin(theta) * std::sin(phi), std::cos(theta));
+      }
+    }
+    for (int r = 0; r < rings; ++r) {
+      for (int k = 0; k < segments; ++k) {
+        const int a = r * segments + k, b = r * segments + (k + 1) % segments;
+        mesh.faces.push_back({a, a + segments, b});
+        mesh.faces.push_back({b, a + segments, b + segments});
+      }
+    }
+    const fs::path mesh_path = fs::path(dir_.path().toStdString()) / "sphere.ply";
+    piazza::dense::WriteMeshPly(mesh_path, mesh);
+    pane.LoadMesh(mesh_path);
+    QCOMPARE(pane.NumMeshFaces(), mesh.faces.size());
+    pane.SetPointsVisible(false);
+    pane.renderer()->GetActiveCamera()->SetPosition(2, 1.5, 8);
+    pane.renderer()->GetActiveCamera()->SetFocalPoint(2, 1.5, 0);
+    pane.renderer()->GetActiveCamera()->SetViewUp(0, 1, 0);
+    pane.renderer()->ResetCamera();
+    const QImage shaded = pane.RenderImage(size);
+    if (qEnvironmentVariableIsSet("PIAZZA_GUI_TEST_IMAGES")) {
+      const QString out = qEnvironmentVariable("PIAZZA_GUI_TEST_IMAGES");
+      by_devices.save(out + "/devices.png");
+      flat.save(out + "/flat.png");
+      edl.save(out + "/edl.png");
+      shaded.save(out + "/mesh.png");
+    }
+    int darkest = 255, brightest = 0, covered = 0;
+    for (int y = 0; y < shaded.height(); ++y) {
+      for (int x = 0; x < shaded.width(); ++x) {
+        const QColor c = shaded.pixelColor(x, y);
+        if (c == empty.pixelColor(x, y)) continue;
+        ++covered;
+        darkest = std::min(darkest, qGray(c.rgb()));
+        brightest = std::max(brightest, qGray(c.rgb()));
+      }
+    }
+    std::printf("mesh: %d pixels, grey %d..%d\n", covered, darkest, brightest);
+    QVERIFY(covered > 30000 && covered < 120000);  // The disc: pi * 133^2 = 55600 pixels.
+    QVERIFY(brightest - darkest > 80);
+    QVERIFY_THROWS_EXCEPTION(std::runtime_error,
+                             pane.LoadMesh(mesh_path.parent_path() / "none.ply"));
   }
 
   // Dense > Densify on an opened reconstruction folder: `piazza dense` runs as a task and
