@@ -4,6 +4,7 @@
 #include <unistd.h>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 
 #include "app/commands.h"
@@ -25,6 +26,7 @@ struct ServeArgs {
   bool open_registration = false;
   std::string public_url;
   double max_upload_mb = 32;
+  double max_image_mp = 50;
   int threads = 2;
   int workers = 4;
   double read_timeout_s = 30;
@@ -64,6 +66,10 @@ int Serve(const ServeArgs& args) {
   options.data_dir = args.data;
   options.open_registration = args.open_registration;
   options.max_upload_bytes = static_cast<size_t>(args.max_upload_mb * 1024 * 1024);
+  options.max_image_pixels = static_cast<size_t>(args.max_image_mp * 1e6);
+  // OpenCV refuses to decode more than this anywhere in the process (engine, dense), not only
+  // at upload; read once, before the first decode.
+  ::setenv("OPENCV_IO_MAX_IMAGE_PIXELS", std::to_string(options.max_image_pixels).c_str(), 0);
   options.public_url = args.public_url;
   options.runtime.streaming.features.type = *FeatureTypeFromName(args.features);  // Checked.
   options.live_dense = args.live_dense;
@@ -144,6 +150,11 @@ void RegisterHubCommands(CLI::App& app) {
   command->add_option("--max-upload-mb", serve->max_upload_mb, "Largest frame upload, MiB")
       ->capture_default_str()
       ->check(CLI::Range(0.1, 1024.0));
+  command
+      ->add_option("--max-image-mp", serve->max_image_mp,
+                   "Largest frame, megapixels, as its header claims (refused before decoding)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 1000.0));
   command->add_option("--threads", serve->threads, "Network threads")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));

@@ -29,6 +29,7 @@ components:
         done: {type: integer}
         total: {type: integer}
         error: {type: string}
+        live: {type: boolean, description: Live densification is on for the job}
     Error:
       type: object
       required: [error]
@@ -281,6 +282,11 @@ paths:
         "404": {description: The job has no model yet}
         "409": {description: A run is going on}
         "422": {description: Fewer than two registered frames}
+    delete:
+      summary: Cancel the densification going on (maps already finished stay for the next run)
+      responses:
+        "202": {description: Cancelled or nothing running, content: {application/json: {schema: {$ref: "#/components/schemas/DenseStatus"}}}}
+        "403": {$ref: "#/components/responses/Forbidden"}
     get:
       summary: The latest finished dense cloud
       responses:

@@ -57,9 +57,12 @@ json FrameToJson(const hub::FrameRecord& frame) {
           {"sha256", frame.sha256}};
 }
 
-std::string BearerToken(const HttpRequest& request, const Target& target) {
+// The Authorization header's token; `?token=` only where a browser cannot set a header (the
+// WebSocket upgrade): anywhere else a token in the URL ends up in logs and histories.
+std::string BearerToken(const HttpRequest& request, const Target& target, bool websocket) {
   const std::string header = request.Header("authorization");
   if (header.rfind("Bearer ", 0) == 0) return header.substr(7);
+  if (!websocket) return {};
   const auto query = target.query.find("token");
   return query == target.query.end() ? std::string() : query->second;
 }
@@ -82,12 +85,15 @@ int StatusFor(hub::ErrorKind kind) {
       return 413;
     case hub::ErrorKind::kUnprocessable:
       return 422;
+    case hub::ErrorKind::kTooManyRequests:
+      return 429;
   }
   return 500;
 }
 
-hub::User ApiRouter::Authenticate(const HttpRequest& request, const Target& target) {
-  return hub_.Authenticate(BearerToken(request, target));
+hub::User ApiRouter::Authenticate(const HttpRequest& request, const Target& target,
+                                  bool websocket) {
+  return hub_.Authenticate(BearerToken(request, target, websocket));
 }
 
 bool ApiRouter::IsSlow(const HttpRequest& request) {
@@ -122,6 +128,12 @@ HttpResponse ApiRouter::Route(const HttpRequest& request) {
   const Target target = ParseTarget(request.target);
   const std::vector<std::string> segments = target.Segments();
   const std::string& method = request.method;
+  if (method != "GET" && method != "POST" && method != "DELETE") {  // Before any token check.
+    HttpResponse refusal =
+        Error(405, "method " + method + " is not served; use GET, POST or DELETE");
+    refusal.headers.emplace_back("Allow", "GET, POST, DELETE");
+    return refusal;
+  }
   if (segments.size() < 3 || segments[0] != "api" || segments[1] != "v1") {
     return Error(404, "no such resource: " + target.path + " (the API is under /api/v1)");
   }
@@ -144,7 +156,7 @@ HttpResponse ApiRouter::Route(const HttpRequest& request) {
   }
   const hub::User user = Authenticate(request, target);
   if (resource == "logout" && method == "POST") {
-    hub_.Logout(BearerToken(request, target));
+    hub_.Logout(BearerToken(request, target, false));
     return Json(200, {{"ok", true}});
   }
   if (resource == "devices" && segments.size() == 3 && method == "POST") {
@@ -287,7 +299,8 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
       json answer = {{"running", status.running},
                      {"has_cloud", status.has_cloud},
                      {"version", status.version},
-                     {"points", status.points}};
+                     {"points", status.points},
+                     {"live", status.live}};
       if (status.running) {
         answer["running_version"] = status.running_version;
         answer["stage"] = status.stage;
@@ -299,6 +312,10 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     };
     if (segments.size() == 5 && method == "POST") {
       return Json(202, status_json(hub_.StartDense(user, job_id)));
+    }
+    if (segments.size() == 5 && method == "DELETE") {  // Cancel; finished maps stay.
+      hub_.CancelDense(user, job_id);
+      return Json(202, status_json(hub_.DenseStatusOf(user, job_id)));
     }
     if (segments.size() == 6 && segments[5] == "status" && method == "GET") {
       return Json(200, status_json(hub_.DenseStatusOf(user, job_id)));
@@ -315,7 +332,9 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
           "attachment; filename=\"" + DownloadName(job.name) + "-dense.ply\"");
       return response;
     }
-    return Error(405, "use POST (start) or GET (the cloud) on /dense, GET on /dense/status");
+    return Error(405,
+                 "use POST (start), DELETE (cancel) or GET (the cloud) on /dense, GET on "
+                 "/dense/status");
   }
   if (sub == "invitations" && segments.size() == 5 && method == "POST") {
     const json body = ParseJsonObject(request.body);

@@ -24,9 +24,9 @@ class ApiRouter {
   // Requests that take long on purpose or by nature: log-in and registration (Argon2id),
   // exports, invitations (mail). The server gives them their own workers.
   static bool IsSlow(const HttpRequest& request);
-  // The user behind the request's token (Authorization: Bearer, or ?token=); throws
-  // HubError(kUnauthorized).
-  hub::User Authenticate(const HttpRequest& request, const Target& target);
+  // The user behind the request's token (Authorization: Bearer; `?token=` only when
+  // `websocket`: a browser cannot set headers on a WebSocket); throws HubError(kUnauthorized).
+  hub::User Authenticate(const HttpRequest& request, const Target& target, bool websocket = false);
   hub::Hub& hub() { return hub_; }
 
  private:

@@ -50,7 +50,38 @@ void CheckVector3(const json& value, const std::string& what) {
 
 }  // namespace
 
+void CheckJsonShape(std::string_view body) {
+  if (body.size() > kMaxJsonBytes) {
+    throw ParseError("the JSON is " + std::to_string(body.size()) + " bytes; at most " +
+                     std::to_string(kMaxJsonBytes) + " are accepted");
+  }
+  // One pass, no recursion: the depth of brackets outside strings.
+  int depth = 0;
+  bool in_string = false, escaped = false;
+  for (const char c : body) {
+    if (in_string) {
+      if (escaped) {
+        escaped = false;
+      } else if (c == '\\') {
+        escaped = true;
+      } else if (c == '"') {
+        in_string = false;
+      }
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > kMaxJsonDepth) {
+        throw ParseError("the JSON is nested deeper than " + std::to_string(kMaxJsonDepth) +
+                         " levels");
+      }
+    } else if (c == ']' || c == '}') {
+      --depth;
+    }
+  }
+}
+
 nlohmann::json ParseJsonObject(const std::string& body) {
+  CheckJsonShape(body);  // Parsing, printing and freeing a deep document recurse.
   json parsed = json::parse(body, nullptr, false);
   if (parsed.is_discarded()) throw ParseError("the body is not valid JSON");
   if (!parsed.is_object()) throw ParseError("the body must be a JSON object");

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "core/hub/frame_upload.h"
@@ -13,7 +14,14 @@
 
 namespace piazza::net {
 
-// Parses a JSON body into an object; throws ParseError for malformed JSON or a non-object.
+// Limits of every JSON document a client sends (bodies and the upload's metadata part).
+inline constexpr size_t kMaxJsonBytes = 1u << 20;
+inline constexpr int kMaxJsonDepth = 32;
+// Throws ParseError for a document over kMaxJsonBytes or nested deeper than kMaxJsonDepth
+// (checked without recursion, before anything parses it).
+void CheckJsonShape(std::string_view body);
+// Parses a JSON body into an object; throws ParseError for malformed JSON or a non-object,
+// and as CheckJsonShape.
 nlohmann::json ParseJsonObject(const std::string& body);
 // Parses an upload's multipart parts ("metadata": JSON, "image": the file) into a
 // FrameUpload. Throws ParseError naming the missing or malformed field.

@@ -300,8 +300,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       }
       HttpRequest upgrade;
       upgrade.headers["authorization"] = std::string(request[http::field::authorization]);
-      const hub::User user = state_.router.Authenticate(upgrade, target);
-      const hub::row_t job_id = std::stoll(segments[3]);
+      const hub::User user = state_.router.Authenticate(upgrade, target, /*websocket=*/true);
+      const std::string& id = segments[3];
+      if (id.empty() || id.size() > 18 || id.find_first_not_of("0123456789") != std::string::npos) {
+        throw hub::HubError(hub::ErrorKind::kBadRequest, "'" + id + "' is not a job id");
+      }
+      const hub::row_t job_id = std::stoll(id);
       state_.hub.OpenJob(user, job_id);
       Finish();
       std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, job_id, peer_)

@@ -610,6 +610,16 @@ void MainWindow::ShowJob(hub::row_t job_id) {
   sparse_->SetSnapshot(controller_->Snapshot(job_id));
   tabs_->setCurrentWidget(sparse_);
   RefreshDevices();
+  // The job's dense cloud, unless the pane holds other work (another file, or edits).
+  const fs::path cloud = controller_->DenseCloud(job_id);
+  const fs::path shown = dense_->source();
+  const bool shows_a_job_cloud =
+      !shown.empty() && shown.parent_path().filename() == "dense" &&
+      shown.parent_path().parent_path().parent_path() == controller_->data_dir() / "jobs";
+  if (!cloud.empty() && shown != cloud &&
+      (dense_->NumPoints() == 0 || (shows_a_job_cloud && !dense_->CanUndo()))) {
+    dense_->Load(cloud);
+  }
 }
 
 void MainWindow::RefreshDevices() {

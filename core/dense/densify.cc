@@ -344,12 +344,20 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
 
   // Anchors: a view keeps the geometry its maps were computed with while it has moved less
   // than the tolerance from it. Then the stamps each pass's maps must carry to be reused.
+  std::vector<double> moved;  // Shifts of the views that lose their anchor, pixels.
   for (ViewState* view : usable) {
     ViewRecord& record = records.views[view->image->name];
     const ViewGeometry& now = current.at(view->image->name);
-    if (!record.anchor || PixelShift(*record.anchor, now) > options.reuse_tolerance_px) {
+    const double shift = record.anchor ? PixelShift(*record.anchor, now) : -1.0;
+    if (!record.anchor || shift > options.reuse_tolerance_px) {
+      if (record.anchor) moved.push_back(shift);
       record.anchor = now;
     }
+  }
+  if (!moved.empty()) {
+    std::sort(moved.begin(), moved.end());
+    spdlog::info("dense: {} of {} views moved since their maps (median {:.2f} px, max {:.2f} px)",
+                 moved.size(), usable.size(), moved[moved.size() / 2], moved.back());
   }
   std::map<const ViewState*, std::string> photometric_stamp, raw_stamp, filtered_stamp;
   for (ViewState* view : usable) {

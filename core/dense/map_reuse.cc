@@ -1,7 +1,7 @@
 #include "core/dense/map_reuse.h"
 
-#include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
+#include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <cmath>
@@ -83,7 +83,8 @@ double PixelShift(const ViewGeometry& from, const ViewGeometry& to) {
       const Eigen::Vector2d pixel(fx * static_cast<double>(a.width),
                                   fy * static_cast<double>(a.height));
       const Eigen::Vector2d uv = a.CamFromImg(pixel);
-      const Eigen::Vector3d world = world_from_a * (Eigen::Vector3d(uv.x(), uv.y(), 1.0) * from.depth);
+      const Eigen::Vector3d world =
+          world_from_a * (Eigen::Vector3d(uv.x(), uv.y(), 1.0) * from.depth);
       const Eigen::Vector3d in_b = to.cam_from_world * world;
       if (!(in_b.z() > 1e-12)) return kInfinity;
       const Eigen::Vector2d moved = b.ImgFromCam(in_b.hnormalized());

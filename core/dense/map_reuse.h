@@ -48,9 +48,9 @@ ViewGeometry GeometryOf(const Reconstruction& model, const Image& image, double 
 double PixelShift(const ViewGeometry& from, const ViewGeometry& to);
 
 struct ViewRecord {
-  std::optional<ViewGeometry> seen;    // At the last run.
-  std::optional<ViewGeometry> anchor;  // The maps on disk were computed with this.
-  std::vector<std::string> sources;    // Names of the source views of those maps.
+  std::optional<ViewGeometry> seen;        // At the last run.
+  std::optional<ViewGeometry> anchor;      // The maps on disk were computed with this.
+  std::vector<std::string> sources;        // Names of the source views of those maps.
   std::string photometric, raw, filtered;  // Stamps of the maps on disk ("" = none).
 };
 

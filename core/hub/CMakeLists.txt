@@ -9,6 +9,7 @@ piazza_add_library(piazza_hub
     events.cc
     export.cc
     hub.cc
+    image_header.cc
     job_runtime.cc
     mailer.cc
     sqlite.cc

@@ -160,7 +160,9 @@ void DenseJob::Cancel() {
 
 DenseStatus DenseJob::Status() const {
   std::lock_guard lock(mutex_);
-  return status_;
+  DenseStatus status = status_;
+  status.live = live_thread_.joinable();
+  return status;
 }
 
 void DenseJob::Publish(const char* type, nlohmann::json data) {

@@ -34,6 +34,7 @@ struct DenseStatus {
   uint64_t version = 0;    // Model version of the finished cloud.
   size_t points = 0;       // In the finished cloud (0 when unknown after a restart).
   std::string error;       // Why the last run failed; empty after a success.
+  bool live = false;       // Live densification is on for the job.
 };
 
 // What a run densifies: a copy of the model, its version, where its images are.

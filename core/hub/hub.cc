@@ -3,20 +3,14 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <cctype>
+#include <chrono>
 #include <tuple>
 
+#include "core/hub/image_header.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 
 namespace piazza::hub {
-namespace {
-
-bool LooksLikeJpeg(const std::string& bytes) {
-  return bytes.size() > 3 && static_cast<unsigned char>(bytes[0]) == 0xFF &&
-         static_cast<unsigned char>(bytes[1]) == 0xD8;
-}
-
-}  // namespace
 
 bool IsValidClientId(const std::string& id) {
   if (id.empty() || id.size() > 128 || id[0] == '.') return false;
@@ -32,7 +26,19 @@ Hub::Hub(HubOptions options)
     : options_(std::move(options)),
       store_((EnsureDirectory(options_.data_dir), options_.data_dir)) {
   live_dense_ = options_.live_dense;
-  if (!options_.start_runtimes) return;
+  // The database holds password hashes and e-mail addresses: the folder is the owner's only.
+  namespace fs = std::filesystem;
+  std::error_code ignored;
+  fs::permissions(options_.data_dir, fs::perms::owner_all, fs::perm_options::replace, ignored);
+  for (const char* file : {"hub.db", "hub.db-wal", "hub.db-shm"}) {
+    if (fs::exists(options_.data_dir / file)) {
+      fs::permissions(options_.data_dir / file, fs::perms::owner_read | fs::perms::owner_write,
+                      fs::perm_options::replace, ignored);
+    }
+  }
+  if (!options_.start_runtimes) return;  // Offline tools (export, user add) may run beside.
+  // One hub per data folder: two would overwrite each other's checkpoints.
+  lock_ = std::make_unique<FileLock>(options_.data_dir / "hub.lock");
   for (const Job& job : store_.AllJobs()) {
     try {
       RuntimeFor(job);
@@ -115,15 +121,45 @@ User Hub::RegisterUser(const std::string& name, const std::string& password,
 
 User Hub::AddUser(const std::string& name, const std::string& password, const std::string& email) {
   User user = store_.AddUser(name, password, email);
-  spdlog::info("user '{}' added", name);
+  spdlog::info("user '{}' added", user.name);
   return user;
 }
 
 std::string Hub::Login(const std::string& name, const std::string& password) {
-  if (!store_.CheckPassword(name, password)) {
+  // Back-off per account: after 5 wrong passwords in a row, each further try waits 1, 2,
+  // 4 ... up to 300 s, whatever it holds, so a password cannot be guessed at Argon2's pace.
+  const std::string key = NormalizeUserName(name);
+  using Clock = std::chrono::steady_clock;
+  {
+    std::lock_guard lock(login_mutex_);
+    const auto found = login_failures_.find(key);
+    if (found != login_failures_.end() && Clock::now() < found->second.until) {
+      const auto wait =
+          std::chrono::duration_cast<std::chrono::seconds>(found->second.until - Clock::now());
+      throw HubError(ErrorKind::kTooManyRequests,
+                     "too many wrong passwords for this account; try again in " +
+                         std::to_string(wait.count() + 1) + " s");
+    }
+  }
+  if (!store_.CheckPassword(key, password)) {
+    std::lock_guard lock(login_mutex_);
+    if (login_failures_.size() > 10000) {  // Names sprayed at random: forget the stale ones.
+      for (auto it = login_failures_.begin(); it != login_failures_.end();) {
+        it = Clock::now() >= it->second.until ? login_failures_.erase(it) : std::next(it);
+      }
+    }
+    LoginFailures& failures = login_failures_[key];
+    if (++failures.count >= 5) {
+      const int exponent = std::min(failures.count - 5, 9);  // 2^9 > 300.
+      failures.until = Clock::now() + std::chrono::seconds(std::min(300, 1 << exponent));
+    }
     throw HubError(ErrorKind::kUnauthorized, "wrong user name or password");
   }
-  return store_.IssueToken(store_.FindUser(name)->id, options_.token_lifetime_s);
+  {
+    std::lock_guard lock(login_mutex_);
+    login_failures_.erase(key);
+  }
+  return store_.IssueToken(store_.FindUser(key)->id, options_.token_lifetime_s);
 }
 
 User Hub::Authenticate(const std::string& token) {
@@ -248,6 +284,20 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
                    "session " + std::to_string(upload.session_id) + " has ended");
   }
   if (upload.bytes.empty()) throw HubError(ErrorKind::kBadRequest, "the frame has no image");
+  // The header first: a few hundred bytes can claim 20000 x 20000 pixels, gigabytes once
+  // decoded by the job thread.
+  const std::optional<ImageHeader> header = ReadImageHeader(upload.bytes);
+  if (!header) {
+    throw HubError(ErrorKind::kUnprocessable,
+                   "the file is not a JPEG or PNG image (or its header is cut short)");
+  }
+  const double pixels = static_cast<double>(header->width) * header->height;
+  if (pixels > static_cast<double>(options_.max_image_pixels)) {
+    throw HubError(ErrorKind::kTooLarge,
+                   "the image claims " + std::to_string(header->width) + " x " +
+                       std::to_string(header->height) + " pixels, more than the limit of " +
+                       std::to_string(options_.max_image_pixels / 1000000) + " MP");
+  }
   // A reduced decode checks the file is an image at a fraction of a full decode's cost.
   const cv::Mat check = cv::imdecode(cv::Mat(1, static_cast<int>(upload.bytes.size()), CV_8UC1,
                                              const_cast<char*>(upload.bytes.data())),
@@ -266,7 +316,7 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
   frame.metadata = upload.metadata;
   frame.sha256 = Sha256Hex(upload.bytes);
   frame.file = "images/" + upload.client_id + "-" + frame.sha256.substr(0, 12) +
-               (LooksLikeJpeg(upload.bytes) ? ".jpg" : ".png");
+               (header->format == ImageFormat::kJpeg ? ".jpg" : ".png");
   frame.received = NowSeconds();
   const std::filesystem::path path = JobDir(job_id) / frame.file;
   const bool existed = std::filesystem::exists(path);

@@ -5,6 +5,7 @@
 // call them offline. Expected failures throw HubError (see errors.h). Thread-safe.
 
 #include <atomic>
+#include <chrono>
 #include <filesystem>
 #include <map>
 #include <memory>
@@ -20,6 +21,7 @@
 #include "core/hub/job_runtime.h"
 #include "core/hub/mailer.h"
 #include "core/hub/store.h"
+#include "core/util/file.h"
 
 namespace piazza::hub {
 
@@ -27,6 +29,7 @@ struct HubOptions {
   std::filesystem::path data_dir;
   bool open_registration = false;  // Anyone may create an account through the API.
   size_t max_upload_bytes = 32u << 20;
+  size_t max_image_pixels = 50'000'000;  // An upload's header may claim at most this many.
   double token_lifetime_s = 30 * 24 * 3600.0;
   double invitation_lifetime_s = 14 * 24 * 3600.0;
   std::string public_url;  // Base of invitation links, e.g. "http://192.168.1.10:8080".
@@ -138,6 +141,13 @@ class Hub {
 
   HubOptions options_;
   HubStore store_;
+  std::unique_ptr<FileLock> lock_;  // DATA/hub.lock while runtimes run.
+  struct LoginFailures {
+    int count = 0;                                // Wrong passwords in a row.
+    std::chrono::steady_clock::time_point until;  // No login before this.
+  };
+  std::mutex login_mutex_;
+  std::map<std::string, LoginFailures> login_failures_;  // By normalised user name.
   EventBus events_;
   std::mutex runtimes_mutex_;
   std::map<row_t, std::unique_ptr<JobRuntime>> runtimes_;

@@ -2,6 +2,7 @@
 
 #include <sodium.h>
 
+#include <cctype>
 #include <chrono>
 
 #include "core/hub/errors.h"
@@ -145,8 +146,26 @@ void HubStore::Migrate() {
   transaction.Commit();
 }
 
-User HubStore::AddUser(const std::string& name, const std::string& password,
+std::string NormalizeUserName(const std::string& name) {
+  size_t first = 0, last = name.size();
+  while (first < last && std::isspace(static_cast<unsigned char>(name[first]))) ++first;
+  while (last > first && std::isspace(static_cast<unsigned char>(name[last - 1]))) --last;
+  std::string normal = name.substr(first, last - first);
+  for (char& c : normal) {
+    const auto u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u == 0x7f) {
+      throw HubError(ErrorKind::kBadRequest, "a user name cannot hold control characters");
+    }
+    c = static_cast<char>(std::tolower(u));
+  }
+  return normal;
+}
+
+User HubStore::AddUser(const std::string& given_name, const std::string& password,
                        const std::string& email) {
+  // One spelling per account: "Alice", " alice" and "alice" are the same user, so no one
+  // can register a look-alike that shares alice's device keys.
+  const std::string name = NormalizeUserName(given_name);
   if (name.empty() || name.size() > 64) {
     throw HubError(ErrorKind::kBadRequest, "a user name has 1 to 64 characters");
   }
@@ -171,7 +190,8 @@ User HubStore::AddUser(const std::string& name, const std::string& password,
   return User{db_.LastInsertRowId(), name, email};
 }
 
-std::optional<User> HubStore::FindUser(const std::string& name) {
+std::optional<User> HubStore::FindUser(const std::string& given_name) {
+  const std::string name = NormalizeUserName(given_name);
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT id, name, email FROM users WHERE name = ?");
   query.Bind(1, name);
@@ -187,14 +207,36 @@ std::optional<User> HubStore::UserById(row_t id) {
   return User{query.Int(0), query.Text(1), query.Text(2)};
 }
 
-bool HubStore::CheckPassword(const std::string& name, const std::string& password) {
+bool HubStore::CheckPassword(const std::string& given_name, const std::string& password) {
   std::string hash;
+  bool known = false;
   {
+    const std::string name = NormalizeUserName(given_name);
     std::lock_guard lock(mutex_);
     auto query = db_.Prepare("SELECT password_hash FROM users WHERE name = ?");
     query.Bind(1, name);
-    if (!query.Step()) return false;
-    hash = query.Text(0);
+    if (query.Step()) {
+      hash = query.Text(0);
+      known = true;
+    }
+  }
+  if (!known) {
+    // An unknown name costs the same Argon2id verification as a known one, so the answer's
+    // time does not tell which user names exist.
+    static const std::string dummy = [] {
+      char buffer[crypto_pwhash_STRBYTES];
+      const char secret[] = "piazza-unknown-user";
+      if (crypto_pwhash_str(buffer, secret, sizeof(secret) - 1, crypto_pwhash_OPSLIMIT_INTERACTIVE,
+                            crypto_pwhash_MEMLIMIT_INTERACTIVE) != 0) {
+        return std::string();
+      }
+      return std::string(buffer);
+    }();
+    if (!dummy.empty()) {
+      [[maybe_unused]] const int ignored =
+          crypto_pwhash_str_verify(dummy.c_str(), password.data(), password.size());
+    }
+    return false;
   }
   // Verified outside the lock: Argon2id takes a tenth of a second by design.
   return crypto_pwhash_str_verify(hash.c_str(), password.data(), password.size()) == 0;
@@ -252,6 +294,12 @@ DeviceRecord HubStore::RegisterDevice(row_t user_id, const std::string& manufact
       "SELECT id, user_id, stable_key, manufacturer, model, os FROM devices WHERE stable_key = ?");
   query.Bind(1, key);
   if (query.Step()) {
+    if (query.Int(1) != user_id) {
+      // Another account's device (a data folder from before names were normalised): never
+      // hand it over; this user gets a device of their own.
+      throw HubError(ErrorKind::kConflict,
+                     "this device is registered to another account; log in as its owner");
+    }
     return DeviceRecord{query.Int(0),  query.Int(1),  query.Text(2),
                         query.Text(3), query.Text(4), query.Text(5)};
   }

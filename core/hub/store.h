@@ -78,6 +78,10 @@ struct Invitation {
   std::string code;  // Only returned when created; the store keeps a hash.
 };
 
+// A user name as stored: ASCII whitespace trimmed, ASCII letters lower-cased (other UTF-8
+// kept as is). Throws HubError(kBadRequest) for control characters.
+std::string NormalizeUserName(const std::string& name);
+
 class HubStore {
  public:
   static constexpr int kSchemaVersion = 1;

@@ -1,6 +1,7 @@
 #include "core/util/file.h"
 
 #include <fcntl.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -66,6 +67,35 @@ void EnsureDirectory(const std::filesystem::path& dir) {
   if (error || !std::filesystem::is_directory(dir)) {
     throw IoError(dir, "cannot create directory" + (error ? ": " + error.message() : ""));
   }
+}
+
+FileLock::FileLock(const std::filesystem::path& path) {
+  fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0600);
+  if (fd_ < 0)
+    throw IoError(path, std::string("cannot open the lock file: ") + std::strerror(errno));
+  if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+    const int error = errno;
+    char holder[32] = {0};
+    const ssize_t n = ::pread(fd_, holder, sizeof(holder) - 1, 0);
+    ::close(fd_);
+    fd_ = -1;
+    if (error == EWOULDBLOCK) {
+      std::string pid = n > 0 ? std::string(holder, static_cast<size_t>(n)) : std::string();
+      while (!pid.empty() && (pid.back() == '\n' || pid.back() == ' ')) pid.pop_back();
+      throw IoError(path, "in use by another Piazza process" +
+                              (pid.empty() ? std::string() : " (pid " + pid + ")") +
+                              "; stop it first or use another data folder");
+    }
+    throw IoError(path, std::string("cannot lock: ") + std::strerror(error));
+  }
+  const std::string pid = std::to_string(::getpid()) + "\n";
+  if (::ftruncate(fd_, 0) != 0 || ::pwrite(fd_, pid.data(), pid.size(), 0) < 0) {
+    // The lock holds all the same; only the message for a second process is poorer.
+  }
+}
+
+FileLock::~FileLock() {
+  if (fd_ >= 0) ::close(fd_);  // Releases the lock.
 }
 
 }  // namespace piazza

@@ -34,4 +34,19 @@ void WriteFileAtomic(const std::filesystem::path& path, std::string_view content
 // Creates `dir` and its parents if needed; throws IoError if that fails or `dir` is a file.
 void EnsureDirectory(const std::filesystem::path& dir);
 
+// An exclusive advisory lock (flock) on the file `path`, held while the object lives; the
+// file then holds the holder's process id. Throws IoError naming the file, and the holder's
+// pid when it is known, when another process (or another lock in this one) holds it. The
+// kernel drops the lock when the process dies, so a crash never leaves a folder locked.
+class FileLock {
+ public:
+  explicit FileLock(const std::filesystem::path& path);
+  ~FileLock();
+  FileLock(const FileLock&) = delete;
+  FileLock& operator=(const FileLock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
+
 }  // namespace piazza

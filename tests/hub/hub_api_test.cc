@@ -22,6 +22,7 @@
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
 #include "net/client.h"
+#include "net/request_parsing.h"
 #include "net/server.h"
 #include "net/tls.h"
 #include "tests/scene/test_paths.h"
@@ -118,6 +119,11 @@ TEST_F(HubApiTest, HealthAndUnknownRoutes) {
   EXPECT_EQ(client.Get("/api/v1/health").status, 200);
   EXPECT_EQ(client.Get("/nothing/here").status, 404);
   EXPECT_EQ(client.Get("/api/v1/nothing").status, 401);  // Everything else needs a token.
+  // Issue 18, item 8: TRACE and OPTIONS were answered 401; they are not served at all.
+  for (const char* method : {"TRACE", "OPTIONS", "PUT", "PATCH"}) {
+    const auto answer = Client().Request(method, "/api/v1/jobs", "", "");
+    EXPECT_EQ(answer.status, 405) << method << ": " << answer.body;
+  }
 }
 
 TEST_F(HubApiTest, TokensAreRequiredAndChecked) {
@@ -132,8 +138,32 @@ TEST_F(HubApiTest, TokensAreRequiredAndChecked) {
   EXPECT_EQ(wrong.status, 401);
   net::HubClient alice = LoggedIn("alice");
   EXPECT_EQ(alice.Get("/api/v1/jobs").status, 200);
+  // Issue 18, item 8: a token in the URL (kept in logs and histories) only opens WebSockets.
+  const auto login =
+      Client().PostJson("/api/v1/login", {{"name", "alice"}, {"password", "alice-password"}});
+  const std::string token = login.Json()["token"].get<std::string>();
+  EXPECT_EQ(Client().Get("/api/v1/jobs?token=" + token).status, 401);
   EXPECT_EQ(alice.PostJson("/api/v1/logout", json::object()).status, 200);
   EXPECT_EQ(alice.Get("/api/v1/jobs").status, 401);  // The token is revoked.
+}
+
+// Issue 18, item 6: logins had no rate limit. After 5 wrong passwords in a row an account
+// waits 1 s, then 2, 4 ... (429, even with the right password); other accounts are not
+// affected; the right password after the wait logs in and resets the count.
+TEST_F(HubApiTest, RepeatedWrongPasswordsSlowTheAccountDown) {
+  const auto login = [&](const std::string& name, const std::string& password) {
+    return Client().PostJson("/api/v1/login", {{"name", name}, {"password", password}});
+  };
+  for (int i = 0; i < 5; ++i) EXPECT_EQ(login("alice", "guess " + std::to_string(i)).status, 401);
+  const auto waiting = login("alice", "alice-password");
+  EXPECT_EQ(waiting.status, 429) << waiting.body;
+  EXPECT_NE(waiting.ErrorMessage().find("try again in"), std::string::npos) << waiting.body;
+  EXPECT_EQ(login("ALICE", "alice-password").status, 429);  // The same account.
+  EXPECT_EQ(login("bob", "bob-password").status, 200);
+  std::this_thread::sleep_for(std::chrono::milliseconds(1200));
+  EXPECT_EQ(login("alice", "alice-password").status, 200);
+  EXPECT_EQ(login("alice", "one more guess").status, 401);  // Counting starts again.
+  EXPECT_EQ(login("alice", "alice-password").status, 200);
 }
 
 TEST_F(HubApiTest, RegistrationIsClosedUnlessOpened) {
@@ -157,6 +187,39 @@ TEST_F(HubApiTest, MalformedJsonIsABadRequestThatSaysWhatIsWrong) {
   EXPECT_EQ(alice.Get("/api/v1/jobs/999").status, 404);
 }
 
+// A document nested 200 000 deep overflowed the stack when the metadata was printed again
+// (issue 18, item 1): bodies and metadata are refused past 32 levels or 1 MiB, before any
+// parser or printer recurses, and the hub keeps answering.
+TEST_F(HubApiTest, DeeplyNestedOrHugeJsonIsRefusedAndTheHubStaysUp) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "nested");
+  const std::string deep = std::string(200000, '[') + std::string(200000, ']');
+  const auto [type, body] =
+      net::BuildMultipart({{"metadata", "", "application/json", deep},
+                           {"image", "frame.jpg", "image/jpeg", TexturedJpeg(2)}});
+  const auto nested = alice.Post("/api/v1/jobs/" + std::to_string(job) + "/frames", type, body);
+  EXPECT_EQ(nested.status, 400) << nested.body;
+  EXPECT_NE(nested.ErrorMessage().find("nested deeper than 32"), std::string::npos) << nested.body;
+  const std::string wrapped = "{\"name\": " + std::string(40, '[') + std::string(40, ']') + "}";
+  const auto deep_body = alice.Post("/api/v1/jobs", "application/json", wrapped);
+  EXPECT_EQ(deep_body.status, 400);
+  EXPECT_NE(deep_body.ErrorMessage().find("nested"), std::string::npos) << deep_body.body;
+  // 32 levels are fine (the field is then of the wrong type, which is another 400).
+  const std::string ok_depth = "{\"name\": " + std::string(31, '[') + std::string(31, ']') + "}";
+  const auto shallow = alice.Post("/api/v1/jobs", "application/json", ok_depth);
+  EXPECT_EQ(shallow.status, 400);
+  EXPECT_EQ(shallow.ErrorMessage().find("nested"), std::string::npos) << shallow.body;
+  // Brackets inside strings do not count.
+  const auto in_string = alice.PostJson("/api/v1/jobs", {{"name", std::string(100, '[') + "\"{"}});
+  EXPECT_NE(in_string.status, 500);
+  EXPECT_EQ(in_string.ErrorMessage().find("nested"), std::string::npos) << in_string.body;
+  const std::string huge = "{\"name\": \"" + std::string(net::kMaxJsonBytes, 'x') + "\"}";
+  const auto too_big = alice.Post("/api/v1/jobs", "application/json", huge);
+  EXPECT_EQ(too_big.status, 400) << too_big.body;
+  EXPECT_NE(too_big.ErrorMessage().find("at most"), std::string::npos) << too_big.body;
+  EXPECT_EQ(Client().Get("/api/v1/health").status, 200);
+}
+
 TEST_F(HubApiTest, OnlyOwnerAndContributorsSeeAJob) {
   net::HubClient alice = LoggedIn("alice");
   net::HubClient bob = LoggedIn("bob");
@@ -176,6 +239,39 @@ TEST_F(HubApiTest, OnlyOwnerAndContributorsSeeAJob) {
   EXPECT_EQ(Upload(bob, job, {{"frame_id", "b1"}, {"session", session}}, TexturedJpeg(1)).status,
             403);
   EXPECT_EQ(hub_->store().Frames(job).size(), 0u);
+}
+
+// Issue 18, item 2: a JPEG of a few hundred bytes whose header claims 20000 x 20000 was
+// decoded at full size by the job thread (1.4-2.2 GB). The header is read at upload and
+// such a frame refused (413) before anything decodes it; formats other than JPEG and PNG
+// are refused too (422).
+TEST_F(HubApiTest, AnImageThatClaimsTooManyPixelsIsRefusedUndecoded) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "bomb");
+  const int64_t session = StartSession(alice, job, "A");
+  cv::Mat small(16, 16, CV_8UC3, cv::Scalar(40, 80, 120));
+  std::vector<uchar> jpeg;
+  cv::imencode(".jpg", small, jpeg);
+  std::string bomb(jpeg.begin(), jpeg.end());
+  const size_t sof = bomb.find("\xFF\xC0");
+  ASSERT_NE(sof, std::string::npos);
+  for (const size_t at : {sof + 5, sof + 7}) {  // Height, then width: 20000 = 0x4E20.
+    bomb[at] = '\x4E';
+    bomb[at + 1] = '\x20';
+  }
+  ASSERT_LT(bomb.size(), 1000u);
+  const auto refused = Upload(alice, job, {{"frame_id", "bomb"}, {"session", session}}, bomb);
+  EXPECT_EQ(refused.status, 413) << refused.body;
+  EXPECT_NE(refused.ErrorMessage().find("20000 x 20000"), std::string::npos) << refused.body;
+  std::vector<uchar> bmp;
+  cv::imencode(".bmp", small, bmp);
+  const auto other_format = Upload(alice, job, {{"frame_id", "bmp"}, {"session", session}},
+                                   std::string(bmp.begin(), bmp.end()));
+  EXPECT_EQ(other_format.status, 422) << other_format.body;
+  EXPECT_EQ(hub_->CountFrames(hub_->store().FindUser("alice").value(), job).total, 0u);
+  // A genuine frame is still taken.
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "ok"}, {"session", session}}, TexturedJpeg(3)).status,
+            201);
 }
 
 TEST_F(HubApiTest, UploadErrorsAreAnsweredAndNothingStoredIsLost) {
@@ -312,6 +408,16 @@ TEST_F(HubApiTest, EventsArriveOverTheWebSocket) {
   EXPECT_THROW(net::EventStream(anonymous, "/api/v1/jobs/" + std::to_string(job) + "/events",
                                 [](const std::string&) {}),
                net::ConnectionError);
+  // A browser passes its token in the query, which a WebSocket accepts.
+  EXPECT_NO_THROW(
+      net::EventStream(anonymous,
+                       "/api/v1/jobs/" + std::to_string(job) + "/events?token=" + alice.token(),
+                       [](const std::string&) {})
+          .Close());
+  // "1abc" is not job 1 (it was read with stoll).
+  EXPECT_THROW(net::EventStream(alice, "/api/v1/jobs/" + std::to_string(job) + "abc/events",
+                                [](const std::string&) {}),
+               net::ConnectionError);
 }
 
 // POST /dense densifies the job's current model in the background; progress comes as events,
@@ -353,6 +459,21 @@ TEST_F(HubApiTest, DensifiesTheJobsModelAndServesTheCloud) {
     std::this_thread::sleep_for(std::chrono::milliseconds(200));
   }
   ASSERT_GE(registered, 6);
+
+  // DELETE cancels a run at its next safe point; nothing is published as a cloud.
+  ASSERT_EQ(alice.PostJson(base + "/dense", json::object()).status, 202);
+  const auto cancelled = alice.Request("DELETE", base + "/dense", "", "");
+  EXPECT_EQ(cancelled.status, 202) << cancelled.body;
+  json after_cancel;
+  for (int i = 0; i < 600; ++i) {
+    after_cancel = alice.Get(base + "/dense/status").Json();
+    if (!after_cancel["running"].get<bool>()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_FALSE(after_cancel["running"].get<bool>());
+  EXPECT_EQ(after_cancel.value("error", ""), "cancelled") << after_cancel.dump();
+  EXPECT_FALSE(after_cancel["has_cloud"].get<bool>());
+  EXPECT_FALSE(after_cancel["live"].get<bool>());
 
   std::mutex mutex;
   std::vector<json> events;

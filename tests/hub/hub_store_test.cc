@@ -2,10 +2,17 @@
 // versions, idempotent frames; and the parsers the protocol rests on.
 
 #include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
 
 #include "core/hub/errors.h"
+#include "core/hub/hub.h"
 #include "core/hub/sqlite.h"
 #include "core/hub/store.h"
+#include "core/util/file.h"
 #include "net/api.h"
 #include "net/http_message.h"
 #include "tests/scene/test_paths.h"
@@ -45,6 +52,79 @@ TEST_F(HubStoreTest, PasswordsAreHashedWithArgon2id) {
   ASSERT_TRUE(query.Step());
   EXPECT_EQ(query.Text(0).rfind("$argon2id$", 0), 0u) << query.Text(0);
   EXPECT_EQ(query.Text(0).find("correct horse"), std::string::npos);
+}
+
+// Issue 18, item 7: "Alice" or " alice" could register beside alice and share her device
+// keys (they lower-case and trim the name). Names are normalised once, at registration and
+// at login; a device key never changes hands.
+TEST_F(HubStoreTest, UserNamesAreNormalisedSoNoLookAlikeTakesADevice) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser(" Alice\t", "correct horse", "");
+  EXPECT_EQ(alice.name, "alice");
+  for (const char* twin : {"alice", "ALICE", " alice", "alice "}) {
+    EXPECT_EQ(KindOf([&] { store.AddUser(twin, "battery staple", ""); }), hub::ErrorKind::kConflict)
+        << twin;
+  }
+  EXPECT_TRUE(store.CheckPassword("ALICE ", "correct horse"));
+  ASSERT_TRUE(store.FindUser(" aLiCe"));
+  EXPECT_EQ(store.FindUser(" aLiCe")->id, alice.id);
+  EXPECT_EQ(KindOf([&] { store.AddUser("eve\nroot", "battery staple", ""); }),
+            hub::ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.AddUser("   ", "battery staple", ""); }),
+            hub::ErrorKind::kBadRequest);
+  const auto device = store.RegisterDevice(alice.id, "Apple", "iPhone 4S", "iOS 9.3");
+  const hub::User bob = store.AddUser("bob", "battery staple", "");
+  EXPECT_NE(store.RegisterDevice(bob.id, "Apple", "iPhone 4S", "iOS 9.3").id, device.id);
+}
+
+// Issue 18, item 6 (timing part): an unknown name costs an Argon2id verification too, so the
+// time of a failed login does not tell which names exist (it was 0.5 ms against 74 ms).
+TEST_F(HubStoreTest, AnUnknownNameTakesAsLongAsAWrongPassword) {
+  hub::HubStore store(dir_);
+  store.AddUser("alice", "correct horse", "");
+  const auto fastest = [&](const char* name) {
+    double best = 1e9;
+    for (int i = 0; i < 3; ++i) {
+      const auto start = std::chrono::steady_clock::now();
+      EXPECT_FALSE(store.CheckPassword(name, "wrong password"));
+      best = std::min(
+          best, std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+    }
+    return best;
+  };
+  fastest("nobody");  // The dummy hash is made on first use.
+  const double known = fastest("alice"), unknown = fastest("nobody");
+  std::printf("failed login: known name %.1f ms, unknown name %.1f ms\n", 1e3 * known,
+              1e3 * unknown);
+  EXPECT_GT(unknown, 0.5 * known);
+}
+
+// Issue 18, item 5: two hubs on one data folder both ran and overwrote each other's
+// checkpoints. The second is refused with the holder's pid; offline tools still open it.
+TEST_F(HubStoreTest, OneRunningHubPerDataFolder) {
+  hub::HubOptions options;
+  options.data_dir = dir_;
+  auto first = std::make_unique<hub::Hub>(options);
+  try {
+    hub::Hub second(options);
+    ADD_FAILURE() << "a second hub ran on the same data folder";
+  } catch (const IoError& error) {
+    const std::string message = error.what();
+    EXPECT_NE(
+        message.find("in use by another Piazza process (pid " + std::to_string(::getpid()) + ")"),
+        std::string::npos)
+        << message;
+  }
+  hub::HubOptions offline = options;
+  offline.start_runtimes = false;  // piazza export / user add beside a running hub.
+  EXPECT_NO_THROW(hub::Hub reader(offline));
+  first.reset();  // The lock goes with the hub (and with its process, on a crash).
+  EXPECT_NO_THROW(hub::Hub again(options));
+  // Issue 18, item 8: the folder and the database (hashes, e-mails) are the owner's only.
+  namespace fs = std::filesystem;
+  EXPECT_EQ(fs::status(dir_).permissions() & fs::perms::all, fs::perms::owner_all);
+  EXPECT_EQ(fs::status(dir_ / "hub.db").permissions() & fs::perms::all,
+            fs::perms::owner_read | fs::perms::owner_write);
 }
 
 TEST_F(HubStoreTest, TokensExpireAndCanBeRevoked) {

@@ -573,6 +573,19 @@ class GuiTest : public QObject {
                               QString::number(final_model->cameras.size()), 20000);
     std::printf("gui: %d updates, %zu cameras, %zu points\n", static_cast<int>(shown.count()),
                 final_model->cameras.size(), final_model->points.size());
+
+    // Dense > Live densification: the hub densifies the job in the background (its views
+    // settle over two rounds) and the Dense pane shows the cloud when it is published.
+    auto* live = window.findChild<QAction*>("liveDense");
+    QVERIFY(live != nullptr);
+    QCOMPARE(window.dense().NumPoints(), size_t{0});
+    live->setChecked(true);
+    QVERIFY(window.controller().hub()->LiveDense());
+    QTRY_VERIFY_WITH_TIMEOUT(window.dense().NumPoints() > 1000, 400000);
+    QCOMPARE(window.dense().source(), window.controller().DenseCloud(job->id));
+    std::printf("gui: live dense cloud of %zu points\n", window.dense().NumPoints());
+    live->setChecked(false);
+    QVERIFY(!window.controller().hub()->LiveDense());
   }
 
  private:
