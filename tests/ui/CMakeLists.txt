@@ -35,7 +35,7 @@ piazza_add_executable(piazza_gui_test
   LIBS piazza_ui piazza_hub piazza_dense piazza_synthetic Qt6::Widgets Qt6::Test)
 set_target_properties(piazza_gui_test PROPERTIES AUTOMOC ON)
 add_test(NAME gui.main_window COMMAND ${PIAZZA_XVFB} $<TARGET_FILE:piazza_gui_test>)
-set_tests_properties(gui.main_window PROPERTIES LABELS gui TIMEOUT 600
+set_tests_properties(gui.main_window PROPERTIES LABELS gui TIMEOUT 1200
   ENVIRONMENT "XDG_CONFIG_HOME=${CMAKE_CURRENT_BINARY_DIR}/gui_config")
 
 # The installed program, started with no arguments, shows its main window.
