@@ -107,6 +107,9 @@ void DensePane::SetCloud(const PointCloud& cloud, const QString& title) {
 }
 
 void DensePane::SetCloud(std::shared_ptr<const PointCloud> shown, const QString& title) {
+  // The same file again (a live round republished it): keep the user's view.
+  const bool same_source = !source_.empty() && source_ == shown_source_;
+  shown_source_ = source_;
   cloud_ = std::move(shown);
   const PointCloud& cloud = *cloud_;
   edit_ = std::make_unique<CloudEdit>(cloud.size());
@@ -126,7 +129,7 @@ void DensePane::SetCloud(std::shared_ptr<const PointCloud> shown, const QString&
   num_points_ = cloud.size();
   title_ = title;
   ShowKept();
-  ResetCamera();
+  if (!(same_source && user_moved_view())) ResetCamera();
   emit loaded(title_, static_cast<qulonglong>(num_points_));
 }
 

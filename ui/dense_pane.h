@@ -131,6 +131,7 @@ class DensePane : public VtkView {
   vtkNew<vtkActor> lod_actor_;
   size_t num_points_ = 0;
   std::filesystem::path source_;
+  std::filesystem::path shown_source_;  // The file of the cloud shown.
   DenseColoring coloring_ = DenseColoring::kNatural;
   bool eye_dome_ = false;
   vtkSmartPointer<vtkEDLShading> edl_;

@@ -135,6 +135,7 @@ void HubController::AdoptOpenedHub() {
     QMetaObject::invokeMethod(
         this, [this, job, type, json] { emit hubEvent(job, type, json); }, Qt::QueuedConnection);
   });
+  if (hub_->LiveDense() != live_dense_) hub_->SetLiveDense(live_dense_);  // Toggled meanwhile.
   spdlog::info("data folder {} open: {} jobs", data_dir_.string(), hub_->store().AllJobs().size());
   emit opened();
 }

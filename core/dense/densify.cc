@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <functional>
 #include <map>
 #include <set>
 #include <sstream>
@@ -66,7 +67,11 @@ cv::Mat ReadMatIfValid(const fs::path& path, cv::Size size, int channels) {
 
 cv::Mat ReadMat(const fs::path& path, cv::Size size, int channels) {
   cv::Mat mat = ReadMatIfValid(path, size, channels);
-  if (mat.empty()) throw IoError(path, "missing or damaged dense map");
+  if (mat.empty()) {
+    std::error_code ignored;
+    fs::remove(path, ignored);  // So the next run sees it missing and computes it again.
+    throw IoError(path, "missing or damaged dense map (removed: the next run recomputes it)");
+  }
   return mat;
 }
 
@@ -216,7 +221,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
 
   const Reconstruction model = UndistortReconstruction(settled, options.max_image_size);
   if (model.Images().size() < 2) {
-    throw CheckError(
+    throw NotEnoughViews(
         "dense matching needs at least 2 registered views; the model has " +
         std::to_string(model.Images().size()) +
         (summary.num_unsettled > 0
@@ -275,15 +280,15 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   for (ViewSelection& selection : selections) {
     // A full list of sources the maps on disk were computed with stays while all of them
     // are still there: a slightly better source is not worth recomputing the view.
-    const ViewRecord& record = records.views[model.GetImage(selection.image_id).name];
-    if (selection.usable &&
-        static_cast<int>(record.sources.size()) == options.selection.max_source_views &&
-        std::all_of(record.sources.begin(), record.sources.end(),
+    const MapRecord& map = records.views[model.GetImage(selection.image_id).name].photometric;
+    std::vector<std::string> recorded;  // The sources the photometric map was computed with.
+    for (size_t i = 1; i < map.used.size(); ++i) recorded.push_back(map.used[i].first);
+    if (selection.usable && !map.token.empty() &&
+        static_cast<int>(recorded.size()) == options.selection.max_source_views &&
+        std::all_of(recorded.begin(), recorded.end(),
                     [&](const std::string& name) { return usable_by_name.count(name) > 0; })) {
       selection.sources.clear();
-      for (const std::string& name : record.sources) {
-        selection.sources.push_back(usable_by_name.at(name));
-      }
+      for (const std::string& name : recorded) selection.sources.push_back(usable_by_name.at(name));
       selection.scores.assign(selection.sources.size(), 0.0);
     }
     views[index_of.at(selection.image_id)].selection = selection;
@@ -342,62 +347,58 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     if (view.selection.usable) usable.push_back(&view);
   }
 
-  // Anchors: a view keeps the geometry its maps were computed with while it has moved less
-  // than the tolerance from it. Then the stamps each pass's maps must carry to be reused.
-  std::vector<double> moved;  // Shifts of the views that lose their anchor, pixels.
-  for (ViewState* view : usable) {
-    ViewRecord& record = records.views[view->image->name];
-    const ViewGeometry& now = current.at(view->image->name);
-    const double shift = record.anchor ? PixelShift(*record.anchor, now) : -1.0;
-    if (!record.anchor || shift > options.reuse_tolerance_px) {
-      if (record.anchor) moved.push_back(shift);
-      record.anchor = now;
-    }
-  }
-  if (!moved.empty()) {
-    std::sort(moved.begin(), moved.end());
-    spdlog::info("dense: {} of {} views moved since their maps (median {:.2f} px, max {:.2f} px)",
-                 moved.size(), usable.size(), moved[moved.size() / 2], moved.back());
-  }
-  std::map<const ViewState*, std::string> photometric_stamp, raw_stamp, filtered_stamp;
-  for (ViewState* view : usable) {
-    std::string text = options_stamp + "\n" + view->image->name + "\n" +
-                       GeometryText(*records.views[view->image->name].anchor) + "\n";
+  // Whether a pass's maps of a view can be kept: see map_reuse.h. `inputs` are the tokens of
+  // the maps the pass reads, as they are on disk now.
+  const auto geometries_used = [&](const ViewState* view) {
+    std::vector<std::pair<std::string, ViewGeometry>> used = {
+        {view->image->name, current.at(view->image->name)}};
     for (const ViewState* source : sources_of(*view)) {
-      text += source->image->name + "\n" +
-              GeometryText(*records.views[source->image->name].anchor) + "\n";
+      used.emplace_back(source->image->name, current.at(source->image->name));
     }
-    photometric_stamp[view] = Stamp(text);
-  }
-  auto chain = [&](std::map<const ViewState*, std::string>& from,
-                   std::map<const ViewState*, std::string>* to) {
-    for (ViewState* view : usable) {
-      std::string text = from.at(view);
-      for (const ViewState* source : sources_of(*view)) text += " " + from.at(source);
-      (*to)[view] = Stamp(text);
-    }
+    return used;
   };
-  chain(photometric_stamp, &raw_stamp);
-  chain(raw_stamp, &filtered_stamp);
-  // True when the view's maps of a pass must be computed; its stamp is then cleared on disk
-  // first, so a map that is half replaced is never taken for the old one.
-  auto must_compute = [&](std::string ViewRecord::*field, const ViewState* view,
-                          const std::string& stamp, const MapFiles& files) {
-    ViewRecord& record = records.views[view->image->name];
-    if (record.*field == stamp && HasMaps(files, view->gray.size())) return false;
-    if (!(record.*field).empty()) {
-      record.*field = "";
+  std::vector<double> moved;  // The largest shift of each map dropped for a move, pixels.
+  const auto reusable = [&](const MapRecord& map, const ViewState* view,
+                            const std::vector<std::string>& inputs, const MapFiles& files) {
+    if (map.token.empty() || map.inputs != inputs || !HasMaps(files, view->gray.size())) {
+      return false;
+    }
+    const auto now = geometries_used(view);
+    if (map.used.size() != now.size()) return false;
+    double worst = 0.0;
+    for (size_t i = 0; i < now.size(); ++i) {
+      if (map.used[i].first != now[i].first) return false;  // Other sources.
+      worst = std::max(worst, PixelShift(map.used[i].second, now[i].second));
+    }
+    if (worst <= options.reuse_tolerance_px) return true;
+    moved.push_back(worst);
+    return false;
+  };
+  // Computes a pass's maps of a view unless they can be kept; the record is cleared on disk
+  // before the files are replaced, so a half-replaced map is never taken for the old one.
+  const auto run_pass = [&](MapRecord ViewRecord::*pass, ViewState* view,
+                            const std::vector<std::string>& inputs, const MapFiles& files,
+                            const std::function<void()>& compute) {
+    MapRecord& map = records.views[view->image->name].*pass;
+    if (reusable(map, view, inputs, files)) return false;
+    if (!map.token.empty()) {
+      map = MapRecord();
       WriteViewRecords(records_path, records);
     }
+    compute();
+    map.token = NewToken();
+    map.used = geometries_used(view);
+    map.inputs = inputs;
+    WriteViewRecords(records_path, records);
     return true;
   };
-  auto computed = [&](std::string ViewRecord::*field, const ViewState* view,
-                      const std::string& stamp) {
-    ViewRecord& record = records.views[view->image->name];
-    record.*field = stamp;
-    record.sources.clear();
-    for (const ViewState* source : sources_of(*view)) record.sources.push_back(source->image->name);
-    WriteViewRecords(records_path, records);
+  // The tokens a pass of `view` reads: its own map of the previous pass, then its sources'.
+  const auto tokens_of = [&](MapRecord ViewRecord::*pass, const ViewState* view) {
+    std::vector<std::string> tokens = {(records.views[view->image->name].*pass).token};
+    for (const ViewState* source : sources_of(*view)) {
+      tokens.push_back((records.views[source->image->name].*pass).token);
+    }
+    return tokens;
   };
 
   // Photometric pass.
@@ -405,13 +406,12 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   for (ViewState* view : usable) {
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
-    const std::string& stamp = photometric_stamp.at(view);
-    if (must_compute(&ViewRecord::photometric, view, stamp, pass_files(name, "photometric"))) {
-      const DepthNormalMap map = EstimateDepthMap(
-          view->Stereo(), stereo_sources(*view), static_cast<float>(view->selection.depth_min),
-          static_cast<float>(view->selection.depth_max), options.patch_match, progress);
-      WriteMaps(pass_files(name, "photometric"), map);
-      computed(&ViewRecord::photometric, view, stamp);
+    if (run_pass(&ViewRecord::photometric, view, {}, pass_files(name, "photometric"), [&] {
+          const DepthNormalMap map = EstimateDepthMap(
+              view->Stereo(), stereo_sources(*view), static_cast<float>(view->selection.depth_min),
+              static_cast<float>(view->selection.depth_max), options.patch_match, progress);
+          WriteMaps(pass_files(name, "photometric"), map);
+        })) {
       ++summary.num_photometric_computed;
     }
     progress.Advance();
@@ -425,17 +425,20 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
-    const std::string& stamp = raw_stamp.at(view);
-    if (must_compute(&ViewRecord::raw, view, stamp, raw_files(name))) {
-      const std::vector<StereoView> sources = stereo_sources(*view, "depth_maps", "photometric");
-      DepthNormalMap initial;
-      initial.depth = ReadMat(map_path("depth_maps", name, "photometric"), size, 1);
-      initial.normal = ReadMat(map_path("normal_maps", name, "photometric"), size, 3);
-      const DepthNormalMap map = RefineGeometric(
-          view->Stereo(), sources, initial, static_cast<float>(view->selection.depth_min),
-          static_cast<float>(view->selection.depth_max), options.patch_match, progress);
-      WriteMaps(raw_files(name), map);
-      computed(&ViewRecord::raw, view, stamp);
+    if (run_pass(&ViewRecord::raw, view, tokens_of(&ViewRecord::photometric, view), raw_files(name),
+                 [&] {
+                   const std::vector<StereoView> sources =
+                       stereo_sources(*view, "depth_maps", "photometric");
+                   DepthNormalMap initial;
+                   initial.depth = ReadMat(map_path("depth_maps", name, "photometric"), size, 1);
+                   initial.normal = ReadMat(map_path("normal_maps", name, "photometric"), size, 3);
+                   const DepthNormalMap map =
+                       RefineGeometric(view->Stereo(), sources, initial,
+                                       static_cast<float>(view->selection.depth_min),
+                                       static_cast<float>(view->selection.depth_max),
+                                       options.patch_match, progress);
+                   WriteMaps(raw_files(name), map);
+                 })) {
       ++summary.num_geometric_computed;
     }
     progress.Advance();
@@ -449,25 +452,29 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     const std::string& name = view->image->name;
     const cv::Size size = view->gray.size();
     const MapFiles final_files = pass_files(name, "geometric");
-    const std::string& stamp = filtered_stamp.at(view);
     cv::Mat final_depth;
-    if (!must_compute(&ViewRecord::filtered, view, stamp, final_files)) {
+    if (run_pass(&ViewRecord::filtered, view, tokens_of(&ViewRecord::raw, view), final_files, [&] {
+          DepthNormalMap map = ReadMaps(raw_files(name), size);
+          const std::vector<StereoView> sources = stereo_sources(*view, "raw", "depth");
+          FilterDepthMap(&map, view->Stereo(), sources, options.filter);
+          WriteMaps(final_files, map);
+          final_depth = map.depth;
+        })) {
+      ++summary.num_filtered_computed;
+    } else {
       final_depth = ReadMat(final_files.depth, size, 1);
       ++summary.num_reused;
-    } else {
-      DepthNormalMap map = ReadMaps(raw_files(name), size);
-      const std::vector<StereoView> sources = stereo_sources(*view, "raw", "depth");
-      FilterDepthMap(&map, view->Stereo(), sources, options.filter);
-      WriteMaps(final_files, map);
-      computed(&ViewRecord::filtered, view, stamp);
-      ++summary.num_filtered_computed;
-      final_depth = map.depth;
     }
     valid_sum += static_cast<double>(cv::countNonZero(final_depth > 0)) /
                  static_cast<double>(final_depth.total());
     progress.Advance();
   }
   progress.EndStage();
+  if (!moved.empty()) {
+    std::sort(moved.begin(), moved.end());
+    spdlog::info("dense: {} maps recomputed because a view moved (median {:.2f} px, max {:.2f} px)",
+                 moved.size(), moved[moved.size() / 2], moved.back());
+  }
   summary.num_depth_maps = usable.size();
   summary.mean_valid_fraction = usable.empty() ? 0.0 : valid_sum / usable.size();
   // Fusion over each view's sources and the views that use it as a source.
@@ -508,8 +515,8 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
   summary.num_points = cloud.size();
   summary.cloud = workspace / "dense.ply";
   if (cloud.empty()) {
-    throw CheckError("fusion found no point seen consistently by " +
-                     std::to_string(options.fusion.min_num_views) + " views");
+    throw NotEnoughViews("fusion found no point seen consistently by " +
+                         std::to_string(options.fusion.min_num_views) + " views");
   }
   WriteCloud(summary.cloud, cloud);
   summary.seconds = timer.ElapsedSeconds();

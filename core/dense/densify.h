@@ -23,6 +23,7 @@
 #include "core/dense/patch_match.h"
 #include "core/dense/view_selection.h"
 #include "core/scene/reconstruction.h"
+#include "core/util/check.h"
 #include "core/util/progress.h"
 
 namespace piazza::dense {
@@ -57,6 +58,13 @@ struct DenseSummary {
   double mean_valid_fraction = 0.0;  // Pixels kept after filtering, mean over maps.
   double seconds = 0.0;
   std::filesystem::path cloud;  // workspace / "dense.ply"
+};
+
+// Too few views to densify: fewer than two registered (or settled, in live mode), or no
+// point seen consistently by enough of them. A CheckError, told apart from a broken one.
+class NotEnoughViews : public CheckError {
+ public:
+  using CheckError::CheckError;
 };
 
 // Runs the pipeline on `model` (image names relative to `images_root`). Throws IoError for

@@ -3,7 +3,11 @@
 #include <spdlog/spdlog.h>
 #include <nlohmann/json.hpp>
 
+#include <unistd.h>
+
 #include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -15,7 +19,7 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr const char* kRecordsMagic = "piazza-dense-views";
-constexpr int kRecordsVersion = 1;
+constexpr int kRecordsVersion = 2;
 
 nlohmann::json ToJson(const ViewGeometry& g) {
   const Eigen::Quaterniond& q = g.cam_from_world.rotation;
@@ -96,6 +100,29 @@ double PixelShift(const ViewGeometry& from, const ViewGeometry& to) {
   return shift * std::max(from.dense_scale, to.dense_scale);
 }
 
+namespace {
+
+nlohmann::json MapToJson(const MapRecord& map) {
+  nlohmann::json used = nlohmann::json::array();
+  for (const auto& [name, geometry] : map.used) {
+    used.push_back({{"view", name}, {"geometry", ToJson(geometry)}});
+  }
+  return {{"token", map.token}, {"used", std::move(used)}, {"inputs", map.inputs}};
+}
+
+MapRecord MapFromJson(const nlohmann::json& j) {
+  MapRecord map;
+  map.token = j.at("token").get<std::string>();
+  for (const nlohmann::json& entry : j.at("used")) {
+    map.used.emplace_back(entry.at("view").get<std::string>(),
+                          GeometryFromJson(entry.at("geometry")));
+  }
+  map.inputs = j.at("inputs").get<std::vector<std::string>>();
+  return map;
+}
+
+}  // namespace
+
 ViewRecords ReadViewRecords(const fs::path& path) {
   ViewRecords records;
   if (!fs::exists(path)) return records;
@@ -109,11 +136,9 @@ ViewRecords ReadViewRecords(const fs::path& path) {
     for (const auto& [name, view] : j.at("views").items()) {
       ViewRecord record;
       if (view.contains("seen")) record.seen = GeometryFromJson(view.at("seen"));
-      if (view.contains("anchor")) record.anchor = GeometryFromJson(view.at("anchor"));
-      record.sources = view.at("sources").get<std::vector<std::string>>();
-      record.photometric = view.at("photometric").get<std::string>();
-      record.raw = view.at("raw").get<std::string>();
-      record.filtered = view.at("filtered").get<std::string>();
+      record.photometric = MapFromJson(view.at("photometric"));
+      record.raw = MapFromJson(view.at("raw"));
+      record.filtered = MapFromJson(view.at("filtered"));
       records.views[name] = std::move(record);
     }
   } catch (const std::exception& error) {
@@ -127,12 +152,10 @@ ViewRecords ReadViewRecords(const fs::path& path) {
 void WriteViewRecords(const fs::path& path, const ViewRecords& records) {
   nlohmann::json views = nlohmann::json::object();
   for (const auto& [name, record] : records.views) {
-    nlohmann::json view = {{"sources", record.sources},
-                           {"photometric", record.photometric},
-                           {"raw", record.raw},
-                           {"filtered", record.filtered}};
+    nlohmann::json view = {{"photometric", MapToJson(record.photometric)},
+                           {"raw", MapToJson(record.raw)},
+                           {"filtered", MapToJson(record.filtered)}};
     if (record.seen) view["seen"] = ToJson(*record.seen);
-    if (record.anchor) view["anchor"] = ToJson(*record.anchor);
     views[name] = std::move(view);
   }
   const nlohmann::json j = {{"format", kRecordsMagic},
@@ -140,23 +163,6 @@ void WriteViewRecords(const fs::path& path, const ViewRecords& records) {
                             {"options", records.options},
                             {"views", std::move(views)}};
   WriteFileAtomic(path, j.dump(1) + "\n");
-}
-
-std::string GeometryText(const ViewGeometry& g) {
-  std::string text;
-  char buffer[32];
-  auto add = [&](double value) {
-    std::snprintf(buffer, sizeof(buffer), "%a ", value);  // Exact: hexadecimal float.
-    text += buffer;
-  };
-  const Eigen::Quaterniond& q = g.cam_from_world.rotation;
-  for (const double v : {q.w(), q.x(), q.y(), q.z()}) add(v);
-  for (int i = 0; i < 3; ++i) add(g.cam_from_world.translation[i]);
-  text += g.camera.ModelName() + " " + std::to_string(g.camera.width) + " " +
-          std::to_string(g.camera.height) + " ";
-  for (const double p : g.camera.params) add(p);
-  add(g.dense_scale);  // Not the depth: it only sets how shifts are measured.
-  return text;
 }
 
 std::string Stamp(const std::string& text) {
@@ -168,6 +174,13 @@ std::string Stamp(const std::string& text) {
   char buffer[17];
   std::snprintf(buffer, sizeof(buffer), "%016llx", static_cast<unsigned long long>(hash));
   return buffer;
+}
+
+std::string NewToken() {
+  static std::atomic<uint64_t> counter{0};
+  const auto now = std::chrono::system_clock::now().time_since_epoch().count();
+  return Stamp(std::to_string(now) + " " + std::to_string(::getpid()) + " " +
+               std::to_string(counter++));
 }
 
 }  // namespace piazza::dense

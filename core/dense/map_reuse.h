@@ -9,13 +9,16 @@
 // at that depth with one geometry and projected with the other: one figure for changes of
 // rotation, translation, focal length and distortion alike. A map is kept while the view
 // and its sources have moved less than a tolerance (default 1 px) from the geometry the
-// map was computed with (the view's "anchor").
+// map was computed with.
 //
-// The record file (stereo/piazza-views.json) holds per view: the geometry seen at the last
-// run, the anchor, the source views and a stamp per pass. A stamp chains the inputs of a
-// pass: photometric = (options, own anchor, each source's name and anchor); raw geometric
-// = (own photometric stamp, the sources' photometric stamps); filtered = (own raw stamp,
-// the sources' raw stamps). A map is reused when its stamp matches and its files are whole.
+// The record file (stereo/piazza-views.json) holds per view the geometry seen at the last
+// run and, per pass, what its maps on disk were computed from: a token naming that
+// computation, the geometries of the view and of each source as they were then, and the
+// tokens of the maps it read (the geometric pass reads the photometric maps, filtering the
+// raw geometric ones). A map is reused only when its files are whole, its sources are the
+// same views, the view and every source are still within the tolerance of the geometry used
+// then (so a kept map is never more than the tolerance off), and the maps it read are still
+// the ones on disk (same tokens). Options that change wipe every map.
 
 #include <cstdint>
 #include <filesystem>
@@ -47,11 +50,16 @@ ViewGeometry GeometryOf(const Reconstruction& model, const Image& image, double 
 // behind the camera).
 double PixelShift(const ViewGeometry& from, const ViewGeometry& to);
 
+// What one pass's maps of a view were computed from.
+struct MapRecord {
+  std::string token;  // Names this computation; "" = no map on disk.
+  std::vector<std::pair<std::string, ViewGeometry>> used;  // The view first, then its sources.
+  std::vector<std::string> inputs;                         // Tokens of the maps it read, in order.
+};
+
 struct ViewRecord {
-  std::optional<ViewGeometry> seen;        // At the last run.
-  std::optional<ViewGeometry> anchor;      // The maps on disk were computed with this.
-  std::vector<std::string> sources;        // Names of the source views of those maps.
-  std::string photometric, raw, filtered;  // Stamps of the maps on disk ("" = none).
+  std::optional<ViewGeometry> seen;  // At the last run.
+  MapRecord photometric, raw, filtered;
 };
 
 struct ViewRecords {
@@ -65,9 +73,9 @@ ViewRecords ReadViewRecords(const std::filesystem::path& path);
 // Writes atomically. Throws IoError.
 void WriteViewRecords(const std::filesystem::path& path, const ViewRecords& records);
 
-// Canonical text of a geometry for stamps (bit-exact doubles).
-std::string GeometryText(const ViewGeometry& geometry);
 // 64-bit FNV-1a of `text`, as 16 hex digits.
 std::string Stamp(const std::string& text);
+// A token no earlier computation had: time, process and a counter, hashed.
+std::string NewToken();
 
 }  // namespace piazza::dense

@@ -50,6 +50,7 @@ void DenseJob::StopLive() {
     live.swap(live_thread_);
     wake = wake_;
     subscription = std::exchange(subscription_, 0);
+    live_stopping_ = true;
     cancel_.Cancel();
   }
   events_.Unsubscribe(subscription);
@@ -59,6 +60,8 @@ void DenseJob::StopLive() {
   }
   wake->cv.notify_all();
   live.join();
+  std::lock_guard lock(mutex_);
+  live_stopping_ = false;
 }
 
 void DenseJob::StartLive(DenseSource source, double interval_s) {
@@ -96,6 +99,11 @@ void DenseJob::LiveLoop(std::shared_ptr<Wake> wake, DenseSource source, double i
       }
       wake->model_changed = false;
     }
+    bool requested = false;  // Start() asked for a round, whatever the version.
+    {
+      std::lock_guard lock(wake->mutex);
+      requested = std::exchange(wake->requested, false);
+    }
     last_round = std::chrono::steady_clock::now();
     DenseInput input;
     try {
@@ -106,21 +114,32 @@ void DenseJob::LiveLoop(std::shared_ptr<Wake> wake, DenseSource source, double i
       continue;
     }
     const bool same_version = input.version == last_version;
-    if (same_version && !waiting_views) continue;
+    if (same_version && !waiting_views && !requested) continue;
     {
       std::lock_guard lock(mutex_);
+      if (live_stopping_) return;  // StopLive's cancel must not be lost to a fresh token.
+      if (status_.running) {       // A run started before live mode: wait for it.
+        waiting_views = true;
+        continue;
+      }
+      if (thread_.joinable()) thread_.join();  // That run has ended.
       status_.running = true;
       status_.running_version = input.version;
       status_.stage.clear();
       status_.done = status_.total = 0;
+      status_.error.clear();
       cancel_ = CancelToken();
     }
     const std::optional<size_t> unsettled =
         Run(input.model, input.version, input.locate, options, /*live=*/true);
+    if (!unsettled) {  // Failed or cancelled: the same model gets another round when woken.
+      waiting_views = false;
+      continue;
+    }
     last_version = input.version;
     // Views left out (or too few settled) get one more round on the same model: by then
     // they have stopped moving. A round on an unchanged model leaves nothing to wait for.
-    waiting_views = !same_version && unsettled.value_or(0) > 0;
+    waiting_views = !same_version && *unsettled > 0;
   }
 }
 
@@ -132,6 +151,7 @@ void DenseJob::Start(Reconstruction model, uint64_t version, dense::ImageLocator
     {
       std::lock_guard wake_lock(wake->mutex);
       wake->model_changed = true;
+      wake->requested = true;
     }
     wake->cv.notify_all();
     return;
@@ -170,7 +190,11 @@ void DenseJob::Publish(const char* type, nlohmann::json data) {
   event.job_id = job_id_;
   event.type = type;
   event.data = std::move(data);
-  events_.Publish(event);
+  try {
+    events_.Publish(event);
+  } catch (const std::exception& error) {  // E.g. an error text that is not UTF-8.
+    spdlog::warn("job {}: event {} not sent: {}", job_id_, type, error.what());
+  }
 }
 
 std::optional<size_t> DenseJob::Run(const Reconstruction& model, uint64_t version,
@@ -230,7 +254,7 @@ std::optional<size_t> DenseJob::Run(const Reconstruction& model, uint64_t versio
                                          {"live", live},
                                          {"seconds", summary.seconds}});
     return summary.num_unsettled;
-  } catch (const CheckError& error) {
+  } catch (const dense::NotEnoughViews& error) {
     // Too few settled views, or none seen consistently yet: normal early in a live capture.
     {
       std::lock_guard lock(mutex_);

@@ -81,6 +81,7 @@ class DenseJob {
     std::mutex mutex;
     std::condition_variable cv;
     bool model_changed = true;  // A first round on start: the model may be newer.
+    bool requested = false;     // Start() asked for a round.
     bool stopping = false;
   };
   void Publish(const char* type, nlohmann::json data);
@@ -96,6 +97,7 @@ class DenseJob {
   std::shared_ptr<Wake> wake_ = std::make_shared<Wake>();
   uint64_t subscription_ = 0;
   std::thread live_thread_;
+  bool live_stopping_ = false;  // StopLive is waiting for the loop (under mutex_).
 };
 
 }  // namespace piazza::hub

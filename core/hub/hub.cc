@@ -24,7 +24,12 @@ bool IsValidClientId(const std::string& id) {
 
 Hub::Hub(HubOptions options)
     : options_(std::move(options)),
-      store_((EnsureDirectory(options_.data_dir), options_.data_dir)) {
+      // One hub per data folder: two would overwrite each other's checkpoints. Offline
+      // tools (export, user add) do not take it and may run beside a hub.
+      lock_((EnsureDirectory(options_.data_dir), options_.start_runtimes)
+                ? std::make_unique<FileLock>(options_.data_dir / "hub.lock")
+                : nullptr),
+      store_(options_.data_dir) {
   live_dense_ = options_.live_dense;
   // The database holds password hashes and e-mail addresses: the folder is the owner's only.
   namespace fs = std::filesystem;
@@ -36,9 +41,7 @@ Hub::Hub(HubOptions options)
                       fs::perm_options::replace, ignored);
     }
   }
-  if (!options_.start_runtimes) return;  // Offline tools (export, user add) may run beside.
-  // One hub per data folder: two would overwrite each other's checkpoints.
-  lock_ = std::make_unique<FileLock>(options_.data_dir / "hub.lock");
+  if (!options_.start_runtimes) return;
   for (const Job& job : store_.AllJobs()) {
     try {
       RuntimeFor(job);

@@ -140,8 +140,8 @@ class Hub {
   JobRuntime& RuntimeFor(const Job& job);
 
   HubOptions options_;
+  std::unique_ptr<FileLock> lock_;  // DATA/hub.lock while runtimes run; before the database.
   HubStore store_;
-  std::unique_ptr<FileLock> lock_;  // DATA/hub.lock while runtimes run.
   struct LoginFailures {
     int count = 0;                                // Wrong passwords in a row.
     std::chrono::steady_clock::time_point until;  // No login before this.

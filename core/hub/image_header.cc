@@ -27,8 +27,8 @@ std::optional<ImageHeader> ReadJpeg(std::string_view bytes) {
     if (marker == 0xD9 || marker == 0xDA) return std::nullopt;  // EOI / SOS before a frame.
     const uint32_t length = BigEndian(bytes, at + 2, 2);
     if (length < 2) return std::nullopt;
-    const bool frame = marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 &&
-                       marker != 0xCC;
+    const bool frame =
+        marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
     if (frame) {
       if (at + 9 > bytes.size() || length < 7) return std::nullopt;
       ImageHeader header;

@@ -147,16 +147,18 @@ void HubStore::Migrate() {
 }
 
 std::string NormalizeUserName(const std::string& name) {
+  // ASCII only, whatever the locale (the GUI's Qt sets one).
+  const auto space = [](char c) { return c == ' ' || (c >= '\t' && c <= '\r'); };
   size_t first = 0, last = name.size();
-  while (first < last && std::isspace(static_cast<unsigned char>(name[first]))) ++first;
-  while (last > first && std::isspace(static_cast<unsigned char>(name[last - 1]))) --last;
+  while (first < last && space(name[first])) ++first;
+  while (last > first && space(name[last - 1])) --last;
   std::string normal = name.substr(first, last - first);
   for (char& c : normal) {
     const auto u = static_cast<unsigned char>(c);
     if (u < 0x20 || u == 0x7f) {
       throw HubError(ErrorKind::kBadRequest, "a user name cannot hold control characters");
     }
-    c = static_cast<char>(std::tolower(u));
+    if (c >= 'A' && c <= 'Z') c = static_cast<char>(c - 'A' + 'a');
   }
   return normal;
 }
@@ -178,7 +180,11 @@ User HubStore::AddUser(const std::string& given_name, const std::string& passwor
     throw StoreError("out of memory while hashing a password");
   }
   std::lock_guard lock(mutex_);
-  if (db_.Prepare("SELECT 1 FROM users WHERE name = ?").Bind(1, name).Step()) {
+  // lower(trim()) also catches accounts stored before names were normalised.
+  if (db_.Prepare("SELECT 1 FROM users WHERE name = ? OR lower(trim(name)) = ?")
+          .Bind(1, name)
+          .Bind(2, name)
+          .Step()) {
     throw HubError(ErrorKind::kConflict, "the user name '" + name + "' is taken");
   }
   db_.Prepare("INSERT INTO users(name, email, password_hash, created) VALUES(?, ?, ?, ?)")
@@ -193,8 +199,11 @@ User HubStore::AddUser(const std::string& given_name, const std::string& passwor
 std::optional<User> HubStore::FindUser(const std::string& given_name) {
   const std::string name = NormalizeUserName(given_name);
   std::lock_guard lock(mutex_);
-  auto query = db_.Prepare("SELECT id, name, email FROM users WHERE name = ?");
-  query.Bind(1, name);
+  // The exact row first; else one stored before names were normalised ("Alice").
+  auto query = db_.Prepare(
+      "SELECT id, name, email FROM users WHERE name = ? OR lower(trim(name)) = ? "
+      "ORDER BY name = ? DESC, id LIMIT 1");
+  query.Bind(1, name).Bind(2, name).Bind(3, name);
   if (!query.Step()) return std::nullopt;
   return User{query.Int(0), query.Text(1), query.Text(2)};
 }
@@ -213,8 +222,10 @@ bool HubStore::CheckPassword(const std::string& given_name, const std::string& p
   {
     const std::string name = NormalizeUserName(given_name);
     std::lock_guard lock(mutex_);
-    auto query = db_.Prepare("SELECT password_hash FROM users WHERE name = ?");
-    query.Bind(1, name);
+    auto query = db_.Prepare(
+        "SELECT password_hash FROM users WHERE name = ? OR lower(trim(name)) = ? "
+        "ORDER BY name = ? DESC, id LIMIT 1");
+    query.Bind(1, name).Bind(2, name).Bind(3, name);
     if (query.Step()) {
       hash = query.Text(0);
       known = true;
@@ -296,7 +307,7 @@ DeviceRecord HubStore::RegisterDevice(row_t user_id, const std::string& manufact
   if (query.Step()) {
     if (query.Int(1) != user_id) {
       // Another account's device (a data folder from before names were normalised): never
-      // hand it over; this user gets a device of their own.
+      // hand it over.
       throw HubError(ErrorKind::kConflict,
                      "this device is registered to another account; log in as its owner");
     }
