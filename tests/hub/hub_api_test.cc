@@ -109,6 +109,28 @@ class HubApiTest : public ::testing::Test {
     return client.Post("/api/v1/jobs/" + std::to_string(job) + "/frames", type, body);
   }
 
+  // One synthetic phone's frames `first` to `last` - 1, rendered at half resolution and
+  // uploaded as "<prefix><index>" into `session`.
+  void UploadRenderedFrames(net::HubClient& client, int64_t job, int64_t session,
+                            const synthetic::SyntheticDataset& dataset, int first, int last,
+                            const std::string& prefix) {
+    const synthetic::Renderer renderer(dataset.scene);
+    Camera camera = dataset.phones[0].camera;
+    camera.width /= 2;
+    camera.height /= 2;
+    for (const int i : {0, 1, 2}) camera.params[i] /= 2;
+    for (int i = first; i < last; ++i) {
+      const cv::Mat image = renderer.Render(camera, dataset.phones[0].cams_from_world[i]).image;
+      std::vector<uchar> jpeg;
+      cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 95});
+      const json meta = {{"frame_id", prefix + std::to_string(i)},
+                         {"session", session},
+                         {"capture_time", 0.5 * i},
+                         {"focal_px", camera.params[0]}};
+      ASSERT_EQ(Upload(client, job, meta, std::string(jpeg.begin(), jpeg.end())).status, 201);
+    }
+  }
+
   std::filesystem::path dir_;
   std::unique_ptr<hub::Hub> hub_;
   std::unique_ptr<net::HubServer> server_;
@@ -433,23 +455,9 @@ TEST_F(HubApiTest, DensifiesTheJobsModelAndServesTheCloud) {
   options.phones.num_phones = 1;
   options.phones.frames_per_phone = 8;
   options.phones.arc_degrees = 50;
-  synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
-  const synthetic::Renderer renderer(dataset.scene);
-  Camera camera = dataset.phones[0].camera;
-  camera.width /= 2;
-  camera.height /= 2;
-  for (const int i : {0, 1, 2}) camera.params[i] /= 2;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
   const int64_t session = StartSession(alice, job, "D");
-  for (int i = 0; i < 8; ++i) {
-    const cv::Mat image = renderer.Render(camera, dataset.phones[0].cams_from_world[i]).image;
-    std::vector<uchar> jpeg;
-    cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 95});
-    const json meta = {{"frame_id", "d" + std::to_string(i)},
-                       {"session", session},
-                       {"capture_time", 0.5 * i},
-                       {"focal_px", camera.params[0]}};
-    ASSERT_EQ(Upload(alice, job, meta, std::string(jpeg.begin(), jpeg.end())).status, 201);
-  }
+  ASSERT_NO_FATAL_FAILURE(UploadRenderedFrames(alice, job, session, dataset, 0, 8, "d"));
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
   int registered = 0;
   while (std::chrono::steady_clock::now() < deadline) {
@@ -553,24 +561,10 @@ TEST_F(HubLiveDenseTest, TheCloudIsRepublishedAsFramesArrive) {
   options.phones.num_phones = 1;
   options.phones.frames_per_phone = 14;
   options.phones.arc_degrees = 80;
-  synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
-  const synthetic::Renderer renderer(dataset.scene);
-  Camera camera = dataset.phones[0].camera;
-  camera.width /= 2;
-  camera.height /= 2;
-  for (const int i : {0, 1, 2}) camera.params[i] /= 2;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
   const int64_t session = StartSession(alice, job, "D");
   const auto upload = [&](int first, int last) {
-    for (int i = first; i < last; ++i) {
-      const cv::Mat image = renderer.Render(camera, dataset.phones[0].cams_from_world[i]).image;
-      std::vector<uchar> jpeg;
-      cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 95});
-      const json meta = {{"frame_id", "f" + std::to_string(i)},
-                         {"session", session},
-                         {"capture_time", 0.5 * i},
-                         {"focal_px", camera.params[0]}};
-      ASSERT_EQ(Upload(alice, job, meta, std::string(jpeg.begin(), jpeg.end())).status, 201);
-    }
+    UploadRenderedFrames(alice, job, session, dataset, first, last, "f");
   };
   // Waits for a published cloud of at least `views` depth maps; returns it.
   const auto wait_for = [&](size_t views) {
