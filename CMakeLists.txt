@@ -13,6 +13,7 @@ endif()
 
 option(PIAZZA_WERROR "Treat warnings in Piazza's own code as errors" OFF)
 option(PIAZZA_BUILD_TESTS "Build the test suite" ON)
+option(PIAZZA_WEB "Build the hub's web pages (needs node and npm)" ON)
 option(PIAZZA_FUZZ "Build the libFuzzer targets (clang only; see the fuzz preset)" OFF)
 set(PIAZZA_SANITIZE "" CACHE STRING "Sanitizers to enable, e.g. address;undefined")
 
@@ -25,6 +26,9 @@ add_subdirectory(core)
 add_subdirectory(net)
 add_subdirectory(ui)
 add_subdirectory(app)
+if(PIAZZA_WEB)
+  add_subdirectory(resources)
+endif()
 
 if(PIAZZA_FUZZ)
   add_subdirectory(tests/fuzz)

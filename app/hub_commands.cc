@@ -35,6 +35,7 @@ struct ServeArgs {
   double live_dense_interval_s = 10;
   int dense_max_image_size = 1600;
   std::string features = "sift";
+  fs::path web_root;
   std::string smtp_url, smtp_from = "piazza@localhost", smtp_user;
   fs::path smtp_password_file;
 };
@@ -89,6 +90,7 @@ int Serve(const ServeArgs& args) {
   server_options.request_threads = args.workers;
   server_options.read_timeout_s = args.read_timeout_s;
   server_options.max_request_bytes = options.max_upload_bytes + (256u << 10);
+  server_options.web_root = args.web_root;
   std::string fingerprint;
   if (args.tls) {
     char hostname[256] = {};
@@ -124,6 +126,53 @@ int Serve(const ServeArgs& args) {
   hub.Stop();
   spdlog::info("hub stopped cleanly");
   return 0;
+}
+
+struct LinkArgs {
+  fs::path data;
+  std::string job, user, hub;
+  double expires_hours = 24;
+  bool view = false;
+};
+
+// piazza link: a join link for a job (created for the user when it does not exist yet),
+// made offline in the data folder, so it works beside a running hub.
+void RegisterLinkCommand(CLI::App& app) {
+  auto args = std::make_shared<LinkArgs>();
+  args->data = DefaultDataDir();
+  CLI::App* command = app.add_subcommand(
+      "link", "Print a link that lets a phone capture into a job (or, with --view, look at it)");
+  command->add_option("--data", args->data, "Data folder of the hub")->capture_default_str();
+  command->add_option("--job", args->job, "Job name (created for --user when missing)")->required();
+  command->add_option("--user", args->user, "Account the link acts for")->required();
+  command->add_option("--hub", args->hub,
+                      "Address phones reach the hub at, e.g. https://192.168.1.10:8080");
+  command->add_option("--expires", args->expires_hours, "Hours the link stays valid")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 366.0 * 24));
+  command->add_flag("--view", args->view, "A viewer link (look only) instead of a capture link");
+  command->callback([args] {
+    if (!fs::exists(args->data / "hub.db")) throw IoError(args->data, "holds no hub database");
+    hub::HubOptions options;
+    options.data_dir = args->data;
+    options.start_runtimes = false;
+    hub::Hub hub(options);
+    const auto user = hub.store().FindUser(args->user);
+    if (!user) throw CLI::ValidationError("--user", "no account '" + args->user + "' on this hub");
+    const auto existing = hub.store().JobByName(args->job);
+    const hub::Job job =
+        existing ? hub.OpenJob(*user, existing->id) : hub.CreateJob(*user, args->job);
+    const hub::JoinLinkResult made = hub.CreateJoinLink(
+        *user, job.id, args->view ? hub::JoinKind::kView : hub::JoinKind::kCapture,
+        args->expires_hours * 3600);
+    std::string base = args->hub;
+    while (!base.empty() && base.back() == '/') base.pop_back();
+    std::printf("%s%s\n", base.c_str(), made.path.c_str());
+    std::fprintf(stderr, "piazza link: %s link %lld for job '%s', valid %.1f h%s\n",
+                 args->view ? "view" : "capture", static_cast<long long>(made.link.id),
+                 job.name.c_str(), args->expires_hours,
+                 base.empty() ? " (prefix it with the hub's address, or pass --hub)" : "");
+  });
 }
 
 }  // namespace
@@ -201,9 +250,15 @@ void RegisterHubCommands(CLI::App& app) {
                    "Seconds a client may take to send a request")
       ->capture_default_str()
       ->check(CLI::Range(1.0, 3600.0));
+  command
+      ->add_option("--web-root", serve->web_root,
+                   "Folder of the built web pages (default: the one installed with piazza)")
+      ->check(CLI::ExistingDirectory);
   command->callback([serve] {
     if (const int status = Serve(*serve)) throw CLI::RuntimeError(status);
   });
+
+  RegisterLinkCommand(app);
 
   CLI::App* user = app.add_subcommand("user", "Manage the hub's user accounts");
   user->require_subcommand(1);

@@ -11,6 +11,7 @@ piazza_add_library(piazza_net
     request_parsing.cc
     server.cc
     tls.cc
+    web_pages.cc
   PUBLIC
     piazza_hub
     nlohmann_json::nlohmann_json

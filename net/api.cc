@@ -1,5 +1,6 @@
 #include "net/api.h"
 
+#include "core/capture/frame_selector.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 
@@ -44,6 +45,13 @@ json JobToJson(const hub::Job& job, const hub::User& user) {
           {"owner", job.owner_id},
           {"role", job.owner_id == user.id ? "owner" : "contributor"},
           {"created", job.created}};
+}
+
+json JoinLinkToJson(const hub::JoinLinkRecord& link) {
+  json answer = {
+      {"id", link.id},           {"job", link.job_id},      {"kind", hub::JoinKindName(link.kind)},
+      {"created", link.created}, {"expires", link.expires}, {"revoked", link.revoked.has_value()}};
+  return answer;
 }
 
 json FrameToJson(const hub::FrameRecord& frame) {
@@ -134,6 +142,9 @@ HttpResponse ApiRouter::Route(const HttpRequest& request) {
     refusal.headers.emplace_back("Allow", "GET, POST, DELETE");
     return refusal;
   }
+  if (method == "GET" && (segments.empty() || segments[0] != "api")) {
+    if (auto page = pages_.Serve(target)) return *page;
+  }
   if (segments.size() < 3 || segments[0] != "api" || segments[1] != "v1") {
     return Error(404, "no such resource: " + target.path + " (the API is under /api/v1)");
   }
@@ -154,7 +165,45 @@ HttpResponse ApiRouter::Route(const HttpRequest& request) {
     const hub::User user = hub_.Authenticate(token);
     return Json(200, {{"token", token}, {"user", {{"id", user.id}, {"name", user.name}}}});
   }
+  if (resource == "capture" && segments.size() == 4 && segments[3] == "settings" &&
+      method == "GET") {
+    // The capture page selects frames by the CLI phone's rules with these thresholds: one
+    // set of defaults (FrameSelectorOptions) for both.
+    const FrameSelectorOptions selector;
+    return Json(200, {{"selector",
+                       {{"analysis_width", selector.analysis_width},
+                        {"min_sharpness_ratio", selector.min_sharpness_ratio},
+                        {"min_sharpness", selector.min_sharpness},
+                        {"sharpness_window", selector.sharpness_window},
+                        {"max_overlap", selector.max_overlap},
+                        {"min_interval_s", selector.min_interval_s},
+                        {"max_interval_s", selector.max_interval_s},
+                        {"num_orb_features", selector.num_orb_features},
+                        {"max_hamming_distance", selector.max_hamming_distance}}},
+                      {"analysis_fps", 8},
+                      {"max_image_size", 1920},
+                      {"max_rotation_deg_s", 90},
+                      {"preview_points", 20000}});
+  }
+  if (resource == "join" && segments.size() == 3 && method == "POST") {
+    const json body = ParseJsonObject(request.body);
+    const hub::JoinResult joined = hub_.Join(StringField(body, "code"));
+    const hub::User user = hub_.Authenticate(joined.token);
+    return Json(200, {{"token", joined.token},
+                      {"kind", hub::JoinKindName(joined.kind)},
+                      {"expires", joined.expires},
+                      {"job", JobToJson(joined.job, user)},
+                      {"user", {{"id", user.id}, {"name", user.name}}}});
+  }
   const hub::User user = Authenticate(request, target);
+  if (resource == "me" && segments.size() == 3 && method == "GET") {
+    json me = {{"id", user.id}, {"name", user.name}};
+    if (user.scope_job != 0) {
+      me["job"] = user.scope_job;
+      me["kind"] = user.view_only ? "view" : "capture";
+    }
+    return Json(200, me);
+  }
   if (resource == "logout" && method == "POST") {
     hub_.Logout(BearerToken(request, target, false));
     return Json(200, {{"ok", true}});
@@ -335,6 +384,33 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     return Error(405,
                  "use POST (start), DELETE (cancel) or GET (the cloud) on /dense, GET on "
                  "/dense/status");
+  }
+  if (sub == "links") {
+    if (segments.size() == 5 && method == "POST") {
+      const json body = ParseJsonObject(request.body);
+      const std::string kind = body.contains("kind") ? StringField(body, "kind") : "capture";
+      const double hours =
+          body.contains("expires_hours") ? NumberField(body, "expires_hours") : 24.0;
+      const hub::JoinLinkResult made =
+          hub_.CreateJoinLink(user, job_id, hub::JoinKindFromName(kind), hours * 3600.0);
+      json answer = JoinLinkToJson(made.link);
+      answer["code"] = made.link.code;
+      answer["path"] = made.path;
+      if (!hub_.options().public_url.empty()) {
+        answer["link"] = hub_.options().public_url + made.path;
+      }
+      return Json(201, answer);
+    }
+    if (segments.size() == 5 && method == "GET") {
+      json links = json::array();
+      for (const auto& link : hub_.JoinLinks(user, job_id)) links.push_back(JoinLinkToJson(link));
+      return Json(200, {{"links", links}});
+    }
+    if (segments.size() == 6 && method == "DELETE") {
+      hub_.RevokeJoinLink(user, job_id, IdSegment(segments[5], "link"));
+      return Json(200, {{"ok", true}});
+    }
+    return Error(405, "use POST or GET on /links, DELETE on /links/{id}");
   }
   if (sub == "invitations" && segments.size() == 5 && method == "POST") {
     const json body = ParseJsonObject(request.body);

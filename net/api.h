@@ -11,6 +11,7 @@
 #include "net/http_message.h"
 #include "net/model_wire.h"
 #include "net/request_parsing.h"
+#include "net/web_pages.h"
 
 namespace piazza::net {
 
@@ -19,7 +20,9 @@ int StatusFor(hub::ErrorKind kind);
 
 class ApiRouter {
  public:
-  explicit ApiRouter(hub::Hub& hub) : hub_(hub) {}
+  // `web_root`: the built web pages (see WebPages); empty serves the API only.
+  explicit ApiRouter(hub::Hub& hub, std::filesystem::path web_root = {})
+      : hub_(hub), pages_(std::move(web_root)) {}
   HttpResponse Handle(const HttpRequest& request);
   // Requests that take long on purpose or by nature: log-in and registration (Argon2id),
   // exports, invitations (mail). The server gives them their own workers.
@@ -34,6 +37,7 @@ class ApiRouter {
   HttpResponse JobRoute(const HttpRequest& request, const Target& target,
                         const std::vector<std::string>& segments);
   hub::Hub& hub_;
+  WebPages pages_;
   WireModelCache wire_cache_;  // Recent model versions as sent, for deltas.
 };
 

@@ -34,7 +34,9 @@ constexpr bool kIsTls = std::is_same_v<Stream, TlsStream>;
 
 struct ServerState {
   ServerState(hub::Hub& hub_in, ServerOptions options_in)
-      : hub(hub_in), router(hub_in), options(std::move(options_in)) {}
+      : hub(hub_in),
+        router(hub_in, options_in.web_root.empty() ? DefaultWebRoot() : options_in.web_root),
+        options(std::move(options_in)) {}
   hub::Hub& hub;
   ApiRouter router;
   ServerOptions options;

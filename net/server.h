@@ -26,6 +26,8 @@ struct ServerOptions {
   // HTTPS when set (PEM files, e.g. from EnsureSelfSignedCertificate in tls.h).
   std::filesystem::path tls_certificate_file;
   std::filesystem::path tls_key_file;
+  // The built web pages (net/web_pages.h); empty: DefaultWebRoot(), next to the program.
+  std::filesystem::path web_root;
 };
 
 class HubServer {

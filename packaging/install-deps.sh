@@ -20,8 +20,10 @@ packages=(
   libvtk9-dev libopenmpi-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
-  # peers and test tools
-  colmap cloudcompare xvfb xauth openssl
+  # peers and test tools; chromium and ffmpeg test the web pages with a fake camera
+  colmap cloudcompare xvfb xauth openssl chromium ffmpeg
+  # the web pages are bundled at build time (npm packages pinned by resources/web's lock)
+  nodejs
 )
 
 missing=()
@@ -29,6 +31,9 @@ for p in "${packages[@]}"; do
   status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
   [[ "$status" == "install ok installed" ]] || missing+=("$p")
 done
+
+# Debian's nodejs comes without npm (a separate package); other builds of nodejs bundle it.
+if ! command -v npm >/dev/null 2>&1; then missing+=(npm); fi
 
 if ((${#missing[@]} == 0)); then
   echo "install-deps: all ${#packages[@]} packages present"

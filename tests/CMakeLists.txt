@@ -59,3 +59,12 @@ piazza_add_gtest(dense_test
   LABELS dense)
 target_compile_definitions(dense_test PRIVATE
   PIAZZA_COLMAP_EXECUTABLE="${PIAZZA_COLMAP_EXECUTABLE}")
+
+# The hub's web pages in headless Chromium with a fake camera (tests/web).
+if(PIAZZA_WEB)
+  add_test(NAME web.capture_page
+    COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/web/run_capture_page_test.sh $<TARGET_FILE:piazza>
+            ${CMAKE_BINARY_DIR}/web-packages ${CMAKE_CURRENT_BINARY_DIR}/web-capture-page)
+  set_tests_properties(web.capture_page PROPERTIES LABELS web TIMEOUT 900 SKIP_RETURN_CODE 77
+                       RUN_SERIAL TRUE)
+endif()

@@ -191,6 +191,15 @@ void HubController::StopServer() {
   emit serverStopped();
 }
 
+std::string HubController::NewCaptureLink(hub::row_t job_id) {
+  if (!hub_) throw hub::HubError(hub::ErrorKind::kNotFound, "no data folder is open");
+  const auto job = hub_->store().JobById(job_id);
+  if (!job) throw hub::HubError(hub::ErrorKind::kNotFound, "no job " + std::to_string(job_id));
+  const auto owner = hub_->store().UserById(job->owner_id);
+  if (!owner) throw hub::HubError(hub::ErrorKind::kNotFound, "the job's owner is gone");
+  return hub_->CreateJoinLink(*owner, job_id, hub::JoinKind::kCapture, 24 * 3600.0).path;
+}
+
 std::vector<hub::Job> HubController::Jobs() const {
   return hub_ ? hub_->store().AllJobs() : std::vector<hub::Job>{};
 }

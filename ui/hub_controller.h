@@ -63,6 +63,9 @@ class HubController : public QObject {
   QString fingerprint() const { return fingerprint_; }    // Empty without TLS.
 
   std::vector<hub::Job> Jobs() const;
+  // A new capture link (24 h) into the job, acting for its owner: the path and fragment to
+  // append to url(). Throws hub::HubError.
+  std::string NewCaptureLink(hub::row_t job_id);
   std::vector<DeviceRow> Devices(hub::row_t job_id) const;
   std::shared_ptr<const ModelSnapshot> Snapshot(hub::row_t job_id) const;
   hub::RuntimeStatus Status(hub::row_t job_id) const;

@@ -527,30 +527,48 @@ void MainWindow::OnOpened() {
   if (options_.start_server || demo_pending_) controller_->StartServer(options_.server);
 }
 
-void MainWindow::OnServerStarted(const QString& url, const QString& fingerprint) {
+void MainWindow::OnServerStarted(const QString& /*url*/, const QString& /*fingerprint*/) {
   start_action_->setEnabled(false);
   stop_action_->setEnabled(true);
-  QString job;
+  ShowJoinLink();
+  if (demo_pending_) {
+    demo_pending_ = false;
+    StartDemo();
+  }
+}
+
+void MainWindow::ShowJoinLink() {
+  const QString url = controller_->url();
+  if (url.isEmpty()) return;
+  const QString fingerprint = controller_->fingerprint();
+  QString path, job;
   if (current_job_ != 0) {
     for (const hub::Job& j : controller_->Jobs()) {
       if (j.id == current_job_) job = QString::fromStdString(j.name);
     }
+    try {
+      path = QString::fromStdString(controller_->NewCaptureLink(current_job_));
+    } catch (const std::exception& error) {
+      spdlog::warn("no capture link for job {}: {}", current_job_, error.what());
+    }
   }
-  const QString link = JoinLink(url, job, fingerprint);
+  const QString link = JoinLink(url, path, fingerprint);
   QString text = "<b>Hub running</b> at <tt>" + url.toHtmlEscaped() + "</tt>";
   if (!fingerprint.isEmpty()) {
     text += "<br>Certificate SHA-256:<br><tt>" + fingerprint.toHtmlEscaped() + "</tt>";
   }
-  text += "<br>Phones join with: <tt>" + link.toHtmlEscaped() + "</tt>";
+  if (job.isEmpty()) {
+    text += "<br>Phones open <tt>" + link.toHtmlEscaped() + "</tt> and log in.";
+  } else {
+    text += "<br>Phones scan the code to capture into <b>" + job.toHtmlEscaped() +
+            "</b> (valid 24 h, no account needed).";
+  }
   hub_status_->setText(text);
+  qr_->setToolTip(link);
   try {
     qr_->setPixmap(QPixmap::fromImage(MakeQrCode(link, 3)));
   } catch (const std::exception& error) {
     qr_->setText(error.what());
-  }
-  if (demo_pending_) {
-    demo_pending_ = false;
-    StartDemo();
   }
 }
 

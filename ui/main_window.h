@@ -101,6 +101,7 @@ class MainWindow : public QMainWindow {
   void BuildDocks();
   void OnOpened();
   void OnServerStarted(const QString& url, const QString& fingerprint);
+  void ShowJoinLink();  // The Hub dock's text and QR code: a capture link into the current job.
   void OnServerStopped();
   void OnHubEvent(qint64 job, const QString& type, const QString& json);
   void RefreshJobs();

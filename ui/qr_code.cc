@@ -33,12 +33,16 @@ QImage MakeQrCode(const QString& text, int module_pixels) {
   return image;
 }
 
-QString JoinLink(const QString& hub_url, const QString& job, const QString& fingerprint) {
-  QUrlQuery query;
-  if (!job.isEmpty()) query.addQueryItem("job", job);
-  if (!fingerprint.isEmpty()) query.addQueryItem("fingerprint", fingerprint);
-  QString link = hub_url + "/join";
-  if (!query.isEmpty()) link += "?" + query.toString(QUrl::FullyEncoded);
+QString JoinLink(const QString& hub_url, const QString& path, const QString& fingerprint) {
+  if (path.isEmpty()) return hub_url + "/capture";
+  QString link = hub_url + path;
+  if (!fingerprint.isEmpty()) {
+    // Before the fragment, so the page can show the fingerprint to compare.
+    const qsizetype hash = link.indexOf('#');
+    const QString query = (link.left(hash).contains('?') ? "&fp=" : "?fp=") +
+                          QString::fromLatin1(QUrl::toPercentEncoding(fingerprint));
+    link.insert(hash < 0 ? link.size() : hash, query);
+  }
   return link;
 }
 

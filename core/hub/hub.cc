@@ -173,14 +173,33 @@ User Hub::Authenticate(const std::string& token) {
 
 void Hub::Logout(const std::string& token) { store_.RevokeToken(token); }
 
+void Hub::RequireCapture(const User& user) {
+  if (user.view_only)
+    throw HubError(ErrorKind::kForbidden, "a view link cannot add or change anything");
+}
+
+void Hub::RequireAccount(const User& user) {
+  if (user.scope_job != 0) {
+    throw HubError(ErrorKind::kForbidden, "a join link opens one job only: log in for this");
+  }
+}
+
 DeviceRecord Hub::RegisterDevice(const User& user, const std::string& manufacturer,
                                  const std::string& model, const std::string& os) {
+  RequireCapture(user);
   return store_.RegisterDevice(user.id, manufacturer, model, os);
 }
 
-std::vector<Job> Hub::ListJobs(const User& user) { return store_.JobsVisibleTo(user.id); }
+std::vector<Job> Hub::ListJobs(const User& user) {
+  std::vector<Job> jobs = store_.JobsVisibleTo(user.id);
+  if (user.scope_job != 0) {
+    std::erase_if(jobs, [&](const Job& job) { return job.id != user.scope_job; });
+  }
+  return jobs;
+}
 
 Job Hub::CreateJob(const User& user, const std::string& name) {
+  RequireAccount(user);
   Job job = store_.CreateJob(user.id, name);
   EnsureDirectory(JobDir(job.id) / "images");
   spdlog::info("job '{}' created by '{}'", name, user.name);
@@ -191,6 +210,9 @@ Job Hub::CreateJob(const User& user, const std::string& name) {
 Job Hub::OpenJob(const User& user, row_t job_id) {
   const auto job = store_.JobById(job_id);
   if (!job) throw HubError(ErrorKind::kNotFound, "no job " + std::to_string(job_id));
+  if (user.scope_job != 0 && user.scope_job != job_id) {
+    throw HubError(ErrorKind::kForbidden, "this join link opens another job");
+  }
   if (!store_.CanAccess(user.id, job_id)) {
     throw HubError(ErrorKind::kForbidden,
                    "job '" + job->name + "' is not shared with '" + user.name + "'");
@@ -205,6 +227,7 @@ Job Hub::OpenJobByName(const User& user, const std::string& name) {
 }
 
 InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string& email) {
+  RequireAccount(owner);
   const Job job = OpenJob(owner, job_id);
   if (job.owner_id != owner.id) {
     throw HubError(ErrorKind::kForbidden, "only the owner of '" + job.name + "' may invite");
@@ -213,7 +236,9 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
       store_.CreateInvitation(job_id, owner.id, email, options_.invitation_lifetime_s);
   InvitationResult result;
   result.code = invitation.code;
-  result.link = options_.public_url + "/api/v1/invitations/" + invitation.code + "/accept";
+  // A page that logs in (or registers, where open) and accepts; the code rides in the
+  // fragment, which the browser never sends in a request line.
+  result.link = options_.public_url + "/invite#code=" + invitation.code;
   if (options_.smtp.enabled()) {
     result.mail_error = SendMail(
         options_.smtp, email, "Piazza: " + owner.name + " invites you to the job " + job.name,
@@ -229,13 +254,55 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
   return result;
 }
 
+JoinLinkResult Hub::CreateJoinLink(const User& user, row_t job_id, JoinKind kind,
+                                   double lifetime_s) {
+  RequireAccount(user);
+  const Job job = OpenJob(user, job_id);
+  JoinLinkResult result;
+  result.link = store_.CreateJoinLink(job_id, user.id, kind, lifetime_s);
+  result.path = (kind == JoinKind::kCapture ? "/capture?job=" : "/jobs/") + std::to_string(job_id) +
+                "#code=" + result.link.code;
+  spdlog::info("'{}' made {} link {} for job '{}' ({:.0f} h)", user.name, JoinKindName(kind),
+               result.link.id, job.name, lifetime_s / 3600);
+  return result;
+}
+
+std::vector<JoinLinkRecord> Hub::JoinLinks(const User& user, row_t job_id) {
+  RequireAccount(user);
+  OpenJob(user, job_id);
+  return store_.JoinLinks(job_id);
+}
+
+void Hub::RevokeJoinLink(const User& user, row_t job_id, row_t link_id) {
+  RequireAccount(user);
+  const Job job = OpenJob(user, job_id);
+  if (!store_.RevokeJoinLink(job_id, link_id)) {
+    throw HubError(ErrorKind::kNotFound,
+                   "job '" + job.name + "' has no join link " + std::to_string(link_id));
+  }
+  spdlog::info("'{}' revoked join link {} of job '{}'", user.name, link_id, job.name);
+}
+
+JoinResult Hub::Join(const std::string& code) {
+  const auto issued = store_.IssueJoinToken(code);
+  if (!issued) {
+    throw HubError(ErrorKind::kUnauthorized, "this link is unknown, has expired or was revoked");
+  }
+  const auto& [token, link] = *issued;
+  const auto job = store_.JobById(link.job_id);
+  if (!job) throw HubError(ErrorKind::kUnauthorized, "the link's job is gone");
+  return JoinResult{token, *job, link.kind, link.expires};
+}
+
 Job Hub::AcceptInvitation(const User& user, const std::string& code) {
+  RequireAccount(user);
   Job job = store_.AcceptInvitation(code, user.id);
   spdlog::info("'{}' joined job '{}' as a contributor", user.name, job.name);
   return job;
 }
 
 SessionRecord Hub::StartSession(const User& user, row_t job_id, row_t device_id) {
+  RequireCapture(user);
   const Job job = OpenJob(user, job_id);
   const auto device = store_.DeviceById(device_id);
   if (!device || device->user_id != user.id) {
@@ -256,6 +323,7 @@ SessionRecord Hub::StartSession(const User& user, row_t job_id, row_t device_id)
 }
 
 void Hub::EndSession(const User& user, row_t job_id, row_t session_id) {
+  RequireCapture(user);
   OpenJob(user, job_id);
   const auto session = store_.SessionById(session_id);
   if (!session || session->job_id != job_id || session->user_id != user.id) {
@@ -266,6 +334,7 @@ void Hub::EndSession(const User& user, row_t job_id, row_t session_id) {
 }
 
 UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload& upload) {
+  RequireCapture(user);
   const Job job = OpenJob(user, job_id);
   if (upload.bytes.size() > options_.max_upload_bytes) {
     throw HubError(ErrorKind::kTooLarge, "the frame has " + std::to_string(upload.bytes.size()) +
@@ -467,6 +536,7 @@ void Hub::SetLiveDense(bool on) {
 bool Hub::LiveDense() const { return live_dense_; }
 
 DenseStatus Hub::StartDense(const User& user, row_t job_id) {
+  RequireCapture(user);
   OpenJob(user, job_id);
   DenseInput input = DenseInputOf(job_id);
   DenseFor(job_id).Start(std::move(input.model), input.version, std::move(input.locate));
@@ -479,6 +549,7 @@ DenseStatus Hub::DenseStatusOf(const User& user, row_t job_id) {
 }
 
 void Hub::CancelDense(const User& user, row_t job_id) {
+  RequireCapture(user);
   OpenJob(user, job_id);
   DenseFor(job_id).Cancel();
 }

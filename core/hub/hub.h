@@ -46,6 +46,22 @@ struct UploadResult {
   bool duplicate = false;  // The same frame id and content was stored before.
 };
 
+// A join link as the hub hands it out: the code once, and the page it opens.
+struct JoinLinkResult {
+  JoinLinkRecord link;  // link.code set.
+  // Path and fragment to append to the hub's address: /capture?job=ID#code=CODE (or
+  // /jobs/ID#code=CODE for a view link). The code rides in the fragment, which browsers never
+  // send, so it stays out of request lines and logs.
+  std::string path;
+};
+
+struct JoinResult {
+  std::string token;  // Scoped to the link's job, ends with the link.
+  Job job;
+  JoinKind kind = JoinKind::kCapture;
+  double expires = 0;
+};
+
 struct InvitationResult {
   std::string link;  // To show when no mail server is configured.
   std::string code;
@@ -95,6 +111,12 @@ class Hub {
   Job OpenJob(const User& user, row_t job_id);
   Job OpenJobByName(const User& user, const std::string& name);
   InvitationResult Invite(const User& owner, row_t job_id, const std::string& email);
+  // Join links (owner or contributor with an account; kForbidden for a scoped token).
+  JoinLinkResult CreateJoinLink(const User& user, row_t job_id, JoinKind kind, double lifetime_s);
+  std::vector<JoinLinkRecord> JoinLinks(const User& user, row_t job_id);
+  void RevokeJoinLink(const User& user, row_t job_id, row_t link_id);  // kNotFound: no such link.
+  // A code for a token; kUnauthorized for an unknown, expired or revoked code.
+  JoinResult Join(const std::string& code);
   Job AcceptInvitation(const User& user, const std::string& code);
 
   SessionRecord StartSession(const User& user, row_t job_id, row_t device_id);
@@ -138,6 +160,10 @@ class Hub {
   DenseInput DenseInputOf(row_t job_id);
   void StartLiveDense(row_t job_id);
   JobRuntime& RuntimeFor(const Job& job);
+  // kForbidden for a token from a view link (capture, sessions, dense runs).
+  static void RequireCapture(const User& user);
+  // kForbidden for any token from a join link (creating jobs, sharing).
+  static void RequireAccount(const User& user);
 
   HubOptions options_;
   std::unique_ptr<FileLock> lock_;  // DATA/hub.lock while runtimes run; before the database.

@@ -39,6 +39,14 @@ CREATE TABLE frames(id INTEGER PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES j
 CREATE INDEX frames_by_job ON frames(job_id, id);
 )sql";
 
+// Version 1 -> 2: job-scoped join links; a token may come from one (and ends with it).
+constexpr const char* kSchema2 = R"sql(
+CREATE TABLE join_links(id INTEGER PRIMARY KEY, hash TEXT NOT NULL UNIQUE,
+  job_id INTEGER NOT NULL REFERENCES jobs(id), user_id INTEGER NOT NULL REFERENCES users(id),
+  kind TEXT NOT NULL, created REAL NOT NULL, expires REAL NOT NULL, revoked REAL);
+ALTER TABLE tokens ADD COLUMN join_link INTEGER REFERENCES join_links(id);
+)sql";
+
 std::string HashCode(std::string_view code) {
   unsigned char digest[32];
   crypto_generichash(digest, sizeof digest, reinterpret_cast<const unsigned char*>(code.data()),
@@ -100,6 +108,15 @@ const char* FrameStateName(FrameState state) {
   return "pending";
 }
 
+const char* JoinKindName(JoinKind kind) { return kind == JoinKind::kView ? "view" : "capture"; }
+
+JoinKind JoinKindFromName(const std::string& name) {
+  if (name == "capture") return JoinKind::kCapture;
+  if (name == "view") return JoinKind::kView;
+  throw HubError(ErrorKind::kBadRequest,
+                 "a join link is for 'capture' or 'view', not '" + name + "'");
+}
+
 std::string RandomSecret() {
   unsigned char bytes[32];
   randombytes_buf(bytes, sizeof bytes);
@@ -137,9 +154,10 @@ void HubStore::Migrate() {
                      ": use a newer piazza");
   }
   if (version == kSchemaVersion) return;
-  // Version 0 -> 1: the first schema. Later versions add steps here, one transaction each.
+  // One transaction for every step from the stored version up.
   SqliteTransaction transaction(db_);
-  db_.Execute(kSchema);
+  if (version < 1) db_.Execute(kSchema);
+  if (version < 2) db_.Execute(kSchema2);
   db_.Prepare("INSERT OR REPLACE INTO meta(key, value) VALUES('schema_version', ?)")
       .Bind(1, std::to_string(kSchemaVersion))
       .Run();
@@ -274,12 +292,113 @@ std::string HubStore::IssueToken(row_t user_id, double lifetime_s) {
 std::optional<User> HubStore::UserForToken(const std::string& token) {
   if (token.empty()) return std::nullopt;
   std::lock_guard lock(mutex_);
+  // A token from a join link lives only as long as its link: expired or revoked, it is gone.
   auto query = db_.Prepare(
-      "SELECT users.id, users.name, users.email FROM tokens JOIN users ON users.id = "
-      "tokens.user_id WHERE tokens.hash = ? AND tokens.expires > ?");
+      "SELECT users.id, users.name, users.email, join_links.job_id, join_links.kind FROM tokens "
+      "JOIN users ON users.id = tokens.user_id LEFT JOIN join_links ON join_links.id = "
+      "tokens.join_link WHERE tokens.hash = ?1 AND tokens.expires > ?2 AND (tokens.join_link IS "
+      "NULL OR (join_links.revoked IS NULL AND join_links.expires > ?2))");
   query.Bind(1, HashCode(token)).Bind(2, NowSeconds());
   if (!query.Step()) return std::nullopt;
-  return User{query.Int(0), query.Text(1), query.Text(2)};
+  User user{query.Int(0), query.Text(1), query.Text(2)};
+  if (!query.IsNull(3)) {
+    user.scope_job = query.Int(3);
+    user.view_only = JoinKindFromName(query.Text(4)) == JoinKind::kView;
+  }
+  return user;
+}
+
+JoinLinkRecord HubStore::CreateJoinLink(row_t job_id, row_t user_id, JoinKind kind,
+                                        double lifetime_s) {
+  if (!(lifetime_s > 0) || lifetime_s > 366 * 24 * 3600.0) {
+    throw HubError(ErrorKind::kBadRequest, "a join link lasts more than 0 and at most 366 days");
+  }
+  JoinLinkRecord link;
+  link.job_id = job_id;
+  link.user_id = user_id;
+  link.kind = kind;
+  link.created = NowSeconds();
+  link.expires = link.created + lifetime_s;
+  link.code = RandomSecret();
+  std::lock_guard lock(mutex_);
+  db_.Prepare(
+         "INSERT INTO join_links(hash, job_id, user_id, kind, created, expires) VALUES(?, ?, ?, "
+         "?, ?, ?)")
+      .Bind(1, HashCode(link.code))
+      .Bind(2, job_id)
+      .Bind(3, user_id)
+      .Bind(4, JoinKindName(kind))
+      .Bind(5, link.created)
+      .Bind(6, link.expires)
+      .Run();
+  link.id = db_.LastInsertRowId();
+  return link;
+}
+
+std::optional<std::pair<std::string, JoinLinkRecord>> HubStore::IssueJoinToken(
+    const std::string& code) {
+  if (code.empty()) return std::nullopt;
+  const double now = NowSeconds();
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, job_id, user_id, kind, created, expires FROM join_links WHERE hash = ? AND "
+      "revoked IS NULL AND expires > ?");
+  query.Bind(1, HashCode(code)).Bind(2, now);
+  if (!query.Step()) return std::nullopt;
+  JoinLinkRecord link;
+  link.id = query.Int(0);
+  link.job_id = query.Int(1);
+  link.user_id = query.Int(2);
+  link.kind = JoinKindFromName(query.Text(3));
+  link.created = query.Real(4);
+  link.expires = query.Real(5);
+  const std::string token = RandomSecret();
+  db_.Prepare("INSERT INTO tokens(hash, user_id, expires, join_link) VALUES(?, ?, ?, ?)")
+      .Bind(1, HashCode(token))
+      .Bind(2, link.user_id)
+      .Bind(3, link.expires)
+      .Bind(4, link.id)
+      .Run();
+  return std::make_pair(token, link);
+}
+
+std::vector<JoinLinkRecord> HubStore::JoinLinks(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, job_id, user_id, kind, created, expires, revoked FROM join_links WHERE job_id "
+      "= ? ORDER BY id");
+  query.Bind(1, job_id);
+  std::vector<JoinLinkRecord> links;
+  while (query.Step()) {
+    JoinLinkRecord link;
+    link.id = query.Int(0);
+    link.job_id = query.Int(1);
+    link.user_id = query.Int(2);
+    link.kind = JoinKindFromName(query.Text(3));
+    link.created = query.Real(4);
+    link.expires = query.Real(5);
+    link.revoked = query.OptionalReal(6);
+    links.push_back(link);
+  }
+  return links;
+}
+
+bool HubStore::RevokeJoinLink(row_t job_id, row_t link_id) {
+  std::lock_guard lock(mutex_);
+  SqliteTransaction transaction(db_);
+  db_.Prepare("UPDATE join_links SET revoked = ? WHERE id = ? AND job_id = ? AND revoked IS NULL")
+      .Bind(1, NowSeconds())
+      .Bind(2, link_id)
+      .Bind(3, job_id)
+      .Run();
+  const bool changed = db_.Changes() > 0;
+  db_.Prepare("DELETE FROM tokens WHERE join_link = ?").Bind(1, link_id).Run();
+  transaction.Commit();
+  if (changed) return true;
+  return db_.Prepare("SELECT 1 FROM join_links WHERE id = ? AND job_id = ?")
+      .Bind(1, link_id)
+      .Bind(2, job_id)
+      .Step();
 }
 
 void HubStore::RevokeToken(const std::string& token) {

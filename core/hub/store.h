@@ -25,6 +25,26 @@ struct User {
   row_t id = 0;
   std::string name;
   std::string email;
+  // Set when the user came in through a join link (see JoinLink): the one job the token
+  // opens, and whether it may only look (a view link) rather than capture.
+  row_t scope_job = 0;
+  bool view_only = false;
+};
+
+// A job-scoped link for phones and viewers that have no account: whoever holds the code
+// acts for `user_id` in `job_id` only, until it expires or is revoked.
+enum class JoinKind { kCapture, kView };
+const char* JoinKindName(JoinKind kind);
+JoinKind JoinKindFromName(const std::string& name);  // HubError(kBadRequest) otherwise.
+
+struct JoinLinkRecord {
+  row_t id = 0;
+  row_t job_id = 0;
+  row_t user_id = 0;  // Who made it; holders act for this account in the job.
+  JoinKind kind = JoinKind::kCapture;
+  double created = 0, expires = 0;
+  std::optional<double> revoked;
+  std::string code;  // Only when just created: the store keeps a hash.
 };
 
 struct DeviceRecord {
@@ -84,7 +104,7 @@ std::string NormalizeUserName(const std::string& name);
 
 class HubStore {
  public:
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
   // Opens or creates `dir`/hub.db; throws StoreError for a database of a newer schema.
   explicit HubStore(const std::filesystem::path& dir);
 
@@ -100,6 +120,12 @@ class HubStore {
   std::string IssueToken(row_t user_id, double lifetime_s);
   std::optional<User> UserForToken(const std::string& token);
   void RevokeToken(const std::string& token);
+  // Join links: a new code, the token a holder gets for it (nullopt for an unknown, expired
+  // or revoked code), the job's links, and revocation (which ends their tokens too).
+  JoinLinkRecord CreateJoinLink(row_t job_id, row_t user_id, JoinKind kind, double lifetime_s);
+  std::optional<std::pair<std::string, JoinLinkRecord>> IssueJoinToken(const std::string& code);
+  std::vector<JoinLinkRecord> JoinLinks(row_t job_id);
+  bool RevokeJoinLink(row_t job_id, row_t link_id);  // false: no such link in the job.
 
   // Returns the existing device with the same stable key, or a new one.
   DeviceRecord RegisterDevice(row_t user_id, const std::string& manufacturer,

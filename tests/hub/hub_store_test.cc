@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <thread>
 
 #include "core/hub/errors.h"
 #include "core/hub/hub.h"
@@ -15,6 +16,7 @@
 #include "core/util/file.h"
 #include "net/api.h"
 #include "net/http_message.h"
+#include "net/web_pages.h"
 #include "tests/scene/test_paths.h"
 
 namespace piazza {
@@ -187,6 +189,95 @@ TEST_F(HubStoreTest, EverythingSurvivesAReopenAndNewerSchemasAreRefused) {
   }
 }
 
+// Issue 17: join links open one job, for capture or view only, and end with their expiry or
+// revocation, tokens included.
+TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
+  hub::HubOptions options;
+  options.data_dir = dir_;
+  options.start_runtimes = false;
+  hub::Hub hub(options);
+  const hub::User alice = hub.AddUser("alice", "correct horse", "");
+  const hub::User bob = hub.AddUser("bob", "battery staple", "");
+  const hub::Job site = hub.CreateJob(alice, "site");
+  const hub::Job other = hub.CreateJob(alice, "other");
+  const hub::Job bobs = hub.CreateJob(bob, "bobs");
+  EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
+            hub::ErrorKind::kForbidden);
+
+  const hub::JoinLinkResult capture =
+      hub.CreateJoinLink(alice, site.id, hub::JoinKind::kCapture, 3600);
+  EXPECT_EQ(capture.path, "/capture?job=" + std::to_string(site.id) + "#code=" + capture.link.code);
+  const hub::JoinResult joined = hub.Join(capture.link.code);
+  EXPECT_EQ(joined.job.id, site.id);
+  const hub::User phone = hub.Authenticate(joined.token);
+  EXPECT_EQ(phone.id, alice.id);
+  EXPECT_EQ(phone.scope_job, site.id);
+  EXPECT_FALSE(phone.view_only);
+  ASSERT_EQ(hub.ListJobs(phone).size(), 1u);
+  EXPECT_EQ(hub.ListJobs(phone)[0].id, site.id);
+  EXPECT_EQ(KindOf([&] { hub.OpenJob(phone, other.id); }), hub::ErrorKind::kForbidden);
+  EXPECT_EQ(KindOf([&] { hub.CreateJob(phone, "new"); }), hub::ErrorKind::kForbidden);
+  EXPECT_EQ(KindOf([&] { hub.Invite(phone, site.id, "x@example.org"); }),
+            hub::ErrorKind::kForbidden);
+  EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(phone, site.id, hub::JoinKind::kCapture, 60); }),
+            hub::ErrorKind::kForbidden);
+  const auto device = hub.RegisterDevice(phone, "Acme", "A1", "Android 14");
+  EXPECT_NO_THROW(hub.StartSession(phone, site.id, device.id));
+
+  const hub::JoinLinkResult view = hub.CreateJoinLink(alice, site.id, hub::JoinKind::kView, 3600);
+  const hub::User viewer = hub.Authenticate(hub.Join(view.link.code).token);
+  EXPECT_TRUE(viewer.view_only);
+  EXPECT_NO_THROW(hub.Frames(viewer, site.id));
+  EXPECT_EQ(KindOf([&] { hub.StartSession(viewer, site.id, device.id); }),
+            hub::ErrorKind::kForbidden);
+  EXPECT_EQ(KindOf([&] { hub.RegisterDevice(viewer, "Acme", "A2", "x"); }),
+            hub::ErrorKind::kForbidden);
+
+  hub.RevokeJoinLink(alice, site.id, capture.link.id);
+  EXPECT_EQ(KindOf([&] { hub.Authenticate(joined.token); }), hub::ErrorKind::kUnauthorized);
+  EXPECT_EQ(KindOf([&] { hub.Join(capture.link.code); }), hub::ErrorKind::kUnauthorized);
+  EXPECT_NO_THROW(hub.Authenticate(hub.Join(view.link.code).token));  // Only that link ended.
+  EXPECT_EQ(KindOf([&] { hub.RevokeJoinLink(alice, other.id, view.link.id); }),
+            hub::ErrorKind::kNotFound);  // Not a link of that job.
+
+  const hub::JoinLinkResult brief =
+      hub.CreateJoinLink(alice, site.id, hub::JoinKind::kCapture, 0.3);
+  const std::string brief_token = hub.Join(brief.link.code).token;
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  EXPECT_EQ(KindOf([&] { hub.Authenticate(brief_token); }), hub::ErrorKind::kUnauthorized);
+  EXPECT_EQ(KindOf([&] { hub.Join(brief.link.code); }), hub::ErrorKind::kUnauthorized);
+  EXPECT_EQ(KindOf([&] { hub.Join("not a code"); }), hub::ErrorKind::kUnauthorized);
+  EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, site.id, hub::JoinKind::kView, 0); }),
+            hub::ErrorKind::kBadRequest);
+
+  // Only hashes are stored.
+  hub::SqliteDatabase db(dir_ / "hub.db");
+  auto query = db.Prepare("SELECT hash FROM join_links");
+  while (query.Step()) EXPECT_NE(query.Text(0), capture.link.code);
+}
+
+// A data folder of the first schema (before join links) opens, migrates and keeps its data.
+TEST_F(HubStoreTest, AVersionOneDatabaseIsMigrated) {
+  std::string token;
+  {
+    hub::HubStore store(dir_);
+    const hub::User alice = store.AddUser("alice", "correct horse", "");
+    token = store.IssueToken(alice.id, 3600);
+  }
+  {
+    hub::SqliteDatabase db(dir_ / "hub.db");
+    db.Execute(
+        "DROP TABLE join_links; ALTER TABLE tokens DROP COLUMN join_link; UPDATE meta SET value "
+        "= '1' WHERE key = 'schema_version'");
+  }
+  hub::HubStore store(dir_);
+  ASSERT_TRUE(store.UserForToken(token));
+  EXPECT_EQ(store.UserForToken(token)->scope_job, 0);
+  const hub::Job job = store.CreateJob(store.FindUser("alice")->id, "site");
+  const auto link = store.CreateJoinLink(job.id, job.owner_id, hub::JoinKind::kView, 60);
+  EXPECT_TRUE(store.IssueJoinToken(link.code));
+}
+
 TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
   hub::HubStore store(dir_);
   const hub::User alice = store.AddUser("alice", "correct horse", "");
@@ -238,6 +329,56 @@ TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
   // SHA-256 of "abc" (FIPS 180-2).
   EXPECT_EQ(hub::Sha256Hex("abc"),
             "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+}
+
+// The web pages: served from the built folder with their security policy; nothing outside
+// it, and a clear answer when the pages were not built.
+TEST_F(HubStoreTest, WebPagesAreServedFromTheBuiltFolderOnly) {
+  const auto root = dir_ / "web";
+  std::filesystem::create_directories(root / "assets");
+  WriteFileAtomic(root / "capture.html", "<p>capture</p>");
+  WriteFileAtomic(root / "viewer.html", "<p>viewer</p>");
+  WriteFileAtomic(root / "assets" / "capture.js", "1;");
+  WriteFileAtomic(root / "assets" / "selector-worker.js", "2;");
+  WriteFileAtomic(dir_ / "secret.txt", "no");
+  const net::WebPages pages(root);
+  const auto get = [&](const std::string& target) { return pages.Serve(net::ParseTarget(target)); };
+  const auto header = [](const net::HttpResponse& response, const std::string& name) {
+    for (const auto& [key, value] : response.headers) {
+      if (key == name) return value;
+    }
+    return std::string();
+  };
+  ASSERT_TRUE(get("/capture?job=3"));
+  EXPECT_EQ(get("/capture?job=3")->body, "<p>capture</p>");
+  EXPECT_EQ(get("/capture")->content_type, "text/html; charset=utf-8");
+  EXPECT_EQ(get("/join?job=x")->body, "<p>capture</p>");
+  EXPECT_EQ(get("/")->body, "<p>viewer</p>");
+  EXPECT_EQ(get("/jobs/12")->body, "<p>viewer</p>");
+  EXPECT_EQ(get("/invite")->body, "<p>viewer</p>");
+  const auto script = get("/assets/capture.js");
+  ASSERT_TRUE(script);
+  EXPECT_EQ(script->content_type, "text/javascript; charset=utf-8");
+  const std::string policy = header(*script, "Content-Security-Policy");
+  EXPECT_NE(policy.find("script-src 'self';"), std::string::npos) << policy;
+  EXPECT_EQ(policy.find("unsafe"), std::string::npos) << policy;
+  EXPECT_EQ(header(*script, "X-Content-Type-Options"), "nosniff");
+  // The selector worker may evaluate (OpenCV.js) but reach nothing.
+  const std::string worker = header(*get("/assets/selector-worker.js"), "Content-Security-Policy");
+  EXPECT_NE(worker.find("'unsafe-eval'"), std::string::npos);
+  EXPECT_EQ(worker.find("connect-src"), std::string::npos);
+  EXPECT_NE(worker.find("default-src 'none'"), std::string::npos);
+  for (const char* refused : {"/assets/..%2Fsecret.txt", "/assets/.hidden", "/assets/missing.js",
+                              "/assets/a/b.js", "/jobs/x"}) {
+    const auto answer = get(refused);
+    EXPECT_TRUE(!answer || answer->status == 404) << refused;
+  }
+  EXPECT_FALSE(get("/jobs/12/model"));
+  const net::WebPages unbuilt(dir_ / "none");
+  const auto missing = unbuilt.Serve(net::ParseTarget("/capture"));
+  ASSERT_TRUE(missing);
+  EXPECT_EQ(missing->status, 404);
+  EXPECT_NE(missing->body.find("piazza_web"), std::string::npos);
 }
 
 TEST(HttpMessageTest, TargetsAreDecoded) {

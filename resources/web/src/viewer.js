@@ -1,0 +1,134 @@
+// The viewer (/ and /jobs/{id}): the user's jobs, and for one job the live sparse model with
+// every device's cameras, the dense cloud when there is one, downloads and sharing. Also
+// /invite#code=CODE: log in, accept the invitation, open the job.
+import { api, ApiError, askLogin, download, eventSocket, forgetToken, fragmentValue, joinFromFragment, storedToken } from './api.js';
+import { ModelCopy } from './model.js';
+import { ModelView } from './view3d.js';
+
+const $ = (id) => document.getElementById(id);
+const jobMatch = location.pathname.match(/^\/jobs\/(\d+)$/);
+let job = jobMatch ? Number(jobMatch[1]) : 0;
+let token = '';
+let me = null;
+let model = null;
+let view = null;
+let denseVersion = -1;
+
+async function authenticate() {
+  const inviteCode = location.pathname === '/invite' ? fragmentValue('code') : null;
+  if (inviteCode) history.replaceState(null, '', '/invite');
+  else {
+    const joined = await joinFromFragment().catch((error) => {
+      if (error instanceof ApiError && error.status === 401) throw new Error('This link is unknown, has expired or was revoked.');
+      throw error;
+    });
+    if (joined) job = joined.job.id;
+  }
+  for (;;) {
+    token = storedToken(job) || (await askLogin($('login'), inviteCode ? 'Log in to accept the invitation.' : ''));
+    try {
+      me = await api('/me', { token });
+      break;
+    } catch (error) {
+      if (!(error instanceof ApiError) || error.status !== 401) throw error;
+      forgetToken(job);
+    }
+  }
+  $('who').textContent = me.job ? `${me.name} (link)` : me.name;
+  $('who').className = 'pill ok';
+  if (inviteCode) {
+    const accepted = await api(`/invitations/${encodeURIComponent(inviteCode)}/accept`, { method: 'POST', token });
+    location.replace(`/jobs/${accepted.id}`);
+    return false;
+  }
+  return true;
+}
+
+async function listJobs() {
+  const { jobs } = await api('/jobs', { token });
+  $('jobs').replaceChildren(...jobs.map((j) => {
+    const item = document.createElement('li');
+    const link = document.createElement('a');
+    link.href = `/jobs/${j.id}`;
+    link.textContent = `${j.name}${j.id === job ? ' (open)' : ''}`;
+    item.append(link, document.createTextNode(` ${j.role}`));
+    return item;
+  }));
+  return jobs;
+}
+
+async function refresh() {
+  try {
+    if (await model.poll()) {
+      view.setModel(model);
+      $('model-info').textContent =
+        `version ${model.version}: ${model.cameras.size} cameras, ${model.info.num_points} points, ${Object.keys(model.devices).length} device(s), ${model.info.models} model(s)`;
+    }
+    const dense = await api(`/jobs/${job}/dense/status`, { token });
+    $('dense-info').textContent = dense.has_cloud
+      ? `dense cloud of version ${dense.version}: ${dense.points} points${dense.running ? ' (a new one is being computed)' : ''}`
+      : dense.running ? `densifying: ${dense.stage} ${dense.done}/${dense.total}` : 'no dense cloud yet';
+    if ($('show-dense').checked && dense.has_cloud && dense.version !== denseVersion) {
+      const response = await api(`/jobs/${job}/dense`, { token, raw: true });
+      await view.loadDense(await response.arrayBuffer());
+      denseVersion = dense.version;
+    }
+    if (view.dense) view.dense.visible = $('show-dense').checked;
+    view.render();
+  } catch (error) {
+    $('error').textContent = error.message;
+  }
+}
+
+async function openJob(jobs) {
+  const record = jobs.find((j) => j.id === job);
+  if (!record) throw new Error(`Job ${job} is not shared with you.`);
+  $('title').textContent = record.name;
+  document.title = `Piazza: ${record.name}`;
+  $('job-panel').hidden = false;
+  $('owner-tools').hidden = record.role !== 'owner' || Boolean(me.job);
+  model = new ModelCopy(job, token);
+  view = new ModelView($('view'));
+  for (const button of document.querySelectorAll('[data-format]')) {
+    button.onclick = () => {
+      const format = button.dataset.format;
+      const extension = format.endsWith('ply') ? 'ply' : 'tar';
+      download(`/jobs/${job}/export?format=${format}`, token, `${record.name}-${format}.${extension}`)
+        .catch((error) => { $('error').textContent = error.message; });
+    };
+  }
+  $('show-dense').onchange = refresh;
+  $('invite-form').onsubmit = async (event) => {
+    event.preventDefault();
+    try {
+      const answer = await api(`/jobs/${job}/invitations`, { method: 'POST', token, body: { email: event.target.email.value } });
+      const link = answer.link.startsWith('/') ? location.origin + answer.link : answer.link;
+      $('share-result').textContent = answer.mailed ? 'Invitation mailed.' : `Not mailed${answer.mail_error ? ` (${answer.mail_error})` : ''}: pass on ${link}`;
+    } catch (error) {
+      $('share-result').textContent = error.message;
+    }
+  };
+  $('capture-link').onclick = async () => {
+    const answer = await api(`/jobs/${job}/links`, { method: 'POST', token, body: { kind: 'capture', expires_hours: 24 } });
+    $('share-result').textContent = `Capture link (24 h): ${location.origin}${answer.path}`;
+  };
+  eventSocket(job, token, (event) => {
+    if (event.type === 'model_updated' || event.type === 'dense_finished') refresh();
+  });
+  setInterval(refresh, 5000);
+  await refresh();
+}
+
+async function main() {
+  if (!(await authenticate())) return;
+  $('layout').hidden = false;
+  const jobs = await listJobs();
+  if (job) await openJob(jobs);
+}
+
+window.piazzaViewer = {
+  summary: () => model?.summary(),
+  counts: () => view?.counts,
+};
+
+main().catch((error) => { $('error').textContent = error.message; });

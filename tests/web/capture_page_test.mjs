@@ -1,0 +1,244 @@
+// The capture page and the viewer in a real browser (headless Chromium through its DevTools
+// protocol, puppeteer-core), against a real `piazza serve` on loopback, with a fake camera
+// playing a video the project renders. What it checks (each a failure when it does not hold):
+//   - the page selects fewer frames than it analyses, uploads them, and they register;
+//   - the hub is stopped for 10 s mid-capture and the page reloaded meanwhile: every selected
+//     frame ends at the hub exactly once (no frame lost, none stored twice);
+//   - the page's copy of the model (built from `since` deltas) equals the hub's model;
+//   - the viewer, opened through a view link, shows the job's cameras and points;
+//   - a join link opens only its job, a revoked or expired one gets 401, neither tokens nor
+//     codes reach the hub's log, and pages carry a Content-Security-Policy.
+// Usage: node capture_page_test.mjs PIAZZA_BINARY WORK_DIR [SCREENSHOT_DIR]
+import { execFileSync, spawn } from 'node:child_process';
+import { createServer } from 'node:net';
+import { mkdirSync, readFileSync, rmSync, writeFileSync, existsSync } from 'node:fs';
+import { join } from 'node:path';
+import puppeteer from 'puppeteer-core';
+
+const [piazza, work, screenshots] = process.argv.slice(2);
+if (!piazza || !work) {
+  console.error('usage: node capture_page_test.mjs PIAZZA_BINARY WORK_DIR [SCREENSHOT_DIR]');
+  process.exit(2);
+}
+const chromium = process.env.PIAZZA_CHROMIUM || '/usr/bin/chromium';
+const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
+const failures = [];
+function check(condition, message) {
+  console.log(`${condition ? 'ok  ' : 'FAIL'} ${message}`);
+  if (!condition) failures.push(message);
+}
+function log(message) {
+  console.log(`[${new Date().toISOString().slice(11, 19)}] ${message}`);
+}
+
+rmSync(work, { recursive: true, force: true });
+mkdirSync(work, { recursive: true });
+const data = join(work, 'data');
+const run = (args) => execFileSync(piazza, args, { encoding: 'utf8', stdio: ['ignore', 'pipe', 'pipe'] });
+
+// A phone's walk around the demo object, as a video: each frame held three video frames.
+log('rendering the synthetic phone video');
+run(['synth', '--output', join(work, 'synth'), '--preset', 'object', '--devices', '1', '--frames', '40',
+  '--arc', '160', '--seed', '5', '--no-depth', '--video']);
+const y4m = join(work, 'phone.y4m');
+execFileSync('ffmpeg', ['-loglevel', 'error', '-y', '-i', join(work, 'synth/videos/phone1.avi'),
+  '-pix_fmt', 'yuv420p', '-r', '12', y4m]);
+
+writeFileSync(join(work, 'password'), 'correct horse battery\n');
+run(['user', 'add', '--data', data, '--name', 'alice', '--password-file', join(work, 'password')]);
+run(['user', 'add', '--data', data, '--name', 'bob', '--password-file', join(work, 'password')]);
+
+const port = await new Promise((resolve) => {
+  const server = createServer().listen(0, '127.0.0.1', () => {
+    const { port: p } = server.address();
+    server.close(() => resolve(p));
+  });
+});
+const base = `http://127.0.0.1:${port}`;
+let hubLog = '';
+let hub = null;
+async function startHub() {
+  hub = spawn(piazza, ['serve', '--data', data, '--listen', `127.0.0.1:${port}`], { stdio: ['ignore', 'pipe', 'pipe'] });
+  hub.stdout.on('data', (chunk) => { hubLog += chunk; });
+  hub.stderr.on('data', (chunk) => { hubLog += chunk; });
+  for (let i = 0; i < 100; ++i) {
+    try {
+      if ((await fetch(`${base}/api/v1/health`)).ok) return;
+    } catch { /* not up yet */ }
+    await sleep(100);
+  }
+  throw new Error('the hub did not start');
+}
+async function stopHub() {
+  const exited = new Promise((resolve) => hub.once('exit', resolve));
+  hub.kill('SIGTERM');
+  await exited;
+}
+async function hubApi(path, token, options = {}) {
+  const response = await fetch(`${base}/api/v1${path}`, {
+    ...options,
+    headers: { ...(token ? { Authorization: `Bearer ${token}` } : {}), 'Content-Type': 'application/json' },
+  });
+  return { status: response.status, body: await response.json().catch(() => ({})) };
+}
+
+const link = (args) => run(['link', '--data', data, '--user', 'alice', '--hub', base, ...args]).trim();
+const captureLink = link(['--job', 'walk']);
+const otherLink = link(['--job', 'other']);
+const viewLink = link(['--job', 'walk', '--view']);
+const codes = [captureLink, otherLink, viewLink].map((l) => l.split('#code=')[1]);
+check(captureLink.includes('/capture?job=') && codes.every((c) => c && c.length === 64), `piazza link prints capture and view links (${captureLink.replace(/#code=.*/, '#code=...')})`);
+
+await startHub();
+const alice = (await hubApi('/login', null, { method: 'POST', body: JSON.stringify({ name: 'alice', password: 'correct horse battery' }) })).body.token;
+const jobs = (await hubApi('/jobs', alice)).body.jobs;
+const walk = jobs.find((j) => j.name === 'walk');
+const other = jobs.find((j) => j.name === 'other');
+const expiring = await hubApi(`/jobs/${walk.id}/links`, alice, { method: 'POST', body: JSON.stringify({ kind: 'capture', expires_hours: 0.0003 }) });
+check(expiring.status === 201 && expiring.body.path.startsWith(`/capture?job=${walk.id}#code=`), 'the owner makes a link through the API');
+codes.push(expiring.body.code); // Valid about a second.
+
+const browser = await puppeteer.launch({
+  executablePath: chromium,
+  headless: true,
+  args: ['--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update',
+    '--no-first-run', '--use-fake-ui-for-media-stream', '--use-fake-device-for-media-stream',
+    `--use-file-for-fake-video-capture=${y4m}`, '--enable-unsafe-swiftshader', '--window-size=900,1400'],
+});
+try {
+  const page = await browser.newPage();
+  await page.setViewport({ width: 420, height: 1100 });
+  const consoleErrors = [];
+  // Script errors and refused requests count; failed connections while the hub is down
+  // are expected (the queue retries them).
+  page.on('console', (message) => {
+    if (message.type() === 'error' && !message.text().startsWith('Failed to load resource')) consoleErrors.push(message.text());
+  });
+  page.on('response', (r) => { if (r.status() >= 400) consoleErrors.push(`${r.status()} ${r.url().replace(/#.*/, '')}`); });
+  page.on('pageerror', (error) => consoleErrors.push(String(error)));
+  const [pageUrl, fragment] = captureLink.split('#');
+  const response = await page.goto(`${pageUrl}&autostart=1#${fragment}`);
+  const csp = response.headers()['content-security-policy'] || '';
+  check(csp.includes("script-src 'self'") && !csp.includes('unsafe-eval'), `the capture page's CSP allows only the hub's scripts (${csp.slice(0, 60)}...)`);
+
+  const state = () => page.evaluate(() => (window.piazzaCapture ? window.piazzaCapture.state() : null));
+  const waitFor = async (what, predicate, seconds) => {
+    const until = Date.now() + seconds * 1000;
+    for (;;) {
+      const s = await state().catch(() => null);
+      if (s && predicate(s)) return s;
+      if (Date.now() > until) {
+        const shown = await page.evaluate(() => `${document.getElementById('error').textContent} / ${document.getElementById('connection').textContent}`).catch(() => '');
+        throw new Error(`timed out waiting for ${what}: ${JSON.stringify(s && { analysed: s.analysed, selected: s.selected, uploaded: s.uploaded, error: s.lastError })} page: ${shown}; console: ${consoleErrors.join(' | ')}`);
+      }
+      await sleep(250);
+    }
+  };
+  let s = await waitFor('4 uploaded frames', (x) => x.uploaded >= 4, 90);
+  check(!(await page.url()).includes('code='), 'the join code leaves the address bar once used');
+  log(`uploaded ${s.uploaded} of ${s.selected} selected, ${s.analysed} analysed; stopping the hub for 10 s`);
+  const token = await page.evaluate(() => Object.entries(localStorage).find(([k]) => k.startsWith('piazza.token.job.'))?.[1]);
+
+  await stopHub();
+  await sleep(10000);
+  const whileDown = await state();
+  const pendingWhileDown = await page.evaluate(() => window.piazzaCapture.pending());
+  log(`hub down 10 s: ${whileDown.selected} selected, ${whileDown.uploaded} uploaded, ${pendingWhileDown} waiting in IndexedDB; closing the page`);
+  check(whileDown.selected > s.selected && pendingWhileDown > 0, `the page keeps selecting while the hub is down (${whileDown.selected - s.selected} more, ${pendingWhileDown} waiting)`);
+  await page.goto('about:blank');
+  await startHub();
+  log('hub back; opening the capture page again');
+  await page.goto(`${pageUrl}&autostart=1`);
+  s = await waitFor('capture after the restart', (x) => x.capturing && x.uploaded >= 3, 90);
+  // Let the video run on for a while, then stop and let the queue drain.
+  await sleep(12000);
+  await page.evaluate(() => window.piazzaCapture.stop());
+  const drainUntil = Date.now() + 90000;
+  while ((await page.evaluate(() => window.piazzaCapture.pending())) > 0 && Date.now() < drainUntil) await sleep(500);
+  s = await state();
+  check(s.analysed > s.selected, `the page selects fewer frames than it analyses (${s.selected} of ${s.analysed} after reopening)`);
+  const analysisMs = s.analysisMs.reduce((a, b) => a + b, 0) / Math.max(1, s.analysisMs.length);
+  log(`frame analysis ${analysisMs.toFixed(1)} ms per frame on this machine (${(1000 / analysisMs).toFixed(0)} frames/s possible)`);
+  check((await page.evaluate(() => window.piazzaCapture.pending())) === 0, 'the upload queue drains');
+  const refused = await page.evaluate(() => window.piazzaCapture.refused());
+  check(refused.length === 0, `the hub refused no selected frame (${refused.join(' | ')})`);
+
+  // Wait for the job to go idle, then compare what the page sent with what the hub holds.
+  for (const until = Date.now() + 300000; Date.now() < until;) {
+    const { body } = await hubApi(`/jobs/${walk.id}`, alice);
+    if (body.idle && body.queue === 0) break;
+    await sleep(1000);
+  }
+  const sent = (await page.evaluate(() => window.piazzaCapture.done())).sort();
+  const held = (await hubApi(`/jobs/${walk.id}/frames`, alice)).body.frames;
+  const heldIds = held.map((f) => f.frame_id).sort();
+  check(sent.length >= 8, `the page sent at least 8 frames (${sent.length})`);
+  check(JSON.stringify(sent) === JSON.stringify(heldIds), `every selected frame is at the hub exactly once (${sent.length} sent, ${heldIds.length} held, ${new Set(heldIds).size} distinct)`);
+  const sessions = new Set(held.map((f) => f.session));
+  check(sessions.size === 2, `reopening the page started a second acquisition session (${sessions.size})`);
+  const registered = held.filter((f) => f.state === 'registered').length;
+  check(registered >= 0.8 * held.length, `the page's frames register into the job (${registered} of ${held.length})`);
+
+  const pageModel = await page.evaluate(() => window.piazzaCapture.poll());
+  const hubModel = (await hubApi(`/jobs/${walk.id}/model?max_points=20000`, alice)).body;
+  const hubCameras = hubModel.cameras.map((c) => ({ image: c.image, name: c.name, device: c.device, qvec: c.qvec, tvec: c.tvec })).sort((a, b) => a.image - b.image);
+  check(pageModel.version === hubModel.version, `the page's model is at the hub's version (${pageModel.version} vs ${hubModel.version})`);
+  check(JSON.stringify(pageModel.cameras) === JSON.stringify(hubCameras), `the page's cameras equal the hub's (${pageModel.cameras.length} vs ${hubCameras.length})`);
+  check(JSON.stringify(pageModel.points) === JSON.stringify([...hubModel.points.id].sort((a, b) => a - b)), `the page's points equal the hub's (${pageModel.points.length} vs ${hubModel.points.id.length})`);
+  const counts = await page.evaluate(() => window.piazzaCapture.view());
+  check(counts.cameras === hubCameras.length && counts.points === hubModel.points.id.length, `the preview draws every camera and point (${counts.cameras}, ${counts.points})`);
+  if (screenshots) await page.screenshot({ path: join(screenshots, 'screenshot-capture-page.png') });
+  check(consoleErrors.length === 0, `no errors in the page's console (${consoleErrors.slice(0, 3).join(' | ')})`);
+
+  // The viewer through a view link: the job's cameras and points, and no way to write.
+  const viewer = await browser.newPage();
+  await viewer.setViewport({ width: 1280, height: 800 });
+  const viewerErrors = [];
+  viewer.on('pageerror', (error) => viewerErrors.push(String(error)));
+  await viewer.goto(viewLink);
+  let viewCounts = null;
+  for (const until = Date.now() + 30000; Date.now() < until; await sleep(300)) {
+    viewCounts = await viewer.evaluate(() => window.piazzaViewer?.counts());
+    if (viewCounts && viewCounts.cameras === hubCameras.length) break;
+  }
+  check(viewCounts && viewCounts.cameras === hubCameras.length && viewCounts.points === hubModel.points.id.length,
+    `the viewer shows the job's cameras and points (${JSON.stringify(viewCounts)})`);
+  const pixels = await viewer.evaluate(() => {
+    const canvas = document.getElementById('view');
+    const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
+    const data = new Uint8Array(canvas.width * canvas.height * 4);
+    gl.readPixels(0, 0, canvas.width, canvas.height, gl.RGBA, gl.UNSIGNED_BYTE, data);
+    let lit = 0;
+    for (let i = 0; i < data.length; i += 4) if (Math.abs(data[i] - 0x20) + Math.abs(data[i + 1] - 0x24) + Math.abs(data[i + 2] - 0x2a) > 30) ++lit;
+    return lit / (data.length / 4);
+  });
+  check(pixels > 0.002, `the viewer's canvas draws the model (${(100 * pixels).toFixed(2)} % of pixels differ from the background)`);
+  if (screenshots) await viewer.screenshot({ path: join(screenshots, 'screenshot-viewer.png') });
+  check(viewerErrors.length === 0, `no errors in the viewer (${viewerErrors.join(' | ')})`);
+  const viewToken = await viewer.evaluate(() => Object.entries(localStorage).find(([k]) => k.startsWith('piazza.token.job.'))?.[1]);
+
+  // Scope and revocation, through the API with the tokens the pages got.
+  check((await hubApi(`/jobs/${other.id}`, token)).status === 403, 'a capture link\'s token cannot open another job');
+  check((await hubApi('/jobs', token)).body.jobs.length === 1, 'a capture link\'s token lists only its job');
+  check((await hubApi(`/jobs/${walk.id}/invitations`, token, { method: 'POST', body: JSON.stringify({ email: 'x@example.org' }) })).status === 403, 'a capture link cannot share the job');
+  check((await hubApi(`/jobs/${walk.id}/sessions`, viewToken, { method: 'POST', body: JSON.stringify({ device: 1 }) })).status === 403, 'a view link cannot start a session');
+  await sleep(1500);
+  check((await hubApi('/join', null, { method: 'POST', body: JSON.stringify({ code: codes[3] }) })).status === 401, 'an expired link gets 401');
+  const links = (await hubApi(`/jobs/${walk.id}/links`, alice)).body.links;
+  const captureLinkId = links.find((l) => l.kind === 'capture').id;
+  check((await hubApi(`/jobs/${walk.id}/links/${captureLinkId}`, alice, { method: 'DELETE' })).status === 200, 'the owner revokes the capture link');
+  check((await hubApi('/me', token)).status === 401, 'a revoked link\'s token gets 401');
+  check((await hubApi('/join', null, { method: 'POST', body: JSON.stringify({ code: codes[0] }) })).status === 401, 'a revoked link\'s code gets 401');
+  check((await hubApi(`/jobs/${walk.id}/links`, viewToken)).status === 403, 'a view link cannot list links');
+} finally {
+  await browser.close();
+  if (hub) await stopHub();
+}
+const secrets = [...codes, alice];
+check(!secrets.some((secret) => hubLog.includes(secret)), `no token or join code in the hub's log (${hubLog.split('\n').length} lines)`);
+writeFileSync(join(work, 'hub.log'), hubLog);
+if (failures.length) {
+  console.log(`${failures.length} check(s) failed`);
+  process.exit(1);
+}
+console.log('all checks passed');
