@@ -167,7 +167,18 @@ void RegisterLinkCommand(CLI::App& app) {
         args->expires_hours * 3600);
     std::string base = args->hub;
     while (!base.empty() && base.back() == '/') base.pop_back();
-    std::printf("%s%s\n", base.c_str(), made.path.c_str());
+    std::string path = made.path;
+    const fs::path certificate = args->data / "tls" / "cert.pem";
+    if (base.rfind("https://", 0) == 0 && fs::exists(certificate)) {
+      // The page shows the fingerprint for the user to compare with the browser's.
+      std::string fingerprint = net::CertificateFingerprint(ReadFileToString(certificate));
+      std::string escaped;
+      for (const char c : fingerprint) escaped += c == ':' ? std::string("%3A") : std::string(1, c);
+      const size_t fragment = path.find('#');
+      const bool query = path.substr(0, fragment).find('?') != std::string::npos;
+      path.insert(fragment, (query ? "&fp=" : "?fp=") + escaped);
+    }
+    std::printf("%s%s\n", base.c_str(), path.c_str());
     std::fprintf(stderr, "piazza link: %s link %lld for job '%s', valid %.1f h%s\n",
                  args->view ? "view" : "capture", static_cast<long long>(made.link.id),
                  job.name.c_str(), args->expires_hours,

@@ -823,7 +823,7 @@ TEST(HubMailTest, InvitationsAreMailedThroughTheConfiguredServer) {
         hub.Invite(alice, hub.store().JobByName("mailed")->id, "carol@example.org");
     EXPECT_FALSE(invitation.mailed);
     EXPECT_FALSE(invitation.mail_error.empty());
-    EXPECT_EQ(invitation.link.rfind("http://hub.example:8080/api/v1/invitations/", 0), 0u);
+    EXPECT_EQ(invitation.link.rfind("http://hub.example:8080/invite#code=", 0), 0u);
   }
   std::filesystem::remove_all(dir);
 }

@@ -57,17 +57,16 @@ const port = await new Promise((resolve) => {
 const base = `http://127.0.0.1:${port}`;
 let hubLog = '';
 let hub = null;
-async function startHub() {
-  hub = spawn(piazza, ['serve', '--data', data, '--listen', `127.0.0.1:${port}`], { stdio: ['ignore', 'pipe', 'pipe'] });
+async function startHub(extra = []) {
+  const before = hubLog.split('listening on').length;
+  hub = spawn(piazza, ['serve', '--data', data, '--listen', `127.0.0.1:${port}`, ...extra], { stdio: ['ignore', 'pipe', 'pipe'] });
   hub.stdout.on('data', (chunk) => { hubLog += chunk; });
   hub.stderr.on('data', (chunk) => { hubLog += chunk; });
-  for (let i = 0; i < 100; ++i) {
-    try {
-      if ((await fetch(`${base}/api/v1/health`)).ok) return;
-    } catch { /* not up yet */ }
+  for (let i = 0; i < 200; ++i) {
+    if (hubLog.split('listening on').length > before + 1) return; // The log line and the printed one.
     await sleep(100);
   }
-  throw new Error('the hub did not start');
+  throw new Error(`the hub did not start: ${hubLog.slice(-500)}`);
 }
 async function stopHub() {
   const exited = new Promise((resolve) => hub.once('exit', resolve));
@@ -104,6 +103,7 @@ const browser = await puppeteer.launch({
   args: ['--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update',
     '--no-first-run', '--use-fake-ui-for-media-stream', '--use-fake-device-for-media-stream',
     `--use-file-for-fake-video-capture=${y4m}`, '--enable-unsafe-swiftshader', '--window-size=900,1400'],
+  acceptInsecureCerts: true, // The hub's self-signed certificate, in the HTTPS part only.
 });
 try {
   const page = await browser.newPage();
@@ -150,6 +150,20 @@ try {
   log('hub back; opening the capture page again');
   await page.goto(`${pageUrl}&autostart=1`);
   s = await waitFor('capture after the restart', (x) => x.capturing && x.uploaded >= 3, 90);
+  // A phone turned too fast: a visual warning and a vibration; its accelerometer samples go
+  // with the next selected frame.
+  const warned = await page.evaluate(async () => {
+    window.vibrations = [];
+    navigator.vibrate = (ms) => { window.vibrations.push(ms); return true; };
+    for (let i = 0; i < 20; ++i) {
+      window.dispatchEvent(new DeviceMotionEvent('devicemotion', {
+        accelerationIncludingGravity: { x: 0.3, y: 9.7, z: 0.5 }, rotationRate: { alpha: 150, beta: 40, gamma: 10 }, interval: 16,
+      }));
+      await new Promise((resolve) => setTimeout(resolve, 16));
+    }
+    return { shown: !document.getElementById('warning').hidden, text: document.getElementById('warning').textContent, vibrations: window.vibrations.length };
+  });
+  check(warned.shown && warned.vibrations >= 1, `a fast turn warns on screen and by vibration (${warned.text}; ${warned.vibrations} vibration(s))`);
   // Let the video run on for a while, then stop and let the queue drain.
   await sleep(12000);
   await page.evaluate(() => window.piazzaCapture.stop());
@@ -174,6 +188,8 @@ try {
   const heldIds = held.map((f) => f.frame_id).sort();
   check(sent.length >= 8, `the page sent at least 8 frames (${sent.length})`);
   check(JSON.stringify(sent) === JSON.stringify(heldIds), `every selected frame is at the hub exactly once (${sent.length} sent, ${heldIds.length} held, ${new Set(heldIds).size} distinct)`);
+  const withSamples = (await page.evaluate(() => window.piazzaCapture.doneRecords())).filter((r) => r.accelerometer > 0);
+  check(withSamples.length >= 1, `accelerometer samples went with a selected frame (${withSamples.length} frame(s))`);
   const sessions = new Set(held.map((f) => f.session));
   check(sessions.size === 2, `reopening the page started a second acquisition session (${sessions.size})`);
   const registered = held.filter((f) => f.state === 'registered').length;
@@ -230,6 +246,53 @@ try {
   check((await hubApi('/me', token)).status === 401, 'a revoked link\'s token gets 401');
   check((await hubApi('/join', null, { method: 'POST', body: JSON.stringify({ code: codes[0] }) })).status === 401, 'a revoked link\'s code gets 401');
   check((await hubApi(`/jobs/${walk.id}/links`, viewToken)).status === 403, 'a view link cannot list links');
+
+  // An invitation mail's link: bob logs in on the page, accepts, and sees the job.
+  const invitation = (await hubApi(`/jobs/${walk.id}/invitations`, alice, { method: 'POST', body: JSON.stringify({ email: 'bob@example.org' }) })).body;
+  check(invitation.link.startsWith('/invite#code='), `an invitation links to the hub's page (${invitation.link.replace(/code=.*/, 'code=...')})`);
+  codes.push(invitation.code);
+  const fresh = await browser.createBrowserContext();
+  const invited = await fresh.newPage();
+  await invited.goto(base + invitation.link);
+  await invited.waitForSelector('form.login input[name=name]', { timeout: 20000 });
+  await invited.type('form.login input[name=name]', 'bob');
+  await invited.type('form.login input[name=password]', 'correct horse battery');
+  await Promise.all([invited.waitForNavigation({ timeout: 30000 }), invited.click('form.login button')]);
+  check(invited.url() === `${base}/jobs/${walk.id}`, `accepting opens the job's viewer (${invited.url()})`);
+  let bobCounts = null;
+  for (const until = Date.now() + 30000; Date.now() < until; await sleep(300)) {
+    bobCounts = await invited.evaluate(() => window.piazzaViewer?.counts());
+    if (bobCounts && bobCounts.cameras === hubCameras.length) break;
+  }
+  check(bobCounts && bobCounts.cameras === hubCameras.length, `the invited contributor sees the job (${JSON.stringify(bobCounts)})`);
+  await fresh.close();
+
+  // Over HTTPS with the hub's own certificate: the page shows the fingerprint to compare.
+  await stopHub();
+  await startHub(['--tls']);
+  const printed = hubLog.match(/fingerprint ([0-9A-F:]{95})/);
+  const tlsLink = link(['--job', 'walk']).replace('http://', 'https://');
+  const tlsLinkFromCli = run(['link', '--data', data, '--user', 'alice', '--hub', `https://127.0.0.1:${port}`, '--job', 'walk']).trim();
+  check(printed && tlsLinkFromCli.includes(`fp=${printed[1].replace(/:/g, '%3A')}#code=`), 'piazza link puts the certificate fingerprint in https links');
+  codes.push(tlsLink.split('#code=')[1], tlsLinkFromCli.split('#code=')[1]);
+  const secure = await browser.newPage();
+  const secureErrors = [];
+  secure.on('pageerror', (error) => secureErrors.push(String(error)));
+  secure.on('console', (message) => { if (message.type() === 'error') secureErrors.push(message.text()); });
+  secure.on('requestfailed', (request) => secureErrors.push(`${request.url().replace(/#.*/, '')}: ${request.failure()?.errorText}`));
+  await secure.goto(tlsLinkFromCli);
+  // A new phone (a new origin here) describes itself once, as the browser tells it.
+  await secure.waitForSelector('#device-form input[name=model]', { visible: true, timeout: 30000 });
+  const guessed = await secure.$eval('#device-form input[name=model]', (input) => input.value);
+  check(/^Headless Chrome [0-9a-f]{4}$/.test(guessed), `the device form is filled from the user agent (${guessed})`);
+  await secure.click('#device-form button');
+  await secure.waitForFunction(() => document.getElementById('connection').textContent === 'connected', { timeout: 30000 })
+    .catch(async () => {
+      const shown = await secure.evaluate(() => `${document.getElementById('error').textContent} / ${document.getElementById('connection').textContent}`);
+      throw new Error(`the HTTPS page did not connect: ${shown}; ${secureErrors.join(' | ')}`);
+    });
+  const trust = await secure.evaluate(() => document.getElementById('trust').textContent);
+  check(printed && trust.includes(printed[1]), `over HTTPS the page shows the hub's fingerprint to check (${trust.slice(0, 70)}...)`);
 } finally {
   await browser.close();
   if (hub) await stopHub();

@@ -295,6 +295,15 @@ async function updateCounters() {
   if (queue.lastError) setConnection(`hub unreachable, ${waiting} waiting`, false);
 }
 
+// Applies the hub's changes to the model copy and redraws the preview.
+async function refreshModel() {
+  if (!(await model.poll())) return;
+  const own = [...model.cameras.values()].filter((c) => c.device === state.device).map((c) => c.image);
+  view.setModel(model, new Set(own.sort((a, b) => a - b).slice(-5)));
+  $('model-info').textContent =
+    `model ${model.version}: ${model.cameras.size} cameras, ${model.info.num_points} points, ${model.info.models} model(s)`;
+}
+
 async function followHub() {
   try {
     const { frames } = await api(`/jobs/${state.job}/frames`, { token: state.token });
@@ -307,12 +316,7 @@ async function followHub() {
       item.textContent = `${f.frame_id}: ${f.reason}`;
       return item;
     }));
-    if (await model.poll()) {
-      const own = [...model.cameras.values()].filter((c) => c.device === state.device).map((c) => c.image);
-      view.setModel(model, new Set(own.sort((a, b) => a - b).slice(-5)));
-      $('model-info').textContent =
-        `model ${model.version}: ${model.cameras.size} cameras, ${model.info.num_points} points, ${model.info.models} model(s)`;
-    }
+    await refreshModel();
     if (!queue.lastError) setConnection('connected', true);
   } catch (error) {
     setConnection('hub unreachable', false);
@@ -370,7 +374,8 @@ window.piazzaCapture = {
   pending: async () => (queue ? (await queue.pending()).length : -1),
   refused: async () => (queue ? (await queue.all()).filter((f) => f.state === 'failed').map((f) => `${f.frame_id}: ${f.error}`) : []),
   done: async () => (queue ? (await queue.all('done')).map((f) => f.frame_id) : []),
-  poll: async () => { await model.poll(); return model.summary(); },
+  doneRecords: async () => (queue ? queue.all('done') : []),
+  poll: async () => { await refreshModel(); return model.summary(); },
   view: () => view?.counts,
 };
 

@@ -98,7 +98,10 @@ export class UploadQueue {
     await new Promise((resolve, reject) => {
       const tx = this.db.transaction(['frames', 'done'], 'readwrite');
       tx.objectStore('frames').delete(entry.frame_id);
-      tx.objectStore('done').put({ frame_id: entry.frame_id, job: entry.job, id: answer.id, session: entry.session });
+      tx.objectStore('done').put({
+        frame_id: entry.frame_id, job: entry.job, id: answer.id, session: entry.session,
+        accelerometer: entry.metadata.accelerometer?.length || 0,
+      });
       tx.oncomplete = resolve;
       tx.onerror = () => reject(tx.error);
     });
