@@ -163,6 +163,8 @@ try {
     }
     return { shown: !document.getElementById('warning').hidden, text: document.getElementById('warning').textContent, vibrations: window.vibrations.length };
   });
+  await sleep(2500);
+  if (screenshots) await page.screenshot({ path: join(screenshots, 'screenshot-capture-page.png') });
   check(warned.shown && warned.vibrations >= 1, `a fast turn warns on screen and by vibration (${warned.text}; ${warned.vibrations} vibration(s))`);
   // Let the video run on for a while, then stop and let the queue drain.
   await sleep(12000);
@@ -203,7 +205,6 @@ try {
   check(JSON.stringify(pageModel.points) === JSON.stringify([...hubModel.points.id].sort((a, b) => a - b)), `the page's points equal the hub's (${pageModel.points.length} vs ${hubModel.points.id.length})`);
   const counts = await page.evaluate(() => window.piazzaCapture.view());
   check(counts.cameras === hubCameras.length && counts.points === hubModel.points.id.length, `the preview draws every camera and point (${counts.cameras}, ${counts.points})`);
-  if (screenshots) await page.screenshot({ path: join(screenshots, 'screenshot-capture-page.png') });
   check(consoleErrors.length === 0, `no errors in the page's console (${consoleErrors.slice(0, 3).join(' | ')})`);
 
   // The viewer through a view link: the job's cameras and points, and no way to write.
@@ -269,7 +270,7 @@ try {
 
   // Over HTTPS with the hub's own certificate: the page shows the fingerprint to compare.
   await stopHub();
-  await startHub(['--tls']);
+  await startHub(['--tls', '--dense-max-image-size', '320']);
   const printed = hubLog.match(/fingerprint ([0-9A-F:]{95})/);
   const tlsLink = link(['--job', 'walk']).replace('http://', 'https://');
   const tlsLinkFromCli = run(['link', '--data', data, '--user', 'alice', '--hub', `https://127.0.0.1:${port}`, '--job', 'walk']).trim();
@@ -293,6 +294,47 @@ try {
     });
   const trust = await secure.evaluate(() => document.getElementById('trust').textContent);
   check(printed && trust.includes(printed[1]), `over HTTPS the page shows the hub's fingerprint to check (${trust.slice(0, 70)}...)`);
+
+  // The dense cloud in the viewer (small depth maps, to keep the test short).
+  process.env.NODE_TLS_REJECT_UNAUTHORIZED = '0';
+  const secureBase = `https://127.0.0.1:${port}`;
+  const started = await fetch(`${secureBase}/api/v1/jobs/${walk.id}/dense`, { method: 'POST', headers: { Authorization: `Bearer ${alice}` } });
+  check(started.status === 202, `a dense run starts (${started.status})`);
+  let dense = {};
+  for (const until = Date.now() + 400000; Date.now() < until; await sleep(2000)) {
+    dense = await (await fetch(`${secureBase}/api/v1/jobs/${walk.id}/dense/status`, { headers: { Authorization: `Bearer ${alice}` } })).json();
+    if (!dense.running && (dense.has_cloud || dense.error)) break;
+  }
+  check(dense.has_cloud && dense.points > 1000, `the dense cloud is ready (${dense.points} points${dense.error ? `, ${dense.error}` : ''})`);
+  const viewerTls = await browser.newPage();
+  await viewerTls.setViewport({ width: 1280, height: 800 });
+  await viewerTls.goto(`${secureBase}${viewLink.slice(base.length)}`.replace(/#code=.*/, `#code=${codes[2]}`));
+  await viewerTls.waitForSelector('#show-dense', { visible: true, timeout: 30000 });
+  await viewerTls.click('#show-dense');
+  let denseCounts = null;
+  for (const until = Date.now() + 60000; Date.now() < until; await sleep(500)) {
+    denseCounts = await viewerTls.evaluate(() => window.piazzaViewer?.counts());
+    if (denseCounts && denseCounts.dense > 0) break;
+  }
+  check(denseCounts && denseCounts.dense === dense.points, `the viewer shows the dense cloud (${denseCounts && denseCounts.dense} of ${dense.points} points)`);
+  // Its colours as the PLY holds them (binary, little endian; header names the layout).
+  const ply = Buffer.from(await (await fetch(`${secureBase}/api/v1/jobs/${walk.id}/dense`, { headers: { Authorization: `Bearer ${alice}` } })).arrayBuffer());
+  const headerEnd = ply.indexOf('end_header\n') + 'end_header\n'.length;
+  const sizes = { double: 8, float: 4, uchar: 1, int: 4, uint: 4 };
+  let stride = 0;
+  const offsets = {};
+  for (const line of ply.subarray(0, headerEnd).toString().split('\n')) {
+    const [word, type, name] = line.split(' ');
+    if (word === 'property') { offsets[name] = stride; stride += sizes[type]; }
+  }
+  const fileMean = ['red', 'green', 'blue'].map((name) => {
+    let sum = 0;
+    for (let i = 0; i < dense.points; ++i) sum += ply[headerEnd + i * stride + offsets[name]];
+    return sum / dense.points;
+  });
+  const colourError = Math.max(...fileMean.map((m, i) => Math.abs(m - denseCounts.denseMeanRgb[i])));
+  check(colourError <= 1, `the viewer's dense colours are the cloud's (mean RGB ${denseCounts.denseMeanRgb} vs ${fileMean.map(Math.round)})`);
+  if (screenshots) await viewerTls.screenshot({ path: join(screenshots, 'screenshot-viewer-dense.png') });
 } finally {
   await browser.close();
   if (hub) await stopHub();

@@ -139,9 +139,20 @@ export class ModelView {
     const geometry = new PLYLoader().parse(arrayBuffer);
     const positions = geometry.getAttribute('position').array;
     const color = geometry.getAttribute('color');
-    const colors = color ? color.array : new Float32Array(positions.length).fill(0.8);
-    this.replace('dense', new Float32Array(positions), new Float32Array(colors), 1.5);
+    const colors = new Float32Array(positions.length).fill(0.8);
+    if (color) {
+      // The loader hands linear colours; the sparse cloud's are the file's sRGB values, so
+      // these go back to sRGB to look the same.
+      const srgb = (c) => (c <= 0.0031308 ? 12.92 * c : 1.055 * c ** (1 / 2.4) - 0.055);
+      for (let i = 0; i < color.count; ++i) {
+        colors.set([srgb(color.getX(i)), srgb(color.getY(i)), srgb(color.getZ(i))], 3 * i);
+      }
+    }
+    this.replace('dense', new Float32Array(positions), colors, 1.5);
     this.counts.dense = positions.length / 3;
+    const mean = [0, 0, 0];
+    for (let i = 0; i < colors.length; ++i) mean[i % 3] += colors[i] / this.counts.dense;
+    this.counts.denseMeanRgb = mean.map((m) => Math.round(m * 255));
     this.render();
   }
 }
