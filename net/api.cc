@@ -1,6 +1,7 @@
 #include "net/api.h"
 
 #include "core/capture/frame_selector.h"
+#include "core/scene/ply_io.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 
@@ -300,6 +301,48 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
       }
     }
     return Json(200, FullModelJson(*model));
+  }
+  if (sub == "versions" && method == "GET") {
+    if (segments.size() == 5) {
+      json versions = json::array();
+      for (const hub::ModelVersionInfo& info : hub_.ModelVersionsOf(user, job_id)) {
+        versions.push_back({{"version", info.version},
+                            {"saved", info.saved},
+                            {"cameras", info.cameras},
+                            {"points", info.points},
+                            {"models", info.models},
+                            {"frames", info.frames}});
+      }
+      return Json(200, {{"versions", versions}});
+    }
+    const uint64_t version = IdSegment(segments[5], "version");
+    const auto snapshot = hub_.ModelVersion(user, job_id, version);
+    if (segments.size() == 6) {  // The model as GET /model answers it, whole.
+      const size_t max_points = target.query.count("max_points")
+                                    ? IdSegment(target.query.at("max_points"), "point count")
+                                    : 0;
+      return Json(200, FullModelJson(EncodeModel(*snapshot, max_points)));
+    }
+    if (segments.size() == 7 && segments[6] == "ply") {
+      const std::filesystem::path temp =
+          hub_.JobDir(job_id) /
+          ("version.tmp" + std::to_string(static_cast<long>(hub::NowSeconds() * 1e6)) + ".ply");
+      HttpResponse response;
+      try {
+        WritePly(temp, hub::SparseCloud(*snapshot), PlyFormat::kBinaryLittleEndian, true);
+        response.body = ReadFileToString(temp);
+      } catch (...) {
+        std::filesystem::remove(temp);
+        throw;
+      }
+      std::filesystem::remove(temp);
+      response.content_type = "application/octet-stream";
+      response.headers.emplace_back("Content-Disposition", "attachment; filename=\"" +
+                                                               DownloadName(job.name) + "-v" +
+                                                               std::to_string(version) + ".ply\"");
+      return response;
+    }
+    return Error(404, "no such resource: " + target.path);
   }
   if (sub == "cameras" && method == "GET") {
     json cameras = json::array();

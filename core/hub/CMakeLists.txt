@@ -12,6 +12,7 @@ piazza_add_library(piazza_hub
     image_header.cc
     job_runtime.cc
     mailer.cc
+    model_versions.cc
     sqlite.cc
     store.cc
   PUBLIC

@@ -39,6 +39,22 @@ PointCloud SparseCloud(const Reconstruction& model) {
   return cloud;
 }
 
+PointCloud SparseCloud(const ModelSnapshot& snapshot) {
+  PointCloud cloud;
+  std::vector<double> track_length, error, devices;
+  for (const ModelSnapshot::PointView& point : snapshot.points) {
+    cloud.points.push_back(point.xyz);
+    cloud.colors.push_back(point.color);
+    track_length.push_back(static_cast<float>(point.track_length));
+    error.push_back(point.error);
+    devices.push_back(static_cast<float>(point.devices.size()));
+  }
+  cloud.fields.push_back({"track_length", std::move(track_length)});
+  cloud.fields.push_back({"reprojection_error", std::move(error)});
+  cloud.fields.push_back({"num_devices", std::move(devices)});
+  return cloud;
+}
+
 void ExportModel(const Reconstruction& model, ExportFormat format,
                  const std::filesystem::path& path) {
   switch (format) {

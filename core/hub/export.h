@@ -7,6 +7,7 @@
 
 #include "core/scene/point_cloud.h"
 #include "core/scene/reconstruction.h"
+#include "core/sfm/streaming_reconstructor.h"
 
 namespace piazza::hub {
 
@@ -17,6 +18,8 @@ ExportFormat ExportFormatFromName(const std::string& name);
 
 // The model's points with colours and per-point fields.
 PointCloud SparseCloud(const Reconstruction& model);
+// The same from a snapshot (a kept model version).
+PointCloud SparseCloud(const ModelSnapshot& snapshot);
 // COLMAP formats write a folder at `path`; PLY writes a file. kDensePly is refused here
 // (CheckError): the hub copies the dense cloud file.
 void ExportModel(const Reconstruction& model, ExportFormat format,

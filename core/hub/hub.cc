@@ -431,6 +431,16 @@ std::shared_ptr<const ModelSnapshot> Hub::Snapshot(const User& user, row_t job_i
   return runtime ? runtime->Snapshot() : nullptr;
 }
 
+std::vector<ModelVersionInfo> Hub::ModelVersionsOf(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  return ModelVersions(JobDir(job_id) / "versions").List();
+}
+
+std::shared_ptr<ModelSnapshot> Hub::ModelVersion(const User& user, row_t job_id, uint64_t version) {
+  OpenJob(user, job_id);
+  return ModelVersions(JobDir(job_id) / "versions").Load(version);
+}
+
 RuntimeStatus Hub::Status(const User& user, row_t job_id) {
   OpenJob(user, job_id);
   JobRuntime* runtime = Runtime(job_id);

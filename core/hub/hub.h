@@ -132,6 +132,9 @@ class Hub {
   // The latest snapshot of the job's model (nullptr before the first frame).
   std::shared_ptr<const ModelSnapshot> Snapshot(const User& user, row_t job_id);
   RuntimeStatus Status(const User& user, row_t job_id);
+  // The intermediate models kept for the job (oldest first), and one of them (kNotFound).
+  std::vector<ModelVersionInfo> ModelVersionsOf(const User& user, row_t job_id);
+  std::shared_ptr<ModelSnapshot> ModelVersion(const User& user, row_t job_id, uint64_t version);
   JobRuntime* Runtime(row_t job_id);  // nullptr when runtimes are off.
   void Export(const User& user, row_t job_id, ExportFormat format,
               const std::filesystem::path& path);

@@ -48,7 +48,8 @@ JobRuntime::JobRuntime(HubStore& store, EventBus& events, Job job, std::filesyst
       events_(events),
       job_(std::move(job)),
       dir_(std::move(job_dir)),
-      options_(std::move(options)) {}
+      options_(std::move(options)),
+      versions_(dir_ / "versions") {}
 
 JobRuntime::~JobRuntime() { Stop(); }
 
@@ -323,6 +324,7 @@ void JobRuntime::ProcessQueued() {
       if (outcome.snapshot) Apply(outcome);
       feed();
     }
+    KeepVersion(/*idle=*/false);
     const FrameResult& result = reconstructor_->last_frame();
     spdlog::debug("job '{}': frame {} {} ({:.2f} s)", job_.name, reconstructor_->current_frame(),
                   result.status, result.seconds);
@@ -357,6 +359,7 @@ void JobRuntime::FinishModel() {
     spdlog::info("job '{}': idle, final adjustment", job_.name);
     reconstructor_->SubmitFinish();
     RunSteps();
+    KeepVersion(/*idle=*/true);
   } catch (const std::exception& error) {
     reconstructor_->DropQueued();
     spdlog::error("job '{}': final adjustment failed: {}", job_.name, error.what());
@@ -403,6 +406,20 @@ void JobRuntime::Apply(const FrameOutcome& outcome) {
                       {"points", snapshot->points.size()},
                       {"models", snapshot->num_models},
                       {"frames", snapshot->num_frames}}});
+  }
+}
+
+void JobRuntime::KeepVersion(bool idle) {
+  const auto snapshot = reconstructor_->LatestSnapshot();
+  if (!snapshot) return;
+  try {
+    if (versions_.MaybeSave(*snapshot, idle)) {
+      spdlog::info("job '{}': kept model version {} ({} cameras)", job_.name, snapshot->version,
+                   snapshot->cameras.size());
+    }
+  } catch (const std::exception& error) {  // A full disk loses a version, not the job.
+    spdlog::warn("job '{}': model version {} not kept: {}", job_.name, snapshot->version,
+                 error.what());
   }
 }
 

@@ -18,6 +18,7 @@
 
 #include "core/hub/events.h"
 #include "core/hub/export.h"
+#include "core/hub/model_versions.h"
 #include "core/hub/store.h"
 #include "core/sfm/streaming_reconstructor.h"
 
@@ -68,6 +69,8 @@ class JobRuntime {
   std::pair<Reconstruction, uint64_t> CopyModel();
   const Job& job() const { return job_; }
   const std::filesystem::path& dir() const { return dir_; }
+  // The intermediate models kept so far (see model_versions.h).
+  const ModelVersions& versions() const { return versions_; }
 
  private:
   void Run();
@@ -85,6 +88,8 @@ class JobRuntime {
   void RunSteps();
   // Writes changed frame states to the store and publishes the events of one outcome.
   void Apply(const FrameOutcome& outcome);
+  // Keeps the latest snapshot as a model version when one is due (idle: the final model).
+  void KeepVersion(bool idle);
   void Checkpoint(bool wait_for_adjustment = true);
   FrameInput LoadFrame(const FrameRecord& record);
 
@@ -94,6 +99,7 @@ class JobRuntime {
   std::filesystem::path dir_;
   RuntimeOptions options_;
   std::unique_ptr<StreamingReconstructor> reconstructor_;
+  ModelVersions versions_;
   std::map<std::string, row_t> frame_of_name_;                  // Engine image name -> frame row.
   std::map<row_t, std::pair<FrameState, std::string>> states_;  // Last written.
   std::map<row_t, DeviceRecord> devices_;

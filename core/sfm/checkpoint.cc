@@ -23,6 +23,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include "core/sfm/scene_archive.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/util/archive.h"
 #include "core/util/binary_io.h"
@@ -39,76 +40,11 @@ constexpr char kFeaturesMagicV1[8] = {'P', 'Z', 'F', 'E', 'A', 'T', '0', '1'};
 constexpr char kStateMagic[8] = {'P', 'Z', 'S', 'T', 'A', 'T', 'E', '2'};
 constexpr char kStateMagicV1[8] = {'P', 'Z', 'S', 'T', 'A', 'T', 'E', '1'};
 
-// The file's signature: 0 for the first of `magics`, 1 for the second, ...; throws if none.
-template <typename Archive>
-int SerializeMagic(Archive& ar, const char* const* magics, int count) {
-  char found[8];
-  if constexpr (!Archive::kLoading) {
-    std::memcpy(found, magics[0], 8);
-    for (char& c : found) ar.Value(c, "file signature");
-    return 0;
-  } else {
-    for (char& c : found) ar.Value(c, "file signature");
-    for (int i = 0; i < count; ++i) {
-      if (std::memcmp(found, magics[i], 8) == 0) return i;
-    }
-    ar.Fail("not a Piazza checkpoint file (or a different version)");
-  }
-}
-
 fs::path FeaturesPath(const fs::path& dir, image_t image_id) {
   return dir / "features" / (std::to_string(image_id) + ".bin");
 }
 
 // --- records --------------------------------------------------------------------------------
-
-template <typename Archive>
-void SerializeQuaternion(Archive& ar, Eigen::Quaterniond& q, const char* what) {
-  for (int i = 0; i < 4; ++i) ar.Value(q.coeffs()[i], what);
-  if constexpr (Archive::kLoading) {
-    if (std::abs(q.norm() - 1.0) > 1e-6)
-      ar.Fail(std::string("corrupt ") + what + " (not a unit quaternion)");
-  }
-}
-
-template <typename Archive>
-void SerializeVector3(Archive& ar, Eigen::Vector3d& v, const char* what) {
-  for (int i = 0; i < 3; ++i) ar.Value(v[i], what);
-}
-
-template <typename Archive>
-void Serialize(Archive& ar, Rigid3d& pose) {
-  SerializeQuaternion(ar, pose.rotation, "rotation");
-  SerializeVector3(ar, pose.translation, "translation");
-}
-
-template <typename Archive>
-void Serialize(Archive& ar, Device& device) {
-  ar.Value(device.device_id, "device id");
-  ar.String(device.account, "device account");
-  ar.String(device.manufacturer, "device manufacturer");
-  ar.String(device.model, "device model");
-  ar.String(device.os, "device os");
-}
-
-template <typename Archive>
-void Serialize(Archive& ar, Camera& camera) {
-  ar.Value(camera.camera_id, "camera id");
-  int32_t model = static_cast<int32_t>(camera.model_id);
-  ar.Value(model, "camera model");
-  uint64_t width = camera.width, height = camera.height;
-  ar.Value(width, "camera width");
-  ar.Value(height, "camera height");
-  SerializeVector(ar, camera.params, "camera parameters", sizeof(double),
-                  [](Archive& a, double& p) { a.Value(p, "camera parameter"); });
-  if constexpr (Archive::kLoading) {
-    if (!IsValidCameraModelId(model)) ar.Fail("unknown camera model id");
-    camera.model_id = static_cast<CameraModelId>(model);
-    camera.width = width;
-    camera.height = height;
-    if (!camera.IsValid()) ar.Fail("invalid camera " + std::to_string(camera.camera_id));
-  }
-}
 
 // An image without its keypoints (they are in its features file), with what the pipeline
 // keeps beside it.
@@ -337,6 +273,13 @@ void WriteFeatures(const fs::path& path, FeatureRecord record) {
   WriteFileAtomic(path, writer.buffer());
 }
 
+// For the checkpoint's member functions, whose own Serialize hides these: argument-dependent
+// lookup finds the records' descriptions here and the scene types' in scene_archive.h.
+template <typename Archive, typename... T>
+void SerializeItem(Archive& ar, T&... values) {
+  Serialize(ar, values...);
+}
+
 }  // namespace
 
 // Everything state.bin holds, as plain records.
@@ -360,20 +303,20 @@ struct StreamingReconstructor::CheckpointState {
       if (snapshot_version == 0) ar.Fail("corrupt snapshot version");
     }
     SerializeVector(ar, devices, "device count", 4,
-                    [](Archive& a, Device& d) { piazza::Serialize(a, d); });
+                    [](Archive& a, Device& d) { SerializeItem(a, d); });
     SerializeVector(ar, cameras, "camera count", 28,
-                    [](Archive& a, Camera& c) { piazza::Serialize(a, c); });
+                    [](Archive& a, Camera& c) { SerializeItem(a, c); });
     SerializeVector(ar, images, "image count", 33,
-                    [](Archive& a, ImageRecord& r) { piazza::Serialize(a, r); });
+                    [](Archive& a, ImageRecord& r) { SerializeItem(a, r); });
     SerializeMap(ar, points, "point count", 56,
-                 [](Archive& a, point3D_t& id, Point3D& p) { piazza::Serialize(a, id, p); });
+                 [](Archive& a, point3D_t& id, Point3D& p) { SerializeItem(a, id, p); });
     SerializeVector(ar, pairs, "pair count", 24,
-                    [](Archive& a, PairRecord& p) { piazza::Serialize(a, p); });
-    piazza::Serialize(ar, mapper);
-    piazza::Serialize(ar, pipeline, version);
+                    [](Archive& a, PairRecord& p) { SerializeItem(a, p); });
+    SerializeItem(ar, mapper);
+    SerializeItem(ar, pipeline, version);
     if (version >= 2) {
       SerializeOptional(ar, background, "background adjustment",
-                        [](Archive& a, BackgroundRecord& b) { piazza::Serialize(a, b); });
+                        [](Archive& a, BackgroundRecord& b) { SerializeItem(a, b); });
     }
   }
 };

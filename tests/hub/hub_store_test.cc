@@ -11,6 +11,7 @@
 
 #include "core/hub/errors.h"
 #include "core/hub/hub.h"
+#include "core/hub/model_versions.h"
 #include "core/hub/sqlite.h"
 #include "core/hub/store.h"
 #include "core/util/file.h"
@@ -276,6 +277,90 @@ TEST_F(HubStoreTest, AVersionOneDatabaseIsMigrated) {
   const hub::Job job = store.CreateJob(store.FindUser("alice")->id, "site");
   const auto link = store.CreateJoinLink(job.id, job.owner_id, hub::JoinKind::kView, 60);
   EXPECT_TRUE(store.IssueJoinToken(link.code));
+}
+
+// Kept model versions: saved when the model has grown by 10 frames and 25 %, and at idle;
+// read back exactly; a damaged file is skipped in the list and refused when opened.
+TEST_F(HubStoreTest, ModelVersionsAreKeptAsTheModelGrowsAndReadBackExactly) {
+  const auto snapshot_of = [](uint64_t version, size_t cameras) {
+    ModelSnapshot snapshot;
+    snapshot.version = version;
+    snapshot.num_models = 1;
+    snapshot.num_frames = cameras + 1;
+    for (size_t i = 0; i < cameras; ++i) {
+      ModelSnapshot::CameraView view;
+      view.image_id = static_cast<image_t>(i + 1);
+      view.name = "frame" + std::to_string(i);
+      view.device_id = static_cast<device_t>(1 + i % 2);
+      view.session_id = 3;
+      view.cam_from_world.rotation =
+          Eigen::Quaterniond(Eigen::AngleAxisd(0.1 * i, Eigen::Vector3d::UnitY()));
+      view.cam_from_world.translation = Eigen::Vector3d(0.5 * i, -1, 2);
+      view.camera = Camera::Create(7, CameraModelId::kSimpleRadial, 1000.0 + i, 640, 480);
+      snapshot.cameras.push_back(view);
+    }
+    for (size_t i = 0; i < 3 * cameras; ++i) {
+      ModelSnapshot::PointView point;
+      point.id = static_cast<point3D_t>(100 + i);
+      point.xyz = Eigen::Vector3d(0.25 * i, 1.5, -3.0 / (i + 1));
+      point.color = {static_cast<uint8_t>(i), 20, 30};
+      point.devices = {1, 2};
+      point.images = {1, 2, 3};
+      point.track_length = 4;
+      point.error = 0.5f + 0.01f * i;
+      snapshot.points.push_back(point);
+    }
+    snapshot.devices[1] = Device{1, "alice", "Acme", "A1", "Android 14"};
+    return snapshot;
+  };
+  hub::ModelVersions versions(dir_ / "versions");
+  EXPECT_FALSE(versions.MaybeSave(snapshot_of(1, 1), false));  // Too small to keep.
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(2, 10), false));
+  EXPECT_FALSE(versions.MaybeSave(snapshot_of(3, 19), false));  // 9 more frames.
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(4, 20), false));
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(5, 40), false));
+  EXPECT_FALSE(versions.MaybeSave(snapshot_of(6, 49), false));  // 10 more, but under 25 %.
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(7, 50), false));
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(8, 50), true));   // The final model at idle.
+  EXPECT_FALSE(versions.MaybeSave(snapshot_of(8, 50), true));  // Already kept.
+  std::vector<uint64_t> kept;
+  for (const auto& info : hub::ModelVersions(dir_ / "versions").List())
+    kept.push_back(info.version);
+  EXPECT_EQ(kept, (std::vector<uint64_t>{2, 4, 5, 7, 8}));
+
+  const ModelSnapshot expected = snapshot_of(4, 20);
+  const auto loaded = versions.Load(4);
+  ASSERT_EQ(loaded->cameras.size(), expected.cameras.size());
+  ASSERT_EQ(loaded->points.size(), expected.points.size());
+  EXPECT_EQ(loaded->version, 4u);
+  EXPECT_EQ(loaded->num_frames, expected.num_frames);
+  for (size_t i = 0; i < expected.cameras.size(); ++i) {
+    const auto& a = expected.cameras[i];
+    const auto& b = loaded->cameras[i];
+    EXPECT_EQ(a.image_id, b.image_id);
+    EXPECT_EQ(a.name, b.name);
+    EXPECT_EQ(a.device_id, b.device_id);
+    EXPECT_EQ(a.cam_from_world.rotation.coeffs(), b.cam_from_world.rotation.coeffs());
+    EXPECT_EQ(a.cam_from_world.translation, b.cam_from_world.translation);
+    EXPECT_EQ(a.camera.params, b.camera.params);
+  }
+  for (size_t i = 0; i < expected.points.size(); ++i) {
+    EXPECT_EQ(expected.points[i].xyz, loaded->points[i].xyz);
+    EXPECT_EQ(expected.points[i].color, loaded->points[i].color);
+    EXPECT_EQ(expected.points[i].devices, loaded->points[i].devices);
+    EXPECT_EQ(expected.points[i].error, loaded->points[i].error);
+  }
+  EXPECT_EQ(loaded->devices.at(1).model, "A1");
+  EXPECT_EQ(KindOf([&] { versions.Load(3); }), hub::ErrorKind::kNotFound);
+
+  // A damaged file: left out of the list, refused (IoError) when opened.
+  const auto path = dir_ / "versions" / "5.pzver";
+  std::string bytes = ReadFileToString(path);
+  WriteFileAtomic(path, bytes.substr(0, bytes.size() / 2));
+  EXPECT_EQ(versions.List().size(), 5u);  // The header still reads.
+  EXPECT_THROW(versions.Load(5), IoError);
+  WriteFileAtomic(path, "garbage");
+  EXPECT_EQ(versions.List().size(), 4u);
 }
 
 TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {

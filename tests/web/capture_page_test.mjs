@@ -231,6 +231,24 @@ try {
   });
   check(pixels > 0.002, `the viewer's canvas draws the model (${(100 * pixels).toFixed(2)} % of pixels differ from the background)`);
   if (screenshots) await viewer.screenshot({ path: join(screenshots, 'screenshot-viewer.png') });
+
+  // The model versions the hub kept: growing, the last one the final model; each opens in
+  // the viewer and downloads as PLY.
+  const versions = await viewer.evaluate(() => window.piazzaViewer.versions());
+  const growing = versions.every((v, i) => i === 0 || (v.version > versions[i - 1].version && v.cameras >= versions[i - 1].cameras));
+  check(versions.length >= 3 && growing, `the hub kept growing model versions (${versions.map((v) => `${v.version}:${v.cameras}`).join(' ')})`);
+  check(versions.length > 0 && versions[versions.length - 1].version === hubModel.version && versions[versions.length - 1].cameras === hubCameras.length,
+    'the last kept version is the final model');
+  const first = await viewer.evaluate(() => window.piazzaViewer.showVersion(0));
+  const firstCounts = await viewer.evaluate(() => window.piazzaViewer.counts());
+  const finalImages = new Set(hubCameras.map((c) => c.image));
+  check(first.cameras.length === versions[0].cameras && firstCounts.cameras === versions[0].cameras && first.cameras.every((c) => finalImages.has(c.image)),
+    `the first version opens in the viewer (${firstCounts.cameras} cameras, ${firstCounts.points} points)`);
+  const versionPly = await fetch(`${base}/api/v1/jobs/${walk.id}/versions/${versions[0].version}/ply`, { headers: { Authorization: `Bearer ${alice}` } });
+  const plyHeader = Buffer.from(await versionPly.arrayBuffer()).subarray(0, 300).toString('latin1');
+  check(versionPly.status === 200 && plyHeader.includes(`element vertex ${versions[0].points}`), `a version downloads as PLY (${plyHeader.match(/element vertex \d+/)})`);
+  check((await hubApi(`/jobs/${walk.id}/versions/999999`, alice)).status === 404, 'a version that was not kept is 404');
+  await viewer.evaluate(() => window.piazzaViewer.showLive());
   check(viewerErrors.length === 0, `no errors in the viewer (${viewerErrors.join(' | ')})`);
   const viewToken = await viewer.evaluate(() => Object.entries(localStorage).find(([k]) => k.startsWith('piazza.token.job.'))?.[1]);
 

@@ -13,6 +13,8 @@ let me = null;
 let model = null;
 let view = null;
 let denseVersion = -1;
+let versions = [];
+let pinned = null; // The kept version shown instead of the live model, if any.
 
 async function authenticate() {
   const inviteCode = location.pathname === '/invite' ? fragmentValue('code') : null;
@@ -57,9 +59,37 @@ async function listJobs() {
   return jobs;
 }
 
+async function listVersions() {
+  versions = (await api(`/jobs/${job}/versions`, { token })).versions;
+  const slider = $('version-slider');
+  slider.max = String(Math.max(0, versions.length - 1));
+  slider.disabled = versions.length === 0;
+  if (!pinned) slider.value = slider.max;
+}
+
+async function showVersion(index) {
+  const info = versions[index];
+  if (!info) return;
+  const answer = await api(`/jobs/${job}/versions/${info.version}?max_points=50000`, { token });
+  pinned = new ModelCopy(job, token);
+  pinned.apply(answer);
+  view.setModel(pinned);
+  $('version-info').textContent =
+    `version ${info.version} (${new Date(info.saved * 1000).toLocaleString()}): ${info.cameras} cameras, ${info.points} points`;
+  for (const id of ['version-live', 'version-ply', 'version-json']) $(id).disabled = false;
+}
+
+function showLive() {
+  pinned = null;
+  $('version-info').textContent = 'live';
+  for (const id of ['version-live', 'version-ply', 'version-json']) $(id).disabled = true;
+  view.setModel(model);
+  listVersions();
+}
+
 async function refresh() {
   try {
-    if (await model.poll()) {
+    if ((await model.poll()) && !pinned) {
       view.setModel(model);
       $('model-info').textContent =
         `version ${model.version}: ${model.cameras.size} cameras, ${model.info.num_points} points, ${Object.keys(model.devices).length} device(s), ${model.info.models} model(s)`;
@@ -98,6 +128,16 @@ async function openJob(jobs) {
     };
   }
   $('show-dense').onchange = refresh;
+  $('version-slider').oninput = () => showVersion(Number($('version-slider').value)).catch((error) => { $('error').textContent = error.message; });
+  $('version-live').onclick = showLive;
+  $('version-ply').onclick = () => {
+    const info = versions[Number($('version-slider').value)];
+    download(`/jobs/${job}/versions/${info.version}/ply`, token, `${record.name}-v${info.version}.ply`);
+  };
+  $('version-json').onclick = () => {
+    const info = versions[Number($('version-slider').value)];
+    download(`/jobs/${job}/versions/${info.version}`, token, `${record.name}-v${info.version}.json`);
+  };
   $('invite-form').onsubmit = async (event) => {
     event.preventDefault();
     try {
@@ -114,8 +154,10 @@ async function openJob(jobs) {
   };
   eventSocket(job, token, (event) => {
     if (event.type === 'model_updated' || event.type === 'dense_finished') refresh();
+    if (event.type === 'model_updated' && !pinned) listVersions();
   });
   setInterval(refresh, 5000);
+  await listVersions();
   await refresh();
 }
 
@@ -129,6 +171,9 @@ async function main() {
 window.piazzaViewer = {
   summary: () => model?.summary(),
   counts: () => view?.counts,
+  versions: () => versions,
+  showVersion: async (index) => { await showVersion(index); return pinned.summary(); },
+  showLive,
 };
 
 main().catch((error) => { $('error').textContent = error.message; });
