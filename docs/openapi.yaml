@@ -30,6 +30,27 @@ components:
         total: {type: integer}
         error: {type: string}
         live: {type: boolean, description: Live densification is on for the job}
+    JoinLink:
+      type: object
+      properties:
+        id: {type: integer}
+        job: {type: integer}
+        kind: {type: string, enum: [capture, view]}
+        created: {type: number}
+        expires: {type: number}
+        revoked: {type: boolean}
+        code: {type: string, description: Only when just made}
+        path: {type: string, description: "Only when just made: /capture?job=ID#code=CODE or /jobs/ID#code=CODE"}
+        link: {type: string, description: "path after --public-url, when the hub has one"}
+    ModelVersion:
+      type: object
+      properties:
+        version: {type: integer}
+        saved: {type: number}
+        cameras: {type: integer}
+        points: {type: integer}
+        models: {type: integer}
+        frames: {type: integer}
     Error:
       type: object
       required: [error]
@@ -316,6 +337,82 @@ paths:
             application/json:
               schema: {type: object, properties: {link: {type: string}, code: {type: string}}}
         "403": {$ref: "#/components/responses/Forbidden"}
+  /api/v1/jobs/{job}/links:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    post:
+      summary: A join link into the job (owner or contributor with an account)
+      requestBody:
+        content:
+          application/json:
+            schema: {type: object, properties: {kind: {type: string, enum: [capture, view]}, expires_hours: {type: number}}}
+      responses:
+        "201": {description: The link with its code, content: {application/json: {schema: {$ref: "#/components/schemas/JoinLink"}}}}
+        "403": {$ref: "#/components/responses/Forbidden"}
+    get:
+      responses:
+        "200": {description: The job's links (no codes), content: {application/json: {schema: {type: object, properties: {links: {type: array, items: {$ref: "#/components/schemas/JoinLink"}}}}}}}
+  /api/v1/jobs/{job}/links/{link}:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: link, in: path, required: true, schema: {type: integer}}
+    delete:
+      summary: Revoke a link; its code and tokens answer 401 from then on
+      responses:
+        "200": {description: Revoked}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /api/v1/join:
+    post:
+      security: []
+      summary: Trade a join link's code for a token scoped to its job
+      requestBody:
+        content:
+          application/json:
+            schema: {type: object, required: [code], properties: {code: {type: string}}}
+      responses:
+        "200":
+          description: The token, the link's kind and job
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  token: {type: string}
+                  kind: {type: string, enum: [capture, view]}
+                  expires: {type: number}
+                  job: {$ref: "#/components/schemas/Job"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+  /api/v1/me:
+    get:
+      responses:
+        "200": {description: "The user; for a link's token also job and kind", content: {application/json: {schema: {type: object, properties: {id: {type: integer}, name: {type: string}, job: {type: integer}, kind: {type: string}}}}}}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+  /api/v1/capture/settings:
+    get:
+      security: []
+      responses:
+        "200": {description: "The frame selector's thresholds (selector) and the capture page's settings", content: {application/json: {schema: {type: object}}}}
+  /api/v1/jobs/{job}/versions:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      responses:
+        "200": {description: The kept model versions, oldest first, content: {application/json: {schema: {type: object, properties: {versions: {type: array, items: {$ref: "#/components/schemas/ModelVersion"}}}}}}}
+  /api/v1/jobs/{job}/versions/{version}:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: version, in: path, required: true, schema: {type: integer}}
+      - {name: max_points, in: query, schema: {type: integer}}
+    get:
+      responses:
+        "200": {description: "That version's model, whole, as /model answers", content: {application/json: {schema: {type: object}}}}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /api/v1/jobs/{job}/versions/{version}/ply:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: version, in: path, required: true, schema: {type: integer}}
+    get:
+      responses:
+        "200": {description: The version's sparse cloud, binary PLY, content: {application/octet-stream: {}}}
+        "404": {$ref: "#/components/responses/NotFound"}
   /api/v1/invitations/{code}/accept:
     parameters: [{name: code, in: path, required: true, schema: {type: string}}]
     post:
