@@ -325,8 +325,7 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     }
     if (segments.size() == 7 && segments[6] == "ply") {
       const std::filesystem::path temp =
-          hub_.JobDir(job_id) /
-          ("version.tmp" + std::to_string(static_cast<long>(hub::NowSeconds() * 1e6)) + ".ply");
+          hub_.JobDir(job_id) / ("version.tmp" + hub::RandomSecret().substr(0, 16) + ".ply");
       HttpResponse response;
       try {
         WritePly(temp, hub::SparseCloud(*snapshot), PlyFormat::kBinaryLittleEndian, true);

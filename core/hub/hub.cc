@@ -258,6 +258,9 @@ JoinLinkResult Hub::CreateJoinLink(const User& user, row_t job_id, JoinKind kind
                                    double lifetime_s) {
   RequireAccount(user);
   const Job job = OpenJob(user, job_id);
+  if (job.owner_id != user.id) {
+    throw HubError(ErrorKind::kForbidden, "only the owner of '" + job.name + "' may make links");
+  }
   JoinLinkResult result;
   result.link = store_.CreateJoinLink(job_id, user.id, kind, lifetime_s);
   result.path = (kind == JoinKind::kCapture ? "/capture?job=" : "/jobs/") + std::to_string(job_id) +
@@ -276,6 +279,9 @@ std::vector<JoinLinkRecord> Hub::JoinLinks(const User& user, row_t job_id) {
 void Hub::RevokeJoinLink(const User& user, row_t job_id, row_t link_id) {
   RequireAccount(user);
   const Job job = OpenJob(user, job_id);
+  if (job.owner_id != user.id) {
+    throw HubError(ErrorKind::kForbidden, "only the owner of '" + job.name + "' may revoke links");
+  }
   if (!store_.RevokeJoinLink(job_id, link_id)) {
     throw HubError(ErrorKind::kNotFound,
                    "job '" + job.name + "' has no join link " + std::to_string(link_id));
@@ -309,7 +315,7 @@ SessionRecord Hub::StartSession(const User& user, row_t job_id, row_t device_id)
     throw HubError(ErrorKind::kBadRequest, "device " + std::to_string(device_id) +
                                                " is not registered by '" + user.name + "'");
   }
-  SessionRecord session = store_.StartSession(job_id, device_id, user.id);
+  SessionRecord session = store_.StartSession(job_id, device_id, user.id, user.holder);
   spdlog::info("job '{}': session {} started by '{}' on {} {}", job.name, session.id, user.name,
                device->manufacturer, device->model);
   events_.Publish({job_id,
@@ -326,7 +332,8 @@ void Hub::EndSession(const User& user, row_t job_id, row_t session_id) {
   RequireCapture(user);
   OpenJob(user, job_id);
   const auto session = store_.SessionById(session_id);
-  if (!session || session->job_id != job_id || session->user_id != user.id) {
+  if (!session || session->job_id != job_id || session->user_id != user.id ||
+      session->holder != user.holder) {
     throw HubError(ErrorKind::kNotFound,
                    "no session " + std::to_string(session_id) + " of this user in this job");
   }
@@ -347,7 +354,8 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
                        "' is not valid: 1 to 128 of A-Z a-z 0-9 . _ -, not starting with '.'");
   }
   const auto session = store_.SessionById(upload.session_id);
-  if (!session || session->job_id != job_id || session->user_id != user.id) {
+  if (!session || session->job_id != job_id || session->user_id != user.id ||
+      session->holder != user.holder) {
     throw HubError(ErrorKind::kBadRequest, "session " + std::to_string(upload.session_id) +
                                                " is not a session of this user in this job");
   }
@@ -433,12 +441,13 @@ std::shared_ptr<const ModelSnapshot> Hub::Snapshot(const User& user, row_t job_i
 
 std::vector<ModelVersionInfo> Hub::ModelVersionsOf(const User& user, row_t job_id) {
   OpenJob(user, job_id);
+  if (JobRuntime* runtime = Runtime(job_id)) return runtime->versions().List();  // Cached.
   return ModelVersions(JobDir(job_id) / "versions").List();
 }
 
 std::shared_ptr<ModelSnapshot> Hub::ModelVersion(const User& user, row_t job_id, uint64_t version) {
   OpenJob(user, job_id);
-  return ModelVersions(JobDir(job_id) / "versions").Load(version);
+  return ModelVersions::LoadFile(JobDir(job_id) / "versions", version);
 }
 
 RuntimeStatus Hub::Status(const User& user, row_t job_id) {

@@ -91,6 +91,7 @@ void JobRuntime::Start() {
   // The store learns the checkpoint's frame states (a crash may have lost the last writes).
   FrameOutcome restored;
   restored.snapshot = reconstructor_->LatestSnapshot();
+  versions_.DiscardAfter(restored.snapshot ? restored.snapshot->version : 0);
   restored.changes = reconstructor_->FrameStateChanges();
   Apply(restored);
   finished_ = queue_.empty();

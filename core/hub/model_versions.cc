@@ -29,6 +29,13 @@ void SerializeHeader(Archive& ar, ModelVersionInfo& info) {
   ar.Value(info.points, "point count");
   ar.Value(info.models, "model count");
   ar.Value(info.frames, "frame count");
+  uint8_t milestone = info.milestone ? 1 : 0;
+  ar.Value(milestone, "milestone flag");
+  info.milestone = milestone != 0;
+}
+
+fs::path PathOf(const fs::path& dir, uint64_t version) {
+  return dir / (std::to_string(version) + ".pzver");
 }
 
 template <typename Archive>
@@ -72,44 +79,65 @@ ModelVersionInfo InfoOf(const ModelSnapshot& snapshot) {
 
 }  // namespace
 
-ModelVersions::ModelVersions(fs::path dir) : dir_(std::move(dir)) {
-  const auto versions = List();
-  if (!versions.empty()) {
-    last_version_ = versions.back().version;
-    last_cameras_ = versions.back().cameras;
+ModelVersions::ModelVersions(fs::path dir) : dir_(std::move(dir)), list_(ReadFolder(dir_)) {
+  for (const auto& info : list_) {
+    if (info.milestone) last_milestone_cameras_ = info.cameras;
   }
-}
-
-fs::path ModelVersions::PathOf(uint64_t version) const {
-  return dir_ / (std::to_string(version) + ".pzver");
 }
 
 bool ModelVersions::MaybeSave(const ModelSnapshot& snapshot, bool idle) {
   std::lock_guard lock(mutex_);
   const uint64_t cameras = snapshot.cameras.size();
-  if (cameras < 2 || snapshot.version <= last_version_) return false;
+  const uint64_t last_version = list_.empty() ? 0 : list_.back().version;
+  if (cameras < 2 || snapshot.version <= last_version) return false;
   const bool grown =
-      cameras >= last_cameras_ + kMinNewFrames &&
-      static_cast<double>(cameras) >= kMinGrowth * static_cast<double>(last_cameras_);
+      cameras >= last_milestone_cameras_ + kMinNewFrames &&
+      static_cast<double>(cameras) >= kMinGrowth * static_cast<double>(last_milestone_cameras_);
   if (!grown && !idle) return false;
   EnsureDirectory(dir_);
   ModelVersionInfo info = InfoOf(snapshot);
+  info.milestone = grown;
   ModelSnapshot copy = snapshot;
   BinaryWriter writer;
   SaveArchive ar(&writer);
   SerializeHeader(ar, info);
   SerializeSnapshot(ar, copy);
-  WriteFileAtomic(PathOf(snapshot.version), writer.buffer());
-  last_version_ = snapshot.version;
-  last_cameras_ = cameras;
+  WriteFileAtomic(PathOf(dir_, snapshot.version), writer.buffer());
+  if (!list_.empty() && !list_.back().milestone) {  // The previous idle model is superseded.
+    std::error_code error;
+    fs::remove(PathOf(dir_, list_.back().version), error);
+    list_.pop_back();
+  }
+  list_.push_back(info);
+  if (grown) last_milestone_cameras_ = cameras;
   return true;
 }
 
 std::vector<ModelVersionInfo> ModelVersions::List() const {
+  std::lock_guard lock(mutex_);
+  return list_;
+}
+
+void ModelVersions::DiscardAfter(uint64_t version) {
+  std::lock_guard lock(mutex_);
+  while (!list_.empty() && list_.back().version > version) {
+    std::error_code error;
+    fs::remove(PathOf(dir_, list_.back().version), error);
+    spdlog::info("model version {} dropped: the job resumed from version {}", list_.back().version,
+                 version);
+    list_.pop_back();
+  }
+  last_milestone_cameras_ = 0;
+  for (const auto& info : list_) {
+    if (info.milestone) last_milestone_cameras_ = info.cameras;
+  }
+}
+
+std::vector<ModelVersionInfo> ModelVersions::ReadFolder(const fs::path& dir) {
   std::vector<ModelVersionInfo> versions;
   std::error_code error;
-  if (!fs::is_directory(dir_, error)) return versions;
-  for (const auto& entry : fs::directory_iterator(dir_, error)) {
+  if (!fs::is_directory(dir, error)) return versions;
+  for (const auto& entry : fs::directory_iterator(dir, error)) {
     if (entry.path().extension() != ".pzver") continue;
     try {
       BinaryReader reader(entry.path());
@@ -127,7 +155,11 @@ std::vector<ModelVersionInfo> ModelVersions::List() const {
 }
 
 std::shared_ptr<ModelSnapshot> ModelVersions::Load(uint64_t version) const {
-  const fs::path path = PathOf(version);
+  return LoadFile(dir_, version);
+}
+
+std::shared_ptr<ModelSnapshot> ModelVersions::LoadFile(const fs::path& dir, uint64_t version) {
+  const fs::path path = PathOf(dir, version);
   std::error_code error;
   if (!fs::is_regular_file(path, error)) {
     throw HubError(ErrorKind::kNotFound, "version " + std::to_string(version) + " was not kept");

@@ -5,7 +5,9 @@
 //
 // Not every snapshot is kept: a version is saved when the model holds at least 10 more
 // registered frames than the last saved one and 25 % more (so a job of n frames keeps about
-// 10 + 4.5 ln(n / 40) versions), and once more when the job goes idle.
+// 10 + 4.5 ln(n / 40) versions), and when the job goes idle; such an idle version is
+// replaced by the next one, so a phone that pauses between frames does not leave a version
+// per frame.
 
 #include <cstdint>
 #include <filesystem>
@@ -21,6 +23,7 @@ struct ModelVersionInfo {
   uint64_t version = 0;
   double saved = 0;  // Seconds since the epoch.
   uint64_t cameras = 0, points = 0, models = 0, frames = 0;
+  bool milestone = true;  // Kept for growth; false: the model at idle, replaced by the next.
 };
 
 class ModelVersions {
@@ -29,17 +32,23 @@ class ModelVersions {
   // Saves `snapshot` when it is due (see above; `idle`: the job's final model). True when
   // saved. Throws IoError when the file cannot be written.
   bool MaybeSave(const ModelSnapshot& snapshot, bool idle);
-  // Oldest first; files that do not read are skipped (and logged).
+  // Oldest first (read from the folder once, then kept up to date); files that do not read
+  // are skipped (and logged).
   std::vector<ModelVersionInfo> List() const;
-  // HubError(kNotFound) for a version that was not kept.
+  // HubError(kNotFound) for a version that was not kept; IoError for a damaged file.
   std::shared_ptr<ModelSnapshot> Load(uint64_t version) const;
+  static std::shared_ptr<ModelSnapshot> LoadFile(const std::filesystem::path& dir,
+                                                 uint64_t version);
+  // Drops versions newer than `version`: after a resume from an older checkpoint the engine
+  // numbers its snapshots from there again.
+  void DiscardAfter(uint64_t version);
 
  private:
-  std::filesystem::path PathOf(uint64_t version) const;
+  static std::vector<ModelVersionInfo> ReadFolder(const std::filesystem::path& dir);
   std::filesystem::path dir_;
   mutable std::mutex mutex_;
-  uint64_t last_cameras_ = 0;  // Registered frames of the last saved version.
-  uint64_t last_version_ = 0;
+  std::vector<ModelVersionInfo> list_;
+  uint64_t last_milestone_cameras_ = 0;  // Registered frames of the last growth version.
 };
 
 }  // namespace piazza::hub

@@ -45,6 +45,7 @@ CREATE TABLE join_links(id INTEGER PRIMARY KEY, hash TEXT NOT NULL UNIQUE,
   job_id INTEGER NOT NULL REFERENCES jobs(id), user_id INTEGER NOT NULL REFERENCES users(id),
   kind TEXT NOT NULL, created REAL NOT NULL, expires REAL NOT NULL, revoked REAL);
 ALTER TABLE tokens ADD COLUMN join_link INTEGER REFERENCES join_links(id);
+ALTER TABLE sessions ADD COLUMN holder TEXT NOT NULL DEFAULT '';
 )sql";
 
 std::string HashCode(std::string_view code) {
@@ -90,8 +91,8 @@ Job ReadJob(const SqliteStatement& row) {
 }
 
 SessionRecord ReadSession(const SqliteStatement& row) {
-  return SessionRecord{row.Int(0), row.Int(1),  row.Int(2),
-                       row.Int(3), row.Real(4), row.OptionalReal(5)};
+  return SessionRecord{row.Int(0),  row.Int(1),          row.Int(2), row.Int(3),
+                       row.Real(4), row.OptionalReal(5), row.Text(6)};
 }
 
 }  // namespace
@@ -304,6 +305,7 @@ std::optional<User> HubStore::UserForToken(const std::string& token) {
   if (!query.IsNull(3)) {
     user.scope_job = query.Int(3);
     user.view_only = JoinKindFromName(query.Text(4)) == JoinKind::kView;
+    user.holder = HashCode(token);
   }
   return user;
 }
@@ -392,7 +394,13 @@ bool HubStore::RevokeJoinLink(row_t job_id, row_t link_id) {
       .Bind(3, job_id)
       .Run();
   const bool changed = db_.Changes() > 0;
-  db_.Prepare("DELETE FROM tokens WHERE join_link = ?").Bind(1, link_id).Run();
+  // Only tokens of a link of this job: the id alone could name another job's link.
+  db_.Prepare(
+         "DELETE FROM tokens WHERE join_link IN (SELECT id FROM join_links WHERE id = ? AND "
+         "job_id = ?)")
+      .Bind(1, link_id)
+      .Bind(2, job_id)
+      .Run();
   transaction.Commit();
   if (changed) return true;
   return db_.Prepare("SELECT 1 FROM join_links WHERE id = ? AND job_id = ?")
@@ -589,22 +597,27 @@ Job HubStore::AcceptInvitation(const std::string& code, row_t user_id) {
   return result;
 }
 
-SessionRecord HubStore::StartSession(row_t job_id, row_t device_id, row_t user_id) {
+SessionRecord HubStore::StartSession(row_t job_id, row_t device_id, row_t user_id,
+                                     const std::string& holder) {
   std::lock_guard lock(mutex_);
   const double now = NowSeconds();
-  db_.Prepare("INSERT INTO sessions(job_id, device_id, user_id, started) VALUES(?, ?, ?, ?)")
+  db_.Prepare(
+         "INSERT INTO sessions(job_id, device_id, user_id, started, holder) VALUES(?, ?, ?, ?, "
+         "?)")
       .Bind(1, job_id)
       .Bind(2, device_id)
       .Bind(3, user_id)
       .Bind(4, now)
+      .Bind(5, holder)
       .Run();
-  return SessionRecord{db_.LastInsertRowId(), job_id, device_id, user_id, now, std::nullopt};
+  return SessionRecord{db_.LastInsertRowId(), job_id, device_id, user_id, now,
+                       std::nullopt,          holder};
 }
 
 std::optional<SessionRecord> HubStore::SessionById(row_t id) {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
-      "SELECT id, job_id, device_id, user_id, started, ended FROM sessions WHERE id = ?");
+      "SELECT id, job_id, device_id, user_id, started, ended, holder FROM sessions WHERE id = ?");
   query.Bind(1, id);
   if (!query.Step()) return std::nullopt;
   return ReadSession(query);
@@ -621,7 +634,8 @@ void HubStore::EndSession(row_t session_id) {
 std::vector<SessionRecord> HubStore::Sessions(row_t job_id) {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
-      "SELECT id, job_id, device_id, user_id, started, ended FROM sessions WHERE job_id = ? "
+      "SELECT id, job_id, device_id, user_id, started, ended, holder FROM sessions WHERE job_id "
+      "= ? "
       "ORDER BY id");
   query.Bind(1, job_id);
   std::vector<SessionRecord> sessions;

@@ -29,6 +29,9 @@ struct User {
   // opens, and whether it may only look (a view link) rather than capture.
   row_t scope_job = 0;
   bool view_only = false;
+  // For a join link's token: the token's hash. Sessions remember it, so one holder of a
+  // link cannot end or upload into another holder's session.
+  std::string holder = {};
 };
 
 // A job-scoped link for phones and viewers that have no account: whoever holds the code
@@ -66,6 +69,7 @@ struct SessionRecord {
   row_t job_id = 0, device_id = 0, user_id = 0;
   double started = 0;
   std::optional<double> ended;
+  std::string holder = {};  // User::holder of whoever started it (empty for accounts).
 };
 
 enum class FrameState { kPending, kRegistered, kFailed };
@@ -148,7 +152,8 @@ class HubStore {
   // unknown or expired code, kConflict for one already used by someone else.
   Job AcceptInvitation(const std::string& code, row_t user_id);
 
-  SessionRecord StartSession(row_t job_id, row_t device_id, row_t user_id);
+  SessionRecord StartSession(row_t job_id, row_t device_id, row_t user_id,
+                             const std::string& holder = {});
   std::optional<SessionRecord> SessionById(row_t id);
   void EndSession(row_t session_id);
   std::vector<SessionRecord> Sessions(row_t job_id);

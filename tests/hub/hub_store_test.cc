@@ -204,6 +204,11 @@ TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
   const hub::Job bobs = hub.CreateJob(bob, "bobs");
   EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
             hub::ErrorKind::kForbidden);
+  hub.store().AddContributor(bobs.id, alice.id);  // A contributor, not the owner: no links.
+  EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
+            hub::ErrorKind::kForbidden);
+  const hub::JoinLinkResult bobs_link = hub.CreateJoinLink(bob, bobs.id, hub::JoinKind::kView, 60);
+  const std::string bobs_token = hub.Join(bobs_link.link.code).token;
 
   const hub::JoinLinkResult capture =
       hub.CreateJoinLink(alice, site.id, hub::JoinKind::kCapture, 3600);
@@ -223,7 +228,14 @@ TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
   EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(phone, site.id, hub::JoinKind::kCapture, 60); }),
             hub::ErrorKind::kForbidden);
   const auto device = hub.RegisterDevice(phone, "Acme", "A1", "Android 14");
-  EXPECT_NO_THROW(hub.StartSession(phone, site.id, device.id));
+  const hub::SessionRecord session = hub.StartSession(phone, site.id, device.id);
+  // A second phone with the same link is another holder: it cannot end the first's session.
+  const hub::User second = hub.Authenticate(hub.Join(capture.link.code).token);
+  EXPECT_NE(second.holder, phone.holder);
+  EXPECT_EQ(KindOf([&] { hub.EndSession(second, site.id, session.id); }),
+            hub::ErrorKind::kNotFound);
+  EXPECT_EQ(KindOf([&] { hub.EndSession(alice, site.id, session.id); }), hub::ErrorKind::kNotFound);
+  EXPECT_NO_THROW(hub.EndSession(phone, site.id, session.id));
 
   const hub::JoinLinkResult view = hub.CreateJoinLink(alice, site.id, hub::JoinKind::kView, 3600);
   const hub::User viewer = hub.Authenticate(hub.Join(view.link.code).token);
@@ -240,6 +252,10 @@ TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
   EXPECT_NO_THROW(hub.Authenticate(hub.Join(view.link.code).token));  // Only that link ended.
   EXPECT_EQ(KindOf([&] { hub.RevokeJoinLink(alice, other.id, view.link.id); }),
             hub::ErrorKind::kNotFound);  // Not a link of that job.
+  // Naming another job's link through one's own job ends none of its tokens.
+  EXPECT_EQ(KindOf([&] { hub.RevokeJoinLink(alice, site.id, bobs_link.link.id); }),
+            hub::ErrorKind::kNotFound);
+  EXPECT_NO_THROW(hub.Authenticate(bobs_token));
 
   const hub::JoinLinkResult brief =
       hub.CreateJoinLink(alice, site.id, hub::JoinKind::kCapture, 0.3);
@@ -268,8 +284,8 @@ TEST_F(HubStoreTest, AVersionOneDatabaseIsMigrated) {
   {
     hub::SqliteDatabase db(dir_ / "hub.db");
     db.Execute(
-        "DROP TABLE join_links; ALTER TABLE tokens DROP COLUMN join_link; UPDATE meta SET value "
-        "= '1' WHERE key = 'schema_version'");
+        "DROP TABLE join_links; ALTER TABLE tokens DROP COLUMN join_link; ALTER TABLE sessions "
+        "DROP COLUMN holder; UPDATE meta SET value = '1' WHERE key = 'schema_version'");
   }
   hub::HubStore store(dir_);
   ASSERT_TRUE(store.UserForToken(token));
@@ -321,12 +337,19 @@ TEST_F(HubStoreTest, ModelVersionsAreKeptAsTheModelGrowsAndReadBackExactly) {
   EXPECT_TRUE(versions.MaybeSave(snapshot_of(5, 40), false));
   EXPECT_FALSE(versions.MaybeSave(snapshot_of(6, 49), false));  // 10 more, but under 25 %.
   EXPECT_TRUE(versions.MaybeSave(snapshot_of(7, 50), false));
-  EXPECT_TRUE(versions.MaybeSave(snapshot_of(8, 50), true));   // The final model at idle.
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(8, 50), true));   // The model at idle.
   EXPECT_FALSE(versions.MaybeSave(snapshot_of(8, 50), true));  // Already kept.
-  std::vector<uint64_t> kept;
-  for (const auto& info : hub::ModelVersions(dir_ / "versions").List())
-    kept.push_back(info.version);
-  EXPECT_EQ(kept, (std::vector<uint64_t>{2, 4, 5, 7, 8}));
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(9, 51), true));   // Replaces idle version 8.
+  const auto kept = [&] {
+    std::vector<uint64_t> ids;
+    for (const auto& info : hub::ModelVersions(dir_ / "versions").List())
+      ids.push_back(info.version);
+    return ids;
+  };
+  EXPECT_EQ(kept(), (std::vector<uint64_t>{2, 4, 5, 7, 9}));
+  EXPECT_FALSE(std::filesystem::exists(dir_ / "versions" / "8.pzver"));
+  EXPECT_TRUE(versions.MaybeSave(snapshot_of(10, 63), false));  // Growth: the idle one goes.
+  EXPECT_EQ(kept(), (std::vector<uint64_t>{2, 4, 5, 7, 10}));
 
   const ModelSnapshot expected = snapshot_of(4, 20);
   const auto loaded = versions.Load(4);
@@ -353,14 +376,18 @@ TEST_F(HubStoreTest, ModelVersionsAreKeptAsTheModelGrowsAndReadBackExactly) {
   EXPECT_EQ(loaded->devices.at(1).model, "A1");
   EXPECT_EQ(KindOf([&] { versions.Load(3); }), hub::ErrorKind::kNotFound);
 
+  // A resume from an older checkpoint drops the versions after it.
+  versions.DiscardAfter(7);
+  EXPECT_EQ(kept(), (std::vector<uint64_t>{2, 4, 5, 7}));
+
   // A damaged file: left out of the list, refused (IoError) when opened.
   const auto path = dir_ / "versions" / "5.pzver";
   std::string bytes = ReadFileToString(path);
   WriteFileAtomic(path, bytes.substr(0, bytes.size() / 2));
-  EXPECT_EQ(versions.List().size(), 5u);  // The header still reads.
+  EXPECT_EQ(kept().size(), 4u);  // The header still reads.
   EXPECT_THROW(versions.Load(5), IoError);
   WriteFileAtomic(path, "garbage");
-  EXPECT_EQ(versions.List().size(), 4u);
+  EXPECT_EQ(kept().size(), 3u);
 }
 
 TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {

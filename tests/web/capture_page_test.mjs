@@ -300,6 +300,12 @@ try {
   secure.on('console', (message) => { if (message.type() === 'error') secureErrors.push(message.text()); });
   secure.on('requestfailed', (request) => secureErrors.push(`${request.url().replace(/#.*/, '')}: ${request.failure()?.errorText}`));
   await secure.goto(tlsLinkFromCli);
+  // Nothing goes to the hub before the user compared the fingerprints.
+  await secure.waitForSelector('#trust-ok', { visible: true, timeout: 30000 });
+  const trust = await secure.evaluate(() => document.getElementById('trust').textContent);
+  check(printed && trust.includes(printed[1]), `over HTTPS the page shows the hub's fingerprint to check (${trust.slice(0, 70)}...)`);
+  check((await secure.url()).includes('#code='), 'the join code is not used before the fingerprint is confirmed');
+  await secure.click('#trust-ok');
   // A new phone (a new origin here) describes itself once, as the browser tells it.
   await secure.waitForSelector('#device-form input[name=model]', { visible: true, timeout: 30000 });
   const guessed = await secure.$eval('#device-form input[name=model]', (input) => input.value);
@@ -310,8 +316,6 @@ try {
       const shown = await secure.evaluate(() => `${document.getElementById('error').textContent} / ${document.getElementById('connection').textContent}`);
       throw new Error(`the HTTPS page did not connect: ${shown}; ${secureErrors.join(' | ')}`);
     });
-  const trust = await secure.evaluate(() => document.getElementById('trust').textContent);
-  check(printed && trust.includes(printed[1]), `over HTTPS the page shows the hub's fingerprint to check (${trust.slice(0, 70)}...)`);
 
   // The dense cloud in the viewer (small depth maps, to keep the test short).
   process.env.NODE_TLS_REJECT_UNAUTHORIZED = '0';
@@ -345,13 +349,15 @@ try {
     const [word, type, name] = line.split(' ');
     if (word === 'property') { offsets[name] = stride; stride += sizes[type]; }
   }
+  // three.js works in linear light: the page's colours are the file's sRGB bytes made linear.
+  const linear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
   const fileMean = ['red', 'green', 'blue'].map((name) => {
     let sum = 0;
-    for (let i = 0; i < dense.points; ++i) sum += ply[headerEnd + i * stride + offsets[name]];
+    for (let i = 0; i < dense.points; ++i) sum += linear(ply[headerEnd + i * stride + offsets[name]] / 255);
     return sum / dense.points;
   });
-  const colourError = Math.max(...fileMean.map((m, i) => Math.abs(m - denseCounts.denseMeanRgb[i])));
-  check(colourError <= 1, `the viewer's dense colours are the cloud's (mean RGB ${denseCounts.denseMeanRgb} vs ${fileMean.map(Math.round)})`);
+  const colourError = Math.max(...fileMean.map((m, i) => Math.abs(m - denseCounts.denseMeanLinear[i])));
+  check(colourError <= 0.002, `the viewer's dense colours are the cloud's (mean linear RGB ${denseCounts.denseMeanLinear.map((v) => v.toFixed(4))} vs ${fileMean.map((v) => v.toFixed(4))})`);
   if (screenshots) await viewerTls.screenshot({ path: join(screenshots, 'screenshot-viewer-dense.png') });
 } finally {
   await browser.close();

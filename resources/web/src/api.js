@@ -15,9 +15,15 @@ export function storedToken(job) {
   return (job && localStorage.getItem(jobKey(job))) || localStorage.getItem(ACCOUNT_KEY) || '';
 }
 
+// Forgets the token the hub refused (the job's own, else the account's).
 export function forgetToken(job) {
-  if (job) localStorage.removeItem(jobKey(job));
-  localStorage.removeItem(ACCOUNT_KEY);
+  if (job && localStorage.getItem(jobKey(job))) localStorage.removeItem(jobKey(job));
+  else localStorage.removeItem(ACCOUNT_KEY);
+}
+
+// The token for a job only: its own link token, or the account's (never another job's).
+export function tokenForJob(job) {
+  return localStorage.getItem(jobKey(job)) || localStorage.getItem(ACCOUNT_KEY) || '';
 }
 
 export async function api(path, { method = 'GET', body, token, raw = false } = {}) {

@@ -3,15 +3,16 @@
 // the accelerometer samples, and shows the shared model growing below the camera view.
 // ?job=ID picks the job; #code=CODE joins through a link; ?autostart=1 starts at once (a
 // phone on a pole or a rig, and the browser tests).
-import { api, ApiError, askLogin, forgetToken, joinFromFragment, storedToken } from './api.js';
+import { api, ApiError, askLogin, forgetToken, joinFromFragment, storedToken, tokenForJob } from './api.js';
 import { ModelCopy } from './model.js';
 import { openQueueDb, UploadQueue } from './upload-queue.js';
 import { ModelView } from './view3d.js';
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
+const jobParam = params.get('job') || '';
 const state = {
-  job: Number(params.get('job')) || 0,
+  job: /^\d+$/.test(jobParam) ? Number(jobParam) : 0,
   token: '',
   device: 0,
   session: 0,
@@ -216,7 +217,7 @@ async function captureLoop() {
         const blob = await encodeFrame(bitmap);
         const index = ++state.counter;
         localStorage.setItem(`piazza.counter.${state.session}`, String(index));
-        const frameId = `web-${state.device}-${state.session}-${String(index).padStart(5, '0')}`;
+        const frameId = `web-${state.device}-${state.session}-${state.sessionTag}-${String(index).padStart(5, '0')}`;
         const metadata = { frame_id: frameId, session: state.session, capture_time: time };
         if (state.motion.length) metadata.accelerometer = state.motion.slice(-20);
         state.motion = [];
@@ -246,6 +247,8 @@ async function start() {
     await $('video').play();
     const session = await api(`/jobs/${state.job}/sessions`, { method: 'POST', body: { device: state.device }, token: state.token });
     state.session = session.id;
+    // Frame ids nobody else can guess, so no other holder of the link can take one first.
+    state.sessionTag = Array.from(crypto.getRandomValues(new Uint8Array(4)), (b) => b.toString(16).padStart(2, '0')).join('');
     state.counter = 0;
     state.capturing = true;
     $('stop').disabled = false;
@@ -255,6 +258,8 @@ async function start() {
     });
   } catch (error) {
     showError(`Cannot start: ${error.message}`);
+    stream?.getTracks().forEach((track) => track.stop());
+    window.removeEventListener('devicemotion', onMotion);
     $('start').disabled = false;
   }
 }
@@ -292,13 +297,15 @@ async function updateCounters() {
   $('n-uploaded').textContent = queue.uploaded;
   $('n-registered').textContent = state.registered;
   $('n-failed').textContent = state.failed;
-  if (queue.lastError) setConnection(`hub unreachable, ${waiting} waiting`, false);
+  if (queue.lastError) setConnection(queue.needsLogin.size ? queue.lastError : `hub unreachable, ${waiting} waiting`, false);
 }
 
 // Applies the hub's changes to the model copy and redraws the preview.
 async function refreshModel() {
   if (!(await model.poll())) return;
-  const own = [...model.cameras.values()].filter((c) => c.device === state.device).map((c) => c.image);
+  // The model's device ids are the engine's; this phone's frames are known by their names.
+  const prefix = `web-${state.device}-`;
+  const own = [...model.cameras.values()].filter((c) => c.name.startsWith(prefix)).map((c) => c.image);
   view.setModel(model, new Set(own.sort((a, b) => a - b).slice(-5)));
   $('model-info').textContent =
     `model ${model.version}: ${model.cameras.size} cameras, ${model.info.num_points} points, ${model.info.models} model(s)`;
@@ -324,12 +331,28 @@ async function followHub() {
   updateCounters();
 }
 
-function showTrust() {
+// Over HTTPS with the hub's own certificate: nothing (not even the join code) is sent until
+// the user has compared the fingerprint the link carries with the browser's.
+function confirmTrust() {
   const fingerprint = params.get('fp');
-  if (location.protocol !== 'https:' || !fingerprint) return;
+  if (location.protocol !== 'https:' || !fingerprint) return Promise.resolve();
+  if (sessionStorage.getItem('piazza.trusted') === fingerprint) return Promise.resolve();
   $('trust').hidden = false;
-  $('trust').textContent =
+  const text = document.createElement('p');
+  text.textContent =
     `This hub uses its own certificate. Before you trust it, check that its SHA-256 fingerprint (the padlock, then certificate details) is ${fingerprint}, as the hub's window shows.`;
+  const button = document.createElement('button');
+  button.id = 'trust-ok';
+  button.type = 'button';
+  button.textContent = 'The fingerprints match';
+  $('trust').replaceChildren(text, button);
+  return new Promise((resolve) => {
+    button.onclick = () => {
+      sessionStorage.setItem('piazza.trusted', fingerprint);
+      button.remove();
+      resolve();
+    };
+  });
 }
 
 // Retries a start-up step while the hub cannot be reached (a fetch that fails to connect
@@ -347,14 +370,17 @@ async function whenReachable(step) {
 }
 
 async function main() {
-  showTrust();
+  if (jobParam && !/^\d+$/.test(jobParam)) {
+    throw new Error('This is an old link (it names the job): ask for a new capture link.');
+  }
+  await confirmTrust();
   await whenReachable(authenticate);
   await whenReachable(chooseJob);
   settings = await whenReachable(() => api('/capture/settings', { token: state.token }));
   const details = await ensureDeviceDetails();
   const device = await whenReachable(() => api('/devices', { method: 'POST', body: details, token: state.token }));
   state.device = device.id;
-  queue = new UploadQueue(await openQueueDb(), (job) => storedToken(job) || state.token, updateCounters);
+  queue = new UploadQueue(await openQueueDb(), tokenForJob, updateCounters);
   queue.kick(); // Frames left from before a reload go first.
   model = new ModelCopy(state.job, state.token, settings.preview_points);
   view = new ModelView($('preview'));

@@ -37,10 +37,24 @@ export class ModelCopy {
     return true;
   }
 
-  async poll() {
-    const since = this.version ? `&since=${this.version}` : '';
+  // One poll at a time: a second call while one is on its way shares its answer. A delta
+  // built on another version than this copy's is dropped and the next poll asks for all.
+  poll() {
+    if (!this.inFlight) {
+      this.inFlight = this.fetchChanges().finally(() => { this.inFlight = null; });
+    }
+    return this.inFlight;
+  }
+
+  async fetchChanges() {
+    const base = this.version;
+    const since = base ? `&since=${base}` : '';
     const answer = await api(`/jobs/${this.job}/model?max_points=${this.maxPoints}${since}`, { token: this.token });
     if (answer.version === 0 && !answer.cameras) return false;
+    if (answer.delta && answer.since !== this.version) {
+      this.version = 0;
+      return false;
+    }
     return this.apply(answer);
   }
 

@@ -24,7 +24,8 @@ export async function openQueueDb() {
 export class UploadQueue {
   constructor(db, tokenFor, onChange) {
     this.db = db;
-    this.tokenFor = tokenFor; // job -> token
+    this.tokenFor = tokenFor; // job -> token ('' when there is none for that job)
+    this.needsLogin = new Set(); // Jobs whose token the hub refused.
     this.onChange = onChange;
     this.running = false;
     this.backoff = 0;
@@ -67,15 +68,22 @@ export class UploadQueue {
 
   async loop() {
     for (;;) {
-      const [next] = await this.pending();
+      // Frames of a job whose token was refused wait for a new log-in; the others go on.
+      const next = (await this.pending()).find((f) => !this.needsLogin.has(f.job) && this.tokenFor(f.job));
       if (!next) return;
       try {
         await this.upload(next);
         this.backoff = 0;
         this.lastError = '';
       } catch (error) {
+        if (error instanceof ApiError && error.status === 401) {
+          this.needsLogin.add(next.job);
+          this.lastError = `log in again to send the frames of job ${next.job}`;
+          this.onChange?.();
+          continue;
+        }
         if (error instanceof ApiError && error.status >= 400 && error.status < 500 &&
-            ![401, 408, 429].includes(error.status)) {
+            ![408, 429].includes(error.status)) {
           // The hub refused this frame for good (e.g. its session ended): kept, marked.
           await this.mark(next, 'failed', error.message);
           continue;

@@ -9,6 +9,7 @@ import { cameraToWorld, rotationOf } from './model.js';
 const PALETTE = [0x1f77b4, 0x2ca02c, 0xd62728, 0x9467bd, 0x17becf, 0xe377c2, 0xff7f0e, 0x8c564b,
   0x7f7f7f, 0xbcbd22];
 const SHARED = [255, 221, 0];
+const linear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4); // sRGB to linear.
 export const deviceColor = (device) => PALETTE[Math.abs(Number(device) - 1) % PALETTE.length];
 
 export class ModelView {
@@ -52,9 +53,10 @@ export class ModelView {
     const colors = new Float32Array(points.length * 3);
     points.forEach((p, i) => {
       positions.set(p.xyz, 3 * i);
-      // Points several devices see are highlighted, as on the desktop.
+      // Points several devices see are highlighted, as on the desktop. Colours are sRGB
+      // bytes; three.js works in linear light and encodes to sRGB when it draws.
       const rgb = p.devices > 1 && this.highlightShared ? SHARED : p.rgb;
-      colors.set([rgb[0] / 255, rgb[1] / 255, rgb[2] / 255], 3 * i);
+      colors.set([linear(rgb[0] / 255), linear(rgb[1] / 255), linear(rgb[2] / 255)], 3 * i);
     });
     this.replace('sparse', positions, colors, 2.5);
 
@@ -141,18 +143,14 @@ export class ModelView {
     const color = geometry.getAttribute('color');
     const colors = new Float32Array(positions.length).fill(0.8);
     if (color) {
-      // The loader hands linear colours; the sparse cloud's are the file's sRGB values, so
-      // these go back to sRGB to look the same.
-      const srgb = (c) => (c <= 0.0031308 ? 12.92 * c : 1.055 * c ** (1 / 2.4) - 0.055);
-      for (let i = 0; i < color.count; ++i) {
-        colors.set([srgb(color.getX(i)), srgb(color.getY(i)), srgb(color.getZ(i))], 3 * i);
-      }
+      // The loader hands linear colours (from the file's sRGB bytes), as the sparse cloud's.
+      for (let i = 0; i < color.count; ++i) colors.set([color.getX(i), color.getY(i), color.getZ(i)], 3 * i);
     }
     this.replace('dense', new Float32Array(positions), colors, 1.5);
     this.counts.dense = positions.length / 3;
     const mean = [0, 0, 0];
     for (let i = 0; i < colors.length; ++i) mean[i % 3] += colors[i] / this.counts.dense;
-    this.counts.denseMeanRgb = mean.map((m) => Math.round(m * 255));
+    this.counts.denseMeanLinear = mean; // Mean of the linear colours (tests compare it).
     this.render();
   }
 }

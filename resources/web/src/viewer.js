@@ -15,6 +15,7 @@ let view = null;
 let denseVersion = -1;
 let versions = [];
 let pinned = null; // The kept version shown instead of the live model, if any.
+let lastVersionList = 0;
 
 async function authenticate() {
   const inviteCode = location.pathname === '/invite' ? fragmentValue('code') : null;
@@ -154,7 +155,11 @@ async function openJob(jobs) {
   };
   eventSocket(job, token, (event) => {
     if (event.type === 'model_updated' || event.type === 'dense_finished') refresh();
-    if (event.type === 'model_updated' && !pinned) listVersions();
+    // The list changes every ten frames or so: asked for at most every 10 s.
+    if (event.type === 'model_updated' && !pinned && Date.now() - lastVersionList > 10000) {
+      lastVersionList = Date.now();
+      listVersions();
+    }
   });
   setInterval(refresh, 5000);
   await listVersions();
