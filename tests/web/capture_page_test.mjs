@@ -274,6 +274,14 @@ try {
   const invited = await fresh.newPage();
   await invited.goto(base + invitation.link);
   await invited.waitForSelector('form.login input[name=name]', { timeout: 20000 });
+  // This hub's registration is closed: the page says so, and nothing is created.
+  await invited.type('form.login input[name=name]', 'carol');
+  await invited.type('form.login input[name=password]', 'another long password');
+  await invited.click('form.login button.register');
+  await invited.waitForFunction(() => document.querySelector('form.login .error').textContent.length > 0, { timeout: 10000 });
+  const refusal = await invited.$eval('form.login .error', (p) => p.textContent);
+  check(/regist/i.test(refusal), `the invitation page offers a new account, refused where registration is closed (${refusal})`);
+  await invited.$eval('form.login', (form) => form.reset());
   await invited.type('form.login input[name=name]', 'bob');
   await invited.type('form.login input[name=password]', 'correct horse battery');
   await Promise.all([invited.waitForNavigation({ timeout: 30000 }), invited.click('form.login button')]);

@@ -87,18 +87,27 @@ export function askLogin(container, message = '') {
     form.innerHTML = `<h2>Log in to the hub</h2><p class="error"></p>
       <label>User <input name="name" autocomplete="username" required></label>
       <label>Password <input name="password" type="password" autocomplete="current-password" required></label>
-      <button type="submit">Log in</button>`;
+      <button type="submit">Log in</button>
+      <button type="button" class="register">New account</button>`;
     form.querySelector('.error').textContent = message;
-    form.addEventListener('submit', async (event) => {
-      event.preventDefault();
+    const finish = async (register) => {
       const data = new FormData(form);
       try {
+        // A new account where the hub's registration is open (403 with its reason otherwise).
+        if (register) await api('/users', { method: 'POST', body: { name: data.get('name'), password: data.get('password'), email: '' } });
         const token = await login(data.get('name'), data.get('password'));
         container.hidden = true;
         resolve(token);
       } catch (error) {
         form.querySelector('.error').textContent = error.message;
       }
+    };
+    form.addEventListener('submit', (event) => {
+      event.preventDefault();
+      finish(false);
+    });
+    form.querySelector('.register').addEventListener('click', () => {
+      if (form.reportValidity()) finish(true);
     });
     container.append(form);
   });
