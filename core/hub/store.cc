@@ -90,6 +90,20 @@ Job ReadJob(const SqliteStatement& row) {
   return Job{row.Int(0), row.Text(1), row.Int(2), row.Real(3)};
 }
 
+constexpr const char* kJoinLinkColumns = "id, job_id, user_id, kind, created, expires, revoked";
+
+JoinLinkRecord ReadJoinLink(const SqliteStatement& row) {
+  JoinLinkRecord link;
+  link.id = row.Int(0);
+  link.job_id = row.Int(1);
+  link.user_id = row.Int(2);
+  link.kind = JoinKindFromName(row.Text(3));
+  link.created = row.Real(4);
+  link.expires = row.Real(5);
+  link.revoked = row.OptionalReal(6);
+  return link;
+}
+
 SessionRecord ReadSession(const SqliteStatement& row) {
   return SessionRecord{row.Int(0),  row.Int(1),          row.Int(2), row.Int(3),
                        row.Real(4), row.OptionalReal(5), row.Text(6)};
@@ -342,18 +356,11 @@ std::optional<std::pair<std::string, JoinLinkRecord>> HubStore::IssueJoinToken(
   if (code.empty()) return std::nullopt;
   const double now = NowSeconds();
   std::lock_guard lock(mutex_);
-  auto query = db_.Prepare(
-      "SELECT id, job_id, user_id, kind, created, expires FROM join_links WHERE hash = ? AND "
-      "revoked IS NULL AND expires > ?");
+  auto query = db_.Prepare(std::string("SELECT ") + kJoinLinkColumns +
+                           " FROM join_links WHERE hash = ? AND revoked IS NULL AND expires > ?");
   query.Bind(1, HashCode(code)).Bind(2, now);
   if (!query.Step()) return std::nullopt;
-  JoinLinkRecord link;
-  link.id = query.Int(0);
-  link.job_id = query.Int(1);
-  link.user_id = query.Int(2);
-  link.kind = JoinKindFromName(query.Text(3));
-  link.created = query.Real(4);
-  link.expires = query.Real(5);
+  const JoinLinkRecord link = ReadJoinLink(query);
   const std::string token = RandomSecret();
   db_.Prepare("INSERT INTO tokens(hash, user_id, expires, join_link) VALUES(?, ?, ?, ?)")
       .Bind(1, HashCode(token))
@@ -366,22 +373,11 @@ std::optional<std::pair<std::string, JoinLinkRecord>> HubStore::IssueJoinToken(
 
 std::vector<JoinLinkRecord> HubStore::JoinLinks(row_t job_id) {
   std::lock_guard lock(mutex_);
-  auto query = db_.Prepare(
-      "SELECT id, job_id, user_id, kind, created, expires, revoked FROM join_links WHERE job_id "
-      "= ? ORDER BY id");
+  auto query = db_.Prepare(std::string("SELECT ") + kJoinLinkColumns +
+                           " FROM join_links WHERE job_id = ? ORDER BY id");
   query.Bind(1, job_id);
   std::vector<JoinLinkRecord> links;
-  while (query.Step()) {
-    JoinLinkRecord link;
-    link.id = query.Int(0);
-    link.job_id = query.Int(1);
-    link.user_id = query.Int(2);
-    link.kind = JoinKindFromName(query.Text(3));
-    link.created = query.Real(4);
-    link.expires = query.Real(5);
-    link.revoked = query.OptionalReal(6);
-    links.push_back(link);
-  }
+  while (query.Step()) links.push_back(ReadJoinLink(query));
   return links;
 }
 
