@@ -13,6 +13,7 @@ namespace piazza::app {
 void RegisterVersionCommand(CLI::App& app);
 void RegisterInfoCommand(CLI::App& app);
 void RegisterConvertCommand(CLI::App& app);
+void RegisterEvaluateCommand(CLI::App& app);
 void RegisterSynthCommand(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
 void RegisterReconstructCommand(CLI::App& app);

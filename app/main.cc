@@ -42,6 +42,7 @@ int main(int argc, char** argv) {
   piazza::app::RegisterVersionCommand(app);
   piazza::app::RegisterInfoCommand(app);
   piazza::app::RegisterConvertCommand(app);
+  piazza::app::RegisterEvaluateCommand(app);
   piazza::app::RegisterSynthCommand(app);
   piazza::app::RegisterDemoCommand(app);
   piazza::app::RegisterReconstructCommand(app);

@@ -9,6 +9,7 @@
 
 #include "app/commands.h"
 #include "core/scene/colmap_io.h"
+#include "core/scene/model_comparison.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
 
@@ -45,6 +46,40 @@ void RegisterInfoCommand(CLI::App& app) {
                   << count << " images\n";
       }
     }
+  });
+}
+
+void RegisterEvaluateCommand(CLI::App& app) {
+  CLI::App* command = app.add_subcommand(
+      "evaluate", "Compare a model's camera poses with a reference model (truth or another program's)");
+  struct Args {
+    fs::path model;
+    fs::path reference;
+    double inlier_fraction = 0.05;
+    size_t worst = 8;
+  };
+  auto args = std::make_shared<Args>();
+  command->add_option("--model", args->model, "Folder holding the model to check")->required();
+  command->add_option("--reference", args->reference, "Folder holding the reference model")
+      ->required();
+  command
+      ->add_option("--inlier-fraction", args->inlier_fraction,
+                   "Centres within this fraction of the reference's spread agree (alignment)")
+      ->check(CLI::Range(1e-6, 1.0));
+  command->add_option("--worst", args->worst, "Images listed, worst rotation first");
+  command->callback([args] {
+    const Reconstruction model = ReadColmapModel(args->model);
+    const Reconstruction reference = ReadColmapModel(args->reference);
+    PoseComparisonOptions options;
+    options.inlier_fraction = args->inlier_fraction;
+    const PoseComparison comparison = ComparePoses(model, reference, options);
+    std::cout << FormatPoseComparison(comparison, args->worst);
+    const ModelStatistics a = model.Statistics(), b = reference.Statistics();
+    std::printf("model: %zu points, mean track %.3f, mean error %.3f px\n", a.num_points3D,
+                a.mean_track_length, a.mean_reprojection_error);
+    std::printf("reference: %zu points, mean track %.3f, mean error %.3f px\n", b.num_points3D,
+                b.mean_track_length, b.mean_reprojection_error);
+    if (!comparison.reference_from_model) throw CheckError("the models could not be aligned");
   });
 }
 

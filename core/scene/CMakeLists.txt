@@ -5,6 +5,7 @@ piazza_add_library(piazza_scene
     dense_map_io.cc
     device.cc
     exif.cc
+    model_comparison.cc
     ply_io.cc
     point_cloud.cc
     reconstruction.cc

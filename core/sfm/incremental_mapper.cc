@@ -47,7 +47,11 @@ bool MapperOptions::Check() const {
          merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 &&
          merge_max_relative_error > 0 && focal_search_min_factor > 0 &&
          focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2 &&
-         focal_search_min_correspondences >= abs_pose_min_num_inliers;
+         focal_search_min_correspondences >= abs_pose_min_num_inliers &&
+         abs_pose_max_epipolar_error_px > 0 && abs_pose_max_pair_contradiction >= 0 &&
+         abs_pose_max_pair_contradiction <= 1 &&
+         abs_pose_max_contradicting_share >= 0 && abs_pose_max_contradicting_share <= 1 &&
+         temporal_neighbour_max_seconds >= 0 && abs_pose_ambiguity_ratio > 0;
 }
 
 model_t IncrementalMapper::ModelOf(image_t image_id) const {
@@ -452,6 +456,88 @@ std::optional<double> IncrementalMapper::SearchFocalLength(
   return best_focal;
 }
 
+std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from_world,
+                                       const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+                                       const std::vector<int>& inliers, model_t model,
+                                       bool ambiguous, const MapperOptions& options,
+                                       const BundleAdjustmentOptions& ba_options,
+                                       size_t* num_inliers) {
+  Image& image = reconstruction_->GetImage(image_id);
+  const Camera& camera = reconstruction_->GetCamera(image.camera_id);
+  image.cam_from_world = cam_from_world;
+
+  // Keep the inlier observations (one per 3D point) and register.
+  std::map<point3D_t, std::pair<double, point2D_t>> best_per_point;
+  image.registered = true;
+  model_of_[image_id] = model;
+  for (int i : inliers) {
+    const auto [idx, point3D_id] = pairs[i];
+    const double error = ReprojectionErrorPx(
+        image, camera, reconstruction_->GetPoint3D(point3D_id).xyz, image.points2D[idx].xy);
+    auto it = best_per_point.find(point3D_id);
+    if (it == best_per_point.end() || error < it->second.first) {
+      best_per_point[point3D_id] = {error, idx};
+    }
+  }
+  std::set<point2D_t> used;
+  for (const auto& [point3D_id, entry] : best_per_point) {
+    if (!used.insert(entry.second).second) continue;
+    // The point may already be seen in this image through another keypoint.
+    bool seen = false;
+    for (const TrackElement& e : reconstruction_->GetPoint3D(point3D_id).track) {
+      seen |= e.image_id == image_id;
+    }
+    if (!seen) reconstruction_->AddObservation(point3D_id, {image_id, entry.second});
+  }
+
+  // Refine the pose with the points and intrinsics fixed: refining intrinsics here is
+  // ill-posed (focal length and distance trade off, the "dolly zoom"); bundle adjustment
+  // refines them over several images.
+  BundleAdjustmentConfig pose_only;
+  pose_only.AddImage(image_id);
+  pose_only.SetConstantIntrinsics(camera.camera_id);
+  for (const auto& [point3D_id, entry] : best_per_point) pose_only.AddConstantPoint(point3D_id);
+  RunBundleAdjustment(ba_options, pose_only, reconstruction_);
+
+  // Drop observations that the refined pose does not explain.
+  size_t kept = 0;
+  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+    if (!image.points2D[idx].HasPoint3D()) continue;
+    const point3D_t point3D_id = image.points2D[idx].point3D_id;
+    const double error = ReprojectionErrorPx(
+        image, camera, reconstruction_->GetPoint3D(point3D_id).xyz, image.points2D[idx].xy);
+    if (error > options.abs_pose_max_error_px) {
+      reconstruction_->DeleteObservation(image_id, idx);
+    } else {
+      ++kept;
+    }
+  }
+  *num_inliers = kept;
+  std::string rejection;
+  if (static_cast<int>(kept) < options.abs_pose_min_num_inliers ||
+      kept < options.abs_pose_min_inlier_ratio * pairs.size()) {
+    // Few of the correspondences agree with the refined pose: a pose from repeated structure
+    // or wrong matches (the RANSAC consensus did not survive refinement).
+    rejection = "only " + std::to_string(kept) + " of " + std::to_string(pairs.size()) +
+                " correspondences agree after refinement";
+  } else if (const NeighbourVerdict verdict = CheckPoseAgainstNeighbours(image_id, options);
+             !verdict.refusal.empty()) {
+    rejection = kRefusedByNeighbours + verdict.refusal;
+  } else if (ambiguous && !verdict.by_neighbour_in_time) {
+    rejection = std::string(kRefusedByNeighbours) +
+                "ambiguous: another pose fits a comparable share of its correspondences "
+                "(repeated structure?) and no neighbour in time tells them apart";
+  } else {
+    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id);
+    if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
+      rejection =
+          "pose disagrees with the two-view rotations by " + std::to_string(*disagreement) + " deg";
+    }
+  }
+  if (!rejection.empty()) DeregisterImage(image_id);
+  return rejection;
+}
+
 RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const MapperOptions& options,
                                                     const BundleAdjustmentOptions& ba_options) {
   RegistrationResult result;
@@ -502,78 +588,71 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
       searched = true;
     }
   }
-  const AbsolutePose absolute = SolveAbsolutePose(image_id, pairs, options);
-  if (!absolute.pose) {
-    if (searched) camera.params = params_before;
-    result.reason = absolute.reason;
-    return result;
-  }
-  image.cam_from_world = *absolute.pose;
-  const std::vector<int>& inliers = absolute.inliers;
-
-  // Keep the inlier observations (one per 3D point) and register.
-  std::map<point3D_t, std::pair<double, point2D_t>> best_per_point;
-  image.registered = true;
-  model_of_[image_id] = model;
-  for (int i : inliers) {
-    const auto [idx, point3D_id] = pairs[i];
-    const double error = ReprojectionErrorPx(
-        image, camera, reconstruction_->GetPoint3D(point3D_id).xyz, image.points2D[idx].xy);
-    auto it = best_per_point.find(point3D_id);
-    if (it == best_per_point.end() || error < it->second.first) {
-      best_per_point[point3D_id] = {error, idx};
-    }
-  }
-  std::set<point2D_t> used;
-  for (const auto& [point3D_id, entry] : best_per_point) {
-    if (!used.insert(entry.second).second) continue;
-    // The point may already be seen in this image through another keypoint.
-    bool seen = false;
-    for (const TrackElement& e : reconstruction_->GetPoint3D(point3D_id).track) {
-      seen |= e.image_id == image_id;
-    }
-    if (!seen) reconstruction_->AddObservation(point3D_id, {image_id, entry.second});
-  }
-
-  // Refine the pose with the points and intrinsics fixed: refining intrinsics here is
-  // ill-posed (focal length and distance trade off, the "dolly zoom"); bundle adjustment
-  // refines them over several images.
-  BundleAdjustmentConfig pose_only;
-  pose_only.AddImage(image_id);
-  pose_only.SetConstantIntrinsics(camera.camera_id);
-  for (const auto& [point3D_id, entry] : best_per_point) pose_only.AddConstantPoint(point3D_id);
-  RunBundleAdjustment(ba_options, pose_only, reconstruction_);
-
-  // Drop observations that the refined pose does not explain.
-  size_t kept = 0;
-  for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
-    if (!image.points2D[idx].HasPoint3D()) continue;
-    const point3D_t point3D_id = image.points2D[idx].point3D_id;
-    const double error = ReprojectionErrorPx(
-        image, camera, reconstruction_->GetPoint3D(point3D_id).xyz, image.points2D[idx].xy);
-    if (error > options.abs_pose_max_error_px) {
-      reconstruction_->DeleteObservation(image_id, idx);
-    } else {
-      ++kept;
-    }
-  }
-  result.num_inliers = kept;
+  // Repeated structure (identical walls, windows, tiles) offers more than one consensus:
+  // the first pose, a second one among the correspondences the first does not explain, and,
+  // for a frame of a sequence, one tracked from the points its neighbours in time see. The
+  // image's neighbour in time decides between them; without one, a second consensus of
+  // comparable strength makes the image ambiguous and it waits.
+  const AbsolutePose first = SolveAbsolutePose(image_id, pairs, options);
   std::string rejection;
-  if (static_cast<int>(kept) < options.abs_pose_min_num_inliers ||
-      kept < options.abs_pose_min_inlier_ratio * pairs.size()) {
-    // Few of the correspondences agree with the refined pose: a pose from repeated structure
-    // or wrong matches (the RANSAC consensus did not survive refinement).
-    rejection = "only " + std::to_string(kept) + " of " + std::to_string(pairs.size()) +
-                " correspondences agree after refinement";
-  } else {
-    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id);
-    if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
-      rejection =
-          "pose disagrees with the two-view rotations by " + std::to_string(*disagreement) + " deg";
+  if (!first.pose) rejection = first.reason;
+  std::vector<std::pair<point2D_t, point3D_t>> unexplained;
+  AbsolutePose second;
+  bool ambiguous = false;
+  if (first.pose) {
+    std::vector<bool> explained(pairs.size(), false);
+    for (const int i : first.inliers) explained[i] = true;
+    for (size_t i = 0; i < pairs.size(); ++i) {
+      if (!explained[i]) unexplained.push_back(pairs[i]);
+    }
+    const size_t needed = std::max<size_t>(
+        options.abs_pose_min_num_inliers,
+        static_cast<size_t>(options.abs_pose_ambiguity_ratio * first.inliers.size()));
+    if (unexplained.size() >= needed) {
+      second = SolveAbsolutePose(image_id, unexplained, options);
+      ambiguous = second.pose && second.inliers.size() >= needed;
+      if (ambiguous) {
+        spdlog::debug("{}: two poses fit, {} and {} of {} correspondences", image.name,
+                      first.inliers.size(), second.inliers.size(), pairs.size());
+      }
+    }
+    rejection = TryPose(image_id, *first.pose, pairs, first.inliers, model, ambiguous, options,
+                        ba_options, &result.num_inliers);
+  }
+  const auto refused_by_neighbours = [&] {
+    return !rejection.empty() && rejection.rfind(kRefusedByNeighbours, 0) == 0;
+  };
+  if (refused_by_neighbours() && ambiguous) {
+    spdlog::debug("{}: first pose refused: {}", image.name, rejection);
+    rejection = TryPose(image_id, *second.pose, unexplained, second.inliers, model, ambiguous,
+                        options, ba_options, &result.num_inliers);
+  }
+  if (refused_by_neighbours()) {
+    // Tracking: the points its verified matches with the frames just before and after it
+    // reach directly.
+    std::vector<std::pair<point2D_t, point3D_t>> tracked;
+    std::set<std::pair<point2D_t, point3D_t>> taken;
+    for (const image_t near : RegisteredNearInTime(image_id, options)) {
+      const Image& other = reconstruction_->GetImage(near);
+      if (ModelOf(near) != model) continue;
+      for (const FeatureMatch& match : graph_->Matches(image_id, near)) {
+        const point3D_t point3D_id = other.points2D[match.idx2].point3D_id;
+        if (point3D_id != kInvalidPoint3DId && taken.insert({match.idx1, point3D_id}).second) {
+          tracked.emplace_back(match.idx1, point3D_id);
+        }
+      }
+    }
+    if (static_cast<int>(tracked.size()) >= options.abs_pose_min_num_inliers) {
+      const AbsolutePose from_track = SolveAbsolutePose(image_id, tracked, options);
+      if (from_track.pose) {
+        spdlog::debug("{}: pose refused: {}; tracking from {} correspondences", image.name,
+                      rejection, tracked.size());
+        rejection = TryPose(image_id, *from_track.pose, tracked, from_track.inliers, model,
+                            ambiguous, options, ba_options, &result.num_inliers);
+      }
     }
   }
   if (!rejection.empty()) {
-    DeregisterImage(image_id);
     if (searched) camera.params = params_before;
     result.reason = rejection;
     return result;
@@ -596,10 +675,135 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
       list += " " + reconstruction_->GetImage(ranked[i].second).name + ":" +
               std::to_string(ranked[i].first);
     }
-    spdlog::debug("registered {} with {} of {} correspondences; points from{}", image.name, kept,
+    spdlog::debug("registered {} with {} of {} correspondences; points from{}", image.name,
+                  result.num_inliers,
                   pairs.size(), list);
   }
   return result;
+}
+
+double IncrementalMapper::PairAgreement(image_t image1_id, image_t image2_id,
+                                        double max_error_px) const {
+  return PairAgreement(image1_id, reconstruction_->GetImage(image1_id).cam_from_world, image2_id,
+                       reconstruction_->GetImage(image2_id).cam_from_world, max_error_px);
+}
+
+double IncrementalMapper::PairAgreement(image_t image1_id, const Rigid3d& cam1_from_world,
+                                        image_t image2_id, const Rigid3d& cam2_from_world,
+                                        double max_error_px) const {
+  const Image& image1 = reconstruction_->GetImage(image1_id);
+  const Image& image2 = reconstruction_->GetImage(image2_id);
+  const Camera& camera1 = reconstruction_->GetCamera(image1.camera_id);
+  const Camera& camera2 = reconstruction_->GetCamera(image2.camera_id);
+  const std::vector<FeatureMatch> matches = graph_->Matches(image1_id, image2_id);
+  if (matches.empty()) return 0.0;
+  // The essential matrix the poses imply, on undistorted normalised coordinates; the Sampson
+  // distance is scaled to pixels by the cameras' mean focal length.
+  const Rigid3d cam2_from_cam1 = cam2_from_world * cam1_from_world.Inverse();
+  const Eigen::Vector3d t = cam2_from_cam1.translation;
+  if (t.norm() < 1e-12) return 0.0;  // No baseline: the epipolar geometry is undefined.
+  Eigen::Matrix3d t_cross;
+  t_cross << 0, -t.z(), t.y(), t.z(), 0, -t.x(), -t.y(), t.x(), 0;
+  const Eigen::Matrix3d essential = t_cross * cam2_from_cam1.rotation.toRotationMatrix();
+  const double focal = 0.5 * (camera1.MeanFocalLength() + camera2.MeanFocalLength());
+  const double threshold = max_error_px / focal;
+  size_t agreeing = 0;
+  for (const FeatureMatch& match : matches) {
+    const Eigen::Vector3d x1 =
+        camera1.CamFromImg(image1.points2D[match.idx1].xy).homogeneous();
+    const Eigen::Vector3d x2 =
+        camera2.CamFromImg(image2.points2D[match.idx2].xy).homogeneous();
+    const Eigen::Vector3d ex1 = essential * x1;
+    const Eigen::Vector3d etx2 = essential.transpose() * x2;
+    const double numerator = x2.dot(ex1);
+    const double denominator = ex1.head<2>().squaredNorm() + etx2.head<2>().squaredNorm();
+    if (denominator <= 0) continue;
+    // Points behind either camera satisfy the epipolar constraint too; the constraint alone
+    // is what is checked here (cheirality is the PnP's business).
+    if (numerator * numerator / denominator < threshold * threshold) ++agreeing;
+  }
+  return static_cast<double>(agreeing) / static_cast<double>(matches.size());
+}
+
+std::set<image_t> IncrementalMapper::RegisteredNearInTime(image_t image_id,
+                                                         const MapperOptions& options) const {
+  // The nearest registered frame of the same device and session before it and after it.
+  const Image& image = reconstruction_->GetImage(image_id);
+  std::optional<std::pair<double, image_t>> before, after;
+  for (const auto& [other_id, model] : model_of_) {
+    if (other_id == image_id) continue;
+    const Image& other = reconstruction_->GetImage(other_id);
+    const double dt = other.capture_time - image.capture_time;
+    if (other.device_id != image.device_id || other.session_id != image.session_id ||
+        std::abs(dt) > options.temporal_neighbour_max_seconds) {
+      continue;
+    }
+    auto& side = dt <= 0 ? before : after;
+    if (!side || std::abs(dt) < side->first) side = std::make_pair(std::abs(dt), other_id);
+  }
+  std::set<image_t> near;
+  if (before) near.insert(before->second);
+  if (after) near.insert(after->second);
+  return near;
+}
+
+IncrementalMapper::NeighbourVerdict IncrementalMapper::CheckPoseAgainstNeighbours(
+    image_t image_id, const MapperOptions& options) const {
+  const Image& image = reconstruction_->GetImage(image_id);
+  const model_t model = ModelOf(image_id);
+  size_t total = 0, contradicting = 0;
+  const Image* temporal = nullptr;
+  double temporal_agreement = 0.0;
+  std::string worst;
+  double worst_agreement = 1.0;
+  for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
+    const Image& other = reconstruction_->GetImage(other_id);
+    if (!other.registered || ModelOf(other_id) != model) continue;
+    const double agreement =
+        PairAgreement(image_id, other_id, options.abs_pose_max_epipolar_error_px);
+    total += count;
+    spdlog::trace("{} vs {}: {} matches, {:.0f} % explained", image.name, other.name, count,
+                  100.0 * agreement);
+    if (agreement < options.abs_pose_max_pair_contradiction) contradicting += count;
+    if (agreement < worst_agreement) {
+      worst_agreement = agreement;
+      worst = other.name;
+    }
+    const double dt = std::abs(other.capture_time - image.capture_time);
+    if (other.device_id == image.device_id && other.session_id == image.session_id &&
+        dt <= options.temporal_neighbour_max_seconds &&
+        (!temporal || dt < std::abs(temporal->capture_time - image.capture_time))) {
+      temporal = &other;
+      temporal_agreement = agreement;
+    }
+  }
+  char text[256];
+  if (temporal) {
+    if (temporal_agreement >= options.abs_pose_max_pair_contradiction) return {{}, true};
+    std::snprintf(text, sizeof(text), "%s%s explains %.0f %% of their matches",
+                  kRefusedByNeighbourInTime, temporal->name.c_str(), 100.0 * temporal_agreement);
+    return {text, true};
+  }
+  for (const image_t other_id : continuity_breaks_) {
+    if (other_id == image_id) continue;
+    const Image& other = reconstruction_->GetImage(other_id);
+    if (other.device_id == image.device_id && other.session_id == image.session_id &&
+        std::abs(other.capture_time - image.capture_time) <=
+            options.temporal_neighbour_max_seconds) {
+      std::snprintf(text, sizeof(text),
+                    "%s, and %s next to it in time was refused (repeated structure?)",
+                    kUnconfirmedNearBreak, other.name.c_str());
+      return {text, false};
+    }
+  }
+  if (total == 0 ||
+      static_cast<double>(contradicting) <= options.abs_pose_max_contradicting_share * total) {
+    return {};
+  }
+  std::snprintf(text, sizeof(text),
+                "neighbours holding %.0f %% of its matches contradict it (%s explains %.0f %%)",
+                100.0 * contradicting / total, worst.c_str(), 100.0 * worst_agreement);
+  return {text, false};
 }
 
 std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(image_t image_id) const {
@@ -997,6 +1201,31 @@ bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOpti
   if (!into_from_from || static_cast<int>(best_inliers.size()) < options.merge_min_num_points ||
       best_inliers.size() < options.merge_min_inlier_ratio * static_cast<double>(n)) {
     return false;
+  }
+  // Repeated structure can link two models by copies of one another (identical walls): the
+  // frames of one phone's sequence that end up side by side in time must then contradict
+  // each other. Refuse such a merge.
+  for (const auto& [image_id, model] : model_of_) {
+    if (model != from) continue;
+    const Image& image = reconstruction_->GetImage(image_id);
+    const Rigid3d moved = TransformPose(*into_from_from, image.cam_from_world);
+    for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
+      if (ModelOf(other_id) != into) continue;
+      const Image& other = reconstruction_->GetImage(other_id);
+      if (other.device_id != image.device_id || other.session_id != image.session_id ||
+          std::abs(other.capture_time - image.capture_time) >
+              options.temporal_neighbour_max_seconds) {
+        continue;
+      }
+      const double agreement = PairAgreement(image_id, moved, other_id, other.cam_from_world,
+                                             options.abs_pose_max_epipolar_error_px);
+      if (agreement < options.abs_pose_max_pair_contradiction) {
+        spdlog::debug("merge of model {} into {} refused: {} and its neighbour in time {} "
+                      "disagree ({:.0f} % of their matches explained)",
+                      from, into, image.name, other.name, 100.0 * agreement);
+        return false;
+      }
+    }
   }
 
   // Move `from` into the frame of `into`: its points, then its images.

@@ -44,6 +44,25 @@ struct MapperOptions {
   // its verified pairs give (median over registered neighbours): guards against wrong poses
   // from repeated structure (windows, bricks).
   double abs_pose_max_relative_rotation_deg = 15.0;
+  // A registered pose must also explain the verified matches of the image's registered
+  // neighbours: a neighbour contradicts the pose when the epipolar geometry of the two poses
+  // explains fewer than `abs_pose_max_pair_contradiction` of the pair's matches (Sampson
+  // distance below `abs_pose_max_epipolar_error_px`; no known intrinsics needed). The
+  // pose is refused when the image's neighbour in time (the registered neighbour of the same
+  // device and session nearest in capture time, at most `temporal_neighbour_max_seconds`
+  // away: a phone's consecutive frames overlap for real) contradicts it, or, without one,
+  // when contradicting neighbours hold more than `abs_pose_max_contradicting_share` of the
+  // neighbours' matches: repeated structure (identical walls, windows, tiles) gives poses
+  // that agree with the copies and contradict the frames really around them. A refused pose
+  // gives way to a second consensus (among the correspondences it did not explain) and to a
+  // pose tracked from the points the frames nearest in time see. A second consensus of at
+  // least `abs_pose_ambiguity_ratio` of the first's inliers makes the image ambiguous: it
+  // registers only when its neighbour in time accepts the pose.
+  double abs_pose_max_epipolar_error_px = 8.0;
+  double abs_pose_max_pair_contradiction = 0.25;
+  double abs_pose_max_contradicting_share = 0.25;
+  double temporal_neighbour_max_seconds = 3.0;
+  double abs_pose_ambiguity_ratio = 0.3;
   // Inlier points whose spread across their thinnest direction is below this fraction of
   // the widest are treated as planar; their two IPPE poses must differ in reprojection error
   // by at least this ratio, else the frame is deferred.
@@ -111,6 +130,20 @@ class IncrementalMapper {
   // neighbour's and the rotation the pair's essential matrix gives; nullopt with fewer than
   // two such neighbours (one pair's essential matrix can be wrong on repeated structure).
   std::optional<double> RelativeRotationDisagreementDeg(image_t image_id) const;
+  // Whether the image's registered neighbours' verified matches refuse its current pose, and
+  // why (see abs_pose_max_epipolar_error_px).
+  struct NeighbourVerdict {
+    std::string refusal;                // Empty when the neighbours accept the pose.
+    bool by_neighbour_in_time = false;  // Decided by the neighbour in time.
+  };
+  NeighbourVerdict CheckPoseAgainstNeighbours(image_t image_id,
+                                              const MapperOptions& options) const;
+  // Fraction of the verified matches of (image1, image2) that the two images' poses and
+  // intrinsics explain (Sampson distance in pixels below `max_error_px`).
+  double PairAgreement(image_t image1, image_t image2, double max_error_px) const;
+  // The same for given poses of the two images.
+  double PairAgreement(image_t image1, const Rigid3d& cam1_from_world, image_t image2,
+                       const Rigid3d& cam2_from_world, double max_error_px) const;
   // Registered images whose poses disagree with their neighbours' two-view rotations by more
   // than abs_pose_max_relative_rotation_deg (median), with the disagreement. An image
   // registered early through wrong but consistent matches (repeated structure) is found this
@@ -151,6 +184,17 @@ class IncrementalMapper {
   // calibration): the first of its images to register searches for the focal length.
   void SetFocalLengthUnknown(camera_t camera_id) { focal_unknown_.insert(camera_id); }
 
+  // Frames whose neighbour in time refused every pose the model offered them (repeated
+  // structure breaks the sequence there), and frames refused for being next to one: a frame
+  // of the same session near them in time registers only when a neighbour in time accepts
+  // its pose, since the model around it is suspect. The pipeline sets them from its pending reasons before each registration.
+  void SetContinuityBreaks(std::set<image_t> images) { continuity_breaks_ = std::move(images); }
+  // Whether a registration failure reason is such a refusal.
+  static bool IsContinuityBreak(const std::string& reason) {
+    return reason.find(kRefusedByNeighbourInTime) != std::string::npos ||
+           reason.find(kUnconfirmedNearBreak) != std::string::npos;
+  }
+
   // --- several models -----------------------------------------------------------------
   model_t ModelOf(image_t image_id) const;  // kNoModel when unregistered.
   model_t ModelOfPoint(point3D_t point3D_id) const;
@@ -190,6 +234,20 @@ class IncrementalMapper {
   std::vector<std::pair<Eigen::Vector3d, FeatureMatch>> TriangulatePair(
       image_t image1_id, image_t image2_id, const Rigid3d& cam2_from_cam1,
       const std::vector<FeatureMatch>& matches, const MapperOptions& options) const;
+  // Registers the image at `cam_from_world` with the inlier correspondences, refines the
+  // pose, and checks it (inlier count and ratio, the neighbours' matches, the two-view
+  // rotations); unregisters it again and returns why when a check fails.
+  std::string TryPose(image_t image_id, const Rigid3d& cam_from_world,
+                      const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
+                      const std::vector<int>& inliers, model_t model, bool ambiguous,
+                      const MapperOptions& options,
+                      const BundleAdjustmentOptions& ba_options, size_t* num_inliers);
+  // The registered images of the same device and session nearest to the image in capture
+  // time before and after it (at most temporal_neighbour_max_seconds away).
+  std::set<image_t> RegisteredNearInTime(image_t image_id, const MapperOptions& options) const;
+  static constexpr const char* kRefusedByNeighbours = "pose refused by its neighbours: ";
+  static constexpr const char* kRefusedByNeighbourInTime = "its neighbour in time ";
+  static constexpr const char* kUnconfirmedNearBreak = "no neighbour in time confirms it";
   // PnP inliers of a third image against a pair's points (0 when there is no third image).
   size_t ThirdViewSupport(image_t image1_id, image_t image2_id,
                           const std::vector<std::pair<Eigen::Vector3d, FeatureMatch>>& points,
@@ -227,6 +285,7 @@ class IncrementalMapper {
 
   std::map<image_t, Eigen::Vector3d> gravity_;
   std::set<camera_t> focal_unknown_;
+  std::set<image_t> continuity_breaks_;
   std::map<image_t, model_t> model_of_;                           // Registered images.
   std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.
   model_t next_model_ = 1;

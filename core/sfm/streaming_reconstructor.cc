@@ -378,7 +378,8 @@ void StreamingReconstructor::RunExtract() {
 
 void StreamingReconstructor::RunMatch(image_t image_id) {
   // Candidates: the most similar images of the job, whatever device took them, plus the
-  // same device's latest frames. Small jobs match everything.
+  // same device's latest frames and its latest registered ones (when recent frames are
+  // deferred, the pose checks still need a neighbour in time). Small jobs match everything.
   Timer timer;
   const cv::Mat& descriptors = descriptors_.at(image_id);
   std::set<image_t> candidates;
@@ -399,6 +400,16 @@ void StreamingReconstructor::RunMatch(image_t image_id) {
                       : 0;
        i < own.size(); ++i) {
     candidates.insert(own[i]);
+  }
+  int registered_found = 0;
+  for (size_t back = 0; back < own.size() && back < 10 * static_cast<size_t>(options_.num_sequential_images) &&
+                        registered_found < options_.num_sequential_images;
+       ++back) {
+    const image_t other = own[own.size() - 1 - back];
+    if (reconstruction_.GetImage(other).registered) {
+      candidates.insert(other);
+      ++registered_found;
+    }
   }
   own.push_back(image_id);
   retrieval_.Add(image_id, descriptors);
@@ -423,6 +434,11 @@ void StreamingReconstructor::RunRegister(image_t image_id) {
   if (HasModel()) {
     ++state_.attempts[image_id];
     Timer timer;
+    std::set<image_t> breaks;
+    for (const auto& [pending_id, reason] : state_.pending) {
+      if (IncrementalMapper::IsContinuityBreak(reason)) breaks.insert(pending_id);
+    }
+    mapper_.SetContinuityBreaks(std::move(breaks));
     registration = mapper_.RegisterImage(image_id, options_.mapper, options_.bundle_adjustment);
     state_.times.registration += timer.ElapsedSeconds();
   }

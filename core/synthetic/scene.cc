@@ -105,9 +105,55 @@ Scene MakeObject(uint32_t seed) {
   return scene;
 }
 
+// Repeated structure: four identical walls (one patch of one texture), a top in faint paint
+// and a plain table, so little but the walls' texture is there to match.
+Scene MakeCube(uint32_t seed) {
+  Scene scene;
+  scene.preset = "cube";
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.62f, 0.6f, 0.57f}, {0.58f, 0.56f, 0.54f},
+                                       0.3f, seed * 101 + 1));
+  scene.textures.push_back(
+      MakeTexture(Pattern::kStone, {0.8f, 0.55f, 0.4f}, {0.3f, 0.25f, 0.3f}, 0.07f, seed * 101 + 2));
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.7f, 0.7f, 0.72f}, {0.66f, 0.66f, 0.7f},
+                                       0.2f, seed * 101 + 3));
+  scene.textures[0].contrast = 0.08f;
+  scene.textures[2].contrast = 0.08f;
+  scene.quads.push_back(MakeQuad({-2, -2, 0}, {4, 0, 0}, {0, 4, 0}, 0, "table"));
+  AddBox(&scene, {-0.2, -0.2, 0}, {0.2, 0.2, 0.3}, {1, 1, 1, 1}, 2, "cube");
+  for (Quad& quad : scene.quads) quad.own_patch = quad.name == "table" || quad.name == "cube/top";
+  scene.focus = {0, 0, 0.15};
+  scene.subject_radius = std::hypot(0.2, 0.2);
+  scene.size = Eigen::Vector3d(0.4, 0.4, 0.3).norm();
+  scene.camera_height = 0.45;
+  scene.sun_direction = Eigen::Vector3d(0.3, -0.5, 0.8).normalized();
+  return scene;
+}
+
+// Weak texture: faint paint whose two colours differ by a few per cent, on a plain table.
+Scene MakeWeak(uint32_t seed) {
+  Scene scene;
+  scene.preset = "weak";
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.6f, 0.6f, 0.6f}, {0.58f, 0.58f, 0.58f},
+                                       0.4f, seed * 101 + 1));
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.82f, 0.8f, 0.76f},
+                                       {0.78f, 0.76f, 0.73f}, 0.15f, seed * 101 + 2));
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.8f, 0.8f, 0.78f}, {0.76f, 0.77f, 0.75f},
+                                       0.1f, seed * 101 + 3));
+  for (Texture& texture : scene.textures) texture.contrast = 0.06f;
+  scene.quads.push_back(MakeQuad({-2, -2, 0}, {4, 0, 0}, {0, 4, 0}, 0, "table"));
+  AddBox(&scene, {-0.25, -0.18, 0}, {0.25, 0.18, 0.3}, {1, 2}, 2, "box");
+  AddBox(&scene, {0.3, -0.3, 0}, {0.45, -0.15, 0.2}, {2, 1}, 1, "block");
+  scene.focus = {0, 0, 0.12};
+  scene.subject_radius = std::hypot(0.25, 0.18);
+  scene.size = Eigen::Vector3d(0.5, 0.36, 0.3).norm();
+  scene.camera_height = 0.45;
+  scene.sun_direction = Eigen::Vector3d(0.3, -0.5, 0.8).normalized();
+  return scene;
+}
+
 }  // namespace
 
-std::vector<std::string> ScenePresets() { return {"building", "object"}; }
+std::vector<std::string> ScenePresets() { return {"building", "object", "cube", "weak"}; }
 
 Scene MakeScene(const std::string& preset, uint32_t seed) {
   Scene scene;
@@ -115,13 +161,19 @@ Scene MakeScene(const std::string& preset, uint32_t seed) {
     scene = MakeBuilding(seed);
   } else if (preset == "object") {
     scene = MakeObject(seed);
+  } else if (preset == "cube") {
+    scene = MakeCube(seed);
+  } else if (preset == "weak") {
+    scene = MakeWeak(seed);
   } else {
-    PZ_CHECK(false) << "unknown scene preset '" << preset << "' (expected building or object)";
+    PZ_CHECK(false) << "unknown scene preset '" << preset
+                    << "' (expected building, object, cube or weak)";
   }
   scene.sun_direction.normalize();
   // Each face its own patch of its material, far apart in texture space (tens of texture
   // cells), so no two faces repeat each other exactly.
   for (size_t i = 0; i < scene.quads.size(); ++i) {
+    if (!scene.quads[i].own_patch) continue;
     const double k = static_cast<double>(i);
     scene.quads[i].texture_offset = Eigen::Vector2d(37.0 * k, 23.0 * k) * scene.size / 15.0;
   }

@@ -28,6 +28,9 @@ struct Quad {
   // different patches of it, as two walls of the same brick do. Without it, they would be
   // exact copies of each other (doppelgangers no two-view check can tell apart).
   Eigen::Vector2d texture_offset = Eigen::Vector2d::Zero();
+  // False for faces meant to be exact copies of each other (the repeated-structure presets):
+  // MakeScene then leaves their texture_offset at zero.
+  bool own_patch = true;
   std::string name;
 
   Eigen::Vector3d Normal() const { return u_axis.cross(v_axis); }
@@ -69,8 +72,12 @@ struct Scene {
 };
 
 // Preset names: "building" (a 12 x 8 x 9 m building with a statue, on a paved square;
-// phones at about 20 m) and "object" (a 0.5 m box with a smaller box on a table top; phones
-// at about 1.2 m). Deterministic from `seed`. Throws CheckError for an unknown preset.
+// phones at about 20 m), "object" (a 0.5 m box with a smaller box on a table top; phones
+// at about 1.2 m), and two hard cases of the object's size: "cube" (a cube whose four walls
+// are exact copies of each other, on a plain table: repeated structure a turn of 90 degrees
+// maps onto itself) and "weak" (a box and a cylinder-like stack in faint, low-contrast
+// paint on a plain table: few and weak features, as a plaster cast on a turntable).
+// Deterministic from `seed`. Throws CheckError for an unknown preset.
 Scene MakeScene(const std::string& preset, uint32_t seed);
 std::vector<std::string> ScenePresets();
 

@@ -193,6 +193,7 @@ Eigen::Vector3f Texture::Evaluate(double s, double t, double footprint) const {
       break;
     }
   }
+  tone = 1.0f + contrast * (tone - 1.0f);
   const Eigen::Vector3f color = (1.0f - mix) * base_color + mix * accent_color;
   return (tone * color).cwiseMax(0.0f).cwiseMin(1.0f);
 }

@@ -23,6 +23,9 @@ struct Texture {
   Eigen::Vector3f accent_color{0.3f, 0.3f, 0.35f};  // Second colour mixed in by the noise.
   float cell_size = 0.5f;  // Metres: block, tile or window spacing; noise base wavelength.
   uint32_t seed = 1;
+  // Scales the pattern's brightness variation about its mean: 1 as designed, 0.05 a faint
+  // paint that gives few and weak features (the weak-texture presets).
+  float contrast = 1.0f;
 
   // Colour at surface coordinates (s, t) in metres. `footprint` is the size of one pixel on
   // the surface, in metres; detail finer than about two pixels is faded out.
