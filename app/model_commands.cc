@@ -51,7 +51,8 @@ void RegisterInfoCommand(CLI::App& app) {
 
 void RegisterEvaluateCommand(CLI::App& app) {
   CLI::App* command = app.add_subcommand(
-      "evaluate", "Compare a model's camera poses with a reference model (truth or another program's)");
+      "evaluate",
+      "Compare a model's camera poses with a reference model (truth or another program's)");
   struct Args {
     fs::path model;
     fs::path reference;

@@ -118,7 +118,9 @@ void RegisterSynthCommand(CLI::App& app) {
       "synth", "Render a synthetic scene filmed by virtual phones, with its true model");
   auto args = std::make_shared<SynthArgs>();
   command->add_option("--output", args->output, "Folder to write (new or empty)")->required();
-  command->add_option("--preset", args->preset, "Scene: building, object, cube (repeated walls) or weak (faint texture)")
+  command
+      ->add_option("--preset", args->preset,
+                   "Scene: building, object, cube (repeated walls) or weak (faint texture)")
       ->check(CLI::IsMember(synthetic::ScenePresets()))
       ->capture_default_str();
   command->add_option("--devices", args->devices, "Number of virtual phones")

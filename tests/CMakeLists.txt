@@ -7,6 +7,7 @@ piazza_add_gtest(scene_test
   SOURCES
     scene/colmap_io_test.cc
     scene/exif_test.cc
+    scene/model_comparison_test.cc
     scene/ply_io_test.cc
     scene/reconstruction_test.cc
     scene/test_paths.h

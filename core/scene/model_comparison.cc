@@ -126,9 +126,9 @@ PoseComparison ComparePoses(const Reconstruction& model, const Reconstruction& r
     const Rigid3d aligned = TransformPose(*fit, pair.model->cam_from_world);
     ImagePoseError error;
     error.name = pair.reference->name;
-    error.rotation_deg = RotationAngleDeg(aligned.rotation, pair.reference->cam_from_world.rotation);
-    error.center_error =
-        (ProjectionCenter(aligned) - pair.reference->ProjectionCenter()).norm();
+    error.rotation_deg =
+        RotationAngleDeg(aligned.rotation, pair.reference->cam_from_world.rotation);
+    error.center_error = (ProjectionCenter(aligned) - pair.reference->ProjectionCenter()).norm();
     rotations.push_back(error.rotation_deg);
     centers.push_back(error.center_error);
     result.errors.push_back(error);

@@ -18,15 +18,15 @@ struct PoseComparisonOptions {
   // A camera centre within this fraction of the reference's spread (the median distance of
   // its centres from their centroid) counts as agreeing when the alignment is searched.
   double inlier_fraction = 0.05;
-  int num_trials = 500;   // Random triples of centres tried by the robust fit.
-  uint32_t seed = 1;      // The fit is deterministic for a given seed.
+  int num_trials = 500;  // Random triples of centres tried by the robust fit.
+  uint32_t seed = 1;     // The fit is deterministic for a given seed.
   bool Check() const { return inlier_fraction > 0 && num_trials >= 1; }
 };
 
 struct ImagePoseError {
-  std::string name;          // The reference's name for the image.
-  double rotation_deg = 0;   // After the alignment.
-  double center_error = 0;   // In the reference's units.
+  std::string name;         // The reference's name for the image.
+  double rotation_deg = 0;  // After the alignment.
+  double center_error = 0;  // In the reference's units.
 };
 
 struct PoseComparison {

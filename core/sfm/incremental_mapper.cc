@@ -49,9 +49,9 @@ bool MapperOptions::Check() const {
          focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2 &&
          focal_search_min_correspondences >= abs_pose_min_num_inliers &&
          abs_pose_max_epipolar_error_px > 0 && abs_pose_max_pair_contradiction >= 0 &&
-         abs_pose_max_pair_contradiction <= 1 &&
-         abs_pose_max_contradicting_share >= 0 && abs_pose_max_contradicting_share <= 1 &&
-         temporal_neighbour_max_seconds >= 0 && abs_pose_ambiguity_ratio > 0;
+         abs_pose_max_pair_contradiction <= 1 && abs_pose_max_contradicting_share >= 0 &&
+         abs_pose_max_contradicting_share <= 1 && temporal_neighbour_max_seconds >= 0 &&
+         abs_pose_ambiguity_ratio > 0;
 }
 
 model_t IncrementalMapper::ModelOf(image_t image_id) const {
@@ -676,8 +676,7 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
               std::to_string(ranked[i].first);
     }
     spdlog::debug("registered {} with {} of {} correspondences; points from{}", image.name,
-                  result.num_inliers,
-                  pairs.size(), list);
+                  result.num_inliers, pairs.size(), list);
   }
   return result;
 }
@@ -709,10 +708,8 @@ double IncrementalMapper::PairAgreement(image_t image1_id, const Rigid3d& cam1_f
   const double threshold = max_error_px / focal;
   size_t agreeing = 0;
   for (const FeatureMatch& match : matches) {
-    const Eigen::Vector3d x1 =
-        camera1.CamFromImg(image1.points2D[match.idx1].xy).homogeneous();
-    const Eigen::Vector3d x2 =
-        camera2.CamFromImg(image2.points2D[match.idx2].xy).homogeneous();
+    const Eigen::Vector3d x1 = camera1.CamFromImg(image1.points2D[match.idx1].xy).homogeneous();
+    const Eigen::Vector3d x2 = camera2.CamFromImg(image2.points2D[match.idx2].xy).homogeneous();
     const Eigen::Vector3d ex1 = essential * x1;
     const Eigen::Vector3d etx2 = essential.transpose() * x2;
     const double numerator = x2.dot(ex1);
@@ -726,7 +723,7 @@ double IncrementalMapper::PairAgreement(image_t image1_id, const Rigid3d& cam1_f
 }
 
 std::set<image_t> IncrementalMapper::RegisteredNearInTime(image_t image_id,
-                                                         const MapperOptions& options) const {
+                                                          const MapperOptions& options) const {
   // The nearest registered frame of the same device and session before it and after it.
   const Image& image = reconstruction_->GetImage(image_id);
   std::optional<std::pair<double, image_t>> before, after;
@@ -852,14 +849,49 @@ std::vector<image_t> IncrementalMapper::DeregisterImage(image_t image_id) {
   return removed;
 }
 
-std::vector<std::pair<image_t, double>> IncrementalMapper::FindInconsistentImages(
+std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsistentImages(
     const MapperOptions& options, const std::set<image_t>& among) const {
-  std::vector<std::pair<image_t, double>> inconsistent;
+  std::vector<Inconsistency> inconsistent;
   for (const auto& [id, image] : reconstruction_->Images()) {
     if (!image.registered || (!among.empty() && !among.count(id))) continue;
     const std::optional<double> disagreement = RelativeRotationDisagreementDeg(id);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
-      inconsistent.emplace_back(id, *disagreement);
+      inconsistent.push_back({id, *disagreement,
+                              "pose disagreed with its neighbours' two-view rotations by " +
+                                  std::to_string(*disagreement) + " deg"});
+      continue;
+    }
+    // The frame just before it in time (or, for a sequence's first frame, just after) must
+    // still explain their verified matches once adjustments moved them: repeated structure
+    // can pull a frame away from its sequence through the copies' observations.
+    const Image* anchor = nullptr;
+    double anchor_dt = 0.0;
+    for (const auto& [other_id, count] : graph_->Neighbours(id)) {
+      const Image& other = reconstruction_->GetImage(other_id);
+      if (!other.registered || ModelOf(other_id) != ModelOf(id) ||
+          other.device_id != image.device_id || other.session_id != image.session_id) {
+        continue;
+      }
+      const double dt = other.capture_time - image.capture_time;
+      if (std::abs(dt) > options.temporal_neighbour_max_seconds) continue;
+      // Earlier frames first, then the nearest.
+      const bool better = !anchor || (dt < 0 && anchor_dt >= 0) ||
+                          ((dt < 0) == (anchor_dt < 0) && std::abs(dt) < std::abs(anchor_dt));
+      if (better) {
+        anchor = &other;
+        anchor_dt = dt;
+      }
+    }
+    if (!anchor) continue;
+    const double agreement =
+        PairAgreement(id, anchor->image_id, options.abs_pose_max_epipolar_error_px);
+    if (agreement < options.abs_pose_max_pair_contradiction) {
+      char text[256];
+      std::snprintf(text, sizeof(text),
+                    "pose no longer explains its matches with %s, its neighbour in time (%.0f %%)",
+                    anchor->name.c_str(), 100.0 * agreement);
+      // Ranked after rotation disagreements, worst agreement first.
+      inconsistent.push_back({id, 180.0 * (1.0 - agreement), text});
     }
   }
   return inconsistent;
@@ -1212,17 +1244,20 @@ bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOpti
     for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
       if (ModelOf(other_id) != into) continue;
       const Image& other = reconstruction_->GetImage(other_id);
+      // Twice the neighbour-in-time horizon: the frames in between may be the ones that
+      // could not register.
       if (other.device_id != image.device_id || other.session_id != image.session_id ||
           std::abs(other.capture_time - image.capture_time) >
-              options.temporal_neighbour_max_seconds) {
+              2.0 * options.temporal_neighbour_max_seconds) {
         continue;
       }
       const double agreement = PairAgreement(image_id, moved, other_id, other.cam_from_world,
                                              options.abs_pose_max_epipolar_error_px);
       if (agreement < options.abs_pose_max_pair_contradiction) {
-        spdlog::debug("merge of model {} into {} refused: {} and its neighbour in time {} "
-                      "disagree ({:.0f} % of their matches explained)",
-                      from, into, image.name, other.name, 100.0 * agreement);
+        spdlog::debug(
+            "merge of model {} into {} refused: {} and its neighbour in time {} "
+            "disagree ({:.0f} % of their matches explained)",
+            from, into, image.name, other.name, 100.0 * agreement);
         return false;
       }
     }

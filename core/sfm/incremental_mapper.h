@@ -136,8 +136,7 @@ class IncrementalMapper {
     std::string refusal;                // Empty when the neighbours accept the pose.
     bool by_neighbour_in_time = false;  // Decided by the neighbour in time.
   };
-  NeighbourVerdict CheckPoseAgainstNeighbours(image_t image_id,
-                                              const MapperOptions& options) const;
+  NeighbourVerdict CheckPoseAgainstNeighbours(image_t image_id, const MapperOptions& options) const;
   // Fraction of the verified matches of (image1, image2) that the two images' poses and
   // intrinsics explain (Sampson distance in pixels below `max_error_px`).
   double PairAgreement(image_t image1, image_t image2, double max_error_px) const;
@@ -149,8 +148,15 @@ class IncrementalMapper {
   // registered early through wrong but consistent matches (repeated structure) is found this
   // way once the neighbours it really overlaps have registered.
   // Only `among` are examined when given.
-  std::vector<std::pair<image_t, double>> FindInconsistentImages(
-      const MapperOptions& options, const std::set<image_t>& among = {}) const;
+  // Also images whose neighbour in time (the nearest earlier frame of the same device and
+  // session, else the nearest later one) no longer explains their verified matches.
+  struct Inconsistency {
+    image_t image_id = kInvalidImageId;
+    double severity = 0.0;  // Degrees of disagreement, or 180 x the share left unexplained.
+    std::string reason;
+  };
+  std::vector<Inconsistency> FindInconsistentImages(const MapperOptions& options,
+                                                    const std::set<image_t>& among = {}) const;
   // Removes the image's observations (and points left with fewer than two) and unregisters it;
   // when that leaves its model with one image, that image too. Returns the images removed.
   std::vector<image_t> DeregisterImage(image_t image_id);
@@ -187,7 +193,8 @@ class IncrementalMapper {
   // Frames whose neighbour in time refused every pose the model offered them (repeated
   // structure breaks the sequence there), and frames refused for being next to one: a frame
   // of the same session near them in time registers only when a neighbour in time accepts
-  // its pose, since the model around it is suspect. The pipeline sets them from its pending reasons before each registration.
+  // its pose, since the model around it is suspect. The pipeline sets them from its pending reasons
+  // before each registration.
   void SetContinuityBreaks(std::set<image_t> images) { continuity_breaks_ = std::move(images); }
   // Whether a registration failure reason is such a refusal.
   static bool IsContinuityBreak(const std::string& reason) {
@@ -240,8 +247,8 @@ class IncrementalMapper {
   std::string TryPose(image_t image_id, const Rigid3d& cam_from_world,
                       const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
                       const std::vector<int>& inliers, model_t model, bool ambiguous,
-                      const MapperOptions& options,
-                      const BundleAdjustmentOptions& ba_options, size_t* num_inliers);
+                      const MapperOptions& options, const BundleAdjustmentOptions& ba_options,
+                      size_t* num_inliers);
   // The registered images of the same device and session nearest to the image in capture
   // time before and after it (at most temporal_neighbour_max_seconds away).
   std::set<image_t> RegisteredNearInTime(image_t image_id, const MapperOptions& options) const;

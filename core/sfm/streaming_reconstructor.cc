@@ -402,8 +402,9 @@ void StreamingReconstructor::RunMatch(image_t image_id) {
     candidates.insert(own[i]);
   }
   int registered_found = 0;
-  for (size_t back = 0; back < own.size() && back < 10 * static_cast<size_t>(options_.num_sequential_images) &&
-                        registered_found < options_.num_sequential_images;
+  for (size_t back = 0;
+       back < own.size() && back < 10 * static_cast<size_t>(options_.num_sequential_images) &&
+       registered_found < options_.num_sequential_images;
        ++back) {
     const image_t other = own[own.size() - 1 - back];
     if (reconstruction_.GetImage(other).registered) {
@@ -894,14 +895,13 @@ size_t StreamingReconstructor::DropInconsistentImages(const std::set<image_t>& a
     if (inconsistent.empty()) break;
     const auto worst =
         std::max_element(inconsistent.begin(), inconsistent.end(),
-                         [](const auto& a, const auto& b) { return a.second < b.second; });
-    const std::string reason = "unregistered: pose disagreed with its neighbours by " +
-                               std::to_string(worst->second) + " deg";
-    spdlog::debug("{} {}", reconstruction_.GetImage(worst->first).name, reason);
+                         [](const auto& a, const auto& b) { return a.severity < b.severity; });
+    const std::string reason = "unregistered: " + worst->reason;
+    spdlog::debug("{} {}", reconstruction_.GetImage(worst->image_id).name, reason);
     ++state_.structure_changes;
-    for (const image_t id : mapper_.DeregisterImage(worst->first)) {
+    for (const image_t id : mapper_.DeregisterImage(worst->image_id)) {
       state_.pending[id] =
-          id == worst->first ? reason : "unregistered: its model lost its other images";
+          id == worst->image_id ? reason : "unregistered: its model lost its other images";
       ++dropped;
     }
   }

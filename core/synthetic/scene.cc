@@ -110,10 +110,10 @@ Scene MakeObject(uint32_t seed) {
 Scene MakeCube(uint32_t seed) {
   Scene scene;
   scene.preset = "cube";
-  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.62f, 0.6f, 0.57f}, {0.58f, 0.56f, 0.54f},
-                                       0.3f, seed * 101 + 1));
-  scene.textures.push_back(
-      MakeTexture(Pattern::kStone, {0.8f, 0.55f, 0.4f}, {0.3f, 0.25f, 0.3f}, 0.07f, seed * 101 + 2));
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.62f, 0.6f, 0.57f},
+                                       {0.58f, 0.56f, 0.54f}, 0.3f, seed * 101 + 1));
+  scene.textures.push_back(MakeTexture(Pattern::kStone, {0.8f, 0.55f, 0.4f}, {0.3f, 0.25f, 0.3f},
+                                       0.07f, seed * 101 + 2));
   scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.7f, 0.7f, 0.72f}, {0.66f, 0.66f, 0.7f},
                                        0.2f, seed * 101 + 3));
   scene.textures[0].contrast = 0.08f;
@@ -137,8 +137,8 @@ Scene MakeWeak(uint32_t seed) {
                                        0.4f, seed * 101 + 1));
   scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.82f, 0.8f, 0.76f},
                                        {0.78f, 0.76f, 0.73f}, 0.15f, seed * 101 + 2));
-  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.8f, 0.8f, 0.78f}, {0.76f, 0.77f, 0.75f},
-                                       0.1f, seed * 101 + 3));
+  scene.textures.push_back(MakeTexture(Pattern::kMottled, {0.8f, 0.8f, 0.78f},
+                                       {0.76f, 0.77f, 0.75f}, 0.1f, seed * 101 + 3));
   for (Texture& texture : scene.textures) texture.contrast = 0.06f;
   scene.quads.push_back(MakeQuad({-2, -2, 0}, {4, 0, 0}, {0, 4, 0}, 0, "table"));
   AddBox(&scene, {-0.25, -0.18, 0}, {0.25, 0.18, 0.3}, {1, 2}, 2, "box");

@@ -11,6 +11,7 @@
 #include <ceres/gradient_checker.h>
 #include <opencv2/core.hpp>
 
+#include "core/scene/model_comparison.h"
 #include "core/sfm/absolute_pose.h"
 #include "core/sfm/bundle_adjustment.h"
 #include "core/sfm/reprojection_cost.h"
@@ -884,6 +885,105 @@ TEST(StreamingReconstructorTest, ExtractionAheadGivesTheModelOfOneFrameAtATime) 
   EXPECT_EQ(errors.num_compared, rendered.frames.size());
   EXPECT_LT(errors.max_rotation_deg, 1e-6);
   EXPECT_LT(errors.max_center_error, 1e-6 * scene_size);
+}
+
+// One phone's frames of a synthetic capture, rendered in capture order with no focal length
+// given (the engine guesses it, as for a phone page without EXIF).
+std::vector<FrameInput> RenderOnePhone(const synthetic::SyntheticDataset& dataset,
+                                       int phone_index) {
+  const synthetic::Renderer renderer(dataset.scene);
+  const synthetic::VirtualPhone& phone = dataset.phones[phone_index];
+  std::vector<FrameInput> frames;
+  for (const synthetic::SyntheticFrame& frame : dataset.frames) {
+    if (frame.phone != phone_index) continue;
+    FrameInput input;
+    input.name = frame.name;
+    input.image = renderer.Render(phone.camera, phone.cams_from_world[frame.index]).image;
+    input.device = phone.device;
+    input.session = 1;
+    input.capture_time = phone.capture_times[frame.index];
+    frames.push_back(std::move(input));
+  }
+  return frames;
+}
+
+// Every model the reconstructor holds against the truth: the worst rotation error of any
+// registered frame in any model (a robust alignment per model, so a block of wrong poses
+// shows as large errors), and the number registered in the largest.
+struct ModelsAgainstTruth {
+  double max_rotation_deg = 0.0;
+  double max_center_share = 0.0;  // Worst centre error over the truth's centre spread.
+  size_t largest = 0;
+  size_t total = 0;
+};
+ModelsAgainstTruth CompareEveryModel(const StreamingReconstructor& reconstructor,
+                                     const Reconstruction& truth) {
+  ModelsAgainstTruth result;
+  for (size_t rank = 0; rank < reconstructor.NumModels(); ++rank) {
+    const Reconstruction model = reconstructor.Model(rank);
+    const PoseComparison comparison = ComparePoses(model, truth);
+    std::printf("model %zu: %s", rank, FormatPoseComparison(comparison, 12).c_str());
+    if (comparison.num_paired < 3) continue;  // Two frames cannot be wrong relative to each other.
+    result.max_rotation_deg =
+        std::max(result.max_rotation_deg,
+                 comparison.reference_from_model ? comparison.max_rotation_deg : 180.0);
+    result.max_center_share = std::max(
+        result.max_center_share,
+        comparison.reference_from_model ? comparison.max_center_error / comparison.spread : 1.0);
+    if (rank == 0) result.largest = comparison.num_paired;
+    result.total += comparison.num_paired;
+  }
+  return result;
+}
+
+// Repeated structure: a portrait phone walks a full loop around a cube whose four walls are
+// exact copies of each other, on a plain table. Every frame facing the second wall matches
+// the first wall's frames as well as its real neighbours, and a pose through the copies
+// explains most of its correspondences (`colmap` folds the loop onto one wall: all 50
+// registered, 37 of them 90 or 180 degrees off). No registered frame may be wrong.
+TEST(StreamingReconstructorTest, RepeatedWallsNeverGiveAWrongPose) {
+  synthetic::SyntheticOptions options;
+  options.preset = "cube";
+  options.phones.num_phones = 2;  // The second is the portrait phone.
+  options.phones.frames_per_phone = 50;
+  options.phones.arc_degrees = 360.0;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const std::vector<FrameInput> frames = RenderOnePhone(dataset, 1);
+  StreamingReconstructor reconstructor{StreamingOptions{}};
+  for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+  const ModelsAgainstTruth result = CompareEveryModel(reconstructor, dataset.truth);
+  std::printf(
+      "repeated walls: %zu of %zu in the largest model, %zu in all, max rotation %.2f deg\n",
+      result.largest, frames.size(), result.total, result.max_rotation_deg);
+  // Measured: 50 of 50 in one model, max 0.90 deg, max centre error 10 % of the spread.
+  EXPECT_LT(result.max_rotation_deg, 1.5);
+  EXPECT_LT(result.max_center_share, 0.15);
+  // At the least, the first wall and its corner register before the copies take over.
+  EXPECT_GE(result.largest, 20u);
+  // Every frame left out says why.
+  for (const auto& [image_id, reason] : reconstructor.PendingFrames()) EXPECT_FALSE(reason.empty());
+}
+
+// Weak texture: a ring of 16 views (22.5 degrees apart, as a turntable) around objects in
+// faint paint on a plain table. Few and weak features; a model may not start, but whatever
+// registers must be right.
+TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
+  synthetic::SyntheticOptions options;
+  options.preset = "weak";
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 16;
+  options.phones.arc_degrees = 360.0;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const std::vector<FrameInput> frames = RenderOnePhone(dataset, 0);
+  StreamingReconstructor reconstructor{StreamingOptions{}};
+  for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+  const ModelsAgainstTruth result = CompareEveryModel(reconstructor, dataset.truth);
+  std::printf("weak texture: %zu of %zu in the largest model, max rotation %.2f deg\n",
+              result.largest, frames.size(), result.max_rotation_deg);
+  EXPECT_LT(result.max_rotation_deg, 1.5);
+  EXPECT_LT(result.max_center_share, 0.15);
 }
 
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).
