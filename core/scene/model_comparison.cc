@@ -32,14 +32,22 @@ struct Pair {
 // matches (another program may name the same files relative to another folder).
 std::vector<Pair> PairImages(const Reconstruction& model, const Reconstruction& reference) {
   for (const bool by_file_name : {false, true}) {
+    const auto key = [&](const Image& image) {
+      return by_file_name ? FileName(image.name) : image.name;
+    };
+    // A file name that two images of either side share pairs nothing (phone1/frame_0000.jpg
+    // and phone2/frame_0000.jpg are different frames).
+    std::map<std::string, int> in_reference, in_model;
+    for (const auto& [id, image] : reference.Images()) ++in_reference[key(image)];
+    for (const auto& [id, image] : model.Images()) ++in_model[key(image)];
     std::map<std::string, const Image*> by_name;
     for (const auto& [id, image] : reference.Images()) {
-      if (image.registered) by_name[by_file_name ? FileName(image.name) : image.name] = &image;
+      if (image.registered && in_reference[key(image)] == 1) by_name[key(image)] = &image;
     }
     std::vector<Pair> pairs;
     for (const auto& [id, image] : model.Images()) {
-      if (!image.registered) continue;
-      const auto it = by_name.find(by_file_name ? FileName(image.name) : image.name);
+      if (!image.registered || in_model[key(image)] != 1) continue;
+      const auto it = by_name.find(key(image));
       if (it != by_name.end()) pairs.push_back({&image, it->second});
     }
     if (!pairs.empty()) return pairs;
@@ -118,8 +126,9 @@ PoseComparison ComparePoses(const Reconstruction& model, const Reconstruction& r
     best = std::move(inliers);
   }
   if (!fit) return result;
-  result.reference_from_model = fit;
   result.num_inliers = Inliers(src, dst, *fit, threshold).size();
+  if (result.num_inliers < 3) return result;
+  result.reference_from_model = fit;
 
   std::vector<double> rotations, centers;
   for (const Pair& pair : pairs) {

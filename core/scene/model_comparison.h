@@ -15,8 +15,10 @@
 namespace piazza {
 
 struct PoseComparisonOptions {
-  // A camera centre within this fraction of the reference's spread (the median distance of
-  // its centres from their centroid) counts as agreeing when the alignment is searched.
+  // A camera centre within this fraction of the spread (the median distance of the paired
+  // reference centres from their centroid) counts as agreeing when the alignment is searched.
+  // The fit uses camera centres only: centres along one line leave the rotation about it
+  // undetermined.
   double inlier_fraction = 0.05;
   int num_trials = 500;  // Random triples of centres tried by the robust fit.
   uint32_t seed = 1;     // The fit is deterministic for a given seed.
@@ -34,14 +36,15 @@ struct PoseComparison {
   size_t num_estimated = 0;  // Registered images of the model.
   size_t num_paired = 0;     // Registered in both.
   size_t num_inliers = 0;    // Paired images whose centres agree under the alignment.
-  double spread = 0;         // The reference's centre spread (see inlier_fraction).
+  double spread = 0;         // The paired reference centres' spread (see inlier_fraction).
   std::optional<Sim3d> reference_from_model;  // Missing when fewer than 3 pairs agree.
   std::vector<ImagePoseError> errors;         // Paired images, worst rotation first.
   double max_rotation_deg = 0, median_rotation_deg = 0;
   double max_center_error = 0, median_center_error = 0;
 };
 
-// Pairs registered images by name, else (when no full name is shared) by file name.
+// Pairs registered images by name, else (when no full name is shared) by file name; a name
+// that two images of one side share pairs nothing.
 // Throws CheckError for invalid options.
 PoseComparison ComparePoses(const Reconstruction& model, const Reconstruction& reference,
                             const PoseComparisonOptions& options = {});

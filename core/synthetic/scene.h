@@ -75,7 +75,7 @@ struct Scene {
 // phones at about 20 m), "object" (a 0.5 m box with a smaller box on a table top; phones
 // at about 1.2 m), and two hard cases of the object's size: "cube" (a cube whose four walls
 // are exact copies of each other, on a plain table: repeated structure a turn of 90 degrees
-// maps onto itself) and "weak" (a box and a cylinder-like stack in faint, low-contrast
+// maps onto itself) and "weak" (two boxes in faint, low-contrast
 // paint on a plain table: few and weak features, as a plaster cast on a turntable).
 // Deterministic from `seed`. Throws CheckError for an unknown preset.
 Scene MakeScene(const std::string& preset, uint32_t seed);

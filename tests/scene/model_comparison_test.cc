@@ -79,6 +79,10 @@ TEST(ModelComparisonTest, NamesPairByFileNameAndTooFewImagesGiveNoAlignment) {
     renamed.GetImage(id).name = image.name.substr(image.name.find('/') + 1);  // "img_<k>.jpg"
   }
   EXPECT_EQ(ComparePoses(renamed, truth).num_paired, 8u);
+  // Two reference images with one file name (ring/img_0.jpg, other/img_0.jpg) pair nothing.
+  Reconstruction doubled = truth;
+  doubled.GetImage(2).name = "other/img_0.jpg";
+  EXPECT_EQ(ComparePoses(renamed, doubled).num_paired, 6u);
 
   Reconstruction two = truth;
   for (image_t id = 3; id <= 8; ++id) two.GetImage(id).registered = false;

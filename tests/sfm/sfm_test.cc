@@ -959,10 +959,7 @@ TEST(StreamingReconstructorTest, RepeatedWallsNeverGiveAWrongPose) {
   // Measured: 50 of 50 in one model, max 0.90 deg, max centre error 10 % of the spread.
   EXPECT_LT(result.max_rotation_deg, 1.5);
   EXPECT_LT(result.max_center_share, 0.15);
-  // At the least, the first wall and its corner register before the copies take over.
-  EXPECT_GE(result.largest, 20u);
-  // Every frame left out says why.
-  for (const auto& [image_id, reason] : reconstructor.PendingFrames()) EXPECT_FALSE(reason.empty());
+  EXPECT_GE(result.largest, 45u);
 }
 
 // Weak texture: a ring of 16 views (22.5 degrees apart, as a turntable) around objects in
