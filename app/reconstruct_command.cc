@@ -20,6 +20,7 @@ struct ReconstructArgs {
   double focal_px = 0.0;
   int max_image_size = 1600;
   int max_features = 3000;
+  bool guard_repeated_structure = false;
   std::string features = "sift";
   bool force = false;
   bool dense = false;
@@ -39,6 +40,7 @@ void RunReconstruct(const ReconstructArgs& args) {
   options.focal_px = args.focal_px;
   options.max_image_size = args.max_image_size;
   options.max_features = args.max_features;
+  options.guard_repeated_structure = args.guard_repeated_structure;
   options.features = *FeatureTypeFromName(args.features);  // Checked by CLI11.
   options.force = args.force;
   const FolderReconstructionSummary summary = ReconstructFolders(
@@ -95,6 +97,9 @@ void RegisterReconstructCommand(CLI::App& app) {
   command->add_option("--max-image-size", args->max_image_size, "Longer side for features")
       ->check(CLI::Range(64, 100000))
       ->capture_default_str();
+  command->add_flag("--guard-repeated-structure", args->guard_repeated_structure,
+                    "Check every pose against its neighbours' matches and its neighbour in time "
+                    "(repeated walls, windows, tiles); may refuse more frames");
   command->add_option("--max-features", args->max_features, "Features per image")
       ->check(CLI::Range(50, 100000))
       ->capture_default_str();

@@ -102,6 +102,7 @@ FolderReconstructionSummary ReconstructFolders(
   options.features.max_image_size = args.max_image_size;
   options.features.max_num_features = args.max_features;
   options.features.type = args.features;
+  options.mapper.guard_repeated_structure = args.guard_repeated_structure;
   StreamingReconstructor reconstructor(options);
 
   // Capture order: devices interleaved, each in name order.

@@ -520,7 +520,9 @@ std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from
     // or wrong matches (the RANSAC consensus did not survive refinement).
     rejection = "only " + std::to_string(kept) + " of " + std::to_string(pairs.size()) +
                 " correspondences agree after refinement";
-  } else if (const NeighbourVerdict verdict = CheckPoseAgainstNeighbours(image_id, options);
+  } else if (const NeighbourVerdict verdict = options.guard_repeated_structure
+                                                  ? CheckPoseAgainstNeighbours(image_id, options)
+                                                  : NeighbourVerdict{};
              !verdict.refusal.empty()) {
     rejection = kRefusedByNeighbours + verdict.refusal;
   } else if (ambiguous && !verdict.by_neighbour_in_time) {
@@ -608,7 +610,7 @@ RegistrationResult IncrementalMapper::RegisterImage(image_t image_id, const Mapp
     const size_t needed = std::max<size_t>(
         options.abs_pose_min_num_inliers,
         static_cast<size_t>(options.abs_pose_ambiguity_ratio * first.inliers.size()));
-    if (unexplained.size() >= needed) {
+    if (options.guard_repeated_structure && unexplained.size() >= needed) {
       second = SolveAbsolutePose(image_id, unexplained, options);
       ambiguous = second.pose && second.inliers.size() >= needed;
       if (ambiguous) {
@@ -861,6 +863,7 @@ std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsisten
                                   std::to_string(*disagreement) + " deg"});
       continue;
     }
+    if (!options.guard_repeated_structure) continue;
     // The frame just before it in time (or, for a sequence's first frame, just after) must
     // still explain their verified matches once adjustments moved them: repeated structure
     // can pull a frame away from its sequence through the copies' observations.
@@ -1238,6 +1241,7 @@ bool IncrementalMapper::MergeModels(model_t into, model_t from, const MapperOpti
   // frames of one phone's sequence that end up side by side in time must then contradict
   // each other. Refuse such a merge.
   for (const auto& [image_id, model] : model_of_) {
+    if (!options.guard_repeated_structure) break;
     if (model != from) continue;
     const Image& image = reconstruction_->GetImage(image_id);
     const Rigid3d moved = TransformPose(*into_from_from, image.cam_from_world);

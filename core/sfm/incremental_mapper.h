@@ -58,6 +58,10 @@ struct MapperOptions {
   // pose tracked from the points the frames nearest in time see. A second consensus of at
   // least `abs_pose_ambiguity_ratio` of the first's inliers makes the image ambiguous: it
   // registers only when its neighbour in time accepts the pose.
+  // Off by default: with it on, the three-phone hub crash test lost up to 8 of a phone's 15
+  // frames (refused), so the guards below are opt-in (`piazza reconstruct
+  // --guard-repeated-structure`, StreamingOptions::mapper) until that is understood.
+  bool guard_repeated_structure = false;
   double abs_pose_max_epipolar_error_px = 8.0;
   double abs_pose_max_pair_contradiction = 0.25;
   double abs_pose_max_contradicting_share = 0.25;

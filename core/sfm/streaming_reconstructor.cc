@@ -402,9 +402,9 @@ void StreamingReconstructor::RunMatch(image_t image_id) {
     candidates.insert(own[i]);
   }
   int registered_found = 0;
-  for (size_t back = 0;
-       back < own.size() && back < 10 * static_cast<size_t>(options_.num_sequential_images) &&
-       registered_found < options_.num_sequential_images;
+  for (size_t back = 0; options_.mapper.guard_repeated_structure && back < own.size() &&
+                        back < 10 * static_cast<size_t>(options_.num_sequential_images) &&
+                        registered_found < options_.num_sequential_images;
        ++back) {
     const image_t other = own[own.size() - 1 - back];
     if (reconstruction_.GetImage(other).registered) {

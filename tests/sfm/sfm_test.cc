@@ -949,7 +949,9 @@ TEST(StreamingReconstructorTest, RepeatedWallsNeverGiveAWrongPose) {
   options.phones.arc_degrees = 360.0;
   const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
   const std::vector<FrameInput> frames = RenderOnePhone(dataset, 1);
-  StreamingReconstructor reconstructor{StreamingOptions{}};
+  StreamingOptions streaming;
+  streaming.mapper.guard_repeated_structure = true;
+  StreamingReconstructor reconstructor(streaming);
   for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
   reconstructor.Finish();
   const ModelsAgainstTruth result = CompareEveryModel(reconstructor, dataset.truth);
@@ -973,7 +975,9 @@ TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
   options.phones.arc_degrees = 360.0;
   const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
   const std::vector<FrameInput> frames = RenderOnePhone(dataset, 0);
-  StreamingReconstructor reconstructor{StreamingOptions{}};
+  StreamingOptions streaming;
+  streaming.mapper.guard_repeated_structure = true;
+  StreamingReconstructor reconstructor(streaming);
   for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
   reconstructor.Finish();
   const ModelsAgainstTruth result = CompareEveryModel(reconstructor, dataset.truth);
