@@ -936,28 +936,33 @@ ModelsAgainstTruth CompareEveryModel(const StreamingReconstructor& reconstructor
   return result;
 }
 
+// One phone walking a full loop of `frames` frames around `preset`, streamed with the
+// repeated-structure guards on, every model against the truth.
+ModelsAgainstTruth GuardedLoop(const std::string& preset, int num_phones, int phone, int frames) {
+  synthetic::SyntheticOptions options;
+  options.preset = preset;
+  options.phones.num_phones = num_phones;
+  options.phones.frames_per_phone = frames;
+  options.phones.arc_degrees = 360.0;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  StreamingOptions streaming;
+  streaming.mapper.guard_repeated_structure = true;
+  StreamingReconstructor reconstructor(streaming);
+  for (const FrameInput& frame : RenderOnePhone(dataset, phone)) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+  return CompareEveryModel(reconstructor, dataset.truth);
+}
+
 // Repeated structure: a portrait phone walks a full loop around a cube whose four walls are
 // exact copies of each other, on a plain table. Every frame facing the second wall matches
 // the first wall's frames as well as its real neighbours, and a pose through the copies
 // explains most of its correspondences (`colmap` folds the loop onto one wall: all 50
 // registered, 37 of them 90 or 180 degrees off). No registered frame may be wrong.
 TEST(StreamingReconstructorTest, RepeatedWallsNeverGiveAWrongPose) {
-  synthetic::SyntheticOptions options;
-  options.preset = "cube";
-  options.phones.num_phones = 2;  // The second is the portrait phone.
-  options.phones.frames_per_phone = 50;
-  options.phones.arc_degrees = 360.0;
-  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
-  const std::vector<FrameInput> frames = RenderOnePhone(dataset, 1);
-  StreamingOptions streaming;
-  streaming.mapper.guard_repeated_structure = true;
-  StreamingReconstructor reconstructor(streaming);
-  for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
-  reconstructor.Finish();
-  const ModelsAgainstTruth result = CompareEveryModel(reconstructor, dataset.truth);
-  std::printf(
-      "repeated walls: %zu of %zu in the largest model, %zu in all, max rotation %.2f deg\n",
-      result.largest, frames.size(), result.total, result.max_rotation_deg);
+  // Two phones rendered: the second is the portrait phone.
+  const ModelsAgainstTruth result = GuardedLoop("cube", 2, 1, 50);
+  std::printf("repeated walls: %zu of 50 in the largest model, %zu in all, max rotation %.2f deg\n",
+              result.largest, result.total, result.max_rotation_deg);
   // Measured: 50 of 50 in one model, max 0.90 deg, max centre error 10 % of the spread.
   EXPECT_LT(result.max_rotation_deg, 1.5);
   EXPECT_LT(result.max_center_share, 0.15);
@@ -968,21 +973,9 @@ TEST(StreamingReconstructorTest, RepeatedWallsNeverGiveAWrongPose) {
 // faint paint on a plain table. Few and weak features; a model may not start, but whatever
 // registers must be right.
 TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
-  synthetic::SyntheticOptions options;
-  options.preset = "weak";
-  options.phones.num_phones = 1;
-  options.phones.frames_per_phone = 16;
-  options.phones.arc_degrees = 360.0;
-  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
-  const std::vector<FrameInput> frames = RenderOnePhone(dataset, 0);
-  StreamingOptions streaming;
-  streaming.mapper.guard_repeated_structure = true;
-  StreamingReconstructor reconstructor(streaming);
-  for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
-  reconstructor.Finish();
-  const ModelsAgainstTruth result = CompareEveryModel(reconstructor, dataset.truth);
-  std::printf("weak texture: %zu of %zu in the largest model, max rotation %.2f deg\n",
-              result.largest, frames.size(), result.max_rotation_deg);
+  const ModelsAgainstTruth result = GuardedLoop("weak", 1, 0, 16);
+  std::printf("weak texture: %zu of 16 in the largest model, max rotation %.2f deg\n",
+              result.largest, result.max_rotation_deg);
   EXPECT_LT(result.max_rotation_deg, 1.5);
   EXPECT_LT(result.max_center_share, 0.15);
 }
