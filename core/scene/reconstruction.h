@@ -47,6 +47,7 @@ class Reconstruction {
   camera_t NextCameraId() const;
   image_t NextImageId() const;
   device_t NextDeviceId() const;
+  point3D_t NextPoint3DId() const { return next_point3D_id_; }
 
   bool ExistsCamera(camera_t id) const { return cameras_.count(id) > 0; }
   bool ExistsImage(image_t id) const { return images_.count(id) > 0; }

@@ -43,11 +43,11 @@ double ReprojectionErrorPx(const Image& image, const Camera& camera, const Eigen
 bool MapperOptions::Check() const {
   return init_min_num_inliers > 0 && init_min_tri_angle_deg > 0 && abs_pose_max_error_px > 0 &&
          abs_pose_min_num_inliers >= 4 && tri_min_angle_deg > 0 && tri_max_error_px > 0 &&
-         filter_max_error_px > 0 && local_ba_num_images >= 1 && merge_min_num_points >= 3 &&
-         merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 &&
-         merge_max_relative_error > 0 && focal_search_min_factor > 0 &&
-         focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2 &&
-         focal_search_min_correspondences >= abs_pose_min_num_inliers &&
+         complete_max_error_px > 0 && merge_tracks_max_error_px > 0 && filter_max_error_px > 0 &&
+         local_ba_num_images >= 1 && merge_min_num_points >= 3 && merge_min_inlier_ratio > 0 &&
+         merge_min_inlier_ratio <= 1 && merge_max_relative_error > 0 &&
+         focal_search_min_factor > 0 && focal_search_max_factor > focal_search_min_factor &&
+         focal_search_steps >= 2 && focal_search_min_correspondences >= abs_pose_min_num_inliers &&
          abs_pose_max_epipolar_error_px > 0 && abs_pose_max_pair_contradiction >= 0 &&
          abs_pose_max_pair_contradiction <= 1 && abs_pose_max_contradicting_share >= 0 &&
          abs_pose_max_contradicting_share <= 1 && temporal_neighbour_max_seconds >= 0 &&
@@ -950,25 +950,166 @@ size_t IncrementalMapper::TriangulateImage(image_t image_id, const MapperOptions
       uvs.push_back(other_camera.CamFromImg(other.points2D[c.point2D_idx].xy));
       track.push_back({c.image_id, c.point2D_idx});
     }
-    const std::optional<Eigen::Vector3d> xyz = TriangulateMultiViewPoint(poses, uvs);
+    // Triangulate, dropping the worst observation while some are off (a wrong match among
+    // them must not cost the others their point).
+    std::optional<Eigen::Vector3d> xyz;
+    while (track.size() >= 2) {
+      xyz = TriangulateMultiViewPoint(poses, uvs);
+      if (!xyz) break;
+      size_t worst = 0;
+      double worst_error = -1.0;
+      for (size_t i = 0; i < track.size(); ++i) {
+        const Image& view = reconstruction_->GetImage(track[i].image_id);
+        const double error = ReprojectionErrorPx(view, reconstruction_->GetCamera(view.camera_id),
+                                                 *xyz, view.points2D[track[i].point2D_idx].xy);
+        if (error > worst_error) {
+          worst = i;
+          worst_error = error;
+        }
+      }
+      if (worst_error <= options.tri_max_error_px) break;
+      xyz.reset();
+      track.erase(track.begin() + static_cast<std::ptrdiff_t>(worst));
+      poses.erase(poses.begin() + static_cast<std::ptrdiff_t>(worst));
+      uvs.erase(uvs.begin() + static_cast<std::ptrdiff_t>(worst));
+    }
     if (!xyz) continue;
-    bool good = true;
     double max_angle = 0.0;
-    for (size_t i = 0; i < track.size() && good; ++i) {
-      const Image& view = reconstruction_->GetImage(track[i].image_id);
-      good =
-          ReprojectionErrorPx(view, reconstruction_->GetCamera(view.camera_id), *xyz,
-                              view.points2D[track[i].point2D_idx].xy) <= options.tri_max_error_px;
-      if (i > 0) {
+    for (size_t i = 0; i < track.size(); ++i) {
+      const Eigen::Vector3d ci = reconstruction_->GetImage(track[i].image_id).ProjectionCenter();
+      for (size_t j = i + 1; j < track.size(); ++j) {
         max_angle = std::max(
-            max_angle, TriangulationAngle(image.ProjectionCenter(), view.ProjectionCenter(), *xyz));
+            max_angle,
+            TriangulationAngle(ci, reconstruction_->GetImage(track[j].image_id).ProjectionCenter(),
+                               *xyz));
       }
     }
-    if (!good || max_angle < options.tri_min_angle_deg * kDegToRad) continue;
+    if (max_angle < options.tri_min_angle_deg * kDegToRad) continue;
     reconstruction_->AddPoint3D(*xyz, track);
     added += track.size();
   }
   return added;
+}
+
+std::vector<point3D_t> IncrementalMapper::PointIds(const std::set<point3D_t>& point3D_ids) const {
+  std::vector<point3D_t> ids;
+  if (point3D_ids.empty()) {
+    ids.reserve(reconstruction_->Points3D().size());
+    for (const auto& [id, point] : reconstruction_->Points3D()) ids.push_back(id);
+  } else {
+    ids.assign(point3D_ids.begin(), point3D_ids.end());
+  }
+  return ids;
+}
+
+size_t IncrementalMapper::CompleteTracks(const MapperOptions& options,
+                                         const std::set<point3D_t>& point3D_ids) {
+  size_t added = 0;
+  for (const point3D_t id : PointIds(point3D_ids)) {
+    if (!reconstruction_->ExistsPoint3D(id)) continue;
+    const model_t model = ModelOfPoint(id);
+    std::set<image_t> observers;
+    for (const TrackElement& e : reconstruction_->GetPoint3D(id).track) {
+      observers.insert(e.image_id);
+    }
+    // Breadth first through the matches of every observation, old and new.
+    std::vector<TrackElement> queue = reconstruction_->GetPoint3D(id).track;
+    for (size_t q = 0; q < queue.size(); ++q) {
+      for (const Correspondence& c :
+           graph_->FindCorrespondences(queue[q].image_id, queue[q].point2D_idx)) {
+        if (observers.count(c.image_id) || ModelOf(c.image_id) != model) continue;
+        const Image& other = reconstruction_->GetImage(c.image_id);
+        const Point2D& keypoint = other.points2D[c.point2D_idx];
+        if (keypoint.HasPoint3D()) continue;
+        const Eigen::Vector3d& xyz = reconstruction_->GetPoint3D(id).xyz;
+        if (ReprojectionErrorPx(other, reconstruction_->GetCamera(other.camera_id), xyz,
+                                keypoint.xy) > options.complete_max_error_px) {
+          continue;
+        }
+        reconstruction_->AddObservation(id, {c.image_id, c.point2D_idx});
+        observers.insert(c.image_id);
+        queue.push_back({c.image_id, c.point2D_idx});
+        ++added;
+      }
+    }
+  }
+  return added;
+}
+
+size_t IncrementalMapper::MergeTracks(const MapperOptions& options,
+                                      const std::set<point3D_t>& point3D_ids) {
+  size_t merges = 0;
+  std::set<std::pair<point3D_t, point3D_t>> tried;  // Pairs that failed, smaller id first.
+  for (point3D_t id : PointIds(point3D_ids)) {
+    bool merged = true;
+    while (merged && reconstruction_->ExistsPoint3D(id)) {
+      merged = false;
+      const Point3D& point = reconstruction_->GetPoint3D(id);
+      const model_t model = ModelOfPoint(id);
+      std::set<point3D_t> linked;
+      for (const TrackElement& e : point.track) {
+        for (const Correspondence& c : graph_->FindCorrespondences(e.image_id, e.point2D_idx)) {
+          const point3D_t other =
+              reconstruction_->GetImage(c.image_id).points2D[c.point2D_idx].point3D_id;
+          if (other != kInvalidPoint3DId && other != id && ModelOf(c.image_id) == model) {
+            linked.insert(other);
+          }
+        }
+      }
+      for (const point3D_t other_id : linked) {
+        const auto key = std::minmax(id, other_id);
+        if (tried.count(key)) continue;
+        const Point3D& a = reconstruction_->GetPoint3D(id);
+        const Point3D& b = reconstruction_->GetPoint3D(other_id);
+        std::set<image_t> images;
+        bool disjoint = true;
+        for (const TrackElement& e : a.track) images.insert(e.image_id);
+        for (const TrackElement& e : b.track) disjoint &= !images.count(e.image_id);
+        const double wa = static_cast<double>(a.track.size());
+        const double wb = static_cast<double>(b.track.size());
+        const Eigen::Vector3d xyz = (wa * a.xyz + wb * b.xyz) / (wa + wb);
+        bool good = disjoint;
+        for (const Point3D* p : {&a, &b}) {
+          for (size_t i = 0; i < p->track.size() && good; ++i) {
+            const Image& view = reconstruction_->GetImage(p->track[i].image_id);
+            good = ReprojectionErrorPx(view, reconstruction_->GetCamera(view.camera_id), xyz,
+                                       view.points2D[p->track[i].point2D_idx].xy) <=
+                   options.merge_tracks_max_error_px;
+          }
+        }
+        if (!good) {
+          tried.insert(key);
+          continue;
+        }
+        std::vector<TrackElement> track = a.track;
+        track.insert(track.end(), b.track.begin(), b.track.end());
+        const std::array<uint8_t, 3> color = a.track.size() >= b.track.size() ? a.color : b.color;
+        reconstruction_->DeletePoint3D(id);
+        reconstruction_->DeletePoint3D(other_id);
+        id = reconstruction_->AddPoint3D(xyz, std::move(track), color);
+        ++merges;
+        merged = true;  // The merged point may link further points.
+        break;
+      }
+    }
+  }
+  return merges;
+}
+
+size_t IncrementalMapper::CompleteAndMergeTracks(const MapperOptions& options,
+                                                 const std::set<point3D_t>& point3D_ids) {
+  size_t changes = CompleteTracks(options, point3D_ids);
+  const point3D_t first_new = reconstruction_->NextPoint3DId();
+  const size_t merges = MergeTracks(options, point3D_ids);
+  changes += merges;
+  if (merges > 0) {
+    std::set<point3D_t> merged;
+    for (const auto& [id, point] : reconstruction_->Points3D()) {
+      if (id >= first_new) merged.insert(id);
+    }
+    changes += CompleteTracks(options, merged);
+  }
+  return changes;
 }
 
 BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
@@ -993,6 +1134,19 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
        i < ranked.size() && static_cast<int>(local.size()) < options.local_ba_num_images; ++i) {
     config.AddImage(ranked[i].second);
     local.insert(ranked[i].second);
+  }
+  // A calibration group with registered images outside the local set keeps its intrinsics
+  // here (as COLMAP does): a few neighbouring views would bend focal length and distortion
+  // to their own structure, trading them against their poses; the global adjustment refines
+  // them from every view.
+  std::map<camera_t, size_t> local_per_camera;
+  for (const image_t id : local) ++local_per_camera[reconstruction_->GetImage(id).camera_id];
+  std::map<camera_t, size_t> registered_per_camera;
+  for (const auto& [id, model] : model_of_) {
+    ++registered_per_camera[reconstruction_->GetImage(id).camera_id];
+  }
+  for (const auto& [camera_id, count] : local_per_camera) {
+    if (count < registered_per_camera[camera_id]) config.SetConstantIntrinsics(camera_id);
   }
   // Variable points: those of the new image (their other observations come in with
   // constant poses when outside the local set).
@@ -1315,14 +1469,8 @@ Reconstruction IncrementalMapper::ExtractModel(model_t model) const {
 
 size_t IncrementalMapper::FilterPoints(const MapperOptions& options,
                                        const std::set<point3D_t>& point3D_ids) {
-  std::vector<point3D_t> ids;
-  if (point3D_ids.empty()) {
-    for (const auto& [id, point] : reconstruction_->Points3D()) ids.push_back(id);
-  } else {
-    ids.assign(point3D_ids.begin(), point3D_ids.end());
-  }
   size_t removed = 0;
-  for (point3D_t id : ids) {
+  for (point3D_t id : PointIds(point3D_ids)) {
     if (!reconstruction_->ExistsPoint3D(id)) continue;
     const std::vector<TrackElement> track = reconstruction_->GetPoint3D(id).track;
     for (const TrackElement& e : track) {

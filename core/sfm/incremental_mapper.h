@@ -85,6 +85,11 @@ struct MapperOptions {
   // Triangulation.
   double tri_min_angle_deg = 1.5;
   double tri_max_error_px = 4.0;  // Reprojection error to create or extend a track.
+  // Track completion and merging after adjustments (as COLMAP's triangulator): a track takes
+  // in the matched keypoints of registered images it reprojects onto, and two tracks linked
+  // by matches become one when one position explains every observation of both.
+  double complete_max_error_px = 4.0;
+  double merge_tracks_max_error_px = 4.0;
   // Filtering after adjustment.
   double filter_max_error_px = 4.0;
   double filter_min_tri_angle_deg = 1.0;
@@ -169,6 +174,18 @@ class IncrementalMapper {
   // neighbours. Returns the number of observations added.
   size_t TriangulateImage(image_t image_id, const MapperOptions& options);
 
+  // Extends the tracks of `point3D_ids` (all points when empty) with matched keypoints of
+  // registered images of the same model that have no point and that the point reprojects
+  // onto, following matches of matches. Returns the number of observations added.
+  size_t CompleteTracks(const MapperOptions& options, const std::set<point3D_t>& point3D_ids = {});
+  // Merges each point of `point3D_ids` (all when empty) with the points its keypoints' matches
+  // observe in the same model, when their track-weighted mean position reprojects onto every
+  // observation of both and no image sees both. Returns the number of merges.
+  size_t MergeTracks(const MapperOptions& options, const std::set<point3D_t>& point3D_ids = {});
+  // Completion, then merging, then completion of the merged points.
+  size_t CompleteAndMergeTracks(const MapperOptions& options,
+                                const std::set<point3D_t>& point3D_ids = {});
+
   BundleAdjustmentSummary AdjustLocalBundle(image_t image_id, const MapperOptions& options,
                                             const BundleAdjustmentOptions& ba_options);
   BundleAdjustmentSummary AdjustGlobalBundle(const BundleAdjustmentOptions& ba_options);
@@ -235,6 +252,8 @@ class IncrementalMapper {
   }
 
  private:
+  // `point3D_ids` as a list, or every point when it is empty.
+  std::vector<point3D_t> PointIds(const std::set<point3D_t>& point3D_ids) const;
   struct AbsolutePose {
     std::optional<Rigid3d> pose;  // cam_from_world; nullopt on failure.
     std::vector<int> inliers;     // Indices into the correspondences.

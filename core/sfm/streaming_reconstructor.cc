@@ -93,9 +93,9 @@ AdjustedValues ValuesOfAdjustment(const Reconstruction& adjusted,
   return values;
 }
 
-void TakeInAdjustment(const AdjustedValues& adjusted,
-                      const std::function<model_t(image_t)>& model_of,
-                      const CorrespondenceGraph& graph, Reconstruction* live) {
+std::set<image_t> TakeInAdjustment(const AdjustedValues& adjusted,
+                                   const std::function<model_t(image_t)>& model_of,
+                                   const CorrespondenceGraph& graph, Reconstruction* live) {
   // Each adjusted image moves its surroundings by new-world-from-old-world.
   std::map<image_t, Rigid3d> correction;
   for (const auto& [id, pose] : adjusted.poses) {
@@ -105,26 +105,34 @@ void TakeInAdjustment(const AdjustedValues& adjusted,
     correction[id] = pose.Inverse() * image.cam_from_world;
     image.cam_from_world = pose;
   }
-  // Images registered meanwhile keep their pose relative to their best-connected adjusted
-  // neighbour of the same model (none: a model started meanwhile, left as it is).
-  std::map<image_t, Rigid3d> added;
-  for (const auto& [id, image] : live->Images()) {
-    if (!image.registered || correction.count(id)) continue;
-    const model_t model = model_of(id);
-    image_t best = kInvalidImageId;
-    size_t best_count = 0;
-    for (const auto& [other, count] : graph.Neighbours(id)) {
-      if (count > best_count && correction.count(other) && model_of(other) == model) {
-        best = other;
-        best_count = count;
+  // Images registered meanwhile keep their pose relative to their best-connected corrected
+  // neighbour of the same model, adjusted or itself registered meanwhile (in rounds, so a
+  // chain of new frames follows its adjusted end); none: a model started meanwhile, left as
+  // it is.
+  std::set<image_t> moved;
+  for (bool grew = true; grew;) {
+    grew = false;
+    std::map<image_t, Rigid3d> added;
+    for (const auto& [id, image] : live->Images()) {
+      if (!image.registered || correction.count(id)) continue;
+      const model_t model = model_of(id);
+      image_t best = kInvalidImageId;
+      size_t best_count = 0;
+      for (const auto& [other, count] : graph.Neighbours(id)) {
+        if (count > best_count && correction.count(other) && model_of(other) == model) {
+          best = other;
+          best_count = count;
+        }
       }
+      if (best == kInvalidImageId) continue;
+      added[id] = correction.at(best);
+      Rigid3d& pose = live->GetImage(id).cam_from_world;
+      pose = pose * correction.at(best).Inverse();
+      moved.insert(id);
+      grew = true;
     }
-    if (best == kInvalidImageId) continue;
-    added[id] = correction.at(best);
-    Rigid3d& pose = live->GetImage(id).cam_from_world;
-    pose = pose * correction.at(best).Inverse();
+    correction.merge(added);
   }
-  correction.merge(added);
   for (const auto& [id, params] : adjusted.intrinsics) {
     if (live->ExistsCamera(id)) live->GetCamera(id).params = params;
   }
@@ -143,6 +151,39 @@ void TakeInAdjustment(const AdjustedValues& adjusted,
     }
   }
   live->UpdatePointErrors();
+  return moved;
+}
+
+BundleAdjustmentSummary SettleTakenIn(const AdjustedValues& adjusted,
+                                      const std::set<image_t>& moved,
+                                      const BundleAdjustmentOptions& options,
+                                      Reconstruction* live) {
+  // The adjustment moved its images and points non-rigidly (scale, bending); a rigid
+  // correction leaves the images registered meanwhile and the points made meanwhile a few
+  // pixels off. Adjust those alone against everything the adjustment fixed: its poses,
+  // points and intrinsics stay as they are.
+  BundleAdjustmentConfig config;
+  for (const image_t id : moved) config.AddImage(id);
+  for (const auto& [camera_id, camera] : live->Cameras()) config.SetConstantIntrinsics(camera_id);
+  size_t variable = 0;
+  for (const auto& [id, point] : live->Points3D()) {
+    bool anchored = true;  // Every observer adjusted or moved: the others were left alone.
+    bool seen_by_moved = false;
+    for (const TrackElement& e : point.track) {
+      const bool is_moved = moved.count(e.image_id) > 0;
+      seen_by_moved |= is_moved;
+      anchored &= is_moved || adjusted.poses.count(e.image_id) > 0;
+    }
+    if (!anchored) continue;
+    if (!adjusted.points.count(id)) {
+      config.AddVariablePoint(id);
+      ++variable;
+    } else if (seen_by_moved) {
+      config.AddConstantPoint(id);
+    }
+  }
+  if (moved.empty() && variable == 0) return {};
+  return RunBundleAdjustment(options, config, live);
 }
 
 StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
@@ -520,11 +561,19 @@ void StreamingReconstructor::RunLocalAdjust(image_t image_id) {
                 reconstruction_.GetImage(image_id).name, local.num_residual_blocks,
                 local.num_iterations, local.initial_rms_px, local.final_rms_px, local.seconds);
   timer.Restart();
-  std::set<point3D_t> local_points;
-  for (const Point2D& p : reconstruction_.GetImage(image_id).points2D) {
-    if (p.HasPoint3D()) local_points.insert(p.point3D_id);
-  }
-  mapper_.FilterPoints(options_.mapper, local_points);
+  const auto image_points = [this, image_id] {
+    std::set<point3D_t> points;
+    for (const Point2D& p : reconstruction_.GetImage(image_id).points2D) {
+      if (p.HasPoint3D()) points.insert(p.point3D_id);
+    }
+    return points;
+  };
+  // The refined points may now reach keypoints they missed, and tracks split by an earlier
+  // pose may join.
+  mapper_.CompleteAndMergeTracks(options_.mapper, image_points());
+  state_.times.triangulation += timer.ElapsedSeconds();
+  timer.Restart();
+  mapper_.FilterPoints(options_.mapper, image_points());
   state_.times.filtering += timer.ElapsedSeconds();
   // The new image may reveal that a neighbour registered earlier through wrong matches.
   std::set<image_t> neighbourhood{image_id};
@@ -616,21 +665,38 @@ void StreamingReconstructor::RunCollectAdjustment(bool wait) {
     state_.times.global_ba_background += job->summary->seconds;
     spdlog::debug("waited {:.2f} s for the background global adjustment", timer.ElapsedSeconds());
   }
-  if (!job->summary->usable || job->structure != state_.structure_changes) {
-    spdlog::debug(
-        "background global adjustment dropped: {}",
-        !job->summary->usable ? job->summary->message : "models merged or lost images meanwhile");
+  // A model started meanwhile whose calibration group the adjustment changed holds poses and
+  // points for the old intrinsics: taking the new ones in would break it.
+  std::set<model_t> adjusted_models;
+  for (const auto& [id, pose] : job->values.poses) adjusted_models.insert(mapper_.ModelOf(id));
+  bool shared_camera = false;
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    shared_camera |= image.registered && !job->values.poses.count(id) &&
+                     job->values.intrinsics.count(image.camera_id) &&
+                     !adjusted_models.count(mapper_.ModelOf(id));
+  }
+  if (!job->summary->usable || job->structure != state_.structure_changes || shared_camera) {
+    spdlog::debug("background global adjustment dropped: {}",
+                  !job->summary->usable ? job->summary->message
+                  : shared_camera       ? "a model started meanwhile shares a camera it changed"
+                                        : "models merged or lost images meanwhile");
     state_.images_at_last_global_ba = job->previous_images;  // Due again.
     return;
   }
   timer.Restart();
-  TakeInAdjustment(
+  const std::set<image_t> moved = TakeInAdjustment(
       job->values, [this](image_t id) { return mapper_.ModelOf(id); }, graph_, &reconstruction_);
+  BundleAdjustmentOptions settle = options_.bundle_adjustment;
+  settle.max_num_iterations = options_.local_ba_max_iterations;
+  const BundleAdjustmentSummary settled =
+      SettleTakenIn(job->values, moved, settle, &reconstruction_);
   state_.times.global_ba += timer.ElapsedSeconds();
   ++state_.times.background_adjustments_applied;
-  spdlog::debug("background global adjustment taken in: {} images, {:.3f} -> {:.3f} px, {:.2f} s",
-                job->values.poses.size(), job->summary->initial_rms_px, job->summary->final_rms_px,
-                job->summary->seconds);
+  spdlog::debug(
+      "background global adjustment taken in: {} images, {:.3f} -> {:.3f} px, {:.2f} s; {} "
+      "images registered meanwhile settled, {:.3f} -> {:.3f} px",
+      job->values.poses.size(), job->summary->initial_rms_px, job->summary->final_rms_px,
+      job->summary->seconds, moved.size(), settled.initial_rms_px, settled.final_rms_px);
   Then({Task(PipelineAction::kRetriangulate)});
 }
 
@@ -644,6 +710,7 @@ void StreamingReconstructor::RunRetriangulate() {
   for (const auto& [id, image] : reconstruction_.Images()) {
     if (image.registered) mapper_.TriangulateImage(id, options_.mapper);
   }
+  mapper_.CompleteAndMergeTracks(options_.mapper);
   state_.times.triangulation += timer.ElapsedSeconds();
   if (dropped > 0) Then({Task(PipelineAction::kRetry)});
 }

@@ -235,9 +235,15 @@ AdjustedValues ValuesOfAdjustment(const Reconstruction& adjusted,
 // to their best-connected adjusted neighbour of the same model (`model_of`, `neighbours`),
 // and points added meanwhile move with their first corrected observer. Cameras that were not
 // in the adjustment (first registered meanwhile) keep their live intrinsics.
-void TakeInAdjustment(const AdjustedValues& adjusted,
-                      const std::function<model_t(image_t)>& model_of,
-                      const CorrespondenceGraph& graph, Reconstruction* live);
+// Returns the images registered meanwhile that it moved.
+std::set<image_t> TakeInAdjustment(const AdjustedValues& adjusted,
+                                   const std::function<model_t(image_t)>& model_of,
+                                   const CorrespondenceGraph& graph, Reconstruction* live);
+// After TakeInAdjustment: adjusts the images it moved and the points made meanwhile (whose
+// observers were all adjusted or moved) with the adjusted poses, points and intrinsics held.
+BundleAdjustmentSummary SettleTakenIn(const AdjustedValues& adjusted,
+                                      const std::set<image_t>& moved,
+                                      const BundleAdjustmentOptions& options, Reconstruction* live);
 
 class StreamingReconstructor {
  public:

@@ -751,6 +751,74 @@ TEST(StreamingReconstructorTest, BackgroundAdjustmentKeepsIntrinsicsOfLaterCamer
                    1.01 * truth.GetCamera(first_camera).params[0]);
 }
 
+// A background adjustment that changed its model's scale (as closing a ring does): images
+// registered meanwhile, moved rigidly with their neighbour, and the points they made no longer
+// fit the adjusted ones; settling them against the adjusted values restores the fit. Before the
+// settling step a take-in could leave the live model several pixels off (points then filtered
+// and tracks cut), and a model started meanwhile with the same camera was broken by the new
+// intrinsics.
+TEST(StreamingReconstructorTest, TakenInAdjustmentIsSettled) {
+  synthetic::SyntheticOptions options = BuildingWalk(1);
+  options.phones.frames_per_phone = 8;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const Reconstruction& truth = dataset.truth;
+  std::vector<image_t> ids;
+  for (const auto& [id, image] : truth.Images()) ids.push_back(id);
+  ASSERT_EQ(ids.size(), 8u);
+  const std::set<image_t> adjusted_ids(ids.begin(), ids.begin() + 5);  // Registered meanwhile: 3.
+
+  // The adjusted copy: the first five images and every point, scaled by 5 % about the origin
+  // (a similarity fits every observation as well as before).
+  Reconstruction copy = truth;
+  copy.Transform(Sim3d(1.05, Eigen::Quaterniond::Identity(), Eigen::Vector3d::Zero()));
+  BundleAdjustmentConfig config;
+  for (const image_t id : adjusted_ids) config.AddImage(id);
+  AdjustedValues values = ValuesOfAdjustment(copy, config);
+  // Points only the later images see were made meanwhile: the copy did not have them.
+  for (const auto& [id, point] : truth.Points3D()) {
+    bool early = false;
+    for (const TrackElement& e : point.track) early |= adjusted_ids.count(e.image_id) > 0;
+    if (!early) values.points.erase(id);
+  }
+
+  CorrespondenceGraph graph;
+  for (const auto& [id, image] : truth.Images()) graph.AddImage(id, image.points2D.size());
+  for (size_t i = 0; i + 1 < ids.size(); ++i) {  // Consecutive frames: their shared points.
+    std::vector<FeatureMatch> matches;
+    for (const auto& [id, point] : truth.Points3D()) {
+      point2D_t a = kInvalidPoint2DIdx, b = kInvalidPoint2DIdx;
+      for (const TrackElement& e : point.track) {
+        if (e.image_id == ids[i]) a = e.point2D_idx;
+        if (e.image_id == ids[i + 1]) b = e.point2D_idx;
+      }
+      if (a != kInvalidPoint2DIdx && b != kInvalidPoint2DIdx) matches.push_back({a, b});
+    }
+    graph.AddPair(ids[i], ids[i + 1], matches);
+  }
+  Reconstruction live = truth;
+  const std::set<image_t> moved = TakeInAdjustment(
+      values, [](image_t) { return model_t{1}; }, graph, &live);
+  EXPECT_EQ(moved, std::set<image_t>(ids.begin() + 5, ids.end()));
+  const double rigid_px = live.Statistics().mean_reprojection_error;
+  BundleAdjustmentOptions ba;
+  ba.max_num_iterations = 50;
+  SettleTakenIn(values, moved, ba, &live);
+  live.UpdatePointErrors();
+  const double settled_px = live.Statistics().mean_reprojection_error;
+  std::printf("take-in: rigid %.3f px, settled %.3f px\n", rigid_px, settled_px);
+  EXPECT_GT(rigid_px, 1.0) << "the scale change must show after a rigid correction";
+  EXPECT_LT(settled_px, 0.05);
+  // The adjusted images and points kept their values; the later images took the new scale.
+  for (const image_t id : adjusted_ids) {
+    EXPECT_LT((live.GetImage(id).ProjectionCenter() - copy.GetImage(id).ProjectionCenter()).norm(),
+              1e-9);
+  }
+  for (const image_t id : moved) {
+    EXPECT_LT((live.GetImage(id).ProjectionCenter() - copy.GetImage(id).ProjectionCenter()).norm(),
+              1e-3 * dataset.scene.size);
+  }
+}
+
 // P3P in RANSAC with an explicit seed: 40 % outliers, the pose is found, and the same seed
 // gives the same inliers and pose whatever OpenCV's global generator did in between.
 TEST(AbsolutePoseTest, SeededRansacIsRepeatableAndFindsThePose) {
