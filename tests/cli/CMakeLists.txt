@@ -45,6 +45,14 @@ add_test(NAME cli.reconstruct_relative_folder
           -P ${CMAKE_CURRENT_SOURCE_DIR}/reconstruct_relative_folder.cmake)
 set_tests_properties(cli.reconstruct_relative_folder PROPERTIES LABELS cli TIMEOUT 300)
 
+# A full ring around an object: every pose right, the worst bounded.
+add_test(NAME cli.ring_closes
+  COMMAND ${CMAKE_COMMAND}
+          -DPIAZZA=$<TARGET_FILE:piazza>
+          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/ring_closes
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/ring_closes.cmake)
+set_tests_properties(cli.ring_closes PROPERTIES LABELS cli TIMEOUT 300)
+
 # The built-in default without a display: `piazza` with no arguments makes the demo scene in
 # the data folder and streams its three phones through a loopback hub into one model.
 add_test(NAME cli.default_demo
