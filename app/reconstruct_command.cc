@@ -19,7 +19,7 @@ struct ReconstructArgs {
   std::string calibration = "per-device";
   double focal_px = 0.0;
   int max_image_size = 1600;
-  int max_features = 3000;
+  int max_features = 0;  // 0: FeatureOptions' budgets (video frames / photos).
   bool guard_repeated_structure = false;
   std::string features = "sift";
   bool force = false;
@@ -100,9 +100,10 @@ void RegisterReconstructCommand(CLI::App& app) {
   command->add_flag("--guard-repeated-structure", args->guard_repeated_structure,
                     "Check every pose against its neighbours' matches and its neighbour in time "
                     "(repeated walls, windows, tiles); may refuse more frames");
-  command->add_option("--max-features", args->max_features, "Features per image")
-      ->check(CLI::Range(50, 100000))
-      ->capture_default_str();
+  command
+      ->add_option("--max-features", args->max_features,
+                   "Features per image (default 3000, or 8192 for images of 4 MP or more)")
+      ->check(CLI::Range(50, 100000));
   command
       ->add_option("--features", args->features,
                    "sift (accurate) or orb (extraction about ten times faster; less accurate, weak "

@@ -95,8 +95,14 @@ std::optional<FeatureType> FeatureTypeFromName(const std::string& name) {
 std::string FeatureTypeName(FeatureType type) { return type == FeatureType::kOrb ? "orb" : "sift"; }
 
 bool FeatureOptions::Check() const {
-  return max_image_size >= 16 && max_num_features >= 1 && contrast_threshold > 0 &&
+  return max_image_size >= 16 && max_num_features >= 1 && max_num_features_photo >= 1 &&
+         photo_min_pixels >= 1 && contrast_threshold > 0 &&
          orb_fast_threshold >= 1 && orb_fast_threshold <= 255 && orb_grid_cells >= 1;
+}
+
+int FeatureOptions::FeatureBudget(int width, int height) const {
+  return static_cast<int64_t>(width) * height >= photo_min_pixels ? max_num_features_photo
+                                                                   : max_num_features;
 }
 
 FeatureSet ExtractFeatures(const cv::Mat& image, const FeatureOptions& options) {
@@ -108,8 +114,9 @@ FeatureSet ExtractSiftFeatures(const cv::Mat& image, const FeatureOptions& optio
   const DetectionImage prepared = PrepareDetection(image, options);
   const cv::Mat& detect_image = prepared.detect;
 
+  const int budget = options.FeatureBudget(image.cols, image.rows);
   const cv::Ptr<cv::SIFT> sift =
-      cv::SIFT::create(options.max_num_features, /*nOctaveLayers=*/3, options.contrast_threshold);
+      cv::SIFT::create(budget, /*nOctaveLayers=*/3, options.contrast_threshold);
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat raw_descriptors;
   sift->detectAndCompute(detect_image, cv::noArray(), keypoints, raw_descriptors);
@@ -120,8 +127,8 @@ FeatureSet ExtractSiftFeatures(const cv::Mat& image, const FeatureOptions& optio
   std::iota(order.begin(), order.end(), size_t{0});
   std::sort(order.begin(), order.end(),
             [&](size_t a, size_t b) { return StrongerKeypoint(keypoints[a], keypoints[b]); });
-  if (order.size() > static_cast<size_t>(options.max_num_features)) {
-    order.resize(options.max_num_features);
+  if (order.size() > static_cast<size_t>(budget)) {
+    order.resize(budget);
   }
 
   FeatureSet features = prepared.EmptySet(order.size());
@@ -154,7 +161,8 @@ FeatureSet ExtractOrbFeatures(const cv::Mat& image, const FeatureOptions& option
 
   // Twice the wanted corners, then spread over the grid: each round takes the strongest
   // remaining corner of every cell, until enough are kept.
-  const cv::Ptr<cv::ORB> orb = cv::ORB::create(2 * options.max_num_features, /*scaleFactor=*/1.2f,
+  const int budget = options.FeatureBudget(image.cols, image.rows);
+  const cv::Ptr<cv::ORB> orb = cv::ORB::create(2 * budget, /*scaleFactor=*/1.2f,
                                                /*nlevels=*/8, /*edgeThreshold=*/31,
                                                /*firstLevel=*/0, /*WTA_K=*/2, cv::ORB::HARRIS_SCORE,
                                                /*patchSize=*/31, options.orb_fast_threshold);
@@ -177,7 +185,7 @@ FeatureSet ExtractOrbFeatures(const cv::Mat& image, const FeatureOptions& option
     std::sort(members.begin(), members.end(),
               [&](size_t a, size_t b) { return StrongerKeypoint(keypoints[a], keypoints[b]); });
   }
-  const size_t wanted = std::min(keypoints.size(), static_cast<size_t>(options.max_num_features));
+  const size_t wanted = std::min(keypoints.size(), static_cast<size_t>(budget));
   std::vector<size_t> kept;
   kept.reserve(wanted);
   for (size_t round = 0; kept.size() < wanted; ++round) {

@@ -31,8 +31,15 @@ struct FeatureOptions {
   FeatureType type = FeatureType::kSift;
   // Longer image side, pixels; larger images are downscaled first (INTER_AREA).
   int max_image_size = 1600;
-  // Keypoints kept, the strongest by detector response.
+  // Keypoints kept, the strongest by detector response: `max_num_features` for video frames
+  // and small photos, `max_num_features_photo` for images of `photo_min_pixels` or more
+  // (6-12 MP photos lose views with the video budget: e.g. south_building 14 of 20 at 3000,
+  // 20 of 20 at 8192, COLMAP's default).
   int max_num_features = 3000;
+  int max_num_features_photo = 8192;
+  int photo_min_pixels = 4000000;
+  // The budget for an image of width x height (original size).
+  int FeatureBudget(int width, int height) const;
   // cv::SIFT contrastThreshold, dimensionless (lower = more, weaker features).
   double contrast_threshold = 0.02;
   // RootSIFT: L1-normalise, then element-wise square root (unit L2 norm follows).

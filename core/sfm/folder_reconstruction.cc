@@ -100,7 +100,10 @@ FolderReconstructionSummary ReconstructFolders(
   options.camera_model = args.camera_model;
   options.calibration = args.calibration;
   options.features.max_image_size = args.max_image_size;
-  options.features.max_num_features = args.max_features;
+  if (args.max_features > 0) {
+    options.features.max_num_features = args.max_features;
+    options.features.max_num_features_photo = args.max_features;
+  }
   options.features.type = args.features;
   options.mapper.guard_repeated_structure = args.guard_repeated_structure;
   StreamingReconstructor reconstructor(options);

@@ -27,7 +27,7 @@ struct FolderReconstructionOptions {
   CalibrationPolicy calibration = CalibrationPolicy::kPerDeviceSession;
   double focal_px = 0.0;  // A focal length prior for every frame (0: none).
   int max_image_size = 1600;
-  int max_features = 3000;
+  int max_features = 0;  // 0: FeatureOptions' budgets; else this budget for every image.
   bool guard_repeated_structure = false;  // MapperOptions::guard_repeated_structure.
   FeatureType features = FeatureType::kSift;
   bool force = false;  // Overwrite OUTPUT/sparse.

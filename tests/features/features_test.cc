@@ -226,6 +226,29 @@ TEST(FeatureExtractionTest, DownscaledImageGivesKeypointsInOriginalPixels) {
   EXPECT_NEAR(mean_scale_ratio, 2.0, 0.2);
 }
 
+// Video frames and small photos get the video budget, 6-12 MP photos the photo budget; the
+// budget follows the original size, not the downscaled detection image.
+TEST(FeatureExtractionTest, LargePhotosGetThePhotoBudget) {
+  const FeatureOptions options;
+  EXPECT_EQ(options.FeatureBudget(1920, 1080), options.max_num_features);  // 1080p video.
+  EXPECT_EQ(options.FeatureBudget(1600, 1200), options.max_num_features);
+  EXPECT_EQ(options.FeatureBudget(3072, 2304), options.max_num_features_photo);  // 7 MP.
+  EXPECT_EQ(options.FeatureBudget(4032, 3024), options.max_num_features_photo);  // 12 MP.
+  EXPECT_GT(options.max_num_features_photo, options.max_num_features);
+  // A textured 12 MP image keeps more than the video budget.
+  const cv::Mat small = GetView(ViewId::kFrame10).image;
+  cv::Mat large;
+  cv::resize(small, large, cv::Size(4000, 3000), 0, 0, cv::INTER_CUBIC);
+  cv::Mat noise(large.size(), large.type());
+  cv::randn(noise, cv::Scalar::all(0), cv::Scalar::all(12));
+  large += noise;  // Texture at every scale, so the detector has more than enough.
+  FeatureOptions budget;
+  budget.max_num_features = 500;
+  budget.max_num_features_photo = 1500;
+  EXPECT_EQ(ExtractSiftFeatures(large, budget).size(), 1500u);
+  EXPECT_EQ(ExtractSiftFeatures(small, budget).size(), 500u);
+}
+
 TEST(FeatureExtractionTest, RejectsEmptyImagesAndInvalidOptions) {
   EXPECT_THROW(ExtractSiftFeatures(cv::Mat(), {}), CheckError);
   EXPECT_THROW(ExtractSiftFeatures(cv::Mat(10, 10, CV_32F, cv::Scalar(0)), {}), CheckError);
