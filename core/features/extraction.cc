@@ -96,13 +96,13 @@ std::string FeatureTypeName(FeatureType type) { return type == FeatureType::kOrb
 
 bool FeatureOptions::Check() const {
   return max_image_size >= 16 && max_num_features >= 1 && max_num_features_photo >= 1 &&
-         photo_min_pixels >= 1 && contrast_threshold > 0 &&
-         orb_fast_threshold >= 1 && orb_fast_threshold <= 255 && orb_grid_cells >= 1;
+         photo_min_pixels >= 1 && contrast_threshold > 0 && orb_fast_threshold >= 1 &&
+         orb_fast_threshold <= 255 && orb_grid_cells >= 1;
 }
 
 int FeatureOptions::FeatureBudget(int width, int height) const {
   return static_cast<int64_t>(width) * height >= photo_min_pixels ? max_num_features_photo
-                                                                   : max_num_features;
+                                                                  : max_num_features;
 }
 
 FeatureSet ExtractFeatures(const cv::Mat& image, const FeatureOptions& options) {
