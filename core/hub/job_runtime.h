@@ -24,8 +24,17 @@
 
 namespace piazza::hub {
 
+// The hub's engine options: phones send video frames, whatever their resolution (a 4K frame
+// is 8 MP), so every frame gets the video feature budget; the photo budget is for folders of
+// photos (`piazza reconstruct`).
+inline StreamingOptions HubStreamingOptions() {
+  StreamingOptions options;
+  options.features.max_num_features_photo = options.features.max_num_features;
+  return options;
+}
+
 struct RuntimeOptions {
-  StreamingOptions streaming;
+  StreamingOptions streaming = HubStreamingOptions();
   int checkpoint_every_frames = 10;  // Also on idle and on stop.
   // When no frame arrived for this long, the final adjustment (Finish) runs on the model.
   double finish_after_idle_s = 2.0;

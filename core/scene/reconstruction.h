@@ -6,6 +6,7 @@
 //
 // Not thread-safe; the mapper owns one and publishes immutable snapshots to readers.
 
+#include <algorithm>
 #include <map>
 #include <string>
 #include <vector>
@@ -48,6 +49,8 @@ class Reconstruction {
   image_t NextImageId() const;
   device_t NextDeviceId() const;
   point3D_t NextPoint3DId() const { return next_point3D_id_; }
+  // New points get ids from `next` on at least (ids held elsewhere are never reused).
+  void ReservePoint3DIds(point3D_t next) { next_point3D_id_ = std::max(next_point3D_id_, next); }
 
   bool ExistsCamera(camera_t id) const { return cameras_.count(id) > 0; }
   bool ExistsImage(image_t id) const { return images_.count(id) > 0; }

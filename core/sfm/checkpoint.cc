@@ -512,6 +512,11 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     job->previous_images = state.background->previous_images;
     job->summary = state.background->summary;
     job->values = std::move(state.background->values);
+    // The checkpoint does not keep the next point id: points deleted before it was saved
+    // may have had ids above every live one, and the values still name them.
+    if (!job->values.points.empty()) {
+      r.reconstruction_.ReservePoint3DIds(job->values.points.rbegin()->first + 1);
+    }
     r.background_ = std::move(job);
   }
   r.state_ = std::move(state.pipeline);

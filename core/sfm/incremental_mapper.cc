@@ -969,6 +969,8 @@ size_t IncrementalMapper::TriangulateImage(image_t image_id, const MapperOptions
       }
       if (worst_error <= options.tri_max_error_px) break;
       xyz.reset();
+      // The others are linked only through this image's keypoint: without it, none.
+      if (worst == 0) break;
       track.erase(track.begin() + static_cast<std::ptrdiff_t>(worst));
       poses.erase(poses.begin() + static_cast<std::ptrdiff_t>(worst));
       uvs.erase(uvs.begin() + static_cast<std::ptrdiff_t>(worst));
@@ -1145,8 +1147,9 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
   for (const auto& [id, model] : model_of_) {
     ++registered_per_camera[reconstruction_->GetImage(id).camera_id];
   }
-  for (const auto& [camera_id, count] : local_per_camera) {
-    if (count < registered_per_camera[camera_id]) config.SetConstantIntrinsics(camera_id);
+  // Cameras of the outside observers too (none of their images may be local).
+  for (const auto& [camera_id, count] : registered_per_camera) {
+    if (local_per_camera[camera_id] < count) config.SetConstantIntrinsics(camera_id);
   }
   // Variable points: those of the new image (their other observations come in with
   // constant poses when outside the local set).

@@ -165,6 +165,16 @@ BundleAdjustmentSummary SettleTakenIn(const AdjustedValues& adjusted,
   BundleAdjustmentConfig config;
   for (const image_t id : moved) config.AddImage(id);
   for (const auto& [camera_id, camera] : live->Cameras()) config.SetConstantIntrinsics(camera_id);
+  // A moved image that sees few adjusted points would be held by points made meanwhile
+  // alone (its scale free): it keeps its corrected pose.
+  constexpr size_t kMinHeldPoints = 20;
+  for (const image_t id : moved) {
+    size_t held = 0;
+    for (const Point2D& p : live->GetImage(id).points2D) {
+      held += p.HasPoint3D() && adjusted.points.count(p.point3D_id) > 0;
+    }
+    if (held < kMinHeldPoints) config.SetConstantPose(id);
+  }
   size_t variable = 0;
   for (const auto& [id, point] : live->Points3D()) {
     bool anchored = true;  // Every observer adjusted or moved: the others were left alone.
@@ -183,7 +193,18 @@ BundleAdjustmentSummary SettleTakenIn(const AdjustedValues& adjusted,
     }
   }
   if (moved.empty() && variable == 0) return {};
-  return RunBundleAdjustment(options, config, live);
+  // Kept to undo an unusable solve (the rigid correction stays).
+  std::map<image_t, Rigid3d> poses;
+  for (const image_t id : moved) poses[id] = live->GetImage(id).cam_from_world;
+  std::map<point3D_t, Eigen::Vector3d> points;
+  for (const point3D_t id : config.variable_points()) points[id] = live->GetPoint3D(id).xyz;
+  const BundleAdjustmentSummary summary = RunBundleAdjustment(options, config, live);
+  if (!summary.usable) {
+    for (const auto& [id, pose] : poses) live->GetImage(id).cam_from_world = pose;
+    for (const auto& [id, xyz] : points) live->GetPoint3D(id).xyz = xyz;
+    live->UpdatePointErrors();
+  }
+  return summary;
 }
 
 StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
@@ -671,9 +692,13 @@ void StreamingReconstructor::RunCollectAdjustment(bool wait) {
   for (const auto& [id, pose] : job->values.poses) adjusted_models.insert(mapper_.ModelOf(id));
   bool shared_camera = false;
   for (const auto& [id, image] : reconstruction_.Images()) {
-    shared_camera |= image.registered && !job->values.poses.count(id) &&
-                     job->values.intrinsics.count(image.camera_id) &&
-                     !adjusted_models.count(mapper_.ModelOf(id));
+    if (!image.registered || job->values.poses.count(id) ||
+        adjusted_models.count(mapper_.ModelOf(id))) {
+      continue;
+    }
+    const auto adjusted = job->values.intrinsics.find(image.camera_id);
+    shared_camera |= adjusted != job->values.intrinsics.end() &&
+                     adjusted->second != reconstruction_.GetCamera(image.camera_id).params;
   }
   if (!job->summary->usable || job->structure != state_.structure_changes || shared_camera) {
     spdlog::debug("background global adjustment dropped: {}",
