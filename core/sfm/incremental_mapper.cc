@@ -1137,20 +1137,6 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
     config.AddImage(ranked[i].second);
     local.insert(ranked[i].second);
   }
-  // A calibration group with registered images outside the local set keeps its intrinsics
-  // here (as COLMAP does): a few neighbouring views would bend focal length and distortion
-  // to their own structure, trading them against their poses; the global adjustment refines
-  // them from every view.
-  std::map<camera_t, size_t> local_per_camera;
-  for (const image_t id : local) ++local_per_camera[reconstruction_->GetImage(id).camera_id];
-  std::map<camera_t, size_t> registered_per_camera;
-  for (const auto& [id, model] : model_of_) {
-    ++registered_per_camera[reconstruction_->GetImage(id).camera_id];
-  }
-  // Cameras of the outside observers too (none of their images may be local).
-  for (const auto& [camera_id, count] : registered_per_camera) {
-    if (local_per_camera[camera_id] < count) config.SetConstantIntrinsics(camera_id);
-  }
   // Variable points: those of the new image (their other observations come in with
   // constant poses when outside the local set).
   for (const Point2D& point2D : image.points2D) {
