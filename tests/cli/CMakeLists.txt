@@ -27,6 +27,17 @@ piazza_cli_test(synth_bad_devices FAIL ARGS synth --output x --devices 0 REGEX "
 piazza_cli_test(info_missing_model FAIL ARGS info /nonexistent/model REGEX "no COLMAP model")
 piazza_cli_test(convert_bad_format FAIL ARGS convert --input a --output b --format ply REGEX "ply")
 
+# A test that runs `script`.cmake with PIAZZA and a work folder of its own.
+function(piazza_cli_script_test name script)
+  cmake_parse_arguments(ARG "" "TIMEOUT" "LABELS" ${ARGN})
+  add_test(NAME cli.${name}
+    COMMAND ${CMAKE_COMMAND}
+            -DPIAZZA=$<TARGET_FILE:piazza>
+            -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/${name}
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/${script}.cmake)
+  set_tests_properties(cli.${name} PROPERTIES LABELS "${ARG_LABELS}" TIMEOUT ${ARG_TIMEOUT})
+endfunction()
+
 # End to end: synthesise a small scene, then check that `colmap model_analyzer` reads the
 # true model we wrote and reports the same figures as `piazza info`, in binary and text.
 add_test(NAME cli.synth_colmap_roundtrip
@@ -46,12 +57,7 @@ add_test(NAME cli.reconstruct_relative_folder
 set_tests_properties(cli.reconstruct_relative_folder PROPERTIES LABELS cli TIMEOUT 300)
 
 # A full ring around an object: every pose right, the worst bounded.
-add_test(NAME cli.ring_closes
-  COMMAND ${CMAKE_COMMAND}
-          -DPIAZZA=$<TARGET_FILE:piazza>
-          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/ring_closes
-          -P ${CMAKE_CURRENT_SOURCE_DIR}/ring_closes.cmake)
-set_tests_properties(cli.ring_closes PROPERTIES LABELS cli TIMEOUT 300)
+piazza_cli_script_test(ring_closes ring_closes LABELS cli TIMEOUT 300)
 
 # The built-in default without a display: `piazza` with no arguments makes the demo scene in
 # the data folder and streams its three phones through a loopback hub into one model.
@@ -62,12 +68,7 @@ set_tests_properties(cli.default_demo PROPERTIES LABELS cli TIMEOUT 600
                      PASS_REGULAR_EXPRESSION "registered images: (5[0-9]|60), from 3 devices")
 
 # align, compare and clean with relative paths, and their refusals of bad input.
-add_test(NAME cli.compare_tools
-  COMMAND ${CMAKE_COMMAND}
-          -DPIAZZA=$<TARGET_FILE:piazza>
-          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/compare_tools
-          -P ${CMAKE_CURRENT_SOURCE_DIR}/compare_tools.cmake)
-set_tests_properties(cli.compare_tools PROPERTIES LABELS cli TIMEOUT 300)
+piazza_cli_script_test(compare_tools compare_tools LABELS cli TIMEOUT 300)
 
 # piazza dense and reconstruct --dense on a small synthetic capture.
 add_test(NAME cli.dense_command
