@@ -1,5 +1,7 @@
 #include "net/api.h"
 
+#include <cmath>
+
 #include "core/capture/frame_selector.h"
 #include "core/scene/ply_io.h"
 #include "core/util/file.h"
@@ -113,9 +115,11 @@ bool ApiRouter::IsSlow(const HttpRequest& request) {
   };
   if (request.method == "POST") {
     return path == "/api/v1/login" || path == "/api/v1/users" || ends_with("/invitations") ||
-           ends_with("/dense");  // Waits for the job thread to copy the model.
+           ends_with("/dense") ||  // Waits for the job thread to copy the model.
+           ends_with("/survey") || ends_with("/inspection");  // Read whole clouds.
   }
-  return request.method == "GET" && (ends_with("/export") || ends_with("/dense"));
+  return request.method == "GET" && (ends_with("/export") || ends_with("/dense") ||
+                                     ends_with("/inspection") || ends_with("/inspection/map"));
 }
 
 HttpResponse ApiRouter::Handle(const HttpRequest& request) {
@@ -426,6 +430,78 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     return Error(405,
                  "use POST (start), DELETE (cancel) or GET (the cloud) on /dense, GET on "
                  "/dense/status");
+  }
+  if (sub == "survey" && segments.size() == 5) {
+    auto info_json = [](const hub::SurveyInfo& info) {
+      return json{{"present", info.present},
+                  {"name", info.name},
+                  {"points", info.points},
+                  {"fields", info.fields},
+                  {"uploaded", info.uploaded}};
+    };
+    if (method == "POST") {  // The file itself is the body; ?name= gives its format.
+      const std::string name = target.query.count("name") ? target.query.at("name") : "";
+      return Json(201, info_json(hub_.UploadSurvey(user, job_id, name, request.body)));
+    }
+    if (method == "GET") return Json(200, info_json(hub_.InspectionStatusOf(user, job_id).survey));
+    return Error(405, "use POST (upload, ?name=FILE.las|.ply|.xyz) or GET on /survey");
+  }
+  if (sub == "inspection") {
+    auto status_json = [](const hub::InspectionStatus& status) {
+      json answer = {{"running", status.running},
+                     {"has_result", status.has_result},
+                     {"survey", status.survey.present ? json(status.survey.name) : json(nullptr)}};
+      if (status.running) {
+        answer["stage"] = status.stage;
+        answer["done"] = status.done;
+        answer["total"] = status.total;
+      }
+      if (!status.error.empty()) answer["error"] = status.error;
+      if (status.has_result) answer["result"] = status.result;
+      return answer;
+    };
+    if (segments.size() == 5 && method == "POST") {
+      const json body = request.body.empty() ? json::object() : ParseJsonObject(request.body);
+      return Json(202, status_json(hub_.StartInspection(user, job_id,
+                                                        hub::InspectionRequestFromJson(body))));
+    }
+    if (segments.size() == 5 && method == "DELETE") {
+      hub_.CancelInspection(user, job_id);
+      return Json(202, status_json(hub_.InspectionStatusOf(user, job_id)));
+    }
+    if (segments.size() == 6 && segments[5] == "status" && method == "GET") {
+      return Json(200, status_json(hub_.InspectionStatusOf(user, job_id)));
+    }
+    if (segments.size() == 5 && method == "GET") {  // The deviation map as PLY, survey frame.
+      HttpResponse response;
+      response.content_type = "application/octet-stream";
+      response.body = ReadFileToString(hub_.DeviationFile(user, job_id));
+      response.headers.emplace_back(
+          "Content-Disposition",
+          "attachment; filename=\"" + DownloadName(job.name) + "-deviation.ply\"");
+      return response;
+    }
+    if (segments.size() == 6 && segments[5] == "map" && method == "GET") {
+      // For the viewer: in the model's frame, values as float (NaN as null).
+      const hub::DeviationMap map = hub_.DeviationMapOf(user, job_id);
+      json points = json::array(), distance = json::array(), uncertainty = json::array();
+      auto finite = [](double v) {
+        return std::isfinite(v) ? json(static_cast<float>(v)) : json();
+      };
+      for (size_t i = 0; i < map.points.size(); ++i) {
+        for (int k = 0; k < 3; ++k) points.push_back(static_cast<float>(map.points[i][k]));
+        distance.push_back(finite(map.distance[i]));
+        uncertainty.push_back(finite(map.uncertainty[i]));
+      }
+      return Json(200, {{"points", points},
+                        {"distance", distance},
+                        {"uncertainty", uncertainty},
+                        {"significant", map.significant},
+                        {"result", map.result}});
+    }
+    return Error(405,
+                 "use POST (start), DELETE (cancel) or GET (the PLY) on /inspection, GET on "
+                 "/inspection/status and /inspection/map");
   }
   if (sub == "links") {
     if (segments.size() == 5 && method == "POST") {

@@ -40,8 +40,8 @@ piazza_add_gtest(capture_test
   LIBS piazza_capture opencv_imgproc
   LABELS unit)
 piazza_add_gtest(hub_test
-  SOURCES hub/hub_store_test.cc hub/hub_api_test.cc hub/model_wire_test.cc
-  LIBS piazza_net piazza_hub piazza_synthetic opencv_imgcodecs opencv_imgproc
+  SOURCES hub/hub_store_test.cc hub/hub_api_test.cc hub/model_wire_test.cc hub/inspection_test.cc
+  LIBS piazza_net piazza_hub piazza_compare piazza_synthetic opencv_imgcodecs opencv_imgproc
   LABELS hub)
 piazza_add_gtest(hub_e2e_test
   SOURCES e2e/hub_e2e_test.cc

@@ -10,6 +10,7 @@ piazza_add_library(piazza_hub
     export.cc
     hub.cc
     image_header.cc
+    inspection_job.cc
     job_runtime.cc
     mailer.cc
     model_versions.cc
@@ -22,6 +23,7 @@ piazza_add_library(piazza_hub
     piazza_util
     nlohmann_json::nlohmann_json
   PRIVATE
+    piazza_compare
     PkgConfig::SQLITE3
     PkgConfig::SODIUM
     CURL::libcurl

@@ -24,6 +24,9 @@ inline constexpr const char* kModelUpdated = "model_updated";          // A new 
 inline constexpr const char* kDenseProgress = "dense_progress";  // Densification: stage, done.
 inline constexpr const char* kDenseFinished = "dense_finished";  // A new dense cloud.
 inline constexpr const char* kDenseFailed = "dense_failed";      // Densification stopped.
+inline constexpr const char* kInspectionProgress = "inspection_progress";  // Stage, done.
+inline constexpr const char* kInspectionFinished = "inspection_finished";  // A deviation map.
+inline constexpr const char* kInspectionFailed = "inspection_failed";      // Refused or stopped.
 }  // namespace event_type
 
 struct HubEvent {

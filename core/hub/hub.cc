@@ -6,7 +6,9 @@
 #include <chrono>
 #include <tuple>
 
+#include "core/hub/export.h"
 #include "core/hub/image_header.h"
+#include "core/scene/ply_io.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 
@@ -85,6 +87,12 @@ void Hub::Stop() {
     dense.swap(dense_);
   }
   dense.clear();  // Cancels runs going on (outside the lock: a live round may need a model).
+  std::map<row_t, std::unique_ptr<InspectionJob>> inspections;
+  {
+    std::lock_guard lock(inspections_mutex_);
+    inspections.swap(inspections_);
+  }
+  inspections.clear();
   std::lock_guard lock(runtimes_mutex_);
   for (auto& [id, runtime] : runtimes_) runtime->Stop();
 }
@@ -581,6 +589,81 @@ std::pair<std::filesystem::path, uint64_t> Hub::DenseCloud(const User& user, row
                                              (status.running ? " (densification is running)" : ""));
   }
   return {DenseFor(job_id).CloudPath(), status.version};
+}
+
+InspectionJob& Hub::InspectionFor(row_t job_id) {
+  std::lock_guard lock(inspections_mutex_);
+  std::unique_ptr<InspectionJob>& job = inspections_[job_id];
+  if (!job) job = std::make_unique<InspectionJob>(events_, job_id, JobDir(job_id));
+  return *job;
+}
+
+SurveyInfo Hub::UploadSurvey(const User& user, row_t job_id, const std::string& file_name,
+                             std::string_view bytes) {
+  RequireCapture(user);
+  OpenJob(user, job_id);
+  return InspectionFor(job_id).SetSurvey(file_name, bytes);
+}
+
+InspectionStatus Hub::StartInspection(const User& user, row_t job_id,
+                                      const InspectionRequest& request) {
+  RequireCapture(user);
+  OpenJob(user, job_id);
+  InspectionInput input;
+  std::shared_ptr<const ModelSnapshot> snapshot;
+  if (JobRuntime* runtime = Runtime(job_id)) snapshot = runtime->Snapshot();
+  if (request.source == "sparse") {
+    if (!snapshot || snapshot->points.empty()) {
+      throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) + " has no model yet");
+    }
+    input.cloud = SparseCloud(*snapshot);
+    input.version = snapshot->version;
+  } else {
+    const auto [path, version] = DenseCloud(user, job_id);
+    try {
+      input.cloud = ReadPly(path);
+    } catch (const IoError& error) {
+      throw HubError(ErrorKind::kUnprocessable,
+                     "the job's dense cloud cannot be read; compute it again (POST /dense)");
+    }
+    input.version = version;
+  }
+  // Normals are oriented towards the nearest camera of the model the cloud comes from
+  // (the current model's cameras: a dense cloud of an older version moved with it).
+  if (snapshot) {
+    for (const auto& view : snapshot->cameras) {
+      input.sensors.push_back(view.cam_from_world.Inverse().translation);
+    }
+  }
+  InspectionJob& inspection = InspectionFor(job_id);
+  inspection.Start(std::move(input), request);
+  return inspection.Status();
+}
+
+InspectionStatus Hub::InspectionStatusOf(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  return InspectionFor(job_id).Status();
+}
+
+void Hub::CancelInspection(const User& user, row_t job_id) {
+  RequireCapture(user);
+  OpenJob(user, job_id);
+  InspectionFor(job_id).Cancel();
+}
+
+std::filesystem::path Hub::DeviationFile(const User& user, row_t job_id) {
+  const InspectionStatus status = InspectionStatusOf(user, job_id);
+  if (!status.has_result) {
+    throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) +
+                                             " has no deviation map yet" +
+                                             (status.running ? " (an inspection is running)" : ""));
+  }
+  return InspectionFor(job_id).DeviationPath();
+}
+
+DeviationMap Hub::DeviationMapOf(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  return InspectionFor(job_id).MapInModelFrame();
 }
 
 }  // namespace piazza::hub

@@ -18,6 +18,7 @@
 #include "core/hub/errors.h"
 #include "core/hub/events.h"
 #include "core/hub/frame_upload.h"
+#include "core/hub/inspection_job.h"
 #include "core/hub/job_runtime.h"
 #include "core/hub/mailer.h"
 #include "core/hub/store.h"
@@ -155,9 +156,26 @@ class Hub {
   // The latest finished cloud (PLY) and its model version; kNotFound when there is none.
   std::pair<std::filesystem::path, uint64_t> DenseCloud(const User& user, row_t job_id);
 
+  // --- inspection against a reference survey (owner or contributor; see inspection_job.h)
+  // Stores the job's survey (LAS, PLY or text, named by `file_name`'s extension).
+  SurveyInfo UploadSurvey(const User& user, row_t job_id, const std::string& file_name,
+                          std::string_view bytes);
+  // Aligns the job's dense (or sparse) cloud to the survey and computes M3C2 distances in
+  // the background. kNotFound without a survey or without that cloud; kConflict while a
+  // run is going on.
+  InspectionStatus StartInspection(const User& user, row_t job_id,
+                                   const InspectionRequest& request);
+  InspectionStatus InspectionStatusOf(const User& user, row_t job_id);
+  void CancelInspection(const User& user, row_t job_id);
+  // The finished deviation map: its PLY (survey coordinates), or its points mapped into the
+  // model's frame with their values; kNotFound when there is none.
+  std::filesystem::path DeviationFile(const User& user, row_t job_id);
+  DeviationMap DeviationMapOf(const User& user, row_t job_id);
+
   std::filesystem::path JobDir(row_t job_id) const;
 
  private:
+  InspectionJob& InspectionFor(row_t job_id);
   DenseJob& DenseFor(row_t job_id);
   // The job's current model for densification; HubError as for StartDense.
   DenseInput DenseInputOf(row_t job_id);
@@ -183,6 +201,8 @@ class Hub {
   std::mutex dense_mutex_;
   std::map<row_t, std::unique_ptr<DenseJob>> dense_;
   std::atomic<bool> live_dense_{false};
+  std::mutex inspections_mutex_;
+  std::map<row_t, std::unique_ptr<InspectionJob>> inspections_;
 };
 
 // True for a client frame id the hub accepts: [A-Za-z0-9._-], 1 to 128 characters.
