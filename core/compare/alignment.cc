@@ -226,8 +226,15 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
       break;
     }
   }
+  // The point-to-point result, kept in case the refinement below ends worse.
+  const Sim3d point_fit = result.reference_from_cloud;
+  const bool point_converged = result.converged;
+  order.resize(subset.size());
+  match(point_fit);
+  const double point_rms = result.rms;
   if (options.point_to_plane_iterations > 0) result.converged = false;  // Decided below.
   Sim3d two_back = result.reference_from_cloud;
+  std::vector<double> residuals, magnitudes;
   // Normals of the reference points paired so far (the pairs change little from one
   // iteration to the next), keyed by point: memory grows with the pairs, not the reference.
   std::unordered_map<size_t, Eigen::Vector3d> reference_normals;
@@ -257,24 +264,52 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     const int dof = options.estimate_scale ? 7 : 6;
     Eigen::Matrix<double, kMaxDof, kMaxDof> lhs = Eigen::Matrix<double, kMaxDof, kMaxDof>::Zero();
     Eigen::Matrix<double, kMaxDof, 1> rhs = Eigen::Matrix<double, kMaxDof, 1>::Zero();
-    size_t with_normals = 0;
+    // Huber weights at twice the residuals' robust spread: pairs far off their tangent
+    // plane (a real change, a point beyond the reference's edge) cannot drag the fit.
+    residuals.assign(order.size(), std::numeric_limits<double>::quiet_NaN());
+    magnitudes.clear();
     for (size_t k = 0; k < order.size(); ++k) {
       const Eigen::Vector3d& n = reference_normals.at(static_cast<size_t>(nearest[order[k]]));
       if (n.isZero()) continue;
-      ++with_normals;
-      const Eigen::Vector3d p = moved[order[k]] - centre;
-      const Eigen::Vector3d q = reference.points()[nearest[order[k]]] - centre;
-      Eigen::Matrix<double, kMaxDof, 1> jacobian;
-      jacobian << p.cross(n), n, p.dot(n);
-      const double residual = (p - q).dot(n);
-      lhs += jacobian * jacobian.transpose();
-      rhs -= jacobian * residual;
+      residuals[k] = (moved[order[k]] - reference.points()[nearest[order[k]]]).dot(n);
+      magnitudes.push_back(std::abs(residuals[k]));
     }
     // Too few tangent planes to fix 6-7 parameters: stop, not converged.
-    if (with_normals < std::max<size_t>(100, order.size() / 10)) break;
+    if (magnitudes.size() < std::max<size_t>(100, order.size() / 10)) break;
+    std::nth_element(magnitudes.begin(), magnitudes.begin() + magnitudes.size() / 2,
+                     magnitudes.end());
+    const double huber = std::max(2.0 * 1.4826 * magnitudes[magnitudes.size() / 2],
+                                  1e-12 * std::max(extent, 1e-300));
+    for (size_t k = 0; k < order.size(); ++k) {
+      if (std::isnan(residuals[k])) continue;
+      const Eigen::Vector3d& n = reference_normals.at(static_cast<size_t>(nearest[order[k]]));
+      const Eigen::Vector3d p = moved[order[k]] - centre;
+      Eigen::Matrix<double, kMaxDof, 1> jacobian;
+      jacobian << p.cross(n), n, p.dot(n);
+      const double weight = std::abs(residuals[k]) <= huber ? 1.0 : huber / std::abs(residuals[k]);
+      lhs += weight * jacobian * jacobian.transpose();
+      rhs -= weight * jacobian * residuals[k];
+    }
+    // Tangent planes alone say little about the scale when the surface is a few planes
+    // (a facade over the ground: a scale about their common line moves neither): when the
+    // planes leave less than 2 % of the scale's information once rotation and translation
+    // are fitted, this step keeps the point-to-point scale.
+    int step_dof = dof;
+    if (dof == 7) {
+      const Eigen::Matrix<double, 6, 1> coupling = lhs.block<6, 1>(0, 6);
+      const double conditional =
+          lhs(6, 6) - coupling.dot(lhs.topLeftCorner<6, 6>().ldlt().solve(coupling));
+      if (!(conditional > 0.25 * lhs(6, 6))) step_dof = 6;
+      spdlog::debug("ICP point-to-plane: scale information left {:.4f}", conditional / lhs(6, 6));
+    }
     Eigen::Matrix<double, kMaxDof, 1> delta = Eigen::Matrix<double, kMaxDof, 1>::Zero();
-    delta.head(dof) = lhs.topLeftCorner(dof, dof).ldlt().solve(rhs.head(dof));
+    delta.head(step_dof) = lhs.topLeftCorner(step_dof, step_dof).ldlt().solve(rhs.head(step_dof));
     if (!delta.allFinite()) break;
+    // A refinement takes small steps: at most 0.05 rad, 5 % in scale and 5 % of the extent.
+    const double step_size =
+        std::max({delta.head<3>().norm() / 0.05, std::abs(delta(6)) / 0.05,
+                  delta.segment<3>(3).norm() / (0.05 * std::max(extent, 1e-300)), 1.0});
+    delta /= step_size;
     const double angle = delta.head<3>().norm();
     const Eigen::Quaterniond rotation =
         angle > 0.0 ? Eigen::Quaterniond(Eigen::AngleAxisd(angle, delta.head<3>() / angle))
@@ -305,6 +340,18 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
   }
   order.resize(subset.size());
   match(result.reference_from_cloud);  // Report the final transform's RMS and overlap.
+  // A refinement that ends with pairs much farther apart than the point-to-point fit left
+  // them went astray (too few planes, a degenerate surface): the point-to-point fit stands.
+  if (options.point_to_plane_iterations > 0 && !(result.rms <= 1.5 * point_rms)) {
+    spdlog::debug("ICP point-to-plane ended at RMS {:.6g} against {:.6g}: undone", result.rms,
+                  point_rms);
+    result.reference_from_cloud = point_fit;
+    result.converged = point_converged;
+    result.scale_at_bound =
+        point_fit.scale <= options.min_scale || point_fit.scale >= options.max_scale;
+    order.resize(subset.size());
+    match(result.reference_from_cloud);
+  }
   progress.EndStage();
   return result;
 }

@@ -404,11 +404,39 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
       progress.EndStage();
       coarse = "moments";
     }
+    spdlog::info("job {}: inspection: coarse fit from {}: scale {:.6g}, translation {} {} {}",
+                 job_id_, coarse, initial.scale, initial.translation.x(), initial.translation.y(),
+                 initial.translation.z());
     progress.ThrowIfCancelled();
+    // Only the part of the job's cloud over the survey can be compared, and points beyond it
+    // (background, far ground) would pull the fit towards the survey's edge: after the coarse
+    // fit, the cloud is cropped to the survey's box grown by 5 % of its diagonal.
+    Eigen::Vector3d low = survey.points.front(), high = survey.points.front();
+    for (const Eigen::Vector3d& p : survey.points) {
+      low = low.cwiseMin(p);
+      high = high.cwiseMax(p);
+    }
+    const Eigen::Vector3d margin = Eigen::Vector3d::Constant(0.05 * (high - low).norm());
+    Indices inside;
+    for (size_t i = 0; i < input.cloud.size(); ++i) {
+      const Eigen::Vector3d p = initial * input.cloud.points[i];
+      if ((p.array() >= (low - margin).array()).all() &&
+          (p.array() <= (high + margin).array()).all()) {
+        inside.push_back(i);
+      }
+    }
+    if (inside.size() < std::max<size_t>(10, input.cloud.size() / 10)) {
+      return fail("the coarse fit (" + coarse + ") puts " +
+                  std::to_string(input.cloud.size() - inside.size()) + " of the job's " +
+                  std::to_string(input.cloud.size()) +
+                  " points outside the survey's extent; give point pairs, or a survey of the "
+                  "area the job covers");
+    }
+    const PointCloud cropped = SelectPoints(input.cloud, inside);
     progress.BeginStage("alignment (ICP with scale)", static_cast<size_t>(icp.max_iterations));
-    const AlignmentResult alignment = AlignIcp(survey_index, input.cloud, initial, icp, progress);
+    const AlignmentResult alignment = AlignIcp(survey_index, cropped, initial, icp, progress);
     progress.EndStage();
-    PointCloud compared = input.cloud;
+    PointCloud compared = cropped;
     TransformCloud(alignment.reference_from_cloud, &compared);
     // A fit is verified when ICP converged inside the scale bounds and the moved cloud lies
     // on the survey: the median distance of its points to the survey within three point
@@ -478,8 +506,11 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
                          {"alignment",
                           {{"survey_from_model", SimToJson(alignment.reference_from_cloud)},
                            {"coarse", coarse},
+                           {"coarse_scale", initial.scale},
                            {"rms", alignment.rms},
                            {"median_distance", off_survey},
+                           {"points_compared", compared.size()},
+                           {"points_outside_survey", input.cloud.size() - compared.size()},
                            {"overlap", alignment.overlap},
                            {"pairs", alignment.pairs},
                            {"iterations", alignment.iterations},

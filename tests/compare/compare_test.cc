@@ -480,6 +480,39 @@ TEST(AlignmentTest, IcpWithScaleRecoversAKnownSimilarityAtThirtyPercentOverlap) 
   EXPECT_LT(r.translation, 1e-3) << rigid.Summary();
 }
 
+// A facade over the ground, as a phone reconstruction of a street front gives it: the two
+// planes leave the scale to the clouds' edges (a scale about their common line moves
+// neither plane), and the reconstruction's facade sits 3 cm proud. Point-to-plane steps with
+// the scale walked it away from the truth (2.4 % on the hub's synthetic building); with it
+// the scale stays where the point-to-point pairs put it.
+TEST(AlignmentTest, AFacadeOverTheGroundKeepsItsScale) {
+  std::mt19937 rng(21);
+  std::normal_distribution<double> noise(0.0, 0.01);
+  auto street = [&](double step, double proud) {
+    PointCloud cloud;
+    for (double x = 0.0; x <= 12.0; x += step) {
+      for (double y = 0.0; y <= 8.0; y += step) cloud.points.emplace_back(x, y, noise(rng));
+      for (double z = step; z <= 9.0; z += step) {
+        cloud.points.emplace_back(x, 8.0 - proud + noise(rng), z);
+      }
+    }
+    return cloud;
+  };
+  const PointCloud reference = street(0.08, 0.0);
+  PointCloud cloud = street(0.1, 0.03);
+  const Sim3d truth(
+      1.7, Eigen::Quaterniond(Eigen::AngleAxisd(2.0, Eigen::Vector3d(0.3, 1.0, 0.2).normalized())),
+      Eigen::Vector3d(13.0, 0.7, 1.6));
+  TransformCloud(truth.Inverse(), &cloud);
+  Sim3d coarse = truth;
+  coarse.scale *= 1.01;  // From a few pairs, a percent off.
+  const SpatialIndex index(reference.points, GlobalShiftFor(reference));
+  const AlignmentResult result = AlignIcp(index, cloud, coarse, IcpOptions());
+  ASSERT_TRUE(result.converged) << result.Summary();
+  // Before: 6.8 % off and not converged; now 0.56 %, no farther than the coarse fit's 1 %.
+  EXPECT_LT(Compare(result.reference_from_cloud, truth, 12.0).scale, 0.01) << result.Summary();
+}
+
 TEST(AlignmentTest, MomentsThenIcpRecoverAFullOverlapWithoutPairs) {
   const PointCloud reference = TerrainPatch(0.0, 10.0, 0.08, 0.002, 15);
   PointCloud cloud = TerrainPatch(0.0, 10.0, 0.1, 0.002, 16);

@@ -13,7 +13,9 @@
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
+#include <iostream>
 #include <mutex>
 #include <random>
 #include <thread>
@@ -532,6 +534,99 @@ TEST_F(HubApiTest, DensifiesTheJobsModelAndServesTheCloud) {
   net::HubClient bob = LoggedIn("bob");
   EXPECT_EQ(bob.Get(base + "/dense").status, 403);
   EXPECT_EQ(bob.PostJson(base + "/dense", json::object()).status, 403);
+
+  // The dense cloud against a survey: the scene's true surface, in metres and the truth's
+  // frame (the model's frame has another scale and orientation).
+  const std::string inspection = base + "/inspection";
+  EXPECT_EQ(alice.PostJson(inspection, json::object()).status, 404);  // No survey yet.
+  EXPECT_EQ(alice.Get(inspection + "/map").status, 404);
+  EXPECT_EQ(alice.Get(inspection).status, 404);
+  const PointCloud surface =
+      dataset.scene.SampleSurface(dataset.scene.size / 100.0, 2.0 * dataset.scene.subject_radius);
+  WritePly(dir_ / "survey.ply", surface, PlyFormat::kBinaryLittleEndian, true);
+  const std::string survey = ReadFileToString(dir_ / "survey.ply");
+  const std::string octets = "application/octet-stream";
+  EXPECT_EQ(alice.Post(base + "/survey?name=site.laz", octets, "LASF").status, 422);
+  EXPECT_EQ(alice.Post(base + "/survey?name=site.ply", octets, "ply\nnonsense").status, 422);
+  EXPECT_EQ(alice.Post(base + "/survey", octets, survey).status, 400);  // No name, no format.
+  EXPECT_EQ(bob.Post(base + "/survey?name=site.ply", octets, survey).status, 403);
+  EXPECT_FALSE(alice.Get(base + "/survey").Json()["present"].get<bool>());
+  const auto uploaded = alice.Post(base + "/survey?name=site.ply", octets, survey);
+  ASSERT_EQ(uploaded.status, 201) << uploaded.body;
+  EXPECT_EQ(uploaded.Json()["points"].get<size_t>(), surface.size());
+  EXPECT_EQ(alice.Get(base + "/survey").Json()["name"], "site.ply");
+  EXPECT_EQ(alice.PostJson(inspection, {{"overlap", 2}}).status, 400);
+  EXPECT_EQ(bob.PostJson(inspection, json::object()).status, 403);
+  auto inspect = [&](const json& body) {
+    const auto inspecting = alice.PostJson(inspection, body);
+    EXPECT_EQ(inspecting.status, 202) << inspecting.body;
+    json answer;
+    for (int i = 0; i < 1200; ++i) {
+      answer = alice.Get(inspection + "/status").Json();
+      if (!answer["running"].get<bool>()) break;
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+    return answer;
+  };
+  // Without pairs the coarse fit comes from the clouds' moments, which a survey much
+  // larger than the job's cloud defeats: refused, not a wrong map.
+  const json unpaired = inspect(json::object());
+  EXPECT_FALSE(unpaired["has_result"].get<bool>()) << unpaired.dump();
+  EXPECT_NE(unpaired.value("error", "").find("not verified"), std::string::npos) << unpaired.dump();
+  EXPECT_EQ(alice.Get(inspection + "/map").status, 404);
+  // Pairs as a surveyor gives them (points known in both frames): here the cameras' centres
+  // in the model and their true positions.
+  json pairs = json::array();
+  const json model = alice.Get(base + "/model").Json();
+  for (const json& camera : model["cameras"]) {
+    const std::string name = camera["name"].get<std::string>();  // "d<index>.jpg"
+    const int index = std::stoi(name.substr(1));
+    const json& q = camera["qvec"];
+    const json& t = camera["tvec"];
+    const Rigid3d cam_from_model(
+        Eigen::Quaterniond(q[0].get<double>(), q[1].get<double>(), q[2].get<double>(),
+                           q[3].get<double>()),
+        Eigen::Vector3d(t[0].get<double>(), t[1].get<double>(), t[2].get<double>()));
+    const Eigen::Vector3d model_centre = cam_from_model.Inverse().translation;
+    const Eigen::Vector3d true_centre =
+        dataset.phones[0].cams_from_world[index].Inverse().translation;
+    pairs.push_back({model_centre.x(), model_centre.y(), model_centre.z(), true_centre.x(),
+                     true_centre.y(), true_centre.z()});
+  }
+  ASSERT_GE(pairs.size(), 3u);
+  const json inspected = inspect({{"pairs", pairs}});
+  ASSERT_TRUE(inspected["has_result"].get<bool>()) << inspected.dump();
+  const json& result = inspected["result"];
+  std::cout << "inspection: " << result["alignment"]["summary"] << "; summary "
+            << result["summary"].dump() << "\n";
+  EXPECT_EQ(result["version"].get<int64_t>(), status["version"].get<int64_t>());
+  const size_t core_points = result["summary"]["core_points"].get<size_t>();
+  // The survey spans the whole square; 8 frames over 50 degrees see a part of it.
+  const size_t valid = result["summary"]["valid"].get<size_t>();
+  EXPECT_GT(valid, core_points / 10);
+  EXPECT_NEAR(result["alignment"]["survey_from_model"]["scale"].get<double>(),
+              result["alignment"]["coarse_scale"].get<double>(), 0.01 * 1.7);
+  // The dense cloud of 8 half-size frames lies on the true surface: its median distance
+  // under 0.2 % of the scene's size and most of it within 1 %, after a fit with scale (the
+  // model's frame is not metres).
+  EXPECT_LT(std::abs(result["summary"]["median"].get<double>()), 0.002 * dataset.scene.size);
+  const auto map = alice.Get(inspection + "/map");
+  ASSERT_EQ(map.status, 200);
+  const json map_json = map.Json();
+  EXPECT_EQ(map_json["distance"].size(), core_points);
+  EXPECT_EQ(map_json["points"].size(), 3 * core_points);
+  size_t close = 0, finite = 0;
+  for (const json& d : map_json["distance"]) {
+    if (d.is_null()) continue;
+    ++finite;
+    close += std::abs(d.get<double>()) < 0.01 * dataset.scene.size;
+  }
+  EXPECT_EQ(finite, valid);
+  EXPECT_GT(close, valid * 6 / 10) << close << " of " << valid << " within 1 % of the scene";
+  const auto ply = alice.Get(inspection);
+  ASSERT_EQ(ply.status, 200);
+  EXPECT_EQ(ply.body.rfind("ply\n", 0), 0u);
+  EXPECT_EQ(bob.Get(inspection + "/map").status, 403);
 }
 
 // `piazza serve --live-dense`: while frames arrive the cloud is republished as it grows,
