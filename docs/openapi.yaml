@@ -17,6 +17,25 @@ components:
   securitySchemes:
     bearer: {type: http, scheme: bearer}
   schemas:
+    SurveyInfo:
+      type: object
+      properties:
+        present: {type: boolean}
+        name: {type: string}
+        points: {type: integer}
+        fields: {type: array, items: {type: string}}
+        uploaded: {type: number}
+    InspectionStatus:
+      type: object
+      properties:
+        running: {type: boolean}
+        has_result: {type: boolean}
+        survey: {type: string, nullable: true}
+        stage: {type: string}
+        done: {type: integer}
+        total: {type: integer}
+        error: {type: string}
+        result: {type: object, description: "version, source, survey, alignment, parameters, summary, seconds (docs/protocol.md)"}
     DenseStatus:
       type: object
       properties:
@@ -323,6 +342,74 @@ paths:
     get:
       responses:
         "200": {description: The densification status, content: {application/json: {schema: {$ref: "#/components/schemas/DenseStatus"}}}}
+  /api/v1/jobs/{job}/survey:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    post:
+      summary: Store the job's reference survey (the body is the file; read whole before it is kept)
+      parameters:
+        - {name: name, in: query, required: true, schema: {type: string}, description: "File name with its extension: .las, .ply, .xyz, .txt, .csv, .asc, .pts"}
+      requestBody:
+        content:
+          application/octet-stream: {schema: {type: string, format: binary}}
+      responses:
+        "201": {description: Stored, content: {application/json: {schema: {$ref: "#/components/schemas/SurveyInfo"}}}}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "409": {description: An inspection is running}
+        "413": {description: Larger than the hub's body limit}
+        "422": {description: A file Piazza cannot read (LAZ, E57, damaged, NaN coordinates, empty); the message says why}
+    get:
+      responses:
+        "200": {description: The stored survey, content: {application/json: {schema: {$ref: "#/components/schemas/SurveyInfo"}}}}
+  /api/v1/jobs/{job}/inspection:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    post:
+      summary: Align the job's cloud to the survey (with scale) and compute M3C2 distances in the background
+      requestBody:
+        content:
+          application/json:
+            schema:
+              type: object
+              properties:
+                source: {type: string, enum: [dense, sparse]}
+                pairs: {type: array, items: {type: array, items: {type: number}, minItems: 6, maxItems: 6}, description: "At least 3: x y z of the job's cloud, then X Y Z of the survey"}
+                overlap: {type: number}
+                normal_radius: {type: number}
+                cylinder_radius: {type: number}
+                cylinder_half_length: {type: number}
+                core_spacing: {type: number}
+                registration_error: {type: number}
+                median: {type: boolean}
+                max_core_points: {type: integer}
+      responses:
+        "202": {description: Started, content: {application/json: {schema: {$ref: "#/components/schemas/InspectionStatus"}}}}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "404": {description: No survey, or no such cloud yet}
+        "409": {description: A run is going on}
+    delete:
+      summary: Cancel the inspection going on
+      responses:
+        "202": {description: Cancelled or nothing running, content: {application/json: {schema: {$ref: "#/components/schemas/InspectionStatus"}}}}
+    get:
+      summary: The last deviation map, binary PLY in the survey's coordinates with CloudCompare's M3C2 fields
+      responses:
+        "200": {description: Binary PLY, content: {application/octet-stream: {schema: {type: string, format: binary}}}}
+        "404": {description: No deviation map yet}
+  /api/v1/jobs/{job}/inspection/status:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      responses:
+        "200": {description: The inspection status and the last result, content: {application/json: {schema: {$ref: "#/components/schemas/InspectionStatus"}}}}
+  /api/v1/jobs/{job}/inspection/map:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      summary: The last deviation map in the model's frame, for viewers
+      responses:
+        "200":
+          description: Points (flat x y z list), distance, uncertainty (null where none), significant (0/1), result
+          content: {application/json: {schema: {type: object}}}
+        "404": {description: No deviation map yet}
   /api/v1/jobs/{job}/invitations:
     parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
     post:

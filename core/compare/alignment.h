@@ -31,7 +31,10 @@ struct IcpOptions {
   // Stop when the RMS changes by less than this fraction, or the transform moves a point
   // at the cloud's extent by less than this fraction of the extent.
   double rms_tolerance = 1e-7;
-  double parameter_tolerance = 1e-6;
+  // 1e-5: 0.4 mm at a 40 m extent. Point-to-plane pairs re-matched each iteration creep
+  // towards the fit linearly on noisy clouds (1e-5 a step after 30 steps on a phone's dense
+  // cloud); a tighter bound would call such a fit unconverged.
+  double parameter_tolerance = 1e-5;
   size_t max_points = 100000;  // Of the aligned cloud used per iteration (evenly spread).
   // After the point-to-point ICP: point-to-plane iterations (with the scale too when
   // `estimate_scale`) against the reference's normals, estimated from `normal_neighbors`

@@ -6,6 +6,7 @@
 //     frame ends at the hub exactly once (no frame lost, none stored twice);
 //   - the page's copy of the model (built from `since` deltas) equals the hub's model;
 //   - the viewer, opened through a view link, shows the job's cameras and points;
+//   - the owner's viewer uploads a survey, compares the dense cloud to it and draws the map;
 //   - a join link opens only its job, a revoked or expired one gets 401, neither tokens nor
 //     codes reach the hub's log, and pages carry a Content-Security-Policy.
 // Usage: node capture_page_test.mjs PIAZZA_BINARY WORK_DIR [SCREENSHOT_DIR]
@@ -353,9 +354,10 @@ try {
   const sizes = { double: 8, float: 4, uchar: 1, int: 4, uint: 4 };
   let stride = 0;
   const offsets = {};
+  const types = {};
   for (const line of ply.subarray(0, headerEnd).toString().split('\n')) {
     const [word, type, name] = line.split(' ');
-    if (word === 'property') { offsets[name] = stride; stride += sizes[type]; }
+    if (word === 'property') { offsets[name] = stride; types[name] = type; stride += sizes[type]; }
   }
   // three.js works in linear light: the page's colours are the file's sRGB bytes made linear.
   const linear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
@@ -367,6 +369,84 @@ try {
   const colourError = Math.max(...fileMean.map((m, i) => Math.abs(m - denseCounts.denseMeanLinear[i])));
   check(colourError <= 0.002, `the viewer's dense colours are the cloud's (mean linear RGB ${denseCounts.denseMeanLinear.map((v) => v.toFixed(4))} vs ${fileMean.map((v) => v.toFixed(4))})`);
   if (screenshots) await viewerTls.screenshot({ path: join(screenshots, 'screenshot-viewer-dense.png') });
+
+  // A deviation map in the owner's viewer. The survey is the dense cloud itself as a survey
+  // would hold it: every other point, in georeferenced metres (a similarity away from the
+  // model's frame), with 0.1 % of noise; uploaded and compared through the page's own form.
+  const xyz = [];
+  const at = (i, name) => (types[name] === 'double' ? ply.readDoubleLE(headerEnd + i * stride + offsets[name])
+    : ply.readFloatLE(headerEnd + i * stride + offsets[name]));
+  const lowCorner = [Infinity, Infinity, Infinity];
+  const highCorner = [-Infinity, -Infinity, -Infinity];
+  for (let i = 0; i < dense.points; ++i) {
+    ['x', 'y', 'z'].forEach((axis, k) => {
+      lowCorner[k] = Math.min(lowCorner[k], at(i, axis));
+      highCorner[k] = Math.max(highCorner[k], at(i, axis));
+    });
+  }
+  const extent = Math.hypot(...highCorner.map((h, k) => h - lowCorner[k]));
+  let seed = 7;
+  const gauss = () => { // Box-Muller on a small deterministic generator.
+    const uniform = () => { seed = (seed * 1103515245 + 12345) % 2147483648; return (seed + 0.5) / 2147483648; };
+    return Math.sqrt(-2 * Math.log(uniform())) * Math.cos(2 * Math.PI * uniform());
+  };
+  const [c, sn, scale] = [Math.cos(0.5), Math.sin(0.5), 40 / extent];
+  for (let i = 0; i < dense.points; i += 2) {
+    const [x, y, z] = ['x', 'y', 'z'].map((axis) => at(i, axis) + 0.001 * extent * gauss());
+    xyz.push(`${(500000 + scale * (c * x - sn * y)).toFixed(4)} ${(5200000 + scale * (sn * x + c * y)).toFixed(4)} ${(300 + scale * z).toFixed(4)}`);
+  }
+  const surveyFile = join(work, 'survey.xyz');
+  writeFileSync(surveyFile, `${xyz.join('\n')}\n`);
+  const owner = await (await browser.createBrowserContext()).newPage();
+  await owner.setViewport({ width: 1280, height: 800 });
+  const ownerErrors = [];
+  owner.on('pageerror', (error) => ownerErrors.push(String(error)));
+  await owner.goto(`${secureBase}/jobs/${walk.id}`);
+  await owner.waitForSelector('form.login input[name=name]', { timeout: 20000 });
+  await owner.type('form.login input[name=name]', 'alice');
+  await owner.type('form.login input[name=password]', 'correct horse battery');
+  await owner.click('form.login button');
+  await owner.waitForSelector('#inspect', { visible: true, timeout: 30000 });
+  await (await owner.$('#survey-file')).uploadFile(surveyFile);
+  await owner.click('#inspect');
+  let shown = null;
+  for (const until = Date.now() + 180000; Date.now() < until; await sleep(1000)) {
+    shown = await owner.evaluate(() => window.piazzaViewer?.deviation());
+    if (shown) break;
+    const failed = await owner.evaluate(() => document.getElementById('inspection-info').textContent);
+    if (/last run/.test(failed) && !/comparing/.test(failed)) break;
+  }
+  const inspection = (await (await fetch(`${secureBase}/api/v1/jobs/${walk.id}/inspection/status`, { headers: { Authorization: `Bearer ${alice}` } })).json());
+  check(inspection.has_result, `the page's survey upload and comparison give a deviation map (${inspection.error || inspection.survey})`);
+  if (inspection.has_result) {
+    const { summary, alignment } = inspection.result;
+    check(Math.abs(alignment.survey_from_model.scale / scale - 1) < 0.01, `the fit finds the survey's scale (${alignment.survey_from_model.scale.toPrecision(5)} vs ${scale.toPrecision(5)})`);
+    check(summary.valid > summary.core_points / 2 && Math.abs(summary.median) < 0.002 * 40, `the map of a cloud against itself is flat (median ${summary.median} m, ${summary.valid} of ${summary.core_points} valid)`);
+    const counts = await owner.evaluate(() => window.piazzaViewer.counts());
+    check(shown && shown.points === summary.core_points && counts.deviation === summary.core_points && counts.deviationTally.valid === summary.valid,
+      `the viewer shows the deviation map (${counts.deviation} points, ${counts.deviationTally?.valid} valid, of ${summary.core_points})`);
+    // Blue and red pixels on the canvas (the cool-warm map), not only the background.
+    const coloured = await owner.evaluate(() => {
+      const canvas = document.getElementById('view');
+      const probe = document.createElement('canvas');
+      probe.width = canvas.width;
+      probe.height = canvas.height;
+      const context = probe.getContext('2d');
+      context.drawImage(canvas, 0, 0);
+      const { data: pixels } = context.getImageData(0, 0, probe.width, probe.height);
+      let red = 0, blue = 0;
+      for (let i = 0; i < pixels.length; i += 4) {
+        if (pixels[i] > pixels[i + 2] + 60) red += 1;
+        if (pixels[i + 2] > pixels[i] + 60) blue += 1;
+      }
+      return { red, blue };
+    });
+    check(coloured.red > 50 && coloured.blue > 50, `the deviation map is drawn in its colours (${coloured.red} red, ${coloured.blue} blue pixels)`);
+    const legend = await owner.evaluate(() => document.getElementById('legend-high').textContent);
+    check(/^\+[0-9.]+ (mm|m)$/.test(legend), `the legend gives the colour range (${legend})`);
+    if (screenshots) await owner.screenshot({ path: join(screenshots, 'screenshot-viewer-deviation.png') });
+  }
+  check(ownerErrors.length === 0, `no errors in the owner's viewer (${ownerErrors.join(' | ')})`);
 } finally {
   await browser.close();
   if (hub) await stopHub();

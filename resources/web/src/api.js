@@ -30,7 +30,7 @@ export async function api(path, { method = 'GET', body, token, raw = false } = {
   const headers = {};
   if (token) headers.Authorization = `Bearer ${token}`;
   let payload = body;
-  if (body && !(body instanceof FormData)) {
+  if (body && !(body instanceof FormData) && !(body instanceof Blob)) {
     headers['Content-Type'] = 'application/json';
     payload = JSON.stringify(body);
   }

@@ -1,5 +1,6 @@
 // The 3D view of the pages: the sparse cloud, each device's cameras as frustums in its
-// colour (the desktop's palette), highlighted frames, and a dense cloud when there is one.
+// colour (the desktop's palette), highlighted frames, a dense cloud and a deviation map
+// (M3C2 distances from a survey) when there are.
 import * as THREE from 'three';
 import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
 import { PLYLoader } from 'three/examples/jsm/loaders/PLYLoader.js';
@@ -11,6 +12,24 @@ const PALETTE = [0x1f77b4, 0x2ca02c, 0xd62728, 0x9467bd, 0x17becf, 0xe377c2, 0xf
 const SHARED = [255, 221, 0];
 const linear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4); // sRGB to linear.
 export const deviceColor = (device) => PALETTE[Math.abs(Number(device) - 1) % PALETTE.length];
+
+// The desktop's deviation colours (ui/deviation_pane.cc): Moreland's cool-warm map centred on
+// 0, dark grey where M3C2 gave no distance, light grey for changes below the level of
+// detection when only significant ones are shown.
+const NO_DISTANCE = [70, 70, 70];
+const INSIGNIFICANT = [175, 175, 175];
+export function coolWarm(t) {
+  const f = Math.min(1, Math.abs(t));
+  const end = t < 0 ? [59, 76, 192] : [180, 4, 38];
+  return [242, 242, 242].map((white, k) => Math.round(white * (1 - f) + end[k] * f));
+}
+
+// The 98th percentile of |distance| over the valid values (the desktop's default range).
+export function deviationRange(distances) {
+  const values = distances.filter((d) => d !== null && Number.isFinite(d)).map(Math.abs).sort((a, b) => a - b);
+  if (!values.length) return 0;
+  return values[Math.min(values.length - 1, Math.floor(0.98 * values.length))];
+}
 
 export class ModelView {
   constructor(canvas) {
@@ -26,9 +45,10 @@ export class ModelView {
     this.sparse = null;
     this.frustums = null;
     this.dense = null;
+    this.deviation = null;
     this.fitted = false;
     this.highlightShared = true;
-    this.counts = { cameras: 0, points: 0, dense: 0 };
+    this.counts = { cameras: 0, points: 0, dense: 0, deviation: 0 };
     new ResizeObserver(() => this.resize()).observe(canvas);
     this.resize();
   }
@@ -135,6 +155,34 @@ export class ModelView {
     this.camera.updateProjectionMatrix();
     this.controls.update();
     this.fitted = true;
+  }
+
+  // `map`: GET /jobs/{id}/inspection/map (points in the model's frame, distances, flags).
+  showDeviation(map, { significantOnly = false, range = deviationRange(map.distance) } = {}) {
+    const n = map.distance.length;
+    const positions = new Float32Array(map.points);
+    const colors = new Float32Array(3 * n);
+    const tally = { valid: 0, significant: 0, positive: 0, negative: 0 };
+    for (let i = 0; i < n; ++i) {
+      const d = map.distance[i];
+      let rgb = NO_DISTANCE;
+      if (d !== null && Number.isFinite(d)) {
+        tally.valid += 1;
+        tally.significant += map.significant[i] ? 1 : 0;
+        if (significantOnly && !map.significant[i]) rgb = INSIGNIFICANT;
+        else {
+          rgb = coolWarm(range > 0 ? d / range : 0);
+          if (d > 0) tally.positive += 1;
+          else if (d < 0) tally.negative += 1;
+        }
+      }
+      colors.set([linear(rgb[0] / 255), linear(rgb[1] / 255), linear(rgb[2] / 255)], 3 * i);
+    }
+    this.replace('deviation', positions, colors, 4);
+    this.counts.deviation = n;
+    this.counts.deviationTally = tally;
+    this.counts.deviationRange = range;
+    this.render();
   }
 
   async loadDense(arrayBuffer) {

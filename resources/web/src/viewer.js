@@ -1,9 +1,10 @@
 // The viewer (/ and /jobs/{id}): the user's jobs, and for one job the live sparse model with
-// every device's cameras, the dense cloud when there is one, downloads and sharing. Also
+// every device's cameras, the dense cloud and the deviation map from a survey when there are,
+// downloads and sharing. Also
 // /invite#code=CODE: log in, accept the invitation, open the job.
 import { api, ApiError, askLogin, download, eventSocket, forgetToken, fragmentValue, joinFromFragment, storedToken } from './api.js';
 import { ModelCopy } from './model.js';
-import { ModelView } from './view3d.js';
+import { ModelView, deviationRange } from './view3d.js';
 
 const $ = (id) => document.getElementById(id);
 const jobMatch = location.pathname.match(/^\/jobs\/(\d+)$/);
@@ -13,6 +14,8 @@ let me = null;
 let model = null;
 let view = null;
 let denseVersion = -1;
+let deviationMap = null; // The last GET /inspection/map answer shown.
+let deviationStamp = ''; // Which finished inspection it is (its result's time and version).
 let versions = [];
 let pinned = null; // The kept version shown instead of the live model, if any.
 let lastVersionList = 0;
@@ -105,10 +108,72 @@ async function refresh() {
       denseVersion = dense.version;
     }
     if (view.dense) view.dense.visible = $('show-dense').checked;
+    await refreshDeviation();
     view.render();
   } catch (error) {
     $('error').textContent = error.message;
   }
+}
+
+function formatLength(value) {
+  return Math.abs(value) < 0.1 ? `${(value * 1000).toPrecision(3)} mm` : `${value.toPrecision(3)} m`;
+}
+
+function drawDeviation() {
+  if (!deviationMap) return;
+  const range = deviationRange(deviationMap.distance);
+  view.showDeviation(deviationMap, { significantOnly: $('significant-only').checked, range });
+  $('legend-low').textContent = `-${formatLength(range)}`;
+  $('legend-high').textContent = `+${formatLength(range)}`;
+  $('deviation-legend').hidden = false;
+}
+
+async function refreshDeviation() {
+  const status = await api(`/jobs/${job}/inspection/status`, { token });
+  const result = status.result;
+  let text = status.survey ? `survey ${status.survey}` : 'no survey yet';
+  if (status.running) text += `; comparing: ${status.stage} ${status.done}/${status.total}`;
+  if (result) {
+    const s = result.summary;
+    text += `; deviation map of version ${result.version} (${result.source} cloud): ${s.valid} of ${s.core_points} core points, median ${formatLength(s.median ?? 0)}, ${s.significant} significant; fit RMS ${formatLength(result.alignment.rms)}, scale ${result.alignment.survey_from_model.scale.toPrecision(6)}`;
+  }
+  if (status.error) text += `; last run: ${status.error}`;
+  $('inspection-info').textContent = text;
+  $('deviation-ply').disabled = !result;
+  const stamp = result ? `${result.version}/${result.seconds}/${result.survey}` : '';
+  if ($('show-deviation').checked && result && stamp !== deviationStamp) {
+    deviationMap = await api(`/jobs/${job}/inspection/map`, { token });
+    deviationStamp = stamp;
+    drawDeviation();
+  }
+  if (view.deviation) view.deviation.visible = $('show-deviation').checked;
+  $('deviation-legend').hidden = !(view.deviation && $('show-deviation').checked);
+}
+
+// Pairs typed as lines of six numbers (the job's cloud x y z, the survey's X Y Z).
+function parsePairs(text) {
+  const pairs = [];
+  for (const line of text.split('\n')) {
+    if (!line.trim()) continue;
+    const values = line.trim().split(/[\s,;]+/).map(Number);
+    if (values.length !== 6 || values.some((v) => !Number.isFinite(v))) throw new Error(`not a point pair: "${line}"`);
+    pairs.push(values);
+  }
+  return pairs;
+}
+
+async function inspect() {
+  const file = $('survey-file').files[0];
+  if (file) {
+    $('inspection-info').textContent = `uploading ${file.name}...`;
+    await api(`/jobs/${job}/survey?name=${encodeURIComponent(file.name)}`, { method: 'POST', token, body: file });
+  }
+  const body = { source: $('inspection-source').value };
+  const pairs = parsePairs($('survey-pairs').value);
+  if (pairs.length) body.pairs = pairs;
+  await api(`/jobs/${job}/inspection`, { method: 'POST', token, body });
+  $('show-deviation').checked = true;
+  await refreshDeviation();
 }
 
 async function openJob(jobs) {
@@ -129,6 +194,12 @@ async function openJob(jobs) {
     };
   }
   $('show-dense').onchange = refresh;
+  $('show-deviation').onchange = refresh;
+  $('significant-only').onchange = () => { drawDeviation(); view.render(); };
+  $('inspection-tools').hidden = me.kind === 'view';
+  $('inspect').onclick = () => inspect().catch((error) => { $('error').textContent = error.message; });
+  $('deviation-ply').onclick = () => download(`/jobs/${job}/inspection`, token, `${record.name}-deviation.ply`)
+    .catch((error) => { $('error').textContent = error.message; });
   $('version-slider').oninput = () => showVersion(Number($('version-slider').value)).catch((error) => { $('error').textContent = error.message; });
   $('version-live').onclick = showLive;
   $('version-ply').onclick = () => {
@@ -154,7 +225,7 @@ async function openJob(jobs) {
     $('share-result').textContent = `Capture link (24 h): ${location.origin}${answer.path}`;
   };
   eventSocket(job, token, (event) => {
-    if (event.type === 'model_updated' || event.type === 'dense_finished') refresh();
+    if (['model_updated', 'dense_finished', 'inspection_finished', 'inspection_failed'].includes(event.type)) refresh();
     // The list changes every ten frames or so: asked for at most every 10 s.
     if (event.type === 'model_updated' && !pinned && Date.now() - lastVersionList > 10000) {
       lastVersionList = Date.now();
@@ -176,6 +247,7 @@ async function main() {
 window.piazzaViewer = {
   summary: () => model?.summary(),
   counts: () => view?.counts,
+  deviation: () => (deviationMap ? { stamp: deviationStamp, points: deviationMap.distance.length } : null),
   versions: () => versions,
   showVersion: async (index) => { await showVersion(index); return pinned.summary(); },
   showLive,
