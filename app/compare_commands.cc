@@ -76,7 +76,7 @@ void RegisterAlignCommand(CLI::App& app) {
     bool rigid = false;
     double overlap = 1.0;
     int iterations = 100;
-    int point_to_plane = 30;
+    int point_to_plane = IcpOptions().point_to_plane_iterations;
     double min_scale = 1e-3, max_scale = 1e3;
     bool force = false;
   };

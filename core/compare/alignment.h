@@ -40,7 +40,9 @@ struct IcpOptions {
   // `estimate_scale`) against the reference's normals, estimated from `normal_neighbors`
   // points. They remove the bias of point-to-point pairs between two samplings of one
   // surface. 0 skips.
-  int point_to_plane_iterations = 30;
+  // 60: on a phone's dense cloud the pairs re-matched each step creep towards the fit (a
+  // step 0.93 of the one before), reaching the tolerance after 30-40 steps.
+  int point_to_plane_iterations = 60;
   int normal_neighbors = 12;
 
   void Check() const;  // Throws CheckError for values out of range.

@@ -323,6 +323,80 @@ TEST(M3c2Test, SharedPlanesDatasetShowsATenthDown) {
   EXPECT_GT(summary.significant, cloud1.size() * 9 / 10);
 }
 
+// A numeric cross-check with two peers on PDAL's public test data (PDAL/PDAL,
+// test/data/autzen/: two epochs of a LAS 1.4 point format 7 survey written by PDAL, 103 core
+// points, PDAL's filters.m3c2 result and a CloudCompare qM3C2 export of the same core points).
+// The files are not in this repository: docs/benchmarks.md says how to extract them; point
+// PIAZZA_M3C2_PEER_DIR at their folder. PDAL's test parameters: normal radius 1.390432,
+// cylinder radius 2.890432, half-length 5.5, +z, one pass (CloudCompare: normal scale 2.78,
+// projection scale 5.78, max depth 5.5, as diameters).
+TEST(M3c2PeerTest, AgreesWithCloudCompareAndPdalOnPdalsAutzenData) {
+  const char* root = std::getenv("PIAZZA_M3C2_PEER_DIR");
+  const fs::path dir = root != nullptr ? fs::path(root) : fs::path();
+  if (root == nullptr || !fs::exists(dir / "autzen-bmx-cc.txt")) {
+    GTEST_SKIP() << "PDAL's autzen M3C2 test files not found (set PIAZZA_M3C2_PEER_DIR)";
+  }
+  const PointCloud cloud1 = ReadCloud(dir / "autzen-bmx-2010.las");
+  const PointCloud cloud2 = ReadCloud(dir / "autzen-bmx-2023.las");
+  const PointCloud core = ReadCloud(dir / "autzen-bmx-largersample.txt");
+  const PointCloud cloudcompare = ReadCloud(dir / "autzen-bmx-cc.txt");
+  const PointCloud pdal = ReadCloud(dir / "autzen-bmx-m3c2.txt");
+  ASSERT_EQ(cloud1.size(), 829u);
+  ASSERT_EQ(cloud2.size(), 687u);
+  ASSERT_EQ(core.size(), cloudcompare.size());
+  ASSERT_EQ(core.size(), pdal.size());
+  M3c2Options options;
+  options.normal_radii = {1.390432};
+  options.cylinder_radius = 2.890432;
+  options.cylinder_half_length = 5.5;
+  options.progressive = false;
+  const PointCloud result = ComputeM3c2(cloud1, cloud2, core.points, options);
+  const auto& d = Field(result, "M3C2 distance");
+  const auto& lod = Field(result, "distance uncertainty");
+  const auto& significant = Field(result, "significant change");
+  const auto& n1 = Field(result, "Npoints_cloud1");
+  const auto& n2 = Field(result, "Npoints_cloud2");
+  const auto& cc_d = Field(cloudcompare, "M3C2 distance");
+  const auto& cc_lod = Field(cloudcompare, "distance uncertainty");
+  const auto& cc_significant = Field(cloudcompare, "significant change");
+  const auto& cc_n1 = Field(cloudcompare, "Npoints_cloud1");
+  const auto& cc_n2 = Field(cloudcompare, "Npoints_cloud2");
+  const auto& cc_nz = Field(cloudcompare, "NormalZ");
+  const auto& pdal_d = Field(pdal, "m3c2_distance");
+  const auto& pdal_n1 = Field(pdal, "m3c2_count1");
+  const auto& pdal_n2 = Field(pdal, "m3c2_count2");
+  size_t compared = 0, same_counts = 0, pdal_compared = 0;
+  double worst = 0.0, worst_lod = 0.0, worst_pdal = 0.0;
+  for (size_t i = 0; i < core.size(); ++i) {
+    // CloudCompare writes 0 (and a zero normal) where it has no normal, and NaN for an empty
+    // cylinder; Piazza gives NaN for both.
+    const bool cc_none = !std::isfinite(cc_d[i]) || cc_nz[i] == 0.0;
+    EXPECT_EQ(std::isfinite(d[i]), !cc_none) << "core point " << i;
+    if (cc_none || !std::isfinite(d[i])) continue;
+    ++compared;
+    // Points on a cylinder's boundary (coordinates rounded to centimetres in the files)
+    // may fall either side: compare the values where both counted the same points.
+    if (n1[i] != cc_n1[i] || n2[i] != cc_n2[i]) continue;
+    ++same_counts;
+    worst = std::max(worst, std::abs(d[i] - cc_d[i]));
+    worst_lod = std::max(worst_lod, std::abs(lod[i] - cc_lod[i]));
+    EXPECT_EQ(significant[i], cc_significant[i]) << "core point " << i;
+    // PDAL leaves one point out of cloud 1's cylinder where it is the core point itself.
+    if (n1[i] == pdal_n1[i] && n2[i] == pdal_n2[i]) {
+      ++pdal_compared;
+      worst_pdal = std::max(worst_pdal, std::abs(d[i] - pdal_d[i]));
+    }
+  }
+  // Measured: 91 compared, 87 with the same counts; worst 0.0024 (distance), 0.0016 (LoD)
+  // against CloudCompare's 3-decimal export, 0.0005 against PDAL's.
+  EXPECT_GE(compared, 85u);
+  EXPECT_GE(same_counts, compared * 9 / 10);
+  EXPECT_LT(worst, 0.005);
+  EXPECT_LT(worst_lod, 0.005);
+  EXPECT_GE(pdal_compared, same_counts * 8 / 10);
+  EXPECT_LT(worst_pdal, 0.002);
+}
+
 // Splits a CSV line at commas.
 std::vector<std::string> SplitCsv(const std::string& line) {
   std::vector<std::string> cells;
