@@ -179,6 +179,19 @@ void HubStore::Migrate() {
   transaction.Commit();
 }
 
+void CheckPlainText(const char* what, const std::string& value, size_t max_bytes) {
+  if (value.size() > max_bytes) {
+    throw HubError(ErrorKind::kBadRequest,
+                   std::string(what) + " has at most " + std::to_string(max_bytes) + " bytes");
+  }
+  for (const char c : value) {
+    const auto u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u == 0x7f) {  // Newlines and NULs would forge log lines.
+      throw HubError(ErrorKind::kBadRequest, std::string(what) + " cannot hold control characters");
+    }
+  }
+}
+
 std::string NormalizeUserName(const std::string& name) {
   // ASCII only, whatever the locale (the GUI's Qt sets one).
   const auto space = [](char c) { return c == ' ' || (c >= '\t' && c <= '\r'); };
@@ -415,6 +428,9 @@ DeviceRecord HubStore::RegisterDevice(row_t user_id, const std::string& manufact
   if (manufacturer.empty() && model.empty()) {
     throw HubError(ErrorKind::kBadRequest, "a device needs a manufacturer or a model");
   }
+  CheckPlainText("a device's manufacturer", manufacturer, 128);
+  CheckPlainText("a device's model", model, 128);
+  CheckPlainText("a device's OS", os, 128);
   const auto user = UserById(user_id);
   if (!user) throw HubError(ErrorKind::kUnauthorized, "unknown user");
   Device device;
@@ -464,6 +480,7 @@ Job HubStore::CreateJob(row_t owner_id, const std::string& name) {
   if (name.empty() || name.size() > 128) {
     throw HubError(ErrorKind::kBadRequest, "a job name has 1 to 128 characters");
   }
+  CheckPlainText("a job name", name, 128);
   std::lock_guard lock(mutex_);
   if (db_.Prepare("SELECT 1 FROM jobs WHERE name = ?").Bind(1, name).Step()) {
     throw HubError(ErrorKind::kConflict, "a job named '" + name + "' exists");

@@ -165,6 +165,28 @@ TEST_F(HubStoreTest, DevicesHaveAStableIdPerAccountAndHardware) {
             hub::ErrorKind::kBadRequest);
 }
 
+// Names end up in log lines and pages: a newline or NUL could forge a log line, and a 5 MiB
+// device model fills the log (issue 18, item 8).
+TEST_F(HubStoreTest, NamesWithControlCharactersOrWithoutBoundsAreRefused) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser("alice", "correct horse", "");
+  using hub::ErrorKind;
+  EXPECT_EQ(KindOf([&] { store.RegisterDevice(alice.id, "Acme", "X\n[info] forged", "1"); }),
+            ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.RegisterDevice(alice.id, "Acme", std::string("X\0Y", 3), "1"); }),
+            ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.RegisterDevice(alice.id, "Acme", "X", std::string(5 << 20, 'a')); }),
+            ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.RegisterDevice(alice.id, std::string(129, 'a'), "X", "1"); }),
+            ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.CreateJob(alice.id, "site\r\nforged"); }), ErrorKind::kBadRequest);
+  EXPECT_EQ(KindOf([&] { store.AddUser("eve\nroot", "correct horse", ""); }),
+            ErrorKind::kBadRequest);
+  // UTF-8 and ordinary punctuation stay allowed.
+  EXPECT_NO_THROW(store.RegisterDevice(alice.id, "Xiaomi", "Redmi Note 12 \xc3\xa9", "Android 14"));
+  EXPECT_NO_THROW(store.CreateJob(alice.id, "Façade (north), 2026-12-20"));
+}
+
 TEST_F(HubStoreTest, EverythingSurvivesAReopenAndNewerSchemasAreRefused) {
   hub::row_t job_id = 0;
   {

@@ -444,7 +444,11 @@ try {
     check(coloured.red > 50 && coloured.blue > 50, `the deviation map is drawn in its colours (${coloured.red} red, ${coloured.blue} blue pixels)`);
     const legend = await owner.evaluate(() => document.getElementById('legend-high').textContent);
     check(/^\+[0-9.]+ (mm|m)$/.test(legend), `the legend gives the colour range (${legend})`);
-    if (screenshots) await owner.screenshot({ path: join(screenshots, 'screenshot-viewer-deviation.png') });
+    if (screenshots) {
+      await owner.evaluate(() => window.scrollTo(0, 0)); // The form's click scrolled the panel.
+      await sleep(300);
+      await owner.screenshot({ path: join(screenshots, 'screenshot-viewer-deviation.png') });
+    }
   }
   check(ownerErrors.length === 0, `no errors in the owner's viewer (${ownerErrors.join(' | ')})`);
 } finally {
