@@ -488,15 +488,22 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
       auto finite = [](double v) {
         return std::isfinite(v) ? json(static_cast<float>(v)) : json();
       };
-      for (size_t i = 0; i < map.points.size(); ++i) {
+      // A viewer draws at most kMaxMapPoints (an even subsample: a map of millions of core
+      // points would cost a gigabyte of JSON); the PLY has them all.
+      constexpr size_t kMaxMapPoints = 1000000;
+      const size_t step = map.points.size() / kMaxMapPoints + 1;
+      json significant = json::array();
+      for (size_t i = 0; i < map.points.size(); i += step) {
         for (int k = 0; k < 3; ++k) points.push_back(static_cast<float>(map.points[i][k]));
         distance.push_back(finite(map.distance[i]));
         uncertainty.push_back(finite(map.uncertainty[i]));
+        significant.push_back(map.significant[i]);
       }
       return Json(200, {{"points", points},
                         {"distance", distance},
                         {"uncertainty", uncertainty},
-                        {"significant", map.significant},
+                        {"significant", significant},
+                        {"every", step},
                         {"result", map.result}});
     }
     return Error(405,

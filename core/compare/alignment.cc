@@ -278,8 +278,11 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     if (magnitudes.size() < std::max<size_t>(100, order.size() / 10)) break;
     std::nth_element(magnitudes.begin(), magnitudes.begin() + magnitudes.size() / 2,
                      magnitudes.end());
-    const double huber = std::max(2.0 * 1.4826 * magnitudes[magnitudes.size() / 2],
-                                  1e-12 * std::max(extent, 1e-300));
+    // The moved cloud's extent, in the reference's units (`extent` is the cloud's own).
+    const double moved_extent = result.reference_from_cloud.scale * std::max(extent, 1e-300);
+    const double huber =
+        std::max(2.0 * 1.4826 * magnitudes[magnitudes.size() / 2], 1e-12 * moved_extent);
+    double full_scale_information = 0.0;  // What the scale's row would hold on a sphere.
     for (size_t k = 0; k < order.size(); ++k) {
       if (std::isnan(residuals[k])) continue;
       const Eigen::Vector3d& n = reference_normals.at(static_cast<size_t>(nearest[order[k]]));
@@ -289,26 +292,43 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
       const double weight = std::abs(residuals[k]) <= huber ? 1.0 : huber / std::abs(residuals[k]);
       lhs += weight * jacobian * jacobian.transpose();
       rhs -= weight * jacobian * residuals[k];
+      full_scale_information += weight * p.squaredNorm();
     }
-    // Tangent planes alone say little about the scale when the surface is a few planes
-    // (a facade over the ground: a scale about their common line moves neither): when the
-    // planes leave less than 2 % of the scale's information once rotation and translation
-    // are fitted, this step keeps the point-to-point scale.
+    // Tangent planes alone say little about the scale when the surface is a plane (the
+    // scale's derivative p.n is then the residual itself: shrinking to the centre "fits")
+    // or a few planes (a facade over the ground: a scale about their common line moves
+    // neither). This step keeps the point-to-point scale when what the planes tell of it,
+    // once rotation and translation are fitted, is under a quarter of its own row (the
+    // rest is confounded with them: 0.11 on a building's facade and ground, where a free
+    // scale walked 2.4 % off) or under 0.3 % of what a sphere about the centre would tell
+    // (a floor: 0.0003; a street front 0.0016; hilly terrain 0.006 keeps it free).
     int step_dof = dof;
     if (dof == 7) {
       const Eigen::Matrix<double, 6, 1> coupling = lhs.block<6, 1>(0, 6);
       const double conditional =
           lhs(6, 6) - coupling.dot(lhs.topLeftCorner<6, 6>().ldlt().solve(coupling));
-      if (!(conditional > 0.25 * lhs(6, 6))) step_dof = 6;
-      spdlog::debug("ICP point-to-plane: scale information left {:.4f}", conditional / lhs(6, 6));
+      const double own = conditional / std::max(lhs(6, 6), 1e-300);
+      const double of_sphere = conditional / std::max(full_scale_information, 1e-300);
+      if (!(own > 0.25 && of_sphere > 0.003)) step_dof = 6;
+      spdlog::debug("ICP point-to-plane: scale information {:.4f} of its row, {:.4f} of a sphere's",
+                    own, of_sphere);
+    }
+    // Directions the planes do not fix (along a single plane, down a corridor) get no step:
+    // a small damping per block of parameters keeps the solve defined there.
+    Eigen::Matrix<double, kMaxDof, kMaxDof> damped = lhs;
+    const double rotation_mean = lhs.diagonal().head<3>().mean();
+    const double translation_mean = lhs.diagonal().segment<3>(3).mean();
+    for (int i = 0; i < step_dof; ++i) {
+      const double mean = i < 3 ? rotation_mean : i < 6 ? translation_mean : lhs(6, 6);
+      damped(i, i) += 1e-9 * mean + 1e-300;
     }
     Eigen::Matrix<double, kMaxDof, 1> delta = Eigen::Matrix<double, kMaxDof, 1>::Zero();
-    delta.head(step_dof) = lhs.topLeftCorner(step_dof, step_dof).ldlt().solve(rhs.head(step_dof));
+    delta.head(step_dof) =
+        damped.topLeftCorner(step_dof, step_dof).ldlt().solve(rhs.head(step_dof));
     if (!delta.allFinite()) break;
     // A refinement takes small steps: at most 0.05 rad, 5 % in scale and 5 % of the extent.
-    const double step_size =
-        std::max({delta.head<3>().norm() / 0.05, std::abs(delta(6)) / 0.05,
-                  delta.segment<3>(3).norm() / (0.05 * std::max(extent, 1e-300)), 1.0});
+    const double step_size = std::max({delta.head<3>().norm() / 0.05, std::abs(delta(6)) / 0.05,
+                                       delta.segment<3>(3).norm() / (0.05 * moved_extent), 1.0});
     delta /= step_size;
     const double angle = delta.head<3>().norm();
     const Eigen::Quaterniond rotation =
@@ -346,12 +366,15 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     spdlog::debug("ICP point-to-plane ended at RMS {:.6g} against {:.6g}: undone", result.rms,
                   point_rms);
     result.reference_from_cloud = point_fit;
-    result.converged = point_converged;
-    result.scale_at_bound =
-        point_fit.scale <= options.min_scale || point_fit.scale >= options.max_scale;
+    // The point-to-point stage stopped at the hand-over's loose tolerance: not a converged
+    // fit to report as verified.
+    result.converged = point_converged && !handover;
     order.resize(subset.size());
     match(result.reference_from_cloud);
   }
+  // Of the transform returned, not of a step on the way.
+  result.scale_at_bound = result.reference_from_cloud.scale <= options.min_scale ||
+                          result.reference_from_cloud.scale >= options.max_scale;
   progress.EndStage();
   return result;
 }

@@ -247,7 +247,13 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
   // A page that logs in (or registers, where open) and accepts; the code rides in the
   // fragment, which the browser never sends in a request line.
   result.link = options_.public_url + "/invite#code=" + invitation.code;
-  if (options_.smtp.enabled()) {
+  if (options_.smtp.enabled() && options_.public_url.empty()) {
+    // A link without a host means nothing in a mail client.
+    result.mail_error =
+        "not mailed: the hub has no public address (serve --public-url https://HOST:PORT), "
+        "so the mail's link would have no host; pass on the link yourself";
+    spdlog::warn("invitation to {} not mailed: no --public-url", email);
+  } else if (options_.smtp.enabled()) {
     result.mail_error = SendMail(
         options_.smtp, email, "Piazza: " + owner.name + " invites you to the job " + job.name,
         owner.name + " invites you to add your frames to the Piazza job '" + job.name +
@@ -609,6 +615,18 @@ InspectionStatus Hub::StartInspection(const User& user, row_t job_id,
                                       const InspectionRequest& request) {
   RequireCapture(user);
   OpenJob(user, job_id);
+  InspectionJob& inspection = InspectionFor(job_id);
+  {  // Refused before a cloud is read.
+    const InspectionStatus status = inspection.Status();
+    if (status.running) {
+      throw HubError(ErrorKind::kConflict, "an inspection is running; wait for it or cancel it");
+    }
+    if (!status.survey.present) {
+      throw HubError(ErrorKind::kNotFound, "job " + std::to_string(job_id) +
+                                               " has no survey yet: POST the reference cloud to "
+                                               "/survey first");
+    }
+  }
   InspectionInput input;
   std::shared_ptr<const ModelSnapshot> snapshot;
   if (JobRuntime* runtime = Runtime(job_id)) snapshot = runtime->Snapshot();
@@ -635,7 +653,6 @@ InspectionStatus Hub::StartInspection(const User& user, row_t job_id,
       input.sensors.push_back(view.cam_from_world.Inverse().translation);
     }
   }
-  InspectionJob& inspection = InspectionFor(job_id);
   inspection.Start(std::move(input), request);
   return inspection.Status();
 }

@@ -25,15 +25,20 @@ namespace {
 
 constexpr const char* kSurveyStem = "survey";
 
-// The file name as the user gave it, made safe to store and show: its last component, no
-// control characters, at most 200 bytes.
+// A name as the user or the file gave it, made safe to store, log and put in JSON: printable
+// ASCII (other bytes, which may not be UTF-8, become '_'), at most 200 bytes.
+std::string CleanText(const std::string& text) {
+  std::string clean = text.substr(0, 200);
+  for (char& c : clean) {
+    const auto u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u >= 0x7f) c = '_';
+  }
+  return clean;
+}
+
+// The file name's last component, cleaned.
 std::string CleanName(const std::string& name) {
-  std::string base = fs::path(name).filename().string();
-  base.erase(
-      std::remove_if(base.begin(), base.end(),
-                     [](char c) { return static_cast<unsigned char>(c) < 0x20 || c == 0x7f; }),
-      base.end());
-  return base.substr(0, 200);
+  return CleanText(fs::path(name).filename().string());
 }
 
 // A reader's message with the hub's own file path replaced by the user's file name.
@@ -214,9 +219,12 @@ InspectionJob::InspectionJob(EventBus& events, row_t job_id, const fs::path& job
       status_.survey.fields = info.at("fields").get<std::vector<std::string>>();
       status_.survey.uploaded = info.at("uploaded").get<double>();
     }
-    if (fs::exists(dir_ / "result.json") && fs::exists(DeviationPath())) {
-      status_.result = json::parse(ReadFileToString(dir_ / "result.json"));
-      status_.has_result = true;
+    if (fs::exists(dir_ / "result.json")) {
+      json result = json::parse(ReadFileToString(dir_ / "result.json"));
+      if (fs::exists(dir_ / result.at("file").get<std::string>())) {
+        status_.result = std::move(result);
+        status_.has_result = true;
+      }
     }
   } catch (const std::exception& error) {
     spdlog::warn("job {}: ignoring the stored inspection state: {}", job_id_, error.what());
@@ -254,38 +262,57 @@ SurveyInfo InspectionJob::SetSurvey(const std::string& file_name, std::string_vi
       throw HubError(ErrorKind::kConflict, "an inspection is running; wait for it or cancel it");
     }
   }
-  EnsureDirectory(dir_);
-  const fs::path upload = dir_ / ("upload" + extension);
+  // One upload at a time per job (two at once would replace each other's file halfway).
+  std::lock_guard upload_lock(upload_mutex_);
+  // A name of its own (the reader goes by the extension), removed whatever fails.
+  const fs::path upload =
+      dir_ / ("upload-" + std::to_string(static_cast<long long>(NowSeconds() * 1e6)) + extension);
+  struct Remove {
+    const fs::path& path;
+    bool keep = false;
+    ~Remove() {
+      std::error_code ignored;
+      if (!keep) fs::remove(path, ignored);
+    }
+  } remove{upload};
   PointCloud cloud;
   try {
     CloudFormatOf(upload);  // LAZ, E57 and unknown extensions: refused before writing.
+    EnsureDirectory(dir_);
     WriteFileAtomic(upload, bytes);
     cloud = ReadCloud(upload);
   } catch (const IoError& error) {
-    fs::remove(upload);
     throw HubError(ErrorKind::kUnprocessable, Reworded(error.what(), upload, name));
   } catch (const CheckError& error) {
-    fs::remove(upload);
     throw HubError(ErrorKind::kUnprocessable, name + ": " + error.what());
   }
   SurveyInfo info;
   info.present = true;
   info.name = name;
   info.points = cloud.size();
-  for (const ScalarField& field : cloud.fields) info.fields.push_back(field.name);
+  for (const ScalarField& field : cloud.fields) info.fields.push_back(CleanText(field.name));
   info.uploaded = NowSeconds();
+  const std::string record = json{
+      {"name", info.name},
+      {"points", info.points},
+      {"fields", info.fields},
+      {"uploaded",
+       info.uploaded}}.dump();
   std::lock_guard lock(mutex_);
   if (status_.running) {
-    fs::remove(upload);
     throw HubError(ErrorKind::kConflict, "an inspection started meanwhile; upload again later");
   }
-  if (const auto old = SurveyPath()) fs::remove(*old);
-  fs::rename(upload, dir_ / (kSurveyStem + extension));
-  WriteFileAtomic(dir_ / "survey.json", json{{"name", info.name},
-                                             {"points", info.points},
-                                             {"fields", info.fields},
-                                             {"uploaded", info.uploaded}}
-                                            .dump());
+  const std::optional<fs::path> old = SurveyPath();
+  const fs::path target = dir_ / (kSurveyStem + extension);
+  try {
+    fs::rename(upload, target);  // Replaces a survey of the same format in one step.
+    remove.keep = true;
+    if (old && *old != target) fs::remove(*old);
+    WriteFileAtomic(dir_ / "survey.json", record);
+  } catch (const std::exception& error) {  // Disk full, permissions: no paths to the user.
+    spdlog::error("job {}: storing survey {} failed: {}", job_id_, name, error.what());
+    throw std::runtime_error("the survey could not be stored on the hub (see its log)");
+  }
   status_.survey = info;
   spdlog::info("job {}: survey {} stored ({} points)", job_id_, info.name, info.points);
   return info;
@@ -293,7 +320,7 @@ SurveyInfo InspectionJob::SetSurvey(const std::string& file_name, std::string_vi
 
 void InspectionJob::Start(InspectionInput input, InspectionRequest request) {
   request.Check();
-  std::lock_guard lock(mutex_);
+  std::unique_lock lock(mutex_);
   if (status_.running) {
     throw HubError(ErrorKind::kConflict, "an inspection is running; wait for it or cancel it");
   }
@@ -306,7 +333,15 @@ void InspectionJob::Start(InspectionInput input, InspectionRequest request) {
     throw HubError(ErrorKind::kUnprocessable, "the job's " + request.source + " cloud has only " +
                                                   std::to_string(input.cloud.size()) + " points");
   }
-  if (thread_.joinable()) thread_.join();  // The previous run has finished.
+  if (thread_.joinable()) {  // The previous run has ended; its last event may still go out.
+    std::thread previous = std::move(thread_);
+    lock.unlock();
+    previous.join();
+    lock.lock();
+    if (status_.running || thread_.joinable()) {
+      throw HubError(ErrorKind::kConflict, "an inspection is running; wait for it or cancel it");
+    }
+  }
   status_.running = true;
   status_.stage.clear();
   status_.done = status_.total = 0;
@@ -319,6 +354,12 @@ void InspectionJob::Start(InspectionInput input, InspectionRequest request) {
 void InspectionJob::Cancel() {
   std::lock_guard lock(mutex_);
   cancel_.Cancel();
+}
+
+std::filesystem::path InspectionJob::DeviationPath() const {
+  std::lock_guard lock(mutex_);
+  if (!status_.has_result) return {};
+  return dir_ / status_.result.at("file").get<std::string>();
 }
 
 InspectionStatus InspectionJob::Status() const {
@@ -365,7 +406,9 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
         }
       },
       cancel);
-  auto fail = [&](const std::string& message) {
+  auto fail = [&](const std::string& given) {
+    // No hub paths in what users see (status, events): the job folder by that name only.
+    const std::string message = Reworded(given, dir_, "<job folder>");
     {
       std::lock_guard lock(mutex_);
       status_.running = false;
@@ -486,6 +529,7 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
         core.push_back(survey.points[i]);
       }
       if (core.size() <= request.max_core_points || request.core_spacing > 0) break;
+      progress.ThrowIfCancelled();
       core_spacing *= 1.5;
     }
     progress.ThrowIfCancelled();
@@ -493,14 +537,18 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
     const M3c2Summary summary = SummarizeM3c2(deviation);
 
     EnsureDirectory(dir_);
-    WriteCloud(DeviationPath(), deviation);
+    // Each map its own file, named in result.json: a reader always pairs a map with its fit.
+    const std::string file =
+        "deviation-" + std::to_string(static_cast<long long>(NowSeconds() * 1e3)) + ".ply";
+    WriteCloud(dir_ / file, deviation);
     json histogram = json::array();
     for (const size_t count : summary.histogram) histogram.push_back(count);
     json edges = json::array();
     for (const double edge : summary.histogram_edges) edges.push_back(Finite(edge));
     const double seconds =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
-    const json result = {{"version", input.version},
+    const json result = {{"file", file},
+                         {"version", input.version},
                          {"source", request.source},
                          {"survey", Status().survey.name},
                          {"alignment",
@@ -538,12 +586,23 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
                            {"histogram_edges", edges},
                            {"histogram", histogram}}},
                          {"seconds", seconds}};
-    WriteFileAtomic(dir_ / "result.json", result.dump(1));  // After the cloud it describes.
+    WriteFileAtomic(dir_ / "result.json",  // After the cloud it describes.
+                    result.dump(1, ' ', false, json::error_handler_t::replace));
+    std::string previous;
     {
       std::lock_guard lock(mutex_);
+      if (status_.has_result) previous = status_.result.value("file", "");
       status_.running = false;
       status_.has_result = true;
       status_.result = result;
+    }
+    // Maps older than the one before are gone; the one before may still be read.
+    std::error_code ignored;
+    for (const auto& entry : fs::directory_iterator(dir_, ignored)) {
+      const std::string name = entry.path().filename().string();
+      if (name.rfind("deviation-", 0) == 0 && name != file && name != previous) {
+        fs::remove(entry.path(), ignored);
+      }
     }
     spdlog::info(
         "job {}: deviation map of model version {} against {}: {} of {} core points "
@@ -569,7 +628,7 @@ DeviationMap InspectionJob::MapInModelFrame() const {
                                              " has no deviation map yet" +
                                              (status.running ? " (an inspection is running)" : ""));
   }
-  const PointCloud deviation = ReadCloud(DeviationPath());
+  const PointCloud deviation = ReadCloud(dir_ / status.result.at("file").get<std::string>());
   const Sim3d model_from_survey =
       SimFromJson(status.result.at("alignment").at("survey_from_model")).Inverse();
   DeviationMap map;

@@ -2,7 +2,7 @@
 // Inspection of a job against a reference survey on the hub (POST /jobs/{id}/survey, then
 // POST /jobs/{id}/inspection): the job's cloud (dense, or the sparse points) is aligned to
 // the survey by ICP with scale, then M3C2 distances are computed on core points of the
-// survey, the result kept as JOB_DIR/inspection/deviation.ply (survey coordinates,
+// survey, the result kept as JOB_DIR/inspection/deviation-<time>.ply (survey coordinates,
 // CloudCompare's field names) with the alignment and a summary in result.json, written
 // after the cloud. One run at a time per job on its own thread; progress as events.
 //
@@ -38,7 +38,7 @@ struct SurveyInfo {
 };
 
 // What to compare and how. Sizes are in the survey's units (usually metres); 0 = chosen
-// from the point spacing of both clouds (see docs/inspection.md).
+// from the point spacing of both clouds (docs/architecture.md, "Inspection against a survey").
 struct InspectionRequest {
   std::string source = "dense";  // "dense" or "sparse": which of the job's clouds.
   double normal_radius = 0.0;
@@ -98,7 +98,8 @@ class InspectionJob {
   void Start(InspectionInput input, InspectionRequest request);
   void Cancel();
   InspectionStatus Status() const;
-  std::filesystem::path DeviationPath() const { return dir_ / "deviation.ply"; }
+  // The last finished map (JOB_DIR/inspection/deviation-<time>.ply); empty when none.
+  std::filesystem::path DeviationPath() const;
   // kNotFound when there is no finished map.
   DeviationMap MapInModelFrame() const;
 
@@ -110,6 +111,7 @@ class InspectionJob {
   EventBus& events_;
   const row_t job_id_;
   const std::filesystem::path dir_;  // JOB_DIR/inspection
+  std::mutex upload_mutex_;          // One survey upload at a time.
   mutable std::mutex mutex_;
   InspectionStatus status_;
   CancelToken cancel_;

@@ -587,6 +587,32 @@ TEST(AlignmentTest, AFacadeOverTheGroundKeepsItsScale) {
   EXPECT_LT(Compare(result.reference_from_cloud, truth, 12.0).scale, 0.01) << result.Summary();
 }
 
+// A flat, noisy floor: point-to-plane says nothing of the scale (its derivative is the
+// residual itself, so shrinking the cloud to its centre would "fit"); the scale must stay
+// where the point-to-point pairs put it, not collapse.
+TEST(AlignmentTest, AFlatSurveyKeepsItsScale) {
+  std::mt19937 rng(23);
+  std::normal_distribution<double> noise(0.0, 0.005);
+  auto floor = [&](double step) {
+    PointCloud cloud;
+    for (double x = 0.0; x <= 10.0; x += step) {
+      for (double y = 0.0; y <= 10.0; y += step) cloud.points.emplace_back(x, y, noise(rng));
+    }
+    return cloud;
+  };
+  const PointCloud reference = floor(0.08);
+  PointCloud cloud = floor(0.1);
+  const Sim3d truth(1.7, Eigen::Quaterniond(Eigen::AngleAxisd(0.4, Eigen::Vector3d::UnitZ())),
+                    Eigen::Vector3d(2.0, -1.0, 0.5));
+  TransformCloud(truth.Inverse(), &cloud);
+  Sim3d coarse = truth;
+  coarse.scale *= 1.01;
+  const SpatialIndex index(reference.points, GlobalShiftFor(reference));
+  const AlignmentResult result = AlignIcp(index, cloud, coarse, IcpOptions());
+  EXPECT_FALSE(result.scale_at_bound) << result.Summary();
+  EXPECT_LT(Compare(result.reference_from_cloud, truth, 10.0).scale, 0.02) << result.Summary();
+}
+
 TEST(AlignmentTest, MomentsThenIcpRecoverAFullOverlapWithoutPairs) {
   const PointCloud reference = TerrainPatch(0.0, 10.0, 0.08, 0.002, 15);
   PointCloud cloud = TerrainPatch(0.0, 10.0, 0.1, 0.002, 16);

@@ -920,6 +920,22 @@ TEST(HubMailTest, InvitationsAreMailedThroughTheConfiguredServer) {
     EXPECT_FALSE(invitation.mail_error.empty());
     EXPECT_EQ(invitation.link.rfind("http://hub.example:8080/invite#code=", 0), 0u);
   }
+  {
+    // No --public-url: a mail would carry a link without a host (issue 18, item 8). Nothing
+    // is sent; the owner gets the relative link to pass on and a reason.
+    SmtpPeer idle;
+    options.smtp.url = "smtp://127.0.0.1:" + std::to_string(idle.port());
+    options.public_url.clear();
+    hub::Hub hub(options);
+    const hub::User alice = *hub.store().FindUser("alice");
+    const hub::InvitationResult invitation =
+        hub.Invite(alice, hub.store().JobByName("mailed")->id, "dave@example.org");
+    EXPECT_FALSE(invitation.mailed);
+    EXPECT_NE(invitation.mail_error.find("--public-url"), std::string::npos)
+        << invitation.mail_error;
+    EXPECT_EQ(invitation.link.rfind("/invite#code=", 0), 0u);
+    EXPECT_EQ(idle.transcript().find("RCPT TO"), std::string::npos) << idle.transcript();
+  }
   std::filesystem::remove_all(dir);
 }
 

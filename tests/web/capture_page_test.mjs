@@ -387,7 +387,7 @@ try {
   const extent = Math.hypot(...highCorner.map((h, k) => h - lowCorner[k]));
   let seed = 7;
   const gauss = () => { // Box-Muller on a small deterministic generator.
-    const uniform = () => { seed = (seed * 1103515245 + 12345) % 2147483648; return (seed + 0.5) / 2147483648; };
+    const uniform = () => { seed = (Math.imul(seed, 1103515245) + 12345) >>> 1; return (seed + 0.5) / 2147483648; };
     return Math.sqrt(-2 * Math.log(uniform())) * Math.cos(2 * Math.PI * uniform());
   };
   const [c, sn, scale] = [Math.cos(0.5), Math.sin(0.5), 40 / extent];
@@ -416,6 +416,9 @@ try {
     const failed = await owner.evaluate(() => document.getElementById('inspection-info').textContent);
     if (/last run/.test(failed) && !/comparing/.test(failed)) break;
   }
+  const viewStart = await fetch(`${secureBase}/api/v1/jobs/${walk.id}/inspection`, { method: 'POST', headers: { Authorization: `Bearer ${viewToken}` } });
+  const viewSurvey = await fetch(`${secureBase}/api/v1/jobs/${walk.id}/survey?name=s.xyz`, { method: 'POST', headers: { Authorization: `Bearer ${viewToken}` }, body: '1 2 3\n' });
+  check(viewStart.status === 403 && viewSurvey.status === 403, `a view link can neither upload a survey nor start an inspection (${viewSurvey.status}, ${viewStart.status})`);
   const inspection = (await (await fetch(`${secureBase}/api/v1/jobs/${walk.id}/inspection/status`, { headers: { Authorization: `Bearer ${alice}` } })).json());
   check(inspection.has_result, `the page's survey upload and comparison give a deviation map (${inspection.error || inspection.survey})`);
   if (inspection.has_result) {

@@ -114,7 +114,11 @@ export class ModelView {
   }
 
   replace(name, positions, colors, pointSize) {
-    if (this[name]) this.scene.remove(this[name]);
+    if (this[name]) {
+      this.scene.remove(this[name]);
+      this[name].geometry.dispose(); // GPU buffers are not collected with the object.
+      this[name].material.dispose();
+    }
     const geometry = new THREE.BufferGeometry();
     geometry.setAttribute('position', new THREE.BufferAttribute(positions, 3));
     geometry.setAttribute('color', new THREE.BufferAttribute(colors, 3));

@@ -163,13 +163,13 @@ function parsePairs(text) {
 }
 
 async function inspect() {
+  const pairs = parsePairs($('survey-pairs').value); // A typo refuses before any upload.
   const file = $('survey-file').files[0];
   if (file) {
     $('inspection-info').textContent = `uploading ${file.name}...`;
     await api(`/jobs/${job}/survey?name=${encodeURIComponent(file.name)}`, { method: 'POST', token, body: file });
   }
   const body = { source: $('inspection-source').value };
-  const pairs = parsePairs($('survey-pairs').value);
   if (pairs.length) body.pairs = pairs;
   await api(`/jobs/${job}/inspection`, { method: 'POST', token, body });
   $('show-deviation').checked = true;
@@ -195,7 +195,11 @@ async function openJob(jobs) {
   }
   $('show-dense').onchange = refresh;
   $('show-deviation').onchange = refresh;
-  $('significant-only').onchange = () => { drawDeviation(); view.render(); };
+  $('significant-only').onchange = () => {
+    if (!$('show-deviation').checked) return;
+    drawDeviation();
+    view.render();
+  };
   $('inspection-tools').hidden = me.kind === 'view';
   $('inspect').onclick = () => inspect().catch((error) => { $('error').textContent = error.message; });
   $('deviation-ply').onclick = () => download(`/jobs/${job}/inspection`, token, `${record.name}-deviation.ply`)
