@@ -24,11 +24,19 @@ endfunction()
 # piazza_add_gtest(<name> SOURCES ... [LIBS ...] [LABELS ...])
 # A GoogleTest executable whose tests are registered one by one with CTest. The
 # environment variable PIAZZA_DATASETS points tests at ../shared/datasets.
+# SERIAL: the tests run alone (ctest -j runs nothing beside them), for end-to-end tests of
+# several processes whose timing a second heavy test on a 2-core machine would distort.
 function(piazza_add_gtest name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(ARG "SERIAL" "" "SOURCES;LIBS;LABELS" ${ARGN})
   piazza_add_executable(${name} SOURCES ${ARG_SOURCES} LIBS ${ARG_LIBS} GTest::gtest GTest::gtest_main)
+  set(serial)
+  if(ARG_SERIAL)
+    set(serial RUN_SERIAL TRUE)
+  endif()
   gtest_discover_tests(${name}
     DISCOVERY_TIMEOUT 60
-    PROPERTIES LABELS "${ARG_LABELS}"
+    # ENVIRONMENT last: gtest_discover_tests writes its list items as separate words.
+    PROPERTIES ${serial}
+               LABELS "${ARG_LABELS}"
                ENVIRONMENT "PIAZZA_DATASETS=${PIAZZA_DATASETS_DIR};PIAZZA_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
 endfunction()

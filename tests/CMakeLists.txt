@@ -43,7 +43,7 @@ piazza_add_gtest(hub_test
   SOURCES hub/hub_store_test.cc hub/hub_api_test.cc hub/model_wire_test.cc hub/inspection_test.cc
   LIBS piazza_net piazza_hub piazza_compare piazza_synthetic opencv_imgcodecs opencv_imgproc
   LABELS hub)
-piazza_add_gtest(hub_e2e_test
+piazza_add_gtest(hub_e2e_test SERIAL
   SOURCES e2e/hub_e2e_test.cc
   LIBS piazza_net piazza_scene
   LABELS e2e)
