@@ -186,15 +186,7 @@ DenseStatus DenseJob::Status() const {
 }
 
 void DenseJob::Publish(const char* type, nlohmann::json data) {
-  HubEvent event;
-  event.job_id = job_id_;
-  event.type = type;
-  event.data = std::move(data);
-  try {
-    events_.Publish(event);
-  } catch (const std::exception& error) {  // E.g. an error text that is not UTF-8.
-    spdlog::warn("job {}: event {} not sent: {}", job_id_, type, error.what());
-  }
+  PublishJobEvent(events_, job_id_, type, std::move(data));
 }
 
 std::optional<size_t> DenseJob::Run(const Reconstruction& model, uint64_t version,
@@ -205,9 +197,7 @@ std::optional<size_t> DenseJob::Run(const Reconstruction& model, uint64_t versio
     std::lock_guard lock(mutex_);
     cancel = cancel_;
   }
-  // Progress events at most twice a second, plus every stage change.
-  auto last = std::chrono::steady_clock::now() - std::chrono::seconds(1);
-  std::string last_stage;
+  ProgressThrottle throttle;
   Progress progress(
       [&](const ProgressEvent& event) {
         {
@@ -216,11 +206,7 @@ std::optional<size_t> DenseJob::Run(const Reconstruction& model, uint64_t versio
           status_.done = event.done;
           status_.total = event.total;
         }
-        const auto now = std::chrono::steady_clock::now();
-        if (event.stage != last_stage || event.finished ||
-            now - last > std::chrono::milliseconds(500)) {
-          last = now;
-          last_stage = event.stage;
+        if (throttle.ShouldSend(event)) {
           Publish(event_type::kDenseProgress, {{"version", version},
                                                {"stage", event.stage},
                                                {"done", event.done},

@@ -1,5 +1,7 @@
 #include "core/hub/events.h"
 
+#include <spdlog/spdlog.h>
+
 #include <vector>
 
 namespace piazza::hub {
@@ -32,6 +34,30 @@ void EventBus::Publish(const HubEvent& event) {
     }
   }
   for (const Handler& handler : targets) handler(event);
+}
+
+void PublishJobEvent(EventBus& events, row_t job_id, const char* type, nlohmann::json data) {
+  HubEvent event;
+  event.job_id = job_id;
+  event.type = type;
+  event.data = std::move(data);
+  try {
+    events.Publish(event);
+  } catch (const std::exception& error) {  // E.g. an error text that is not UTF-8.
+    spdlog::warn("job {}: event {} not sent: {}", job_id, type, error.what());
+  }
+}
+
+bool ProgressThrottle::ShouldSend(const ProgressEvent& event) {
+  const auto now = std::chrono::steady_clock::now();
+  if (sent_ && event.stage == stage_ && !event.finished &&
+      now - last_ <= std::chrono::milliseconds(500)) {
+    return false;
+  }
+  sent_ = true;
+  last_ = now;
+  stage_ = event.stage;
+  return true;
 }
 
 }  // namespace piazza::hub

@@ -5,6 +5,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <chrono>
 #include <cstdint>
 #include <functional>
 #include <map>
@@ -12,6 +13,7 @@
 #include <string>
 
 #include "core/hub/store.h"
+#include "core/util/progress.h"
 
 namespace piazza::hub {
 
@@ -49,6 +51,22 @@ class EventBus {
   std::mutex mutex_;
   uint64_t next_id_ = 1;
   std::map<uint64_t, std::pair<row_t, Handler>> handlers_;
+};
+
+// Publishes one of a job's events from a background run: a failure (e.g. a message that is
+// not UTF-8) is logged, never thrown into the run.
+void PublishJobEvent(EventBus& events, row_t job_id, const char* type, nlohmann::json data);
+
+// Which progress events of a background run go out: every stage change and stage end, else
+// at most two a second. Not thread-safe: one per run, used from its progress callback.
+class ProgressThrottle {
+ public:
+  bool ShouldSend(const ProgressEvent& event);
+
+ private:
+  std::chrono::steady_clock::time_point last_{};
+  std::string stage_;
+  bool sent_ = false;
 };
 
 }  // namespace piazza::hub

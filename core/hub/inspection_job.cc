@@ -368,15 +368,7 @@ InspectionStatus InspectionJob::Status() const {
 }
 
 void InspectionJob::Publish(const char* type, json data) {
-  HubEvent event;
-  event.job_id = job_id_;
-  event.type = type;
-  event.data = std::move(data);
-  try {
-    events_.Publish(event);
-  } catch (const std::exception& error) {
-    spdlog::warn("job {}: event {} not sent: {}", job_id_, type, error.what());
-  }
+  PublishJobEvent(events_, job_id_, type, std::move(data));
 }
 
 void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& request) {
@@ -386,8 +378,7 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
     cancel = cancel_;
   }
   const auto started = std::chrono::steady_clock::now();
-  auto last = started - std::chrono::seconds(1);
-  std::string last_stage;
+  ProgressThrottle throttle;
   Progress progress(
       [&](const ProgressEvent& event) {
         {
@@ -396,11 +387,7 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
           status_.done = event.done;
           status_.total = event.total;
         }
-        const auto now = std::chrono::steady_clock::now();
-        if (event.stage != last_stage || event.finished ||
-            now - last > std::chrono::milliseconds(500)) {
-          last = now;
-          last_stage = event.stage;
+        if (throttle.ShouldSend(event)) {
           Publish(event_type::kInspectionProgress,
                   {{"stage", event.stage}, {"done", event.done}, {"total", event.total}});
         }
