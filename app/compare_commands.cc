@@ -282,7 +282,7 @@ void RegisterCleanCommand(CLI::App& app) {
     }
     if (args->voxel < 0.0) throw CLI::ValidationError("--voxel", "must be positive");
     Timer timer;
-    const CloudFile file = ReadCloudFile(args->input);
+    CloudFile file = ReadCloudFile(args->input);
     const PointCloud& cloud = file.cloud;
     const Progress progress(MakeConsoleProgress(), CancelToken());
     CloudEdit edit(cloud.size());
@@ -291,11 +291,15 @@ void RegisterCleanCommand(CLI::App& app) {
     };
     // Neighbourhood filters see only the points still kept (a cropped-away point is no
     // neighbour): they run on the kept points and their answer is mapped back.
+    // Every point still kept: the index is built on the cloud itself, not on a copy.
     const auto on_kept = [&](auto filter) {
+      const bool all = edit.Kept().size() == cloud.size();
       std::vector<Eigen::Vector3d> kept_points;
-      kept_points.reserve(edit.Kept().size());
-      for (const size_t i : edit.Kept()) kept_points.push_back(cloud.points[i]);
-      const SpatialIndex index(kept_points, GlobalShiftFor(cloud));
+      if (!all) {
+        kept_points.reserve(edit.Kept().size());
+        for (const size_t i : edit.Kept()) kept_points.push_back(cloud.points[i]);
+      }
+      const SpatialIndex index(all ? cloud.points : kept_points, GlobalShiftFor(cloud));
       Indices kept;
       for (const size_t k : filter(index)) kept.push_back(edit.Kept()[k]);
       edit.Apply(std::move(kept));
@@ -325,8 +329,11 @@ void RegisterCleanCommand(CLI::App& app) {
     if (edit.Kept().empty()) {
       throw std::runtime_error("no point is left after cleaning; nothing written");
     }
-    WriteCloud(args->output, SelectPoints(cloud, edit.Kept()), file.las ? &*file.las : nullptr);
-    std::printf("wrote %s (%.1f s)\n", args->output.string().c_str(), timer.ElapsedSeconds());
+    const size_t kept = edit.Kept().size();
+    KeepOnly(&file.cloud, edit.Kept());  // In place: a 5 M-point cloud is not held twice.
+    WriteCloud(args->output, file.cloud, file.las ? &*file.las : nullptr);
+    std::printf("wrote %s, %zu points (%.1f s)\n", args->output.string().c_str(), kept,
+                timer.ElapsedSeconds());
   });
 }
 

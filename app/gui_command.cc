@@ -42,6 +42,10 @@ void RegisterGuiCommand(CLI::App& app) {
   command->add_option("--cloud", options->cloud, "Show a cloud (PLY, LAS, text) in the Dense pane")
       ->check(CLI::ExistingFile);
   command
+      ->add_option("--reference", options->reference,
+                   "Show a reference survey beside the Dense pane (for picking alignment pairs)")
+      ->check(CLI::ExistingFile);
+  command
       ->add_option("--deviation", options->deviation,
                    "Show an M3C2 result (from `piazza compare`) in the Deviation pane")
       ->check(CLI::ExistingFile);

@@ -17,11 +17,13 @@
 #include <vtkRenderStepsPass.h>
 #include <vtkRenderWindow.h>
 
+#include <vtkBillboardTextActor3D.h>
 #include <vtkBoxRepresentation.h>
 #include <vtkBoxWidget2.h>
 #include <vtkCamera.h>
 #include <vtkMatrix4x4.h>
 #include <vtkPointPicker.h>
+#include <vtkTextProperty.h>
 
 #include <QKeyEvent>
 #include <QMetaObject>
@@ -79,6 +81,46 @@ DensePane::DensePane(QWidget* parent) : VtkView(parent) {
   renderer()->AddActor(lod_actor_);
   mesh_actor_->VisibilityOff();
   renderer()->AddActor(mesh_actor_);
+  vtkNew<vtkPolyDataMapper> marker_mapper;
+  marker_mapper->SetInputData(marker_data_);
+  marker_actor_->SetMapper(marker_mapper);
+  marker_actor_->GetProperty()->SetPointSize(11.0f);
+  marker_actor_->GetProperty()->SetRenderPointsAsSpheres(true);
+  marker_actor_->GetProperty()->LightingOff();
+  marker_actor_->PickableOff();   // A click on a marker picks the cloud point under it.
+  marker_actor_->UseBoundsOff();  // Markers never change how ResetCamera frames the cloud.
+  marker_actor_->VisibilityOff();
+  renderer()->AddActor(marker_actor_);
+}
+
+void DensePane::SetMarkers(const std::vector<Eigen::Vector3d>& points,
+                           const std::array<uint8_t, 3>& rgb) {
+  for (const auto& label : marker_labels_) renderer()->RemoveActor(label);
+  marker_labels_.clear();
+  vtkNew<vtkPoints> positions;
+  positions->SetDataTypeToDouble();  // Georeferenced coordinates, as the cloud's.
+  for (size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector3d& p = points[i];
+    positions->InsertNextPoint(p.x(), p.y(), p.z());
+    auto label = vtkSmartPointer<vtkBillboardTextActor3D>::New();
+    label->SetInput(std::to_string(i + 1).c_str());
+    label->SetPosition(p.x(), p.y(), p.z());
+    label->SetDisplayOffset(8, 8);
+    label->GetTextProperty()->SetFontSize(18);
+    label->GetTextProperty()->SetBold(true);
+    label->GetTextProperty()->SetColor(rgb[0] / 255.0, rgb[1] / 255.0, rgb[2] / 255.0);
+    label->GetTextProperty()->SetShadow(true);
+    label->PickableOff();
+    label->UseBoundsOff();
+    renderer()->AddActor(label);
+    marker_labels_.push_back(label);
+  }
+  marker_data_->SetPoints(positions);
+  marker_data_->SetVerts(VertexCells(static_cast<vtkIdType>(points.size())));
+  marker_actor_->GetProperty()->SetColor(rgb[0] / 255.0, rgb[1] / 255.0, rgb[2] / 255.0);
+  marker_actor_->SetVisibility(!points.empty());
+  marker_data_->Modified();
+  RequestRender();
 }
 
 void DensePane::SetInteracting(bool interacting) {
@@ -111,6 +153,7 @@ void DensePane::SetCloud(std::shared_ptr<const PointCloud> shown, const QString&
   const bool same_source = !source_.empty() && source_ == shown_source_;
   shown_source_ = source_;
   cloud_ = std::move(shown);
+  ++cloud_serial_;
   const PointCloud& cloud = *cloud_;
   edit_ = std::make_unique<CloudEdit>(cloud.size());
   selection_.clear();

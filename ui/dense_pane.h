@@ -15,6 +15,8 @@
 #include <QRect>
 #include <QString>
 
+#include <Eigen/Core>
+
 #include <array>
 #include <filesystem>
 #include <memory>
@@ -28,6 +30,7 @@
 
 class QRubberBand;
 class vtkActor;
+class vtkBillboardTextActor3D;
 class vtkBoxRepresentation;
 class vtkBoxWidget2;
 class vtkEDLShading;
@@ -66,6 +69,13 @@ class DensePane : public VtkView {
   void LoadMesh(const std::filesystem::path& path);
   size_t NumMeshFaces() const { return num_mesh_faces_; }
   void SetPointsVisible(bool on);
+  // Numbered markers (alignment pairs picked so far: 1, 2, ...) drawn over the cloud in
+  // `rgb`; an empty list removes them.
+  void SetMarkers(const std::vector<Eigen::Vector3d>& points, const std::array<uint8_t, 3>& rgb);
+  size_t NumMarkers() const { return marker_labels_.size(); }
+  // Counts the clouds shown (SetCloud): tells whether the cloud shown is still the one that
+  // something (picked points) refers to.
+  uint64_t cloud_serial() const { return cloud_serial_; }
   const QString& title() const { return title_; }
   // The cloud as loaded (null before), and the points the edits keep of it.
   const PointCloud* cloud() const { return cloud_.get(); }
@@ -137,6 +147,10 @@ class DensePane : public VtkView {
   vtkSmartPointer<vtkEDLShading> edl_;
   bool points_visible_ = true;
   vtkNew<vtkActor> mesh_actor_;
+  vtkNew<vtkPolyData> marker_data_;
+  vtkNew<vtkActor> marker_actor_;
+  std::vector<vtkSmartPointer<vtkBillboardTextActor3D>> marker_labels_;
+  uint64_t cloud_serial_ = 0;
   size_t num_mesh_faces_ = 0;
   QString title_;
   std::shared_ptr<const PointCloud> cloud_;

@@ -36,6 +36,7 @@ int RunGui(int argc, char** argv, const GuiOptions& options) {
   window_options.demo = options.demo;
   window_options.model_dir = options.model_dir;
   window_options.cloud = options.cloud;
+  window_options.reference = options.reference;
   window_options.deviation = options.deviation;
   window_options.remember = options.remember;
   if (!options.listen.empty()) {

@@ -13,6 +13,7 @@ struct GuiOptions {
   bool demo = false;                 // Run the demo at once (starts the hub).
   std::filesystem::path model_dir;   // A reconstruction folder to show (--job).
   std::filesystem::path cloud;       // A cloud (PLY, LAS, text) for the Dense pane.
+  std::filesystem::path reference;   // A reference survey shown beside the Dense pane.
   std::filesystem::path deviation;   // An M3C2 result for the Deviation pane.
   std::filesystem::path screenshot;  // Save the window here and quit ...
   double after_seconds = 2.0;        // ... after this long.

@@ -33,6 +33,7 @@
 #include <QScrollArea>
 #include <QSettings>
 #include <QSpinBox>
+#include <QSplitter>
 #include <QStatusBar>
 #include <QTabWidget>
 #include <QTableWidget>
@@ -40,6 +41,7 @@
 #include <QToolBar>
 #include <QVBoxLayout>
 
+#include <array>
 #include <mutex>
 #include <numeric>
 
@@ -126,10 +128,16 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
 
   tabs_ = new QTabWidget(this);
   sparse_ = new SparsePane(tabs_);
-  dense_ = new DensePane(tabs_);
+  dense_split_ = new QSplitter(Qt::Horizontal, tabs_);
+  dense_ = new DensePane(dense_split_);
+  reference_ = new DensePane(dense_split_);
+  reference_->setObjectName("referencePane");
+  reference_->hide();  // File > Open reference survey shows it.
+  dense_split_->addWidget(dense_);
+  dense_split_->addWidget(reference_);
   tabs_->addTab(sparse_, "Sparse");
   deviation_ = new DeviationPane(tabs_);
-  tabs_->addTab(dense_, "Dense");
+  tabs_->addTab(dense_split_, "Dense");
   tabs_->addTab(deviation_, "Deviation");
   setCentralWidget(tabs_);
 
@@ -175,10 +183,17 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
           });
   connect(dense_, &DensePane::loaded, this, [this](const QString& title, qulonglong points) {
     spdlog::info("cloud {} loaded: {} points", title.toStdString(), points);
-    tabs_->setCurrentWidget(dense_);
+    tabs_->setCurrentWidget(dense_split_);
   });
   connect(dense_, &DensePane::failed, this,
           [this](const QString& message) { ShowError("Cannot read the cloud", message); });
+  connect(reference_, &DensePane::loaded, this, [this](const QString& title, qulonglong points) {
+    spdlog::info("reference {} loaded: {} points", title.toStdString(), points);
+    reference_->show();
+    tabs_->setCurrentWidget(dense_split_);
+  });
+  connect(reference_, &DensePane::failed, this,
+          [this](const QString& message) { ShowError("Cannot read the reference", message); });
   connect(deviation_, &DeviationPane::loaded, this,
           [this](const QString& title, qulonglong points) {
             spdlog::info("deviation map {} loaded: {} core points", title.toStdString(), points);
@@ -198,7 +213,7 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   connect(controller_.get(), &HubController::densified, this,
           [this](const QString& cloud, const QString& summary) {
             dense_->Load(cloud.toStdString());
-            tabs_->setCurrentWidget(dense_);
+            tabs_->setCurrentWidget(dense_split_);
             statusBar()->showMessage("Dense cloud: " + summary, 10000);
           });
   connect(controller_.get(), &HubController::cloudsCompared, this,
@@ -218,6 +233,7 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   }
   if (!options_.model_dir.empty()) OpenModelFolder(options_.model_dir);
   if (!options_.cloud.empty()) OpenCloud(options_.cloud);
+  if (!options_.reference.empty()) OpenReference(options_.reference);
   if (!options_.deviation.empty()) OpenDeviationMap(options_.deviation);
   demo_pending_ = options_.demo;
   hub_status_->setText("opening " + QString::fromStdString(options_.data_dir.string()) + " ...");
@@ -240,6 +256,11 @@ void MainWindow::BuildActions() {
       file->addAction("Open &reconstruction folder...", this, &MainWindow::OpenModelDialog);
   open_model->setShortcut(QKeySequence::Open);
   file->addAction("Open &cloud (PLY, LAS, text)...", this, &MainWindow::OpenCloudDialog);
+  file->addAction("Open reference &survey beside it...", this, [this] {
+    const QString path = QFileDialog::getOpenFileName(
+        this, "Open a reference survey", "", "Clouds (*.ply *.las *.csv *.txt *.xyz *.asc *.pts)");
+    if (!path.isEmpty()) OpenReference(path.toStdString());
+  });
   file->addAction("Open &deviation map...", this, [this] {
     const QString path = QFileDialog::getOpenFileName(this, "Open an M3C2 result", "",
                                                       "Clouds (*.ply *.las *.csv *.txt *.xyz)");
@@ -346,8 +367,9 @@ void MainWindow::BuildActions() {
   view->addAction("&Reset view", this, [this] {
     if (tabs_->currentWidget() == deviation_) {
       deviation_->ResetCamera();
-    } else if (tabs_->currentWidget() == dense_) {
+    } else if (tabs_->currentWidget() == dense_split_) {
       dense_->ResetCamera();
+      if (!reference_->isHidden()) reference_->ResetCamera();
     } else {
       sparse_->ResetCamera();
     }
@@ -711,6 +733,8 @@ bool MainWindow::OpenModelFolder(const fs::path& dir) {
 
 void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }
 
+void MainWindow::OpenReference(const fs::path& file) { reference_->Load(file); }
+
 bool MainWindow::OpenMesh(const std::filesystem::path& path) {
   try {
     dense_->LoadMesh(path);
@@ -718,7 +742,7 @@ bool MainWindow::OpenMesh(const std::filesystem::path& path) {
     ShowError("Cannot open the mesh", error.what());
     return false;
   }
-  tabs_->setCurrentWidget(dense_);
+  tabs_->setCurrentWidget(dense_split_);
   statusBar()->showMessage(QString("Mesh %1: %2 faces")
                                .arg(QString::fromStdString(path.filename().string()))
                                .arg(dense_->NumMeshFaces()),
@@ -809,7 +833,7 @@ void MainWindow::BuildCleanupActions(QMenu* menu) {
   select->setShortcut(QKeySequence("S"));
   connect(select, &QAction::toggled, this, [this](bool on) {
     dense_->SetSelectMode(on);
-    if (on) tabs_->setCurrentWidget(dense_);
+    if (on) tabs_->setCurrentWidget(dense_split_);
   });
   QAction* polygon = menu->addAction("Select (&polygon: click vertices, double-click closes)");
   polygon->setCheckable(true);
@@ -818,7 +842,7 @@ void MainWindow::BuildCleanupActions(QMenu* menu) {
     if (on) {
       const QSignalBlocker block(select);
       select->setChecked(false);
-      tabs_->setCurrentWidget(dense_);
+      tabs_->setCurrentWidget(dense_split_);
     }
     dense_->SetPolygonMode(on);
   });
@@ -844,7 +868,7 @@ void MainWindow::BuildCleanupActions(QMenu* menu) {
   QAction* box = menu->addAction("Crop &box (drag it, then Apply crop box)");
   box->setCheckable(true);
   connect(box, &QAction::toggled, this, [this](bool on) {
-    if (on) tabs_->setCurrentWidget(dense_);
+    if (on) tabs_->setCurrentWidget(dense_split_);
     dense_->ShowCropBox(on);
   });
   menu->addAction("&Apply crop box", this, [this, box] {
@@ -999,14 +1023,17 @@ void MainWindow::ExportCleanedCloud() {
 }
 
 void MainWindow::BuildPairsDock() {
-  // Pairs for the coarse alignment: click points on the cloud to align (shown in the Dense
-  // pane), then the same places on the reference, in the same order.
+  // Pairs for the coarse alignment: click points on the cloud to align (the Dense pane, on
+  // the left) and the same places, in the same order, on the reference survey opened beside
+  // it (or, with one pane, on the reference opened there in turn). Both panes number the
+  // points picked so far, so the n-th click on one side goes with the n-th on the other.
   auto* widget = new QWidget(this);
   auto* layout = new QVBoxLayout(widget);
   pick_target_ = new QComboBox(widget);
   pick_target_->setObjectName("pickTarget");
-  pick_target_->addItems(
-      {"Clicks pick nothing", "Clicks pick cloud points", "Clicks pick reference points"});
+  pick_target_->addItems({"Clicks pick nothing",
+                          "Clicks pick pairs: cloud points left, reference points right",
+                          "Clicks in the left pane pick reference points"});
   pairs_table_ = new QTableWidget(0, 2, widget);
   pairs_table_->setObjectName("pairs");
   pairs_table_->setHorizontalHeaderLabels({"Cloud point", "Reference point"});
@@ -1019,33 +1046,21 @@ void MainWindow::BuildPairsDock() {
   buttons->addWidget(undo);
   buttons->addWidget(clear);
   buttons->addWidget(save);
+  connect(pick_target_, &QComboBox::currentIndexChanged, this, [this] { RefreshPairs(); });
   layout->addWidget(pick_target_);
   layout->addWidget(pairs_table_, 1);
   layout->addLayout(buttons);
-  const auto refresh = [this] {
-    const size_t rows = std::max(picked_cloud_.size(), picked_reference_.size());
-    pairs_table_->setRowCount(static_cast<int>(rows));
-    const auto text = [](const Eigen::Vector3d& p) {
-      return QString("%1 %2 %3").arg(p.x(), 0, 'f', 3).arg(p.y(), 0, 'f', 3).arg(p.z(), 0, 'f', 3);
-    };
-    for (size_t r = 0; r < rows; ++r) {
-      pairs_table_->setItem(
-          static_cast<int>(r), 0,
-          new QTableWidgetItem(r < picked_cloud_.size() ? text(picked_cloud_[r]) : ""));
-      pairs_table_->setItem(
-          static_cast<int>(r), 1,
-          new QTableWidgetItem(r < picked_reference_.size() ? text(picked_reference_[r]) : ""));
-    }
-  };
-  connect(undo, &QPushButton::clicked, this, [this, refresh] {
-    auto& list = pick_target_->currentIndex() == 2 ? picked_reference_ : picked_cloud_;
-    if (!list.empty()) list.pop_back();
-    refresh();
+  connect(undo, &QPushButton::clicked, this, [this] {
+    if (pick_order_.empty()) return;  // The point picked last goes, whichever side it is on.
+    (pick_order_.back() ? picked_reference_ : picked_cloud_).pop_back();
+    pick_order_.pop_back();
+    RefreshPairs();
   });
-  connect(clear, &QPushButton::clicked, this, [this, refresh] {
+  connect(clear, &QPushButton::clicked, this, [this] {
     picked_cloud_.clear();
     picked_reference_.clear();
-    refresh();
+    pick_order_.clear();
+    RefreshPairs();
   });
   connect(save, &QPushButton::clicked, this, [this] {
     const QString path =
@@ -1057,11 +1072,12 @@ void MainWindow::BuildPairsDock() {
       ShowError("Cannot save the pairs", error.what());
     }
   });
-  connect(dense_, &DensePane::pointPicked, this,
-          [this, refresh](qulonglong index, double x, double y, double z) {
-            OnDensePointPicked(index, x, y, z);
-            refresh();
-          });
+  connect(dense_, &DensePane::pointPicked, this, &MainWindow::OnDensePointPicked);
+  connect(reference_, &DensePane::pointPicked, this, &MainWindow::OnReferencePointPicked);
+  // A pane showing another cloud drops the markers of the one before (the pairs stay; the
+  // markers come back with the cloud they were picked on, see RefreshPairs).
+  connect(dense_, &DensePane::loaded, this, [this] { RefreshPairs(); });
+  connect(reference_, &DensePane::loaded, this, [this] { RefreshPairs(); });
   auto* dock = new QDockWidget("Alignment pairs", this);
   dock->setObjectName("PairsDock");
   dock->setWidget(widget);
@@ -1074,22 +1090,77 @@ void MainWindow::OnDensePointPicked(qulonglong index, double x, double y, double
   switch (pick_target_->currentIndex()) {
     case 1:
       picked_cloud_.push_back(point);
+      pick_order_.push_back(false);
+      cloud_picked_on_ = dense_->cloud_serial();
       break;
     case 2:
       picked_reference_.push_back(point);
+      pick_order_.push_back(true);
+      reference_picked_on_ = {dense_, dense_->cloud_serial()};
       break;
     default:
-      inspector_image_->clear();
-      inspector_text_->setText(QString("<b>Point %1</b> of %2<br>%3 %4 %5")
-                                   .arg(index)
-                                   .arg(dense_->title().toHtmlEscaped())
-                                   .arg(x, 0, 'f', 4)
-                                   .arg(y, 0, 'f', 4)
-                                   .arg(z, 0, 'f', 4));
+      ShowCloudPoint("Point", *dense_, index, point);
       return;
   }
   spdlog::info("picked {} point {}: {:.4f} {:.4f} {:.4f}",
                pick_target_->currentIndex() == 1 ? "cloud" : "reference", index, x, y, z);
+  RefreshPairs();
+}
+
+void MainWindow::ShowCloudPoint(const char* what, const DensePane& pane, qulonglong index,
+                                const Eigen::Vector3d& p) {
+  inspector_image_->clear();
+  inspector_text_->setText(QString("<b>%1 %2</b> of %3<br>%4 %5 %6")
+                               .arg(what)
+                               .arg(index)
+                               .arg(pane.title().toHtmlEscaped())
+                               .arg(p.x(), 0, 'f', 4)
+                               .arg(p.y(), 0, 'f', 4)
+                               .arg(p.z(), 0, 'f', 4));
+}
+
+void MainWindow::OnReferencePointPicked(qulonglong index, double x, double y, double z) {
+  if (pick_target_->currentIndex() == 0) {
+    ShowCloudPoint("Reference point", *reference_, index, Eigen::Vector3d(x, y, z));
+    return;
+  }
+  picked_reference_.emplace_back(x, y, z);
+  pick_order_.push_back(true);
+  reference_picked_on_ = {reference_, reference_->cloud_serial()};
+  spdlog::info("picked reference point {}: {:.4f} {:.4f} {:.4f}", index, x, y, z);
+  RefreshPairs();
+}
+
+void MainWindow::RefreshPairs() {
+  const size_t rows = std::max(picked_cloud_.size(), picked_reference_.size());
+  pairs_table_->setRowCount(static_cast<int>(rows));
+  const auto text = [](const Eigen::Vector3d& p) {
+    return QString("%1 %2 %3").arg(p.x(), 0, 'f', 3).arg(p.y(), 0, 'f', 3).arg(p.z(), 0, 'f', 3);
+  };
+  for (size_t r = 0; r < rows; ++r) {
+    pairs_table_->setItem(
+        static_cast<int>(r), 0,
+        new QTableWidgetItem(r < picked_cloud_.size() ? text(picked_cloud_[r]) : ""));
+    pairs_table_->setItem(
+        static_cast<int>(r), 1,
+        new QTableWidgetItem(r < picked_reference_.size() ? text(picked_reference_[r]) : ""));
+  }
+  // Cloud points in orange, reference points in cyan, each drawn only over the cloud they
+  // were picked on (not over another cloud opened since, nor over the aligned result).
+  constexpr std::array<uint8_t, 3> kCloudMarker = {255, 140, 0}, kReferenceMarker = {0, 200, 255};
+  const auto on = [](const DensePane* pane, const std::pair<const DensePane*, uint64_t>& picked) {
+    return picked.first == pane && picked.second == pane->cloud_serial();
+  };
+  const bool cloud_here = !picked_cloud_.empty() && cloud_picked_on_ == dense_->cloud_serial();
+  const bool reference_left = !picked_reference_.empty() && on(dense_, reference_picked_on_);
+  if (reference_left && (!cloud_here || pick_target_->currentIndex() == 2)) {
+    dense_->SetMarkers(picked_reference_, kReferenceMarker);
+  } else {
+    dense_->SetMarkers(cloud_here ? picked_cloud_ : std::vector<Eigen::Vector3d>{}, kCloudMarker);
+  }
+  reference_->SetMarkers(
+      on(reference_, reference_picked_on_) ? picked_reference_ : std::vector<Eigen::Vector3d>{},
+      kReferenceMarker);
 }
 
 size_t MainWindow::NumPickedPairs() const {
@@ -1121,6 +1192,11 @@ void MainWindow::AlignDialog() {
   auto* form = new QFormLayout(&dialog);
   QLineEdit* reference = AddFileRow(this, form, "Reference survey", false);
   QLineEdit* cloud = AddFileRow(this, form, "Cloud to move", false);
+  // The clouds shown side by side are the default pair of files.
+  if (!reference_->source().empty() && !reference_->isHidden()) {
+    reference->setText(QString::fromStdString(reference_->source().string()));
+  }
+  if (!dense_->source().empty()) cloud->setText(QString::fromStdString(dense_->source().string()));
   QLineEdit* pairs = AddFileRow(this, form, "Point pairs (optional: x y z X Y Z)", false);
   if (NumPickedPairs() >= 3) {  // Pairs picked in the Dense pane are used by default.
     const fs::path picked = options_.data_dir / "picked_pairs.txt";

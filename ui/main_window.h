@@ -17,6 +17,7 @@
 #include "ui/hub_controller.h"
 
 class QComboBox;
+class QSplitter;
 class QLabel;
 class QListWidget;
 class QPlainTextEdit;
@@ -43,6 +44,7 @@ struct MainWindowOptions {
   bool demo = false;                // Run the demo once the server is up (starts it if needed).
   std::filesystem::path model_dir;  // A reconstruction folder (COLMAP model) to show.
   std::filesystem::path cloud;      // A cloud (PLY, LAS, text) for the Dense pane.
+  std::filesystem::path reference;  // A reference survey beside it (alignment pairs).
   std::filesystem::path deviation;  // An M3C2 result for the Deviation pane.
   bool remember = true;             // Read and write QSettings (tests turn it off).
 };
@@ -57,6 +59,9 @@ class MainWindow : public QMainWindow {
   HubController& controller() { return *controller_; }
   SparsePane& sparse() { return *sparse_; }
   DensePane& dense() { return *dense_; }
+  // The reference survey, beside the Dense pane in the Dense tab (hidden until one is
+  // opened): clicks there pick the reference half of each alignment pair.
+  DensePane& reference() { return *reference_; }
   DeviationPane& deviation() { return *deviation_; }
   DeviationHistogram& histogram() { return *histogram_; }
   QTableWidget& devices() { return *devices_; }
@@ -67,6 +72,7 @@ class MainWindow : public QMainWindow {
   // Shows a reconstruction folder (COLMAP model in DIR or DIR/sparse).
   bool OpenModelFolder(const std::filesystem::path& dir);
   void OpenCloud(const std::filesystem::path& file);
+  void OpenReference(const std::filesystem::path& file);
   // Dense > Densify: the current job through the hub, else the opened reconstruction
   // folder (its images under FOLDER/images or FOLDER; the workspace in FOLDER/dense). The
   // Dense pane shows the cloud when it is done. Returns the task id, or 0 with nothing open.
@@ -122,6 +128,11 @@ class MainWindow : public QMainWindow {
   void AlignDialog();
   void BuildPairsDock();
   void OnDensePointPicked(qulonglong index, double x, double y, double z);
+  void OnReferencePointPicked(qulonglong index, double x, double y, double z);
+  void RefreshPairs();  // The pairs table and the numbered markers in both panes.
+  // The Inspector shows a clicked point of a cloud (what: "Point", "Reference point").
+  void ShowCloudPoint(const char* what, const DensePane& pane, qulonglong index,
+                      const Eigen::Vector3d& p);
   void BuildCleanupActions(QMenu* menu);
   void SorDialog();
   void CropDialog();
@@ -133,13 +144,19 @@ class MainWindow : public QMainWindow {
   std::unique_ptr<HubController> controller_;
   SparsePane* sparse_ = nullptr;
   DensePane* dense_ = nullptr;
+  DensePane* reference_ = nullptr;
+  QSplitter* dense_split_ = nullptr;  // The Dense tab: the cloud, then the reference.
   DeviationPane* deviation_ = nullptr;
   DeviationHistogram* histogram_ = nullptr;
   QLabel* deviation_summary_ = nullptr;
   // Alignment pairs picked in the Dense pane: cloud points and reference points, in order.
   QTableWidget* pairs_table_ = nullptr;
-  QComboBox* pick_target_ = nullptr;  // What a click in the Dense pane adds.
+  QComboBox* pick_target_ = nullptr;  // What a click in the Dense (left) pane adds.
   std::vector<Eigen::Vector3d> picked_cloud_, picked_reference_;
+  std::vector<bool> pick_order_;  // Per pick, in order: true for a reference point.
+  uint64_t cloud_picked_on_ = 0;  // The Dense pane's cloud_serial() of the cloud points.
+  // The pane and cloud the reference points were picked on (the left pane, one at a time).
+  std::pair<const DensePane*, uint64_t> reference_picked_on_{nullptr, 0};
   QTabWidget* tabs_ = nullptr;
   QListWidget* jobs_ = nullptr;
   QTableWidget* devices_ = nullptr;

@@ -13,7 +13,4 @@ piazza_add_library(piazza_compare
     piazza_geometry
     piazza_util
     Eigen3::Eigen
-  PRIVATE
-    pcl_common
-    pcl_kdtree
 )

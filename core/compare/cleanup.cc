@@ -57,6 +57,15 @@ void ForEachInChunks(size_t n, const Progress& progress, Fn fn) {
   });
 }
 
+// The candidates of a neighbourhood filter: the subset, else every point in the tree's order
+// (not spelled out as an index list, 40 MB for 5 M points; about 2x faster than file order,
+// since consecutive queries then find their neighbours in warm caches).
+auto CandidateOf(const SpatialIndex& index, const Indices* subset) {
+  return [subset, &index](size_t c) {
+    return subset != nullptr ? (*subset)[c] : index.TreeOrderId(c);
+  };
+}
+
 VoxelKey KeyOf(const Eigen::Vector3d& point, const Eigen::Vector3d& origin, double size) {
   const Eigen::Vector3d cell = ((point - origin) / size).array().floor();
   return {static_cast<int64_t>(cell.x()), static_cast<int64_t>(cell.y()),
@@ -69,34 +78,35 @@ Indices StatisticalOutlierFilter(const SpatialIndex& index, int k, double n_sigm
                                  const Indices* subset, const Progress& progress) {
   PZ_CHECK(k > 0 && k <= 10000) << "SOR needs 1 to 10000 neighbours, got " << k;
   PZ_CHECK(n_sigma >= 0.0) << "SOR needs n_sigma >= 0";
-  const Indices candidates = AllOrSubset(index.size(), subset);
-  std::vector<double> mean_distance(candidates.size(), 0.0);
-  progress.BeginStage("statistical outlier filter", candidates.size());
-  ForEachInChunks(candidates.size(), progress, [&](size_t c) {
+  const size_t count = subset != nullptr ? subset->size() : index.size();
+  const auto candidate = CandidateOf(index, subset);
+  std::vector<double> mean_distance(count, 0.0);
+  progress.BeginStage("statistical outlier filter", count);
+  ForEachInChunks(count, progress, [&](size_t c) {
     thread_local std::vector<int> neighbors;
     thread_local std::vector<float> squared;
     // k + 1: the point itself comes first.
-    index.Nearest(index.points()[candidates[c]], k + 1, &neighbors, &squared);
+    index.Nearest(index.points()[candidate(c)], k + 1, &neighbors, &squared);
     double sum = 0.0;
     int used = 0;
     for (size_t j = 0; j < neighbors.size(); ++j) {
-      if (static_cast<size_t>(neighbors[j]) == candidates[c]) continue;
+      if (static_cast<size_t>(neighbors[j]) == candidate(c)) continue;
       sum += std::sqrt(static_cast<double>(squared[j]));
       if (++used == k) break;
     }
     mean_distance[c] = used > 0 ? sum / used : 0.0;
   });
   progress.EndStage();
-  if (candidates.empty()) return {};
-  const double mean = std::accumulate(mean_distance.begin(), mean_distance.end(), 0.0) /
-                      static_cast<double>(candidates.size());
+  if (count == 0) return {};
+  const double mean =
+      std::accumulate(mean_distance.begin(), mean_distance.end(), 0.0) / static_cast<double>(count);
   double variance = 0.0;
   for (const double d : mean_distance) variance += (d - mean) * (d - mean);
-  variance /= std::max<double>(1.0, static_cast<double>(candidates.size()) - 1.0);
+  variance /= std::max<double>(1.0, static_cast<double>(count) - 1.0);
   const double threshold = mean + n_sigma * std::sqrt(variance);
   Indices kept;
-  for (size_t c = 0; c < candidates.size(); ++c) {
-    if (mean_distance[c] <= threshold) kept.push_back(candidates[c]);
+  for (size_t c = 0; c < count; ++c) {
+    if (mean_distance[c] <= threshold) kept.push_back(candidate(c));
   }
   std::sort(kept.begin(), kept.end());
   return kept;
@@ -107,18 +117,19 @@ Indices RadiusOutlierFilter(const SpatialIndex& index, double radius, int min_ne
   PZ_CHECK(radius > 0.0) << "radius filter needs a positive radius";
   PZ_CHECK(min_neighbors >= 0 && min_neighbors <= 1000000)
       << "radius filter needs 0 to 10^6 neighbours, got " << min_neighbors;
-  const Indices candidates = AllOrSubset(index.size(), subset);
-  std::vector<char> keep(candidates.size(), 0);
-  progress.BeginStage("radius outlier filter", candidates.size());
-  ForEachInChunks(candidates.size(), progress, [&](size_t c) {
+  const size_t count = subset != nullptr ? subset->size() : index.size();
+  const auto candidate = CandidateOf(index, subset);
+  std::vector<char> keep(count, 0);
+  progress.BeginStage("radius outlier filter", count);
+  ForEachInChunks(count, progress, [&](size_t c) {
     thread_local std::vector<int> neighbors;
-    const size_t found = index.Radius(index.points()[candidates[c]], radius, &neighbors);
+    const size_t found = index.Radius(index.points()[candidate(c)], radius, &neighbors);
     keep[c] = found >= static_cast<size_t>(min_neighbors) + 1;  // Itself included.
   });
   progress.EndStage();
   Indices kept;
-  for (size_t c = 0; c < candidates.size(); ++c) {
-    if (keep[c]) kept.push_back(candidates[c]);
+  for (size_t c = 0; c < count; ++c) {
+    if (keep[c]) kept.push_back(candidate(c));
   }
   std::sort(kept.begin(), kept.end());
   return kept;
@@ -248,6 +259,30 @@ PointCloud SelectPoints(const PointCloud& cloud, const Indices& indices) {
     for (const size_t i : indices) copy.values.push_back(field.values[i]);
   }
   return out;
+}
+
+namespace {
+
+template <typename T>
+void Compact(std::vector<T>* values, const Indices& sorted) {
+  if (values->empty()) return;
+  for (size_t j = 0; j < sorted.size(); ++j)
+    (*values)[j] = (*values)[sorted[j]];  // sorted[j] >= j.
+  values->resize(sorted.size());          // No shrink_to_fit: it would copy into a second buffer.
+}
+
+}  // namespace
+
+void KeepOnly(PointCloud* cloud, const Indices& sorted) {
+  for (size_t j = 0; j < sorted.size(); ++j) {
+    PZ_CHECK_LT(sorted[j], cloud->size());
+    PZ_CHECK(j == 0 || sorted[j - 1] < sorted[j]) << "KeepOnly needs increasing indices";
+  }
+  Compact(&cloud->points, sorted);
+  Compact(&cloud->normals, sorted);
+  Compact(&cloud->colors, sorted);
+  Compact(&cloud->colors16, sorted);
+  for (ScalarField& field : cloud->fields) Compact(&field.values, sorted);
 }
 
 CloudEdit::CloudEdit(size_t size) { history_.push_back(AllOrSubset(size, nullptr)); }

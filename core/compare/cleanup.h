@@ -47,6 +47,8 @@ Indices CropPolygonFilter(const std::vector<Eigen::Vector3d>& points,
 
 // The cloud restricted to `indices` (with normals, colours and fields).
 PointCloud SelectPoints(const PointCloud& cloud, const Indices& indices);
+// The same in place, without a second copy of the cloud: `sorted` must be strictly increasing.
+void KeepOnly(PointCloud* cloud, const Indices& sorted);
 
 // An edit history over a cloud: the current selection of kept points, with undo and redo.
 class CloudEdit {

@@ -135,16 +135,13 @@ void WriteCloud(const fs::path& path, const PointCloud& cloud, const LasHeader* 
       return;
     case CloudFormat::kPly: {
       // CloudCompare's PLY convention: scalar fields as "scalar_NAME", spaces as '_'.
-      PointCloud renamed;
-      renamed.points = cloud.points;  // A copy: clouds are written once per command.
-      renamed.normals = cloud.normals;
-      renamed.colors = cloud.colors;
-      renamed.fields = cloud.fields;
-      for (ScalarField& field : renamed.fields) {
-        std::replace(field.name.begin(), field.name.end(), ' ', '_');
-        field.name.insert(0, kPlyFieldPrefix);
+      std::vector<std::string> names;
+      for (const ScalarField& field : cloud.fields) {
+        std::string& name = names.emplace_back(kPlyFieldPrefix);
+        name += field.name;
+        std::replace(name.begin(), name.end(), ' ', '_');
       }
-      WritePly(path, renamed, PlyFormat::kBinaryLittleEndian);
+      WritePly(path, cloud, PlyFormat::kBinaryLittleEndian, /*float_coordinates=*/false, &names);
       return;
     }
     case CloudFormat::kText:

@@ -1,7 +1,8 @@
 #pragma once
-// A k-d tree over a cloud's points (PCL's FLANN k-d tree, in float after a global shift so
-// georeferenced coordinates keep their precision). Queries are const and may run from
-// several threads at once.
+// A k-d tree over a cloud's points, in float after a global shift so georeferenced
+// coordinates keep their precision (a balanced median-split tree of our own: PCL's FLANN
+// tree entered an OpenMP region on every query and kept two more copies of the cloud; see
+// docs/benchmarks.md). Queries are const and may run from several threads at once.
 
 #include <Eigen/Core>
 
@@ -20,6 +21,9 @@ class SpatialIndex {
   SpatialIndex& operator=(const SpatialIndex&) = delete;
 
   size_t size() const { return points_.size(); }
+  // The index of the k-th point in the tree's own order (k in [0, size())): neighbours lie
+  // close in it, so queries about every point run in this order hit warm caches.
+  size_t TreeOrderId(size_t k) const;
   const std::vector<Eigen::Vector3d>& points() const { return points_; }
 
   // Indices of the points within `radius` of `query` (any order), appended to nothing:

@@ -492,10 +492,15 @@ PointCloud ReadPly(const fs::path& path) {
 }
 
 void WritePly(const fs::path& path, const PointCloud& cloud, PlyFormat format,
-              bool float_coordinates) {
+              bool float_coordinates, const std::vector<std::string>* field_names) {
   cloud.CheckConsistent();
+  PZ_CHECK(field_names == nullptr || field_names->size() == cloud.fields.size())
+      << "one PLY name per field";
+  const auto name_of = [&](size_t f) -> const std::string& {
+    return field_names != nullptr ? (*field_names)[f] : cloud.fields[f].name;
+  };
   for (size_t i = 0; i < cloud.fields.size(); ++i) {
-    const std::string& name = cloud.fields[i].name;
+    const std::string& name = name_of(i);
     PZ_CHECK(!name.empty() &&
              std::none_of(name.begin(), name.end(),
                           [](char c) { return std::isspace(static_cast<unsigned char>(c)); }))
@@ -504,7 +509,7 @@ void WritePly(const fs::path& path, const PointCloud& cloud, PlyFormat format,
              std::end(kReservedNames))
         << "field name '" << name << "' is reserved for a PLY vertex property";
     for (size_t j = 0; j < i; ++j) {
-      PZ_CHECK_NE(cloud.fields[j].name, name) << "duplicate field name";
+      PZ_CHECK_NE(name_of(j), name) << "duplicate field name";
     }
   }
   const bool ascii = format == PlyFormat::kAscii;
@@ -523,8 +528,7 @@ void WritePly(const fs::path& path, const PointCloud& cloud, PlyFormat format,
     wide[f] = std::any_of(
         cloud.fields[f].values.begin(), cloud.fields[f].values.end(),
         [](double v) { return static_cast<double>(static_cast<float>(v)) != v && !std::isnan(v); });
-    out +=
-        std::string("property ") + (wide[f] ? "double " : "float ") + cloud.fields[f].name + "\n";
+    out += std::string("property ") + (wide[f] ? "double " : "float ") + name_of(f) + "\n";
   }
   out += "end_header\n";
 

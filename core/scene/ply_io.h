@@ -8,6 +8,8 @@
 // or truncated files throw IoError naming the file and the problem; they never crash.
 
 #include <filesystem>
+#include <string>
+#include <vector>
 
 #include "core/scene/point_cloud.h"
 
@@ -19,10 +21,12 @@ PointCloud ReadPly(const std::filesystem::path& path);
 
 // Writes x, y, z as double (or float when `float_coordinates`), normals as float, colours as
 // uchar, scalar fields as float (as double when a value would not survive float), atomically (see
-// WriteFileAtomic). Throws CheckError for an inconsistent cloud and IoError when the file cannot be
-// written.
+// WriteFileAtomic). `field_names`, when given, are the names the fields are written under (one
+// per field; the cloud is not copied to rename them). Throws CheckError for an inconsistent cloud
+// and IoError when the file cannot be written.
 void WritePly(const std::filesystem::path& path, const PointCloud& cloud, PlyFormat format,
-              bool float_coordinates = false);
+              bool float_coordinates = false,
+              const std::vector<std::string>* field_names = nullptr);
 
 // Text clouds (XYZ, TXT, CSV, ASC): one point per line, "x y z" then optionally "r g b"
 // (0-255) and further numeric columns (named "field3", "field4", ... unless a header names

@@ -106,6 +106,34 @@ void BM_SorPreviewOnSubsample(benchmark::State& state) {
 }
 BENCHMARK(BM_SorPreviewOnSubsample)->Arg(250'000)->Unit(benchmark::kMillisecond);
 
+// The two parts of the preview apart: the k-d tree over the subsample, and the filter on it.
+std::vector<Eigen::Vector3d> Subsample(size_t sample) {
+  const PointCloud& cloud = Noisy5M();
+  std::vector<Eigen::Vector3d> points;
+  points.reserve(sample);
+  for (size_t i = 0; i < sample; ++i) points.push_back(cloud.points[i * cloud.size() / sample]);
+  return points;
+}
+
+void BM_SorPreviewIndexOnly(benchmark::State& state) {
+  const std::vector<Eigen::Vector3d> points = Subsample(static_cast<size_t>(state.range(0)));
+  for (auto _ : state) {
+    const SpatialIndex index(points, Eigen::Vector3d::Zero());
+    benchmark::DoNotOptimize(&index);
+  }
+}
+BENCHMARK(BM_SorPreviewIndexOnly)->Arg(250'000)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_SorPreviewFilterOnly(benchmark::State& state) {
+  const std::vector<Eigen::Vector3d> points = Subsample(static_cast<size_t>(state.range(0)));
+  const SpatialIndex index(points, Eigen::Vector3d::Zero());
+  for (auto _ : state) {
+    const Indices kept = StatisticalOutlierFilter(index, 6, 1.0);
+    benchmark::DoNotOptimize(kept.data());
+  }
+}
+BENCHMARK(BM_SorPreviewFilterOnly)->Arg(250'000)->Unit(benchmark::kMillisecond)->UseRealTime();
+
 void BM_VoxelFilter5M(benchmark::State& state) {
   const PointCloud& cloud = Noisy5M();
   for (auto _ : state) {

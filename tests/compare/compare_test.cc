@@ -23,6 +23,7 @@
 #include "core/compare/cloud_io.h"
 #include "core/compare/las_io.h"
 #include "core/compare/m3c2.h"
+#include "core/compare/spatial_index.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
 
@@ -963,6 +964,99 @@ TEST(CloudIoTest, TextCloudsWithQuotedHeadersAndEmptyOrNaNInput) {
   EXPECT_THROW(ReadCloud(csv), IoError);  // A NaN coordinate.
   EXPECT_THROW(ReadCloud(TempPath("cloud.obj")), IoError);
   for (const fs::path& p : {csv, semicolons, out, ply}) fs::remove(p);
+}
+
+// The k-d tree against a brute-force scan: clustered points with exact duplicates, on a
+// plane (one axis of zero extent) and at UTM-sized coordinates, queried inside, on points,
+// between clusters and far outside.
+TEST(SpatialIndexTest, NearestAndRadiusAgreeWithABruteForceScan) {
+  std::mt19937 rng(7);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  std::uniform_real_distribution<double> uniform(-50.0, 50.0);
+  const Eigen::Vector3d utm(512345.0, 5123456.0, 250.0);
+  for (const bool flat : {false, true}) {
+    std::vector<Eigen::Vector3d> points;
+    for (int cluster = 0; cluster < 20; ++cluster) {
+      const Eigen::Vector3d centre(uniform(rng), uniform(rng), flat ? 0.0 : uniform(rng));
+      const double spread = cluster % 2 == 0 ? 0.05 : 2.0;
+      for (int i = 0; i < 400; ++i) {
+        const Eigen::Vector3d p(noise(rng), noise(rng), flat ? 0.0 : noise(rng));
+        points.push_back(utm + centre + spread * p);
+      }
+    }
+    for (int i = 0; i < 50; ++i) points.push_back(points[static_cast<size_t>(i) * 37]);
+    const SpatialIndex index(points, utm);
+    ASSERT_EQ(index.size(), points.size());
+    std::vector<Eigen::Vector3d> queries;
+    for (int i = 0; i < 60; ++i) queries.push_back(points[static_cast<size_t>(i) * 131]);
+    for (int i = 0; i < 60; ++i) {
+      queries.push_back(utm + Eigen::Vector3d(uniform(rng), uniform(rng), uniform(rng)));
+    }
+    queries.push_back(utm + Eigen::Vector3d(1000.0, -800.0, 300.0));
+    for (const Eigen::Vector3d& q : queries) {
+      std::vector<double> distances;
+      for (const Eigen::Vector3d& p : points) distances.push_back((p - q).norm());
+      std::vector<double> sorted = distances;
+      std::sort(sorted.begin(), sorted.end());
+      for (const int k : {1, 7, 64}) {
+        std::vector<int> found;
+        std::vector<float> squared;
+        ASSERT_EQ(index.Nearest(q, k, &found, &squared), static_cast<size_t>(k));
+        for (int j = 0; j < k; ++j) {
+          // Float after the shift: coordinates up to ~60 m carry 4 um of rounding each.
+          const double tolerance = 2e-5 + 1e-6 * sorted[static_cast<size_t>(j)];
+          EXPECT_NEAR(std::sqrt(squared[static_cast<size_t>(j)]), sorted[static_cast<size_t>(j)],
+                      tolerance);
+          EXPECT_NEAR(distances[static_cast<size_t>(found[static_cast<size_t>(j)])],
+                      sorted[static_cast<size_t>(j)], tolerance);
+          if (j > 0) {
+            EXPECT_LE(squared[static_cast<size_t>(j) - 1], squared[static_cast<size_t>(j)]);
+          }
+        }
+      }
+      for (const double radius : {0.1, 3.0, 25.0}) {
+        std::vector<int> found;
+        index.Radius(q, radius, &found);
+        std::sort(found.begin(), found.end());
+        EXPECT_TRUE(std::adjacent_find(found.begin(), found.end()) == found.end());
+        for (const int i : found) EXPECT_LE(distances[static_cast<size_t>(i)], radius + 1e-5);
+        size_t inside = 0;
+        for (const double d : distances) inside += d < radius - 1e-5 ? 1 : 0;
+        EXPECT_GE(found.size(), inside) << "radius " << radius;
+      }
+    }
+  }
+  // A cloud large enough for the two-thread build (over 200 000 points).
+  std::vector<Eigen::Vector3d> many;
+  for (int i = 0; i < 300000; ++i) many.emplace_back(uniform(rng), uniform(rng), 0.1 * noise(rng));
+  const SpatialIndex big(many, Eigen::Vector3d::Zero());
+  for (int i = 0; i < 20; ++i) {
+    const Eigen::Vector3d q(uniform(rng), uniform(rng), 0.0);
+    std::vector<double> distances;
+    for (const Eigen::Vector3d& p : many) distances.push_back((p - q).norm());
+    std::nth_element(distances.begin(), distances.begin() + 4, distances.end());
+    std::sort(distances.begin(), distances.begin() + 5);
+    std::vector<int> found;
+    std::vector<float> squared;
+    ASSERT_EQ(big.Nearest(q, 5, &found, &squared), 5u);
+    for (size_t j = 0; j < 5; ++j) {
+      EXPECT_NEAR((many[static_cast<size_t>(found[j])] - q).norm(), distances[j], 2e-5);
+    }
+  }
+  EXPECT_THROW(
+      SpatialIndex(std::vector<Eigen::Vector3d>{{0, 0, 0}, {NAN, 0, 0}}, Eigen::Vector3d::Zero()),
+      CheckError);
+  // Fewer points than asked for, one point, none.
+  const std::vector<Eigen::Vector3d> three = {{0, 0, 0}, {1, 0, 0}, {0, 2, 0}};
+  const SpatialIndex small(three, Eigen::Vector3d::Zero());
+  std::vector<int> found;
+  std::vector<float> squared;
+  EXPECT_EQ(small.Nearest({0.9, 0, 0}, 10, &found, &squared), 3u);
+  EXPECT_EQ(found, (std::vector<int>{1, 0, 2}));
+  const std::vector<Eigen::Vector3d> none;
+  const SpatialIndex empty(none, Eigen::Vector3d::Zero());
+  EXPECT_EQ(empty.Nearest({0, 0, 0}, 3, &found, &squared), 0u);
+  EXPECT_EQ(empty.Radius({0, 0, 0}, 1.0, &found), 0u);
 }
 
 TEST(CleanupTest, FiltersKeepWhatTheyShould) {

@@ -291,19 +291,42 @@ class GuiTest : public QObject {
     reference.points.resize(surface);
     piazza::WriteCloud(root / "reference.ply", reference);
     piazza::WriteCloud(root / "moved.xyz", moved);
-    // Pairs picked by clicks: three points on the moved cloud, then the same places on the
-    // reference (Alignment pairs dock).
-    const auto click_at = [&pane](const Eigen::Vector3d& p) { ClickAt(pane, p); };
+    // Pairs picked by clicks (Alignment pairs dock): the moved cloud in the Dense pane, the
+    // reference beside it, three points on each, alternating sides; each side numbers its
+    // picks with markers.
     auto* target = window.findChild<QComboBox*>("pickTarget");
     QVERIFY(target != nullptr);
     const size_t picks[3] = {100, surface / 2 + 7, surface - 200};
+    piazza::ui::DensePane& beside = window.reference();
+    QVERIFY(!beside.isVisible());
     pane.SetCloud(moved, "moved");
+    beside.SetCloud(reference, "reference");
+    QTRY_VERIFY(beside.isVisible());
+    QTest::qWait(50);  // The splitter lays the two panes out.
+    QVERIFY(beside.width() > 100 && pane.width() > 100);
+    QVERIFY(beside.mapToGlobal(QPoint(0, 0)).x() > pane.mapToGlobal(QPoint(0, 0)).x());
+    const QSize shot = beside.size() * beside.devicePixelRatioF();
+    const auto cyan_pixels = [&] {
+      const QImage image = beside.RenderImage(shot);
+      size_t n = 0;
+      for (int y = 0; y < image.height(); ++y) {
+        for (int x = 0; x < image.width(); ++x) {
+          const QColor c = image.pixelColor(x, y);
+          n += c.red() < 60 && std::abs(c.green() - 200) < 40 && c.blue() > 215 ? 1 : 0;
+        }
+      }
+      return n;
+    };
+    const size_t cyan_before = cyan_pixels();
     target->setCurrentIndex(1);
-    for (const size_t i : picks) click_at(moved.points[i]);
-    pane.SetCloud(reference, "reference");
-    target->setCurrentIndex(2);
-    for (const size_t i : picks) click_at(reference.points[i]);
+    for (const size_t i : picks) {
+      ClickAt(pane, moved.points[i]);
+      ClickAt(beside, reference.points[i]);
+    }
     QCOMPARE(window.NumPickedPairs(), size_t{3});
+    QCOMPARE(pane.NumMarkers(), size_t{3});
+    QCOMPARE(beside.NumMarkers(), size_t{3});
+    QVERIFY(cyan_pixels() > cyan_before + 30);  // The reference's numbered markers are drawn.
     window.WritePickedPairs(root / "pairs.txt");
     std::vector<Eigen::Vector3d> from, to;
     piazza::ReadPointPairs(root / "pairs.txt", &from, &to);
@@ -326,6 +349,8 @@ class GuiTest : public QObject {
     QCOMPARE(aligned.count(), 1);
     QVERIFY(aligned.first().at(1).toString().contains("scale 1.3"));
     QTRY_COMPARE_WITH_TIMEOUT(pane.title(), QString("aligned.ply"), 30000);
+    QCOMPARE(pane.NumMarkers(), size_t{0});  // The picks belong to the cloud before.
+    QCOMPARE(beside.NumMarkers(), size_t{3});
     const piazza::PointCloud back = piazza::ReadCloud(root / "aligned.ply");
     double worst = 0;
     for (size_t i = 0; i < surface; ++i)
@@ -581,7 +606,9 @@ class GuiTest : public QObject {
     QCOMPARE(window.dense().NumPoints(), size_t{0});
     live->setChecked(true);
     QVERIFY(window.controller().hub()->LiveDense());
-    QTRY_VERIFY_WITH_TIMEOUT(window.dense().NumPoints() > 1000, 400000);
+    // Two rounds for the views to settle, then a round of depth maps: 413 s on 12-21 (a slow
+    // two-core machine); the function timeout (QTEST_FUNCTION_TIMEOUT) is 900 s.
+    QTRY_VERIFY_WITH_TIMEOUT(window.dense().NumPoints() > 1000, 800000);
     QCOMPARE(window.dense().source(), window.controller().DenseCloud(job->id));
     std::printf("gui: live dense cloud of %zu points\n", window.dense().NumPoints());
     live->setChecked(false);
