@@ -419,11 +419,43 @@ paths:
             schema: {type: object, required: [email], properties: {email: {type: string}}}
       responses:
         "201":
-          description: The link to pass on and its code
+          description: The link to pass on, its code and the invitation's id
           content:
             application/json:
-              schema: {type: object, properties: {link: {type: string}, code: {type: string}}}
+              schema: {type: object, properties: {id: {type: integer}, link: {type: string}, code: {type: string}, mailed: {type: boolean}}}
         "403": {$ref: "#/components/responses/Forbidden"}
+    get:
+      summary: The job's invitations (owner only; no codes)
+      responses:
+        "200": {description: "id, email, created, expires, revoked, accepted_by and accepted once accepted", content: {application/json: {schema: {type: object, properties: {invitations: {type: array, items: {type: object}}}}}}}
+        "403": {$ref: "#/components/responses/Forbidden"}
+  /api/v1/jobs/{job}/invitations/{invitation}:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: invitation, in: path, required: true, schema: {type: integer}}
+    delete:
+      summary: Revoke an open invitation (owner only); its code answers 404 from then on
+      responses:
+        "200": {description: Revoked}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "409": {description: Accepted already; remove the contributor instead}
+  /api/v1/jobs/{job}/contributors:
+    parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
+    get:
+      summary: The job's contributors
+      responses:
+        "200": {description: Users, content: {application/json: {schema: {type: object, properties: {contributors: {type: array, items: {type: object, properties: {id: {type: integer}, name: {type: string}}}}}}}}}
+  /api/v1/jobs/{job}/contributors/{user}:
+    parameters:
+      - {name: job, in: path, required: true, schema: {type: integer}}
+      - {name: user, in: path, required: true, schema: {type: integer}}
+    delete:
+      summary: Remove a contributor (the owner), or leave (the contributor); their frames stay
+      responses:
+        "200": {description: Removed}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "404": {$ref: "#/components/responses/NotFound"}
   /api/v1/jobs/{job}/links:
     parameters: [{name: job, in: path, required: true, schema: {type: integer}}]
     post:

@@ -1,8 +1,12 @@
 #include "net/api.h"
 
+#include <cerrno>
 #include <cmath>
+#include <cstring>
+#include <filesystem>
 
 #include "core/capture/frame_selector.h"
+#include "core/hub/sqlite.h"
 #include "core/scene/ply_io.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -102,6 +106,35 @@ int StatusFor(hub::ErrorKind kind) {
   return 500;
 }
 
+namespace {
+
+// A 500 for what the hub did not expect, naming none of the hub's files (messages of files,
+// SQLite and checks carry paths; the whole message is in the hub's log); 507 for a full disk.
+HttpResponse InternalError(const std::exception& error) {
+  int error_number = 0;
+  if (const auto* io = dynamic_cast<const IoError*>(&error)) error_number = io->error_number();
+  if (const auto* fs = dynamic_cast<const std::filesystem::filesystem_error*>(&error)) {
+    error_number = fs->code().value();
+  }
+  const auto* store = dynamic_cast<const hub::StoreError*>(&error);
+  if (error_number == ENOSPC || error_number == EDQUOT || error_number == EFBIG ||
+      (store != nullptr && store->disk_full())) {
+    return Error(507,
+                 "the hub has no room to store this (its disk is full or a storage limit "
+                 "is reached): nothing was stored; retry once space is freed");
+  }
+  if (error_number != 0) {
+    return Error(500, std::string("internal error: the hub could not read or write a file (") +
+                          std::strerror(error_number) + "); the details are in its log");
+  }
+  if (store != nullptr) {
+    return Error(500, "internal error: the hub's database failed; the details are in its log");
+  }
+  return Error(500, "internal error; the details are in the hub's log");
+}
+
+}  // namespace
+
 hub::User ApiRouter::Authenticate(const HttpRequest& request, const Target& target,
                                   bool websocket) {
   return hub_.Authenticate(BearerToken(request, target, websocket));
@@ -132,8 +165,9 @@ HttpResponse ApiRouter::Handle(const HttpRequest& request) {
   } catch (const json::exception& error) {
     return Error(400, std::string("malformed JSON field: ") + error.what());
   } catch (const std::exception& error) {
-    spdlog::error("{} {}: {}", request.method, request.target, error.what());
-    return Error(500, std::string("internal error: ") + error.what());
+    // The full message goes to the log only: it may name the hub's files.
+    spdlog::error("{} {}: {}", request.method, LoggablePath(request.target), error.what());
+    return InternalError(error);
   }
 }
 
@@ -537,13 +571,53 @@ HttpResponse ApiRouter::JobRoute(const HttpRequest& request, const Target& targe
     }
     return Error(405, "use POST or GET on /links, DELETE on /links/{id}");
   }
-  if (sub == "invitations" && segments.size() == 5 && method == "POST") {
-    const json body = ParseJsonObject(request.body);
-    const hub::InvitationResult invitation = hub_.Invite(user, job_id, StringField(body, "email"));
-    json answer = {
-        {"link", invitation.link}, {"code", invitation.code}, {"mailed", invitation.mailed}};
-    if (!invitation.mail_error.empty()) answer["mail_error"] = invitation.mail_error;
-    return Json(201, answer);
+  if (sub == "invitations") {
+    if (segments.size() == 5 && method == "POST") {
+      const json body = ParseJsonObject(request.body);
+      const hub::InvitationResult invitation =
+          hub_.Invite(user, job_id, StringField(body, "email"));
+      json answer = {{"id", invitation.id},
+                     {"link", invitation.link},
+                     {"code", invitation.code},
+                     {"mailed", invitation.mailed}};
+      if (!invitation.mail_error.empty()) answer["mail_error"] = invitation.mail_error;
+      return Json(201, answer);
+    }
+    if (segments.size() == 5 && method == "GET") {
+      json list = json::array();
+      for (const hub::InvitationRecord& record : hub_.Invitations(user, job_id)) {
+        json item = {{"id", record.id},
+                     {"email", record.email},
+                     {"created", record.created},
+                     {"expires", record.expires},
+                     {"revoked", record.revoked.has_value()}};
+        if (record.accepted_by != 0) {
+          item["accepted_by"] = record.accepted_by;
+          item["accepted"] = record.accepted.value_or(0.0);
+        }
+        list.push_back(item);
+      }
+      return Json(200, {{"invitations", list}});
+    }
+    if (segments.size() == 6 && method == "DELETE") {
+      hub_.RevokeInvitation(user, job_id, IdSegment(segments[5], "invitation"));
+      return Json(200, {{"ok", true}});
+    }
+    return Error(405, "use POST or GET on /invitations, DELETE on /invitations/{id}");
+  }
+  if (sub == "contributors") {
+    if (segments.size() == 5 && method == "GET") {
+      json list = json::array();
+      for (const hub::User& contributor : hub_.Contributors(user, job_id)) {
+        list.push_back({{"id", contributor.id}, {"name", contributor.name}});
+      }
+      return Json(200, {{"contributors", list}});
+    }
+    if (segments.size() == 6 && method == "DELETE") {
+      hub_.RemoveContributor(user, job_id, IdSegment(segments[5], "user"));
+      return Json(200, {{"ok", true}});
+    }
+    return Error(405, "use GET on /contributors, DELETE on /contributors/{user id}");
   }
   return Error(404, "no such resource: " + target.path);
 }

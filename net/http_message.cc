@@ -119,6 +119,27 @@ Target ParseTarget(std::string_view target) {
   return parsed;
 }
 
+std::string LoggablePath(std::string_view target) {
+  std::string_view path = target.substr(0, target.find('?'));
+  std::string out;
+  constexpr std::string_view kSecretAfter = "/invitations/";
+  const size_t secret = path.find(kSecretAfter);
+  if (secret != std::string_view::npos) {
+    const size_t begin = secret + kSecretAfter.size();
+    const size_t end = std::min(path.find('/', begin), path.size());
+    out = std::string(path.substr(0, std::min(end, begin + 4)));
+    if (end > begin + 4) out += "...";
+    out += path.substr(end);
+  } else {
+    out = std::string(path);
+  }
+  for (char& c : out) {
+    if (static_cast<unsigned char>(c) < 0x20 || static_cast<unsigned char>(c) > 0x7e) c = '?';
+  }
+  if (out.size() > 120) out = out.substr(0, 117) + "...";
+  return out;
+}
+
 std::vector<MultipartPart> ParseMultipart(std::string_view content_type, std::string_view body) {
   if (Lower(Trim(content_type.substr(0, content_type.find(';')))) != "multipart/form-data") {
     throw ParseError("expected Content-Type multipart/form-data");

@@ -41,6 +41,10 @@ struct Target {
 // Throws ParseError for a target that is not an absolute path or has bad escapes.
 Target ParseTarget(std::string_view target);
 std::string PercentDecode(std::string_view text, bool plus_is_space);
+// What of a request target may go to the log: the path without its query (a query may carry
+// a token), secrets in the path (the code of /invitations/CODE/...) cut to their first four
+// characters, bytes outside printable ASCII as '?', at most 120 characters.
+std::string LoggablePath(std::string_view target);
 
 struct MultipartPart {
   std::string name;          // From Content-Disposition.

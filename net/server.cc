@@ -11,6 +11,7 @@
 #include <chrono>
 #include <condition_variable>
 #include <deque>
+#include <functional>
 #include <mutex>
 #include <optional>
 #include <thread>
@@ -69,8 +70,16 @@ std::chrono::steady_clock::duration Seconds(double s) {
 template <class NextLayer>
 class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<NextLayer>> {
  public:
-  WebSocketSession(NextLayer&& next, ServerState& state, hub::row_t job_id, std::string peer)
-      : ws_(std::move(next)), state_(state), job_id_(job_id), peer_(std::move(peer)) {}
+  // `allowed` says whether the subscriber may still see the job (its token still valid, the
+  // user still the owner or a contributor): checked again every few seconds while events
+  // flow, so a removed contributor or a revoked link stops receiving them.
+  WebSocketSession(NextLayer&& next, ServerState& state, hub::row_t job_id, std::string peer,
+                   std::function<bool()> allowed)
+      : ws_(std::move(next)),
+        state_(state),
+        job_id_(job_id),
+        peer_(std::move(peer)),
+        allowed_(std::move(allowed)) {}
 
   ~WebSocketSession() {
     if (subscription_) state_.hub.events().Unsubscribe(subscription_);
@@ -100,12 +109,33 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
   }
 
  private:
+  bool StillAllowed() {
+    std::lock_guard lock(allowed_mutex_);
+    if (!still_allowed_) return false;
+    const auto now = std::chrono::steady_clock::now();
+    if (now - last_check_ < std::chrono::seconds(2)) return true;
+    last_check_ = now;
+    try {
+      still_allowed_ = allowed_();
+    } catch (const std::exception&) {
+      still_allowed_ = false;  // An expired token or a job the user may no longer open.
+    }
+    return still_allowed_;
+  }
+
   void OnAccept(beast::error_code error) {
     if (error) return;
     spdlog::info("{}: events of job {} subscribed", peer_, job_id_);
     std::weak_ptr<WebSocketSession> weak = this->weak_from_this();
     subscription_ = state_.hub.events().Subscribe(job_id_, [weak](const hub::HubEvent& event) {
-      if (auto self = weak.lock()) self->Send(event.ToJson());
+      auto self = weak.lock();
+      if (!self) return;
+      if (!self->StillAllowed()) {
+        spdlog::info("{}: events of job {} closed: access ended", self->peer_, self->job_id_);
+        self->Close();
+        return;
+      }
+      self->Send(event.ToJson());
     });
     {
       std::lock_guard lock(state_.mutex);
@@ -163,6 +193,10 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
   ServerState& state_;
   hub::row_t job_id_;
   std::string peer_;
+  std::function<bool()> allowed_;
+  std::mutex allowed_mutex_;
+  std::chrono::steady_clock::time_point last_check_ = std::chrono::steady_clock::now();
+  bool still_allowed_ = true;
   uint64_t subscription_ = 0;
   std::deque<std::string> queue_;
   size_t dropped_ = 0;
@@ -279,9 +313,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
                       close = !request.keep_alive()]() {
       HttpResponse response = self->state_.router.Handle(message);
       if (message.method == "POST" || response.status >= 400) {
-        // The path only: a query may carry a token.
-        spdlog::info("{} {} {} -> {}", self->peer_, message.method,
-                     message.target.substr(0, std::min<size_t>(message.target.find('?'), 80)),
+        spdlog::info("{} {} {} -> {}", self->peer_, message.method, LoggablePath(message.target),
                      response.status);
       }
       asio::post(self->stream_.get_executor(), [self, response = std::move(response), close]() {
@@ -310,7 +342,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       const hub::row_t job_id = std::stoll(id);
       state_.hub.OpenJob(user, job_id);
       Finish();
-      std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, job_id, peer_)
+      auto allowed = [&state = state_, upgrade, target, job_id] {
+        state.hub.OpenJob(state.router.Authenticate(upgrade, target, /*websocket=*/true), job_id);
+        return true;
+      };
+      std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, job_id, peer_,
+                                                 std::move(allowed))
           ->Run(std::move(request));
       return;
     } catch (const hub::HubError& error) {

@@ -243,6 +243,7 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
   const Invitation invitation =
       store_.CreateInvitation(job_id, owner.id, email, options_.invitation_lifetime_s);
   InvitationResult result;
+  result.id = invitation.id;
   result.code = invitation.code;
   // A page that logs in (or registers, where open) and accepts; the code rides in the
   // fragment, which the browser never sends in a request line.
@@ -266,6 +267,60 @@ InvitationResult Hub::Invite(const User& owner, row_t job_id, const std::string&
   spdlog::info("'{}' invited {} to job '{}'{}", owner.name, email, job.name,
                result.mailed ? " (mailed)" : "");
   return result;
+}
+
+std::vector<InvitationRecord> Hub::Invitations(const User& owner, row_t job_id) {
+  RequireAccount(owner);
+  const Job job = OpenJob(owner, job_id);
+  if (job.owner_id != owner.id) {
+    throw HubError(ErrorKind::kForbidden,
+                   "only the owner of '" + job.name + "' sees its invitations");
+  }
+  return store_.Invitations(job_id);
+}
+
+void Hub::RevokeInvitation(const User& owner, row_t job_id, row_t invitation_id) {
+  RequireAccount(owner);
+  const Job job = OpenJob(owner, job_id);
+  if (job.owner_id != owner.id) {
+    throw HubError(ErrorKind::kForbidden,
+                   "only the owner of '" + job.name + "' may revoke invitations");
+  }
+  switch (store_.RevokeInvitation(job_id, invitation_id)) {
+    case RevokeOutcome::kNotFound:
+      throw HubError(ErrorKind::kNotFound,
+                     "job '" + job.name + "' has no invitation " + std::to_string(invitation_id));
+    case RevokeOutcome::kAlreadyAccepted:
+      throw HubError(ErrorKind::kConflict,
+                     "invitation " + std::to_string(invitation_id) +
+                         " was accepted already: remove the contributor instead");
+    case RevokeOutcome::kRevoked:
+      break;
+  }
+  spdlog::info("'{}' revoked invitation {} of job '{}'", owner.name, invitation_id, job.name);
+}
+
+std::vector<User> Hub::Contributors(const User& user, row_t job_id) {
+  OpenJob(user, job_id);
+  std::vector<User> users;
+  for (const row_t id : store_.Contributors(job_id)) {
+    if (std::optional<User> contributor = store_.UserById(id)) users.push_back(*contributor);
+  }
+  return users;
+}
+
+void Hub::RemoveContributor(const User& user, row_t job_id, row_t contributor_id) {
+  RequireAccount(user);
+  const Job job = OpenJob(user, job_id);
+  if (job.owner_id != user.id && contributor_id != user.id) {
+    throw HubError(ErrorKind::kForbidden, "only the owner of '" + job.name +
+                                              "' removes contributors (a contributor may leave)");
+  }
+  if (!store_.RemoveContributor(job_id, contributor_id)) {
+    throw HubError(ErrorKind::kNotFound, "user " + std::to_string(contributor_id) +
+                                             " is not a contributor of '" + job.name + "'");
+  }
+  spdlog::info("'{}' removed contributor {} from job '{}'", user.name, contributor_id, job.name);
 }
 
 JoinLinkResult Hub::CreateJoinLink(const User& user, row_t job_id, JoinKind kind,
@@ -385,6 +440,12 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
     throw HubError(ErrorKind::kUnprocessable,
                    "the file is not a JPEG or PNG image (or its header is cut short)");
   }
+  if (!header->complete) {
+    throw HubError(ErrorKind::kUnprocessable,
+                   std::string("the ") + (header->format == ImageFormat::kJpeg ? "JPEG" : "PNG") +
+                       " image is cut short (its end-of-image marker is missing): was the "
+                       "upload interrupted?");
+  }
   const double pixels = static_cast<double>(header->width) * header->height;
   if (pixels > static_cast<double>(options_.max_image_pixels)) {
     throw HubError(ErrorKind::kTooLarge,
@@ -420,8 +481,16 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
   UploadResult result;
   try {
     result.frame = store_.AddFrame(frame, &result.duplicate);
-  } catch (const HubError&) {
-    if (!existed) std::filesystem::remove(path);
+  } catch (...) {  // A refusal or an SQLite failure: no image is left without its row...
+    if (!existed) {
+      bool in_use = true;  // ... unless a concurrent upload of the same bytes stored one.
+      try {
+        in_use = store_.FrameFileInUse(job_id, frame.file);
+      } catch (const std::exception&) {  // The database fails: keep the file, lose nothing.
+      }
+      std::error_code ignored;
+      if (!in_use) std::filesystem::remove(path, ignored);
+    }
     throw;
   }
   if (!result.duplicate) {

@@ -64,6 +64,7 @@ struct JoinResult {
 };
 
 struct InvitationResult {
+  row_t id = 0;      // To list and revoke it.
   std::string link;  // To show when no mail server is configured.
   std::string code;
   bool mailed = false;     // Sent through the configured SMTP server.
@@ -112,6 +113,16 @@ class Hub {
   Job OpenJob(const User& user, row_t job_id);
   Job OpenJobByName(const User& user, const std::string& name);
   InvitationResult Invite(const User& owner, row_t job_id, const std::string& email);
+  // The job's invitations (owner only) and their revocation: a revoked invitation can no
+  // longer be accepted (kNotFound: none such; kConflict: accepted already, remove the
+  // contributor instead).
+  std::vector<InvitationRecord> Invitations(const User& owner, row_t job_id);
+  void RevokeInvitation(const User& owner, row_t job_id, row_t invitation_id);
+  // The job's contributors (anyone with access); the owner removes one, a contributor may
+  // leave. Frames they added stay in the job; their requests are refused at once (an open event
+  // stream closes within 2 s).
+  std::vector<User> Contributors(const User& user, row_t job_id);
+  void RemoveContributor(const User& user, row_t job_id, row_t contributor_id);
   // Join links (owner or contributor with an account; kForbidden for a scoped token).
   JoinLinkResult CreateJoinLink(const User& user, row_t job_id, JoinKind kind, double lifetime_s);
   std::vector<JoinLinkRecord> JoinLinks(const User& user, row_t job_id);

@@ -11,6 +11,31 @@ uint32_t BigEndian(std::string_view bytes, size_t at, int count) {
   return value;
 }
 
+// Walks the segments from `at` to the first start-of-scan, then looks for the end-of-image
+// marker: inside entropy-coded data 0xFF is followed only by 0x00 (stuffing) or a restart
+// marker, so FF D9 is the end of the image (and an EXIF thumbnail's own end lies before the
+// scan, inside its APP1 segment, which is skipped by its length).
+bool HasEndAfterScan(std::string_view bytes, size_t at) {
+  while (at + 4 <= bytes.size()) {
+    if (static_cast<uint8_t>(bytes[at]) != 0xFF) return false;
+    const auto marker = static_cast<uint8_t>(bytes[at + 1]);
+    if (marker == 0xFF) {
+      ++at;
+      continue;
+    }
+    if (marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) {
+      at += 2;
+      continue;
+    }
+    if (marker == 0xD9) return false;  // An end before any scan.
+    const uint32_t length = BigEndian(bytes, at + 2, 2);
+    if (length < 2) return false;
+    if (marker == 0xDA) return bytes.find("\xFF\xD9", at + 2 + length) != std::string_view::npos;
+    at += 2 + length;
+  }
+  return false;
+}
+
 std::optional<ImageHeader> ReadJpeg(std::string_view bytes) {
   size_t at = 2;  // After SOI.
   while (at + 4 <= bytes.size()) {
@@ -35,6 +60,7 @@ std::optional<ImageHeader> ReadJpeg(std::string_view bytes) {
       header.height = static_cast<int>(BigEndian(bytes, at + 5, 2));
       header.width = static_cast<int>(BigEndian(bytes, at + 7, 2));
       if (header.width == 0 || header.height == 0) return std::nullopt;
+      header.complete = HasEndAfterScan(bytes, at + 2 + length);
       return header;
     }
     at += 2 + length;
@@ -47,7 +73,12 @@ std::optional<ImageHeader> ReadPng(std::string_view bytes) {
   if (bytes.size() < 24 || bytes.substr(12, 4) != "IHDR") return std::nullopt;
   const uint32_t width = BigEndian(bytes, 16, 4), height = BigEndian(bytes, 20, 4);
   if (width == 0 || height == 0 || width > 0x7FFFFFFF || height > 0x7FFFFFFF) return std::nullopt;
-  return ImageHeader{ImageFormat::kPng, static_cast<int>(width), static_cast<int>(height)};
+  // IEND closes the file: a zero length, the type and its CRC (trailing bytes tolerated).
+  const size_t end = bytes.rfind("IEND");
+  const bool complete = end != std::string_view::npos && end >= 33 && end + 8 <= bytes.size() &&
+                        BigEndian(bytes, end - 4, 4) == 0;
+  return ImageHeader{ImageFormat::kPng, static_cast<int>(width), static_cast<int>(height),
+                     complete};
 }
 
 }  // namespace

@@ -15,6 +15,10 @@ struct ImageHeader {
   ImageFormat format = ImageFormat::kJpeg;
   int width = 0;
   int height = 0;
+  // The image's end is there: a JPEG's end-of-image marker after its first scan, a PNG's
+  // IEND chunk. False for a file cut short (an interrupted upload), which decoders fill in
+  // with grey instead of failing.
+  bool complete = false;
 };
 
 // nullopt when `bytes` is neither a JPEG with a frame header nor a PNG with an IHDR chunk,

@@ -40,7 +40,11 @@ std::optional<Eigen::Vector3d> GravityFromMetadata(const std::string& metadata) 
 
 }  // namespace
 
-std::string EngineImageName(const FrameRecord& frame) { return frame.client_id + ".jpg"; }
+std::string EngineImageName(const FrameRecord& frame) {
+  // Names before frame ids were scoped per device stay as they were (checkpoints hold them).
+  if (frame.first_with_client_id) return frame.client_id + ".jpg";
+  return frame.client_id + "@d" + std::to_string(frame.device_id) + ".jpg";
+}
 
 JobRuntime::JobRuntime(HubStore& store, EventBus& events, Job job, std::filesystem::path job_dir,
                        RuntimeOptions options)

@@ -6,7 +6,8 @@ namespace piazza::hub {
 namespace {
 
 [[noreturn]] void Fail(sqlite3* db, std::string_view what) {
-  throw StoreError(std::string(what) + ": " + (db ? sqlite3_errmsg(db) : "out of memory"));
+  throw StoreError(std::string(what) + ": " + (db ? sqlite3_errmsg(db) : "out of memory"),
+                   db ? (sqlite3_extended_errcode(db) & 0xff) : SQLITE_NOMEM);
 }
 
 }  // namespace
@@ -25,13 +26,16 @@ SqliteDatabase::SqliteDatabase(const std::filesystem::path& path) : path_(path) 
 
 SqliteDatabase::~SqliteDatabase() { sqlite3_close(db_); }
 
+bool StoreError::disk_full() const { return sqlite_code_ == SQLITE_FULL; }
+
 void SqliteDatabase::Execute(std::string_view sql) {
   char* error = nullptr;
   const std::string text(sql);
-  if (sqlite3_exec(db_, text.c_str(), nullptr, nullptr, &error) != SQLITE_OK) {
+  const int code = sqlite3_exec(db_, text.c_str(), nullptr, nullptr, &error);
+  if (code != SQLITE_OK) {
     const std::string message = error ? error : "unknown error";
     sqlite3_free(error);
-    throw StoreError(path_.string() + ": " + message);
+    throw StoreError(path_.string() + ": " + message, code & 0xff);
   }
 }
 

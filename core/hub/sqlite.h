@@ -17,7 +17,14 @@ namespace piazza::hub {
 // The database could not be opened, read or written (not a user error).
 class StoreError : public std::runtime_error {
  public:
-  using std::runtime_error::runtime_error;
+  // `sqlite_code`: SQLite's primary result code (SQLITE_FULL: the disk is full), 0 if none.
+  explicit StoreError(const std::string& message, int sqlite_code = 0)
+      : std::runtime_error(message), sqlite_code_(sqlite_code) {}
+  int sqlite_code() const { return sqlite_code_; }
+  bool disk_full() const;
+
+ private:
+  int sqlite_code_ = 0;
 };
 
 class SqliteStatement;

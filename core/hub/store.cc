@@ -48,6 +48,33 @@ ALTER TABLE tokens ADD COLUMN join_link INTEGER REFERENCES join_links(id);
 ALTER TABLE sessions ADD COLUMN holder TEXT NOT NULL DEFAULT '';
 )sql";
 
+// Version 2 -> 3: invitations get a stable id and can be revoked; frame ids are unique per
+// device in a job, not per job (a contributor could take the ids the owner's phone was about
+// to send). SQLite cannot change a table's keys: both tables are rebuilt.
+constexpr const char* kSchema3 = R"sql(
+CREATE TABLE invitations_v3(id INTEGER PRIMARY KEY, hash TEXT NOT NULL UNIQUE,
+  job_id INTEGER NOT NULL REFERENCES jobs(id), email TEXT NOT NULL,
+  invited_by INTEGER NOT NULL REFERENCES users(id), created REAL NOT NULL,
+  expires REAL NOT NULL, accepted_by INTEGER REFERENCES users(id), accepted REAL,
+  revoked REAL);
+INSERT INTO invitations_v3(id, hash, job_id, email, invited_by, created, expires, accepted_by,
+  accepted) SELECT rowid, hash, job_id, email, invited_by, created, expires, accepted_by,
+  accepted FROM invitations;
+DROP TABLE invitations;
+ALTER TABLE invitations_v3 RENAME TO invitations;
+CREATE TABLE frames_v3(id INTEGER PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES jobs(id),
+  client_id TEXT NOT NULL, device_id INTEGER NOT NULL REFERENCES devices(id),
+  session_id INTEGER NOT NULL REFERENCES sessions(id),
+  user_id INTEGER NOT NULL REFERENCES users(id), capture_time REAL NOT NULL, focal_px REAL,
+  metadata TEXT NOT NULL, sha256 TEXT NOT NULL, file TEXT NOT NULL, received REAL NOT NULL,
+  state TEXT NOT NULL, reason TEXT NOT NULL, UNIQUE(job_id, device_id, client_id));
+INSERT INTO frames_v3 SELECT * FROM frames;
+DROP TABLE frames;
+ALTER TABLE frames_v3 RENAME TO frames;
+CREATE INDEX frames_by_job ON frames(job_id, id);
+CREATE INDEX frames_by_client_id ON frames(job_id, client_id, id);
+)sql";
+
 std::string HashCode(std::string_view code) {
   unsigned char digest[32];
   crypto_generichash(digest, sizeof digest, reinterpret_cast<const unsigned char*>(code.data()),
@@ -63,9 +90,12 @@ FrameState FrameStateFromName(const std::string& name) {
   return FrameState::kPending;
 }
 
+// The last column: no earlier frame of the job has the same client id (another device's).
 constexpr const char* kFrameColumns =
     "id, job_id, client_id, device_id, session_id, user_id, capture_time, focal_px, metadata, "
-    "sha256, file, received, state, reason";
+    "sha256, file, received, state, reason, NOT EXISTS(SELECT 1 FROM frames AS earlier WHERE "
+    "earlier.job_id = frames.job_id AND earlier.client_id = frames.client_id AND earlier.id < "
+    "frames.id)";
 
 FrameRecord ReadFrame(const SqliteStatement& row) {
   FrameRecord frame;
@@ -83,6 +113,7 @@ FrameRecord ReadFrame(const SqliteStatement& row) {
   frame.received = row.Real(11);
   frame.state = FrameStateFromName(row.Text(12));
   frame.reason = row.Text(13);
+  frame.first_with_client_id = row.Int(14) != 0;
   return frame;
 }
 
@@ -156,13 +187,17 @@ std::string Sha256Hex(std::string_view data) {
 HubStore::HubStore(const std::filesystem::path& dir) : db_(dir / "hub.db") {
   if (sodium_init() < 0) throw StoreError("libsodium cannot be initialised");
   Migrate();
+  PurgeDeadTokens();
 }
 
 void HubStore::Migrate() {
   std::lock_guard lock(mutex_);
   db_.Execute("CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL)");
-  auto query = db_.Prepare("SELECT value FROM meta WHERE key = 'schema_version'");
-  const int version = query.Step() ? std::stoi(query.Text(0)) : 0;
+  // The statement is finished before migrating: SQLite drops no table while one is active.
+  const int version = [&] {
+    auto query = db_.Prepare("SELECT value FROM meta WHERE key = 'schema_version'");
+    return query.Step() ? std::stoi(query.Text(0)) : 0;
+  }();
   if (version > kSchemaVersion) {
     throw StoreError("hub.db has schema version " + std::to_string(version) +
                      ", newer than this program's " + std::to_string(kSchemaVersion) +
@@ -173,6 +208,7 @@ void HubStore::Migrate() {
   SqliteTransaction transaction(db_);
   if (version < 1) db_.Execute(kSchema);
   if (version < 2) db_.Execute(kSchema2);
+  if (version < 3) db_.Execute(kSchema3);
   db_.Prepare("INSERT OR REPLACE INTO meta(key, value) VALUES('schema_version', ?)")
       .Bind(1, std::to_string(kSchemaVersion))
       .Run();
@@ -306,9 +342,23 @@ size_t HubStore::NumUsers() {
   return static_cast<size_t>(query.Int(0));
 }
 
+size_t HubStore::PurgeDeadTokens() {
+  std::lock_guard lock(mutex_);
+  return PurgeDeadTokensLocked();
+}
+
+size_t HubStore::PurgeDeadTokensLocked() {
+  auto purge = db_.Prepare(
+      "DELETE FROM tokens WHERE expires <= ?1 OR join_link IN (SELECT id FROM join_links WHERE "
+      "revoked IS NOT NULL OR expires <= ?1)");
+  purge.Bind(1, NowSeconds()).Run();
+  return static_cast<size_t>(db_.Changes());
+}
+
 std::string HubStore::IssueToken(row_t user_id, double lifetime_s) {
   const std::string token = RandomSecret();
   std::lock_guard lock(mutex_);
+  PurgeDeadTokensLocked();  // One indexed-by-nothing scan of a small table per login.
   db_.Prepare("INSERT INTO tokens(hash, user_id, expires) VALUES(?, ?, ?)")
       .Bind(1, HashCode(token))
       .Bind(2, user_id)
@@ -549,6 +599,34 @@ void HubStore::AddContributor(row_t job_id, row_t user_id) {
       .Run();
 }
 
+bool HubStore::RemoveContributor(row_t job_id, row_t user_id) {
+  std::lock_guard lock(mutex_);
+  SqliteTransaction transaction(db_);
+  db_.Prepare("DELETE FROM contributors WHERE job_id = ? AND user_id = ?")
+      .Bind(1, job_id)
+      .Bind(2, user_id)
+      .Run();
+  const bool removed = db_.Changes() > 0;
+  // The invitation they accepted goes with them: its code would let them back in.
+  db_.Prepare(
+         "UPDATE invitations SET revoked = ? WHERE job_id = ? AND accepted_by = ? AND revoked IS "
+         "NULL")
+      .Bind(1, NowSeconds())
+      .Bind(2, job_id)
+      .Bind(3, user_id)
+      .Run();
+  transaction.Commit();
+  return removed;
+}
+
+bool HubStore::FrameFileInUse(row_t job_id, const std::string& file) {
+  std::lock_guard lock(mutex_);
+  return db_.Prepare("SELECT 1 FROM frames WHERE job_id = ? AND file = ?")
+      .Bind(1, job_id)
+      .Bind(2, file)
+      .Step();
+}
+
 std::vector<row_t> HubStore::Contributors(row_t job_id) {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT user_id FROM contributors WHERE job_id = ? ORDER BY user_id");
@@ -576,16 +654,52 @@ Invitation HubStore::CreateInvitation(row_t job_id, row_t invited_by, const std:
       .Bind(5, now)
       .Bind(6, now + lifetime_s)
       .Run();
-  return Invitation{job_id, email, code};
+  return Invitation{job_id, email, code, db_.LastInsertRowId()};
+}
+
+std::vector<InvitationRecord> HubStore::Invitations(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT id, job_id, email, invited_by, created, expires, accepted_by, accepted, revoked "
+      "FROM invitations WHERE job_id = ? ORDER BY id");
+  query.Bind(1, job_id);
+  std::vector<InvitationRecord> invitations;
+  while (query.Step()) {
+    InvitationRecord& record = invitations.emplace_back();
+    record.id = query.Int(0);
+    record.job_id = query.Int(1);
+    record.email = query.Text(2);
+    record.invited_by = query.Int(3);
+    record.created = query.Real(4);
+    record.expires = query.Real(5);
+    if (!query.IsNull(6)) record.accepted_by = query.Int(6);
+    if (!query.IsNull(7)) record.accepted = query.Real(7);
+    if (!query.IsNull(8)) record.revoked = query.Real(8);
+  }
+  return invitations;
+}
+
+RevokeOutcome HubStore::RevokeInvitation(row_t job_id, row_t invitation_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare("SELECT accepted_by FROM invitations WHERE id = ? AND job_id = ?");
+  query.Bind(1, invitation_id).Bind(2, job_id);
+  if (!query.Step()) return RevokeOutcome::kNotFound;
+  if (!query.IsNull(0)) return RevokeOutcome::kAlreadyAccepted;
+  db_.Prepare("UPDATE invitations SET revoked = ? WHERE id = ? AND revoked IS NULL")
+      .Bind(1, NowSeconds())
+      .Bind(2, invitation_id)
+      .Run();
+  return RevokeOutcome::kRevoked;
 }
 
 Job HubStore::AcceptInvitation(const std::string& code, row_t user_id) {
   std::lock_guard lock(mutex_);
   SqliteTransaction transaction(db_);
-  auto query = db_.Prepare("SELECT job_id, expires, accepted_by FROM invitations WHERE hash = ?");
+  auto query = db_.Prepare(
+      "SELECT job_id, expires, accepted_by FROM invitations WHERE hash = ? AND revoked IS NULL");
   query.Bind(1, HashCode(code));
   if (!query.Step() || query.Real(1) < NowSeconds()) {
-    throw HubError(ErrorKind::kNotFound, "no such invitation, or it has expired");
+    throw HubError(ErrorKind::kNotFound, "no such invitation, or it has expired or was revoked");
   }
   const row_t job_id = query.Int(0);
   if (!query.IsNull(2) && query.Int(2) != user_id) {
@@ -660,8 +774,8 @@ FrameRecord HubStore::AddFrame(const FrameRecord& frame, bool* duplicate) {
   std::lock_guard lock(mutex_);
   SqliteTransaction transaction(db_);
   auto existing = db_.Prepare(std::string("SELECT ") + kFrameColumns +
-                              " FROM frames WHERE job_id = ? AND client_id = ?");
-  existing.Bind(1, frame.job_id).Bind(2, frame.client_id);
+                              " FROM frames WHERE job_id = ? AND device_id = ? AND client_id = ?");
+  existing.Bind(1, frame.job_id).Bind(2, frame.device_id).Bind(3, frame.client_id);
   if (existing.Step()) {
     FrameRecord stored = ReadFrame(existing);
     if (stored.sha256 != frame.sha256) {
@@ -691,6 +805,12 @@ FrameRecord HubStore::AddFrame(const FrameRecord& frame, bool* duplicate) {
       .Run();
   FrameRecord stored = frame;
   stored.id = db_.LastInsertRowId();
+  stored.first_with_client_id =
+      !db_.Prepare("SELECT 1 FROM frames WHERE job_id = ? AND client_id = ? AND id < ?")
+           .Bind(1, frame.job_id)
+           .Bind(2, frame.client_id)
+           .Bind(3, stored.id)
+           .Step();
   transaction.Commit();
   *duplicate = false;
   return stored;

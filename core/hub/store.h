@@ -78,7 +78,8 @@ const char* FrameStateName(FrameState state);
 struct FrameRecord {
   row_t id = 0;
   row_t job_id = 0;
-  std::string client_id;  // Chosen by the client; unique per job, so a retry is not stored twice.
+  // Chosen by the client; unique per device in a job, so a retry is not stored twice.
+  std::string client_id;
   row_t device_id = 0, session_id = 0, user_id = 0;
   double capture_time = 0;
   std::optional<double> focal_px;  // From EXIF or the device.
@@ -88,6 +89,9 @@ struct FrameRecord {
   double received = 0;
   FrameState state = FrameState::kPending;
   std::string reason;  // Why it is pending or failed.
+  // No earlier frame of the job has this client id (from another device): the engine names
+  // it CLIENT_ID.jpg, else CLIENT_ID@dDEVICE.jpg (see EngineImageName).
+  bool first_with_client_id = true;
 };
 
 // Frames of a job (or of one device in it) by state, counted in SQL.
@@ -100,7 +104,20 @@ struct Invitation {
   row_t job_id = 0;
   std::string email;
   std::string code;  // Only returned when created; the store keeps a hash.
+  row_t id = 0;      // To list and revoke it.
 };
+
+struct InvitationRecord {
+  row_t id = 0;
+  row_t job_id = 0;
+  std::string email;
+  row_t invited_by = 0;
+  double created = 0, expires = 0;
+  row_t accepted_by = 0;  // 0: not accepted.
+  std::optional<double> accepted, revoked;
+};
+
+enum class RevokeOutcome { kRevoked, kNotFound, kAlreadyAccepted };
 
 // A user name as stored: ASCII whitespace trimmed, ASCII letters lower-cased (other UTF-8
 // kept as is). Throws HubError(kBadRequest) for control characters.
@@ -108,7 +125,7 @@ std::string NormalizeUserName(const std::string& name);
 
 class HubStore {
  public:
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
   // Opens or creates `dir`/hub.db; throws StoreError for a database of a newer schema.
   explicit HubStore(const std::filesystem::path& dir);
 
@@ -120,8 +137,11 @@ class HubStore {
   bool CheckPassword(const std::string& name, const std::string& password);
   size_t NumUsers();
 
-  // A new random token for the user, valid for `lifetime_s`.
+  // A new random token for the user, valid for `lifetime_s`. Tokens that can no longer be
+  // used (expired, or from an expired or revoked join link) are deleted on the way.
   std::string IssueToken(row_t user_id, double lifetime_s);
+  // Deletes the tokens that can no longer be used; returns how many (also run at start).
+  size_t PurgeDeadTokens();
   std::optional<User> UserForToken(const std::string& token);
   void RevokeToken(const std::string& token);
   // Join links: a new code, the token a holder gets for it (nullopt for an unknown, expired
@@ -145,12 +165,17 @@ class HubStore {
   bool CanAccess(row_t user_id, row_t job_id);
   void AddContributor(row_t job_id, row_t user_id);
   std::vector<row_t> Contributors(row_t job_id);
+  // false: not a contributor. Their accepted invitations to the job are revoked too.
+  bool RemoveContributor(row_t job_id, row_t user_id);
 
   Invitation CreateInvitation(row_t job_id, row_t invited_by, const std::string& email,
                               double lifetime_s);
   // Makes the user a contributor of the invitation's job; returns the job. kNotFound for an
-  // unknown or expired code, kConflict for one already used by someone else.
+  // unknown, expired or revoked code, kConflict for one already used by someone else.
   Job AcceptInvitation(const std::string& code, row_t user_id);
+  std::vector<InvitationRecord> Invitations(row_t job_id);
+  // An accepted invitation stays (its contributor is removed with RemoveContributor).
+  RevokeOutcome RevokeInvitation(row_t job_id, row_t invitation_id);
 
   SessionRecord StartSession(row_t job_id, row_t device_id, row_t user_id,
                              const std::string& holder = {});
@@ -165,11 +190,14 @@ class HubStore {
   FrameCounts CountFrames(row_t job_id);
   std::map<row_t, FrameCounts> CountFramesByDevice(row_t job_id);
   std::optional<FrameRecord> FrameById(row_t id);
+  // Some frame of the job is stored in `file` (relative to the job folder).
+  bool FrameFileInUse(row_t job_id, const std::string& file);
   void SetFrameStates(const std::vector<std::pair<row_t, std::pair<FrameState, std::string>>>&
                           states);  // One transaction.
 
  private:
   void Migrate();
+  size_t PurgeDeadTokensLocked();  // With mutex_ held.
   std::mutex mutex_;
   SqliteDatabase db_;
 };

@@ -29,23 +29,28 @@ void WriteFileAtomic(const std::filesystem::path& path, std::string_view content
   const int fd =
       ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, static_cast<mode_t>(mode));
   if (fd >= 0) ::fchmod(fd, static_cast<mode_t>(mode));  // Whatever the umask.
-  if (fd < 0) throw IoError(path, std::string("cannot create: ") + std::strerror(errno));
+  if (fd < 0) {
+    const int error = errno;
+    throw IoError(path, std::string("cannot create: ") + std::strerror(error), error);
+  }
   size_t written = 0;
   while (written < contents.size()) {
     const ssize_t n = ::write(fd, contents.data() + written, contents.size() - written);
     if (n < 0) {
       if (errno == EINTR) continue;
-      const std::string reason = std::strerror(errno);
+      const int error = errno;
       ::close(fd);
-      std::filesystem::remove(temp);
-      throw IoError(path, "write failed: " + reason);
+      std::error_code ignored;
+      std::filesystem::remove(temp, ignored);
+      throw IoError(path, std::string("write failed: ") + std::strerror(error), error);
     }
     written += static_cast<size_t>(n);
   }
   if (::fsync(fd) != 0 || ::close(fd) != 0) {
-    const std::string reason = std::strerror(errno);
-    std::filesystem::remove(temp);
-    throw IoError(path, "flush failed: " + reason);
+    const int error = errno;
+    std::error_code ignored;
+    std::filesystem::remove(temp, ignored);
+    throw IoError(path, std::string("flush failed: ") + std::strerror(error), error);
   }
   std::error_code error;
   std::filesystem::rename(temp, path, error);
@@ -65,7 +70,8 @@ void EnsureDirectory(const std::filesystem::path& dir) {
   std::error_code error;
   std::filesystem::create_directories(dir, error);
   if (error || !std::filesystem::is_directory(dir)) {
-    throw IoError(dir, "cannot create directory" + (error ? ": " + error.message() : ""));
+    throw IoError(dir, "cannot create directory" + (error ? ": " + error.message() : ""),
+                  error.value());
   }
 }
 

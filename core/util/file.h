@@ -12,12 +12,17 @@ namespace piazza {
 // file and what is wrong, e.g. "model/cameras.bin: truncated after 3 of 5 cameras".
 class IoError : public std::runtime_error {
  public:
-  IoError(const std::filesystem::path& path, std::string_view message)
-      : std::runtime_error(path.string() + ": " + std::string(message)), path_(path) {}
+  // `error_number`: the errno of the failed call (ENOSPC: the disk is full), 0 when none.
+  IoError(const std::filesystem::path& path, std::string_view message, int error_number = 0)
+      : std::runtime_error(path.string() + ": " + std::string(message)),
+        path_(path),
+        error_number_(error_number) {}
   const std::filesystem::path& path() const { return path_; }
+  int error_number() const { return error_number_; }
 
  private:
   std::filesystem::path path_;
+  int error_number_ = 0;
 };
 
 // Reads a whole file; throws IoError when it cannot be opened or read.

@@ -5,6 +5,7 @@
 #include <arpa/inet.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -15,11 +16,14 @@
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <csignal>
 #include <iostream>
 #include <mutex>
 #include <random>
 #include <thread>
 
+#include "core/hub/image_header.h"
+#include "core/hub/sqlite.h"
 #include "core/scene/ply_io.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -298,6 +302,110 @@ TEST_F(HubApiTest, AnImageThatClaimsTooManyPixelsIsRefusedUndecoded) {
             201);
 }
 
+// Issue 18, item 8: a JPEG cut to a third was accepted (decoders fill the missing part with
+// grey). The end-of-image marker after the first scan (JPEG) or the IEND chunk (PNG) must be
+// there; an EXIF thumbnail's own end inside APP1 does not count; bytes after the end do not
+// matter.
+TEST_F(HubApiTest, AnImageCutShortIsRefused) {
+  const std::string jpeg = TexturedJpeg(5);
+  const auto header = hub::ReadImageHeader(jpeg);
+  ASSERT_TRUE(header.has_value());
+  EXPECT_TRUE(header->complete);
+  EXPECT_FALSE(hub::ReadImageHeader(jpeg.substr(0, jpeg.size() / 3))->complete);
+  EXPECT_FALSE(hub::ReadImageHeader(jpeg.substr(0, jpeg.size() - 2))->complete);
+  EXPECT_TRUE(hub::ReadImageHeader(jpeg + std::string(100, '\0'))->complete);
+  // A thumbnail (a whole small JPEG) in an APP1 segment, then the main image cut short.
+  cv::Mat tiny(8, 8, CV_8UC3, cv::Scalar(10, 200, 30));
+  std::vector<uchar> thumbnail;
+  cv::imencode(".jpg", tiny, thumbnail);
+  std::string app1 = "Exif";
+  app1 += std::string(2, '\0');
+  app1.append(thumbnail.begin(), thumbnail.end());
+  const size_t length = app1.size() + 2;
+  const std::string with_thumbnail = jpeg.substr(0, 2) + "\xFF\xE1" +
+                                     static_cast<char>(length >> 8) +
+                                     static_cast<char>(length & 0xFF) + app1 + jpeg.substr(2);
+  EXPECT_TRUE(hub::ReadImageHeader(with_thumbnail)->complete);
+  EXPECT_FALSE(
+      hub::ReadImageHeader(with_thumbnail.substr(0, with_thumbnail.size() * 2 / 3))->complete);
+  std::vector<uchar> png;
+  cv::imencode(".png", cv::imdecode(std::vector<uchar>(jpeg.begin(), jpeg.end()), cv::IMREAD_COLOR),
+               png);
+  const std::string png_bytes(png.begin(), png.end());
+  EXPECT_TRUE(hub::ReadImageHeader(png_bytes)->complete);
+  EXPECT_FALSE(hub::ReadImageHeader(png_bytes.substr(0, png_bytes.size() / 3))->complete);
+
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "cut");
+  const int64_t session = StartSession(alice, job, "A");
+  for (const std::string& cut :
+       {jpeg.substr(0, jpeg.size() / 3), png_bytes.substr(0, png_bytes.size() / 3)}) {
+    const auto refused = Upload(alice, job, {{"frame_id", "cut"}, {"session", session}}, cut);
+    EXPECT_EQ(refused.status, 422) << refused.body;
+    EXPECT_NE(refused.ErrorMessage().find("cut short"), std::string::npos) << refused.body;
+  }
+  EXPECT_EQ(hub_->CountFrames(hub_->store().FindUser("alice").value(), job).total, 0u);
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "whole"}, {"session", session}}, jpeg).status, 201);
+}
+
+// Issue 18, item 8: when SQLite failed after the image was written, the image stayed in the
+// job's folder without a row (only the hub's own refusals removed it). An SQLite trigger
+// that aborts every frame insert stands for a failing database.
+TEST_F(HubApiTest, AFailedFrameInsertLeavesNoImageBehind) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "sqlite");
+  const int64_t session = StartSession(alice, job, "A");
+  {
+    hub::SqliteDatabase db(dir_ / "hub.db");
+    db.Execute(
+        "CREATE TRIGGER fail_frames BEFORE INSERT ON frames "
+        "BEGIN SELECT RAISE(ABORT, 'simulated failure'); END;");
+  }
+  const auto failed =
+      Upload(alice, job, {{"frame_id", "f1"}, {"session", session}}, TexturedJpeg(2));
+  EXPECT_EQ(failed.status, 500) << failed.body;
+  size_t images = 0;
+  for (const auto& entry : std::filesystem::recursive_directory_iterator(dir_)) {
+    const std::string ext = entry.path().extension().string();
+    images += ext == ".jpg" || ext == ".png" ? 1 : 0;
+  }
+  EXPECT_EQ(images, 0u);
+  EXPECT_EQ(failed.body.find(dir_.string()), std::string::npos) << failed.body;  // No hub path.
+  {
+    hub::SqliteDatabase db(dir_ / "hub.db");
+    db.Execute("DROP TRIGGER fail_frames;");
+  }
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "f1"}, {"session", session}}, TexturedJpeg(2)).status,
+            201);
+}
+
+// Issue 18, item 8: a full disk answered 500 with the hub's path in the message. The file size
+// limit (RLIMIT_FSIZE, writes then fail with EFBIG like ENOSPC on a full disk) stands for a
+// full disk: the upload gets 507 without a path, nothing is stored, and once there is room
+// the same frame is taken.
+TEST_F(HubApiTest, AFullDiskAnswers507WithoutAPath) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "full");
+  const int64_t session = StartSession(alice, job, "A");
+  const std::string image = TexturedJpeg(4, 1600, 1200);
+  ASSERT_GT(image.size(), 200000u);
+  rlimit old{};
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old), 0);
+  const auto old_handler = std::signal(SIGXFSZ, SIG_IGN);
+  rlimit tight = old;
+  tight.rlim_cur = 100000;
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &tight), 0);
+  const auto full = Upload(alice, job, {{"frame_id", "big"}, {"session", session}}, image);
+  setrlimit(RLIMIT_FSIZE, &old);
+  std::signal(SIGXFSZ, old_handler);
+  EXPECT_EQ(full.status, 507) << full.body;
+  EXPECT_NE(full.ErrorMessage().find("no room"), std::string::npos) << full.body;
+  EXPECT_EQ(full.body.find(dir_.string()), std::string::npos) << full.body;
+  EXPECT_EQ(full.body.find("images"), std::string::npos) << full.body;
+  EXPECT_EQ(hub_->CountFrames(hub_->store().FindUser("alice").value(), job).total, 0u);
+  EXPECT_EQ(Upload(alice, job, {{"frame_id", "big"}, {"session", session}}, image).status, 201);
+}
+
 TEST_F(HubApiTest, UploadErrorsAreAnsweredAndNothingStoredIsLost) {
   net::HubClient alice = LoggedIn("alice");
   const int64_t job = CreateJob(alice, "errors");
@@ -398,6 +506,90 @@ TEST_F(HubApiTest, AnInvitedContributorAddsFramesInASecondSession) {
   EXPECT_NE(stored[0].device_id, stored[1].device_id);
   EXPECT_NE(stored[0].session_id, stored[1].session_id);
   EXPECT_EQ(bob.Get(job_path + "/frames").Json()["frames"].size(), 2u);
+
+  // Issue 18, item 8: frame ids were unique per job, so a contributor could send the ids the
+  // owner's phone was about to use and have the owner's frames refused (409). They are
+  // unique per device now: both frames are stored.
+  ASSERT_EQ(Upload(bob, job, {{"frame_id", "a2"}, {"session", second}}, TexturedJpeg(8)).status,
+            201);
+  const auto owners = Upload(alice, job, {{"frame_id", "a2"}, {"session", first}}, TexturedJpeg(9));
+  EXPECT_EQ(owners.status, 201) << owners.body;
+  EXPECT_EQ(hub_->store().Frames(job).size(), 4u);
+
+  // Issue 18, item 8: invitations could not be revoked nor contributors removed. The owner
+  // lists and revokes an open invitation (it can no longer be accepted); an accepted one is
+  // not revoked (409) but its contributor is removed, whose access then ends at once while
+  // the frames stay; a contributor cannot remove others, only leave.
+  const auto to_carol = alice.PostJson(job_path + "/invitations", {{"email", "carol@example.org"}});
+  ASSERT_EQ(to_carol.status, 201) << to_carol.body;
+  const int64_t carol_invitation = to_carol.Json()["id"].get<int64_t>();
+  EXPECT_EQ(bob.Get(job_path + "/invitations").status, 403);
+  const auto listed = alice.Get(job_path + "/invitations").Json()["invitations"];
+  ASSERT_EQ(listed.size(), 2u);
+  EXPECT_EQ(listed[0]["email"], "bob@example.org");
+  EXPECT_TRUE(listed[0].contains("accepted_by"));
+  EXPECT_EQ(listed[1]["id"], carol_invitation);
+  EXPECT_FALSE(listed[1]["revoked"].get<bool>());
+  const std::string invitations = job_path + "/invitations/";
+  EXPECT_EQ(bob.Request("DELETE", invitations + std::to_string(carol_invitation), "", "").status,
+            403);
+  EXPECT_EQ(alice.Request("DELETE", invitations + listed[0]["id"].dump(), "", "").status, 409);
+  EXPECT_EQ(alice.Request("DELETE", invitations + "999", "", "").status, 404);
+  EXPECT_EQ(alice.Request("DELETE", invitations + std::to_string(carol_invitation), "", "").status,
+            200);
+  EXPECT_TRUE(alice.Get(job_path + "/invitations").Json()["invitations"][1]["revoked"].get<bool>());
+  const std::string carol_code = to_carol.Json()["code"].get<std::string>();
+  const auto late = carol.PostJson("/api/v1/invitations/" + carol_code + "/accept", json::object());
+  EXPECT_EQ(late.status, 404) << late.body;
+  EXPECT_EQ(carol.Get(job_path).status, 403);
+
+  const auto contributors = alice.Get(job_path + "/contributors").Json()["contributors"];
+  ASSERT_EQ(contributors.size(), 1u);
+  EXPECT_EQ(contributors[0]["name"], "bob");
+  const int64_t bob_id = contributors[0]["id"].get<int64_t>();
+  const std::string alice_id = std::to_string(hub_->store().FindUser("alice")->id);
+  EXPECT_EQ(bob.Request("DELETE", job_path + "/contributors/" + alice_id, "", "").status, 403);
+  std::atomic<int> bob_events{0};
+  net::EventStream bob_stream(bob, job_path + "/events",
+                              [&](const std::string&) { bob_events.fetch_add(1); });
+  ASSERT_TRUE(bob_stream.open());
+  EXPECT_EQ(
+      alice.Request("DELETE", job_path + "/contributors/" + std::to_string(bob_id), "", "").status,
+      200);
+  EXPECT_EQ(bob.Get(job_path).status, 403);
+  // His old invitation code does not let him back in.
+  EXPECT_EQ(bob.PostJson("/api/v1/invitations/" + code + "/accept", json::object()).status, 404);
+  // His open event stream is closed at the next event after its access check (2 s).
+  std::this_thread::sleep_for(std::chrono::milliseconds(2100));
+  ASSERT_EQ(Upload(alice, job, {{"frame_id", "a3"}, {"session", first}}, TexturedJpeg(6)).status,
+            201);
+  for (int i = 0; i < 50 && bob_stream.open(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_FALSE(bob_stream.open());
+  const int events_before_close = bob_events.load();  // Events of the first 2 s may pass.
+  ASSERT_EQ(Upload(alice, job, {{"frame_id", "a4"}, {"session", first}}, TexturedJpeg(7)).status,
+            201);
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_EQ(bob_events.load(), events_before_close);
+  EXPECT_EQ(Upload(bob, job, {{"frame_id", "b2"}, {"session", second}}, TexturedJpeg(5)).status,
+            403);
+  EXPECT_EQ(bob.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
+  EXPECT_EQ(hub_->store().Frames(job).size(), 6u);  // Bob's frames stay in the job.
+  EXPECT_EQ(
+      alice.Request("DELETE", job_path + "/contributors/" + std::to_string(bob_id), "", "").status,
+      404);
+  // A contributor may leave.
+  const auto again = alice.PostJson(job_path + "/invitations", {{"email", "bob@example.org"}});
+  ASSERT_EQ(
+      bob.PostJson("/api/v1/invitations/" + again.Json()["code"].get<std::string>() + "/accept",
+                   json::object())
+          .status,
+      200);
+  EXPECT_EQ(
+      bob.Request("DELETE", job_path + "/contributors/" + std::to_string(bob_id), "", "").status,
+      200);
+  EXPECT_EQ(bob.Get(job_path).status, 403);
 }
 
 TEST_F(HubApiTest, EventsArriveOverTheWebSocket) {

@@ -11,6 +11,7 @@
 
 #include "core/hub/errors.h"
 #include "core/hub/hub.h"
+#include "core/hub/job_runtime.h"
 #include "core/hub/model_versions.h"
 #include "core/hub/sqlite.h"
 #include "core/hub/store.h"
@@ -142,10 +143,23 @@ TEST_F(HubStoreTest, TokensExpireAndCanBeRevoked) {
   EXPECT_FALSE(store.UserForToken(expired));
   store.RevokeToken(token);
   EXPECT_FALSE(store.UserForToken(token));
-  // Only a hash of the token is stored.
+  // Issue 18, item 8: tokens were never purged (one row per login, forever). Dead ones go
+  // when the next token is issued and when the store opens.
   hub::SqliteDatabase db(dir_ / "hub.db");
+  const auto count_tokens = [&db] {
+    auto count = db.Prepare("SELECT COUNT(*) FROM tokens");
+    return count.Step() ? count.Int(0) : -1;
+  };
+  for (int i = 0; i < 5; ++i) store.IssueToken(alice.id, -1);
+  const std::string live = store.IssueToken(alice.id, 3600);
+  EXPECT_EQ(count_tokens(), 1);  // Only the live one.
+  EXPECT_TRUE(store.UserForToken(live));
+  store.IssueToken(alice.id, -1);
+  EXPECT_EQ(store.PurgeDeadTokens(), 1u);
+  EXPECT_EQ(count_tokens(), 1);
+  // Only a hash of the token is stored.
   auto query = db.Prepare("SELECT COUNT(*) FROM tokens WHERE hash = ?");
-  query.Bind(1, expired);
+  query.Bind(1, live);
   ASSERT_TRUE(query.Step());
   EXPECT_EQ(query.Int(0), 0);
 }
@@ -295,19 +309,49 @@ TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
   while (query.Step()) EXPECT_NE(query.Text(0), capture.link.code);
 }
 
-// A data folder of the first schema (before join links) opens, migrates and keeps its data.
+// A data folder of the first schema (before join links, revocable invitations and frame ids
+// per device) opens, migrates and keeps its data.
 TEST_F(HubStoreTest, AVersionOneDatabaseIsMigrated) {
   std::string token;
+  hub::FrameRecord frame;
+  hub::Invitation invitation;
   {
     hub::HubStore store(dir_);
     const hub::User alice = store.AddUser("alice", "correct horse", "");
     token = store.IssueToken(alice.id, 3600);
+    const hub::Job job = store.CreateJob(alice.id, "old");
+    frame.job_id = job.id;
+    frame.device_id = store.RegisterDevice(alice.id, "Acme", "One", "1").id;
+    frame.session_id = store.StartSession(job.id, frame.device_id, alice.id).id;
+    frame.user_id = alice.id;
+    frame.client_id = "f1";
+    frame.metadata = "{}";
+    frame.sha256 = std::string(64, 'a');
+    frame.file = "images/f1.jpg";
+    bool duplicate = false;
+    frame = store.AddFrame(frame, &duplicate);
+    invitation = store.CreateInvitation(job.id, alice.id, "bob@example.org", 3600);
   }
   {
     hub::SqliteDatabase db(dir_ / "hub.db");
     db.Execute(
         "DROP TABLE join_links; ALTER TABLE tokens DROP COLUMN join_link; ALTER TABLE sessions "
-        "DROP COLUMN holder; UPDATE meta SET value = '1' WHERE key = 'schema_version'");
+        "DROP COLUMN holder; ALTER TABLE invitations RENAME TO invitations_now; "
+        "CREATE TABLE invitations(hash TEXT PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES "
+        "jobs(id), email TEXT NOT NULL, invited_by INTEGER NOT NULL REFERENCES users(id), created "
+        "REAL NOT NULL, expires REAL NOT NULL, accepted_by INTEGER REFERENCES users(id), accepted "
+        "REAL); INSERT INTO invitations SELECT hash, job_id, email, invited_by, created, expires, "
+        "accepted_by, accepted FROM invitations_now; DROP TABLE invitations_now; "
+        "ALTER TABLE frames RENAME TO frames_now; "
+        "CREATE TABLE frames(id INTEGER PRIMARY KEY, job_id INTEGER NOT NULL REFERENCES jobs(id), "
+        "client_id TEXT NOT NULL, device_id INTEGER NOT NULL REFERENCES devices(id), "
+        "session_id INTEGER NOT NULL REFERENCES sessions(id), "
+        "user_id INTEGER NOT NULL REFERENCES users(id), capture_time REAL NOT NULL, focal_px "
+        "REAL, metadata TEXT NOT NULL, sha256 TEXT NOT NULL, file TEXT NOT NULL, received REAL "
+        "NOT NULL, state TEXT NOT NULL, reason TEXT NOT NULL, UNIQUE(job_id, client_id)); "
+        "INSERT INTO frames SELECT * FROM frames_now; DROP TABLE frames_now; "
+        "CREATE INDEX frames_by_job ON frames(job_id, id); "
+        "UPDATE meta SET value = '1' WHERE key = 'schema_version'");
   }
   hub::HubStore store(dir_);
   ASSERT_TRUE(store.UserForToken(token));
@@ -315,6 +359,36 @@ TEST_F(HubStoreTest, AVersionOneDatabaseIsMigrated) {
   const hub::Job job = store.CreateJob(store.FindUser("alice")->id, "site");
   const auto link = store.CreateJoinLink(job.id, job.owner_id, hub::JoinKind::kView, 60);
   EXPECT_TRUE(store.IssueJoinToken(link.code));
+  const auto invitations = store.Invitations(frame.job_id);
+  ASSERT_EQ(invitations.size(), 1u);
+  EXPECT_EQ(invitations[0].id, invitation.id);
+  EXPECT_EQ(invitations[0].email, "bob@example.org");
+  const hub::User bob = store.AddUser("bob", "battery staple", "");
+  EXPECT_EQ(store.AcceptInvitation(invitation.code, bob.id).id, frame.job_id);
+  const auto frames = store.Frames(frame.job_id);
+  ASSERT_EQ(frames.size(), 1u);
+  EXPECT_EQ(frames[0].id, frame.id);
+  EXPECT_EQ(frames[0].sha256, frame.sha256);
+  EXPECT_EQ(hub::EngineImageName(frames[0]), "f1.jpg");  // The name checkpoints know.
+  // Another device may now use the same frame id in the job; the engine tells them apart.
+  hub::FrameRecord other = frame;
+  other.device_id = store.RegisterDevice(frame.user_id, "Acme", "Two", "1").id;
+  other.session_id = store.StartSession(frame.job_id, other.device_id, frame.user_id).id;
+  other.sha256 = std::string(64, 'b');
+  bool duplicate = true;
+  other = store.AddFrame(other, &duplicate);
+  EXPECT_FALSE(duplicate);
+  EXPECT_FALSE(other.first_with_client_id);
+  EXPECT_EQ(hub::EngineImageName(other), "f1@d" + std::to_string(other.device_id) + ".jpg");
+  EXPECT_FALSE(store.FrameById(other.id)->first_with_client_id);
+  EXPECT_TRUE(store.FrameById(frame.id)->first_with_client_id);
+  // The same device reusing its id for other bytes is still refused.
+  hub::FrameRecord reused = frame;
+  reused.sha256 = std::string(64, 'c');
+  EXPECT_THROW(store.AddFrame(reused, &duplicate), hub::HubError);
+  // Its retry with the same bytes is a duplicate.
+  EXPECT_EQ(store.AddFrame(frame, &duplicate).id, frame.id);
+  EXPECT_TRUE(duplicate);
 }
 
 // Kept model versions: saved when the model has grown by 10 frames and 25 %, and at idle;
@@ -525,6 +599,19 @@ TEST(HttpMessageTest, TargetsAreDecoded) {
   EXPECT_THROW(net::ParseTarget("api"), net::ParseError);
   EXPECT_THROW(net::ParseTarget("/a%2"), net::ParseError);
   EXPECT_THROW(net::ParseTarget("/a%zz"), net::ParseError);
+}
+
+// Issue 18, item 8: the request log showed 60 of an invitation code's 64 hex digits (the
+// path cut at 80 characters) and, on a 500, the whole target with its ?token=.
+TEST(HttpMessageTest, LoggedPathsCarryNoSecrets) {
+  const std::string code(64, 'a');
+  EXPECT_EQ(net::LoggablePath("/api/v1/invitations/" + code + "/accept"),
+            "/api/v1/invitations/aaaa.../accept");
+  EXPECT_EQ(net::LoggablePath("/api/v1/jobs/3/events?token=0123456789abcdef"),
+            "/api/v1/jobs/3/events");
+  EXPECT_EQ(net::LoggablePath("/api/v1/jobs/3/invitations"), "/api/v1/jobs/3/invitations");
+  EXPECT_EQ(net::LoggablePath(std::string("/a\nb\x01\xff", 6)), "/a?b??");
+  EXPECT_EQ(net::LoggablePath("/" + std::string(500, 'x')).size(), 120u);
 }
 
 TEST(HttpMessageTest, MultipartRoundTripsAndMalformedBodiesAreRefused) {
