@@ -107,34 +107,53 @@ struct SpatialIndex::Tree {
 
   // Visits every entry closer than sqrt(bound()) in some order; `bound` may shrink as
   // `visit` is called (k nearest) or stay fixed (radius).
+  // Iterative: down to the nearest leaf, each far child put aside with its box distance,
+  // then the far children latest first (the order a recursion would take), each skipped when
+  // the bound has shrunk below its distance by then.
   template <typename Visit, typename Bound>
-  void Search(uint32_t node, const float* q, float box_distance, float* offset, Visit& visit,
+  void Search(const float* q, float box_distance, const float* box_offset, Visit& visit,
               Bound& bound) const {
-    const Node& n = nodes[node];
-    if (n.axis < 0) {
-      for (uint32_t i = n.begin; i < n.end; ++i) {
-        const float d = Squared(entries[i], q);
-        if (d <= bound()) visit(d, entries[i].id);
+    struct Pending {
+      uint32_t node;
+      float distance;
+      float offset[3];
+    };
+    // One entry per level at most: 2^64 points would not fill it.
+    Pending stack[64];
+    int top = 0;
+    stack[top++] = {0, box_distance, {box_offset[0], box_offset[1], box_offset[2]}};
+    while (top > 0) {
+      Pending pending = stack[--top];
+      // A little slack: the running sums round a few ulps per level, and a point exactly at
+      // the bound must not be pruned (the leaf test decides).
+      if (pending.distance * (1.0f - 1e-5f) > bound()) continue;
+      uint32_t node = pending.node;
+      for (;;) {
+        const Node& n = nodes[node];
+        if (n.axis < 0) {
+          for (uint32_t i = n.begin; i < n.end; ++i) {
+            const float d = Squared(entries[i], q);
+            if (d <= bound()) visit(d, entries[i].id);
+          }
+          break;
+        }
+        const int axis = n.axis;
+        const float to_low = q[axis] - n.low;      // > 0: the query is right of the left child.
+        const float to_high = n.high - q[axis];    // > 0: the query is left of the right child.
+        const bool left_first = to_low < to_high;  // Nearer the left child (low <= high).
+        const float gap = left_first ? to_high : to_low;  // To the far child's box side.
+        const float old = pending.offset[axis];
+        const float now = std::max(gap, old);
+        const float far_distance = pending.distance - old * old + now * now;
+        if (far_distance * (1.0f - 1e-5f) <= bound()) {
+          Pending& far = stack[top++];
+          far = pending;
+          far.node = left_first ? n.right : node + 1;
+          far.distance = far_distance;
+          far.offset[axis] = now;
+        }
+        node = left_first ? node + 1 : n.right;
       }
-      return;
-    }
-    const int axis = n.axis;
-    const float to_low = q[axis] - n.low;      // > 0: the query is right of the left child.
-    const float to_high = n.high - q[axis];    // > 0: the query is left of the right child.
-    const bool left_first = to_low < to_high;  // Nearer the left child (low <= high).
-    const uint32_t near_child = left_first ? node + 1 : n.right;
-    const uint32_t far_child = left_first ? n.right : node + 1;
-    const float gap = left_first ? to_high : to_low;  // Distance to the far child's box side.
-    Search(near_child, q, box_distance, offset, visit, bound);
-    const float old = offset[axis];
-    const float now = std::max(gap, old);
-    const float far_distance = box_distance - old * old + now * now;
-    // A little slack: the running sum rounds a few ulps per level, and a point exactly at
-    // the bound must not be pruned (the leaf test decides).
-    if (far_distance * (1.0f - 1e-5f) <= bound()) {
-      offset[axis] = now;
-      Search(far_child, q, far_distance, offset, visit, bound);
-      offset[axis] = old;
     }
   }
 };
@@ -187,7 +206,7 @@ size_t SpatialIndex::Radius(const Eigen::Vector3d& query, double radius,
   if (box_distance > squared_radius) return 0;
   auto visit = [indices](float, uint32_t id) { indices->push_back(static_cast<int>(id)); };
   auto bound = [squared_radius] { return squared_radius; };
-  tree_->Search(0, q, box_distance, offset, visit, bound);
+  tree_->Search(q, box_distance, offset, visit, bound);
   return indices->size();
 }
 
@@ -213,7 +232,7 @@ size_t SpatialIndex::Nearest(const Eigen::Vector3d& query, int k, std::vector<in
       if (have == wanted) worst = best[wanted - 1].first;
     };
     auto bound = [&worst] { return worst; };
-    tree_->Search(0, q, box_distance, offset, visit, bound);
+    tree_->Search(q, box_distance, offset, visit, bound);
     indices->resize(have);
     squared_distances->resize(have);
     for (size_t i = 0; i < have; ++i) {
@@ -240,7 +259,7 @@ size_t SpatialIndex::Nearest(const Eigen::Vector3d& query, int k, std::vector<in
     }
   };
   auto bound = [&worst] { return worst; };
-  tree_->Search(0, q, box_distance, offset, visit, bound);
+  tree_->Search(q, box_distance, offset, visit, bound);
   std::sort_heap(heap.begin(), heap.end());
   indices->reserve(heap.size());
   squared_distances->reserve(heap.size());
