@@ -61,6 +61,12 @@ struct ServerState {
   }
 };
 
+// Beast's parser found the request malformed (not a connection that closed or stalled).
+bool IsParseError(const beast::error_code& error) {
+  return error && error.category() == http::make_error_code(http::error::bad_target).category() &&
+         error != http::error::end_of_stream && error != http::error::partial_message;
+}
+
 std::chrono::steady_clock::duration Seconds(double s) {
   return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
       std::chrono::duration<double>(s));
@@ -246,10 +252,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       return;
     }
     if (error) {
-      const bool parse_error =
-          error.category() == http::make_error_code(http::error::bad_target).category() &&
-          error != http::error::end_of_stream && error != http::error::partial_message;
-      if (parse_error) {
+      if (IsParseError(error)) {
         WriteError(400, "malformed HTTP request: " + error.message(), true);
       } else {
         Shutdown();
@@ -279,6 +282,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       spdlog::warn("{}: disconnected: the request did not arrive within {} s", peer_,
                    state_.options.read_timeout_s);
       Finish();
+      return;
+    }
+    if (IsParseError(error)) {  // A malformed chunk size, say: answered, then closed.
+      WriteError(400, "malformed HTTP request body: " + error.message(), true);
       return;
     }
     if (error) {

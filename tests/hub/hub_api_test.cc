@@ -938,6 +938,33 @@ TEST_F(HubApiTest, ABodyThatStopsHalfWayIsDisconnectedAndNothingIsStored) {
   EXPECT_EQ(alice.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
 }
 
+// Issue 18, item 8: a malformed chunk size closed the connection without an answer.
+TEST_F(HubApiTest, AMalformedChunkedBodyIsA400) {
+  net::HubClient alice = LoggedIn("alice");
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(fd, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_port = htons(server_->port());
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
+  const std::string request = "POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
+                              alice.token() +
+                              "\r\nContent-Type: application/json\r\nTransfer-Encoding: "
+                              "chunked\r\n\r\nzz\r\n{\"name\": \"chunked\"}\r\n0\r\n\r\n";
+  ASSERT_EQ(::send(fd, request.data(), request.size(), 0), static_cast<ssize_t>(request.size()));
+  timeval limit{5, 0};
+  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
+  std::string answer;
+  char buffer[512];
+  for (ssize_t n; (n = ::recv(fd, buffer, sizeof buffer, 0)) > 0;) answer.append(buffer, n);
+  ::close(fd);
+  EXPECT_EQ(answer.rfind("HTTP/1.1 400", 0), 0u) << answer;
+  EXPECT_NE(answer.find("malformed HTTP request body"), std::string::npos) << answer;
+  EXPECT_EQ(alice.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
+  EXPECT_EQ(alice.Get("/api/v1/health").status, 200);  // The hub still answers.
+}
+
 TEST(HubTlsTest, HttpsWithASelfSignedCertificateAndAPinnedFingerprint) {
   const auto dir = testing::FreshTempDir("hub_tls");
   const net::TlsFiles files =
