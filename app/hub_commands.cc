@@ -30,6 +30,9 @@ struct ServeArgs {
   int threads = 2;
   int workers = 4;
   double read_timeout_s = 30;
+  double header_timeout_s = 10;
+  size_t max_connections = 1000;
+  size_t max_connections_per_address = 64;
   bool tls = false;
   bool live_dense = false;
   double live_dense_interval_s = 10;
@@ -89,6 +92,9 @@ int Serve(const ServeArgs& args) {
   server_options.threads = args.threads;
   server_options.request_threads = args.workers;
   server_options.read_timeout_s = args.read_timeout_s;
+  server_options.header_timeout_s = args.header_timeout_s;
+  server_options.max_connections = args.max_connections;
+  server_options.max_connections_per_address = args.max_connections_per_address;
   server_options.max_request_bytes = options.max_upload_bytes + (256u << 10);
   server_options.web_root = args.web_root;
   std::string fingerprint;
@@ -258,9 +264,26 @@ void RegisterHubCommands(CLI::App& app) {
                     "start; its fingerprint is printed)");
   command
       ->add_option("--read-timeout", serve->read_timeout_s,
-                   "Seconds a client may take to send a request")
+                   "Longest pause, in seconds, while a client sends a request's body")
       ->capture_default_str()
       ->check(CLI::Range(1.0, 3600.0));
+  command
+      ->add_option("--header-timeout", serve->header_timeout_s,
+                   "Seconds a client may take to send a request's header (or stay idle "
+                   "between requests)")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 3600.0));
+  command
+      ->add_option("--max-connections", serve->max_connections,
+                   "Connections open at once (more are answered 503); also kept under the "
+                   "descriptor limit")
+      ->capture_default_str()
+      ->check(CLI::Range(8, 1000000));
+  command
+      ->add_option("--max-connections-per-address", serve->max_connections_per_address,
+                   "Connections open at once from one client address")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000000));
   command
       ->add_option("--web-root", serve->web_root,
                    "Folder of the built web pages (default: the one installed with piazza)")

@@ -155,6 +155,21 @@ bool ApiRouter::IsSlow(const HttpRequest& request) {
                                      ends_with("/inspection") || ends_with("/inspection/map"));
 }
 
+bool ApiRouter::NeedsToken(const std::string& method, const Target& target) {
+  if (method != "GET" && method != "POST" && method != "DELETE") return false;  // 405 first.
+  const std::vector<std::string> segments = target.Segments();
+  if (segments.size() < 3 || segments[0] != "api" || segments[1] != "v1") return false;
+  const std::string& resource = segments[2];
+  if (method == "GET") {
+    return !(resource == "health" ||
+             (resource == "capture" && segments.size() == 4 && segments[3] == "settings"));
+  }
+  if (method == "POST" && segments.size() == 3) {
+    return !(resource == "users" || resource == "login" || resource == "join");
+  }
+  return true;
+}
+
 HttpResponse ApiRouter::Handle(const HttpRequest& request) {
   try {
     return Route(request);

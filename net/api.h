@@ -27,6 +27,11 @@ class ApiRouter {
   // Requests that take long on purpose or by nature: log-in and registration (Argon2id),
   // exports, invitations (mail). The server gives them their own workers.
   static bool IsSlow(const HttpRequest& request);
+  // Whether Route() asks for a token before anything else on this request: every /api/v1
+  // resource but health, log-in, registration, join and the capture settings (and methods
+  // that are refused outright). The server checks the token of such a request on its headers
+  // alone, before reading the body; the others may only carry small bodies.
+  static bool NeedsToken(const std::string& method, const Target& target);
   // The user behind the request's token (Authorization: Bearer; `?token=` only when
   // `websocket`: a browser cannot set headers on a WebSocket); throws HubError(kUnauthorized).
   hub::User Authenticate(const HttpRequest& request, const Target& target, bool websocket = false);

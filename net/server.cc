@@ -6,6 +6,8 @@
 #include <boost/beast/ssl.hpp>
 #include <boost/beast/websocket/ssl.hpp>
 
+#include <sys/resource.h>
+
 #include <array>
 #include <atomic>
 #include <chrono>
@@ -15,6 +17,7 @@
 #include <mutex>
 #include <optional>
 #include <thread>
+#include <unordered_map>
 #include <vector>
 
 #include "core/util/logging.h"
@@ -32,6 +35,10 @@ using TlsStream = beast::ssl_stream<beast::tcp_stream>;
 
 template <class Stream>
 constexpr bool kIsTls = std::is_same_v<Stream, TlsStream>;
+
+std::string Mebibytes(size_t bytes) {
+  return fmt::format("{:.1f} MiB", static_cast<double>(bytes) / (1u << 20));
+}
 
 struct ServerState {
   ServerState(hub::Hub& hub_in, ServerOptions options_in)
@@ -59,7 +66,102 @@ struct ServerState {
     --in_flight;
     drained.notify_all();
   }
+
+  // What is open and reserved, in all and per client address (under limits_mutex).
+  std::mutex limits_mutex;
+  size_t connection_limit = 0;  // Set by Start(): max_connections within the descriptors.
+  size_t connections = 0;
+  std::unordered_map<std::string, size_t> connections_by_address;
+  size_t body_bytes = 0;
+  std::unordered_map<std::string, size_t> body_bytes_by_address;
+  std::chrono::steady_clock::time_point last_refusal_log;
+  size_t refusals_since_log = 0;
+
+  // Takes a connection slot for `address`; "" when admitted, else why not.
+  std::string AdmitConnection(const std::string& address) {
+    std::lock_guard lock(limits_mutex);
+    size_t& mine = connections_by_address[address];
+    std::string refusal;
+    if (connections >= connection_limit) {
+      refusal = "the hub has " + std::to_string(connections) + " connections open, its limit";
+    } else if (mine >= options.max_connections_per_address) {
+      refusal = "your address has " + std::to_string(mine) + " connections open, the limit";
+    }
+    if (refusal.empty()) {
+      ++connections;
+      ++mine;
+      return refusal;
+    }
+    if (mine == 0) connections_by_address.erase(address);
+    LogRefusal(address, refusal);
+    return refusal + "; retry shortly";
+  }
+  void ReleaseConnection(const std::string& address) {
+    std::lock_guard lock(limits_mutex);
+    --connections;
+    if (--connections_by_address[address] == 0) connections_by_address.erase(address);
+  }
+  // Reserves `bytes` of body memory for `address`; "" when granted, else why not.
+  std::string ReserveBody(const std::string& address, size_t bytes) {
+    std::lock_guard lock(limits_mutex);
+    size_t& mine = body_bytes_by_address[address];
+    std::string refusal;
+    if (body_bytes + bytes > options.max_body_memory_bytes) {
+      refusal = "the hub is receiving " + Mebibytes(body_bytes) + " of requests, its limit";
+    } else if (mine + bytes > options.max_body_memory_per_address) {
+      refusal = "your address is sending " + Mebibytes(mine) + " of requests at once, the limit";
+    }
+    if (refusal.empty()) {
+      body_bytes += bytes;
+      mine += bytes;
+      return refusal;
+    }
+    if (mine == 0) body_bytes_by_address.erase(address);
+    LogRefusal(address, refusal);
+    return refusal + "; retry shortly";
+  }
+  void ReleaseBody(const std::string& address, size_t bytes) {
+    std::lock_guard lock(limits_mutex);
+    body_bytes -= bytes;
+    size_t& mine = body_bytes_by_address[address];
+    mine -= bytes;
+    if (mine == 0) body_bytes_by_address.erase(address);
+  }
+
+ private:
+  // Under limits_mutex. A flood must not flood the log: one line every 5 s at most.
+  void LogRefusal(const std::string& address, const std::string& refusal) {
+    ++refusals_since_log;
+    const auto now = std::chrono::steady_clock::now();
+    if (now - last_refusal_log < std::chrono::seconds(5)) return;
+    spdlog::warn("{}: answered 503 ({}); {} refusals in the last 5 s", address, refusal,
+                 refusals_since_log);
+    last_refusal_log = now;
+    refusals_since_log = 0;
+  }
 };
+
+// A connection counted against the caps while any session holds it.
+class ConnectionSlot {
+ public:
+  ConnectionSlot(ServerState& state, std::string address)
+      : state_(state), address_(std::move(address)) {}
+  ~ConnectionSlot() { state_.ReleaseConnection(address_); }
+  ConnectionSlot(const ConnectionSlot&) = delete;
+  ConnectionSlot& operator=(const ConnectionSlot&) = delete;
+
+ private:
+  ServerState& state_;
+  std::string address_;
+};
+
+HttpResponse ErrorResponse(int status, const std::string& message) {
+  HttpResponse response;
+  response.status = status;
+  response.body = nlohmann::json{{"error", message}}.dump();
+  if (status == 503) response.headers.emplace_back("Retry-After", "2");
+  return response;
+}
 
 // Beast's parser found the request malformed (not a connection that closed or stalled).
 bool IsParseError(const beast::error_code& error) {
@@ -79,10 +181,11 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
   // `allowed` says whether the subscriber may still see the job (its token still valid, the
   // user still the owner or a contributor): checked again every few seconds while events
   // flow, so a removed contributor or a revoked link stops receiving them.
-  WebSocketSession(NextLayer&& next, ServerState& state, hub::row_t job_id, std::string peer,
-                   std::function<bool()> allowed)
+  WebSocketSession(NextLayer&& next, ServerState& state, std::shared_ptr<ConnectionSlot> slot,
+                   hub::row_t job_id, std::string peer, std::function<bool()> allowed)
       : ws_(std::move(next)),
         state_(state),
+        slot_(std::move(slot)),
         job_id_(job_id),
         peer_(std::move(peer)),
         allowed_(std::move(allowed)) {}
@@ -197,6 +300,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
   websocket::stream<NextLayer> ws_;
   beast::flat_buffer buffer_;
   ServerState& state_;
+  std::shared_ptr<ConnectionSlot> slot_;
   hub::row_t job_id_;
   std::string peer_;
   std::function<bool()> allowed_;
@@ -212,32 +316,49 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
 template <class Stream>
 class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
  public:
-  HttpSession(Stream&& stream, ServerState& state, std::string peer)
-      : stream_(std::move(stream)), state_(state), peer_(std::move(peer)) {}
+  // `slot` null: the connection is over a cap and is answered 503 (`refusal`) at once.
+  HttpSession(Stream&& stream, ServerState& state, std::string address, std::string peer,
+              std::shared_ptr<ConnectionSlot> slot, std::string refusal)
+      : stream_(std::move(stream)),
+        state_(state),
+        address_(std::move(address)),
+        peer_(std::move(peer)),
+        slot_(std::move(slot)),
+        refusal_(std::move(refusal)) {}
+
+  ~HttpSession() { ReleaseBody(); }
 
   void Run() {
     if constexpr (kIsTls<Stream>) {
-      beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
+      beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.header_timeout_s));
       stream_.async_handshake(asio::ssl::stream_base::server, [self = this->shared_from_this()](
                                                                   beast::error_code error) {
         if (error) {
           spdlog::info("{}: TLS handshake failed: {}", self->peer_, error.message());
           return;
         }
-        self->DoRead();
+        self->Start();
       });
     } else {
       asio::dispatch(stream_.get_executor(),
-                     beast::bind_front_handler(&HttpSession::DoRead, this->shared_from_this()));
+                     beast::bind_front_handler(&HttpSession::Start, this->shared_from_this()));
     }
   }
 
  private:
+  void Start() {
+    if (refusal_.empty()) {
+      DoRead();
+    } else {  // Answered before the request is read: the client may already be sending it.
+      Write(ErrorResponse(503, refusal_), true);
+    }
+  }
+
   void DoRead() {
     parser_.emplace();
     parser_->header_limit(16 * 1024);
     parser_->body_limit(state_.options.max_request_bytes);
-    beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
+    beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.header_timeout_s));
     http::async_read_header(
         stream_, buffer_, *parser_,
         beast::bind_front_handler(&HttpSession::OnHeader, this->shared_from_this()));
@@ -269,8 +390,91 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
                  true);
       return;
     }
-    http::async_read(stream_, buffer_, *parser_,
-                     beast::bind_front_handler(&HttpSession::OnBody, this->shared_from_this()));
+    const bool has_body = parser_->chunked() || (length && *length > 0);
+    if (!has_body) {
+      ReadBody();
+      return;
+    }
+    const auto& header = parser_->get();
+    Target target;
+    try {
+      target = ParseTarget(std::string(header.target()));
+    } catch (const std::exception& bad) {
+      WriteError(400, bad.what(), true);
+      return;
+    }
+    const std::string method(header.method_string());
+    const bool needs_token = ApiRouter::NeedsToken(method, target);
+    const size_t limit =
+        needs_token ? state_.options.max_request_bytes : state_.options.max_public_request_bytes;
+    if (length && *length > limit) {
+      WriteError(413,
+                 "the request has " + std::to_string(*length) + " bytes, more than the limit of " +
+                     std::to_string(limit) + (needs_token ? "" : " for a request without a token"),
+                 true);
+      return;
+    }
+    parser_->body_limit(limit);
+    const size_t reserve = length ? static_cast<size_t>(*length) : limit;
+    if (const std::string busy = state_.ReserveBody(address_, reserve); !busy.empty()) {
+      WriteError(503, busy, true);
+      return;
+    }
+    reserved_body_ = reserve;
+    if (!needs_token) {
+      ReadBody();
+      return;
+    }
+    // The token is checked on the headers alone (SQLite: on a worker), so a client without
+    // one cannot make the hub receive and buffer a body.
+    HttpRequest probe;
+    probe.method = method;
+    probe.target = std::string(header.target());
+    probe.headers["authorization"] = std::string(header[http::field::authorization]);
+    asio::post(*state_.request_pool, [self = this->shared_from_this(), probe = std::move(probe),
+                                      target = std::move(target)]() {
+      std::optional<HttpResponse> refusal;
+      try {
+        self->state_.router.Authenticate(probe, target);
+      } catch (const hub::HubError& refused) {
+        refusal = ErrorResponse(StatusFor(refused.kind()), refused.what());
+      } catch (const std::exception& failure) {
+        spdlog::error("{} {}: {}", probe.method, LoggablePath(probe.target), failure.what());
+        refusal = ErrorResponse(500, "internal error; the details are in the hub's log");
+      }
+      if (refusal) {
+        spdlog::info("{} {} {} -> {} before its body", self->peer_, probe.method,
+                     LoggablePath(probe.target), refusal->status);
+      }
+      asio::post(self->stream_.get_executor(), [self, refusal = std::move(refusal)]() {
+        if (refusal) {
+          self->Write(*refusal, true);
+        } else {
+          self->ReadBody();
+        }
+      });
+    });
+  }
+
+  // The body arrives in parts; the read timeout is the longest pause between two of them.
+  void ReadBody() {
+    if (parser_->is_done()) {
+      asio::post(stream_.get_executor(),
+                 [self = this->shared_from_this()] { self->OnBody(beast::error_code(), 0); });
+      return;
+    }
+    beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
+    http::async_read_some(
+        stream_, buffer_, *parser_,
+        beast::bind_front_handler(&HttpSession::OnBodyPart, this->shared_from_this()));
+  }
+
+  void OnBodyPart(beast::error_code error, size_t) {
+    if (!error && !parser_->is_done()) {
+      ReadBody();
+      return;
+    }
+    OnBody(error, 0);
   }
 
   void OnBody(beast::error_code error, size_t) {
@@ -353,7 +557,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
         state.hub.OpenJob(state.router.Authenticate(upgrade, target, /*websocket=*/true), job_id);
         return true;
       };
-      std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, job_id, peer_,
+      std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, slot_, job_id, peer_,
                                                  std::move(allowed))
           ->Run(std::move(request));
       return;
@@ -368,11 +572,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   }
 
   void WriteError(int status, const std::string& message, bool close) {
-    HttpResponse response;
-    response.status = status;
-    response.body = nlohmann::json{{"error", message}}.dump();
     spdlog::info("{}: {} {}", peer_, status, message);
-    Write(response, close);
+    Write(ErrorResponse(status, message), close);
   }
 
   void Write(const HttpResponse& message, bool close) {
@@ -401,6 +602,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   void Finish() {
     if (counted_) state_.EndRequest();
     counted_ = false;
+    ReleaseBody();
+  }
+
+  void ReleaseBody() {
+    if (reserved_body_ != 0) state_.ReleaseBody(address_, reserved_body_);
+    reserved_body_ = 0;
   }
 
   void Shutdown() {
@@ -429,12 +636,33 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   beast::flat_buffer buffer_;
   std::optional<http::request_parser<http::string_body>> parser_;
   ServerState& state_;
-  std::string peer_;
+  std::string address_;  // The client's IP address, the key of its caps.
+  std::string peer_;     // Address and port, for the log.
+  std::shared_ptr<ConnectionSlot> slot_;
+  std::string refusal_;
+  size_t reserved_body_ = 0;
   bool counted_ = false;
   std::array<char, 16384> drain_buffer_;
 };
 
 }  // namespace
+
+size_t RaiseDescriptorLimit() {
+  rlimit limit{};
+  if (::getrlimit(RLIMIT_NOFILE, &limit) != 0) return 1024;
+  constexpr rlim_t kCeiling = 1u << 20;  // An unlimited hard limit is not a soft one.
+  const rlim_t wanted = limit.rlim_max == RLIM_INFINITY ? kCeiling : limit.rlim_max;
+  if (limit.rlim_cur != RLIM_INFINITY && limit.rlim_cur < wanted) {
+    const rlim_t before = limit.rlim_cur;
+    limit.rlim_cur = wanted;
+    if (::setrlimit(RLIMIT_NOFILE, &limit) == 0) {
+      spdlog::info("open descriptor limit raised from {} to {}", before, wanted);
+    } else {
+      ::getrlimit(RLIMIT_NOFILE, &limit);
+    }
+  }
+  return limit.rlim_cur == RLIM_INFINITY ? kCeiling : static_cast<size_t>(limit.rlim_cur);
+}
 
 struct HubServer::Impl {
   Impl(hub::Hub& hub, ServerOptions options)
@@ -452,15 +680,22 @@ struct HubServer::Impl {
       }
       beast::error_code ignored;
       const auto endpoint = socket.remote_endpoint(ignored);
-      const std::string peer =
-          endpoint.address().to_string() + ":" + std::to_string(endpoint.port());
-      spdlog::info("connection from {}", peer);
+      const std::string address = endpoint.address().to_string();
+      const std::string peer = address + ":" + std::to_string(endpoint.port());
+      std::string refusal = state.AdmitConnection(address);
+      std::shared_ptr<ConnectionSlot> slot;
+      if (refusal.empty()) {
+        spdlog::info("connection from {}", peer);
+        slot = std::make_shared<ConnectionSlot>(state, address);
+      }
       if (tls) {
-        std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state, peer)
+        std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state, address,
+                                                 peer, std::move(slot), std::move(refusal))
             ->Run();
       } else {
         std::make_shared<HttpSession<beast::tcp_stream>>(beast::tcp_stream(std::move(socket)),
-                                                         state, peer)
+                                                         state, address, peer, std::move(slot),
+                                                         std::move(refusal))
             ->Run();
       }
       DoAccept();
@@ -509,6 +744,13 @@ void HubServer::Start() {
       impl.tls->use_private_key_file(options.tls_key_file.string(), asio::ssl::context::pem, error);
     if (error) throw std::runtime_error("cannot load the TLS certificate: " + error.message());
   }
+  // Every connection holds a descriptor; the hub also needs some for its database, images,
+  // checkpoints and exports.
+  constexpr size_t kReserved = 128;
+  const size_t descriptors = RaiseDescriptorLimit();
+  impl.state.connection_limit = std::max<size_t>(
+      8, std::min(options.max_connections,
+                  descriptors > 2 * kReserved ? descriptors - kReserved : descriptors / 2));
   impl.state.request_pool =
       std::make_unique<asio::thread_pool>(std::max(1, options.request_threads));
   impl.state.slow_pool = std::make_unique<asio::thread_pool>(std::max(1, options.slow_threads));
@@ -516,7 +758,8 @@ void HubServer::Start() {
   for (int i = 0; i < std::max(1, options.threads); ++i) {
     impl.threads.emplace_back([&impl] { impl.io.run(); });
   }
-  spdlog::info("hub listening on {}", url());
+  spdlog::info("hub listening on {} (up to {} connections, {} from one address)", url(),
+               impl.state.connection_limit, options.max_connections_per_address);
 }
 
 void HubServer::Stop() {
@@ -549,6 +792,11 @@ void HubServer::Stop() {
 }
 
 uint16_t HubServer::port() const { return impl_->port; }
+
+size_t HubServer::connection_limit() const {
+  std::lock_guard lock(impl_->state.limits_mutex);
+  return impl_->state.connection_limit;
+}
 
 std::string HubServer::url() const {
   std::string host = impl_->state.options.address;

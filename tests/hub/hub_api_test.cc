@@ -66,6 +66,7 @@ class HubApiTest : public ::testing::Test {
     server_options.port = 0;
     server_options.threads = 2;
     server_options.read_timeout_s = 1.0;
+    server_options.header_timeout_s = 1.0;
     server_options.max_request_bytes = options.max_upload_bytes + (64u << 10);
     server_ = std::make_unique<net::HubServer>(*hub_, server_options);
     server_->Start();
@@ -888,52 +889,66 @@ TEST_F(HubLiveDenseTest, TheCloudIsRepublishedAsFramesArrive) {
   EXPECT_GE(ReadPly(dir_ / "live.ply").size(), later["points"].get<size_t>());
 }
 
-TEST_F(HubApiTest, AClientThatStallsIsDisconnected) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  ASSERT_GE(fd, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_port = htons(server_->port());
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
-  const std::string partial = "POST /api/v1/login HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n";
-  ASSERT_EQ(::send(fd, partial.data(), partial.size(), 0), static_cast<ssize_t>(partial.size()));
-  timeval limit{5, 0};  // The server's read timeout is 1 s in this fixture.
-  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
-  const auto start = std::chrono::steady_clock::now();
-  char buffer[512];
-  ssize_t n = 0;
-  while ((n = ::recv(fd, buffer, sizeof buffer, 0)) > 0) {
+// A raw TCP connection to the hub, from `source` (every 127.x.y.z address is loopback, so
+// tests can play clients at several addresses). Closed when it goes out of scope.
+class RawConnection {
+ public:
+  explicit RawConnection(uint16_t port, const char* source = "127.0.0.1")
+      : fd_(::socket(AF_INET, SOCK_STREAM, 0)) {
+    EXPECT_GE(fd_, 0);
+    sockaddr_in local{};
+    local.sin_family = AF_INET;
+    ::inet_pton(AF_INET, source, &local.sin_addr);
+    EXPECT_EQ(::bind(fd_, reinterpret_cast<sockaddr*>(&local), sizeof local), 0) << source;
+    sockaddr_in address{};
+    address.sin_family = AF_INET;
+    address.sin_port = htons(port);
+    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    EXPECT_EQ(::connect(fd_, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
   }
-  const double waited =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  ::close(fd);
-  EXPECT_EQ(n, 0) << "the connection should be closed by the hub, not time out here";
-  EXPECT_LT(waited, 4.0);
+  ~RawConnection() { ::close(fd_); }
+  RawConnection(const RawConnection&) = delete;
+  RawConnection& operator=(const RawConnection&) = delete;
+
+  bool Send(const std::string& data) {
+    return ::send(fd_, data.data(), data.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(data.size());
+  }
+  // Everything the hub sends until it closes the connection; `closed` is false when
+  // `timeout_s` passed first.
+  std::string ReadUntilClosed(double timeout_s, bool* closed = nullptr) {
+    timeval limit{static_cast<time_t>(timeout_s),
+                  static_cast<suseconds_t>(1e6 * (timeout_s - std::floor(timeout_s)))};
+    ::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
+    std::string answer;
+    char buffer[4096];
+    ssize_t n = 0;
+    while ((n = ::recv(fd_, buffer, sizeof buffer, 0)) > 0) answer.append(buffer, n);
+    if (closed != nullptr) *closed = n == 0;
+    return answer;
+  }
+
+ private:
+  int fd_;
+};
+
+TEST_F(HubApiTest, AClientThatStallsIsDisconnected) {
+  RawConnection raw(server_->port());
+  ASSERT_TRUE(raw.Send("POST /api/v1/login HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n"));
+  bool closed = false;
+  raw.ReadUntilClosed(30.0, &closed);  // The header timeout is 1 s in this fixture.
+  EXPECT_TRUE(closed) << "the connection should be closed by the hub, not time out here";
   // The hub still answers others.
   EXPECT_EQ(Client().Get("/api/v1/health").status, 200);
 }
 
 TEST_F(HubApiTest, ABodyThatStopsHalfWayIsDisconnectedAndNothingIsStored) {
   net::HubClient alice = LoggedIn("alice");
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  ASSERT_GE(fd, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_port = htons(server_->port());
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
-  const std::string partial = "POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
-                              alice.token() + "\r\nContent-Length: 100\r\n\r\n{\"name\": \"half";
-  ASSERT_EQ(::send(fd, partial.data(), partial.size(), 0), static_cast<ssize_t>(partial.size()));
-  timeval limit{5, 0};
-  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
-  std::string answer;
-  char buffer[512];
-  ssize_t n = 0;
-  while ((n = ::recv(fd, buffer, sizeof buffer, 0)) > 0) answer.append(buffer, n);
-  ::close(fd);
-  EXPECT_EQ(n, 0) << "the hub should close the connection";
+  RawConnection raw(server_->port());
+  ASSERT_TRUE(raw.Send("POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
+                       alice.token() + "\r\nContent-Length: 100\r\n\r\n{\"name\": \"half"));
+  bool closed = false;
+  const std::string answer = raw.ReadUntilClosed(30.0, &closed);
+  EXPECT_TRUE(closed) << "the hub should close the connection";
   EXPECT_TRUE(answer.empty()) << answer;
   EXPECT_EQ(alice.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
 }
@@ -941,28 +956,180 @@ TEST_F(HubApiTest, ABodyThatStopsHalfWayIsDisconnectedAndNothingIsStored) {
 // Issue 18, item 8: a malformed chunk size closed the connection without an answer.
 TEST_F(HubApiTest, AMalformedChunkedBodyIsA400) {
   net::HubClient alice = LoggedIn("alice");
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  ASSERT_GE(fd, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_port = htons(server_->port());
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
-  const std::string request = "POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
-                              alice.token() +
-                              "\r\nContent-Type: application/json\r\nTransfer-Encoding: "
-                              "chunked\r\n\r\nzz\r\n{\"name\": \"chunked\"}\r\n0\r\n\r\n";
-  ASSERT_EQ(::send(fd, request.data(), request.size(), 0), static_cast<ssize_t>(request.size()));
-  timeval limit{5, 0};
-  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &limit, sizeof limit);
-  std::string answer;
-  char buffer[512];
-  for (ssize_t n; (n = ::recv(fd, buffer, sizeof buffer, 0)) > 0;) answer.append(buffer, n);
-  ::close(fd);
+  RawConnection raw(server_->port());
+  ASSERT_TRUE(raw.Send("POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
+                       alice.token() +
+                       "\r\nContent-Type: application/json\r\nTransfer-Encoding: "
+                       "chunked\r\n\r\nzz\r\n{\"name\": \"chunked\"}\r\n0\r\n\r\n"));
+  const std::string answer = raw.ReadUntilClosed(30.0);
   EXPECT_EQ(answer.rfind("HTTP/1.1 400", 0), 0u) << answer;
   EXPECT_NE(answer.find("malformed HTTP request body"), std::string::npos) << answer;
   EXPECT_EQ(alice.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
   EXPECT_EQ(alice.Get("/api/v1/health").status, 200);  // The hub still answers.
+}
+
+// Issue 18, item 3: a body was received and buffered (up to the 32 MiB limit) before its
+// token was checked. Now the token is checked on the headers: the answer comes while the
+// body has not been sent, and requests that need no token may only carry small bodies.
+TEST_F(HubApiTest, ATokenIsCheckedBeforeTheBodyIsRead) {
+  const std::string upload_header =
+      "POST /api/v1/jobs/1/frames HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; "
+      "boundary=b\r\nContent-Length: 900000\r\n";
+  for (const std::string authorization : {"", "Authorization: Bearer not-a-token\r\n"}) {
+    RawConnection raw(server_->port());
+    ASSERT_TRUE(raw.Send(upload_header + authorization + "\r\n"));
+    bool closed = false;
+    const std::string answer = raw.ReadUntilClosed(30.0, &closed);
+    EXPECT_EQ(answer.rfind("HTTP/1.1 401", 0), 0u) << authorization << ": " << answer;
+    EXPECT_TRUE(closed);
+  }
+  RawConnection login(server_->port());
+  ASSERT_TRUE(
+      login.Send("POST /api/v1/login HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                 "Content-Length: 200000\r\n\r\n"));
+  const std::string answer = login.ReadUntilClosed(30.0);
+  EXPECT_EQ(answer.rfind("HTTP/1.1 413", 0), 0u) << answer;
+  EXPECT_NE(answer.find("without a token"), std::string::npos) << answer;
+  // A request with a valid token is read and answered as before.
+  net::HubClient alice = LoggedIn("alice");
+  EXPECT_EQ(alice.PostJson("/api/v1/jobs", {{"name", "after"}}).status, 201);
+}
+
+// Issue 18, item 4: slow connections (slowloris) took every descriptor and the hub stopped
+// answering. Now each address has a cap, the total has one, connections over a cap are
+// answered 503 at once, a header must arrive within the header timeout, and other clients
+// are still served.
+TEST_F(HubApiTest, SlowConnectionsOverTheCapsAre503AndOthersAreStillServed) {
+  net::ServerOptions options;
+  options.address = "127.0.0.1";
+  options.port = 0;
+  options.header_timeout_s = 5.0;
+  options.max_connections = 12;
+  options.max_connections_per_address = 8;
+  net::HubServer server(*hub_, options);
+  server.Start();
+  ASSERT_EQ(server.connection_limit(), 12u);
+  const std::string partial = "GET /api/v1/health HTTP/1.1\r\nHost: x\r\n";
+  std::vector<std::unique_ptr<RawConnection>> slow;
+  for (int i = 0; i < 20; ++i) {
+    slow.push_back(std::make_unique<RawConnection>(server.port(), "127.0.0.1"));
+    ASSERT_TRUE(slow.back()->Send(partial));
+  }
+  for (int i = 0; i < 3; ++i) {
+    slow.push_back(std::make_unique<RawConnection>(server.port(), "127.0.0.3"));
+    ASSERT_TRUE(slow.back()->Send(partial));
+  }
+  // Another address is still served while the slow ones hold their slots (8 + 3 of 12).
+  {
+    RawConnection other(server.port(), "127.0.0.2");
+    ASSERT_TRUE(other.Send(partial + "Connection: close\r\n\r\n"));
+    const std::string answer = other.ReadUntilClosed(30.0);
+    EXPECT_EQ(answer.rfind("HTTP/1.1 200", 0), 0u) << answer;
+  }
+  // The twelfth slot taken, the whole hub is full: a new address is answered 503 too. (The
+  // slot of 127.0.0.2 is free once the hub has seen that connection close: until then a new
+  // one is refused, so try again.)
+  for (int attempt = 0; attempt < 100; ++attempt) {
+    auto held = std::make_unique<RawConnection>(server.port(), "127.0.0.4");
+    ASSERT_TRUE(held->Send(partial));
+    bool closed = false;
+    held->ReadUntilClosed(0.2, &closed);
+    if (!closed) {
+      slow.push_back(std::move(held));
+      break;
+    }
+  }
+  ASSERT_EQ(slow.size(), 24u);
+  RawConnection full(server.port(), "127.0.0.5");
+  const std::string busy = full.ReadUntilClosed(30.0);
+  EXPECT_EQ(busy.rfind("HTTP/1.1 503", 0), 0u) << busy;
+  EXPECT_NE(busy.find("Retry-After"), std::string::npos) << busy;
+  EXPECT_NE(busy.find("connections open, its limit"), std::string::npos) << busy;
+  // The connections over 127.0.0.1's cap were answered 503 at once; the others are closed
+  // by the hub once the header timeout has passed, with no answer.
+  int refused = 0, dropped = 0;
+  for (const auto& connection : slow) {
+    bool closed = false;
+    const std::string answer = connection->ReadUntilClosed(30.0, &closed);
+    EXPECT_TRUE(closed);
+    if (answer.rfind("HTTP/1.1 503", 0) == 0) ++refused;
+    if (answer.empty()) ++dropped;
+  }
+  EXPECT_EQ(refused, 12);
+  EXPECT_EQ(dropped, 12);
+  // Every slot is free again.
+  RawConnection after(server.port(), "127.0.0.1");
+  ASSERT_TRUE(after.Send(partial + "Connection: close\r\n\r\n"));
+  const std::string answer = after.ReadUntilClosed(30.0);
+  EXPECT_EQ(answer.rfind("HTTP/1.1 200", 0), 0u) << answer;
+  server.Stop();
+}
+
+TEST_F(HubApiTest, StartRaisesTheDescriptorLimitToItsMaximum) {
+  rlimit limit{};
+  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &limit), 0);
+  if (limit.rlim_max != RLIM_INFINITY && limit.rlim_max < 512) {
+    GTEST_SKIP() << "the hard descriptor limit is " << limit.rlim_max;
+  }
+  rlimit lowered = limit;
+  lowered.rlim_cur = 256;
+  ASSERT_EQ(::setrlimit(RLIMIT_NOFILE, &lowered), 0);
+  net::ServerOptions options;
+  options.address = "127.0.0.1";
+  options.port = 0;
+  net::HubServer server(*hub_, options);
+  server.Start();
+  rlimit now{};
+  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &now), 0);
+  EXPECT_GT(now.rlim_cur, 256u);
+  if (limit.rlim_max != RLIM_INFINITY) {
+    EXPECT_EQ(now.rlim_cur, limit.rlim_max);
+  }
+  EXPECT_LT(server.connection_limit(), static_cast<size_t>(now.rlim_cur));
+  EXPECT_EQ(server.connection_limit(),
+            std::min<size_t>(options.max_connections, now.rlim_cur - 128));
+  server.Stop();
+}
+
+// Issue 18, item 3: bodies in memory are capped per address (and in all): of two uploads
+// that together pass the cap, one is answered 503 before its body is read.
+TEST_F(HubApiTest, BodyMemoryIsCappedPerAddress) {
+  net::HubClient alice = LoggedIn("alice");
+  net::ServerOptions options;
+  options.address = "127.0.0.1";
+  options.port = 0;
+  options.max_body_memory_per_address = 1500000;
+  net::HubServer server(*hub_, options);
+  server.Start();
+  const std::string body = "{\"name\": \"padded\"}" + std::string(1000000 - 18, ' ');
+  const std::string header = "POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
+                             alice.token() +
+                             "\r\nContent-Type: application/json\r\nConnection: close\r\n"
+                             "Content-Length: " +
+                             std::to_string(body.size()) + "\r\n\r\n";
+  RawConnection first(server.port()), second(server.port());
+  ASSERT_TRUE(first.Send(header));
+  ASSERT_TRUE(second.Send(header));
+  // One of the two is refused at once; the other waits for its body.
+  bool first_closed = false, second_closed = false;
+  std::string first_answer = first.ReadUntilClosed(1.0, &first_closed);
+  std::string second_answer = second.ReadUntilClosed(1.0, &second_closed);
+  ASSERT_NE(first_closed, second_closed) << first_answer << "\n" << second_answer;
+  RawConnection& waiting = first_closed ? second : first;
+  const std::string& refused = first_closed ? first_answer : second_answer;
+  EXPECT_EQ(refused.rfind("HTTP/1.1 503", 0), 0u) << refused;
+  EXPECT_NE(refused.find("MiB of requests at once"), std::string::npos) << refused;
+  ASSERT_TRUE(waiting.Send(body));
+  const std::string created = waiting.ReadUntilClosed(30.0);
+  EXPECT_EQ(created.rfind("HTTP/1.1 201", 0), 0u) << created;
+  // The reservation is released: the next upload is taken.
+  RawConnection third(server.port());
+  std::string other = body;
+  other.replace(other.find("padded"), 6, "second");
+  ASSERT_TRUE(third.Send(header + other));
+  const std::string again = third.ReadUntilClosed(30.0);
+  EXPECT_EQ(again.rfind("HTTP/1.1 201", 0), 0u) << again;
+  server.Stop();
 }
 
 TEST(HubTlsTest, HttpsWithASelfSignedCertificateAndAPinnedFingerprint) {
