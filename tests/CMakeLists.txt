@@ -69,3 +69,10 @@ if(PIAZZA_WEB)
   set_tests_properties(web.capture_page PROPERTIES LABELS web TIMEOUT 900 SKIP_RETURN_CODE 77
                        RUN_SERIAL TRUE)
 endif()
+
+# The .deb: made by cpack, unpacked into a folder, its unit's command line started and a
+# phone streamed into it over TLS (tests/packaging/deb_install_test.sh).
+add_test(NAME packaging.deb_install
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/packaging/deb_install_test.sh ${PROJECT_BINARY_DIR}
+          ${CMAKE_CURRENT_BINARY_DIR}/deb_install)
+set_tests_properties(packaging.deb_install PROPERTIES LABELS packaging TIMEOUT 900 RUN_SERIAL ON)
