@@ -6,6 +6,13 @@ if(PIAZZA_CCACHE)
   set(CMAKE_CXX_COMPILER_LAUNCHER "${PIAZZA_CCACHE}")
 endif()
 
+# The fuzz preset instruments every library for libFuzzer's coverage and for ASan + UBSan;
+# the fuzz targets add libFuzzer's main (tests/fuzz).
+if(PIAZZA_FUZZ)
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 if(PIAZZA_SANITIZE)
   list(JOIN PIAZZA_SANITIZE "," _piazza_sanitizers)
   add_compile_options(-fsanitize=${_piazza_sanitizers} -fno-omit-frame-pointer)

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds everything with warnings as errors (dev preset) and runs
 # the whole test suite (unit, command-line, COLMAP interoperability, the hub end to end on
-# loopback, and under Xvfb the VTK panes against baseline images, the desktop app's GUI test
-# and the installed program's start), fuzzes the request parsers for a bounded time, then
-# checks that the sources are clang-format clean. Exits non-zero on any failure.
+# loopback, under Xvfb the VTK panes against baseline images and the desktop app's GUI test,
+# the installed program's start, and the .deb installed into a folder), runs the unit tests
+# of the parsing libraries again under ASan + UBSan, fuzzes the request parsers and file
+# readers for a bounded time each, then checks that the sources are clang-format clean.
+# Exits non-zero on any failure.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
@@ -12,12 +14,42 @@ cmake --preset dev >/dev/null
 cmake --build --preset dev -j"$(nproc)"
 ctest --preset dev -j"$(nproc)"
 
-# libFuzzer on the hub's request parsing, 60 s, from the seed corpus (new inputs go to a
-# temporary folder, not into the repository).
+# The unit tests of the libraries that parse bytes and files or index memory by hand (util,
+# geometry, the scene readers, capture, compare's k-d tree and M3C2) again under
+# AddressSanitizer + UndefinedBehaviorSanitizer (the asan preset, Debug); any report fails.
+cmake --preset asan >/dev/null
+asan_tests=(util_test geometry_test scene_test capture_test compare_test)
+cmake --build --preset asan -j"$(nproc)" --target "${asan_tests[@]}"
+for t in "${asan_tests[@]}"; do
+  echo "under ASan + UBSan: $t"
+  ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+    "build/asan/tests/$t" --gtest_brief=1
+done
+
+# libFuzzer on what a client or a file can hand the hub (request parsing, PLY/XYZ clouds,
+# COLMAP models, EXIF, the engine's checkpoints), each for a bounded time from its seed
+# corpus in tests/fuzz/corpus/<target>; new inputs go to a temporary folder, not into the
+# repository. -max_len is set per target so that inputs as large as real attacks fit (a
+# 400 KB nested JSON array for the requests).
 cmake --preset fuzz >/dev/null
-cmake --build --preset fuzz
-corpus=$(mktemp -d)
-build/fuzz/tests/fuzz/fuzz_request -max_total_time=60 -rss_limit_mb=2048 -print_final_stats=1 \
-  "$corpus" tests/fuzz/corpus 2>&1 | tail -n 12
-rm -rf "$corpus"
+cmake --build --preset fuzz -j"$(nproc)"
+fuzz_seconds=${PIAZZA_FUZZ_SECONDS:-30}
+for spec in fuzz_request:524288 fuzz_ply:65536 fuzz_colmap:65536 fuzz_exif:65536 \
+  fuzz_checkpoint:262144; do
+  target=${spec%%:*}
+  scratch=$(mktemp -d)
+  mkdir "$scratch/corpus" "$scratch/tmp"
+  echo "fuzzing $target for ${fuzz_seconds} s"
+  mkdir -p build/fuzz/artifacts
+  if ! TMPDIR="$scratch/tmp" build/fuzz/tests/fuzz/"$target" -max_total_time="$fuzz_seconds" \
+    -max_len="${spec##*:}" -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
+    -artifact_prefix="build/fuzz/artifacts/$target-" "$scratch/corpus" \
+    "tests/fuzz/corpus/$target" >"$scratch/log" 2>&1; then
+    tail -n 60 "$scratch/log"
+    echo "$target failed; the input is in build/fuzz/artifacts" >&2
+    exit 1
+  fi
+  tail -n 6 "$scratch/log"
+  rm -rf "$scratch"
+done
 bash packaging/check-format.sh

@@ -76,3 +76,8 @@ add_test(NAME packaging.deb_install
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/packaging/deb_install_test.sh ${PROJECT_BINARY_DIR}
           ${CMAKE_CURRENT_BINARY_DIR}/deb_install)
 set_tests_properties(packaging.deb_install PROPERTIES LABELS packaging TIMEOUT 900 RUN_SERIAL ON)
+
+# Writes the checkpoint seed of tests/fuzz/corpus/fuzz_checkpoint (a tool, not a test).
+add_executable(make_checkpoint_seed fuzz/make_checkpoint_seed.cc)
+target_compile_options(make_checkpoint_seed PRIVATE ${PIAZZA_WARNING_FLAGS})
+target_link_libraries(make_checkpoint_seed PRIVATE piazza_sfm piazza_synthetic)

@@ -234,15 +234,21 @@ void Avx512Rest(int rows, const float* a, int dim, const float* panel, float* ou
 // GCC 12 warns inside its own AVX-512 intrinsics (an "undefined" source operand, by design),
 // down to the row scan below.
 #pragma GCC diagnostic push
+#if !defined(__clang__)
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 constexpr int kAmxRows = 32;  // Rows of either set per 2 x 2 tiles.
 
 bool HasAmx() {
   static const bool has = [] {
+#if defined(__clang__) && __clang_major__ < 16
+    return false;  // Clang before 16 cannot ask for AMX; the GCC build (the product) does.
+#else
     if (!__builtin_cpu_supports("amx-tile") || !__builtin_cpu_supports("amx-bf16") ||
         !__builtin_cpu_supports("avx512bf16")) {
       return false;
     }
+#endif
 #if defined(__linux__)
     // Linux hands out the tile state only on request (once per process).
     constexpr long kRequestPermission = 0x1023;  // ARCH_REQ_XCOMP_PERM
@@ -711,7 +717,12 @@ __attribute__((always_inline)) inline void HammingScanBody(const uint64_t* a, in
 
 // Baseline x86-64 has neither POPCNT nor AVX2: a copy compiled for them is chosen at run time.
 #if defined(__x86_64__) && defined(__GNUC__)
-__attribute__((target("popcnt,avx2"), optimize("tree-vectorize"))) void HammingScanFast(
+#if defined(__clang__)
+#define PIAZZA_VECTORIZE  // Clang vectorises at -O2 already (and has no optimize attribute).
+#else
+#define PIAZZA_VECTORIZE optimize("tree-vectorize")
+#endif
+__attribute__((target("popcnt,avx2"), PIAZZA_VECTORIZE)) void HammingScanFast(
     const uint64_t* a, int rows_a, const uint64_t* b, int rows_b, int words,
     std::vector<NearestTwoHamming>* rows, ColumnNearestHamming* columns) {
   HammingScanBody(a, rows_a, b, rows_b, words, rows, columns);
