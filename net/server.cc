@@ -194,7 +194,10 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
     if (subscription_) state_.hub.events().Unsubscribe(subscription_);
   }
 
+  // Subscribes to the job's events first, then completes the handshake: an event published
+  // while the 101 is on its way is queued and sent right after it, not lost.
   void Run(http::request<http::string_body> request) {
+    Subscribe();
     beast::get_lowest_layer(ws_).expires_never();
     ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
     ws_.async_accept(
@@ -232,9 +235,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
     return still_allowed_;
   }
 
-  void OnAccept(beast::error_code error) {
-    if (error) return;
-    spdlog::info("{}: events of job {} subscribed", peer_, job_id_);
+  void Subscribe() {
     std::weak_ptr<WebSocketSession> weak = this->weak_from_this();
     subscription_ = state_.hub.events().Subscribe(job_id_, [weak](const hub::HubEvent& event) {
       auto self = weak.lock();
@@ -254,6 +255,18 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
         if (auto self = weak.lock()) self->Close();
       });
     }
+  }
+
+  void OnAccept(beast::error_code error) {
+    if (error) {
+      state_.hub.events().Unsubscribe(subscription_);
+      subscription_ = 0;
+      queue_.clear();
+      return;
+    }
+    spdlog::info("{}: events of job {} subscribed", peer_, job_id_);
+    accepted_ = true;
+    if (!queue_.empty()) DoWrite();  // What arrived during the handshake.
     DoRead();
   }
 
@@ -263,7 +276,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
       return;
     }
     queue_.push_back(std::move(message));
-    if (queue_.size() == 1) DoWrite();
+    if (accepted_ && queue_.size() == 1) DoWrite();
   }
 
   void DoWrite() {
@@ -308,6 +321,7 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
   std::chrono::steady_clock::time_point last_check_ = std::chrono::steady_clock::now();
   bool still_allowed_ = true;
   uint64_t subscription_ = 0;
+  bool accepted_ = false;  // The handshake is done: queued events may be written.
   std::deque<std::string> queue_;
   size_t dropped_ = 0;
 };
@@ -503,7 +517,13 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
         WriteError(503, "the hub is stopping", true);
         return;
       }
-      Upgrade(std::move(request));
+      // The token and the job are checked on a worker (SQLite), never on an io thread.
+      auto shared = std::make_shared<http::request<http::string_body>>(std::move(request));
+      asio::post(*state_.request_pool, [self = this->shared_from_this(), shared]() {
+        auto checked = std::make_shared<UpgradeCheck>(self->CheckUpgrade(*shared));
+        asio::post(self->stream_.get_executor(),
+                   [self, shared, checked]() { self->Upgrade(std::move(*shared), *checked); });
+      });
       return;
     }
     HttpRequest message;
@@ -533,8 +553,15 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     });
   }
 
-  void Upgrade(http::request<http::string_body> request) {
-    HttpResponse refusal;
+  struct UpgradeCheck {
+    hub::row_t job_id = 0;
+    std::optional<HttpResponse> refusal;
+    std::function<bool()> allowed;
+  };
+
+  // On a worker: whether the upgrade's token may follow the job's events.
+  UpgradeCheck CheckUpgrade(const http::request<http::string_body>& request) {
+    UpgradeCheck check;
     try {
       const Target target = ParseTarget(std::string(request.target()));
       const auto segments = target.Segments();
@@ -552,23 +579,29 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       }
       const hub::row_t job_id = std::stoll(id);
       state_.hub.OpenJob(user, job_id);
-      Finish();
-      auto allowed = [&state = state_, upgrade, target, job_id] {
+      check.job_id = job_id;
+      check.allowed = [&state = state_, upgrade, target, job_id] {
         state.hub.OpenJob(state.router.Authenticate(upgrade, target, /*websocket=*/true), job_id);
         return true;
       };
-      std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, slot_, job_id, peer_,
-                                                 std::move(allowed))
-          ->Run(std::move(request));
-      return;
     } catch (const hub::HubError& error) {
-      refusal.status = StatusFor(error.kind());
-      refusal.body = nlohmann::json{{"error", error.what()}}.dump();
+      check.refusal = ErrorResponse(StatusFor(error.kind()), error.what());
     } catch (const std::exception& error) {
-      refusal.status = 400;
-      refusal.body = nlohmann::json{{"error", error.what()}}.dump();
+      check.refusal = ErrorResponse(400, error.what());
     }
-    Write(refusal, true);
+    return check;
+  }
+
+  // Back on the connection's strand.
+  void Upgrade(http::request<http::string_body> request, UpgradeCheck& check) {
+    if (check.refusal) {
+      Write(*check.refusal, true);
+      return;
+    }
+    Finish();
+    std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, slot_, check.job_id,
+                                               peer_, std::move(check.allowed))
+        ->Run(std::move(request));
   }
 
   void WriteError(int status, const std::string& message, bool close) {
@@ -783,8 +816,19 @@ void HubServer::Stop() {
     pool->stop();
     pool->join();
   }
-  // Give the close frames a moment to go out, then end every remaining connection.
-  std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  // Let the close frames go out (until every WebSocket session has ended, at most 1 s), then
+  // end every remaining connection.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(1);
+  while (std::chrono::steady_clock::now() < deadline) {
+    {
+      std::lock_guard lock(impl.state.mutex);
+      if (std::all_of(impl.state.closers.begin(), impl.state.closers.end(),
+                      [](const auto& closer) { return closer.first.expired(); })) {
+        break;
+      }
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
   impl.io.stop();
   for (std::thread& thread : impl.threads) thread.join();
   impl.threads.clear();

@@ -637,6 +637,33 @@ TEST_F(HubApiTest, EventsArriveOverTheWebSocket) {
                net::ConnectionError);
 }
 
+// Issue 19 item 4: the hub subscribed a WebSocket to the job's events only once its 101 had
+// been sent, so an event published as the client's handshake completed was lost. Now the
+// subscription comes first: an event published the moment the stream is open always arrives.
+TEST_F(HubApiTest, AnEventPublishedAsTheStreamOpensIsNotLost) {
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "race");
+  for (int round = 0; round < 30; ++round) {
+    std::mutex mutex;
+    std::condition_variable arrived;
+    bool seen = false;
+    net::EventStream stream(alice, "/api/v1/jobs/" + std::to_string(job) + "/events",
+                            [&](const std::string& message) {
+                              const json event = json::parse(message);
+                              if (event.value("round", -1) != round) return;
+                              std::lock_guard lock(mutex);
+                              seen = true;
+                              arrived.notify_all();
+                            });
+    hub::PublishJobEvent(hub_->events(), job, "model_updated", {{"round", round}});
+    std::unique_lock lock(mutex);
+    ASSERT_TRUE(arrived.wait_for(lock, std::chrono::seconds(10), [&] { return seen; }))
+        << "round " << round;
+    lock.unlock();
+    stream.Close();
+  }
+}
+
 // POST /dense densifies the job's current model in the background; progress comes as events,
 // GET /dense/status follows it, GET /dense returns the cloud; only the job's members see it.
 TEST_F(HubApiTest, DensifiesTheJobsModelAndServesTheCloud) {
