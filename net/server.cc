@@ -67,6 +67,24 @@ struct ServerState {
     drained.notify_all();
   }
 
+  // Authorization headers whose token the pre-check accepted lately. The pre-check only
+  // decides whether a body is read at all; every request is still authenticated against the
+  // database when it is handled, so a token revoked meanwhile is refused all the same.
+  std::mutex tokens_mutex;
+  std::unordered_map<std::string, std::chrono::steady_clock::time_point> recent_tokens;
+
+  bool RecentlyAccepted(const std::string& authorization) {
+    std::lock_guard lock(tokens_mutex);
+    const auto found = recent_tokens.find(authorization);
+    return found != recent_tokens.end() &&
+           std::chrono::steady_clock::now() - found->second < std::chrono::seconds(10);
+  }
+  void Accepted(const std::string& authorization) {
+    std::lock_guard lock(tokens_mutex);
+    if (recent_tokens.size() > 4096) recent_tokens.clear();  // Bounded; refilled as used.
+    recent_tokens[authorization] = std::chrono::steady_clock::now();
+  }
+
   // What is open and reserved, in all and per client address (under limits_mutex).
   std::mutex limits_mutex;
   size_t connection_limit = 0;  // Set by Start(): max_connections within the descriptors.
@@ -445,11 +463,17 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     probe.method = method;
     probe.target = std::string(header.target());
     probe.headers["authorization"] = std::string(header[http::field::authorization]);
+    if (!probe.headers["authorization"].empty() &&
+        state_.RecentlyAccepted(probe.headers["authorization"])) {
+      ReadBody();  // A phone uploading frame after frame: no worker round trip each time.
+      return;
+    }
     asio::post(*state_.request_pool, [self = this->shared_from_this(), probe = std::move(probe),
                                       target = std::move(target)]() {
       std::optional<HttpResponse> refusal;
       try {
         self->state_.router.Authenticate(probe, target);
+        self->state_.Accepted(probe.headers.at("authorization"));
       } catch (const hub::HubError& refused) {
         refusal = ErrorResponse(StatusFor(refused.kind()), refused.what());
       } catch (const std::exception& failure) {

@@ -48,6 +48,14 @@ std::string TexturedJpeg(int seed, int width = 320, int height = 240) {
   return std::string(bytes.begin(), bytes.end());
 }
 
+// A server on an ephemeral loopback port.
+net::ServerOptions Loopback() {
+  net::ServerOptions options;
+  options.address = "127.0.0.1";
+  options.port = 0;
+  return options;
+}
+
 class HubApiTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -61,9 +69,7 @@ class HubApiTest : public ::testing::Test {
     for (const char* name : {"alice", "bob", "carol"}) {
       hub_->AddUser(name, std::string(name) + "-password", std::string(name) + "@example.org");
     }
-    net::ServerOptions server_options;
-    server_options.address = "127.0.0.1";
-    server_options.port = 0;
+    net::ServerOptions server_options = Loopback();
     server_options.threads = 2;
     server_options.read_timeout_s = 1.0;
     server_options.header_timeout_s = 1.0;
@@ -1027,9 +1033,7 @@ TEST_F(HubApiTest, ATokenIsCheckedBeforeTheBodyIsRead) {
 // answered 503 at once, a header must arrive within the header timeout, and other clients
 // are still served.
 TEST_F(HubApiTest, SlowConnectionsOverTheCapsAre503AndOthersAreStillServed) {
-  net::ServerOptions options;
-  options.address = "127.0.0.1";
-  options.port = 0;
+  net::ServerOptions options = Loopback();
   options.header_timeout_s = 5.0;
   options.max_connections = 12;
   options.max_connections_per_address = 8;
@@ -1101,9 +1105,7 @@ TEST_F(HubApiTest, StartRaisesTheDescriptorLimitToItsMaximum) {
   rlimit lowered = limit;
   lowered.rlim_cur = 256;
   ASSERT_EQ(::setrlimit(RLIMIT_NOFILE, &lowered), 0);
-  net::ServerOptions options;
-  options.address = "127.0.0.1";
-  options.port = 0;
+  net::ServerOptions options = Loopback();
   net::HubServer server(*hub_, options);
   server.Start();
   rlimit now{};
@@ -1122,9 +1124,7 @@ TEST_F(HubApiTest, StartRaisesTheDescriptorLimitToItsMaximum) {
 // that together pass the cap, one is answered 503 before its body is read.
 TEST_F(HubApiTest, BodyMemoryIsCappedPerAddress) {
   net::HubClient alice = LoggedIn("alice");
-  net::ServerOptions options;
-  options.address = "127.0.0.1";
-  options.port = 0;
+  net::ServerOptions options = Loopback();
   options.max_body_memory_per_address = 1500000;
   net::HubServer server(*hub_, options);
   server.Start();
