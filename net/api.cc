@@ -19,7 +19,8 @@ using nlohmann::json;
 HttpResponse Json(int status, const json& body) {
   HttpResponse response;
   response.status = status;
-  response.body = body.dump();
+  // Messages may quote what the client sent, which need not be UTF-8.
+  response.body = body.dump(-1, ' ', false, json::error_handler_t::replace);
   return response;
 }
 

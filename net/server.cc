@@ -94,6 +94,7 @@ struct ServerState {
   std::unordered_map<std::string, size_t> body_bytes_by_address;
   std::chrono::steady_clock::time_point last_refusal_log;
   size_t refusals_since_log = 0;
+  std::atomic<size_t> refusing{0};  // Refused connections still being answered.
 
   // Takes a connection slot for `address`; "" when admitted, else why not.
   std::string AdmitConnection(const std::string& address) {
@@ -176,7 +177,8 @@ class ConnectionSlot {
 HttpResponse ErrorResponse(int status, const std::string& message) {
   HttpResponse response;
   response.status = status;
-  response.body = nlohmann::json{{"error", message}}.dump();
+  response.body = nlohmann::json{{"error", message}}.dump(
+      -1, ' ', false, nlohmann::json::error_handler_t::replace);  // It may quote the client.
   if (status == 503) response.headers.emplace_back("Retry-After", "2");
   return response;
 }
@@ -232,7 +234,9 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
 
   void Close() {
     asio::post(ws_.get_executor(), [self = this->shared_from_this()] {
-      if (self->ws_.is_open()) {
+      if (!self->accepted_) {
+        self->close_requested_ = true;  // Closed as soon as the handshake is done.
+      } else if (self->ws_.is_open()) {
         self->ws_.async_close(websocket::close_code::going_away, [self](beast::error_code) {});
       }
     });
@@ -284,6 +288,11 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
     }
     spdlog::info("{}: events of job {} subscribed", peer_, job_id_);
     accepted_ = true;
+    if (close_requested_) {
+      ws_.async_close(websocket::close_code::going_away,
+                      [self = this->shared_from_this()](beast::error_code) {});
+      return;
+    }
     if (!queue_.empty()) DoWrite();  // What arrived during the handshake.
     DoRead();
   }
@@ -340,23 +349,71 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession<Ne
   bool still_allowed_ = true;
   uint64_t subscription_ = 0;
   bool accepted_ = false;  // The handshake is done: queued events may be written.
+  bool close_requested_ = false;
   std::deque<std::string> queue_;
   size_t dropped_ = 0;
 };
 
-// One connection: requests read one after the other (keep-alive), over TCP or TLS.
+// A plain-TCP connection over a cap: a 503 written at once, what the client already sent
+// read and dropped so the answer is not lost to a reset, all within a second, then closed.
+// Such connections hold no slot, so they are bounded by number instead (kMaxRefusing).
+class Refusal : public std::enable_shared_from_this<Refusal> {
+ public:
+  static constexpr size_t kMaxRefusing = 256;
+
+  Refusal(tcp::socket socket, ServerState& state, const std::string& reason)
+      : stream_(std::move(socket)), state_(state) {
+    ++state_.refusing;
+    const HttpResponse message = ErrorResponse(503, reason);
+    response_.version(11);
+    response_.result(http::status::service_unavailable);
+    response_.set(http::field::server, "piazza-hub");
+    response_.set(http::field::content_type, message.content_type);
+    for (const auto& [name, value] : message.headers) response_.set(name, value);
+    response_.keep_alive(false);
+    response_.body() = message.body;
+    response_.prepare_payload();
+  }
+  ~Refusal() { --state_.refusing; }
+  Refusal(const Refusal&) = delete;
+  Refusal& operator=(const Refusal&) = delete;
+
+  void Run() {
+    stream_.expires_after(std::chrono::seconds(1));
+    http::async_write(stream_, response_,
+                      [self = shared_from_this()](beast::error_code error, size_t) {
+                        if (error) return;
+                        beast::error_code ignored;
+                        self->stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+                        self->Drain();
+                      });
+  }
+
+ private:
+  void Drain() {
+    stream_.async_read_some(asio::buffer(drain_),
+                            [self = shared_from_this()](beast::error_code error, size_t) {
+                              if (!error) self->Drain();
+                            });
+  }
+
+  beast::tcp_stream stream_;
+  ServerState& state_;
+  http::response<http::string_body> response_;
+  std::array<char, 4096> drain_;
+};
+
+// One admitted connection: requests read one after the other (keep-alive), over TCP or TLS.
 template <class Stream>
 class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
  public:
-  // `slot` null: the connection is over a cap and is answered 503 (`refusal`) at once.
   HttpSession(Stream&& stream, ServerState& state, std::string address, std::string peer,
-              std::shared_ptr<ConnectionSlot> slot, std::string refusal)
+              std::shared_ptr<ConnectionSlot> slot)
       : stream_(std::move(stream)),
         state_(state),
         address_(std::move(address)),
         peer_(std::move(peer)),
-        slot_(std::move(slot)),
-        refusal_(std::move(refusal)) {}
+        slot_(std::move(slot)) {}
 
   ~HttpSession() { ReleaseBody(); }
 
@@ -369,23 +426,15 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
           spdlog::info("{}: TLS handshake failed: {}", self->peer_, error.message());
           return;
         }
-        self->Start();
+        self->DoRead();
       });
     } else {
       asio::dispatch(stream_.get_executor(),
-                     beast::bind_front_handler(&HttpSession::Start, this->shared_from_this()));
+                     beast::bind_front_handler(&HttpSession::DoRead, this->shared_from_this()));
     }
   }
 
  private:
-  void Start() {
-    if (refusal_.empty()) {
-      DoRead();
-    } else {  // Answered before the request is read: the client may already be sending it.
-      Write(ErrorResponse(503, refusal_), true);
-    }
-  }
-
   void DoRead() {
     parser_.emplace();
     parser_->header_limit(16 * 1024);
@@ -447,14 +496,17 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       return;
     }
     parser_->body_limit(limit);
-    const size_t reserve = length ? static_cast<size_t>(*length) : limit;
-    if (const std::string busy = state_.ReserveBody(address_, reserve); !busy.empty()) {
-      WriteError(503, busy, true);
-      return;
-    }
-    reserved_body_ = reserve;
+    const size_t size = length ? static_cast<size_t>(*length) : limit;
+    // However slowly it trickles in, a body has a deadline: the read timeout plus its size at
+    // 32 KiB/s (a phone on poor Wi-Fi sends its frames faster); one without a token, the
+    // header timeout.
+    body_deadline_ =
+        std::chrono::steady_clock::now() +
+        (needs_token
+             ? Seconds(state_.options.read_timeout_s + static_cast<double>(size) / (32u << 10))
+             : Seconds(state_.options.header_timeout_s));
     if (!needs_token) {
-      ReadBody();
+      ReserveAndReadBody(size);
       return;
     }
     // The token is checked on the headers alone (SQLite: on a worker), so a client without
@@ -465,11 +517,11 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     probe.headers["authorization"] = std::string(header[http::field::authorization]);
     if (!probe.headers["authorization"].empty() &&
         state_.RecentlyAccepted(probe.headers["authorization"])) {
-      ReadBody();  // A phone uploading frame after frame: no worker round trip each time.
+      ReserveAndReadBody(size);  // Frame after frame from one phone: no worker round trip.
       return;
     }
     asio::post(*state_.request_pool, [self = this->shared_from_this(), probe = std::move(probe),
-                                      target = std::move(target)]() {
+                                      target = std::move(target), size]() {
       std::optional<HttpResponse> refusal;
       try {
         self->state_.router.Authenticate(probe, target);
@@ -484,24 +536,38 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
         spdlog::info("{} {} {} -> {} before its body", self->peer_, probe.method,
                      LoggablePath(probe.target), refusal->status);
       }
-      asio::post(self->stream_.get_executor(), [self, refusal = std::move(refusal)]() {
+      asio::post(self->stream_.get_executor(), [self, refusal = std::move(refusal), size]() {
         if (refusal) {
           self->Write(*refusal, true);
         } else {
-          self->ReadBody();
+          self->ReserveAndReadBody(size);
         }
       });
     });
   }
 
-  // The body arrives in parts; the read timeout is the longest pause between two of them.
+  // Body memory is reserved (by the announced size, or the limit for a chunked body) only once
+  // the request may send one: a request without a valid token reserves nothing.
+  void ReserveAndReadBody(size_t size) {
+    if (const std::string busy = state_.ReserveBody(address_, size); !busy.empty()) {
+      WriteError(503, busy, true);
+      return;
+    }
+    reserved_body_ = size;
+    ReadBody();
+  }
+
+  // The body arrives in parts: the read timeout is the longest pause between two of them,
+  // within the body's deadline.
   void ReadBody() {
     if (parser_->is_done()) {
       asio::post(stream_.get_executor(),
                  [self = this->shared_from_this()] { self->OnBody(beast::error_code(), 0); });
       return;
     }
-    beast::get_lowest_layer(stream_).expires_after(Seconds(state_.options.read_timeout_s));
+    parser_->eager(true);  // A chunked body: parse every chunk that has arrived.
+    beast::get_lowest_layer(stream_).expires_at(std::min(
+        std::chrono::steady_clock::now() + Seconds(state_.options.read_timeout_s), body_deadline_));
     http::async_read_some(
         stream_, buffer_, *parser_,
         beast::bind_front_handler(&HttpSession::OnBodyPart, this->shared_from_this()));
@@ -622,6 +688,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       Write(*check.refusal, true);
       return;
     }
+    if (state_.stopping) {  // Stop() may have closed the WebSockets while this was checked.
+      Write(ErrorResponse(503, "the hub is stopping"), true);
+      return;
+    }
     Finish();
     std::make_shared<WebSocketSession<Stream>>(std::move(stream_), state_, slot_, check.job_id,
                                                peer_, std::move(check.allowed))
@@ -659,6 +729,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   void Finish() {
     if (counted_) state_.EndRequest();
     counted_ = false;
+    parser_.reset();  // What it holds of a body is memory the reservation stood for.
     ReleaseBody();
   }
 
@@ -696,8 +767,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   std::string address_;  // The client's IP address, the key of its caps.
   std::string peer_;     // Address and port, for the log.
   std::shared_ptr<ConnectionSlot> slot_;
-  std::string refusal_;
   size_t reserved_body_ = 0;
+  // When a body must have arrived; a request without one never reads past its header.
+  std::chrono::steady_clock::time_point body_deadline_ =
+      std::chrono::steady_clock::time_point::max();
   bool counted_ = false;
   std::array<char, 16384> drain_buffer_;
 };
@@ -726,37 +799,42 @@ struct HubServer::Impl {
       : state(hub, std::move(options)), acceptor(asio::make_strand(io)) {}
 
   void DoAccept() {
-    acceptor.async_accept(asio::make_strand(io), [this](beast::error_code error,
-                                                        tcp::socket socket) {
-      if (error) {
-        if (state.stopping || !acceptor.is_open()) return;
-        // E.g. out of file descriptors: try again shortly instead of spinning.
-        auto timer = std::make_shared<asio::steady_timer>(io, std::chrono::milliseconds(100));
-        timer->async_wait([this, timer](beast::error_code) { DoAccept(); });
-        return;
-      }
-      beast::error_code ignored;
-      const auto endpoint = socket.remote_endpoint(ignored);
-      const std::string address = endpoint.address().to_string();
-      const std::string peer = address + ":" + std::to_string(endpoint.port());
-      std::string refusal = state.AdmitConnection(address);
-      std::shared_ptr<ConnectionSlot> slot;
-      if (refusal.empty()) {
-        spdlog::info("connection from {}", peer);
-        slot = std::make_shared<ConnectionSlot>(state, address);
-      }
-      if (tls) {
-        std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state, address,
-                                                 peer, std::move(slot), std::move(refusal))
-            ->Run();
-      } else {
-        std::make_shared<HttpSession<beast::tcp_stream>>(beast::tcp_stream(std::move(socket)),
-                                                         state, address, peer, std::move(slot),
-                                                         std::move(refusal))
-            ->Run();
-      }
-      DoAccept();
-    });
+    acceptor.async_accept(
+        asio::make_strand(io), [this](beast::error_code error, tcp::socket socket) {
+          if (error) {
+            if (state.stopping || !acceptor.is_open()) return;
+            // E.g. out of file descriptors: try again shortly instead of spinning.
+            auto timer = std::make_shared<asio::steady_timer>(io, std::chrono::milliseconds(100));
+            timer->async_wait([this, timer](beast::error_code) { DoAccept(); });
+            return;
+          }
+          beast::error_code ignored;
+          const auto endpoint = socket.remote_endpoint(ignored);
+          const std::string address = endpoint.address().to_string();
+          const std::string peer = address + ":" + std::to_string(endpoint.port());
+          const std::string refusal = state.AdmitConnection(address);
+          if (!refusal.empty()) {
+            // Over a cap. Plain HTTP gets its 503; over TLS (the handshake alone would cost what
+            // the cap saves) or with too many refusals under way, the connection is just closed.
+            if (!tls && state.refusing < Refusal::kMaxRefusing) {
+              std::make_shared<Refusal>(std::move(socket), state, refusal)->Run();
+            }
+            DoAccept();
+            return;
+          }
+          spdlog::info("connection from {}", peer);
+          auto slot = std::make_shared<ConnectionSlot>(state, address);
+          if (tls) {
+            std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state,
+                                                     address, peer, std::move(slot))
+                ->Run();
+          } else {
+            std::make_shared<HttpSession<beast::tcp_stream>>(beast::tcp_stream(std::move(socket)),
+                                                             state, address, peer, std::move(slot))
+                ->Run();
+          }
+          DoAccept();
+        });
   }
 
   // `state` is declared first so that it outlives the io_context: destroying the
@@ -856,6 +934,9 @@ void HubServer::Stop() {
   impl.io.stop();
   for (std::thread& thread : impl.threads) thread.join();
   impl.threads.clear();
+  // Work the pools never ran holds sessions: release it while the state they use is whole.
+  impl.state.request_pool.reset();
+  impl.state.slow_pool.reset();
   spdlog::info("hub stopped listening");
 }
 

@@ -13,6 +13,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
@@ -946,6 +947,12 @@ class RawConnection {
   bool Send(const std::string& data) {
     return ::send(fd_, data.data(), data.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(data.size());
   }
+  // Whether the hub has closed the connection (without waiting).
+  bool ClosedByHub() {
+    char byte;
+    const ssize_t n = ::recv(fd_, &byte, 1, MSG_PEEK | MSG_DONTWAIT);
+    return n == 0 || (n < 0 && errno != EAGAIN && errno != EWOULDBLOCK);
+  }
   // Everything the hub sends until it closes the connection; `closed` is false when
   // `timeout_s` passed first.
   std::string ReadUntilClosed(double timeout_s, bool* closed = nullptr) {
@@ -1026,6 +1033,23 @@ TEST_F(HubApiTest, ATokenIsCheckedBeforeTheBodyIsRead) {
   // A request with a valid token is read and answered as before.
   net::HubClient alice = LoggedIn("alice");
   EXPECT_EQ(alice.PostJson("/api/v1/jobs", {{"name", "after"}}).status, 201);
+}
+
+// A body that trickles in, a byte at a time but never pausing as long as the read timeout,
+// held its connection for as long as the client liked. Now every body has a deadline: for a
+// request without a token, the header timeout (1 s in this fixture).
+TEST_F(HubApiTest, ABodyThatTricklesInIsCutOffAtItsDeadline) {
+  RawConnection raw(server_->port());
+  ASSERT_TRUE(
+      raw.Send("POST /api/v1/login HTTP/1.1\r\nHost: x\r\nContent-Type: "
+               "application/json\r\nContent-Length: 1000\r\n\r\n"));
+  bool closed = false;
+  for (int byte = 0; byte < 60 && !closed; ++byte) {  // 60 bytes over about 18 s.
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    closed = raw.ClosedByHub() || !raw.Send(" ");
+  }
+  EXPECT_TRUE(closed) << "the hub kept reading a body that never ends";
+  EXPECT_EQ(Client().Get("/api/v1/health").status, 200);
 }
 
 // Issue 18, item 4: slow connections (slowloris) took every descriptor and the hub stopped
