@@ -27,22 +27,24 @@ for t in "${asan_tests[@]}"; do
 done
 
 # libFuzzer on what a client or a file can hand the hub (request parsing, PLY/XYZ clouds,
-# COLMAP models, EXIF, the engine's checkpoints), each for a bounded time from its seed
+# COLMAP models, EXIF, the engine's checkpoints), each for a bounded number of inputs from its seed
 # corpus in tests/fuzz/corpus/<target>; new inputs go to a temporary folder, not into the
 # repository. -max_len is set per target so that inputs as large as real attacks fit (a
 # 400 KB nested JSON array for the requests).
 cmake --preset fuzz >/dev/null
 cmake --build --preset fuzz -j"$(nproc)"
-fuzz_seconds=${PIAZZA_FUZZ_SECONDS:-30}
-for spec in fuzz_request:524288 fuzz_ply:65536 fuzz_colmap:65536 fuzz_exif:65536 \
-  fuzz_checkpoint:262144; do
-  target=${spec%%:*}
+# A fixed seed and number of runs per target (about 30 s each here), so that CI fuzzes the
+# same inputs every time: a finding is reproducible and a pass does not depend on luck.
+# Longer, randomly seeded runs are for exploring (docs/benchmarks.md, "Fuzzing").
+for spec in fuzz_request:524288:200000 fuzz_ply:65536:100000 fuzz_colmap:65536:80000 \
+  fuzz_exif:65536:5000000 fuzz_checkpoint:262144:16000; do
+  IFS=: read -r target max_len runs <<<"$spec"
   scratch=$(mktemp -d)
   mkdir "$scratch/corpus" "$scratch/tmp"
-  echo "fuzzing $target for ${fuzz_seconds} s"
+  echo "fuzzing $target: $runs inputs from seed 1"
   mkdir -p build/fuzz/artifacts
-  if ! TMPDIR="$scratch/tmp" build/fuzz/tests/fuzz/"$target" -max_total_time="$fuzz_seconds" \
-    -max_len="${spec##*:}" -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
+  if ! TMPDIR="$scratch/tmp" build/fuzz/tests/fuzz/"$target" -seed=1 -runs="$runs" \
+    -max_total_time=120 -max_len="$max_len" -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
     -artifact_prefix="build/fuzz/artifacts/$target-" "$scratch/corpus" \
     "tests/fuzz/corpus/$target" >"$scratch/log" 2>&1; then
     tail -n 60 "$scratch/log"

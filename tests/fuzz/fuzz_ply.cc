@@ -1,9 +1,6 @@
 // libFuzzer target for the point-cloud readers: the input is read as a PLY file (ASCII or
 // binary header, any properties) and as an XYZ text cloud. Refusals are IoErrors; a cloud
-// that loads must be self-consistent (every attribute one value per point) and finite.
-
-#include <cmath>
-#include <cstdlib>
+// that loads must be self-consistent (every attribute one value per point).
 
 #include "core/scene/ply_io.h"
 #include "core/util/file.h"
@@ -11,11 +8,10 @@
 
 namespace {
 
+// The readers return what the file holds, NaN coordinates included (an organised scan
+// marks missing points so); the tools that use a cloud refuse those (compare's CheckUsable).
 void CheckCloud(const piazza::PointCloud& cloud) {
   cloud.CheckConsistent();  // Throws CheckError (a crash here) when inconsistent.
-  for (const auto& point : cloud.points) {
-    if (!point.allFinite()) std::abort();  // Readers refuse NaN and infinite coordinates.
-  }
 }
 
 }  // namespace
