@@ -156,7 +156,9 @@ try {
   const warned = await page.evaluate(async () => {
     window.vibrations = [];
     navigator.vibrate = (ms) => { window.vibrations.push(ms); return true; };
-    for (let i = 0; i < 20; ++i) {
+    // For 2 s: the page vibrates at most once in 1.5 s for any warning, and a blurred-frame
+    // warning just before this turn may have taken that vibration.
+    for (let i = 0; i < 125; ++i) {
       window.dispatchEvent(new DeviceMotionEvent('devicemotion', {
         accelerationIncludingGravity: { x: 0.3, y: 9.7, z: 0.5 }, rotationRate: { alpha: 150, beta: 40, gamma: 10 }, interval: 16,
       }));
