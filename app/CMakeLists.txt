@@ -18,13 +18,13 @@ piazza_add_executable(piazza
     piazza_hub
     piazza_net
     piazza_capture
-    piazza_ui
-    opencv_videoio
-    opencv_imgcodecs
+    piazza_image
     nlohmann_json::nlohmann_json
     piazza_util
     CLI11::CLI11
     Ceres::ceres
 )
 target_compile_definitions(piazza PRIVATE PIAZZA_VERSION="${PROJECT_VERSION}")
+# The modules it loads when a command needs them (core/util/module.h) are built with it.
+add_dependencies(piazza piazza_gui piazza_video)
 install(TARGETS piazza RUNTIME DESTINATION bin)

@@ -3,6 +3,7 @@
 #include <cstdlib>
 
 #include "app/commands.h"
+#include "core/util/module.h"
 #include "ui/gui.h"
 
 namespace piazza::app {
@@ -10,11 +11,14 @@ namespace fs = std::filesystem;
 
 namespace {
 
+// The desktop app is the module libpiazza_gui.so (ui/gui_module.cc): only this command loads
+// Qt and VTK.
 int RunDesktop(const ui::GuiOptions& options) {
   // Qt's own options are not passed on: the program name is enough for QApplication.
   static char name[] = "piazza";
   static char* argv[] = {name, nullptr};
-  return ui::RunGui(1, argv, options);
+  using RunGuiFunction = int(int, char**, const ui::GuiOptions*);
+  return ModuleFunction<RunGuiFunction>("gui", "piazza_run_gui")(1, argv, &options);
 }
 
 bool HasDisplay() {

@@ -1,15 +1,14 @@
 // piazza synth | demo, and the built-in default (the demo) when no display is available.
 
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/videoio.hpp>
-
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
 #include <set>
 
 #include "app/commands.h"
+#include "core/capture/video.h"
 #include "core/hub/hub.h"
+#include "core/image/codec.h"
 #include "core/scene/colmap_io.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -51,15 +50,15 @@ void WriteVideos(const synthetic::SyntheticDataset& dataset, const fs::path& dir
     const Camera& camera = dataset.phones[p].camera;
     const double interval = dataset.options.phones.frame_interval_s;
     const fs::path path = dir / "videos" / ("phone" + std::to_string(p + 1) + ".avi");
-    cv::VideoWriter writer(
-        path.string(), cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), kRepeat / interval,
+    const std::unique_ptr<VideoWriter> writer = CreateMotionJpegVideo(
+        path, kRepeat / interval,
         cv::Size(static_cast<int>(camera.width), static_cast<int>(camera.height)));
-    if (!writer.isOpened()) throw IoError(path, "cannot write a Motion JPEG video");
     for (const synthetic::SyntheticFrame& frame : dataset.frames) {
       if (frame.phone != static_cast<int>(p)) continue;
-      const cv::Mat image = cv::imread((dir / "images" / frame.name).string(), cv::IMREAD_COLOR);
-      const cv::Mat blurred = cv::imread((dir / "blurred" / frame.name).string(), cv::IMREAD_COLOR);
-      for (int k = 0; k < kRepeat; ++k) writer.write(k == 0 && !blurred.empty() ? blurred : image);
+      const cv::Mat image = ReadImage(dir / "images" / frame.name);
+      const fs::path blurred_path = dir / "blurred" / frame.name;
+      const cv::Mat blurred = fs::exists(blurred_path) ? ReadImage(blurred_path) : cv::Mat();
+      for (int k = 0; k < kRepeat; ++k) writer->Write(k == 0 && !blurred.empty() ? blurred : image);
     }
   }
 }

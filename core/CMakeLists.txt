@@ -1,5 +1,6 @@
 # The core: no Qt, VTK or Asio anywhere below this folder.
 add_subdirectory(util)
+add_subdirectory(image)
 add_subdirectory(geometry)
 add_subdirectory(scene)
 add_subdirectory(features)

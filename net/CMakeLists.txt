@@ -17,8 +17,7 @@ piazza_add_library(piazza_net
     nlohmann_json::nlohmann_json
   PRIVATE
     piazza_capture
-    opencv_videoio
-    opencv_imgcodecs
+    piazza_image
     Boost::headers
     OpenSSL::SSL
     OpenSSL::Crypto

@@ -2,9 +2,6 @@
 
 #include "net/phone_client.h"
 
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/videoio.hpp>
-
 #include <algorithm>
 #include <chrono>
 #include <fstream>
@@ -16,7 +13,9 @@
 #include <vector>
 
 #include "core/capture/frame_selector.h"
+#include "core/capture/video.h"
 #include "core/hub/events.h"
+#include "core/image/codec.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 #include "core/util/progress.h"
@@ -91,20 +90,17 @@ class PhoneClient::Impl {
     if (!options_.imu.empty()) imu_ = ReadImu(options_.imu);
     start_ = std::chrono::steady_clock::now();
     if (!options_.video.empty()) {
-      cv::VideoCapture video(options_.video.string());
-      if (!video.isOpened()) throw IoError(options_.video, "cannot open as a video");
-      double fps = video.get(cv::CAP_PROP_FPS);
-      if (!(fps > 0 && fps < 1000)) fps = 30;
+      const std::unique_ptr<VideoReader> video = OpenVideo(options_.video);
+      const double fps = video->fps() > 0 ? video->fps() : 30.0;
       FrameSelector selector;
       cv::Mat frame;
-      for (int index = 0; video.read(frame); ++index) {
+      for (int index = 0; video->Read(&frame); ++index) {
         ThrowIfCancelled();
         Count([](PhoneProgress& p) { ++p.offered; });
         const double time = index / fps;
         const FrameDecision decision = selector.Offer(frame, time);
         if (!decision.selected) continue;
-        std::vector<uchar> jpeg;
-        cv::imencode(".jpg", frame, jpeg, {cv::IMWRITE_JPEG_QUALITY, options_.jpeg_quality});
+        const std::vector<uint8_t> jpeg = EncodeJpeg(frame, options_.jpeg_quality);
         Send("v" + std::to_string(index), time, std::string(jpeg.begin(), jpeg.end()));
       }
     } else {

@@ -13,6 +13,8 @@ packages=(
   libeigen3-dev libopencv-dev libceres-dev libpcl-dev libspdlog-dev libfmt-dev
   nlohmann-json3-dev libcli11-dev libsqlite3-dev libsodium-dev libssl-dev
   libcurl4-openssl-dev libqrencode-dev
+  # images (core/image): JPEG and PNG without OpenCV's imgcodecs
+  libturbojpeg0-dev libpng-dev
   # network
   libboost-dev libboost-system-dev libboost-thread-dev
   # GUI and rendering (Qt6 + VTK 9; VTK's CMake config wants MPI for C)

@@ -2,6 +2,11 @@
 # Tests that read ../shared/datasets skip (GTEST_SKIP) when it is absent.
 
 piazza_add_gtest(util_test SOURCES util/util_test.cc LIBS piazza_util LABELS unit)
+piazza_add_gtest(image_test
+  SOURCES image/image_test.cc
+  LIBS piazza_image piazza_capture opencv_imgcodecs opencv_imgproc
+  LABELS unit)
+add_dependencies(image_test piazza_video)
 piazza_add_gtest(geometry_test SOURCES geometry/geometry_test.cc LIBS piazza_geometry LABELS unit)
 piazza_add_gtest(scene_test
   SOURCES

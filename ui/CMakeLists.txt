@@ -38,3 +38,6 @@ piazza_add_library(piazza_ui
 )
 set_target_properties(piazza_ui PROPERTIES AUTOMOC ON)
 vtk_module_autoinit(TARGETS piazza_ui MODULES ${PIAZZA_VTK_TARGETS})
+
+# What `piazza gui` loads (app/gui_command.cc).
+piazza_add_module(gui SOURCES gui_module.cc LIBS piazza_ui)

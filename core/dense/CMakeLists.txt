@@ -19,6 +19,6 @@ piazza_add_library(piazza_dense
     pcl_surface
     pcl_common
     opencv_imgproc
-    opencv_imgcodecs
+    piazza_image
     nlohmann_json::nlohmann_json
 )

@@ -1,6 +1,5 @@
 #include "core/dense/densify.h"
 
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include <algorithm>
@@ -13,6 +12,7 @@
 #include "core/compare/cloud_io.h"
 #include "core/dense/map_reuse.h"
 #include "core/dense/undistortion.h"
+#include "core/image/codec.h"
 #include "core/scene/colmap_io.h"
 #include "core/scene/dense_map_io.h"
 #include "core/util/check.h"
@@ -236,8 +236,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     progress.ThrowIfCancelled();
     const fs::path source_path = locate(image);
     if (!fs::exists(source_path)) throw IoError(source_path, "image of the model not found");
-    const cv::Mat original = cv::imread(source_path.string(), cv::IMREAD_COLOR);
-    if (original.empty()) throw IoError(source_path, "cannot decode the image");
+    const cv::Mat original = ReadImage(source_path);
     const Camera& camera = input.GetCamera(image.camera_id);
     if (static_cast<size_t>(original.cols) != camera.width ||
         static_cast<size_t>(original.rows) != camera.height) {
@@ -251,12 +250,11 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     const cv::Mat undistorted = UndistortImage(original, camera, pinhole);
     const fs::path out_path = workspace / "images" / image.name;
     EnsureDirectory(out_path.parent_path());
-    std::vector<uint8_t> encoded;
-    const std::string ext = fs::path(image.name).extension().string();
-    if (!cv::imencode(ext.empty() ? ".png" : ext, undistorted, encoded,
-                      {cv::IMWRITE_JPEG_QUALITY, 95})) {
-      throw IoError(out_path, "cannot encode the undistorted image");
-    }
+    // In the source's format (by its name; PNG for a name without a known extension).
+    const std::vector<uint8_t> encoded =
+        FormatOfExtension(image.name).value_or(ImageFormat::kPng) == ImageFormat::kJpeg
+            ? EncodeJpeg(undistorted, 95)
+            : EncodePng(undistorted);
     WriteFileAtomic(
         out_path, std::string_view(reinterpret_cast<const char*>(encoded.data()), encoded.size()));
     ViewState view;
@@ -493,7 +491,7 @@ DenseSummary Densify(const Reconstruction& input, const ImageLocator& locate,
     fusion.depth = std::move(maps.depth);
     fusion.normal = std::move(maps.normal);
     fusion.cost = std::move(maps.cost);
-    fusion.color = cv::imread((workspace / "images" / name).string(), cv::IMREAD_COLOR);
+    fusion.color = ReadImage(workspace / "images" / name);
     if (fusion.color.size() != size)
       throw IoError(workspace / "images" / name, "undistorted image unreadable");
     fusion.device_id = view->image->device_id;

@@ -9,7 +9,6 @@ piazza_add_library(piazza_hub
     events.cc
     export.cc
     hub.cc
-    image_header.cc
     inspection_job.cc
     job_runtime.cc
     mailer.cc
@@ -27,5 +26,5 @@ piazza_add_library(piazza_hub
     PkgConfig::SQLITE3
     PkgConfig::SODIUM
     CURL::libcurl
-    opencv_imgcodecs
+    piazza_image
 )

@@ -1,13 +1,12 @@
 #include "core/hub/hub.h"
 
-#include <opencv2/imgcodecs.hpp>
-
 #include <cctype>
 #include <chrono>
 #include <tuple>
 
 #include "core/hub/export.h"
-#include "core/hub/image_header.h"
+#include "core/image/codec.h"
+#include "core/image/image_header.h"
 #include "core/scene/ply_io.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -454,10 +453,9 @@ UploadResult Hub::UploadFrame(const User& user, row_t job_id, const FrameUpload&
                        std::to_string(options_.max_image_pixels / 1000000) + " MP");
   }
   // A reduced decode checks the file is an image at a fraction of a full decode's cost.
-  const cv::Mat check = cv::imdecode(cv::Mat(1, static_cast<int>(upload.bytes.size()), CV_8UC1,
-                                             const_cast<char*>(upload.bytes.data())),
-                                     cv::IMREAD_REDUCED_GRAYSCALE_8);
-  if (check.empty()) {
+  try {
+    DecodeImage(upload.bytes, DecodeOptions{.grey = true, .reduce = 8});
+  } catch (const IoError&) {
     throw HubError(ErrorKind::kUnprocessable, "the file does not decode as a JPEG or PNG image");
   }
   FrameRecord frame;

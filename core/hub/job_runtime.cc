@@ -3,12 +3,12 @@
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
-#include <opencv2/imgcodecs.hpp>
 
 #include <chrono>
 #include <future>
 #include <set>
 
+#include "core/image/codec.h"
 #include "core/scene/exif.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
@@ -248,10 +248,7 @@ FrameInput JobRuntime::LoadFrame(const FrameRecord& record) {
   FrameInput input;
   input.name = EngineImageName(record);
   const std::string bytes = ReadFileToString(dir_ / record.file);
-  input.image = cv::imdecode(
-      cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
-      cv::IMREAD_COLOR);
-  if (input.image.empty()) throw IoError(dir_ / record.file, "does not decode as an image");
+  input.image = DecodeImage(bytes, {}, dir_ / record.file);
   auto device = devices_.find(record.device_id);
   if (device == devices_.end()) {
     const auto stored = store_.DeviceById(record.device_id);

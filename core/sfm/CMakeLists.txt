@@ -15,6 +15,6 @@ piazza_add_library(piazza_sfm
   PRIVATE
     Ceres::ceres
     opencv_calib3d
-    opencv_imgcodecs
+    piazza_image
     nlohmann_json::nlohmann_json
 )

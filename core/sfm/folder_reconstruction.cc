@@ -1,13 +1,13 @@
 #include "core/sfm/folder_reconstruction.h"
 
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
 
 #include <algorithm>
 #include <map>
 #include <optional>
 #include <span>
 
+#include "core/image/codec.h"
 #include "core/scene/colmap_io.h"
 #include "core/scene/exif.h"
 #include "core/sfm/streaming_reconstructor.h"
@@ -139,9 +139,11 @@ FolderReconstructionSummary ReconstructFolders(
       const std::span<const uint8_t> data(reinterpret_cast<const uint8_t*>(bytes.data()),
                                           bytes.size());
       if (!bytes.empty()) {
-        frame.image = cv::imdecode(
-            cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<uint8_t*>(data.data())),
-            cv::IMREAD_COLOR);
+        try {
+          frame.image = DecodeImage(data);
+        } catch (const IoError&) {
+          frame.image.release();
+        }
       }
       if (frame.image.empty()) {
         failures.push_back({{"name", frame.name}, {"reason", "unreadable image"}});

@@ -11,6 +11,6 @@ piazza_add_library(piazza_synthetic
     opencv_core
   PRIVATE
     opencv_imgproc
-    opencv_imgcodecs
+    piazza_image
     nlohmann_json::nlohmann_json
 )

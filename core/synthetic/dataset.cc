@@ -1,7 +1,6 @@
 #include "core/synthetic/dataset.h"
 
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
 
 #include <cmath>
 #include <cstring>
@@ -9,6 +8,7 @@
 #include <random>
 #include <sstream>
 
+#include "core/image/codec.h"
 #include "core/scene/colmap_io.h"
 #include "core/scene/dense_map_io.h"
 #include "core/scene/ply_io.h"
@@ -176,8 +176,7 @@ WriteSummary WriteSyntheticDataset(const SyntheticDataset& dataset, const fs::pa
     const Rigid3d& pose = phone.cams_from_world[frame.index];
     const RenderedFrame rendered = renderer.Render(phone.camera, pose, options.render);
 
-    std::vector<uchar> jpeg;
-    cv::imencode(".jpg", rendered.image, jpeg, {cv::IMWRITE_JPEG_QUALITY, options.jpeg_quality});
+    std::vector<uint8_t> jpeg = EncodeJpeg(rendered.image, options.jpeg_quality);
     const fs::path image_path = dir / "images" / frame.name;
     EnsureDirectory(image_path.parent_path());
     WriteFileAtomic(image_path,
@@ -200,7 +199,7 @@ WriteSummary WriteSyntheticDataset(const SyntheticDataset& dataset, const fs::pa
       RenderOptions blur = options.render;
       blur.blur_end_cam_from_world = partial;
       const RenderedFrame blurred = renderer.Render(phone.camera, pose, blur);
-      cv::imencode(".jpg", blurred.image, jpeg, {cv::IMWRITE_JPEG_QUALITY, options.jpeg_quality});
+      jpeg = EncodeJpeg(blurred.image, options.jpeg_quality);
       const fs::path blurred_path = dir / "blurred" / frame.name;
       EnsureDirectory(blurred_path.parent_path());
       WriteFileAtomic(blurred_path,

@@ -3,9 +3,12 @@ piazza_add_library(piazza_util
     check.cc
     file.cc
     logging.cc
+    module.cc
     progress.cc
     thread_pool.cc
   PUBLIC
     spdlog::spdlog
     Threads::Threads
+  PRIVATE
+    ${CMAKE_DL_LIBS}
 )

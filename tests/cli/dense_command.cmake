@@ -53,7 +53,7 @@ file(RENAME ${WORK_DIR}/scene/images/phone2/frame_0003.jpg ${WORK_DIR}/moved.jpg
 expect_failure(${WORK_DIR} "phone2/frame_0003.jpg: image of the model not found"
                ${PIAZZA} dense --sparse scene/sparse --images scene/images --output bad)
 file(WRITE ${WORK_DIR}/scene/images/phone2/frame_0003.jpg "not a jpeg")
-expect_failure(${WORK_DIR} "phone2/frame_0003.jpg: cannot decode"
+expect_failure(${WORK_DIR} "phone2/frame_0003.jpg: neither a JPEG nor a PNG image"
                ${PIAZZA} dense --sparse scene/sparse --images scene/images --output bad)
 if(EXISTS ${WORK_DIR}/bad/dense.ply)
   message(FATAL_ERROR "a failed run left a cloud")

@@ -23,8 +23,8 @@
 #include <random>
 #include <thread>
 
-#include "core/hub/image_header.h"
 #include "core/hub/sqlite.h"
+#include "core/image/image_header.h"
 #include "core/scene/ply_io.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
@@ -316,12 +316,12 @@ TEST_F(HubApiTest, AnImageThatClaimsTooManyPixelsIsRefusedUndecoded) {
 // matter.
 TEST_F(HubApiTest, AnImageCutShortIsRefused) {
   const std::string jpeg = TexturedJpeg(5);
-  const auto header = hub::ReadImageHeader(jpeg);
+  const auto header = ReadImageHeader(jpeg);
   ASSERT_TRUE(header.has_value());
   EXPECT_TRUE(header->complete);
-  EXPECT_FALSE(hub::ReadImageHeader(jpeg.substr(0, jpeg.size() / 3))->complete);
-  EXPECT_FALSE(hub::ReadImageHeader(jpeg.substr(0, jpeg.size() - 2))->complete);
-  EXPECT_TRUE(hub::ReadImageHeader(jpeg + std::string(100, '\0'))->complete);
+  EXPECT_FALSE(ReadImageHeader(jpeg.substr(0, jpeg.size() / 3))->complete);
+  EXPECT_FALSE(ReadImageHeader(jpeg.substr(0, jpeg.size() - 2))->complete);
+  EXPECT_TRUE(ReadImageHeader(jpeg + std::string(100, '\0'))->complete);
   // A thumbnail (a whole small JPEG) in an APP1 segment, then the main image cut short.
   cv::Mat tiny(8, 8, CV_8UC3, cv::Scalar(10, 200, 30));
   std::vector<uchar> thumbnail;
@@ -333,15 +333,14 @@ TEST_F(HubApiTest, AnImageCutShortIsRefused) {
   const std::string with_thumbnail = jpeg.substr(0, 2) + "\xFF\xE1" +
                                      static_cast<char>(length >> 8) +
                                      static_cast<char>(length & 0xFF) + app1 + jpeg.substr(2);
-  EXPECT_TRUE(hub::ReadImageHeader(with_thumbnail)->complete);
-  EXPECT_FALSE(
-      hub::ReadImageHeader(with_thumbnail.substr(0, with_thumbnail.size() * 2 / 3))->complete);
+  EXPECT_TRUE(ReadImageHeader(with_thumbnail)->complete);
+  EXPECT_FALSE(ReadImageHeader(with_thumbnail.substr(0, with_thumbnail.size() * 2 / 3))->complete);
   std::vector<uchar> png;
   cv::imencode(".png", cv::imdecode(std::vector<uchar>(jpeg.begin(), jpeg.end()), cv::IMREAD_COLOR),
                png);
   const std::string png_bytes(png.begin(), png.end());
-  EXPECT_TRUE(hub::ReadImageHeader(png_bytes)->complete);
-  EXPECT_FALSE(hub::ReadImageHeader(png_bytes.substr(0, png_bytes.size() / 3))->complete);
+  EXPECT_TRUE(ReadImageHeader(png_bytes)->complete);
+  EXPECT_FALSE(ReadImageHeader(png_bytes.substr(0, png_bytes.size() / 3))->complete);
 
   net::HubClient alice = LoggedIn("alice");
   const int64_t job = CreateJob(alice, "cut");

@@ -47,7 +47,8 @@ for file in ./usr/bin/piazza ./usr/lib/systemd/system/piazza-hub.service \
   ./etc/default/piazza-hub ./usr/share/applications/piazza.desktop \
   ./usr/share/icons/hicolor/scalable/apps/piazza.svg ./usr/share/man/man1/piazza.1.gz \
   ./usr/share/piazza/web/capture.html ./usr/share/piazza/web/viewer.html \
-  ./usr/share/doc/piazza/protocol.md; do
+  ./usr/share/doc/piazza/protocol.md ./usr/lib/piazza/libpiazza_gui.so \
+  ./usr/lib/piazza/libpiazza_video.so; do
   grep -qx "$file" <<<"$contents" || fail "$file is not in the package"
 done
 
@@ -120,8 +121,12 @@ step "hub at $url, fingerprint $fingerprint"
 [[ "$(stat -c %a "$data")" == 700 ]] || fail "the data folder is $(stat -c %a "$data"), not 700"
 
 step "a phone streams a synthetic capture"
+# --video: the unpacked program loads its video module from ../lib/piazza.
 "$piazza" synth --output "$work/scene" --preset object --devices 1 --frames 16 --arc 120 \
-  --no-depth >"$work/synth.log" 2>&1 || { cat "$work/synth.log"; fail "synth"; }
+  --no-depth --video >"$work/synth.log" 2>&1 || { cat "$work/synth.log"; fail "synth"; }
+[[ -s "$work/scene/videos/phone1.avi" ]] || fail "synth --video wrote no video"
+readelf --dyn-syms -W "$root/usr/lib/piazza/libpiazza_gui.so" | grep -q " piazza_run_gui$" ||
+  fail "the desktop module exports no piazza_run_gui"
 images=$(find "$work/scene" -type d -name images | head -n 1)
 phone_images=$(find "$images" -mindepth 1 -maxdepth 1 -type d | head -n 1)
 [[ -n "$phone_images" ]] || phone_images=$images

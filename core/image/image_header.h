@@ -7,7 +7,7 @@
 #include <optional>
 #include <string_view>
 
-namespace piazza::hub {
+namespace piazza {
 
 enum class ImageFormat { kJpeg, kPng };
 
@@ -25,4 +25,4 @@ struct ImageHeader {
 // or when the header is cut short or claims a zero size.
 std::optional<ImageHeader> ReadImageHeader(std::string_view bytes);
 
-}  // namespace piazza::hub
+}  // namespace piazza

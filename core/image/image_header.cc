@@ -1,8 +1,8 @@
-#include "core/hub/image_header.h"
+#include "core/image/image_header.h"
 
 #include <cstdint>
 
-namespace piazza::hub {
+namespace piazza {
 namespace {
 
 uint32_t BigEndian(std::string_view bytes, size_t at, int count) {
@@ -92,4 +92,4 @@ std::optional<ImageHeader> ReadImageHeader(std::string_view bytes) {
   return std::nullopt;
 }
 
-}  // namespace piazza::hub
+}  // namespace piazza
