@@ -13,6 +13,7 @@
 #include "core/util/check.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
+#include "core/util/memory.h"
 
 namespace piazza::hub {
 namespace {
@@ -429,6 +430,9 @@ void JobRuntime::Checkpoint(bool wait_for_adjustment) {
   if (!reconstructor_) return;
   reconstructor_->SaveCheckpoint(dir_ / "checkpoint", wait_for_adjustment);
   since_checkpoint_ = 0;
+  // Every tenth frame, at idle and at a stop: the pages the frames' transient work freed go
+  // back to the system, so the hub's RSS follows what its jobs hold (docs/benchmarks.md).
+  ReleaseFreeMemory();
 }
 
 }  // namespace piazza::hub

@@ -328,7 +328,7 @@ void StreamingReconstructor::SaveCheckpoint(const fs::path& dir, bool wait_for_a
   for (const auto& [image_id, image] : reconstruction_.Images()) {
     if (features_saved_.count(image_id)) continue;
     WriteFeatures(FeaturesPath(dir, image_id), {image_id, image.KeypointPositions(),
-                                                colors_.at(image_id), descriptors_.at(image_id)});
+                                                colors_.at(image_id), Descriptors(image_id)});
     features_saved_.insert(image_id);
   }
 
@@ -441,7 +441,7 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.camera_known_[id] = record.camera_known;
     if (!record.camera_known) r.mapper_.SetFocalLengthUnknown(image.camera_id);
     if (record.gravity) r.mapper_.SetGravity(id, *record.gravity);
-    r.descriptors_[id] = features.descriptors;
+    r.descriptors_[id] = CompactDescriptors(features.descriptors);
     r.colors_[id] = std::move(features.colors);
     r.features_saved_.insert(id);
     r.graph_.AddImage(id, image.points2D.size());
@@ -521,7 +521,7 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
   }
   r.state_ = std::move(state.pipeline);
   // Retrieval is rebuilt in arrival order, so it trains on the same frames as before.
-  for (const image_t id : arrival) r.retrieval_.Add(id, r.descriptors_.at(id));
+  for (const image_t id : arrival) r.retrieval_.Add(id, r.Descriptors(id));
   // PublishSnapshot numbers the restored snapshot with the saved version again.
   r.state_.snapshot_version = state.snapshot_version - 1;
   r.PublishSnapshot();

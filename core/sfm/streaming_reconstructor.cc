@@ -391,13 +391,6 @@ void StreamingReconstructor::RunExtract() {
   arriving_ = {};
   auto [features, extraction_seconds] = submitted.features.get();
   state_.times.extraction += extraction_seconds;
-  if (features.descriptors.type() == CV_32F) {
-    // Rounded to half precision, as checkpoints store them: a resumed job matches its new
-    // frames against exactly the descriptors the uninterrupted one would.
-    cv::Mat half;
-    features.descriptors.convertTo(half, CV_16F);
-    half.convertTo(features.descriptors, CV_32F);
-  }
   arriving_.num_features = features.size();
 
   const device_t device_id = DeviceFor(frame.device);
@@ -428,7 +421,9 @@ void StreamingReconstructor::RunExtract() {
   reconstruction_.AddImage(std::move(image));
   graph_.AddImage(image_id, features.size());
   names_[frame.name] = image_id;
-  descriptors_[image_id] = features.descriptors;
+  // Kept in half precision, as checkpoints store them: a resumed job matches its new frames
+  // against exactly the descriptors the uninterrupted one would.
+  descriptors_[image_id] = CompactDescriptors(features.descriptors);
   colors_[image_id] = std::move(colors);
   camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
   if (frame.gravity && frame.gravity->norm() > 0) {
@@ -443,7 +438,7 @@ void StreamingReconstructor::RunMatch(image_t image_id) {
   // same device's latest frames and its latest registered ones (when recent frames are
   // deferred, the pose checks still need a neighbour in time). Small jobs match everything.
   Timer timer;
-  const cv::Mat& descriptors = descriptors_.at(image_id);
+  const cv::Mat descriptors = Descriptors(image_id);
   std::set<image_t> candidates;
   if (static_cast<int>(retrieval_.size()) <
       std::max(options_.retrieval.min_training_images, options_.num_retrieved_images)) {
@@ -885,6 +880,21 @@ camera_t StreamingReconstructor::CameraFor(const FrameInput& frame, device_t dev
   return camera.camera_id;
 }
 
+cv::Mat StreamingReconstructor::CompactDescriptors(const cv::Mat& descriptors) {
+  if (descriptors.type() != CV_32F) return descriptors;
+  cv::Mat half;
+  descriptors.convertTo(half, CV_16F);
+  return half;
+}
+
+cv::Mat StreamingReconstructor::Descriptors(image_t image_id) const {
+  const cv::Mat& stored = descriptors_.at(image_id);
+  if (stored.type() != CV_16F) return stored;
+  cv::Mat full;
+  stored.convertTo(full, CV_32F);
+  return full;
+}
+
 size_t StreamingReconstructor::MatchAgainst(image_t image_id,
                                             const std::vector<image_t>& candidates) {
   struct PairResult {
@@ -895,11 +905,11 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
   std::vector<PairResult> results(candidates.size());
   const Image& image = reconstruction_.GetImage(image_id);
   const std::vector<Eigen::Vector2d> keypoints = image.KeypointPositions();
+  const cv::Mat descriptors = Descriptors(image_id);
   ThreadPool::Shared().ParallelFor(0, candidates.size(), [&](size_t i) {
     const image_t other_id = candidates[i];
     Timer timer;
-    results[i].matches =
-        MatchFeatures(descriptors_.at(image_id), descriptors_.at(other_id), options_.matching);
+    results[i].matches = MatchFeatures(descriptors, Descriptors(other_id), options_.matching);
     results[i].match_seconds = timer.ElapsedSeconds();
     if (static_cast<int>(results[i].matches.size()) < options_.two_view.min_num_inliers) return;
     timer.Restart();
@@ -938,7 +948,7 @@ bool StreamingReconstructor::RematchImage(image_t image_id) {
   exclude.push_back(image_id);
   std::vector<image_t> candidates;
   for (const auto& [other, score] :
-       retrieval_.Query(descriptors_.at(image_id), options_.num_retrieved_images, exclude)) {
+       retrieval_.Query(Descriptors(image_id), options_.num_retrieved_images, exclude)) {
     if (reconstruction_.GetImage(other).registered) candidates.push_back(other);
   }
   return !candidates.empty() && MatchAgainst(image_id, candidates) > 0;

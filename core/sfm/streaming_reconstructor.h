@@ -394,7 +394,12 @@ class StreamingReconstructor {
   ImageRetrieval retrieval_;
   CalibrationGroups groups_;
   PipelineState state_;
+  // SIFT descriptors as 16-bit floats (extraction rounds them so: exact, and half the memory
+  // of 32-bit ones, the largest part of a frame's share), ORB ones as their bytes.
   std::map<image_t, cv::Mat> descriptors_;
+  // An image's descriptors as matching and retrieval take them (32-bit floats or bytes).
+  cv::Mat Descriptors(image_t image_id) const;
+  static cv::Mat CompactDescriptors(const cv::Mat& descriptors);
   std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
   std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
   std::set<image_t> features_saved_;      // Feature files already in the checkpoint folder.

@@ -3,6 +3,7 @@ piazza_add_library(piazza_util
     check.cc
     file.cc
     logging.cc
+    memory.cc
     module.cc
     progress.cc
     thread_pool.cc

@@ -8,16 +8,21 @@
 # frame counts equal the frames the phones sent; ids are unique per device by schema), that
 # every stored frame's image is on disk, and that no hub log holds an error; it prints the
 # memory slope over the run before the first kill, after a warm-up of a fifth of the run.
+# Then, for IDLE_MINUTES after the phones are done, no frame arrives while a client keeps
+# reading every job, its model and its frames once a second: the slope of that phase tells a
+# leak from memory that grows with the models.
 #
-#   tests/bench/soak.sh [BUILD_DIR] [WORK_DIR] [MINUTES] [PHONES] [KILLS]
+#   tests/bench/soak.sh [BUILD_DIR] [WORK_DIR] [MINUTES] [PHONES] [KILLS] [IDLE_MINUTES]
 #
-# Defaults: build/release, a fresh temporary folder, 20 minutes, 10 phones, 5 kills.
+# Defaults: build/release, a fresh temporary folder, 20 minutes, 10 phones, 5 kills, 5 idle
+# minutes.
 set -euo pipefail
 build=${1:-build/release}
 work=${2:-$(mktemp -d -t piazza_soak_XXXXXX)}
 minutes=${3:-20}
 phones=${4:-10}
 kills=${5:-5}
+idle_minutes=${6:-5}
 piazza="$build/app/piazza"
 [ -x "$piazza" ] || { echo "no piazza binary at $piazza" >&2; exit 1; }
 mkdir -p "$work"
@@ -109,6 +114,54 @@ while true; do
   sleep 5
 done
 
+# The idle phase: once every job's engine is idle (at most 15 minutes after the phones are
+# done), nothing arrives for IDLE_MINUTES while a reader polls every job's detail, model and
+# frames.
+all_idle() {
+  curl -s -m 5 -H "Authorization: Bearer $token" "$url/api/v1/jobs" | python3 -c '
+import json, sys, urllib.request
+for job in json.load(sys.stdin)["jobs"]:
+    request = urllib.request.Request(sys.argv[1] + "/api/v1/jobs/%d" % job["id"],
+                                     headers={"Authorization": "Bearer " + sys.argv[2]})
+    if not json.load(urllib.request.urlopen(request, timeout=5))["idle"]:
+        sys.exit(1)' "$url" "$token" 2>/dev/null
+}
+engine_wait=$(($(date +%s) - begin))
+until all_idle || (($(date +%s) - begin > engine_wait + 900)); do
+  now=$(($(date +%s) - begin))
+  rss=$(awk '/VmRSS/ {print $2}' "/proc/$serve/status" 2>/dev/null || echo 0)
+  read -r stored registered < <(counts)
+  echo "$now,$rss,$stored,$registered" >>"$work/rss.csv"
+  sleep 5
+done
+idle_begin=$(($(date +%s) - begin))
+echo "$engine_wait s: the phones are done; $idle_begin s: every job is idle"
+last_sample=0
+last_print=0
+while (($(date +%s) - begin < idle_begin + idle_minutes * 60)); do
+  now=$(($(date +%s) - begin))
+  for job in $(curl -s -m 5 -H "Authorization: Bearer $token" "$url/api/v1/jobs" |
+    python3 -c 'import json,sys; print(" ".join(str(j["id"]) for j in json.load(sys.stdin)["jobs"]))' \
+      2>/dev/null); do
+    for path in "" /model /frames; do
+      curl -s -o /dev/null -m 10 -H "Authorization: Bearer $token" "$url/api/v1/jobs/$job$path"
+    done
+  done
+  if ((now - last_sample >= 5)); then
+    last_sample=$now
+    rss=$(awk '/VmRSS/ {print $2}' "/proc/$serve/status" 2>/dev/null || echo 0)
+    read -r stored registered < <(counts)
+    echo "$now,$rss,$stored,$registered" >>"$work/rss.csv"
+    if ((now - last_print >= 30)); then
+      last_print=$now
+      printf '%7d | %11.0f | %6s | %10s\n' "$now" "$(echo "$rss / 1024" | bc -l)" "$stored" \
+        "$registered"
+    fi
+  fi
+  sleep 1
+done
+idle_end=$(($(date +%s) - begin))
+
 sent=0
 failed=0
 for k in $(seq "$phones"); do
@@ -122,18 +175,24 @@ images=$(find "$work/hub/jobs" -path '*/images/*' -type f | wc -l)
 errors=$(cat "$work"/serve*.log | grep -c "\[error\]\| error " || true)
 echo "phones sent $sent frames ($failed failed); the hub stores $stored ($images image files),"
 echo "registered $registered; hub killed $killed times; $errors error lines in the hub's logs"
-python3 - "$work/rss.csv" "$((seconds / 5))" "$kill_from" <<'PY'
+python3 - "$work/rss.csv" "$((seconds / 5))" "$kill_from" "$idle_begin" "$idle_end" <<'PY'
 import csv, sys
 rows = [r for r in csv.DictReader(open(sys.argv[1])) if r["rss_kb"] not in ("", "0")]
-warm, stop = float(sys.argv[2]), float(sys.argv[3])
-sel = [(float(r["seconds"]), float(r["rss_kb"]) / 1024) for r in rows
-       if warm <= float(r["seconds"]) < stop]
-n = len(sel)
-mx = sum(t for t, _ in sel) / n
-my = sum(m for _, m in sel) / n
-slope = sum((t - mx) * (m - my) for t, m in sel) / sum((t - mx) ** 2 for t, _ in sel)
-print(f"RSS from {warm:.0f} s to {stop:.0f} s: {min(m for _, m in sel):.0f}-"
-      f"{max(m for _, m in sel):.0f} MiB, slope {slope * 60:.2f} MiB/min ({n} samples)")
+def phase(name, start, stop):
+    sel = [(float(r["seconds"]), float(r["rss_kb"]) / 1024, r["registered"]) for r in rows
+           if start <= float(r["seconds"]) < stop]
+    n = len(sel)
+    if n < 3:
+        print(f"{name}: too few samples ({n})")
+        return
+    mx = sum(t for t, _, _ in sel) / n
+    my = sum(m for _, m, _ in sel) / n
+    slope = sum((t - mx) * (m - my) for t, m, _ in sel) / sum((t - mx) ** 2 for t, _, _ in sel)
+    print(f"{name}, {start:.0f}-{stop:.0f} s: RSS {min(m for _, m, _ in sel):.0f}-"
+          f"{max(m for _, m, _ in sel):.0f} MiB, slope {slope * 60:.2f} MiB/min ({n} samples), "
+          f"registered {sel[0][2]} -> {sel[-1][2]}")
+phase("capture (before the first kill)", float(sys.argv[2]), float(sys.argv[3]))
+phase("idle, reading only", float(sys.argv[4]), float(sys.argv[5]))
 PY
 [ "$sent" -eq "$stored" ] || { echo "FAILED: $sent frames sent but $stored stored"; exit 1; }
 [ "$images" -eq "$stored" ] || { echo "FAILED: $stored frames but $images images"; exit 1; }
