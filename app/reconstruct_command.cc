@@ -46,7 +46,7 @@ void RunReconstruct(const ReconstructArgs& args) {
   const FolderReconstructionSummary summary = ReconstructFolders(
       options,
       [](const FolderFrame& frame) {
-        if (frame.status.rfind("unreadable", 0) == 0) {
+        if (frame.unreadable) {
           std::fprintf(stderr, "[%zu/%zu] %s: %s\n", frame.index, frame.total, frame.name.c_str(),
                        frame.status.c_str());
           return;

@@ -18,6 +18,7 @@
 #include <optional>
 #include <thread>
 #include <unordered_map>
+#include <utility>
 #include <vector>
 
 #include "core/util/logging.h"
@@ -463,6 +464,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     }
     state_.BeginRequest();
     counted_ = true;
+    authenticated_.reset();
     const auto length = parser_->content_length();
     if (length && *length > state_.options.max_request_bytes) {
       WriteError(413,
@@ -523,8 +525,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     asio::post(*state_.request_pool, [self = this->shared_from_this(), probe = std::move(probe),
                                       target = std::move(target), size]() {
       std::optional<HttpResponse> refusal;
+      std::optional<hub::User> user;
       try {
-        self->state_.router.Authenticate(probe, target);
+        user = self->state_.router.Authenticate(probe, target);
         self->state_.Accepted(probe.headers.at("authorization"));
       } catch (const hub::HubError& refused) {
         refusal = ErrorResponse(StatusFor(refused.kind()), refused.what());
@@ -536,13 +539,15 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
         spdlog::info("{} {} {} -> {} before its body", self->peer_, probe.method,
                      LoggablePath(probe.target), refusal->status);
       }
-      asio::post(self->stream_.get_executor(), [self, refusal = std::move(refusal), size]() {
-        if (refusal) {
-          self->Write(*refusal, true);
-        } else {
-          self->ReserveAndReadBody(size);
-        }
-      });
+      asio::post(self->stream_.get_executor(),
+                 [self, refusal = std::move(refusal), user = std::move(user), size]() {
+                   if (refusal) {
+                     self->Write(*refusal, true);
+                   } else {
+                     self->authenticated_ = user;  // The router need not look it up again.
+                     self->ReserveAndReadBody(size);
+                   }
+                 });
     });
   }
 
@@ -631,8 +636,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     // Password hashing, exports and invitations have a pool of their own.
     asio::thread_pool& pool = ApiRouter::IsSlow(message) ? *state_.slow_pool : *state_.request_pool;
     asio::post(pool, [self = this->shared_from_this(), message = std::move(message),
+                      user = std::exchange(authenticated_, std::nullopt),
                       close = !request.keep_alive()]() {
-      HttpResponse response = self->state_.router.Handle(message);
+      HttpResponse response = self->state_.router.Handle(message, user);
       if (message.method == "POST" || response.status >= 400) {
         spdlog::info("{} {} {} -> {}", self->peer_, message.method, LoggablePath(message.target),
                      response.status);
@@ -768,6 +774,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   std::string peer_;     // Address and port, for the log.
   std::shared_ptr<ConnectionSlot> slot_;
   size_t reserved_body_ = 0;
+  // The user of this request's token, when it was checked on the headers (before the body).
+  std::optional<hub::User> authenticated_;
   // When a body must have arrived; a request without one never reads past its header.
   std::chrono::steady_clock::time_point body_deadline_ =
       std::chrono::steady_clock::time_point::max();
@@ -822,7 +830,7 @@ struct HubServer::Impl {
             DoAccept();
             return;
           }
-          spdlog::info("connection from {}", peer);
+          spdlog::debug("connection from {}", peer);  // One per poll: not for the Log dock.
           auto slot = std::make_shared<ConnectionSlot>(state, address);
           if (tls) {
             std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(socket), *tls), state,

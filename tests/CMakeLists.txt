@@ -48,6 +48,9 @@ piazza_add_gtest(hub_test
   SOURCES hub/hub_store_test.cc hub/hub_api_test.cc hub/model_wire_test.cc hub/inspection_test.cc
   LIBS piazza_net piazza_hub piazza_compare piazza_synthetic opencv_imgcodecs opencv_imgproc
   LABELS hub)
+# The route table is checked against the API's description.
+target_compile_definitions(hub_test PRIVATE
+  PIAZZA_OPENAPI_YAML="${PROJECT_SOURCE_DIR}/docs/openapi.yaml")
 piazza_add_gtest(hub_e2e_test SERIAL
   SOURCES e2e/hub_e2e_test.cc
   LIBS piazza_net piazza_scene

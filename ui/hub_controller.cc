@@ -64,6 +64,15 @@ HubController::HubController(fs::path data_dir, QObject* parent)
 
 HubController::~HubController() {
   if (opener_.joinable()) opener_.join();
+  if (reader_.joinable()) {  // Reads still queued are dropped; the one running ends first.
+    {
+      std::lock_guard lock(reader_mutex_);
+      reader_stop_ = true;
+      reader_queue_.clear();
+    }
+    reader_wake_.notify_all();
+    reader_.join();
+  }
   AdoptOpenedHub();
   std::vector<int> ids;
   {
@@ -73,6 +82,7 @@ HubController::~HubController() {
   for (const int id : ids) Cancel(id);
   for (const int id : ids) JoinTask(id);
   StopServer();
+  if (stopper_.joinable()) stopper_.join();  // The server refers to the hub.
   if (hub_) {
     hub_->events().Unsubscribe(subscription_);
     hub_->Stop();
@@ -89,9 +99,17 @@ void HubController::Open() {
       options.data_dir = data_dir_;
       options.live_dense = live_dense_;
       auto hub = std::make_unique<hub::Hub>(options);
+      hub::LocalAccount account;
+      try {
+        account = hub->EnsureLocalAccount();  // Argon2id when new: not on the GUI thread.
+      } catch (...) {
+        hub->Stop();
+        throw;
+      }
       {
         std::lock_guard lock(opened_mutex_);
         opened_ = std::move(hub);
+        opened_account_ = std::move(account);
       }
       QMetaObject::invokeMethod(
           this,
@@ -118,14 +136,7 @@ void HubController::AdoptOpenedHub() {
     std::lock_guard lock(opened_mutex_);
     if (!opened_) return;
     hub_ = std::move(opened_);
-  }
-  try {
-    account_ = hub_->EnsureLocalAccount();
-  } catch (const std::exception& error) {
-    hub_->Stop();
-    hub_.reset();
-    emit openFailed(QString::fromStdString(error.what()));
-    return;
+    account_ = std::move(opened_account_);
   }
   // Handlers run on the publishing thread: only queue.
   subscription_ = hub_->events().Subscribe(0, [this](const hub::HubEvent& event) {
@@ -136,12 +147,16 @@ void HubController::AdoptOpenedHub() {
         this, [this, job, type, json] { emit hubEvent(job, type, json); }, Qt::QueuedConnection);
   });
   if (hub_->LiveDense() != live_dense_) hub_->SetLiveDense(live_dense_);  // Toggled meanwhile.
-  spdlog::info("data folder {} open: {} jobs", data_dir_.string(), hub_->store().AllJobs().size());
+  spdlog::info("data folder {} open: {} jobs", data_dir_.string(), hub_->AllJobs().size());
   emit opened();
 }
 
 void HubController::StartServer(const ServerSettings& settings) {
   if (!hub_ || server_) return;
+  if (stopper_.joinable()) {  // The last one is still stopping (its port may be bound).
+    emit serverFailed("the hub is still stopping; start it again in a moment");
+    return;
+  }
   try {
     const auto [address, port] = SplitListen(settings.listen);
     net::ServerOptions options;
@@ -182,65 +197,100 @@ void HubController::StartServer(const ServerSettings& settings) {
 }
 
 void HubController::StopServer() {
-  if (!server_) return;
-  server_->Stop();
-  server_.reset();
+  if (!server_ || stopper_.joinable()) return;
   url_.clear();
   loopback_url_.clear();
   fingerprint_.clear();
-  emit serverStopped();
+  // Stopping waits for the requests in flight (at most the drain time): not on the GUI
+  // thread. serverStopped comes once it is done.
+  stopper_ = std::thread([this, server = std::move(server_)]() mutable {
+    server->Stop();
+    server.reset();
+    QMetaObject::invokeMethod(
+        this,
+        [this] {
+          if (stopper_.joinable()) stopper_.join();
+          emit serverStopped();
+        },
+        Qt::QueuedConnection);
+  });
 }
 
 std::string HubController::NewCaptureLink(hub::row_t job_id) {
   if (!hub_) throw hub::HubError(hub::ErrorKind::kNotFound, "no data folder is open");
-  const auto job = hub_->store().JobById(job_id);
-  if (!job) throw hub::HubError(hub::ErrorKind::kNotFound, "no job " + std::to_string(job_id));
-  const auto owner = hub_->store().UserById(job->owner_id);
-  if (!owner) throw hub::HubError(hub::ErrorKind::kNotFound, "the job's owner is gone");
-  return hub_->CreateJoinLink(*owner, job_id, hub::JoinKind::kCapture, 24 * 3600.0).path;
+  return hub_->CreateJoinLink(hub_->OwnerOf(job_id), job_id, hub::JoinKind::kCapture, 24 * 3600.0)
+      .path;
 }
 
 std::vector<hub::Job> HubController::Jobs() const {
-  return hub_ ? hub_->store().AllJobs() : std::vector<hub::Job>{};
+  return hub_ ? hub_->AllJobs() : std::vector<hub::Job>{};
 }
 
 std::vector<DeviceRow> HubController::Devices(hub::row_t job_id) const {
   std::vector<DeviceRow> rows;
   if (!hub_) return rows;
-  // Counted in SQL: the GUI thread never reads every frame row of a large job.
-  for (const auto& [device_id, counts] : hub_->store().CountFramesByDevice(job_id)) {
+  // One query (devices, their accounts and counts joined in SQL): the GUI thread never reads
+  // every frame row of a large job, nor a device and an account per row.
+  for (const hub::DeviceActivity& activity : hub_->DevicesOf(job_id)) {
     DeviceRow row;
-    if (auto device = hub_->store().DeviceById(device_id)) row.device = *device;
-    if (auto user = hub_->store().UserById(row.device.user_id)) {
-      row.account = QString::fromStdString(user->name);
-    }
-    row.received = counts.total;
-    row.registered = counts.registered;
-    row.failed = counts.failed;
-    row.last_seen = counts.last_received;
+    row.device = activity.device;
+    row.account = QString::fromStdString(activity.account);
+    row.received = activity.frames.total;
+    row.registered = activity.frames.registered;
+    row.failed = activity.frames.failed;
+    row.last_seen = activity.frames.last_received;
     rows.push_back(row);
   }
   return rows;
 }
 
+void HubController::FetchDevices(hub::row_t job_id,
+                                 std::function<void(std::vector<DeviceRow>)> done) {
+  Read([this, job_id, done = std::move(done)] {
+    std::vector<DeviceRow> rows;
+    try {
+      rows = Devices(job_id);
+    } catch (const std::exception& error) {  // The dock stays as it was; the log says why.
+      spdlog::warn("devices of job {}: {}", job_id, error.what());
+      return;
+    }
+    QMetaObject::invokeMethod(
+        this, [done, rows = std::move(rows)]() mutable { done(std::move(rows)); },
+        Qt::QueuedConnection);
+  });
+}
+
+void HubController::Read(std::function<void()> work) {
+  std::lock_guard lock(reader_mutex_);
+  if (reader_stop_) return;
+  reader_queue_.push_back(std::move(work));
+  if (!reader_.joinable()) {
+    reader_ = std::thread([this] {
+      std::unique_lock waiting(reader_mutex_);
+      while (true) {
+        reader_wake_.wait(waiting, [this] { return reader_stop_ || !reader_queue_.empty(); });
+        if (reader_stop_) return;
+        std::function<void()> next = std::move(reader_queue_.front());
+        reader_queue_.pop_front();
+        waiting.unlock();
+        next();
+        waiting.lock();
+      }
+    });
+  }
+  reader_wake_.notify_one();
+}
+
 std::shared_ptr<const ModelSnapshot> HubController::Snapshot(hub::row_t job_id) const {
-  if (!hub_) return nullptr;
-  hub::JobRuntime* runtime = hub_->Runtime(job_id);
-  return runtime ? runtime->Snapshot() : nullptr;
+  return hub_ ? hub_->LatestSnapshot(job_id) : nullptr;
 }
 
 hub::RuntimeStatus HubController::Status(hub::row_t job_id) const {
-  if (!hub_) return {};
-  hub::JobRuntime* runtime = hub_->Runtime(job_id);
-  return runtime ? runtime->Status() : hub::RuntimeStatus{};
+  return hub_ ? hub_->StatusOf(job_id) : hub::RuntimeStatus{};
 }
 
 fs::path HubController::ImageFile(hub::row_t job_id, const std::string& engine_name) const {
-  if (!hub_) return {};
-  for (const hub::FrameRecord& frame : hub_->store().Frames(job_id)) {
-    if (hub::EngineImageName(frame) == engine_name) return hub_->JobDir(job_id) / frame.file;
-  }
-  return {};
+  return hub_ ? hub_->FrameImageFile(job_id, engine_name) : fs::path();
 }
 
 hub::Job HubController::CreateJob(const QString& name) {
@@ -406,9 +456,8 @@ int HubController::Export(hub::row_t job_id, hub::ExportFormat format, const fs:
   return StartTask("Export to " + QString::fromStdString(path.filename().string()),
                    [this, job_id, format, path](int id, Task&) {
                      ReportProgress(id, 0, 0, "writing");
-                     hub::JobRuntime* runtime = hub_->Runtime(job_id);
-                     if (!runtime) throw std::runtime_error("the job has no model yet");
-                     runtime->Export(format, path);
+                     // As the API exports it (a dense cloud too), in the owner's name.
+                     hub_->Export(hub_->OwnerOf(job_id), job_id, format, path);
                      ReportProgress(id, 1, 1, "written");
                    });
 }
@@ -495,6 +544,24 @@ int HubController::DensifyJob(hub::row_t job_id) {
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
     }
   });
+}
+
+int HubController::ReadModel(const fs::path& model, ModelRead done) {
+  return StartTask("Open " + QString::fromStdString(model.string()),
+                   [this, model, done = std::move(done)](int id, Task&) {
+                     ReportProgress(id, 0, 0, "reading");
+                     try {
+                       auto read = std::make_shared<const Reconstruction>(ReadColmapModel(model));
+                       QMetaObject::invokeMethod(
+                           this, [done, read] { done(read, QString()); }, Qt::QueuedConnection);
+                     } catch (const std::exception& error) {
+                       const QString message = QString::fromStdString(error.what());
+                       QMetaObject::invokeMethod(
+                           this, [done, message] { done(nullptr, message); }, Qt::QueuedConnection);
+                       throw;
+                     }
+                     ReportProgress(id, 1, 1, "read");
+                   });
 }
 
 int HubController::ReconstructFolder(const fs::path& images, const fs::path& output) {

@@ -8,6 +8,8 @@
 #include <QString>
 
 #include <atomic>
+#include <condition_variable>
+#include <deque>
 #include <filesystem>
 #include <functional>
 #include <map>
@@ -67,6 +69,9 @@ class HubController : public QObject {
   // append to url(). Throws hub::HubError.
   std::string NewCaptureLink(hub::row_t job_id);
   std::vector<DeviceRow> Devices(hub::row_t job_id) const;
+  // Devices() on the controller's reader thread (SQLite waits behind uploads' synced commits:
+  // not on the GUI thread); `done` runs on the GUI thread with the rows.
+  void FetchDevices(hub::row_t job_id, std::function<void(std::vector<DeviceRow>)> done);
   std::shared_ptr<const ModelSnapshot> Snapshot(hub::row_t job_id) const;
   hub::RuntimeStatus Status(hub::row_t job_id) const;
   // The stored image of a camera of the job's snapshot (by engine image name), or empty.
@@ -81,6 +86,10 @@ class HubController : public QObject {
   int Export(hub::row_t job_id, hub::ExportFormat format, const std::filesystem::path& path);
   // `piazza reconstruct` in a task (no hub needed): emits folderReconstructed when written.
   int ReconstructFolder(const std::filesystem::path& images, const std::filesystem::path& output);
+  // Reads a COLMAP model folder on a task (a large model takes seconds); `done` runs on the
+  // GUI thread with the model, or with nullptr and the reason it could not be read.
+  using ModelRead = std::function<void(std::shared_ptr<const Reconstruction>, const QString&)>;
+  int ReadModel(const std::filesystem::path& model, ModelRead done);
   // `piazza compare` in a task: M3C2 of `compared` against `reference`, core points at
   // `core_spacing` (0: every reference point); writes `output` and emits cloudsCompared.
   int CompareClouds(const std::filesystem::path& reference, const std::filesystem::path& compared,
@@ -146,9 +155,18 @@ class HubController : public QObject {
   uint64_t subscription_ = 0;
   std::unique_ptr<net::HubServer> server_;
   QString url_, loopback_url_, fingerprint_;
+  // The reader thread: short reads for the GUI (FetchDevices), one at a time, in order.
+  void Read(std::function<void()> work);
+  std::thread reader_;
+  std::mutex reader_mutex_;
+  std::condition_variable reader_wake_;
+  std::deque<std::function<void()>> reader_queue_;
+  bool reader_stop_ = false;
   std::thread opener_;
   std::mutex opened_mutex_;
   std::unique_ptr<hub::Hub> opened_;  // Handed from the opener thread to the GUI thread.
+  hub::LocalAccount opened_account_;  // With it.
+  std::thread stopper_;               // Stops the server off the GUI thread.
   void AdoptOpenedHub();
   mutable std::mutex tasks_mutex_;
   std::map<int, std::unique_ptr<Task>> tasks_;

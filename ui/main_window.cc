@@ -663,8 +663,33 @@ void MainWindow::ShowJob(hub::row_t job_id) {
 }
 
 void MainWindow::RefreshDevices() {
-  const std::vector<DeviceRow> rows =
-      current_job_ != 0 ? controller_->Devices(current_job_) : std::vector<DeviceRow>{};
+  if (current_job_ == 0 && sparse_->shown()) {
+    ShowCalibrationGroups(*sparse_->shown());
+    return;
+  }
+  if (current_job_ == 0) {
+    ShowDeviceRows({});
+    return;
+  }
+  // Read on the controller's reader thread; one read at a time, a refresh asked for
+  // meanwhile runs when it is back.
+  if (devices_reading_) {
+    devices_again_ = true;
+    return;
+  }
+  devices_reading_ = true;
+  const hub::row_t job = current_job_;
+  controller_->FetchDevices(job, [this, job](std::vector<DeviceRow> rows) {
+    devices_reading_ = false;
+    if (job == current_job_) ShowDeviceRows(rows);
+    if (devices_again_) {
+      devices_again_ = false;
+      RefreshDevices();
+    }
+  });
+}
+
+void MainWindow::ShowDeviceRows(const std::vector<DeviceRow>& rows) {
   devices_->setRowCount(static_cast<int>(rows.size()));
   const double now = QDateTime::currentMSecsSinceEpoch() / 1000.0;
   for (int r = 0; r < static_cast<int>(rows.size()); ++r) {
@@ -693,42 +718,89 @@ void MainWindow::RefreshDevices() {
   emit devicesRefreshed(static_cast<int>(rows.size()));
 }
 
+void MainWindow::ShowCalibrationGroups(const ModelSnapshot& model) {
+  // A model opened from a folder has no devices on the hub: its calibration groups (one a
+  // camera) stand in their place, with their model, size, focal length and images.
+  std::map<camera_t, std::pair<const Camera*, size_t>> groups;
+  std::map<camera_t, device_t> device_of;
+  for (const auto& view : model.cameras) {
+    auto& group = groups[view.camera.camera_id];
+    group.first = &view.camera;
+    ++group.second;
+    device_of[view.camera.camera_id] = view.device_id;
+  }
+  devices_->setRowCount(static_cast<int>(groups.size()));
+  int r = 0;
+  for (const auto& [id, group] : groups) {
+    const Camera& camera = *group.first;
+    auto* name = new QTableWidgetItem(QString("camera %1: %2 %3x%4, f %5 px")
+                                          .arg(id)
+                                          .arg(QString::fromStdString(camera.ModelName()))
+                                          .arg(camera.width)
+                                          .arg(camera.height)
+                                          .arg(camera.MeanFocalLength(), 0, 'f', 1));
+    name->setIcon(Swatch(sparse_->ColorOfDevice(device_of[id])));
+    devices_->setItem(r, 0, name);
+    devices_->setItem(r, 1, new QTableWidgetItem(QString()));
+    devices_->setItem(r, 2, new QTableWidgetItem(QString::number(group.second)));
+    devices_->setItem(r, 3, new QTableWidgetItem(QString::number(group.second)));
+    devices_->setItem(r, 4, new QTableWidgetItem(QString()));
+    devices_->setItem(r, 5, new QTableWidgetItem("opened from a folder"));
+    ++r;
+  }
+  emit devicesRefreshed(r);
+}
+
 bool MainWindow::OpenModelFolder(const fs::path& dir) {
-  try {
-    // The folder itself, DIR/sparse (piazza reconstruct) or DIR/sparse/0 (colmap mapper).
-    fs::path model = dir;
-    for (const fs::path& candidate : {dir / "sparse", dir / "sparse" / "0"}) {
-      if (!DetectModelFormat(model) && DetectModelFormat(candidate)) model = candidate;
-    }
-    const Reconstruction reconstruction = ReadColmapModel(model);
-    current_job_ = 0;
-    model_dir_ = dir;
-    {
-      const QSignalBlocker blocker(jobs_);
-      jobs_->clearSelection();
-      jobs_->setCurrentRow(-1);
-    }
-    sparse_->SetSnapshot(SnapshotOfModel(reconstruction));
-    sparse_->Flush();
-    sparse_->ResetCamera();
-    tabs_->setCurrentWidget(sparse_);
-    RefreshDevices();
-    if (options_.remember) {
-      QSettings settings;
-      QStringList recent = settings.value("recent/folders").toStringList();
-      const QString entry = QString::fromStdString(fs::absolute(dir).string());
-      recent.removeAll(entry);
-      recent.prepend(entry);
-      while (recent.size() > 10) recent.removeLast();
-      settings.setValue("recent/folders", recent);
-    }
-    spdlog::info("opened {}: {} cameras, {} points", model.string(), sparse_->NumCameras(),
-                 sparse_->NumPoints());
-    return true;
-  } catch (const std::exception& error) {
-    ShowError("Cannot open " + QString::fromStdString(dir.string()), error.what());
+  // The folder itself, DIR/sparse (piazza reconstruct) or DIR/sparse/0 (colmap mapper): only
+  // file names are looked at here; the model is read on the controller's worker.
+  fs::path model = dir;
+  for (const fs::path& candidate : {dir / "sparse", dir / "sparse" / "0"}) {
+    if (!DetectModelFormat(model) && DetectModelFormat(candidate)) model = candidate;
+  }
+  if (!DetectModelFormat(model)) {
+    ShowError("Cannot open " + QString::fromStdString(dir.string()),
+              "no COLMAP model in it (cameras, images and points3D as .bin or .txt), nor in its "
+              "sparse/ or sparse/0/");
     return false;
   }
+  controller_->ReadModel(
+      model, [this, dir, model](std::shared_ptr<const Reconstruction> read, const QString& error) {
+        if (!read) {
+          ShowError("Cannot open " + QString::fromStdString(dir.string()), error);
+          return;
+        }
+        ShowOpenedModel(dir, model, *read);
+      });
+  return true;
+}
+
+void MainWindow::ShowOpenedModel(const fs::path& dir, const fs::path& model,
+                                 const Reconstruction& reconstruction) {
+  current_job_ = 0;
+  model_dir_ = dir;
+  {
+    const QSignalBlocker blocker(jobs_);
+    jobs_->clearSelection();
+    jobs_->setCurrentRow(-1);
+  }
+  sparse_->SetSnapshot(SnapshotOfModel(reconstruction));
+  sparse_->Flush();
+  sparse_->ResetCamera();
+  tabs_->setCurrentWidget(sparse_);
+  RefreshDevices();
+  if (options_.remember) {
+    QSettings settings;
+    QStringList recent = settings.value("recent/folders").toStringList();
+    const QString entry = QString::fromStdString(fs::absolute(dir).string());
+    recent.removeAll(entry);
+    recent.prepend(entry);
+    while (recent.size() > 10) recent.removeLast();
+    settings.setValue("recent/folders", recent);
+  }
+  spdlog::info("opened {}: {} cameras, {} points", model.string(), sparse_->NumCameras(),
+               sparse_->NumPoints());
+  emit modelOpened(QString::fromStdString(dir.string()));
 }
 
 void MainWindow::OpenCloud(const fs::path& file) { dense_->Load(file); }

@@ -70,6 +70,9 @@ class MainWindow : public QMainWindow {
   hub::row_t current_job() const { return current_job_; }
   void ShowJob(hub::row_t job_id);
   // Shows a reconstruction folder (COLMAP model in DIR or DIR/sparse).
+  // Starts reading the COLMAP model in DIR, DIR/sparse or DIR/sparse/0 on the controller's
+  // worker (false, with an error shown, when there is none); modelOpened follows once it is
+  // shown.
   bool OpenModelFolder(const std::filesystem::path& dir);
   void OpenCloud(const std::filesystem::path& file);
   void OpenReference(const std::filesystem::path& file);
@@ -98,6 +101,7 @@ class MainWindow : public QMainWindow {
 
  signals:
   void devicesRefreshed(int rows);
+  void modelOpened(const QString& dir);
 
  protected:
   void closeEvent(QCloseEvent* event) override;
@@ -111,7 +115,12 @@ class MainWindow : public QMainWindow {
   void OnServerStopped();
   void OnHubEvent(qint64 job, const QString& type, const QString& json);
   void RefreshJobs();
+  // The Devices dock for a model opened from a folder: its calibration groups.
+  void ShowOpenedModel(const std::filesystem::path& dir, const std::filesystem::path& model,
+                       const Reconstruction& reconstruction);
+  void ShowCalibrationGroups(const ModelSnapshot& model);
   void RefreshDevices();
+  void ShowDeviceRows(const std::vector<DeviceRow>& rows);
   void ShowCamera(int index);
   void ShowPoint(int index);
   void AddTaskRow(int task, const QString& title);
@@ -172,6 +181,7 @@ class MainWindow : public QMainWindow {
   QAction* start_action_ = nullptr;
   QAction* stop_action_ = nullptr;
   QTimer* devices_timer_ = nullptr;
+  bool devices_reading_ = false, devices_again_ = false;  // RefreshDevices in flight.
   struct TaskRow {
     QWidget* row;
     QLabel* text;

@@ -190,9 +190,15 @@ void SparsePane::UpdatePoints() {
     Rgb color{};
     switch (coloring_) {
       case PointColoring::kDevice:
-        color = point.devices.size() > 1
-                    ? SharedPointColor()
-                    : ColorOfDevice(point.devices.empty() ? 0 : point.devices[0]);
+        // With one device, its colour on every point would hide the cameras (drawn in it)
+        // and say nothing: the points keep their own colours.
+        if (device_rank_.size() <= 1) {
+          color = point.color;
+        } else {
+          color = point.devices.size() > 1
+                      ? SharedPointColor()
+                      : ColorOfDevice(point.devices.empty() ? 0 : point.devices[0]);
+        }
         break;
       case PointColoring::kRgb:
         color = point.color;

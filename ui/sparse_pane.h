@@ -26,6 +26,8 @@ class vtkUnsignedCharArray;
 
 namespace piazza::ui {
 
+// kDevice: points seen from one device in its colour, from several in the shared colour; a
+// model of one device keeps the points' own colours (the cameras show the device).
 enum class PointColoring { kDevice, kRgb, kError, kTrackLength };
 
 class SparsePane : public VtkView {

@@ -113,6 +113,44 @@ JobRuntime& Hub::RuntimeFor(const Job& job) {
   return *found->second;
 }
 
+std::vector<Job> Hub::AllJobs() { return store_.AllJobs(); }
+
+User Hub::OwnerOf(row_t job_id) {
+  const auto job = store_.JobById(job_id);
+  if (!job) throw HubError(ErrorKind::kNotFound, "no job " + std::to_string(job_id));
+  const auto owner = store_.UserById(job->owner_id);
+  if (!owner) throw HubError(ErrorKind::kNotFound, "the owner of job " + job->name + " is gone");
+  return *owner;
+}
+
+std::vector<DeviceActivity> Hub::DevicesOf(row_t job_id) { return store_.DeviceActivityOf(job_id); }
+
+std::filesystem::path Hub::FrameImageFile(row_t job_id, const std::string& engine_name) {
+  // "<client id>.jpg" or "<client id>@d<device>.jpg": both readings are looked up (a client
+  // id may itself hold "@d"), and the frame whose engine name it is wins.
+  const std::string stem = engine_name.size() > 4 && engine_name.ends_with(".jpg")
+                               ? engine_name.substr(0, engine_name.size() - 4)
+                               : engine_name;
+  std::vector<std::string> client_ids = {stem};
+  if (const size_t at = stem.rfind("@d"); at != std::string::npos) {
+    client_ids.push_back(stem.substr(0, at));
+  }
+  for (const FrameRecord& frame : store_.FramesWithClientIds(job_id, client_ids)) {
+    if (EngineImageName(frame) == engine_name) return JobDir(job_id) / frame.file;
+  }
+  return {};
+}
+
+std::shared_ptr<const ModelSnapshot> Hub::LatestSnapshot(row_t job_id) {
+  JobRuntime* runtime = Runtime(job_id);
+  return runtime ? runtime->Snapshot() : nullptr;
+}
+
+RuntimeStatus Hub::StatusOf(row_t job_id) {
+  JobRuntime* runtime = Runtime(job_id);
+  return runtime ? runtime->Status() : RuntimeStatus{};
+}
+
 JobRuntime* Hub::Runtime(row_t job_id) {
   if (!options_.start_runtimes) return nullptr;
   const auto job = store_.JobById(job_id);
@@ -529,6 +567,14 @@ std::vector<ModelVersionInfo> Hub::ModelVersionsOf(const User& user, row_t job_i
 std::shared_ptr<ModelSnapshot> Hub::ModelVersion(const User& user, row_t job_id, uint64_t version) {
   OpenJob(user, job_id);
   return ModelVersions::LoadFile(JobDir(job_id) / "versions", version);
+}
+
+JobSummary Hub::Summary(const User& user, row_t job_id) {
+  JobSummary summary;
+  summary.job = OpenJob(user, job_id);
+  summary.frames = store_.CountFrames(job_id);
+  if (JobRuntime* runtime = Runtime(job_id)) summary.status = runtime->Status();
+  return summary;
 }
 
 RuntimeStatus Hub::Status(const User& user, row_t job_id) {

@@ -78,6 +78,13 @@ struct LocalAccount {
   std::string password;
 };
 
+// A job as its detail view shows it.
+struct JobSummary {
+  Job job;
+  FrameCounts frames;
+  RuntimeStatus status;
+};
+
 class Hub {
  public:
   // Opens (creating) the data folder and, with options.start_runtimes, resumes every job.
@@ -140,6 +147,9 @@ class Hub {
   UploadResult UploadFrame(const User& user, row_t job_id, const FrameUpload& upload);
   std::vector<FrameRecord> Frames(const User& user, row_t job_id);
   FrameCounts CountFrames(const User& user, row_t job_id);
+  // The job, its frame counts and its runtime's status, with one access check (GET
+  // /jobs/{id} and the desktop's job view).
+  JobSummary Summary(const User& user, row_t job_id);
 
   // The latest snapshot of the job's model (nullptr before the first frame).
   std::shared_ptr<const ModelSnapshot> Snapshot(const User& user, row_t job_id);
@@ -148,6 +158,18 @@ class Hub {
   std::vector<ModelVersionInfo> ModelVersionsOf(const User& user, row_t job_id);
   std::shared_ptr<ModelSnapshot> ModelVersion(const User& user, row_t job_id, uint64_t version);
   JobRuntime* Runtime(row_t job_id);  // nullptr when runtimes are off.
+
+  // --- the data folder's holder (the desktop app, the CLI's tools): every job, no user.
+  // Remote clients go through the calls above, which check their user's access.
+  std::vector<Job> AllJobs();
+  User OwnerOf(row_t job_id);  // kNotFound: no such job (or its owner is gone).
+  // Every device that sent the job frames, with its account and counts (one query).
+  std::vector<DeviceActivity> DevicesOf(row_t job_id);
+  // The stored image of the job's frame the engine names `engine_name` (EngineImageName);
+  // empty when there is none. Two indexed lookups, not a scan of the job's frames.
+  std::filesystem::path FrameImageFile(row_t job_id, const std::string& engine_name);
+  std::shared_ptr<const ModelSnapshot> LatestSnapshot(row_t job_id);  // nullptr: none yet.
+  RuntimeStatus StatusOf(row_t job_id);
   void Export(const User& user, row_t job_id, ExportFormat format,
               const std::filesystem::path& path);
   // Offline export from the job's checkpoint (no runtime needed).

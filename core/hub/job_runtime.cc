@@ -82,7 +82,7 @@ void JobRuntime::Start() {
   for (const FrameRecord& frame : store_.Frames(job_.id)) {
     const std::string name = EngineImageName(frame);
     frame_of_name_[name] = frame.id;
-    states_[frame.id] = {frame.state, frame.reason};
+    states_[frame.id] = {frame.id, frame.state, frame.reason};
     if (known.count(name)) {
       ++resumed;
     } else if (frame.state != FrameState::kFailed) {
@@ -301,8 +301,9 @@ bool JobRuntime::SubmitFrame(row_t frame_id) {
 
 void JobRuntime::MarkFailed(row_t frame_id, const std::string& why) {
   spdlog::warn("job '{}': frame {} failed: {}", job_.name, frame_id, why);
-  store_.SetFrameStates({{frame_id, {FrameState::kFailed, why}}});
-  states_[frame_id] = {FrameState::kFailed, why};
+  const FrameStateUpdate failed{frame_id, FrameState::kFailed, why};
+  store_.SetFrameStates({failed});
+  states_[frame_id] = failed;
 }
 
 void JobRuntime::ProcessQueued() {
@@ -330,7 +331,7 @@ void JobRuntime::ProcessQueued() {
     KeepVersion(/*idle=*/false);
     const FrameResult& result = reconstructor_->last_frame();
     spdlog::debug("job '{}': frame {} {} ({:.2f} s)", job_.name, reconstructor_->current_frame(),
-                  result.status, result.seconds);
+                  result.Describe(), result.seconds);
   } catch (const std::exception& error) {  // IoError, CheckError, cv::Exception
     // The frame whose step threw failed; frames submitted after it were not taken up yet and
     // go back to the front of the queue.
@@ -381,19 +382,19 @@ void JobRuntime::RunSteps() {
 }
 
 void JobRuntime::Apply(const FrameOutcome& outcome) {
-  std::vector<std::pair<row_t, std::pair<FrameState, std::string>>> changes;
+  std::vector<FrameStateUpdate> changes;
   nlohmann::json registered = nlohmann::json::array();
   for (const FrameStateChange& change : outcome.changes) {
     const auto frame = frame_of_name_.find(change.name);
     if (frame == frame_of_name_.end()) continue;
-    const std::pair<FrameState, std::string> state =
-        change.registered ? std::pair{FrameState::kRegistered, std::string()}
-                          : std::pair{FrameState::kPending, change.reason};
+    const FrameStateUpdate state =
+        change.registered ? FrameStateUpdate{frame->second, FrameState::kRegistered, {}}
+                          : FrameStateUpdate{frame->second, FrameState::kPending, change.reason};
     auto& last = states_[frame->second];
     if (last == state) continue;
-    if (state.first == FrameState::kRegistered) registered.push_back(frame->second);
+    if (state.state == FrameState::kRegistered) registered.push_back(frame->second);
     last = state;
-    changes.emplace_back(frame->second, state);
+    changes.push_back(state);
   }
   store_.SetFrameStates(changes);
   if (!registered.empty()) {

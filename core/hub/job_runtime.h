@@ -109,8 +109,8 @@ class JobRuntime {
   RuntimeOptions options_;
   std::unique_ptr<StreamingReconstructor> reconstructor_;
   ModelVersions versions_;
-  std::map<std::string, row_t> frame_of_name_;                  // Engine image name -> frame row.
-  std::map<row_t, std::pair<FrameState, std::string>> states_;  // Last written.
+  std::map<std::string, row_t> frame_of_name_;  // Engine image name -> frame row.
+  std::map<row_t, FrameStateUpdate> states_;    // Last written, by frame.
   std::map<row_t, DeviceRecord> devices_;
   std::map<row_t, std::string> device_accounts_;
 

@@ -24,7 +24,10 @@ SqliteDatabase::SqliteDatabase(const std::filesystem::path& path) : path_(path) 
   Execute("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;");
 }
 
-SqliteDatabase::~SqliteDatabase() { sqlite3_close(db_); }
+SqliteDatabase::~SqliteDatabase() {
+  for (auto& [sql, cached] : cache_) sqlite3_finalize(cached.statement);
+  sqlite3_close(db_);
+}
 
 bool StoreError::disk_full() const { return sqlite_code_ == SQLITE_FULL; }
 
@@ -39,7 +42,38 @@ void SqliteDatabase::Execute(std::string_view sql) {
   }
 }
 
-SqliteStatement SqliteDatabase::Prepare(std::string_view sql) { return {db_, sql}; }
+SqliteStatement SqliteDatabase::Prepare(std::string_view sql) {
+  std::unique_lock lock(cache_mutex_);
+  auto [it, inserted] = cache_.try_emplace(std::string(sql));
+  CachedStatement& cached = it->second;
+  ++num_compiled_;
+  if (cached.in_use) {  // Nested use of the same text: one of its own.
+    lock.unlock();
+    return {db_, sql};
+  }
+  if (!inserted) {
+    --num_compiled_;
+  } else if (sqlite3_prepare_v2(db_, sql.data(), static_cast<int>(sql.size()), &cached.statement,
+                                nullptr) != SQLITE_OK) {
+    cache_.erase(it);
+    Fail(db_, "prepare");
+  }
+  cached.in_use = true;
+  return {this, &cached};
+}
+
+size_t SqliteDatabase::num_compiled() const {
+  std::lock_guard lock(cache_mutex_);
+  return num_compiled_;
+}
+
+void SqliteDatabase::Return(CachedStatement* cached) {
+  // Reset first: a statement stepped part way holds a read transaction open until then.
+  sqlite3_reset(cached->statement);
+  sqlite3_clear_bindings(cached->statement);
+  std::lock_guard lock(cache_mutex_);
+  cached->in_use = false;
+}
 
 int64_t SqliteDatabase::LastInsertRowId() const { return sqlite3_last_insert_rowid(db_); }
 
@@ -52,11 +86,22 @@ SqliteStatement::SqliteStatement(sqlite3* db, std::string_view sql) : db_(db) {
   }
 }
 
-SqliteStatement::~SqliteStatement() { sqlite3_finalize(statement_); }
+SqliteStatement::SqliteStatement(SqliteDatabase* owner, SqliteDatabase::CachedStatement* cached)
+    : db_(owner->db_), statement_(cached->statement), owner_(owner), cached_(cached) {}
+
+SqliteStatement::~SqliteStatement() {
+  if (cached_) {
+    owner_->Return(cached_);
+  } else {
+    sqlite3_finalize(statement_);
+  }
+}
 
 SqliteStatement::SqliteStatement(SqliteStatement&& other) noexcept
-    : db_(other.db_), statement_(other.statement_) {
+    : db_(other.db_), statement_(other.statement_), owner_(other.owner_), cached_(other.cached_) {
   other.statement_ = nullptr;
+  other.owner_ = nullptr;
+  other.cached_ = nullptr;
 }
 
 SqliteStatement& SqliteStatement::Bind(int index, int64_t value) {
@@ -85,6 +130,8 @@ SqliteStatement& SqliteStatement::BindNull(int index) {
   if (sqlite3_bind_null(statement_, index) != SQLITE_OK) Fail(db_, "bind");
   return *this;
 }
+
+void SqliteStatement::Reset() { sqlite3_reset(statement_); }
 
 bool SqliteStatement::Step() {
   const int result = sqlite3_step(statement_);

@@ -2,12 +2,16 @@
 // A thin RAII layer over SQLite's C API: a connection, prepared statements with bound
 // parameters, and transactions. Errors throw StoreError with SQLite's message.
 
+#include <cstddef>
 #include <cstdint>
 #include <filesystem>
+#include <memory>
+#include <mutex>
 #include <optional>
 #include <stdexcept>
 #include <string>
 #include <string_view>
+#include <unordered_map>
 
 struct sqlite3;
 struct sqlite3_stmt;
@@ -39,21 +43,38 @@ class SqliteDatabase {
   SqliteDatabase& operator=(const SqliteDatabase&) = delete;
 
   void Execute(std::string_view sql);  // One or more statements without parameters.
+  // A statement for `sql`, compiled once per connection (as COLMAP's database keeps its
+  // statements): the returned one borrows the cached statement and resets it, with its
+  // bindings cleared, when it goes out of scope. While one is in use, the same text gets a
+  // statement of its own (compiled then, finalised after use).
   SqliteStatement Prepare(std::string_view sql);
   int64_t LastInsertRowId() const;
   int Changes() const;
   sqlite3* handle() const { return db_; }
+  // How many statements were compiled so far (tests check that the cache holds).
+  size_t num_compiled() const;
 
  private:
+  friend class SqliteStatement;
+  struct CachedStatement {
+    sqlite3_stmt* statement = nullptr;
+    bool in_use = false;
+  };
+  void Return(CachedStatement* cached);
+
   sqlite3* db_ = nullptr;
   std::filesystem::path path_;
+  mutable std::mutex cache_mutex_;
+  // By SQL text; the map's nodes do not move, so a statement may point at its entry.
+  std::unordered_map<std::string, CachedStatement> cache_;
+  size_t num_compiled_ = 0;
 };
 
 // A prepared statement. Bind parameters by 1-based index, then Step() until it returns
 // false; columns are read by 0-based index.
 class SqliteStatement {
  public:
-  SqliteStatement(sqlite3* db, std::string_view sql);
+  SqliteStatement(sqlite3* db, std::string_view sql);  // Compiled for this object alone.
   ~SqliteStatement();
   SqliteStatement(SqliteStatement&& other) noexcept;
   SqliteStatement(const SqliteStatement&) = delete;
@@ -73,6 +94,9 @@ class SqliteStatement {
     while (Step()) {
     }
   }
+  // Back to before the first Step(), bindings kept (bind again to change them), to run the
+  // statement once more.
+  void Reset();
 
   int64_t Int(int column) const;
   double Real(int column) const;
@@ -81,8 +105,15 @@ class SqliteStatement {
   std::optional<double> OptionalReal(int column) const;
 
  private:
+  friend class SqliteDatabase;
+  SqliteStatement(SqliteDatabase* owner, SqliteDatabase::CachedStatement* cached);
+
   sqlite3* db_;
   sqlite3_stmt* statement_ = nullptr;
+  // Set when the statement is borrowed from `owner_`'s cache: reset and returned, not
+  // finalised.
+  SqliteDatabase* owner_ = nullptr;
+  SqliteDatabase::CachedStatement* cached_ = nullptr;
 };
 
 // BEGIN IMMEDIATE ... COMMIT; rolls back when destroyed without Commit().

@@ -84,10 +84,13 @@ std::string HashCode(std::string_view code) {
   return hex;
 }
 
+// The store writes only these three names: anything else is a damaged database.
 FrameState FrameStateFromName(const std::string& name) {
-  if (name == "registered") return FrameState::kRegistered;
-  if (name == "failed") return FrameState::kFailed;
-  return FrameState::kPending;
+  for (const FrameState state :
+       {FrameState::kPending, FrameState::kRegistered, FrameState::kFailed}) {
+    if (name == FrameStateName(state)) return state;
+  }
+  throw StoreError("unknown frame state '" + name + "' in the database");
 }
 
 // The last column: no earlier frame of the job has the same client id (another device's).
@@ -845,6 +848,42 @@ std::map<row_t, FrameCounts> HubStore::CountFramesByDevice(row_t job_id) {
   return counts;
 }
 
+std::vector<DeviceActivity> HubStore::DeviceActivityOf(row_t job_id) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(
+      "SELECT d.id, d.user_id, d.stable_key, d.manufacturer, d.model, d.os, u.name, COUNT(*), "
+      "SUM(f.state = 'registered'), SUM(f.state = 'failed'), MAX(f.received) FROM frames AS f "
+      "JOIN devices AS d ON d.id = f.device_id JOIN users AS u ON u.id = d.user_id "
+      "WHERE f.job_id = ? GROUP BY d.id ORDER BY d.id");
+  query.Bind(1, job_id);
+  std::vector<DeviceActivity> devices;
+  while (query.Step()) {
+    DeviceActivity& row = devices.emplace_back();
+    row.device = {query.Int(0),  query.Int(1),  query.Text(2),
+                  query.Text(3), query.Text(4), query.Text(5)};
+    row.account = query.Text(6);
+    row.frames.total = static_cast<size_t>(query.Int(7));
+    row.frames.registered = static_cast<size_t>(query.Int(8));
+    row.frames.failed = static_cast<size_t>(query.Int(9));
+    row.frames.last_received = query.Real(10);
+  }
+  return devices;
+}
+
+std::vector<FrameRecord> HubStore::FramesWithClientIds(row_t job_id,
+                                                       const std::vector<std::string>& client_ids) {
+  std::lock_guard lock(mutex_);
+  auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns +
+                           " FROM frames WHERE job_id = ? AND client_id = ? ORDER BY id");
+  std::vector<FrameRecord> frames;
+  for (const std::string& client_id : client_ids) {
+    query.Bind(1, job_id).Bind(2, client_id);
+    while (query.Step()) frames.push_back(ReadFrame(query));
+    query.Reset();
+  }
+  return frames;
+}
+
 FrameCounts HubStore::CountFrames(row_t job_id) {
   FrameCounts total;
   for (const auto& [device, counts] : CountFramesByDevice(job_id)) {
@@ -864,17 +903,17 @@ std::optional<FrameRecord> HubStore::FrameById(row_t id) {
   return ReadFrame(query);
 }
 
-void HubStore::SetFrameStates(
-    const std::vector<std::pair<row_t, std::pair<FrameState, std::string>>>& states) {
-  if (states.empty()) return;
+void HubStore::SetFrameStates(const std::vector<FrameStateUpdate>& updates) {
+  if (updates.empty()) return;
   std::lock_guard lock(mutex_);
   SqliteTransaction transaction(db_);
-  for (const auto& [id, state] : states) {
-    db_.Prepare("UPDATE frames SET state = ?, reason = ? WHERE id = ?")
-        .Bind(1, FrameStateName(state.first))
-        .Bind(2, state.second)
-        .Bind(3, id)
+  auto update = db_.Prepare("UPDATE frames SET state = ?, reason = ? WHERE id = ?");
+  for (const FrameStateUpdate& change : updates) {
+    update.Bind(1, FrameStateName(change.state))
+        .Bind(2, change.reason)
+        .Bind(3, change.frame_id)
         .Run();
+    update.Reset();
   }
   transaction.Commit();
 }

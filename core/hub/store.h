@@ -75,6 +75,14 @@ struct SessionRecord {
 enum class FrameState { kPending, kRegistered, kFailed };
 const char* FrameStateName(FrameState state);
 
+// A frame's state and why it is not registered (empty when it is), as the store keeps it.
+struct FrameStateUpdate {
+  row_t frame_id = 0;
+  FrameState state = FrameState::kPending;
+  std::string reason;
+  bool operator==(const FrameStateUpdate&) const = default;
+};
+
 struct FrameRecord {
   row_t id = 0;
   row_t job_id = 0;
@@ -98,6 +106,13 @@ struct FrameRecord {
 struct FrameCounts {
   size_t total = 0, registered = 0, failed = 0;
   double last_received = 0;  // Seconds since the epoch (0: no frame).
+};
+
+// A device that sent frames to a job, as the desktop's Devices dock lists it.
+struct DeviceActivity {
+  DeviceRecord device;
+  std::string account;  // The name of the device's account.
+  FrameCounts frames;
 };
 
 struct Invitation {
@@ -189,11 +204,16 @@ class HubStore {
   std::vector<FrameRecord> Frames(row_t job_id);
   FrameCounts CountFrames(row_t job_id);
   std::map<row_t, FrameCounts> CountFramesByDevice(row_t job_id);
+  // Every device that sent the job frames, with its account's name and its frame counts:
+  // one query, by device id.
+  std::vector<DeviceActivity> DeviceActivityOf(row_t job_id);
+  // The job's frames whose client id is one of `client_ids`.
+  std::vector<FrameRecord> FramesWithClientIds(row_t job_id,
+                                               const std::vector<std::string>& client_ids);
   std::optional<FrameRecord> FrameById(row_t id);
   // Some frame of the job is stored in `file` (relative to the job folder).
   bool FrameFileInUse(row_t job_id, const std::string& file);
-  void SetFrameStates(const std::vector<std::pair<row_t, std::pair<FrameState, std::string>>>&
-                          states);  // One transaction.
+  void SetFrameStates(const std::vector<FrameStateUpdate>& updates);  // One transaction.
 
  private:
   void Migrate();

@@ -151,6 +151,7 @@ FolderReconstructionSummary ReconstructFolders(
         line.index = next;
         line.total = order.size();
         line.name = frame.name;
+        line.unreadable = true;
         line.status = "unreadable image, skipped";
         if (on_frame) on_frame(line);
         continue;
@@ -184,7 +185,7 @@ FolderReconstructionSummary ReconstructFolders(
     }
     const std::optional<double>& exif_focal = exif_focals[name];
     frames.push_back({{"name", name},
-                      {"status", result.status},
+                      {"status", result.Describe()},
                       {"seconds", result.seconds},
                       {"seconds_to_snapshot", result.seconds_to_snapshot},
                       {"exif_focal_px", exif_focal ? nlohmann::json(*exif_focal) : nullptr},
@@ -195,7 +196,7 @@ FolderReconstructionSummary ReconstructFolders(
     line.index = index_of[name];
     line.total = order.size();
     line.name = name;
-    line.status = result.status;
+    line.status = result.Describe();
     line.num_features = result.num_features;
     line.num_pairs = result.num_verified_pairs;
     line.seconds = result.seconds;

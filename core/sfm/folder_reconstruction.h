@@ -37,7 +37,8 @@ struct FolderReconstructionOptions {
 struct FolderFrame {
   size_t index = 0, total = 0;  // 1-based index among all frames.
   std::string name;
-  std::string status;  // The engine's, or "unreadable image, skipped".
+  bool unreadable = false;  // The image did not decode: skipped, the rest is not set.
+  std::string status;       // The engine's (FrameResult::Describe), or "unreadable image, skipped".
   size_t num_features = 0, num_pairs = 0;
   double seconds = 0.0;
   size_t model_images = 0, model_points = 0;

@@ -207,6 +207,26 @@ BundleAdjustmentSummary SettleTakenIn(const AdjustedValues& adjusted,
   return summary;
 }
 
+const char* FrameStatusName(FrameStatus status) {
+  switch (status) {
+    case FrameStatus::kNotRun:
+      return "not run";
+    case FrameStatus::kRegistered:
+      return "registered";
+    case FrameStatus::kStartedModel:
+      return "started a model";
+    case FrameStatus::kDeferred:
+      return "deferred";
+  }
+  return "unknown";
+}
+
+std::string FrameResult::Describe() const {
+  std::string text = FrameStatusName(status);
+  if (status == FrameStatus::kDeferred && !reason.empty()) text += ": " + reason;
+  return text;
+}
+
 StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
     : options_(options),
       mapper_(&reconstruction_, &graph_),
@@ -486,7 +506,7 @@ void StreamingReconstructor::RunMatch(image_t image_id) {
 void StreamingReconstructor::RunRegister(image_t image_id) {
   // Queued steps may be stale: the frame may have registered (or started a model) since.
   if (!state_.pending.count(image_id)) return;
-  const bool arriving = image_id == arriving_.image_id && arriving_.status.empty();
+  const bool arriving = image_id == arriving_.image_id && arriving_.status == FrameStatus::kNotRun;
   RegistrationResult registration;
   registration.reason = "no model yet";
   if (HasModel()) {
@@ -504,7 +524,7 @@ void StreamingReconstructor::RunRegister(image_t image_id) {
     spdlog::debug("deferred {}: {}", reconstruction_.GetImage(image_id).name, registration.reason);
     state_.pending[image_id] = registration.reason;
     if (arriving) {
-      arriving_.status = "deferred";
+      arriving_.status = FrameStatus::kDeferred;
       // A frame that sees no model may start one with its pending neighbours.
       if (mapper_.NumVisibleCorrespondences(image_id) <
           static_cast<size_t>(options_.mapper.abs_pose_min_num_inliers)) {
@@ -516,7 +536,7 @@ void StreamingReconstructor::RunRegister(image_t image_id) {
     return;
   }
   state_.pending.erase(image_id);
-  if (arriving) arriving_.status = "registered";
+  if (arriving) arriving_.status = FrameStatus::kRegistered;
   Timer timer;
   mapper_.TriangulateImage(image_id, options_.mapper);
   state_.times.triangulation += timer.ElapsedSeconds();
@@ -550,7 +570,7 @@ void StreamingReconstructor::RunInitialise(image_t image_id) {
   state_.pending.erase(pair->first);
   state_.pending.erase(pair->second);
   if (arriving_.image_id == pair->first || arriving_.image_id == pair->second) {
-    arriving_.status = "started a model";
+    arriving_.status = FrameStatus::kStartedModel;
   }
   // Adjust the new pair alone (the local set is the whole new model).
   timer.Restart();
@@ -1217,10 +1237,12 @@ void StreamingReconstructor::PublishSnapshot() {
     arriving_.seconds = arrival_.ElapsedSeconds();
     if (!registered) {
       const auto it = state_.pending.find(arriving_.image_id);
-      arriving_.status =
-          "deferred: " + (it != state_.pending.end() ? it->second : std::string("unregistered"));
-    } else if (arriving_.status.empty() || arriving_.status == "deferred") {
-      arriving_.status = "registered";
+      arriving_.status = FrameStatus::kDeferred;
+      arriving_.reason = it != state_.pending.end() ? it->second : std::string("unregistered");
+    } else if (arriving_.status != FrameStatus::kStartedModel) {
+      // Registered on arrival, or deferred at first and registered by a later step.
+      arriving_.status = FrameStatus::kRegistered;
+      arriving_.reason.clear();
     }
   }
 }

@@ -99,10 +99,22 @@ struct FrameInput {
   std::optional<Eigen::Vector3d> gravity;
 };
 
+// What became of a frame once its steps ran.
+enum class FrameStatus {
+  kNotRun,        // Its steps have not run (yet).
+  kRegistered,    // Registered into a model.
+  kStartedModel,  // Started a new model with another frame.
+  kDeferred,      // Not registered (it may still register later): FrameResult::reason says why.
+};
+const char* FrameStatusName(FrameStatus status);  // "registered", "started a model", ...
+
 struct FrameResult {
   image_t image_id = kInvalidImageId;
   bool registered = false;  // Registered once its steps ran (it may still register later).
-  std::string status;       // "registered", "started a model", "deferred: <reason>"
+  FrameStatus status = FrameStatus::kNotRun;
+  std::string reason;  // Why a deferred frame is not registered.
+  // "registered", "started a model", "deferred: <reason>": for logs and reports.
+  std::string Describe() const;
   size_t num_features = 0;
   size_t num_verified_pairs = 0;
   // From arrival to the first snapshot that shows the frame in the largest model (published

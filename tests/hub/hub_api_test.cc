@@ -12,6 +12,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include <algorithm>
 #include <atomic>
 #include <cerrno>
 #include <chrono>
@@ -21,6 +22,9 @@
 #include <iostream>
 #include <mutex>
 #include <random>
+#include <regex>
+#include <set>
+#include <sstream>
 #include <thread>
 
 #include "core/hub/sqlite.h"
@@ -28,7 +32,9 @@
 #include "core/scene/ply_io.h"
 #include "core/synthetic/dataset.h"
 #include "core/util/file.h"
+#include "net/api.h"
 #include "net/client.h"
+#include "net/http_message.h"
 #include "net/request_parsing.h"
 #include "net/server.h"
 #include "net/tls.h"
@@ -160,6 +166,73 @@ TEST_F(HubApiTest, HealthAndUnknownRoutes) {
     const auto answer = Client().Request(method, "/api/v1/jobs", "", "");
     EXPECT_EQ(answer.status, 405) << method << ": " << answer.body;
   }
+}
+
+// Issue 19, item 3: routing was a chain of ifs, matched a second time by hand for the
+// choice of pool and again for the token check. One table now serves all three; it lists
+// exactly the routes docs/openapi.yaml describes (the WebSocket is the server's).
+TEST_F(HubApiTest, TheRouteTableIsTheApiTheDocsDescribe) {
+  std::set<std::pair<std::string, std::string>> documented;
+  std::string path;
+  const std::regex path_line("^  (/api/v1/[^:]*):\\s*$"), method_line("^    (get|post|delete):");
+  std::istringstream yaml(ReadFileToString(PIAZZA_OPENAPI_YAML));
+  for (std::string line; std::getline(yaml, line);) {
+    std::smatch match;
+    if (std::regex_match(line, match, path_line)) {
+      path = match[1];
+    } else if (line.size() > 2 && line.rfind("    ", 0) != 0 && line[0] != '#') {
+      path.clear();  // Any other key at the paths' level or above ends a path.
+    } else if (!path.empty() && std::regex_search(line, match, method_line)) {
+      std::string method = match[1];
+      std::transform(method.begin(), method.end(), method.begin(), ::toupper);
+      if (path != "/api/v1/jobs/{job}/events") documented.insert({method, path});
+    }
+  }
+  std::set<std::pair<std::string, std::string>> routed;
+  for (const net::ApiRouter::RouteInfo& route : net::ApiRouter::Routes()) {
+    EXPECT_TRUE(routed.insert({route.method, route.path}).second)
+        << "twice: " << route.method << " " << route.path;
+    // The table decides both: open routes are exactly these, slow ones include log-in.
+    const bool open = route.path == "/api/v1/health" || route.path == "/api/v1/users" ||
+                      route.path == "/api/v1/login" || route.path == "/api/v1/join" ||
+                      route.path == "/api/v1/capture/settings";
+    EXPECT_EQ(route.needs_token, !open) << route.method << " " << route.path;
+    EXPECT_EQ(net::ApiRouter::NeedsToken(route.method, net::ParseTarget(route.path)),
+              route.needs_token)
+        << route.path;
+    net::HttpRequest request;
+    request.method = route.method;
+    request.target = route.path + "?x=1";
+    EXPECT_EQ(net::ApiRouter::IsSlow(request), route.slow) << route.path;
+  }
+  EXPECT_GT(routed.size(), 35u);
+  EXPECT_EQ(routed, documented);
+  net::HttpRequest login;
+  login.method = "POST";
+  login.target = "/api/v1/login";
+  EXPECT_TRUE(net::ApiRouter::IsSlow(login));  // Argon2id.
+
+  // A path with routes under other methods: 405 with those in Allow (once the token is
+  // checked); no route at all: 404; a job route for a job that is not there: 404.
+  net::HubClient alice = LoggedIn("alice");
+  const int64_t job = CreateJob(alice, "routes");
+  const std::string dense = "/api/v1/jobs/" + std::to_string(job) + "/dense/status";
+  const auto wrong_method = alice.PostJson(dense, json::object());
+  EXPECT_EQ(wrong_method.status, 405) << wrong_method.body;
+  EXPECT_NE(wrong_method.body.find("use GET on"), std::string::npos) << wrong_method.body;
+  const auto frames =
+      alice.Request("DELETE", "/api/v1/jobs/" + std::to_string(job) + "/frames", "", "");
+  EXPECT_EQ(frames.status, 405);
+  EXPECT_NE(frames.body.find("GET, POST"), std::string::npos) << frames.body;
+  EXPECT_EQ(Client().PostJson(dense, json::object()).status, 401);  // Token first.
+  EXPECT_EQ(alice.Get("/api/v1/jobs/" + std::to_string(job) + "/nothing").status, 404);
+  EXPECT_EQ(alice.Get("/api/v1/jobs/" + std::to_string(job) + "/model/extra").status, 404);
+  EXPECT_EQ(alice.Get("/api/v1/jobs/999999").status, 404);
+  EXPECT_EQ(alice.Get("/api/v1/jobs/1abc").status, 400);
+  const auto detail = alice.Get("/api/v1/jobs/" + std::to_string(job));
+  ASSERT_EQ(detail.status, 200) << detail.body;
+  EXPECT_EQ(detail.Json()["name"], "routes");
+  EXPECT_EQ(detail.Json()["frames"]["total"], 0);
 }
 
 TEST_F(HubApiTest, TokensAreRequiredAndChecked) {

@@ -7,7 +7,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <set>
 #include <thread>
+#include <tuple>
 
 #include "core/hub/errors.h"
 #include "core/hub/hub.h"
@@ -486,21 +488,28 @@ TEST_F(HubStoreTest, ModelVersionsAreKeptAsTheModelGrowsAndReadBackExactly) {
   EXPECT_EQ(kept().size(), 3u);
 }
 
+// A frame row for the store: `client_id` in `session` (its job, device and user), its image
+// at images/<client id>.jpg.
+hub::FrameRecord NewFrame(const hub::SessionRecord& session, const std::string& client_id) {
+  hub::FrameRecord frame;
+  frame.job_id = session.job_id;
+  frame.client_id = client_id;
+  frame.device_id = session.device_id;
+  frame.session_id = session.id;
+  frame.user_id = session.user_id;
+  frame.metadata = "{}";
+  frame.sha256 = hub::Sha256Hex(client_id + "@" + std::to_string(session.device_id));
+  frame.file = "images/" + client_id + ".jpg";
+  return frame;
+}
+
 TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
   hub::HubStore store(dir_);
   const hub::User alice = store.AddUser("alice", "correct horse", "");
   const hub::Job job = store.CreateJob(alice.id, "site");
   const auto device = store.RegisterDevice(alice.id, "Acme", "A", "1");
   const auto session = store.StartSession(job.id, device.id, alice.id);
-  hub::FrameRecord frame;
-  frame.job_id = job.id;
-  frame.client_id = "f1";
-  frame.device_id = device.id;
-  frame.session_id = session.id;
-  frame.user_id = alice.id;
-  frame.metadata = "{}";
-  frame.sha256 = hub::Sha256Hex("image one");
-  frame.file = "images/f1.jpg";
+  hub::FrameRecord frame = NewFrame(session, "f1");
   bool duplicate = true;
   const auto first = store.AddFrame(frame, &duplicate);
   EXPECT_FALSE(duplicate);
@@ -510,7 +519,7 @@ TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
   frame.sha256 = hub::Sha256Hex("image two");
   EXPECT_EQ(KindOf([&] { store.AddFrame(frame, &duplicate); }), hub::ErrorKind::kConflict);
   EXPECT_EQ(store.Frames(job.id).size(), 1u);
-  store.SetFrameStates({{first.id, {hub::FrameState::kFailed, "does not decode"}}});
+  store.SetFrameStates({{first.id, hub::FrameState::kFailed, "does not decode"}});
   EXPECT_EQ(store.FrameById(first.id)->state, hub::FrameState::kFailed);
   EXPECT_EQ(store.FrameById(first.id)->reason, "does not decode");
   // Counts per state and device, in SQL: f1 failed; f2 registered and f3 pending from a
@@ -522,7 +531,7 @@ TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
     frame.sha256 = hub::Sha256Hex(id);
     frame.received = id == "f2" ? 100.0 : 200.0;
     const auto stored = store.AddFrame(frame, &duplicate);
-    if (id == "f2") store.SetFrameStates({{stored.id, {hub::FrameState::kRegistered, ""}}});
+    if (id == "f2") store.SetFrameStates({{stored.id, hub::FrameState::kRegistered, ""}});
   }
   const hub::FrameCounts counts = store.CountFrames(job.id);
   EXPECT_EQ(counts.total, 3u);
@@ -537,6 +546,145 @@ TEST_F(HubStoreTest, AFrameIdIsStoredOnce) {
   // SHA-256 of "abc" (FIPS 180-2).
   EXPECT_EQ(hub::Sha256Hex("abc"),
             "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+}
+
+// Issue 19, item 5: every call compiled its statement again (also once per frame inside
+// SetFrameStates' loop). A connection now compiles each text once; a statement given back is
+// reset with its bindings cleared, and a text in use twice at once gets a second statement.
+TEST_F(HubStoreTest, StatementsAreCompiledOncePerConnection) {
+  hub::SqliteDatabase db(dir_ / "cache.db");
+  db.Execute("CREATE TABLE t(id INTEGER PRIMARY KEY, value TEXT)");
+  EXPECT_EQ(db.num_compiled(), 0u);
+  for (int i = 0; i < 100; ++i) {
+    db.Prepare("INSERT INTO t(value) VALUES(?)").Bind(1, "v" + std::to_string(i)).Run();
+  }
+  EXPECT_EQ(db.num_compiled(), 1u);
+  {
+    auto first = db.Prepare("SELECT value FROM t ORDER BY id");
+    ASSERT_TRUE(first.Step());  // Left part way: given back, it must start over.
+    EXPECT_EQ(first.Text(0), "v0");
+    // The same text while the first is in use: a statement of its own, from the start.
+    auto second = db.Prepare("SELECT value FROM t ORDER BY id");
+    ASSERT_TRUE(second.Step());
+    EXPECT_EQ(second.Text(0), "v0");
+    ASSERT_TRUE(first.Step());
+    EXPECT_EQ(first.Text(0), "v1");
+  }
+  EXPECT_EQ(db.num_compiled(), 3u);
+  auto again = db.Prepare("SELECT value FROM t ORDER BY id");
+  ASSERT_TRUE(again.Step());
+  EXPECT_EQ(again.Text(0), "v0");
+  EXPECT_EQ(db.num_compiled(), 3u);
+  // Bindings do not carry over to the next user of a statement.
+  db.Prepare("SELECT ?").Bind(1, int64_t{7}).Run();
+  auto unbound = db.Prepare("SELECT ?");
+  ASSERT_TRUE(unbound.Step());
+  EXPECT_TRUE(unbound.IsNull(0));
+  // A statement that does not compile is not cached, and the error names SQLite's reason.
+  for (int i = 0; i < 2; ++i) {
+    try {
+      db.Prepare("SELECT x FROM no_such_table");
+      ADD_FAILURE() << "compiled";
+    } catch (const hub::StoreError& error) {
+      EXPECT_NE(std::string(error.what()).find("no such table"), std::string::npos) << error.what();
+    }
+  }
+  // A statement run many times in a loop, reset between runs, with new bindings each time.
+  auto update = db.Prepare("UPDATE t SET value = ? WHERE id = ?");
+  for (int64_t id = 1; id <= 100; ++id) {
+    update.Bind(1, "w").Bind(2, id).Run();
+    update.Reset();
+    EXPECT_EQ(db.Changes(), 1);
+  }
+  auto count = db.Prepare("SELECT COUNT(*) FROM t WHERE value = 'w'");
+  ASSERT_TRUE(count.Step());
+  EXPECT_EQ(count.Int(0), 100);
+}
+
+// Issue 19, item 2: the desktop read the store behind the hub's back: a device and an account
+// per row every 500 ms (1 + 2N queries), every frame row of the job on each click. It asks
+// the hub now: the devices with their accounts and counts in one JOIN, a frame's image by two
+// indexed lookups of its engine name.
+TEST_F(HubStoreTest, TheDesktopsViewsOfDevicesAndImagesComeFromTheHub) {
+  hub::HubOptions options;
+  options.data_dir = dir_;
+  options.start_runtimes = false;
+  hub::Hub hub(options);
+  const hub::User alice = hub.AddUser("alice", "correct horse", "");
+  const hub::User bob = hub.AddUser("bob", "battery staple", "");
+  const hub::Job job = hub.CreateJob(alice, "site");
+  hub.store().AddContributor(job.id, bob.id);
+  const auto phone = hub.store().RegisterDevice(alice.id, "Acme", "A", "1");
+  const auto tablet = hub.store().RegisterDevice(bob.id, "Acme", "B", "2");
+  const auto unused = hub.store().RegisterDevice(bob.id, "Acme", "C", "3");
+  std::vector<hub::FrameRecord> stored;
+  // Bob's tablet sends "f1" after Alice's phone did (its engine name gets "@d<device>"), and
+  // a client id that itself looks like such a name.
+  for (const auto& [device, user, client] :
+       std::vector<std::tuple<hub::row_t, hub::row_t, std::string>>{
+           {phone.id, alice.id, "f1"},
+           {phone.id, alice.id, "f2"},
+           {tablet.id, bob.id, "f1"},
+           {tablet.id, bob.id, "x@d" + std::to_string(phone.id)}}) {
+    hub::FrameRecord frame = NewFrame(hub.store().StartSession(job.id, device, user), client);
+    frame.file = "images/" + std::to_string(stored.size()) + ".jpg";
+    frame.received = 10.0 * static_cast<double>(stored.size() + 1);
+    bool duplicate = false;
+    stored.push_back(hub.store().AddFrame(frame, &duplicate));
+  }
+  hub.store().SetFrameStates({{stored[0].id, hub::FrameState::kRegistered, ""},
+                              {stored[1].id, hub::FrameState::kFailed, "does not decode"}});
+
+  const std::vector<hub::DeviceActivity> devices = hub.DevicesOf(job.id);
+  ASSERT_EQ(devices.size(), 2u);  // The device that sent nothing is not listed.
+  EXPECT_EQ(devices[0].device.id, phone.id);
+  EXPECT_EQ(devices[0].device.model, "A");
+  EXPECT_EQ(devices[0].account, "alice");
+  EXPECT_EQ(devices[0].frames.total, 2u);
+  EXPECT_EQ(devices[0].frames.registered, 1u);
+  EXPECT_EQ(devices[0].frames.failed, 1u);
+  EXPECT_DOUBLE_EQ(devices[0].frames.last_received, 20.0);
+  EXPECT_EQ(devices[1].device.id, tablet.id);
+  EXPECT_EQ(devices[1].device.stable_key, tablet.stable_key);
+  EXPECT_EQ(devices[1].account, "bob");
+  EXPECT_EQ(devices[1].frames.total, 2u);
+  EXPECT_EQ(devices[1].frames.registered, 0u);
+  EXPECT_DOUBLE_EQ(devices[1].frames.last_received, 40.0);
+  EXPECT_NE(unused.id, 0);
+
+  // Every frame's engine name leads to its own file, whichever reading of the name is right.
+  std::set<std::string> names;
+  for (const hub::FrameRecord& frame : hub.store().Frames(job.id)) {
+    const std::string name = hub::EngineImageName(frame);
+    names.insert(name);
+    EXPECT_EQ(hub.FrameImageFile(job.id, name), hub.JobDir(job.id) / frame.file) << name;
+  }
+  EXPECT_EQ(names.size(), 4u);
+  EXPECT_TRUE(hub.FrameImageFile(job.id, "f3.jpg").empty());
+  EXPECT_TRUE(hub.FrameImageFile(job.id, "f1@d999.jpg").empty());
+  EXPECT_TRUE(hub.FrameImageFile(job.id + 1, "f1.jpg").empty());
+  EXPECT_EQ(hub.OwnerOf(job.id).name, "alice");
+  EXPECT_EQ(KindOf([&] { hub.OwnerOf(job.id + 1); }), hub::ErrorKind::kNotFound);
+  EXPECT_EQ(hub.AllJobs().size(), 1u);
+}
+
+// Issue 19, item 5: a frame state the store does not know was read as pending, silently.
+TEST_F(HubStoreTest, AnUnknownFrameStateInTheDatabaseIsAnError) {
+  hub::HubStore store(dir_);
+  const hub::User alice = store.AddUser("alice", "correct horse", "");
+  const hub::Job job = store.CreateJob(alice.id, "site");
+  const auto device = store.RegisterDevice(alice.id, "Acme", "A", "1");
+  const auto session = store.StartSession(job.id, device.id, alice.id);
+  bool duplicate = false;
+  const auto stored = store.AddFrame(NewFrame(session, "f1"), &duplicate);
+  store.SetFrameStates({{stored.id, hub::FrameState::kRegistered, ""}});
+  EXPECT_EQ(store.FrameById(stored.id)->state, hub::FrameState::kRegistered);
+  {
+    hub::SqliteDatabase db(dir_ / "hub.db");
+    db.Prepare("UPDATE frames SET state = 'lost' WHERE id = ?").Bind(1, stored.id).Run();
+  }
+  EXPECT_THROW(store.FrameById(stored.id), hub::StoreError);
+  EXPECT_THROW(store.CountFrames(job.id), hub::StoreError);
 }
 
 // The web pages: served from the built folder with their security policy; nothing outside

@@ -196,7 +196,10 @@ TEST_F(ColmapIoErrorTest, EveryTruncationOfEveryBinaryFileIsAnError) {
   EXPECT_NO_THROW(ReadColmapModel(dir_ / "bin"));
 }
 
-TEST_F(ColmapIoErrorTest, CorruptedBinaryBytesNeverCrash) {
+// Every byte of every file changed: the reader refuses with an IoError, or what it returns
+// passes the model's own consistency check (tracks and observations agree, ids in range).
+TEST_F(ColmapIoErrorTest, CorruptedBinaryBytesAreRefusedOrLoadConsistently) {
+  size_t loaded = 0, refused = 0;
   for (const char* file : {"cameras.bin", "images.bin", "points3D.bin"}) {
     const std::string full = ReadFileToString(dir_ / "bin" / file);
     for (size_t i = 0; i < full.size(); ++i) {
@@ -205,14 +208,20 @@ TEST_F(ColmapIoErrorTest, CorruptedBinaryBytesNeverCrash) {
         corrupted[i] = static_cast<char>(value);
         Write(dir_ / "bin" / file, corrupted);
         try {
-          ReadColmapModel(dir_ / "bin");
+          const Reconstruction model = ReadColmapModel(dir_ / "bin");
+          ++loaded;  // A valid-looking change (a coordinate, a colour) may read fine...
+          SCOPED_TRACE(std::string(file) + " byte " + std::to_string(i));
+          EXPECT_NO_THROW(model.CheckConsistency());  // ...but must be a whole model.
         } catch (const IoError&) {
-          // Expected for most bytes; a valid-looking change may read fine.
+          ++refused;
         }
       }
     }
     Write(dir_ / "bin" / file, full);
   }
+  // Both happen: the loop tested the checks, not only the absence of a crash.
+  EXPECT_GT(loaded, 0u);
+  EXPECT_GT(refused, 0u);
 }
 
 TEST_F(ColmapIoErrorTest, HugeCountIsRejectedWithoutAllocating) {

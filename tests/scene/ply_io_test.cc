@@ -450,38 +450,52 @@ TEST(PlyIoTest, TruncatedBinaryFilesThrowAtEveryOffset) {
 }
 
 // Only IoError may escape, whatever the bytes; the sanitizers catch out-of-bounds reads.
-void ExpectReadsOrThrowsIoError(const std::string& contents) {
+// The reader refuses with an IoError, or the cloud it returns is whole (every attribute one
+// value per point). Returns whether it loaded.
+bool ExpectReadsConsistentlyOrThrowsIoError(const std::string& contents) {
   const fs::path path = WriteTemp(contents);
+  bool loaded = false;
   try {
-    ReadPly(path);
+    const PointCloud cloud = ReadPly(path);
+    loaded = true;
+    EXPECT_NO_THROW(cloud.CheckConsistent());
   } catch (const IoError&) {
   }
   fs::remove(path);
+  return loaded;
 }
 
-TEST(PlyIoTest, CorruptedFilesNeverCrash) {
+TEST(PlyIoTest, CorruptedFilesAreRefusedOrLoadConsistently) {
   const std::string binary = SmallBinaryWithFaces();
   const size_t header_size = binary.find("end_header") + 11;
+  size_t loaded = 0, tried = 0;
   for (size_t i = 0; i < binary.size(); ++i) {
     for (const char c : {'\0', '\n', ' ', '9', 'x', '\xff'}) {
       std::string corrupted = binary;
       corrupted[i] = c;
       SCOPED_TRACE("byte " + std::to_string(i));
-      ExpectReadsOrThrowsIoError(corrupted);
+      loaded += ExpectReadsConsistentlyOrThrowsIoError(corrupted);
+      ++tried;
     }
   }
   // Dropping a header line or a header character at each position.
   for (size_t i = 0; i < header_size; ++i) {
     std::string corrupted = binary;
     corrupted.erase(i, 1);
-    ExpectReadsOrThrowsIoError(corrupted);
+    loaded += ExpectReadsConsistentlyOrThrowsIoError(corrupted);
+    ++tried;
   }
   const fs::path ascii = TempPath();
   WritePly(ascii, MakeCloud(), PlyFormat::kAscii);
   const std::string text = ReadFileToString(ascii);
-  for (size_t size = 0; size < text.size(); ++size)
-    ExpectReadsOrThrowsIoError(text.substr(0, size));
+  for (size_t size = 0; size < text.size(); ++size) {
+    loaded += ExpectReadsConsistentlyOrThrowsIoError(text.substr(0, size));
+    ++tried;
+  }
   fs::remove(ascii);
+  // Both outcomes happen (a changed coordinate byte still reads; a cut header does not).
+  EXPECT_GT(loaded, 0u);
+  EXPECT_LT(loaded, tried);
 }
 
 TEST(XyzIoTest, ReadsCloudCompareHeader) {

@@ -242,7 +242,7 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   // snapshot with it, then the adjusted one at the end of AddFrame.
   int registered_on_arrival = 0;
   for (const FrameTrace& trace : traces) {
-    if (trace.result.status != "registered") continue;
+    if (trace.result.status != FrameStatus::kRegistered) continue;
     ++registered_on_arrival;
     SCOPED_TRACE(trace.result.image_id);
     EXPECT_EQ(trace.first_showing_it, 0);
@@ -611,16 +611,26 @@ TEST(StreamingReconstructorTest, DamagedCheckpointsAreRefused) {
     WriteFileAtomic(dir / "state.bin", state.substr(0, cut));
     EXPECT_THROW(StreamingReconstructor::LoadCheckpoint(dir, streaming), IoError) << cut;
   }
+  // A changed byte is refused, or what loads is a whole engine: its reconstruction and each
+  // of its models pass their consistency checks.
   std::mt19937 rng(3);
+  size_t refused = 0;
   for (int trial = 0; trial < 60; ++trial) {
     std::string corrupted = state;
     corrupted[rng() % corrupted.size()] ^= static_cast<char>(1 + rng() % 255);
     WriteFileAtomic(dir / "state.bin", corrupted);
     try {
-      StreamingReconstructor::LoadCheckpoint(dir, streaming);  // Some bytes are harmless.
+      const auto loaded = StreamingReconstructor::LoadCheckpoint(dir, streaming);
+      SCOPED_TRACE("trial " + std::to_string(trial));  // Some bytes are harmless.
+      EXPECT_NO_THROW(loaded->reconstruction().CheckConsistency());
+      for (size_t rank = 0; rank < loaded->NumModels(); ++rank) {
+        EXPECT_NO_THROW(loaded->Model(rank).CheckConsistency());
+      }
     } catch (const IoError&) {
+      ++refused;
     }
   }
+  EXPECT_GT(refused, 0u);
   WriteFileAtomic(dir / "state.bin", state);
   {
     // A state written before the pipeline loop ("PZSTATE1") is the same records without the

@@ -8,14 +8,17 @@
 #include <vtkRenderer.h>
 
 #include <QComboBox>
+#include <QElapsedTimer>
 #include <QSignalSpy>
 #include <QTableWidget>
 #include <QTemporaryDir>
+#include <QTimer>
 #include <QtTest>
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <numeric>
@@ -49,6 +52,16 @@ void ClickAt(piazza::ui::VtkView& view, const Eigen::Vector3d& p) {
                            static_cast<int>(view.height() - display[1] / ratio)));
 }
 
+// Opens a model folder and waits until the window shows it (it is read off the GUI thread)
+// and its reading task has ended (so a test's own spies on tasks start clean).
+bool OpenAndWait(MainWindow& window, const fs::path& dir) {
+  QSignalSpy opened(&window, &MainWindow::modelOpened);
+  QSignalSpy finished(&window.controller(), &piazza::ui::HubController::taskFinished);
+  if (!window.OpenModelFolder(dir)) return false;
+  return (opened.count() > 0 || opened.wait(60000)) &&
+         (finished.count() > 0 || finished.wait(60000));
+}
+
 class GuiTest : public QObject {
   Q_OBJECT
 
@@ -77,9 +90,15 @@ class GuiTest : public QObject {
     window.resize(1200, 800);
     window.show();
     QVERIFY(QTest::qWaitForWindowExposed(&window));
-    QVERIFY(window.OpenModelFolder(scene_));  // The true model of the scene (sparse/).
+    QVERIFY(OpenAndWait(window, scene_));  // The true model of the scene (sparse/).
     SparsePane& pane = window.sparse();
     QCOMPARE(pane.NumCameras(), size_t{14});
+    // Issue 19, item 10: the Devices dock was empty for an opened folder; it lists the
+    // model's calibration groups (one phone: one camera for its 14 images).
+    QCOMPARE(window.devices().rowCount(), 1);
+    QVERIFY2(window.devices().item(0, 0)->text().startsWith("camera "),
+             qPrintable(window.devices().item(0, 0)->text()));
+    QCOMPARE(window.devices().item(0, 2)->text(), QString("14"));
     vtkCamera* camera = pane.renderer()->GetActiveCamera();
     const auto position = [camera] {
       double p[3];
@@ -378,6 +397,45 @@ class GuiTest : public QObject {
     QCOMPARE(window.current_job(), piazza::hub::row_t{0});
   }
 
+  // Issue 19, item 10: a model of one device drew its points and its cameras in the same
+  // device blue. Coloured by device, such a model keeps the points' own colours (exactly the
+  // RGB rendering) with the cameras in the device colour; a model of three devices does not.
+  void oneDeviceModelKeepsItsPointColours() {
+    const auto render = [](int phones, piazza::ui::PointColoring coloring) {
+      piazza::synthetic::SyntheticOptions options;
+      options.phones.num_phones = phones;
+      options.phones.frames_per_phone = 8;
+      const auto dataset = piazza::synthetic::MakeSyntheticDataset(options);
+      piazza::ui::SparsePane pane;
+      pane.resize(640, 480);
+      pane.SetSnapshot(piazza::SnapshotOfModel(dataset.truth));
+      pane.Flush();
+      pane.SetColoring(coloring);
+      return pane.RenderImage(QSize(640, 480));
+    };
+    const auto count = [](const QImage& image, piazza::ui::Rgb rgb) {
+      int n = 0;
+      for (int y = 0; y < image.height(); ++y) {
+        for (int x = 0; x < image.width(); ++x) {
+          const QColor c = image.pixelColor(x, y);
+          n += std::abs(c.red() - rgb[0]) <= 8 && std::abs(c.green() - rgb[1]) <= 8 &&
+               std::abs(c.blue() - rgb[2]) <= 8;
+        }
+      }
+      return n;
+    };
+    const QImage one_by_device = render(1, piazza::ui::PointColoring::kDevice);
+    const QImage one_rgb = render(1, piazza::ui::PointColoring::kRgb);
+    QCOMPARE(one_by_device, one_rgb);
+    const int frusta = count(one_by_device, piazza::ui::DeviceColor(0));
+    std::printf("one device: %d pixels in the device colour (the cameras)\n", frusta);
+    QVERIFY(frusta > 50);
+    const QImage three_by_device = render(3, piazza::ui::PointColoring::kDevice);
+    const QImage three_rgb = render(3, piazza::ui::PointColoring::kRgb);
+    QVERIFY(three_by_device != three_rgb);
+    QVERIFY(count(three_by_device, piazza::ui::SharedPointColor()) > 200);
+  }
+
   // The Dense pane's colourings (devices, confidence), eye-dome lighting and a shaded mesh.
   void denseColoringLightingAndMesh() {
     // A wave, its left half seen by one device and its right half by three, confidence
@@ -538,7 +596,7 @@ class GuiTest : public QObject {
     window.show();
     QVERIFY(QTest::qWaitForWindowExposed(&window));
     QCOMPARE(window.Densify(), 0);  // Nothing open: a message, no task.
-    QVERIFY(window.OpenModelFolder(scene));
+    QVERIFY(OpenAndWait(window, scene));
     QSignalSpy densified(&window.controller(), &HubController::densified);
     QSignalSpy finished(&window.controller(), &HubController::taskFinished);
     QVERIFY(window.Densify() > 0);
@@ -561,6 +619,19 @@ class GuiTest : public QObject {
     window.show();
     QVERIFY(started.wait(60000));
     QVERIFY(window.controller().loopback_url().startsWith("http://127.0.0.1:"));
+
+    // The longest the GUI thread kept a 10 ms timer waiting while a phone streamed and the
+    // job reconstructed (issue 19, item 1; a figure for docs/benchmarks.md, not a limit).
+    QElapsedTimer since_tick;
+    qint64 longest_stall_ms = 0, ticks = 0;
+    QTimer ticker;
+    ticker.setTimerType(Qt::PreciseTimer);
+    QObject::connect(&ticker, &QTimer::timeout, [&] {
+      if (ticks++ > 0) longest_stall_ms = std::max(longest_stall_ms, since_tick.elapsed());
+      since_tick.restart();
+    });
+    since_tick.start();
+    ticker.start(10);
 
     QSignalSpy shown(&window.sparse(), &SparsePane::snapshotShown);
     QSignalSpy finished(&window.controller(), &HubController::taskFinished);
@@ -598,6 +669,10 @@ class GuiTest : public QObject {
                               QString::number(final_model->cameras.size()), 20000);
     std::printf("gui: %d updates, %zu cameras, %zu points\n", static_cast<int>(shown.count()),
                 final_model->cameras.size(), final_model->points.size());
+    ticker.stop();
+    std::printf("gui: longest GUI-thread stall while streaming: %lld ms (%lld ticks of 10 ms)\n",
+                static_cast<long long>(longest_stall_ms), static_cast<long long>(ticks));
+    QVERIFY(ticks > 100);  // The timer ran: the figure measured something.
 
     // Dense > Live densification: the hub densifies the job in the background (its views
     // settle over two rounds) and the Dense pane shows the cloud when it is published.

@@ -2,9 +2,11 @@
 #include <unistd.h>
 
 #include <atomic>
+#include <chrono>
 #include <filesystem>
 #include <numeric>
 #include <stdexcept>
+#include <thread>
 
 #include "core/util/check.h"
 #include "core/util/file.h"
@@ -80,9 +82,18 @@ TEST(ProgressTest, ReportsStagesAndCancels) {
   EXPECT_THROW(progress.ThrowIfCancelled(), Cancelled);
 }
 
-TEST(TimerTest, MeasuresNonNegativeTime) {
-  const Timer timer;
-  EXPECT_GE(timer.ElapsedSeconds(), 0.0);
+TEST(TimerTest, MeasuresAtLeastTheTimeSleptAndRestarts) {
+  // sleep_for waits at least its duration on the steady clock: lower bounds only, so a loaded
+  // machine cannot fail this.
+  Timer timer;
+  std::this_thread::sleep_for(std::chrono::milliseconds(30));
+  const double first = timer.ElapsedSeconds();
+  EXPECT_GE(first, 0.030);
+  EXPECT_NEAR(timer.ElapsedMilliseconds(), 1e3 * timer.ElapsedSeconds(), 1.0);
+  timer.Restart();
+  const double after_restart = timer.ElapsedSeconds();
+  std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  EXPECT_GE(timer.ElapsedSeconds(), after_restart + 0.010);
 }
 
 TEST(FileTest, AtomicWriteReplacesContentAndReadsBack) {
