@@ -281,7 +281,7 @@ User HubStore::AddUser(const std::string& given_name, const std::string& passwor
   return User{db_.LastInsertRowId(), name, email};
 }
 
-std::optional<User> HubStore::FindUser(const std::string& given_name) {
+std::optional<User> HubStore::FindUser(const std::string& given_name) const {
   const std::string name = NormalizeUserName(given_name);
   std::lock_guard lock(mutex_);
   // The exact row first; else one stored before names were normalised ("Alice").
@@ -293,7 +293,7 @@ std::optional<User> HubStore::FindUser(const std::string& given_name) {
   return User{query.Int(0), query.Text(1), query.Text(2)};
 }
 
-std::optional<User> HubStore::UserById(row_t id) {
+std::optional<User> HubStore::UserById(row_t id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT id, name, email FROM users WHERE id = ?");
   query.Bind(1, id);
@@ -301,7 +301,7 @@ std::optional<User> HubStore::UserById(row_t id) {
   return User{query.Int(0), query.Text(1), query.Text(2)};
 }
 
-bool HubStore::CheckPassword(const std::string& given_name, const std::string& password) {
+bool HubStore::CheckPassword(const std::string& given_name, const std::string& password) const {
   std::string hash;
   bool known = false;
   {
@@ -338,7 +338,7 @@ bool HubStore::CheckPassword(const std::string& given_name, const std::string& p
   return crypto_pwhash_str_verify(hash.c_str(), password.data(), password.size()) == 0;
 }
 
-size_t HubStore::NumUsers() {
+size_t HubStore::NumUsers() const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT COUNT(*) FROM users");
   query.Step();
@@ -437,7 +437,7 @@ std::optional<std::pair<std::string, JoinLinkRecord>> HubStore::IssueJoinToken(
   return std::make_pair(token, link);
 }
 
-std::vector<JoinLinkRecord> HubStore::JoinLinks(row_t job_id) {
+std::vector<JoinLinkRecord> HubStore::JoinLinks(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(std::string("SELECT ") + kJoinLinkColumns +
                            " FROM join_links WHERE job_id = ? ORDER BY id");
@@ -519,7 +519,7 @@ DeviceRecord HubStore::RegisterDevice(row_t user_id, const std::string& manufact
   return DeviceRecord{db_.LastInsertRowId(), user_id, key, manufacturer, model, os};
 }
 
-std::optional<DeviceRecord> HubStore::DeviceById(row_t id) {
+std::optional<DeviceRecord> HubStore::DeviceById(row_t id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT id, user_id, stable_key, manufacturer, model, os FROM devices WHERE id = ?");
@@ -547,7 +547,7 @@ Job HubStore::CreateJob(row_t owner_id, const std::string& name) {
   return Job{db_.LastInsertRowId(), name, owner_id, now};
 }
 
-std::optional<Job> HubStore::JobById(row_t id) {
+std::optional<Job> HubStore::JobById(row_t id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT id, name, owner_id, created FROM jobs WHERE id = ?");
   query.Bind(1, id);
@@ -555,7 +555,7 @@ std::optional<Job> HubStore::JobById(row_t id) {
   return ReadJob(query);
 }
 
-std::optional<Job> HubStore::JobByName(const std::string& name) {
+std::optional<Job> HubStore::JobByName(const std::string& name) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT id, name, owner_id, created FROM jobs WHERE name = ?");
   query.Bind(1, name);
@@ -563,7 +563,7 @@ std::optional<Job> HubStore::JobByName(const std::string& name) {
   return ReadJob(query);
 }
 
-std::vector<Job> HubStore::AllJobs() {
+std::vector<Job> HubStore::AllJobs() const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT id, name, owner_id, created FROM jobs ORDER BY id");
   std::vector<Job> jobs;
@@ -571,7 +571,7 @@ std::vector<Job> HubStore::AllJobs() {
   return jobs;
 }
 
-std::vector<Job> HubStore::JobsVisibleTo(row_t user_id) {
+std::vector<Job> HubStore::JobsVisibleTo(row_t user_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT id, name, owner_id, created FROM jobs WHERE owner_id = ?1 OR id IN "
@@ -582,7 +582,7 @@ std::vector<Job> HubStore::JobsVisibleTo(row_t user_id) {
   return jobs;
 }
 
-bool HubStore::CanAccess(row_t user_id, row_t job_id) {
+bool HubStore::CanAccess(row_t user_id, row_t job_id) const {
   std::lock_guard lock(mutex_);
   return db_
       .Prepare(
@@ -622,7 +622,7 @@ bool HubStore::RemoveContributor(row_t job_id, row_t user_id) {
   return removed;
 }
 
-bool HubStore::FrameFileInUse(row_t job_id, const std::string& file) {
+bool HubStore::FrameFileInUse(row_t job_id, const std::string& file) const {
   std::lock_guard lock(mutex_);
   return db_.Prepare("SELECT 1 FROM frames WHERE job_id = ? AND file = ?")
       .Bind(1, job_id)
@@ -630,7 +630,7 @@ bool HubStore::FrameFileInUse(row_t job_id, const std::string& file) {
       .Step();
 }
 
-std::vector<row_t> HubStore::Contributors(row_t job_id) {
+std::vector<row_t> HubStore::Contributors(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare("SELECT user_id FROM contributors WHERE job_id = ? ORDER BY user_id");
   query.Bind(1, job_id);
@@ -660,7 +660,7 @@ Invitation HubStore::CreateInvitation(row_t job_id, row_t invited_by, const std:
   return Invitation{job_id, email, code, db_.LastInsertRowId()};
 }
 
-std::vector<InvitationRecord> HubStore::Invitations(row_t job_id) {
+std::vector<InvitationRecord> HubStore::Invitations(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT id, job_id, email, invited_by, created, expires, accepted_by, accepted, revoked "
@@ -744,7 +744,7 @@ SessionRecord HubStore::StartSession(row_t job_id, row_t device_id, row_t user_i
                        std::nullopt,          holder};
 }
 
-std::optional<SessionRecord> HubStore::SessionById(row_t id) {
+std::optional<SessionRecord> HubStore::SessionById(row_t id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT id, job_id, device_id, user_id, started, ended, holder FROM sessions WHERE id = ?");
@@ -761,7 +761,7 @@ void HubStore::EndSession(row_t session_id) {
       .Run();
 }
 
-std::vector<SessionRecord> HubStore::Sessions(row_t job_id) {
+std::vector<SessionRecord> HubStore::Sessions(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT id, job_id, device_id, user_id, started, ended, holder FROM sessions WHERE job_id "
@@ -819,7 +819,7 @@ FrameRecord HubStore::AddFrame(const FrameRecord& frame, bool* duplicate) {
   return stored;
 }
 
-std::vector<FrameRecord> HubStore::Frames(row_t job_id) {
+std::vector<FrameRecord> HubStore::Frames(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns +
                            " FROM frames WHERE job_id = ? ORDER BY id");
@@ -829,7 +829,7 @@ std::vector<FrameRecord> HubStore::Frames(row_t job_id) {
   return frames;
 }
 
-std::map<row_t, FrameCounts> HubStore::CountFramesByDevice(row_t job_id) {
+std::map<row_t, FrameCounts> HubStore::CountFramesByDevice(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT device_id, state, COUNT(*), MAX(received) FROM frames WHERE job_id = ? "
@@ -848,7 +848,7 @@ std::map<row_t, FrameCounts> HubStore::CountFramesByDevice(row_t job_id) {
   return counts;
 }
 
-std::vector<DeviceActivity> HubStore::DeviceActivityOf(row_t job_id) {
+std::vector<DeviceActivity> HubStore::DeviceActivityOf(row_t job_id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(
       "SELECT d.id, d.user_id, d.stable_key, d.manufacturer, d.model, d.os, u.name, COUNT(*), "
@@ -870,8 +870,8 @@ std::vector<DeviceActivity> HubStore::DeviceActivityOf(row_t job_id) {
   return devices;
 }
 
-std::vector<FrameRecord> HubStore::FramesWithClientIds(row_t job_id,
-                                                       const std::vector<std::string>& client_ids) {
+std::vector<FrameRecord> HubStore::FramesWithClientIds(
+    row_t job_id, const std::vector<std::string>& client_ids) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns +
                            " FROM frames WHERE job_id = ? AND client_id = ? ORDER BY id");
@@ -884,7 +884,7 @@ std::vector<FrameRecord> HubStore::FramesWithClientIds(row_t job_id,
   return frames;
 }
 
-FrameCounts HubStore::CountFrames(row_t job_id) {
+FrameCounts HubStore::CountFrames(row_t job_id) const {
   FrameCounts total;
   for (const auto& [device, counts] : CountFramesByDevice(job_id)) {
     total.total += counts.total;
@@ -895,7 +895,7 @@ FrameCounts HubStore::CountFrames(row_t job_id) {
   return total;
 }
 
-std::optional<FrameRecord> HubStore::FrameById(row_t id) {
+std::optional<FrameRecord> HubStore::FrameById(row_t id) const {
   std::lock_guard lock(mutex_);
   auto query = db_.Prepare(std::string("SELECT ") + kFrameColumns + " FROM frames WHERE id = ?");
   query.Bind(1, id);

@@ -147,10 +147,10 @@ class HubStore {
   // Users. AddUser throws HubError(kConflict) for a taken name, kBadRequest for an empty
   // name or a password shorter than 8 characters.
   User AddUser(const std::string& name, const std::string& password, const std::string& email);
-  std::optional<User> FindUser(const std::string& name);
-  std::optional<User> UserById(row_t id);
-  bool CheckPassword(const std::string& name, const std::string& password);
-  size_t NumUsers();
+  std::optional<User> FindUser(const std::string& name) const;
+  std::optional<User> UserById(row_t id) const;
+  bool CheckPassword(const std::string& name, const std::string& password) const;
+  size_t NumUsers() const;
 
   // A new random token for the user, valid for `lifetime_s`. Tokens that can no longer be
   // used (expired, or from an expired or revoked join link) are deleted on the way.
@@ -163,23 +163,23 @@ class HubStore {
   // or revoked code), the job's links, and revocation (which ends their tokens too).
   JoinLinkRecord CreateJoinLink(row_t job_id, row_t user_id, JoinKind kind, double lifetime_s);
   std::optional<std::pair<std::string, JoinLinkRecord>> IssueJoinToken(const std::string& code);
-  std::vector<JoinLinkRecord> JoinLinks(row_t job_id);
+  std::vector<JoinLinkRecord> JoinLinks(row_t job_id) const;
   bool RevokeJoinLink(row_t job_id, row_t link_id);  // false: no such link in the job.
 
   // Returns the existing device with the same stable key, or a new one.
   DeviceRecord RegisterDevice(row_t user_id, const std::string& manufacturer,
                               const std::string& model, const std::string& os);
-  std::optional<DeviceRecord> DeviceById(row_t id);
+  std::optional<DeviceRecord> DeviceById(row_t id) const;
 
   // Jobs. Names are unique on the hub (kConflict).
   Job CreateJob(row_t owner_id, const std::string& name);
-  std::optional<Job> JobById(row_t id);
-  std::optional<Job> JobByName(const std::string& name);
-  std::vector<Job> AllJobs();
-  std::vector<Job> JobsVisibleTo(row_t user_id);  // Owned or contributed to.
-  bool CanAccess(row_t user_id, row_t job_id);
+  std::optional<Job> JobById(row_t id) const;
+  std::optional<Job> JobByName(const std::string& name) const;
+  std::vector<Job> AllJobs() const;
+  std::vector<Job> JobsVisibleTo(row_t user_id) const;  // Owned or contributed to.
+  bool CanAccess(row_t user_id, row_t job_id) const;
   void AddContributor(row_t job_id, row_t user_id);
-  std::vector<row_t> Contributors(row_t job_id);
+  std::vector<row_t> Contributors(row_t job_id) const;
   // false: not a contributor. Their accepted invitations to the job are revoked too.
   bool RemoveContributor(row_t job_id, row_t user_id);
 
@@ -188,38 +188,39 @@ class HubStore {
   // Makes the user a contributor of the invitation's job; returns the job. kNotFound for an
   // unknown, expired or revoked code, kConflict for one already used by someone else.
   Job AcceptInvitation(const std::string& code, row_t user_id);
-  std::vector<InvitationRecord> Invitations(row_t job_id);
+  std::vector<InvitationRecord> Invitations(row_t job_id) const;
   // An accepted invitation stays (its contributor is removed with RemoveContributor).
   RevokeOutcome RevokeInvitation(row_t job_id, row_t invitation_id);
 
   SessionRecord StartSession(row_t job_id, row_t device_id, row_t user_id,
                              const std::string& holder = {});
-  std::optional<SessionRecord> SessionById(row_t id);
+  std::optional<SessionRecord> SessionById(row_t id) const;
   void EndSession(row_t session_id);
-  std::vector<SessionRecord> Sessions(row_t job_id);
+  std::vector<SessionRecord> Sessions(row_t job_id) const;
 
   // Inserts the frame (its file is already on disk). When the job already holds the client
   // id, returns that frame and sets *duplicate (same content) or throws kConflict.
   FrameRecord AddFrame(const FrameRecord& frame, bool* duplicate);
-  std::vector<FrameRecord> Frames(row_t job_id);
-  FrameCounts CountFrames(row_t job_id);
-  std::map<row_t, FrameCounts> CountFramesByDevice(row_t job_id);
+  std::vector<FrameRecord> Frames(row_t job_id) const;
+  FrameCounts CountFrames(row_t job_id) const;
+  std::map<row_t, FrameCounts> CountFramesByDevice(row_t job_id) const;
   // Every device that sent the job frames, with its account's name and its frame counts:
   // one query, by device id.
-  std::vector<DeviceActivity> DeviceActivityOf(row_t job_id);
+  std::vector<DeviceActivity> DeviceActivityOf(row_t job_id) const;
   // The job's frames whose client id is one of `client_ids`.
   std::vector<FrameRecord> FramesWithClientIds(row_t job_id,
-                                               const std::vector<std::string>& client_ids);
-  std::optional<FrameRecord> FrameById(row_t id);
+                                               const std::vector<std::string>& client_ids) const;
+  std::optional<FrameRecord> FrameById(row_t id) const;
   // Some frame of the job is stored in `file` (relative to the job folder).
-  bool FrameFileInUse(row_t job_id, const std::string& file);
+  bool FrameFileInUse(row_t job_id, const std::string& file) const;
   void SetFrameStates(const std::vector<FrameStateUpdate>& updates);  // One transaction.
 
  private:
   void Migrate();
   size_t PurgeDeadTokensLocked();  // With mutex_ held.
-  std::mutex mutex_;
-  SqliteDatabase db_;
+  // The connection and its lock change under reads too (statements are cached).
+  mutable std::mutex mutex_;
+  mutable SqliteDatabase db_;
 };
 
 // 32 random bytes (libsodium), lower-case hex: tokens, invitation codes, generated passwords.
