@@ -30,6 +30,13 @@ class HubStoreTest : public ::testing::Test {
  protected:
   void SetUp() override { dir_ = testing::FreshTempDir("hub_store"); }
   void TearDown() override { std::filesystem::remove_all(dir_); }
+  // A hub on the test's folder without reconstruction (as `piazza user add` opens one).
+  hub::HubOptions OfflineOptions() const {
+    hub::HubOptions options;
+    options.data_dir = dir_;
+    options.start_runtimes = false;
+    return options;
+  }
   std::filesystem::path dir_;
 };
 
@@ -231,10 +238,7 @@ TEST_F(HubStoreTest, EverythingSurvivesAReopenAndNewerSchemasAreRefused) {
 // Issue 17: join links open one job, for capture or view only, and end with their expiry or
 // revocation, tokens included.
 TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
-  hub::HubOptions options;
-  options.data_dir = dir_;
-  options.start_runtimes = false;
-  hub::Hub hub(options);
+  hub::Hub hub(OfflineOptions());
   const hub::User alice = hub.AddUser("alice", "correct horse", "");
   const hub::User bob = hub.AddUser("bob", "battery staple", "");
   const hub::Job site = hub.CreateJob(alice, "site");
@@ -606,10 +610,7 @@ TEST_F(HubStoreTest, StatementsAreCompiledOncePerConnection) {
 // the hub now: the devices with their accounts and counts in one JOIN, a frame's image by two
 // indexed lookups of its engine name.
 TEST_F(HubStoreTest, TheDesktopsViewsOfDevicesAndImagesComeFromTheHub) {
-  hub::HubOptions options;
-  options.data_dir = dir_;
-  options.start_runtimes = false;
-  hub::Hub hub(options);
+  hub::Hub hub(OfflineOptions());
   const hub::User alice = hub.AddUser("alice", "correct horse", "");
   const hub::User bob = hub.AddUser("bob", "battery staple", "");
   const hub::Job job = hub.CreateJob(alice, "site");
