@@ -434,6 +434,11 @@ void JobRuntime::Checkpoint(bool wait_for_adjustment) {
   // Every tenth frame, at idle and at a stop: the pages the frames' transient work freed go
   // back to the system, so the hub's RSS follows what its jobs hold (docs/benchmarks.md).
   ReleaseFreeMemory();
+  const MemoryUse memory = CurrentMemoryUse();
+  spdlog::info(
+      "job '{}': checkpoint at {} frames; the hub holds {:.0f} MiB of heap, {:.0f} MiB "
+      "resident",
+      job_.name, processed_, memory.heap_in_use / 1048576.0, memory.resident / 1048576.0);
 }
 
 }  // namespace piazza::hub

@@ -3,13 +3,16 @@
 
 #include <atomic>
 #include <chrono>
+#include <cstring>
 #include <filesystem>
+#include <memory>
 #include <numeric>
 #include <stdexcept>
 #include <thread>
 
 #include "core/util/check.h"
 #include "core/util/file.h"
+#include "core/util/memory.h"
 #include "core/util/progress.h"
 #include "core/util/thread_pool.h"
 #include "core/util/timer.h"
@@ -114,6 +117,24 @@ TEST(FileTest, AtomicWriteReplacesContentAndReadsBack) {
   EXPECT_THROW(WriteFileAtomic(dir / "no" / "such" / "dir" / "f", "x"), IoError);
   EXPECT_THROW(EnsureDirectory(path), IoError);  // A file, not a folder.
   std::filesystem::remove_all(dir);
+}
+
+// The hub logs what it holds at each checkpoint: the heap in use and the resident set follow
+// a 64 MiB block that is allocated, touched and freed.
+TEST(MemoryTest, TheHeapInUseAndTheResidentSetFollowAnAllocation) {
+  constexpr size_t kBlock = 64u << 20;
+  const MemoryUse before = CurrentMemoryUse();
+  ASSERT_GT(before.resident, 0u);
+  auto block = std::make_unique<char[]>(kBlock);
+  std::memset(block.get(), 1, kBlock);  // Resident once written.
+  const MemoryUse held = CurrentMemoryUse();
+  EXPECT_GE(held.heap_in_use, before.heap_in_use + kBlock);
+  EXPECT_GE(held.resident, before.resident + kBlock * 9 / 10);
+  block.reset();
+  ReleaseFreeMemory();
+  const MemoryUse after = CurrentMemoryUse();
+  EXPECT_LE(after.heap_in_use + kBlock, held.heap_in_use);
+  EXPECT_LE(after.resident + kBlock * 9 / 10, held.resident);
 }
 
 }  // namespace
