@@ -304,23 +304,14 @@ std::vector<ApiRouter::RouteInfo> ApiRouter::Routes() {
   return routes;
 }
 
-bool ApiRouter::IsSlow(const HttpRequest& request) {
-  try {
-    const std::vector<std::string> segments = ParseTarget(request.target).Segments();
-    if (!IsApiPath(segments)) return false;
-    const RouteMatch match = FindRoute(request.method, segments);
-    return match.route != nullptr && match.route->pool == Pool::kSlow;
-  } catch (const ParseError&) {
-    return false;  // Answered 400 at once.
-  }
-}
-
-bool ApiRouter::NeedsToken(const std::string& method, const Target& target) {
-  if (!IsServedMethod(method)) return false;  // 405 first.
+ApiRouter::RouteTraits ApiRouter::Traits(const std::string& method, const Target& target) {
+  if (!IsServedMethod(method)) return {};  // 405 first.
   const std::vector<std::string> segments = target.Segments();
-  if (!IsApiPath(segments)) return false;
+  if (!IsApiPath(segments)) return {};
   const RouteMatch match = FindRoute(method, segments);
-  return match.route == nullptr || match.route->access == Access::kToken;
+  if (match.route == nullptr) return {.needs_token = true, .slow = false};
+  return {.needs_token = match.route->access == Access::kToken,
+          .slow = match.route->pool == Pool::kSlow};
 }
 
 HttpResponse ApiRouter::Handle(const HttpRequest& request, const std::optional<hub::User>& user) {

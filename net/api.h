@@ -29,17 +29,20 @@ class ApiRouter {
   // headers, before the body); without it the router authenticates the request where its
   // route asks for a token. Either way, once.
   HttpResponse Handle(const HttpRequest& request, const std::optional<hub::User>& user = {});
-  // Requests that take long on purpose or by nature: log-in and registration (Argon2id),
-  // exports, invitations (mail), whole clouds. The server gives them their own workers. Read
-  // off the route table, as NeedsToken is.
-  static bool IsSlow(const HttpRequest& request);
-  // Whether the request's route asks for a token: every /api/v1 route but health, log-in,
-  // registration, join and the capture settings; a request under /api/v1 that matches no
-  // route too (it is answered 404 or 405 once its token is checked). False for methods
-  // refused outright (405 first) and for the web pages. The server checks the token of such
-  // a request on its headers alone, before reading the body; the others may only carry
-  // small bodies.
-  static bool NeedsToken(const std::string& method, const Target& target);
+  // What the route table says of a request before its body is read, in one lookup (the
+  // server keeps it for the request):
+  // - needs_token: every /api/v1 route but health, log-in, registration, join and the
+  //   capture settings, and a request under /api/v1 that matches no route (answered 404 or
+  //   405 once its token is checked); false for methods refused outright (405 first) and for
+  //   the web pages. The server checks such a request's token on its headers alone, before
+  //   reading the body; the others may only carry small bodies.
+  // - slow: requests that take long on purpose or by nature (log-in and registration with
+  //   Argon2id, exports, invitations by mail, whole clouds): the server gives them their own
+  //   workers.
+  struct RouteTraits {
+    bool needs_token = false, slow = false;
+  };
+  static RouteTraits Traits(const std::string& method, const Target& target);
   // The user behind the request's token (Authorization: Bearer; `?token=` only when
   // `websocket`: a browser cannot set headers on a WebSocket); throws HubError(kUnauthorized).
   hub::User Authenticate(const HttpRequest& request, const Target& target, bool websocket = false);

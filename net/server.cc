@@ -465,6 +465,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     state_.BeginRequest();
     counted_ = true;
     authenticated_.reset();
+    traits_ = {};
     const auto length = parser_->content_length();
     if (length && *length > state_.options.max_request_bytes) {
       WriteError(413,
@@ -487,7 +488,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
       return;
     }
     const std::string method(header.method_string());
-    const bool needs_token = ApiRouter::NeedsToken(method, target);
+    traits_ = ApiRouter::Traits(method, target);
+    const bool needs_token = traits_.needs_token;
     const size_t limit =
         needs_token ? state_.options.max_request_bytes : state_.options.max_public_request_bytes;
     if (length && *length > limit) {
@@ -526,6 +528,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
                                       target = std::move(target), size]() {
       std::optional<HttpResponse> refusal;
       std::optional<hub::User> user;
+      // Read before the check: a revocation that races with it counts as one after it.
+      const uint64_t revocations = self->state_.router.hub().token_revocations();
       try {
         user = self->state_.router.Authenticate(probe, target);
         self->state_.Accepted(probe.headers.at("authorization"));
@@ -540,11 +544,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
                      LoggablePath(probe.target), refusal->status);
       }
       asio::post(self->stream_.get_executor(),
-                 [self, refusal = std::move(refusal), user = std::move(user), size]() {
+                 [self, refusal = std::move(refusal), user = std::move(user), size, revocations]() {
                    if (refusal) {
                      self->Write(*refusal, true);
                    } else {
                      self->authenticated_ = user;  // The router need not look it up again.
+                     self->authenticated_at_revocations_ = revocations;
                      self->ReserveAndReadBody(size);
                    }
                  });
@@ -634,7 +639,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
     // The work (disk, SQLite, password hashing, exports, mail) runs on a worker pool, never
     // on the io threads, so a slow request does not hold up the others' reads and writes.
     // Password hashing, exports and invitations have a pool of their own.
-    asio::thread_pool& pool = ApiRouter::IsSlow(message) ? *state_.slow_pool : *state_.request_pool;
+    asio::thread_pool& pool = traits_.slow ? *state_.slow_pool : *state_.request_pool;
+    // A token revoked while the body came in (a log-out, a revoked link) is checked again.
+    if (authenticated_ &&
+        state_.router.hub().token_revocations() != authenticated_at_revocations_) {
+      authenticated_.reset();
+    }
     asio::post(pool, [self = this->shared_from_this(), message = std::move(message),
                       user = std::exchange(authenticated_, std::nullopt),
                       close = !request.keep_alive()]() {
@@ -776,6 +786,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
   size_t reserved_body_ = 0;
   // The user of this request's token, when it was checked on the headers (before the body).
   std::optional<hub::User> authenticated_;
+  uint64_t authenticated_at_revocations_ = 0;  // Hub::token_revocations() before that check.
+  ApiRouter::RouteTraits traits_;              // Of this request, read on its headers.
   // When a body must have arrived; a request without one never reads past its header.
   std::chrono::steady_clock::time_point body_deadline_ =
       std::chrono::steady_clock::time_point::max();

@@ -293,6 +293,41 @@ fs::path HubController::ImageFile(hub::row_t job_id, const std::string& engine_n
   return hub_ ? hub_->FrameImageFile(job_id, engine_name) : fs::path();
 }
 
+void HubController::FetchPicture(hub::row_t job_id, const std::string& engine_name,
+                                 std::vector<fs::path> candidates, QSize fit,
+                                 std::function<void(QImage)> done) {
+  Read(
+      [this, job_id, engine_name, candidates = std::move(candidates), fit, done = std::move(done)] {
+        fs::path file;
+        try {
+          if (job_id != 0) {
+            file = ImageFile(job_id, engine_name);
+          } else {
+            for (const fs::path& candidate : candidates) {
+              std::error_code ignored;
+              if (fs::is_regular_file(candidate, ignored)) {
+                file = candidate;
+                break;
+              }
+            }
+          }
+        } catch (const std::exception& error) {  // The Inspector says the image is not available.
+          spdlog::warn("image {} of job {}: {}", engine_name, job_id, error.what());
+        }
+        QImage picture;
+        if (!file.empty()) {
+          // QImage (unlike QPixmap) may be made off the GUI thread.
+          picture = QImage(QString::fromStdString(file.string()));
+          if (!picture.isNull()) {
+            picture = picture.scaled(fit, Qt::KeepAspectRatio, Qt::SmoothTransformation);
+          }
+        }
+        QMetaObject::invokeMethod(
+            this, [done, picture = std::move(picture)]() mutable { done(std::move(picture)); },
+            Qt::QueuedConnection);
+      });
+}
+
 hub::Job HubController::CreateJob(const QString& name) {
   if (!hub_) throw std::runtime_error("the data folder is not open");
   hub::Job job = hub_->CreateJob(account_.user, name.toStdString());

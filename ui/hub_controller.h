@@ -4,7 +4,9 @@
 // threads, and turns the hub's events into queued Qt signals, so the GUI thread never waits
 // for the mapper or the network. Long work is a task with progress and a cancel.
 
+#include <QImage>
 #include <QObject>
+#include <QSize>
 #include <QString>
 
 #include <atomic>
@@ -76,6 +78,13 @@ class HubController : public QObject {
   hub::RuntimeStatus Status(hub::row_t job_id) const;
   // The stored image of a camera of the job's snapshot (by engine image name), or empty.
   std::filesystem::path ImageFile(hub::row_t job_id, const std::string& engine_name) const;
+  // A camera's picture for the Inspector, found, decoded and scaled to fit `fit` on the reader
+  // thread (a phone JPEG takes tens of milliseconds to decode): the job's stored image when
+  // job_id is not 0, else the first of `candidates` that is a file. `done` runs on the GUI
+  // thread with the picture, or a null QImage when there is none or it cannot be read.
+  void FetchPicture(hub::row_t job_id, const std::string& engine_name,
+                    std::vector<std::filesystem::path> candidates, QSize fit,
+                    std::function<void(QImage)> done);
   // Creates the job for the local account (kConflict when the name is taken).
   hub::Job CreateJob(const QString& name);
   void AddUser(const QString& name, const QString& password, const QString& email);
@@ -155,7 +164,8 @@ class HubController : public QObject {
   uint64_t subscription_ = 0;
   std::unique_ptr<net::HubServer> server_;
   QString url_, loopback_url_, fingerprint_;
-  // The reader thread: short reads for the GUI (FetchDevices), one at a time, in order.
+  // The reader thread: short reads for the GUI (FetchDevices, FetchPicture), one at a time,
+  // in order.
   void Read(std::function<void()> work);
   std::thread reader_;
   std::mutex reader_mutex_;

@@ -1181,6 +1181,7 @@ void MainWindow::OnDensePointPicked(qulonglong index, double x, double y, double
 
 void MainWindow::ShowCloudPoint(const char* what, const DensePane& pane, qulonglong index,
                                 const Eigen::Vector3d& p) {
+  ++picture_request_;  // A picture still being read is not for this.
   inspector_image_->clear();
   inspector_text_->setText(QString("<b>%1 %2</b> of %3<br>%4 %5 %6")
                                .arg(what)
@@ -1332,6 +1333,7 @@ void MainWindow::ShowDeviationPoint(int index) {
                 .arg(n.y(), 0, 'f', 4)
                 .arg(n.z(), 0, 'f', 4);
   }
+  ++picture_request_;  // A picture still being read is not for this.
   inspector_image_->clear();
   inspector_text_->setText(text);
 }
@@ -1397,21 +1399,24 @@ void MainWindow::ShowCamera(int index) {
           .arg(centre.z(), 0, 'f', 3)
           .arg(count)
           .arg(count ? sum / count : 0.0, 0, 'f', 3));
-  fs::path image;
-  if (current_job_ != 0) {
-    image = controller_->ImageFile(current_job_, view.name);
-  } else if (!model_dir_.empty()) {
-    for (const fs::path& candidate : {model_dir_ / "images" / view.name, model_dir_ / view.name}) {
-      if (fs::is_regular_file(candidate)) image = candidate;
-    }
+  // The picture is found and decoded on the controller's reader thread; a later click
+  // supersedes it.
+  const uint64_t request = ++picture_request_;
+  inspector_image_->setText("(loading the image)");
+  std::vector<fs::path> candidates;
+  if (current_job_ == 0 && !model_dir_.empty()) {
+    candidates = {model_dir_ / "images" / view.name, model_dir_ / view.name};
   }
-  const QImage picture(QString::fromStdString(image.string()));
-  if (picture.isNull()) {
-    inspector_image_->setText("(image not available)");
-  } else {
-    inspector_image_->setPixmap(QPixmap::fromImage(
-        picture.scaled(320, 240, Qt::KeepAspectRatio, Qt::SmoothTransformation)));
-  }
+  controller_->FetchPicture(current_job_, view.name, std::move(candidates), QSize(320, 240),
+                            [this, request](const QImage& picture) {
+                              if (request != picture_request_) return;
+                              if (picture.isNull()) {
+                                inspector_image_->setText("(image not available)");
+                              } else {
+                                inspector_image_->setPixmap(QPixmap::fromImage(picture));
+                              }
+                              emit inspectorPictureShown(!picture.isNull());
+                            });
 }
 
 void MainWindow::ShowPoint(int index) {
@@ -1433,6 +1438,7 @@ void MainWindow::ShowPoint(int index) {
                                               : QString::number(id))
                    .toHtmlEscaped();
   }
+  ++picture_request_;  // A picture still being read is not for this.
   inspector_image_->clear();
   inspector_text_->setText(
       QString("<b>Point %1</b><br>xyz: %2 %3 %4<br>RGB: %5 %6 %7<br>track: %8 observations, "

@@ -65,6 +65,7 @@ class MainWindow : public QMainWindow {
   DeviationPane& deviation() { return *deviation_; }
   DeviationHistogram& histogram() { return *histogram_; }
   QTableWidget& devices() { return *devices_; }
+  QLabel& inspector_image() { return *inspector_image_; }
   QListWidget& jobs() { return *jobs_; }
   // The job shown in the Sparse pane (0: none, or a folder's model).
   hub::row_t current_job() const { return current_job_; }
@@ -102,6 +103,8 @@ class MainWindow : public QMainWindow {
  signals:
   void devicesRefreshed(int rows);
   void modelOpened(const QString& dir);
+  // The Inspector's picture of the camera last clicked is in (false: it has none).
+  void inspectorPictureShown(bool found);
 
  protected:
   void closeEvent(QCloseEvent* event) override;
@@ -173,6 +176,7 @@ class MainWindow : public QMainWindow {
   QLabel* qr_ = nullptr;
   QLabel* inspector_image_ = nullptr;
   QLabel* inspector_text_ = nullptr;
+  uint64_t picture_request_ = 0;  // The ShowCamera whose picture the Inspector waits for.
   QPlainTextEdit* log_ = nullptr;
   QVBoxLayout* tasks_layout_ = nullptr;
   QComboBox* coloring_ = nullptr;

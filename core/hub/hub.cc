@@ -216,7 +216,10 @@ User Hub::Authenticate(const std::string& token) {
   return *user;
 }
 
-void Hub::Logout(const std::string& token) { store_.RevokeToken(token); }
+void Hub::Logout(const std::string& token) {
+  store_.RevokeToken(token);
+  ++token_revocations_;
+}
 
 void Hub::RequireCapture(const User& user) {
   if (user.view_only)
@@ -392,6 +395,7 @@ void Hub::RevokeJoinLink(const User& user, row_t job_id, row_t link_id) {
     throw HubError(ErrorKind::kNotFound,
                    "job '" + job.name + "' has no join link " + std::to_string(link_id));
   }
+  ++token_revocations_;
   spdlog::info("'{}' revoked join link {} of job '{}'", user.name, link_id, job.name);
 }
 

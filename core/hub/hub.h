@@ -106,6 +106,9 @@ class Hub {
   std::string Login(const std::string& name, const std::string& password);  // A token.
   User Authenticate(const std::string& token);  // kUnauthorized for a bad or expired token.
   void Logout(const std::string& token);
+  // Counts the revocations of tokens (log-outs, revoked join links): a caller that checked a
+  // token before a long wait (an upload's body) and sees this count changed checks it again.
+  uint64_t token_revocations() const { return token_revocations_.load(); }
 
   // The local account, created on first use.
   LocalAccount EnsureLocalAccount();
@@ -234,6 +237,7 @@ class Hub {
   std::mutex dense_mutex_;
   std::map<row_t, std::unique_ptr<DenseJob>> dense_;
   std::atomic<bool> live_dense_{false};
+  std::atomic<uint64_t> token_revocations_{0};
   std::mutex inspections_mutex_;
   std::map<row_t, std::unique_ptr<InspectionJob>> inspections_;
 };

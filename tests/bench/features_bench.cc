@@ -1,6 +1,6 @@
 // Benchmarks of the per-frame feature work of the engine: SIFT and ORB on a rendered
 // 1280 x 720 frame, and matching two frames' descriptors of each kind (the engine matches
-// each new frame with about eleven others).
+// each new frame with about eleven others), and widening half-float descriptors to float.
 // Run: build/release/tests/bench/features_bench [--benchmark_filter=...]
 
 #include <benchmark/benchmark.h>
@@ -71,6 +71,22 @@ BENCHMARK_CAPTURE(BM_MatchTwoFrames, sift_portable, FeatureType::kSift, MatchKer
     ->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(BM_MatchTwoFrames, orb, FeatureType::kOrb, MatchKernel::kAuto)
     ->Unit(benchmark::kMillisecond);
+
+// The engine keeps SIFT descriptors as half floats and widens a frame's to float for each
+// pair it matches (StreamingReconstructor::Descriptors): the cost of that widening, to set
+// beside BM_MatchTwoFrames/sift.
+void BM_WidenHalfDescriptors(benchmark::State& state) {
+  const FeatureSet a = ExtractFeatures(Frames().first, OptionsOf(FeatureType::kSift));
+  cv::Mat half;
+  a.descriptors.convertTo(half, CV_16F);
+  cv::Mat full;
+  for (auto _ : state) {
+    half.convertTo(full, CV_32F);
+    benchmark::DoNotOptimize(full.data);
+  }
+  state.counters["features"] = static_cast<double>(a.size());
+}
+BENCHMARK(BM_WidenHalfDescriptors)->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 }  // namespace piazza

@@ -197,20 +197,16 @@ TEST_F(HubApiTest, TheRouteTableIsTheApiTheDocsDescribe) {
                       route.path == "/api/v1/login" || route.path == "/api/v1/join" ||
                       route.path == "/api/v1/capture/settings";
     EXPECT_EQ(route.needs_token, !open) << route.method << " " << route.path;
-    EXPECT_EQ(net::ApiRouter::NeedsToken(route.method, net::ParseTarget(route.path)),
-              route.needs_token)
-        << route.path;
-    net::HttpRequest request;
-    request.method = route.method;
-    request.target = route.path + "?x=1";
-    EXPECT_EQ(net::ApiRouter::IsSlow(request), route.slow) << route.path;
+    const auto traits = net::ApiRouter::Traits(route.method, net::ParseTarget(route.path + "?x=1"));
+    EXPECT_EQ(traits.needs_token, route.needs_token) << route.path;
+    EXPECT_EQ(traits.slow, route.slow) << route.path;
   }
   EXPECT_GT(routed.size(), 35u);
   EXPECT_EQ(routed, documented);
-  net::HttpRequest login;
-  login.method = "POST";
-  login.target = "/api/v1/login";
-  EXPECT_TRUE(net::ApiRouter::IsSlow(login));  // Argon2id.
+  EXPECT_TRUE(net::ApiRouter::Traits("POST", net::ParseTarget("/api/v1/login")).slow);  // Argon2id.
+  // No route under /api/v1: the token first (then 404 or 405); a refused method: 405 first.
+  EXPECT_TRUE(net::ApiRouter::Traits("GET", net::ParseTarget("/api/v1/nothing")).needs_token);
+  EXPECT_FALSE(net::ApiRouter::Traits("TRACE", net::ParseTarget("/api/v1/jobs")).needs_token);
 
   // A path with routes under other methods: 405 with those in Allow (once the token is
   // checked); no route at all: 404; a job route for a job that is not there: 404.
@@ -1105,6 +1101,29 @@ TEST_F(HubApiTest, ATokenIsCheckedBeforeTheBodyIsRead) {
   // A request with a valid token is read and answered as before.
   net::HubClient alice = LoggedIn("alice");
   EXPECT_EQ(alice.PostJson("/api/v1/jobs", {{"name", "after"}}).status, 201);
+}
+
+// Issue 19 review: the token is checked once, on the headers, and that check was trusted
+// when the body had come in, even if the token was revoked meanwhile (a log-out while a slow
+// phone still sends a frame). A revocation during the body makes the hub check it again.
+TEST_F(HubApiTest, ATokenRevokedWhileTheBodyArrivesIsRefused) {
+  net::HubClient alice = LoggedIn("alice");
+  const std::string body = R"({"name": "sent-after-logout"})";
+  RawConnection raw(server_->port());
+  ASSERT_TRUE(raw.Send("POST /api/v1/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " +
+                       alice.token() + "\r\nContent-Type: application/json\r\nContent-Length: " +
+                       std::to_string(body.size()) + "\r\n\r\n" + body.substr(0, 10)));
+  // Time for the header check to run first (the answer must be 401 in either order).
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  ASSERT_FALSE(raw.ClosedByHub());  // The header check let the body come.
+  net::HubClient same_token = Client();
+  same_token.SetToken(alice.token());
+  ASSERT_EQ(same_token.PostJson("/api/v1/logout", json::object()).status, 200);
+  ASSERT_TRUE(raw.Send(body.substr(10)));
+  const std::string answer = raw.ReadUntilClosed(10.0);
+  EXPECT_EQ(answer.rfind("HTTP/1.1 401", 0), 0u) << answer;
+  net::HubClient again = LoggedIn("alice");
+  EXPECT_EQ(again.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
 }
 
 // A body that trickles in, a byte at a time but never pausing as long as the read timeout,

@@ -9,6 +9,7 @@
 
 #include <QComboBox>
 #include <QElapsedTimer>
+#include <QLabel>
 #include <QSignalSpy>
 #include <QTableWidget>
 #include <QTemporaryDir>
@@ -132,11 +133,20 @@ class GuiTest : public QObject {
 
     // A click on a camera's centre picks that camera.
     QSignalSpy picked(&pane, &SparsePane::cameraPicked);
+    QSignalSpy pictured(&window, &MainWindow::inspectorPictureShown);
     const auto& view = pane.shown()->cameras[7];
     const Eigen::Vector3d apex = view.cam_from_world.Inverse().translation;
     ClickAt(pane, apex);
     QCOMPARE(picked.count(), 1);
     QCOMPARE(picked.first().at(0).toInt(), 7);
+    // Issue 19, item 1: the camera's image is found and decoded off the GUI thread, then
+    // shown in the Inspector, scaled to its 320x240 box.
+    QTRY_COMPARE_WITH_TIMEOUT(pictured.count(), 1, 10000);
+    QVERIFY(pictured.first().at(0).toBool());
+    const QPixmap shown = window.inspector_image().pixmap();
+    QVERIFY(!shown.isNull());
+    QVERIFY(shown.width() <= 320 && shown.height() <= 240);
+    QVERIFY(shown.width() == 320 || shown.height() == 240);
   }
 
   // Compare > M3C2 distances: the twin of `piazza compare` runs as a task; the Deviation
