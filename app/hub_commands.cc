@@ -118,7 +118,7 @@ int Serve(const ServeArgs& args) {
   if (args.tls) {
     std::printf("piazza hub: certificate SHA-256 fingerprint %s\n", fingerprint.c_str());
   }
-  if (hub.store().NumUsers() == 0) {
+  if (hub.NumUsers() == 0) {
     std::printf(
         "piazza hub: no user accounts yet; add one with\n"
         "  piazza user add --data %s --name NAME --password-file FILE\n",
@@ -163,9 +163,9 @@ void RegisterLinkCommand(CLI::App& app) {
     options.data_dir = args->data;
     options.start_runtimes = false;
     hub::Hub hub(options);
-    const auto user = hub.store().FindUser(args->user);
+    const auto user = hub.FindUser(args->user);
     if (!user) throw CLI::ValidationError("--user", "no account '" + args->user + "' on this hub");
-    const auto existing = hub.store().JobByName(args->job);
+    const auto existing = hub.JobByName(args->job);
     const hub::Job job =
         existing ? hub.OpenJob(*user, existing->id) : hub.CreateJob(*user, args->job);
     const hub::JoinLinkResult made = hub.CreateJoinLink(

@@ -3,8 +3,10 @@
 
 #include <CLI/CLI.hpp>
 
+#include <algorithm>
 #include <cstdio>
 #include <exception>
+#include <thread>
 
 #ifdef __GLIBC__
 #include <malloc.h>
@@ -22,11 +24,18 @@ namespace {
 // them back at once, so every frame pays the page faults of fresh zeroed memory again:
 // about half of SIFT's time in the pipeline. Keep them in the heap and keep freed memory
 // (up to 1 GiB) for the next frame. docs/benchmarks.md has the measurement.
+//
+// glibc gives each thread that allocates while the others hold their arenas a new arena, up
+// to 8 per core; a hub runs dozens of threads (workers, job runtimes, io, the engine's pool),
+// and the memory each arena freed stays in it. One arena per core (at least two) kept the
+// hub's resident set a fifth lower in a soak at no measurable cost in time
+// (docs/benchmarks.md, "Soak: arenas").
 void TuneAllocator() {
 #ifdef __GLIBC__
   mallopt(M_MMAP_THRESHOLD, 256 << 20);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
   mallopt(M_TOP_PAD, 256 << 20);
+  mallopt(M_ARENA_MAX, static_cast<int>(std::max(2u, std::thread::hardware_concurrency())));
 #endif
 }
 

@@ -192,7 +192,7 @@ int RunDemo(const fs::path& data_dir) {
         std::fflush(stdout);
       });
   const hub::Job job = hub.OpenJobByName(account.user, demo.job);
-  hub.Runtime(job.id)->WaitIdle(120);
+  hub.WaitIdle(job.id, 120);
   const auto snapshot = hub.Snapshot(account.user, job.id);
   server.Stop();
   hub.Stop();

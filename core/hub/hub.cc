@@ -115,6 +115,17 @@ JobRuntime& Hub::RuntimeFor(const Job& job) {
 
 std::vector<Job> Hub::AllJobs() { return store_.AllJobs(); }
 
+size_t Hub::NumUsers() { return store_.NumUsers(); }
+
+std::optional<User> Hub::FindUser(const std::string& name) { return store_.FindUser(name); }
+
+std::optional<Job> Hub::JobByName(const std::string& name) { return store_.JobByName(name); }
+
+bool Hub::WaitIdle(row_t job_id, double timeout_s) {
+  JobRuntime* runtime = Runtime(job_id);
+  return runtime == nullptr || runtime->WaitIdle(timeout_s);
+}
+
 User Hub::OwnerOf(row_t job_id) {
   const auto job = store_.JobById(job_id);
   if (!job) throw HubError(ErrorKind::kNotFound, "no job " + std::to_string(job_id));

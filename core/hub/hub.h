@@ -96,7 +96,6 @@ class Hub {
   void Stop();
 
   const HubOptions& options() const { return options_; }
-  HubStore& store() { return store_; }
   EventBus& events() { return events_; }
 
   // --- accounts
@@ -160,11 +159,16 @@ class Hub {
   // The intermediate models kept for the job (oldest first), and one of them (kNotFound).
   std::vector<ModelVersionInfo> ModelVersionsOf(const User& user, row_t job_id);
   std::shared_ptr<ModelSnapshot> ModelVersion(const User& user, row_t job_id, uint64_t version);
-  JobRuntime* Runtime(row_t job_id);  // nullptr when runtimes are off.
 
   // --- the data folder's holder (the desktop app, the CLI's tools): every job, no user.
   // Remote clients go through the calls above, which check their user's access.
   std::vector<Job> AllJobs();
+  size_t NumUsers();
+  std::optional<User> FindUser(const std::string& name);
+  std::optional<Job> JobByName(const std::string& name);
+  // Blocks until the job's reconstruction is idle or the timeout passes; true when idle
+  // (also when runtimes are off: nothing runs).
+  bool WaitIdle(row_t job_id, double timeout_s);
   User OwnerOf(row_t job_id);  // kNotFound: no such job (or its owner is gone).
   // Every device that sent the job frames, with its account and counts (one query).
   std::vector<DeviceActivity> DevicesOf(row_t job_id);
@@ -211,6 +215,8 @@ class Hub {
   std::filesystem::path JobDir(row_t job_id) const;
 
  private:
+  friend struct HubTestAccess;
+  JobRuntime* Runtime(row_t job_id);  // nullptr when runtimes are off.
   InspectionJob& InspectionFor(row_t job_id);
   DenseJob& DenseFor(row_t job_id);
   // The job's current model for densification; HubError as for StartDense.
@@ -244,5 +250,12 @@ class Hub {
 
 // True for a client frame id the hub accepts: [A-Za-z0-9._-], 1 to 128 characters.
 bool IsValidClientId(const std::string& id);
+
+// The hub's internals, for tests only: rows the API cannot make (a contributor without an
+// invitation), the engine's runtime status. Product code goes through Hub's calls.
+struct HubTestAccess {
+  static HubStore& Store(Hub& hub) { return hub.store_; }
+  static JobRuntime* Runtime(Hub& hub, row_t job_id) { return hub.Runtime(job_id); }
+};
 
 }  // namespace piazza::hub

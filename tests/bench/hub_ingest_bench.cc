@@ -147,7 +147,7 @@ int main(int argc, char** argv) {
   for (std::thread& thread : threads) thread.join();
   const double wall = std::chrono::duration<double>(Clock::now() - start).count();
   piazza::hub::RuntimeStatus status;
-  if (reconstruct) status = hub.Runtime(job)->Status();
+  if (reconstruct) status = hub.StatusOf(job);
   const size_t queued = status.queued, processed = status.processed;
   std::printf(
       "clients %d, frames %zu accepted, %zu refused, mean JPEG %.0f KB, wall %.2f s\n"

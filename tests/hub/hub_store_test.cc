@@ -246,7 +246,7 @@ TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
   const hub::Job bobs = hub.CreateJob(bob, "bobs");
   EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
             hub::ErrorKind::kForbidden);
-  hub.store().AddContributor(bobs.id, alice.id);  // A contributor, not the owner: no links.
+  hub::HubTestAccess::Store(hub).AddContributor(bobs.id, alice.id);  // A contributor, not the owner: no links.
   EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
             hub::ErrorKind::kForbidden);
   const hub::JoinLinkResult bobs_link = hub.CreateJoinLink(bob, bobs.id, hub::JoinKind::kView, 60);
@@ -614,10 +614,10 @@ TEST_F(HubStoreTest, TheDesktopsViewsOfDevicesAndImagesComeFromTheHub) {
   const hub::User alice = hub.AddUser("alice", "correct horse", "");
   const hub::User bob = hub.AddUser("bob", "battery staple", "");
   const hub::Job job = hub.CreateJob(alice, "site");
-  hub.store().AddContributor(job.id, bob.id);
-  const auto phone = hub.store().RegisterDevice(alice.id, "Acme", "A", "1");
-  const auto tablet = hub.store().RegisterDevice(bob.id, "Acme", "B", "2");
-  const auto unused = hub.store().RegisterDevice(bob.id, "Acme", "C", "3");
+  hub::HubTestAccess::Store(hub).AddContributor(job.id, bob.id);
+  const auto phone = hub::HubTestAccess::Store(hub).RegisterDevice(alice.id, "Acme", "A", "1");
+  const auto tablet = hub::HubTestAccess::Store(hub).RegisterDevice(bob.id, "Acme", "B", "2");
+  const auto unused = hub::HubTestAccess::Store(hub).RegisterDevice(bob.id, "Acme", "C", "3");
   std::vector<hub::FrameRecord> stored;
   // Bob's tablet sends "f1" after Alice's phone did (its engine name gets "@d<device>"), and
   // a client id that itself looks like such a name.
@@ -627,13 +627,13 @@ TEST_F(HubStoreTest, TheDesktopsViewsOfDevicesAndImagesComeFromTheHub) {
            {phone.id, alice.id, "f2"},
            {tablet.id, bob.id, "f1"},
            {tablet.id, bob.id, "x@d" + std::to_string(phone.id)}}) {
-    hub::FrameRecord frame = NewFrame(hub.store().StartSession(job.id, device, user), client);
+    hub::FrameRecord frame = NewFrame(hub::HubTestAccess::Store(hub).StartSession(job.id, device, user), client);
     frame.file = "images/" + std::to_string(stored.size()) + ".jpg";
     frame.received = 10.0 * static_cast<double>(stored.size() + 1);
     bool duplicate = false;
-    stored.push_back(hub.store().AddFrame(frame, &duplicate));
+    stored.push_back(hub::HubTestAccess::Store(hub).AddFrame(frame, &duplicate));
   }
-  hub.store().SetFrameStates({{stored[0].id, hub::FrameState::kRegistered, ""},
+  hub::HubTestAccess::Store(hub).SetFrameStates({{stored[0].id, hub::FrameState::kRegistered, ""},
                               {stored[1].id, hub::FrameState::kFailed, "does not decode"}});
 
   const std::vector<hub::DeviceActivity> devices = hub.DevicesOf(job.id);
@@ -655,7 +655,7 @@ TEST_F(HubStoreTest, TheDesktopsViewsOfDevicesAndImagesComeFromTheHub) {
 
   // Every frame's engine name leads to its own file, whichever reading of the name is right.
   std::set<std::string> names;
-  for (const hub::FrameRecord& frame : hub.store().Frames(job.id)) {
+  for (const hub::FrameRecord& frame : hub::HubTestAccess::Store(hub).Frames(job.id)) {
     const std::string name = hub::EngineImageName(frame);
     names.insert(name);
     EXPECT_EQ(hub.FrameImageFile(job.id, name), hub.JobDir(job.id) / frame.file) << name;

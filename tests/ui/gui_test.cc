@@ -656,7 +656,7 @@ class GuiTest : public QObject {
     QTRY_COMPARE_WITH_TIMEOUT(window.devices().item(0, 2)->text(), QString("14"), 20000);
 
     // The job is shown; once its reconstruction is idle the pane shows the final model.
-    const auto job = window.controller().hub()->store().JobByName("gui-test");
+    const auto job = window.controller().hub()->JobByName("gui-test");
     QVERIFY(job.has_value());
     QCOMPARE(window.current_job(), job->id);
     QTRY_VERIFY_WITH_TIMEOUT(window.controller().Status(job->id).idle, 120000);
