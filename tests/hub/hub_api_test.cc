@@ -373,7 +373,7 @@ TEST_F(HubApiTest, AnImageThatClaimsTooManyPixelsIsRefusedUndecoded) {
   const auto other_format = Upload(alice, job, {{"frame_id", "bmp"}, {"session", session}},
                                    std::string(bmp.begin(), bmp.end()));
   EXPECT_EQ(other_format.status, 422) << other_format.body;
-  EXPECT_EQ(hub_->CountFrames(hub::HubTestAccess::Store(*hub_).FindUser("alice").value(), job).total, 0u);
+  EXPECT_EQ(hub_->CountFrames(hub_->FindUser("alice").value(), job).total, 0u);
   // A genuine frame is still taken.
   EXPECT_EQ(Upload(alice, job, {{"frame_id", "ok"}, {"session", session}}, TexturedJpeg(3)).status,
             201);
@@ -420,7 +420,7 @@ TEST_F(HubApiTest, AnImageCutShortIsRefused) {
     EXPECT_EQ(refused.status, 422) << refused.body;
     EXPECT_NE(refused.ErrorMessage().find("cut short"), std::string::npos) << refused.body;
   }
-  EXPECT_EQ(hub_->CountFrames(hub::HubTestAccess::Store(*hub_).FindUser("alice").value(), job).total, 0u);
+  EXPECT_EQ(hub_->CountFrames(hub_->FindUser("alice").value(), job).total, 0u);
   EXPECT_EQ(Upload(alice, job, {{"frame_id", "whole"}, {"session", session}}, jpeg).status, 201);
 }
 
@@ -478,7 +478,7 @@ TEST_F(HubApiTest, AFullDiskAnswers507WithoutAPath) {
   EXPECT_NE(full.ErrorMessage().find("no room"), std::string::npos) << full.body;
   EXPECT_EQ(full.body.find(dir_.string()), std::string::npos) << full.body;
   EXPECT_EQ(full.body.find("images"), std::string::npos) << full.body;
-  EXPECT_EQ(hub_->CountFrames(hub::HubTestAccess::Store(*hub_).FindUser("alice").value(), job).total, 0u);
+  EXPECT_EQ(hub_->CountFrames(hub_->FindUser("alice").value(), job).total, 0u);
   EXPECT_EQ(Upload(alice, job, {{"frame_id", "big"}, {"session", session}}, image).status, 201);
 }
 
@@ -623,7 +623,7 @@ TEST_F(HubApiTest, AnInvitedContributorAddsFramesInASecondSession) {
   ASSERT_EQ(contributors.size(), 1u);
   EXPECT_EQ(contributors[0]["name"], "bob");
   const int64_t bob_id = contributors[0]["id"].get<int64_t>();
-  const std::string alice_id = std::to_string(hub::HubTestAccess::Store(*hub_).FindUser("alice")->id);
+  const std::string alice_id = std::to_string(hub_->FindUser("alice")->id);
   EXPECT_EQ(bob.Request("DELETE", job_path + "/contributors/" + alice_id, "", "").status, 403);
   std::atomic<int> bob_events{0};
   net::EventStream bob_stream(bob, job_path + "/events",
@@ -651,7 +651,8 @@ TEST_F(HubApiTest, AnInvitedContributorAddsFramesInASecondSession) {
   EXPECT_EQ(Upload(bob, job, {{"frame_id", "b2"}, {"session", second}}, TexturedJpeg(5)).status,
             403);
   EXPECT_EQ(bob.Get("/api/v1/jobs").Json()["jobs"].size(), 0u);
-  EXPECT_EQ(hub::HubTestAccess::Store(*hub_).Frames(job).size(), 6u);  // Bob's frames stay in the job.
+  EXPECT_EQ(hub::HubTestAccess::Store(*hub_).Frames(job).size(),
+            6u);  // Bob's frames stay in the job.
   EXPECT_EQ(
       alice.Request("DELETE", job_path + "/contributors/" + std::to_string(bob_id), "", "").status,
       404);
@@ -1441,9 +1442,9 @@ TEST(HubMailTest, InvitationsAreMailedThroughTheConfiguredServer) {
     // A server that is not there: the invitation still stands and the link is returned.
     options.smtp.url = "smtp://127.0.0.1:1";
     hub::Hub hub(options);
-    const hub::User alice = *hub::HubTestAccess::Store(hub).FindUser("alice");
+    const hub::User alice = *hub.FindUser("alice");
     const hub::InvitationResult invitation =
-        hub.Invite(alice, hub::HubTestAccess::Store(hub).JobByName("mailed")->id, "carol@example.org");
+        hub.Invite(alice, hub.JobByName("mailed")->id, "carol@example.org");
     EXPECT_FALSE(invitation.mailed);
     EXPECT_FALSE(invitation.mail_error.empty());
     EXPECT_EQ(invitation.link.rfind("http://hub.example:8080/invite#code=", 0), 0u);
@@ -1455,9 +1456,9 @@ TEST(HubMailTest, InvitationsAreMailedThroughTheConfiguredServer) {
     options.smtp.url = "smtp://127.0.0.1:" + std::to_string(idle.port());
     options.public_url.clear();
     hub::Hub hub(options);
-    const hub::User alice = *hub::HubTestAccess::Store(hub).FindUser("alice");
+    const hub::User alice = *hub.FindUser("alice");
     const hub::InvitationResult invitation =
-        hub.Invite(alice, hub::HubTestAccess::Store(hub).JobByName("mailed")->id, "dave@example.org");
+        hub.Invite(alice, hub.JobByName("mailed")->id, "dave@example.org");
     EXPECT_FALSE(invitation.mailed);
     EXPECT_NE(invitation.mail_error.find("--public-url"), std::string::npos)
         << invitation.mail_error;

@@ -246,7 +246,8 @@ TEST_F(HubStoreTest, AJoinLinkOpensOneJobUntilItExpiresOrIsRevoked) {
   const hub::Job bobs = hub.CreateJob(bob, "bobs");
   EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
             hub::ErrorKind::kForbidden);
-  hub::HubTestAccess::Store(hub).AddContributor(bobs.id, alice.id);  // A contributor, not the owner: no links.
+  hub::HubTestAccess::Store(hub).AddContributor(
+      bobs.id, alice.id);  // A contributor, not the owner: no links.
   EXPECT_EQ(KindOf([&] { hub.CreateJoinLink(alice, bobs.id, hub::JoinKind::kCapture, 3600); }),
             hub::ErrorKind::kForbidden);
   const hub::JoinLinkResult bobs_link = hub.CreateJoinLink(bob, bobs.id, hub::JoinKind::kView, 60);
@@ -627,14 +628,16 @@ TEST_F(HubStoreTest, TheDesktopsViewsOfDevicesAndImagesComeFromTheHub) {
            {phone.id, alice.id, "f2"},
            {tablet.id, bob.id, "f1"},
            {tablet.id, bob.id, "x@d" + std::to_string(phone.id)}}) {
-    hub::FrameRecord frame = NewFrame(hub::HubTestAccess::Store(hub).StartSession(job.id, device, user), client);
+    hub::FrameRecord frame =
+        NewFrame(hub::HubTestAccess::Store(hub).StartSession(job.id, device, user), client);
     frame.file = "images/" + std::to_string(stored.size()) + ".jpg";
     frame.received = 10.0 * static_cast<double>(stored.size() + 1);
     bool duplicate = false;
     stored.push_back(hub::HubTestAccess::Store(hub).AddFrame(frame, &duplicate));
   }
-  hub::HubTestAccess::Store(hub).SetFrameStates({{stored[0].id, hub::FrameState::kRegistered, ""},
-                              {stored[1].id, hub::FrameState::kFailed, "does not decode"}});
+  hub::HubTestAccess::Store(hub).SetFrameStates(
+      {{stored[0].id, hub::FrameState::kRegistered, ""},
+       {stored[1].id, hub::FrameState::kFailed, "does not decode"}});
 
   const std::vector<hub::DeviceActivity> devices = hub.DevicesOf(job.id);
   ASSERT_EQ(devices.size(), 2u);  // The device that sent nothing is not listed.
