@@ -122,6 +122,9 @@ TEST(FileTest, AtomicWriteReplacesContentAndReadsBack) {
 // The hub logs what it holds at each checkpoint: the heap in use and the resident set follow
 // a 64 MiB block that is allocated, touched and freed.
 TEST(MemoryTest, TheHeapInUseAndTheResidentSetFollowAnAllocation) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "AddressSanitizer's allocator reports no mallinfo2 and keeps freed blocks";
+#endif
   constexpr size_t kBlock = 64u << 20;
   const MemoryUse before = CurrentMemoryUse();
   ASSERT_GT(before.resident, 0u);
