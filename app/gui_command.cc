@@ -37,6 +37,11 @@ void RegisterGuiCommand(CLI::App& app) {
   command->add_option("--listen", options->listen,
                       "ADDRESS:PORT of the hub (default: the saved one)");
   command->add_flag("--start-hub", options->start_hub, "Start the hub's server at once");
+  command
+      ->add_option("--dense-max-image-size", options->dense_max_image_size,
+                   "Longer side of the images depth maps are computed on, pixels")
+      ->capture_default_str()
+      ->check(CLI::Range(64, 16384));
   command->add_flag("--demo", options->demo,
                     "Run the demo at once: three virtual phones stream into job 'demo'");
   command

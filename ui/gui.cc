@@ -39,6 +39,7 @@ int RunGui(int argc, char** argv, const GuiOptions& options) {
   window_options.reference = options.reference;
   window_options.deviation = options.deviation;
   window_options.remember = options.remember;
+  window_options.dense_max_image_size = options.dense_max_image_size;
   if (!options.listen.empty()) {
     window_options.server.listen = QString::fromStdString(options.listen);
     window_options.listen_given = true;

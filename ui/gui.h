@@ -18,6 +18,7 @@ struct GuiOptions {
   std::filesystem::path screenshot;  // Save the window here and quit ...
   double after_seconds = 2.0;        // ... after this long.
   bool remember = true;              // Use the saved settings (QSettings).
+  int dense_max_image_size = 1600;   // Longer side of the images depth maps are computed on.
 };
 
 // Runs the application until its window closes or SIGINT/SIGTERM arrives; returns the exit

@@ -98,6 +98,7 @@ void HubController::Open() {
       hub::HubOptions options;
       options.data_dir = data_dir_;
       options.live_dense = live_dense_;
+      options.dense.max_image_size = dense_max_image_size_;
       auto hub = std::make_unique<hub::Hub>(options);
       hub::LocalAccount account;
       try {
@@ -501,7 +502,8 @@ int HubController::DensifyFolder(const fs::path& model, const std::vector<fs::pa
                                  const fs::path& workspace) {
   return StartTask(
       "Densify " + QString::fromStdString(workspace.parent_path().filename().string()),
-      [this, model, image_roots, workspace](int id, Task& task) {
+      [this, model, image_roots, workspace, max_image_size = dense_max_image_size_](int id,
+                                                                                    Task& task) {
         const Reconstruction reconstruction = ReadColmapModel(model);
         // The first root that holds the model's first registered image.
         fs::path images_root;
@@ -521,8 +523,10 @@ int HubController::DensifyFolder(const fs::path& model, const std::vector<fs::pa
           }
           break;
         }
-        const dense::DenseSummary summary = dense::Densify(
-            reconstruction, images_root, workspace, dense::DenseOptions(), TaskProgress(id, task));
+        dense::DenseOptions dense_options;
+        dense_options.max_image_size = max_image_size;
+        const dense::DenseSummary summary = dense::Densify(reconstruction, images_root, workspace,
+                                                           dense_options, TaskProgress(id, task));
         const QString cloud = QString::fromStdString(summary.cloud.string());
         const QString text = QString("%1 points from %2 of %3 views")
                                  .arg(summary.num_points)

@@ -115,6 +115,9 @@ class HubController : public QObject {
   // The job's current model densified by the embedded hub (as POST /jobs/{id}/dense), its
   // progress followed in a task; Cancel stops the hub's run. Emits densified when done.
   int DensifyJob(hub::row_t job_id);
+  // Longer side of the images depth maps are computed on, for the hub opened later and for
+  // DensifyFolder (piazza serve and piazza dense take it as --dense-max-image-size).
+  void SetDenseMaxImageSize(int pixels) { dense_max_image_size_ = pixels; }
   // Live densification of the jobs (piazza serve --live-dense); kept for a hub opened later.
   void SetLiveDense(bool on);
   bool live_dense() const { return live_dense_; }
@@ -182,6 +185,7 @@ class HubController : public QObject {
   std::map<int, std::unique_ptr<Task>> tasks_;
   int next_task_ = 1;
   std::atomic<bool> live_dense_{false};  // Read by the opener thread.
+  int dense_max_image_size_ = 1600;      // Set before Open().
 };
 
 }  // namespace piazza::ui

@@ -125,6 +125,7 @@ MainWindow::MainWindow(MainWindowOptions options, QWidget* parent)
   setObjectName("PiazzaMainWindow");
   resize(1280, 800);
   controller_ = std::make_unique<HubController>(options_.data_dir);
+  controller_->SetDenseMaxImageSize(options_.dense_max_image_size);
 
   tabs_ = new QTabWidget(this);
   sparse_ = new SparsePane(tabs_);

@@ -47,6 +47,9 @@ struct MainWindowOptions {
   std::filesystem::path reference;  // A reference survey beside it (alignment pairs).
   std::filesystem::path deviation;  // An M3C2 result for the Deviation pane.
   bool remember = true;             // Read and write QSettings (tests turn it off).
+  // Longer side of the images depth maps are computed on (the hub's runs and Dense >
+  // Densify), pixels.
+  int dense_max_image_size = 1600;
 };
 
 class MainWindow : public QMainWindow {

@@ -36,8 +36,10 @@ piazza_add_executable(piazza_gui_test
 set_target_properties(piazza_gui_test PROPERTIES AUTOMOC ON)
 add_test(NAME gui.main_window COMMAND ${PIAZZA_XVFB} $<TARGET_FILE:piazza_gui_test>)
 # QtTest's own limit per test function (300 s by default) is raised: streamIntoWindow takes
-# 250-360 s on two cores when heavy tests run beside it; ctest's TIMEOUT still bounds it.
-set_tests_properties(gui.main_window PROPERTIES LABELS gui TIMEOUT 1200
+# 250-360 s on two cores when heavy tests run beside it; ctest's TIMEOUT still bounds it
+# (the whole test took 1176 s once on a loaded machine, before its live dense maps were made
+# smaller).
+set_tests_properties(gui.main_window PROPERTIES LABELS gui TIMEOUT 1800
   ENVIRONMENT "XDG_CONFIG_HOME=${CMAKE_CURRENT_BINARY_DIR}/gui_config;QTEST_FUNCTION_TIMEOUT=900000")
 
 # The installed program, started with no arguments, shows its main window.

@@ -624,6 +624,9 @@ class GuiTest : public QObject {
     options.listen_given = true;
     options.start_server = true;
     options.remember = false;
+    // Live dense maps at 640 pixels (1280 by default here): on a loaded machine (the suite
+    // at -j2 beside a reconstruction) the full-size round passed the 900 s function limit.
+    options.dense_max_image_size = 640;
     MainWindow window(options);
     QSignalSpy started(&window.controller(), &HubController::serverStarted);
     window.show();
@@ -691,8 +694,9 @@ class GuiTest : public QObject {
     QCOMPARE(window.dense().NumPoints(), size_t{0});
     live->setChecked(true);
     QVERIFY(window.controller().hub()->LiveDense());
-    // Two rounds for the views to settle, then a round of depth maps: 413 s on 12-21 (a slow
-    // two-core machine); the function timeout (QTEST_FUNCTION_TIMEOUT) is 900 s.
+    // Two rounds for the views to settle, then a round of depth maps (at full size: 413 s on
+    // 12-21, a slow two-core machine; over 800 s on 12-24 beside a loaded suite); the
+    // function timeout (QTEST_FUNCTION_TIMEOUT) is 900 s.
     QTRY_VERIFY_WITH_TIMEOUT(window.dense().NumPoints() > 1000, 800000);
     QCOMPARE(window.dense().source(), window.controller().DenseCloud(job->id));
     std::printf("gui: live dense cloud of %zu points\n", window.dense().NumPoints());
