@@ -251,11 +251,10 @@ class Hub {
 // True for a client frame id the hub accepts: [A-Za-z0-9._-], 1 to 128 characters.
 bool IsValidClientId(const std::string& id);
 
-// The hub's internals, for tests only: rows the API cannot make (a contributor without an
-// invitation), the engine's runtime status. Product code goes through Hub's calls.
+// The hub's store, for tests only: rows the API cannot make (a contributor without an
+// invitation). Product code goes through Hub's calls.
 struct HubTestAccess {
   static HubStore& Store(Hub& hub) { return hub.store_; }
-  static JobRuntime* Runtime(Hub& hub, row_t job_id) { return hub.Runtime(job_id); }
 };
 
 }  // namespace piazza::hub

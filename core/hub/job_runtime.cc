@@ -435,10 +435,15 @@ void JobRuntime::Checkpoint(bool wait_for_adjustment) {
   // back to the system, so the hub's RSS follows what its jobs hold (docs/benchmarks.md).
   ReleaseFreeMemory();
   const MemoryUse memory = CurrentMemoryUse();
+  size_t processed = 0;
+  {
+    std::lock_guard lock(mutex_);  // Status() reads it from other threads.
+    processed = processed_;
+  }
   spdlog::info(
       "job '{}': checkpoint at {} frames; the hub holds {:.0f} MiB of heap, {:.0f} MiB "
       "resident",
-      job_.name, processed_, memory.heap_in_use / 1048576.0, memory.resident / 1048576.0);
+      job_.name, processed, memory.heap_in_use / 1048576.0, memory.resident / 1048576.0);
 }
 
 }  // namespace piazza::hub
