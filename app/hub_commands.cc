@@ -27,6 +27,7 @@ struct ServeArgs {
   std::string public_url;
   double max_upload_mb = 32;
   double max_image_mp = 50;
+  double descriptor_memory_mb = 256;
   int threads = 2;
   int workers = 4;
   double read_timeout_s = 30;
@@ -76,6 +77,8 @@ int Serve(const ServeArgs& args) {
   ::setenv("OPENCV_IO_MAX_IMAGE_PIXELS", std::to_string(options.max_image_pixels).c_str(), 0);
   options.public_url = args.public_url;
   options.runtime.streaming.features.type = *FeatureTypeFromName(args.features);  // Checked.
+  options.runtime.streaming.descriptor_memory_bytes =
+      static_cast<size_t>(args.descriptor_memory_mb * 1048576.0);
   options.live_dense = args.live_dense;
   options.live_dense_interval_s = args.live_dense_interval_s;
   options.dense.max_image_size = args.dense_max_image_size;
@@ -221,6 +224,12 @@ void RegisterHubCommands(CLI::App& app) {
                    "Largest frame, megapixels, as its header claims (refused before decoding)")
       ->capture_default_str()
       ->check(CLI::Range(0.1, 1000.0));
+  command
+      ->add_option("--descriptor-memory-mb", serve->descriptor_memory_mb,
+                   "Per job: MiB of checkpointed frames' descriptors kept in memory (the rest "
+                   "are read back from the checkpoint when matched)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1048576.0));
   command->add_option("--threads", serve->threads, "Network threads")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));

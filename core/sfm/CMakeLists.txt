@@ -4,6 +4,7 @@ piazza_add_library(piazza_sfm
     bundle_adjustment.cc
     checkpoint.cc
     correspondence_graph.cc
+    descriptor_cache.cc
     folder_reconstruction.cc
     incremental_mapper.cc
     streaming_reconstructor.cc

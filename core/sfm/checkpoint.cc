@@ -330,6 +330,7 @@ void StreamingReconstructor::SaveCheckpoint(const fs::path& dir, bool wait_for_a
     WriteFeatures(FeaturesPath(dir, image_id), {image_id, image.KeypointPositions(),
                                                 colors_.at(image_id), Descriptors(image_id)});
     features_saved_.insert(image_id);
+    descriptors_.SetFile(image_id, FeaturesPath(dir, image_id));  // May leave memory now.
   }
 
   CheckpointState state;
@@ -379,6 +380,15 @@ void StreamingReconstructor::SaveCheckpoint(const fs::path& dir, bool wait_for_a
   WriteFileAtomic(dir / "state.bin", writer.buffer());
   spdlog::debug("checkpoint: {} frames, {} points in {}", reconstruction_.Images().size(),
                 reconstruction_.Points3D().size(), dir.string());
+}
+
+cv::Mat StreamingReconstructor::LoadCheckpointDescriptors(image_t image_id, const fs::path& file) {
+  BinaryReader in(file);
+  LoadArchive ar(&in);
+  FeatureRecord features;
+  Serialize(ar, features, &in);
+  if (features.image_id != image_id) ar.Fail("belongs to another image");
+  return features.descriptors;
 }
 
 std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpoint(
@@ -441,7 +451,8 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.camera_known_[id] = record.camera_known;
     if (!record.camera_known) r.mapper_.SetFocalLengthUnknown(image.camera_id);
     if (record.gravity) r.mapper_.SetGravity(id, *record.gravity);
-    r.descriptors_[id] = CompactDescriptors(features.descriptors);
+    r.descriptors_.Add(id, features.descriptors);
+    r.descriptors_.SetFile(id, FeaturesPath(dir, id));
     r.colors_[id] = std::move(features.colors);
     r.features_saved_.insert(id);
     r.graph_.AddImage(id, image.points2D.size());

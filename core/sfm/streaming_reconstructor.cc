@@ -231,7 +231,9 @@ StreamingReconstructor::StreamingReconstructor(const StreamingOptions& options)
     : options_(options),
       mapper_(&reconstruction_, &graph_),
       retrieval_(options.retrieval),
-      groups_(options.calibration) {
+      groups_(options.calibration),
+      descriptors_(options.descriptor_memory_bytes,
+                   &StreamingReconstructor::LoadCheckpointDescriptors) {
   PZ_CHECK(options_.Check()) << "invalid streaming reconstruction options";
   PublishSnapshot();
 }
@@ -443,7 +445,7 @@ void StreamingReconstructor::RunExtract() {
   names_[frame.name] = image_id;
   // Kept in half precision, as checkpoints store them: a resumed job matches its new frames
   // against exactly the descriptors the uninterrupted one would.
-  descriptors_[image_id] = CompactDescriptors(features.descriptors);
+  descriptors_.Add(image_id, features.descriptors);
   colors_[image_id] = std::move(colors);
   camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
   if (frame.gravity && frame.gravity->norm() > 0) {
@@ -462,7 +464,7 @@ void StreamingReconstructor::RunMatch(image_t image_id) {
   std::set<image_t> candidates;
   if (static_cast<int>(retrieval_.size()) <
       std::max(options_.retrieval.min_training_images, options_.num_retrieved_images)) {
-    for (const auto& [other, unused] : descriptors_) {
+    for (const image_t other : descriptors_.Ids()) {
       if (other != image_id) candidates.insert(other);
     }
   } else {
@@ -898,21 +900,6 @@ camera_t StreamingReconstructor::CameraFor(const FrameInput& frame, device_t dev
   if (!frame.camera && !frame.focal_px) mapper_.SetFocalLengthUnknown(camera.camera_id);
   groups_.Assign(device_id, frame.session, camera.camera_id);
   return camera.camera_id;
-}
-
-cv::Mat StreamingReconstructor::CompactDescriptors(const cv::Mat& descriptors) {
-  if (descriptors.type() != CV_32F) return descriptors;
-  cv::Mat half;
-  descriptors.convertTo(half, CV_16F);
-  return half;
-}
-
-cv::Mat StreamingReconstructor::Descriptors(image_t image_id) const {
-  const cv::Mat& stored = descriptors_.at(image_id);
-  if (stored.type() != CV_16F) return stored;
-  cv::Mat full;
-  stored.convertTo(full, CV_32F);
-  return full;
 }
 
 size_t StreamingReconstructor::MatchAgainst(image_t image_id,

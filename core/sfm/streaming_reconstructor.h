@@ -34,6 +34,7 @@
 #include "core/scene/reconstruction.h"
 #include "core/sfm/bundle_adjustment.h"
 #include "core/sfm/correspondence_graph.h"
+#include "core/sfm/descriptor_cache.h"
 #include "core/sfm/incremental_mapper.h"
 #include "core/util/progress.h"
 #include "core/util/thread_pool.h"
@@ -81,6 +82,10 @@ struct StreamingOptions {
   bool background_global_ba = true;
   double background_ba_apply_after = 0.15;
   int background_ba_threads = 1;
+  // Descriptors of frames whose features are in the checkpoint folder kept in memory beyond
+  // that (least recently matched leave first; see DescriptorCache). 256 MiB: about 350
+  // frames of 3000 SIFT features. Without checkpoints every frame's stay in memory.
+  size_t descriptor_memory_bytes = size_t{256} << 20;
   bool Check() const;
 };
 
@@ -284,6 +289,8 @@ class StreamingReconstructor {
   }
   // Frames submitted whose first step has not run yet, in order.
   size_t NumWaitingFrames() const { return inbox_.size(); }
+  // The frames' descriptors: how many bytes are in memory, how many were read back.
+  const DescriptorCache& descriptor_cache() const { return descriptors_; }
   std::vector<std::string> WaitingFrames() const;
   // Drops the queued steps (after a step threw): the frame being processed stays pending.
   void DropQueued();
@@ -407,11 +414,13 @@ class StreamingReconstructor {
   CalibrationGroups groups_;
   PipelineState state_;
   // SIFT descriptors as 16-bit floats (extraction rounds them so: exact, and half the memory
-  // of 32-bit ones, the largest part of a frame's share), ORB ones as their bytes.
-  std::map<image_t, cv::Mat> descriptors_;
+  // of 32-bit ones, the largest part of a frame's share), ORB ones as their bytes; those in
+  // the checkpoint's feature files are read back from there once over the memory budget.
+  DescriptorCache descriptors_;
   // An image's descriptors as matching and retrieval take them (32-bit floats or bytes).
-  cv::Mat Descriptors(image_t image_id) const;
-  static cv::Mat CompactDescriptors(const cv::Mat& descriptors);
+  cv::Mat Descriptors(image_t image_id) const { return descriptors_.Get(image_id); }
+  // The descriptors in a checkpoint's features file (checkpoint.cc, with the format).
+  static cv::Mat LoadCheckpointDescriptors(image_t image_id, const std::filesystem::path& file);
   std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
   std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
   std::set<image_t> features_saved_;      // Feature files already in the checkpoint folder.

@@ -3,10 +3,13 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <algorithm>
+#include <atomic>
 #include <fstream>
+#include <map>
 #include <memory>
 #include <random>
 #include <sstream>
+#include <thread>
 
 #include <ceres/gradient_checker.h>
 #include <opencv2/core.hpp>
@@ -14,6 +17,7 @@
 #include "core/scene/model_comparison.h"
 #include "core/sfm/absolute_pose.h"
 #include "core/sfm/bundle_adjustment.h"
+#include "core/sfm/descriptor_cache.h"
 #include "core/sfm/reprojection_cost.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/synthetic/dataset.h"
@@ -920,6 +924,107 @@ TEST(StreamingReconstructorTest, CheckpointAtAnyFrameResumesToTheSameModel) {
   EXPECT_LT(errors.max_rotation_deg, 0.1);
   EXPECT_LT(errors.max_center_error, 0.002 * scene_size);
   std::filesystem::remove_all(dir);
+}
+
+// Issue 18: past a memory budget the descriptors of frames in the checkpoint leave memory
+// and are read back from its feature files when matched. With no budget at all and a
+// checkpoint every third frame, the run gives the model of a run that keeps them all.
+TEST(StreamingReconstructorTest, DescriptorsReadBackFromTheCheckpointGiveTheSameModel) {
+  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
+  const StreamingOptions streaming = FixedIntrinsics();
+  StreamingReconstructor kept(streaming);
+  for (const FrameInput& frame : rendered.frames) kept.AddFrame(frame);
+  kept.Finish();
+  const Reconstruction expected = kept.Model();
+  EXPECT_EQ(kept.descriptor_cache().num_reads(), 0u);
+
+  StreamingOptions tight = streaming;
+  tight.descriptor_memory_bytes = 0;
+  const auto dir = piazza::testing::FreshTempDir("descriptor_budget");
+  StreamingReconstructor reread(tight);
+  size_t largest_resident = 0;
+  for (size_t i = 0; i < rendered.frames.size(); ++i) {
+    reread.AddFrame(rendered.frames[i]);
+    largest_resident = std::max(largest_resident, reread.descriptor_cache().resident_bytes());
+    if (i % 3 == 2) {
+      reread.SaveCheckpoint(dir);
+      // Every frame is in the checkpoint now: none of their descriptors stays in memory.
+      EXPECT_EQ(reread.descriptor_cache().resident_bytes(), 0u) << "after frame " << i;
+    }
+  }
+  reread.Finish();
+  // 3000 SIFT features a frame at most, 2 bytes a value: memory never held more than the
+  // frames since the last checkpoint (and the one being read back).
+  const size_t frame_bytes = size_t{3000} * 128 * 2;
+  EXPECT_LE(largest_resident, 4 * frame_bytes);
+  EXPECT_GT(reread.descriptor_cache().num_reads(), rendered.frames.size());
+  const Reconstruction model = reread.Model();
+  EXPECT_EQ(model.Statistics().num_registered_images, expected.Statistics().num_registered_images);
+  EXPECT_EQ(model.Statistics().num_points3D, expected.Statistics().num_points3D);
+  EXPECT_EQ(model.Statistics().num_observations, expected.Statistics().num_observations);
+  const PoseErrors errors = CompareToTruth(model, TruePoses(expected));
+  EXPECT_EQ(errors.num_compared, expected.Statistics().num_registered_images);
+  EXPECT_LT(errors.max_rotation_deg, 1e-6);
+  EXPECT_LT(errors.max_center_error, 1e-6 * rendered.dataset.scene.size);
+  std::printf("descriptors read back %zu times; at most %zu bytes in memory\n",
+              reread.descriptor_cache().num_reads(), largest_resident);
+  std::filesystem::remove_all(dir);
+}
+
+TEST(DescriptorCacheTest, KeepsTheBudgetReadsBackAndIsExact) {
+  cv::Mat a(100, 128, CV_32F), b(100, 128, CV_32F), c(50, 128, CV_32F);
+  cv::RNG rng(7);
+  for (cv::Mat* m : {&a, &b, &c}) {
+    rng.fill(*m, cv::RNG::UNIFORM, 0.0, 0.5);
+    cv::Mat half;
+    m->convertTo(half, CV_16F);  // Values a half float holds exactly, as SIFT's are.
+    half.convertTo(*m, CV_32F);
+  }
+  std::map<image_t, cv::Mat> files = {{1, a}, {2, b}, {3, c}};
+  std::atomic<int> loads{0};
+  DescriptorCache cache(100 * 128 * 2, [&](image_t id, const std::filesystem::path& file) {
+    EXPECT_EQ(file, std::filesystem::path("f" + std::to_string(id)));
+    ++loads;
+    return files.at(id);
+  });
+  cache.Add(1, a);
+  cache.Add(2, b);
+  cache.Add(3, c);
+  EXPECT_THROW(cache.Add(1, a), CheckError);
+  EXPECT_EQ(cache.resident_bytes(), size_t{250} * 128 * 2);  // Half precision.
+  const auto same = [](const cv::Mat& x, const cv::Mat& y) {
+    return x.type() == y.type() && x.size() == y.size() && cv::norm(x, y, cv::NORM_INF) == 0;
+  };
+  EXPECT_TRUE(same(cache.Get(2), b));
+  EXPECT_TRUE(same(cache.Get(1), a));  // 1 is now the most recently used, 3 the least.
+  // Without files nothing may leave memory, whatever the budget.
+  EXPECT_EQ(cache.resident_bytes(), size_t{250} * 128 * 2);
+  for (const image_t id : {1, 2, 3}) cache.SetFile(id, "f" + std::to_string(id));
+  // Over the budget (one frame of 100): the least recently used go, 2 then 3.
+  EXPECT_EQ(cache.resident_bytes(), size_t{100} * 128 * 2);
+  EXPECT_EQ(loads.load(), 0);
+  EXPECT_TRUE(same(cache.Get(1), a));
+  EXPECT_EQ(loads.load(), 0);
+  EXPECT_TRUE(same(cache.Get(3), c));  // Read back; 1 leaves for it.
+  EXPECT_EQ(loads.load(), 1);
+  EXPECT_EQ(cache.resident_bytes(), size_t{50} * 128 * 2);
+  EXPECT_EQ(cache.num_reads(), 1u);
+  EXPECT_THROW(cache.Get(9), std::out_of_range);
+  EXPECT_EQ(cache.Ids(), (std::vector<image_t>{1, 2, 3}));
+  // From several threads at once (as the engine matches a frame with its candidates).
+  std::vector<std::thread> threads;
+  std::atomic<int> wrong{0};
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      for (int i = 0; i < 50; ++i) {
+        const image_t id = static_cast<image_t>(1 + (i + t) % 3);
+        if (!same(cache.Get(id), files.at(id))) ++wrong;
+      }
+    });
+  }
+  for (std::thread& thread : threads) thread.join();
+  EXPECT_EQ(wrong.load(), 0);
+  EXPECT_LE(cache.resident_bytes(), size_t{100} * 128 * 2);
 }
 
 // Frames submitted ahead (the next frame's features extracted while the previous frame's

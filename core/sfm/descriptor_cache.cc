@@ -1,0 +1,129 @@
+#include "core/sfm/descriptor_cache.h"
+
+#include <algorithm>
+#include <utility>
+
+#include "core/util/check.h"
+
+namespace piazza {
+namespace {
+
+size_t Bytes(const cv::Mat& m) { return m.total() * m.elemSize(); }
+
+}  // namespace
+
+DescriptorCache::DescriptorCache(size_t budget_bytes, Loader loader)
+    : budget_(budget_bytes), loader_(std::move(loader)) {}
+
+cv::Mat DescriptorCache::Compact(const cv::Mat& descriptors) {
+  if (descriptors.type() != CV_32F) return descriptors;
+  cv::Mat half;
+  descriptors.convertTo(half, CV_16F);
+  return half;
+}
+
+cv::Mat DescriptorCache::Widen(const cv::Mat& stored) {
+  if (stored.type() != CV_16F) return stored;
+  cv::Mat full;
+  stored.convertTo(full, CV_32F);
+  return full;
+}
+
+void DescriptorCache::Add(image_t image_id, const cv::Mat& descriptors) {
+  cv::Mat stored = Compact(descriptors);
+  std::lock_guard lock(mutex_);
+  Entry entry;
+  entry.stored = std::move(stored);
+  entry.in_memory = true;
+  entry.last_use = ++clock_;
+  resident_ += Bytes(entry.stored);
+  PZ_CHECK(entries_.emplace(image_id, std::move(entry)).second)
+      << "descriptors of image " << image_id << " added twice";
+}
+
+cv::Mat DescriptorCache::Get(image_t image_id) const {
+  cv::Mat in_memory;  // Shares the entry's data: widened outside the lock.
+  std::filesystem::path file;
+  {
+    std::lock_guard lock(mutex_);
+    Entry& entry = entries_.at(image_id);
+    entry.last_use = ++clock_;
+    if (entry.in_memory) {
+      in_memory = entry.stored;
+    } else {
+      file = entry.file;  // Never empty for an entry that left memory.
+    }
+  }
+  if (file.empty()) return Widen(in_memory);
+  // Read outside the lock, so other threads' matches go on meanwhile.
+  cv::Mat stored = Compact(loader_(image_id, file));
+  {
+    std::lock_guard lock(mutex_);
+    ++reads_;
+    Entry& entry = entries_.at(image_id);
+    if (!entry.in_memory) {  // Unless another thread read it meanwhile.
+      entry.stored = stored;
+      entry.in_memory = true;
+      resident_ += Bytes(stored);
+      evictable_ += Bytes(stored);
+      EvictLocked();
+    }
+  }
+  return Widen(stored);
+}
+
+void DescriptorCache::SetFile(image_t image_id, std::filesystem::path file) {
+  std::lock_guard lock(mutex_);
+  Entry& entry = entries_.at(image_id);
+  if (entry.file.empty() && entry.in_memory) evictable_ += Bytes(entry.stored);
+  entry.file = std::move(file);
+  EvictLocked();
+}
+
+void DescriptorCache::EvictLocked() const {
+  if (evictable_ <= budget_) return;
+  std::vector<std::pair<uint64_t, image_t>> candidates;  // By last use, oldest first.
+  for (const auto& [id, entry] : entries_) {
+    if (entry.in_memory && !entry.file.empty()) candidates.emplace_back(entry.last_use, id);
+  }
+  std::sort(candidates.begin(), candidates.end());
+  for (const auto& [last_use, id] : candidates) {
+    if (evictable_ <= budget_) break;
+    Entry& entry = entries_.at(id);
+    const size_t bytes = Bytes(entry.stored);
+    resident_ -= bytes;
+    evictable_ -= bytes;
+    entry.stored = cv::Mat();
+    entry.in_memory = false;
+  }
+}
+
+bool DescriptorCache::Contains(image_t image_id) const {
+  std::lock_guard lock(mutex_);
+  return entries_.count(image_id) > 0;
+}
+
+std::vector<image_t> DescriptorCache::Ids() const {
+  std::lock_guard lock(mutex_);
+  std::vector<image_t> ids;
+  ids.reserve(entries_.size());
+  for (const auto& [id, entry] : entries_) ids.push_back(id);
+  return ids;
+}
+
+size_t DescriptorCache::size() const {
+  std::lock_guard lock(mutex_);
+  return entries_.size();
+}
+
+size_t DescriptorCache::resident_bytes() const {
+  std::lock_guard lock(mutex_);
+  return resident_;
+}
+
+size_t DescriptorCache::num_reads() const {
+  std::lock_guard lock(mutex_);
+  return reads_;
+}
+
+}  // namespace piazza
