@@ -36,9 +36,10 @@ void DescriptorCache::Add(image_t image_id, const cv::Mat& descriptors) {
   entry.stored = std::move(stored);
   entry.in_memory = true;
   entry.last_use = ++clock_;
-  resident_ += Bytes(entry.stored);
+  const size_t bytes = Bytes(entry.stored);
   PZ_CHECK(entries_.emplace(image_id, std::move(entry)).second)
       << "descriptors of image " << image_id << " added twice";
+  resident_ += bytes;  // Only once it is in.
 }
 
 cv::Mat DescriptorCache::Get(image_t image_id) const {

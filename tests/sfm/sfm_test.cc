@@ -21,6 +21,7 @@
 #include "core/sfm/reprojection_cost.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/synthetic/dataset.h"
+#include "core/util/check.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
 #include "tests/scene/test_paths.h"
