@@ -440,10 +440,12 @@ void JobRuntime::Checkpoint(bool wait_for_adjustment) {
     std::lock_guard lock(mutex_);  // Status() reads it from other threads.
     processed = processed_;
   }
+  const DescriptorCache& descriptors = reconstructor_->descriptor_cache();
   spdlog::info(
       "job '{}': checkpoint at {} frames; the hub holds {:.0f} MiB of heap, {:.0f} MiB "
-      "resident",
-      job_.name, processed, memory.heap_in_use / 1048576.0, memory.resident / 1048576.0);
+      "resident; this job's descriptors in memory {:.1f} MiB ({} read back from the checkpoint)",
+      job_.name, processed, memory.heap_in_use / 1048576.0, memory.resident / 1048576.0,
+      descriptors.resident_bytes() / 1048576.0, descriptors.num_reads());
 }
 
 }  // namespace piazza::hub

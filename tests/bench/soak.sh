@@ -15,7 +15,7 @@
 #   tests/bench/soak.sh [BUILD_DIR] [WORK_DIR] [MINUTES] [PHONES] [KILLS] [IDLE_MINUTES]
 #
 # Defaults: build/release, a fresh temporary folder, 20 minutes, 10 phones, 5 kills, 5 idle
-# minutes.
+# minutes. SOAK_SERVE_ARGS adds options to `piazza serve` (e.g. "--descriptor-memory-mb 0").
 set -euo pipefail
 build=${1:-build/release}
 work=${2:-$(mktemp -d -t piazza_soak_XXXXXX)}
@@ -41,7 +41,9 @@ port=$((20000 + RANDOM % 20000))
 url="http://127.0.0.1:$port"
 serve=
 start_hub() {
-  "$piazza" serve --data "$work/hub" --listen "127.0.0.1:$port" >>"$work/serve$1.log" 2>&1 &
+  # shellcheck disable=SC2086  # Word splitting of the extra options is meant.
+  "$piazza" serve --data "$work/hub" --listen "127.0.0.1:$port" ${SOAK_SERVE_ARGS:-} \
+    >>"$work/serve$1.log" 2>&1 &
   serve=$!
   for _ in $(seq 300); do
     curl -s -o /dev/null "$url/api/v1/health" && return 0
