@@ -27,7 +27,7 @@ struct ServeArgs {
   std::string public_url;
   double max_upload_mb = 32;
   double max_image_mp = 50;
-  double descriptor_memory_mb = 256;
+  double descriptor_memory_mb = 64;
   int threads = 2;
   int workers = 4;
   double read_timeout_s = 30;

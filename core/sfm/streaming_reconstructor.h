@@ -83,9 +83,9 @@ struct StreamingOptions {
   double background_ba_apply_after = 0.15;
   int background_ba_threads = 1;
   // Descriptors of frames whose features are in the checkpoint folder kept in memory beyond
-  // that (least recently matched leave first; see DescriptorCache). 256 MiB: about 350
+  // that (least recently matched leave first; see DescriptorCache). 64 MiB: about 85
   // frames of 3000 SIFT features. Without checkpoints every frame's stay in memory.
-  size_t descriptor_memory_bytes = size_t{256} << 20;
+  size_t descriptor_memory_bytes = size_t{64} << 20;
   bool Check() const;
 };
 
