@@ -323,6 +323,9 @@ struct StreamingReconstructor::CheckpointState {
 
 void StreamingReconstructor::SaveCheckpoint(const fs::path& dir, bool wait_for_adjustment) {
   PZ_CHECK(Idle()) << "a checkpoint is taken between frames";
+  if (checkpoint_dir_.empty()) checkpoint_dir_ = dir;
+  PZ_CHECK(dir == checkpoint_dir_)
+      << "checkpoint to " << dir.string() << ", but this run's is " << checkpoint_dir_.string();
   EnsureDirectory(dir / "features");
   // Features: once per frame (they never change).
   for (const auto& [image_id, image] : reconstruction_.Images()) {
@@ -411,12 +414,11 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
 
   auto result = std::make_unique<StreamingReconstructor>(options);
   StreamingReconstructor& r = *result;
+  r.checkpoint_dir_ = dir;
   for (const Device& device : state.devices) r.reconstruction_.AddDevice(device);
   for (const Camera& camera : state.cameras) r.reconstruction_.AddCamera(camera);
-  std::vector<image_t> arrival;  // Image ids in arrival order.
   for (ImageRecord& record : state.images) {
     Image& image = record.image;
-    arrival.push_back(image.image_id);
     if (!r.reconstruction_.ExistsCamera(image.camera_id) ||
         !r.reconstruction_.ExistsDevice(image.device_id) || r.names_.count(image.name) ||
         r.reconstruction_.ExistsImage(image.image_id)) {
@@ -451,6 +453,9 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.camera_known_[id] = record.camera_known;
     if (!record.camera_known) r.mapper_.SetFocalLengthUnknown(image.camera_id);
     if (record.gravity) r.mapper_.SetGravity(id, *record.gravity);
+    // Retrieval is rebuilt in arrival order, so it trains on the same frames as before; from
+    // the descriptors at hand, before they may leave memory (else most would be read twice).
+    r.retrieval_.Add(id, features.descriptors);
     r.descriptors_.Add(id, features.descriptors);
     r.descriptors_.SetFile(id, FeaturesPath(dir, id));
     r.colors_[id] = std::move(features.colors);
@@ -531,8 +536,6 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.background_ = std::move(job);
   }
   r.state_ = std::move(state.pipeline);
-  // Retrieval is rebuilt in arrival order, so it trains on the same frames as before.
-  for (const image_t id : arrival) r.retrieval_.Add(id, r.Descriptors(id));
   // PublishSnapshot numbers the restored snapshot with the saved version again.
   r.state_.snapshot_version = state.snapshot_version - 1;
   r.PublishSnapshot();

@@ -1,6 +1,9 @@
 #include "core/sfm/descriptor_cache.h"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
+#include <stdexcept>
 #include <utility>
 
 #include "core/util/check.h"
@@ -36,6 +39,8 @@ void DescriptorCache::Add(image_t image_id, const cv::Mat& descriptors) {
   entry.stored = std::move(stored);
   entry.in_memory = true;
   entry.last_use = ++clock_;
+  entry.type = entry.stored.type();
+  entry.cols = entry.stored.cols;
   const size_t bytes = Bytes(entry.stored);
   PZ_CHECK(entries_.emplace(image_id, std::move(entry)).second)
       << "descriptors of image " << image_id << " added twice";
@@ -45,10 +50,15 @@ void DescriptorCache::Add(image_t image_id, const cv::Mat& descriptors) {
 cv::Mat DescriptorCache::Get(image_t image_id) const {
   cv::Mat in_memory;  // Shares the entry's data: widened outside the lock.
   std::filesystem::path file;
+  int type = 0;
+  int cols = 0;
   {
     std::lock_guard lock(mutex_);
     Entry& entry = entries_.at(image_id);
     entry.last_use = ++clock_;
+    type = entry.type;
+    cols = entry.cols;
+    if (entry.lost) return Widen(cv::Mat(0, cols, type));
     if (entry.in_memory) {
       in_memory = entry.stored;
     } else {
@@ -57,7 +67,25 @@ cv::Mat DescriptorCache::Get(image_t image_id) const {
   }
   if (file.empty()) return Widen(in_memory);
   // Read outside the lock, so other threads' matches go on meanwhile.
-  cv::Mat stored = Compact(loader_(image_id, file));
+  cv::Mat stored;
+  try {
+    stored = Compact(loader_(image_id, file));
+    if (stored.type() != type || stored.cols != cols) {
+      throw std::runtime_error("holds descriptors of another kind");
+    }
+  } catch (const std::exception& error) {
+    std::lock_guard lock(mutex_);
+    Entry& entry = entries_.at(image_id);
+    if (!entry.lost && !entry.in_memory) {
+      entry.lost = true;
+      ++lost_;
+      spdlog::warn(
+          "descriptors of image {} could not be read back from {}: {}; it is not "
+          "matched again",
+          image_id, file.string(), error.what());
+    }
+    return Widen(cv::Mat(0, cols, type));
+  }
   {
     std::lock_guard lock(mutex_);
     ++reads_;
@@ -125,6 +153,11 @@ size_t DescriptorCache::resident_bytes() const {
 size_t DescriptorCache::num_reads() const {
   std::lock_guard lock(mutex_);
   return reads_;
+}
+
+size_t DescriptorCache::num_lost() const {
+  std::lock_guard lock(mutex_);
+  return lost_;
 }
 
 }  // namespace piazza

@@ -32,7 +32,10 @@ class DescriptorCache {
   void Add(image_t image_id, const cv::Mat& descriptors);
   // The image's descriptors as matching and retrieval take them (CV_32F or CV_8U), read back
   // from its file if they left memory. Safe to call from several threads at once (and with
-  // SetFile). Throws std::out_of_range for an unknown id, what the loader throws otherwise.
+  // SetFile). Throws std::out_of_range for an unknown id. A file that cannot be read back
+  // (gone, cut short, another image's) is reported once and the image has no descriptors
+  // from then on (an empty matrix of its type and width): it is no longer matched, and
+  // nothing else fails with it.
   cv::Mat Get(image_t image_id) const;
   // The image's descriptors are (also) in `file`: they may leave memory from now on.
   void SetFile(image_t image_id, std::filesystem::path file);
@@ -42,6 +45,7 @@ class DescriptorCache {
   size_t size() const;
   size_t resident_bytes() const;  // Of the descriptors in memory.
   size_t num_reads() const;       // Files read back so far.
+  size_t num_lost() const;        // Images whose file could not be read back.
 
   static cv::Mat Compact(const cv::Mat& descriptors);  // CV_32F -> CV_16F; others as given.
   static cv::Mat Widen(const cv::Mat& stored);         // CV_16F -> CV_32F; others as given.
@@ -52,6 +56,9 @@ class DescriptorCache {
     bool in_memory = false;  // Else only in `file`.
     std::filesystem::path file;
     uint64_t last_use = 0;
+    int type = 0;  // Of `stored`, and its width: what an empty matrix for a lost file has.
+    int cols = 0;
+    bool lost = false;  // Its file could not be read back.
   };
   // Drops the least recently used entries that have a file until the budget holds.
   void EvictLocked() const;
@@ -64,6 +71,7 @@ class DescriptorCache {
   mutable size_t resident_ = 0;   // Bytes of every entry in memory.
   mutable size_t evictable_ = 0;  // Bytes of those in memory that have a file.
   mutable size_t reads_ = 0;
+  mutable size_t lost_ = 0;
 };
 
 }  // namespace piazza

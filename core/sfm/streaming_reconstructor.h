@@ -320,7 +320,9 @@ class StreamingReconstructor {
   // uninterrupted one does), ORB ones as their bytes. Only between frames (Idle()). A
   // background adjustment still running is waited for when `wait_for_adjustment` (so the
   // resumed run equals the uninterrupted one), else left out (the resumed run adjusts again;
-  // the frame path does not wait). Throws IoError when it cannot write.
+  // the frame path does not wait). Throws IoError when it cannot write. Always the same
+  // folder (the one it was loaded from, if so): each frame's features are written once, and
+  // descriptors over the memory budget are read back from there (CheckError otherwise).
   void SaveCheckpoint(const std::filesystem::path& dir, bool wait_for_adjustment = true);
   // Restores a reconstructor saved by SaveCheckpoint, with `options` (normally those it
   // ran with), except the feature type, which is the checkpoint's (new frames must be
@@ -424,6 +426,7 @@ class StreamingReconstructor {
   std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
   std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
   std::set<image_t> features_saved_;      // Feature files already in the checkpoint folder.
+  std::filesystem::path checkpoint_dir_;  // That folder, once known.
   std::map<device_t, std::vector<image_t>> device_frames_;
   std::map<std::string, image_t> names_;
 

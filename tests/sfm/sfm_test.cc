@@ -1028,6 +1028,34 @@ TEST(DescriptorCacheTest, KeepsTheBudgetReadsBackAndIsExact) {
   EXPECT_LE(cache.resident_bytes(), size_t{100} * 128 * 2);
 }
 
+// A file that cannot be read back (removed, cut short, another kind of descriptors) costs
+// that image its descriptors, once and with a warning: the caller gets an empty matrix of
+// the image's type and width, never an exception that would fail another frame's step.
+TEST(DescriptorCacheTest, AFileThatCannotBeReadBackLeavesTheImageWithoutDescriptors) {
+  cv::Mat a(20, 128, CV_32F, cv::Scalar(0.25)), b(20, 128, CV_32F, cv::Scalar(0.5));
+  int loads = 0;
+  DescriptorCache cache(0, [&](image_t id, const std::filesystem::path&) -> cv::Mat {
+    ++loads;
+    if (id == 1) throw IoError("f1", "features file is cut short");
+    return cv::Mat(20, 64, CV_32F, cv::Scalar(0.5));  // Not what image 2 had.
+  });
+  cache.Add(1, a);
+  cache.Add(2, b);
+  cache.SetFile(1, "f1");
+  cache.SetFile(2, "f2");
+  EXPECT_EQ(cache.resident_bytes(), 0u);
+  for (const image_t id : {1, 2}) {
+    const cv::Mat lost = cache.Get(id);
+    EXPECT_EQ(lost.rows, 0);
+    EXPECT_EQ(lost.cols, 128);
+    EXPECT_EQ(lost.type(), CV_32F);
+  }
+  EXPECT_EQ(loads, 2);
+  EXPECT_EQ(cache.num_lost(), 2u);
+  EXPECT_EQ(cache.Get(1).rows, 0);  // Not tried again.
+  EXPECT_EQ(loads, 2);
+}
+
 // Frames submitted ahead (the next frame's features extracted while the previous frame's
 // steps run, as the hub and `piazza reconstruct` feed the engine) give the model that AddFrame
 // one frame at a time gives: the steps run in the same order on the same data.
