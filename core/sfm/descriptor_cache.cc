@@ -13,6 +13,11 @@ namespace {
 
 size_t Bytes(const cv::Mat& m) { return m.total() * m.elemSize(); }
 
+// No descriptors, as Get gives those it cannot read back: of the widened type and the width.
+cv::Mat NoDescriptors(int stored_type, int cols) {
+  return cv::Mat(0, cols, stored_type == CV_16F ? CV_32F : stored_type);
+}
+
 }  // namespace
 
 DescriptorCache::DescriptorCache(size_t budget_bytes, Loader loader)
@@ -58,7 +63,7 @@ cv::Mat DescriptorCache::Get(image_t image_id) const {
     entry.last_use = ++clock_;
     type = entry.type;
     cols = entry.cols;
-    if (entry.lost) return Widen(cv::Mat(0, cols, type));
+    if (entry.lost) return NoDescriptors(type, cols);
     if (entry.in_memory) {
       in_memory = entry.stored;
     } else {
@@ -84,7 +89,7 @@ cv::Mat DescriptorCache::Get(image_t image_id) const {
           "matched again",
           image_id, file.string(), error.what());
     }
-    return Widen(cv::Mat(0, cols, type));
+    return NoDescriptors(type, cols);
   }
   {
     std::lock_guard lock(mutex_);
