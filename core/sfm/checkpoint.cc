@@ -417,8 +417,11 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
   r.checkpoint_dir_ = dir;
   for (const Device& device : state.devices) r.reconstruction_.AddDevice(device);
   for (const Camera& camera : state.cameras) r.reconstruction_.AddCamera(camera);
+  std::vector<image_t> arrival;  // Image ids in arrival order.
+  int descriptor_length = 0;     // Of every image with descriptors.
   for (ImageRecord& record : state.images) {
     Image& image = record.image;
+    arrival.push_back(image.image_id);
     if (!r.reconstruction_.ExistsCamera(image.camera_id) ||
         !r.reconstruction_.ExistsDevice(image.device_id) || r.names_.count(image.name) ||
         r.reconstruction_.ExistsImage(image.image_id)) {
@@ -442,6 +445,12 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     } else if (stored != r.options_.features.type) {
       features_ar.Fail("the checkpoint mixes SIFT and ORB features");
     }
+    if (!features.descriptors.empty()) {
+      if (descriptor_length == 0) descriptor_length = features.descriptors.cols;
+      if (features.descriptors.cols != descriptor_length) {
+        features_ar.Fail("descriptor length differs from the other images'");
+      }
+    }
     image.points2D.resize(features.keypoints.size());
     for (size_t k = 0; k < features.keypoints.size(); ++k) {
       image.points2D[k].xy = features.keypoints[k];
@@ -453,11 +462,7 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.camera_known_[id] = record.camera_known;
     if (!record.camera_known) r.mapper_.SetFocalLengthUnknown(image.camera_id);
     if (record.gravity) r.mapper_.SetGravity(id, *record.gravity);
-    // Retrieval is rebuilt in arrival order, so it trains on the same frames as before; from
-    // the descriptors at hand, before they may leave memory (else most would be read twice).
-    r.retrieval_.Add(id, features.descriptors);
-    r.descriptors_.Add(id, features.descriptors);
-    r.descriptors_.SetFile(id, FeaturesPath(dir, id));
+    r.descriptors_.Add(id, features.descriptors);  // On file once retrieval has them (below).
     r.colors_[id] = std::move(features.colors);
     r.features_saved_.insert(id);
     r.graph_.AddImage(id, image.points2D.size());
@@ -536,6 +541,11 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.background_ = std::move(job);
   }
   r.state_ = std::move(state.pipeline);
+  // Retrieval is rebuilt in arrival order, so it trains on the same frames as before, once
+  // the whole checkpoint has been checked; only then may the descriptors leave memory (else
+  // most would be read back at once).
+  for (const image_t id : arrival) r.retrieval_.Add(id, r.Descriptors(id));
+  for (const image_t id : arrival) r.descriptors_.SetFile(id, FeaturesPath(dir, id));
   // PublishSnapshot numbers the restored snapshot with the saved version again.
   r.state_.snapshot_version = state.snapshot_version - 1;
   r.PublishSnapshot();
