@@ -530,7 +530,7 @@ std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from
                 "ambiguous: another pose fits a comparable share of its correspondences "
                 "(repeated structure?) and no neighbour in time tells them apart";
   } else {
-    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id);
+    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id, options);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
       rejection =
           "pose disagrees with the two-view rotations by " + std::to_string(*disagreement) + " deg";
@@ -805,13 +805,73 @@ IncrementalMapper::NeighbourVerdict IncrementalMapper::CheckPoseAgainstNeighbour
   return {text, false};
 }
 
-std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(image_t image_id) const {
+size_t IncrementalMapper::NumRegisteredImagesOf(camera_t camera_id) const {
+  size_t count = 0;
+  for (const auto& [id, model] : model_of_) {
+    if (reconstruction_->GetImage(id).camera_id == camera_id) ++count;
+  }
+  return count;
+}
+
+std::vector<Eigen::Quaterniond> IncrementalMapper::RelativeRotationsOf(
+    image_t other_id, image_t image_id, const MapperOptions& options) const {
+  std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
+  if (!relative.empty() || !options.relative_rotations_from_current_intrinsics) return relative;
+  // A pair verified without intrinsics (no focal length was given) has a fundamental matrix
+  // only. Once both cameras' intrinsics have been adjusted over several images, the pair's
+  // inlier matches give its essential matrix with them, and so its rotation.
   const Image& image = reconstruction_->GetImage(image_id);
-  std::vector<double> disagreements;
+  const Image& other = reconstruction_->GetImage(other_id);
+  for (const camera_t camera_id : {image.camera_id, other.camera_id}) {
+    if (focal_unknown_.count(camera_id) &&
+        NumRegisteredImagesOf(camera_id) <
+            static_cast<size_t>(options.relative_rotation_min_images_of_camera)) {
+      return relative;  // Still the guess: an essential matrix from it would mislead.
+    }
+  }
+  const Camera& other_camera = reconstruction_->GetCamera(other.camera_id);
+  const Camera& camera = reconstruction_->GetCamera(image.camera_id);
+  // Kept until a focal length moves by more than 2 %: a RANSAC per pair and check otherwise
+  // (the checks run after every registration over the new frame's neighbourhood).
+  const auto close = [](double a, double b) { return std::abs(a - b) <= 0.02 * b; };
+  const auto key = std::make_pair(other_id, image_id);
+  if (const auto it = computed_rotations_.find(key);
+      it != computed_rotations_.end() && close(it->second.focal1, other_camera.MeanFocalLength()) &&
+      close(it->second.focal2, camera.MeanFocalLength())) {
+    return it->second.rotations;
+  }
+  const TwoViewGeometry geometry = EstimateTwoViewGeometry(
+      other_camera, other.KeypointPositions(), camera, image.KeypointPositions(),
+      graph_->Matches(other_id, image_id), /*calibrated=*/true, TwoViewOptions());
+  // As for the stored ones: only with parallax (a pure rotation's essential matrix is
+  // meaningless).
+  if (geometry.IsValid() && geometry.median_triangulation_angle_deg > 1.0) {
+    relative = geometry.relative_rotations;
+  }
+  computed_rotations_[key] = {other_camera.MeanFocalLength(), camera.MeanFocalLength(), relative};
+  return relative;
+}
+
+std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
+    image_t image_id, const MapperOptions& options) const {
+  const Image& image = reconstruction_->GetImage(image_id);
+  // The neighbours with the most matches first: they are the pairs whose rotations are
+  // best determined, and computing a rotation (uncalibrated pairs) costs a RANSAC.
+  std::vector<std::pair<size_t, image_t>> neighbours;
   for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
     const Image& other = reconstruction_->GetImage(other_id);
     if (!other.registered || ModelOf(other_id) != ModelOf(image_id)) continue;
-    const std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
+    neighbours.emplace_back(count, other_id);
+  }
+  std::sort(neighbours.rbegin(), neighbours.rend());
+  if (neighbours.size() > static_cast<size_t>(options.relative_rotation_max_neighbours)) {
+    neighbours.resize(options.relative_rotation_max_neighbours);
+  }
+  std::vector<double> disagreements;
+  for (const auto& [count, other_id] : neighbours) {
+    const Image& other = reconstruction_->GetImage(other_id);
+    const std::vector<Eigen::Quaterniond> relative =
+        RelativeRotationsOf(other_id, image_id, options);
     if (relative.empty()) continue;
     const Eigen::Quaterniond from_poses =
         image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();
@@ -856,7 +916,7 @@ std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsisten
   std::vector<Inconsistency> inconsistent;
   for (const auto& [id, image] : reconstruction_->Images()) {
     if (!image.registered || (!among.empty() && !among.count(id))) continue;
-    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(id);
+    const std::optional<double> disagreement = RelativeRotationDisagreementDeg(id, options);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
       inconsistent.push_back({id, *disagreement,
                               "pose disagreed with its neighbours' two-view rotations by " +

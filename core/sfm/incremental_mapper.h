@@ -44,6 +44,14 @@ struct MapperOptions {
   // its verified pairs give (median over registered neighbours): guards against wrong poses
   // from repeated structure (windows, bricks).
   double abs_pose_max_relative_rotation_deg = 15.0;
+  // Pairs verified without intrinsics (no focal length given: self-calibration) have no
+  // essential matrix, and without it the check above never ran on such captures: a
+  // Middlebury temple view registered 23 deg off through it. Their rotation is computed at
+  // the check from the pair's inlier matches and the cameras' current intrinsics, once each
+  // camera with a guessed focal length has this many registered images (adjusted since).
+  bool relative_rotations_from_current_intrinsics = true;
+  int relative_rotation_min_images_of_camera = 3;
+  int relative_rotation_max_neighbours = 6;  // With the most matches.
   // A registered pose must also explain the verified matches of the image's registered
   // neighbours: a neighbour contradicts the pose when the epipolar geometry of the two poses
   // explains fewer than `abs_pose_max_pair_contradiction` of the pair's matches (Sampson
@@ -136,9 +144,13 @@ class IncrementalMapper {
   RegistrationResult RegisterImage(image_t image_id, const MapperOptions& options,
                                    const BundleAdjustmentOptions& ba_options);
   // Median angle (deg) between the rotation from the image's pose to each registered
-  // neighbour's and the rotation the pair's essential matrix gives; nullopt with fewer than
-  // two such neighbours (one pair's essential matrix can be wrong on repeated structure).
-  std::optional<double> RelativeRotationDisagreementDeg(image_t image_id) const;
+  // neighbour's and the rotation the pair's essential matrix gives (of the
+  // `relative_rotation_max_neighbours` with most matches); nullopt with fewer than two such
+  // neighbours (one pair's essential matrix can be wrong on repeated structure). Pairs
+  // verified without intrinsics get their rotation from the cameras' current ones (see
+  // relative_rotations_from_current_intrinsics).
+  std::optional<double> RelativeRotationDisagreementDeg(image_t image_id,
+                                                        const MapperOptions& options) const;
   // Whether the image's registered neighbours' verified matches refuse its current pose, and
   // why (see abs_pose_max_epipolar_error_px).
   struct NeighbourVerdict {
@@ -299,6 +311,12 @@ class IncrementalMapper {
                                           const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
                                           const MapperOptions& options) const;
   bool HasRegisteredImageOf(camera_t camera_id) const;
+  size_t NumRegisteredImagesOf(camera_t camera_id) const;
+  // The pair's relative rotations (cam of `image_id` from cam of `other_id`): those stored at
+  // verification, else, for a pair verified without intrinsics, from its inlier matches and
+  // the cameras' current intrinsics once they are adjusted (empty otherwise).
+  std::vector<Eigen::Quaterniond> RelativeRotationsOf(image_t other_id, image_t image_id,
+                                                      const MapperOptions& options) const;
   // 3D-3D pairs (src in `from`, dst in `into`, with tolerances) through bridge images: an
   // image of one model posed in the other by PnP, whose keypoints with points in its own
   // model are triangulated in the other (with the corresponding keypoints there).
@@ -315,6 +333,15 @@ class IncrementalMapper {
 
   std::map<image_t, Eigen::Vector3d> gravity_;
   std::set<camera_t> focal_unknown_;
+  // Rotations computed for pairs verified without intrinsics (RelativeRotationsOf), with the
+  // focal lengths they were computed with. A cache (engine thread only; not checkpointed:
+  // a resumed run computes them again).
+  struct ComputedRotations {
+    double focal1 = 0;
+    double focal2 = 0;
+    std::vector<Eigen::Quaterniond> rotations;
+  };
+  mutable std::map<std::pair<image_t, image_t>, ComputedRotations> computed_rotations_;
   std::set<image_t> continuity_breaks_;
   std::map<image_t, model_t> model_of_;                           // Registered images.
   std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.

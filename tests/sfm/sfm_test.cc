@@ -1193,14 +1193,20 @@ TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
 }
 
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).
-TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
+// The Middlebury templeSparseRing's frames (in file order, one a second) and their true
+// poses; with the given calibration as each frame's camera, or with nothing (self-calibrated:
+// the engine's guess, then its adjustments). Empty when the dataset is not installed.
+struct TempleRing {
+  std::vector<FrameInput> frames;
+  std::map<std::string, Rigid3d> true_poses;
+};
+TempleRing LoadTempleRing(bool known_intrinsics) {
+  TempleRing ring;
   const auto dir = piazza::testing::DatasetsDir() / "middlebury" / "templeSparseRing";
-  PIAZZA_SKIP_WITHOUT(dir / "templeSR_par.txt");
   std::ifstream par(dir / "templeSR_par.txt");
+  if (!par) return ring;
   size_t count = 0;
   par >> count;
-  std::map<std::string, Rigid3d> true_poses;
-  std::vector<FrameInput> frames;
   for (size_t i = 0; i < count; ++i) {
     std::string name;
     Eigen::Matrix3d k, r;
@@ -1209,29 +1215,38 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
     for (int j = 0; j < 9; ++j) par >> k(j / 3, j % 3);
     for (int j = 0; j < 9; ++j) par >> r(j / 3, j % 3);
     par >> t.x() >> t.y() >> t.z();
-    true_poses[name] = Rigid3d(Eigen::Quaterniond(r).normalized(), t);
+    ring.true_poses[name] = Rigid3d(Eigen::Quaterniond(r).normalized(), t);
     FrameInput frame;
     frame.name = name;
     frame.image = cv::imread((dir / name).string());
-    ASSERT_FALSE(frame.image.empty()) << name;
+    PZ_CHECK(!frame.image.empty()) << name;
     frame.device = {0, "middlebury", "Middlebury", "temple camera", ""};
-    Camera camera =
-        Camera::Create(0, CameraModelId::kPinhole, k(0, 0), frame.image.cols, frame.image.rows);
-    camera.params = {k(0, 0), k(1, 1), k(0, 2) + 0.5, k(1, 2) + 0.5};
-    frame.camera = camera;
+    if (known_intrinsics) {
+      Camera camera =
+          Camera::Create(0, CameraModelId::kPinhole, k(0, 0), frame.image.cols, frame.image.rows);
+      camera.params = {k(0, 0), k(1, 1), k(0, 2) + 0.5, k(1, 2) + 0.5};
+      frame.camera = camera;
+    }
     frame.capture_time = static_cast<double>(i);
-    frames.push_back(std::move(frame));
+    ring.frames.push_back(std::move(frame));
   }
-  ASSERT_EQ(frames.size(), 16u);
+  return ring;
+}
+
+TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
+  PIAZZA_SKIP_WITHOUT(piazza::testing::DatasetsDir() / "middlebury" / "templeSparseRing" /
+                      "templeSR_par.txt");
+  const TempleRing ring = LoadTempleRing(/*known_intrinsics=*/true);
+  ASSERT_EQ(ring.frames.size(), 16u);
   StreamingOptions options;
   options.bundle_adjustment.refine_focal_length = false;  // Known intrinsics.
   options.bundle_adjustment.refine_extra_params = false;
   StreamingReconstructor reconstructor(options);
-  for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
+  for (const FrameInput& frame : ring.frames) reconstructor.AddFrame(frame);
   reconstructor.Finish();
   const Reconstruction model = reconstructor.Model();
   const ModelStatistics stats = model.Statistics();
-  const PoseErrors errors = CompareToTruth(model, true_poses);
+  const PoseErrors errors = CompareToTruth(model, ring.true_poses);
   std::printf(
       "temple: registered %zu/16, points %zu, error %.3f px, median rot %.3f deg, max %.3f\n",
       stats.num_registered_images, stats.num_points3D, stats.mean_reprojection_error,
@@ -1241,6 +1256,34 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
   EXPECT_EQ(stats.num_registered_images, 16u);
   EXPECT_EQ(reconstructor.NumModels(), 1u);
   EXPECT_LT(errors.median_rotation_deg, 1.0);
+}
+
+// The same ring self-calibrated (SIMPLE_RADIAL, no focal length: the engine starts from its
+// 1.2 x guess, half the true 1520 px). Its pairs are verified without intrinsics, so the
+// check of a new pose against the pairs' rotations needs them computed with the adjusted
+// intrinsics; without that, view 13 registered 23 deg off (12 of 16 registered). Every
+// registered view must be right: the principal point stays at the image centre, about 18 px
+// from the truth's, which alone costs up to about a degree.
+TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
+  PIAZZA_SKIP_WITHOUT(piazza::testing::DatasetsDir() / "middlebury" / "templeSparseRing" /
+                      "templeSR_par.txt");
+  const TempleRing ring = LoadTempleRing(/*known_intrinsics=*/false);
+  ASSERT_EQ(ring.frames.size(), 16u);
+  StreamingOptions options;
+  options.camera_model = CameraModelId::kSimpleRadial;
+  StreamingReconstructor reconstructor(options);
+  for (const FrameInput& frame : ring.frames) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+  const Reconstruction model = reconstructor.Model();
+  const ModelStatistics stats = model.Statistics();
+  const PoseErrors errors = CompareToTruth(model, ring.true_poses);
+  std::printf(
+      "temple self-calibrated: registered %zu/16, error %.3f px, median rot %.3f deg, max %.3f, "
+      "focal %.1f px (true 1520.4)\n",
+      stats.num_registered_images, stats.mean_reprojection_error, errors.median_rotation_deg,
+      errors.max_rotation_deg, model.Cameras().begin()->second.MeanFocalLength());
+  EXPECT_GE(stats.num_registered_images, 12u);  // `colmap`: 13.
+  EXPECT_LT(errors.max_rotation_deg, 2.0);
 }
 
 }  // namespace
