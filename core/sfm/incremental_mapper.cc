@@ -51,7 +51,8 @@ bool MapperOptions::Check() const {
          abs_pose_max_epipolar_error_px > 0 && abs_pose_max_pair_contradiction >= 0 &&
          abs_pose_max_pair_contradiction <= 1 && abs_pose_max_contradicting_share >= 0 &&
          abs_pose_max_contradicting_share <= 1 && temporal_neighbour_max_seconds >= 0 &&
-         abs_pose_ambiguity_ratio > 0;
+         abs_pose_ambiguity_ratio > 0 && relative_rotation_min_images_of_camera >= 2 &&
+         relative_rotation_max_neighbours >= 2;
 }
 
 model_t IncrementalMapper::ModelOf(image_t image_id) const {
@@ -805,58 +806,78 @@ IncrementalMapper::NeighbourVerdict IncrementalMapper::CheckPoseAgainstNeighbour
   return {text, false};
 }
 
-size_t IncrementalMapper::NumRegisteredImagesOf(camera_t camera_id) const {
+size_t IncrementalMapper::NumRegisteredImagesOf(camera_t camera_id, image_t except) const {
   size_t count = 0;
   for (const auto& [id, model] : model_of_) {
-    if (reconstruction_->GetImage(id).camera_id == camera_id) ++count;
+    if (id != except && reconstruction_->GetImage(id).camera_id == camera_id) ++count;
   }
   return count;
 }
 
-std::vector<Eigen::Quaterniond> IncrementalMapper::RelativeRotationsOf(
+std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
     image_t other_id, image_t image_id, const MapperOptions& options) const {
-  std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
-  if (!relative.empty() || !options.relative_rotations_from_current_intrinsics) return relative;
   // A pair verified without intrinsics (no focal length was given) has a fundamental matrix
-  // only. Once both cameras' intrinsics have been adjusted over several images, the pair's
+  // only. Once the cameras' intrinsics have been adjusted over several images, the pair's
   // inlier matches give its essential matrix with them, and so its rotation.
   const Image& image = reconstruction_->GetImage(image_id);
   const Image& other = reconstruction_->GetImage(other_id);
-  for (const camera_t camera_id : {image.camera_id, other.camera_id}) {
-    if (focal_unknown_.count(camera_id) &&
-        NumRegisteredImagesOf(camera_id) <
-            static_cast<size_t>(options.relative_rotation_min_images_of_camera)) {
-      return relative;  // Still the guess: an essential matrix from it would mislead.
-    }
-  }
   const Camera& other_camera = reconstruction_->GetCamera(other.camera_id);
   const Camera& camera = reconstruction_->GetCamera(image.camera_id);
-  // Kept until a focal length moves by more than 2 %: a RANSAC per pair and check otherwise
-  // (the checks run after every registration over the new frame's neighbourhood).
+  if (!other_camera.IsValid() || !camera.IsValid()) return {};
+  // Kept per unordered pair until a focal length moves by more than 2 %: a RANSAC per pair
+  // and check otherwise (the checks also run after every registration over the new frame's
+  // neighbourhood and after every global adjustment over the model).
+  const bool flipped = other_id > image_id;
+  const image_t first = flipped ? image_id : other_id;
+  const image_t second = flipped ? other_id : image_id;
+  const double focal_first = (flipped ? camera : other_camera).MeanFocalLength();
+  const double focal_second = (flipped ? other_camera : camera).MeanFocalLength();
   const auto close = [](double a, double b) { return std::abs(a - b) <= 0.02 * b; };
-  const auto key = std::make_pair(other_id, image_id);
-  if (const auto it = computed_rotations_.find(key);
-      it != computed_rotations_.end() && close(it->second.focal1, other_camera.MeanFocalLength()) &&
-      close(it->second.focal2, camera.MeanFocalLength())) {
-    return it->second.rotations;
+  const auto orient = [flipped](std::vector<Eigen::Quaterniond> rotations) {
+    if (flipped) {
+      for (Eigen::Quaterniond& r : rotations) r = r.conjugate();
+    }
+    return rotations;  // Cam of `image_id` from cam of `other_id`.
+  };
+  const auto key = std::make_pair(first, second);
+  if (const auto it = computed_rotations_.find(key); it != computed_rotations_.end() &&
+                                                     close(it->second.focal1, focal_first) &&
+                                                     close(it->second.focal2, focal_second)) {
+    return orient(it->second.rotations);
   }
+  // Still the guess for a camera with few images (the image being tried counts itself
+  // registered): an essential matrix from it would mislead.
+  for (const image_t id : {image_id, other_id}) {
+    const camera_t camera_id = reconstruction_->GetImage(id).camera_id;
+    if (focal_unknown_.count(camera_id) &&
+        NumRegisteredImagesOf(camera_id, image_id) <
+            static_cast<size_t>(options.relative_rotation_min_images_of_camera)) {
+      return {};
+    }
+  }
+  const Image& image_first = reconstruction_->GetImage(first);
+  const Image& image_second = reconstruction_->GetImage(second);
   const TwoViewGeometry geometry = EstimateTwoViewGeometry(
-      other_camera, other.KeypointPositions(), camera, image.KeypointPositions(),
-      graph_->Matches(other_id, image_id), /*calibrated=*/true, TwoViewOptions());
+      reconstruction_->GetCamera(image_first.camera_id), image_first.KeypointPositions(),
+      reconstruction_->GetCamera(image_second.camera_id), image_second.KeypointPositions(),
+      graph_->Matches(first, second), /*calibrated=*/true, TwoViewOptions());
+  ++num_computed_rotations_;
+  std::vector<Eigen::Quaterniond> rotations;
   // As for the stored ones: only with parallax (a pure rotation's essential matrix is
   // meaningless).
   if (geometry.IsValid() && geometry.median_triangulation_angle_deg > 1.0) {
-    relative = geometry.relative_rotations;
+    rotations = geometry.relative_rotations;  // Cam of `second` from cam of `first`.
   }
-  computed_rotations_[key] = {other_camera.MeanFocalLength(), camera.MeanFocalLength(), relative};
-  return relative;
+  computed_rotations_[key] = {focal_first, focal_second, rotations};
+  return orient(std::move(rotations));
 }
 
 std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
     image_t image_id, const MapperOptions& options) const {
   const Image& image = reconstruction_->GetImage(image_id);
-  // The neighbours with the most matches first: they are the pairs whose rotations are
-  // best determined, and computing a rotation (uncalibrated pairs) costs a RANSAC.
+  // Every pair with stored rotations counts (as always for captures with known focal
+  // lengths); pairs verified without intrinsics get theirs computed, for at most
+  // `relative_rotation_max_neighbours` of them, those with the most matches first.
   std::vector<std::pair<size_t, image_t>> neighbours;
   for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
     const Image& other = reconstruction_->GetImage(other_id);
@@ -864,14 +885,16 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
     neighbours.emplace_back(count, other_id);
   }
   std::sort(neighbours.rbegin(), neighbours.rend());
-  if (neighbours.size() > static_cast<size_t>(options.relative_rotation_max_neighbours)) {
-    neighbours.resize(options.relative_rotation_max_neighbours);
-  }
+  int computed = 0;
   std::vector<double> disagreements;
   for (const auto& [count, other_id] : neighbours) {
     const Image& other = reconstruction_->GetImage(other_id);
-    const std::vector<Eigen::Quaterniond> relative =
-        RelativeRotationsOf(other_id, image_id, options);
+    std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
+    if (relative.empty() && options.relative_rotations_from_current_intrinsics &&
+        computed < options.relative_rotation_max_neighbours) {
+      ++computed;
+      relative = ComputedRelativeRotations(other_id, image_id, options);
+    }
     if (relative.empty()) continue;
     const Eigen::Quaterniond from_poses =
         image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();

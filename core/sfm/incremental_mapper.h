@@ -48,10 +48,12 @@ struct MapperOptions {
   // essential matrix, and without it the check above never ran on such captures: a
   // Middlebury temple view registered 23 deg off through it. Their rotation is computed at
   // the check from the pair's inlier matches and the cameras' current intrinsics, once each
-  // camera with a guessed focal length has this many registered images (adjusted since).
+  // camera with a guessed focal length has this many other registered images (adjusted with
+  // them since). Computed for at most `relative_rotation_max_neighbours` neighbours per
+  // check, those with the most matches.
   bool relative_rotations_from_current_intrinsics = true;
   int relative_rotation_min_images_of_camera = 3;
-  int relative_rotation_max_neighbours = 6;  // With the most matches.
+  int relative_rotation_max_neighbours = 6;
   // A registered pose must also explain the verified matches of the image's registered
   // neighbours: a neighbour contradicts the pose when the epipolar geometry of the two poses
   // explains fewer than `abs_pose_max_pair_contradiction` of the pair's matches (Sampson
@@ -144,13 +146,14 @@ class IncrementalMapper {
   RegistrationResult RegisterImage(image_t image_id, const MapperOptions& options,
                                    const BundleAdjustmentOptions& ba_options);
   // Median angle (deg) between the rotation from the image's pose to each registered
-  // neighbour's and the rotation the pair's essential matrix gives (of the
-  // `relative_rotation_max_neighbours` with most matches); nullopt with fewer than two such
-  // neighbours (one pair's essential matrix can be wrong on repeated structure). Pairs
-  // verified without intrinsics get their rotation from the cameras' current ones (see
+  // neighbour's and the rotation the pair's essential matrix gives; nullopt with fewer than
+  // two such neighbours (one pair's essential matrix can be wrong on repeated structure).
+  // Pairs verified without intrinsics get their rotation from the cameras' current ones (see
   // relative_rotations_from_current_intrinsics).
   std::optional<double> RelativeRotationDisagreementDeg(image_t image_id,
                                                         const MapperOptions& options) const;
+  // Rotations computed so far for pairs verified without intrinsics (tests, profiling).
+  size_t num_computed_rotations() const { return num_computed_rotations_; }
   // Whether the image's registered neighbours' verified matches refuse its current pose, and
   // why (see abs_pose_max_epipolar_error_px).
   struct NeighbourVerdict {
@@ -311,12 +314,13 @@ class IncrementalMapper {
                                           const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
                                           const MapperOptions& options) const;
   bool HasRegisteredImageOf(camera_t camera_id) const;
-  size_t NumRegisteredImagesOf(camera_t camera_id) const;
-  // The pair's relative rotations (cam of `image_id` from cam of `other_id`): those stored at
-  // verification, else, for a pair verified without intrinsics, from its inlier matches and
-  // the cameras' current intrinsics once they are adjusted (empty otherwise).
-  std::vector<Eigen::Quaterniond> RelativeRotationsOf(image_t other_id, image_t image_id,
-                                                      const MapperOptions& options) const;
+  size_t NumRegisteredImagesOf(camera_t camera_id, image_t except = kInvalidImageId) const;
+  // For a pair verified without intrinsics: its relative rotations (cam of `image_id` from
+  // cam of `other_id`) from its inlier matches and the cameras' current intrinsics, once
+  // each camera with a guessed focal length has enough other registered images; empty
+  // before, or without parallax.
+  std::vector<Eigen::Quaterniond> ComputedRelativeRotations(image_t other_id, image_t image_id,
+                                                            const MapperOptions& options) const;
   // 3D-3D pairs (src in `from`, dst in `into`, with tolerances) through bridge images: an
   // image of one model posed in the other by PnP, whose keypoints with points in its own
   // model are triangulated in the other (with the corresponding keypoints there).
@@ -342,6 +346,7 @@ class IncrementalMapper {
     std::vector<Eigen::Quaterniond> rotations;
   };
   mutable std::map<std::pair<image_t, image_t>, ComputedRotations> computed_rotations_;
+  mutable size_t num_computed_rotations_ = 0;
   std::set<image_t> continuity_breaks_;
   std::map<image_t, model_t> model_of_;                           // Registered images.
   std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.

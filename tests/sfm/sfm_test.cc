@@ -1276,6 +1276,7 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
   reconstructor.Finish();
   const Reconstruction model = reconstructor.Model();
   const ModelStatistics stats = model.Statistics();
+  ASSERT_FALSE(model.Cameras().empty());
   const PoseErrors errors = CompareToTruth(model, ring.true_poses);
   std::printf(
       "temple self-calibrated: registered %zu/16, error %.3f px, median rot %.3f deg, max %.3f, "
