@@ -824,15 +824,20 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   const Camera& other_camera = reconstruction_->GetCamera(other.camera_id);
   const Camera& camera = reconstruction_->GetCamera(image.camera_id);
   if (!other_camera.IsValid() || !camera.IsValid()) return {};
-  // Kept per unordered pair until a focal length moves by more than 2 %: a RANSAC per pair
-  // and check otherwise (the checks also run after every registration over the new frame's
-  // neighbourhood and after every global adjustment over the model).
+  // Computed with each focal length snapped to a 2 % grid and kept per unordered pair and
+  // grid cell: one RANSAC per pair while the focal lengths stay in their cells (the checks
+  // run after every registration over the new frame's neighbourhood and after every global
+  // adjustment over the model), and the same rotations whichever focal length in the cell
+  // the run passed through (a resumed run, whose cache starts empty, checks as the
+  // uninterrupted one did).
   const bool flipped = other_id > image_id;
   const image_t first = flipped ? image_id : other_id;
   const image_t second = flipped ? other_id : image_id;
-  const double focal_first = (flipped ? camera : other_camera).MeanFocalLength();
-  const double focal_second = (flipped ? other_camera : camera).MeanFocalLength();
-  const auto close = [](double a, double b) { return std::abs(a - b) <= 0.02 * b; };
+  const auto cell = [](double focal) {
+    return static_cast<int>(std::lround(std::log(focal) / std::log(1.02)));
+  };
+  const int cell_first = cell((flipped ? camera : other_camera).MeanFocalLength());
+  const int cell_second = cell((flipped ? other_camera : camera).MeanFocalLength());
   const auto orient = [flipped](std::vector<Eigen::Quaterniond> rotations) {
     if (flipped) {
       for (Eigen::Quaterniond& r : rotations) r = r.conjugate();
@@ -841,8 +846,8 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   };
   const auto key = std::make_pair(first, second);
   if (const auto it = computed_rotations_.find(key); it != computed_rotations_.end() &&
-                                                     close(it->second.focal1, focal_first) &&
-                                                     close(it->second.focal2, focal_second)) {
+                                                     it->second.cell1 == cell_first &&
+                                                     it->second.cell2 == cell_second) {
     return orient(it->second.rotations);
   }
   // Still the guess for a camera with few images (the image being tried counts itself
@@ -857,10 +862,14 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   }
   const Image& image_first = reconstruction_->GetImage(first);
   const Image& image_second = reconstruction_->GetImage(second);
+  Camera camera_first = reconstruction_->GetCamera(image_first.camera_id);
+  Camera camera_second = reconstruction_->GetCamera(image_second.camera_id);
+  camera_first.SetFocalLength(std::pow(1.02, cell_first));
+  camera_second.SetFocalLength(std::pow(1.02, cell_second));
   const TwoViewGeometry geometry = EstimateTwoViewGeometry(
-      reconstruction_->GetCamera(image_first.camera_id), image_first.KeypointPositions(),
-      reconstruction_->GetCamera(image_second.camera_id), image_second.KeypointPositions(),
-      graph_->Matches(first, second), /*calibrated=*/true, TwoViewOptions());
+      camera_first, image_first.KeypointPositions(), camera_second,
+      image_second.KeypointPositions(), graph_->Matches(first, second), /*calibrated=*/true,
+      TwoViewOptions());
   ++num_computed_rotations_;
   std::vector<Eigen::Quaterniond> rotations;
   // As for the stored ones: only with parallax (a pure rotation's essential matrix is
@@ -868,7 +877,7 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   if (geometry.IsValid() && geometry.median_triangulation_angle_deg > 1.0) {
     rotations = geometry.relative_rotations;  // Cam of `second` from cam of `first`.
   }
-  computed_rotations_[key] = {focal_first, focal_second, rotations};
+  computed_rotations_[key] = {cell_first, cell_second, rotations};
   return orient(std::move(rotations));
 }
 

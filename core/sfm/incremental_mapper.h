@@ -337,12 +337,12 @@ class IncrementalMapper {
 
   std::map<image_t, Eigen::Vector3d> gravity_;
   std::set<camera_t> focal_unknown_;
-  // Rotations computed for pairs verified without intrinsics (RelativeRotationsOf), with the
-  // focal lengths they were computed with. A cache (engine thread only; not checkpointed:
-  // a resumed run computes them again).
+  // Rotations computed for pairs verified without intrinsics (ComputedRelativeRotations),
+  // with the focal lengths' grid cells they were computed in. A cache (engine thread only;
+  // not checkpointed: a resumed run computes the same ones again).
   struct ComputedRotations {
-    double focal1 = 0;
-    double focal2 = 0;
+    int cell1 = 0;
+    int cell2 = 0;
     std::vector<Eigen::Quaterniond> rotations;
   };
   mutable std::map<std::pair<image_t, image_t>, ComputedRotations> computed_rotations_;
