@@ -2,9 +2,12 @@
 
 #include <ceres/ceres.h>
 #include <ceres/product_manifold.h>
+#include <Eigen/LU>
 
 #include <algorithm>
 #include <array>
+#include <cmath>
+#include <limits>
 #include <map>
 #include <thread>
 #include <unordered_set>
@@ -76,7 +79,37 @@ class StopCallback final : public ceres::IterationCallback {
 
 bool BundleAdjustmentOptions::Check() const {
   return loss_scale_px > 0 && gravity_sigma_deg > 0 && max_num_iterations > 0 &&
-         function_tolerance >= 0 && min_images_to_refine_intrinsics >= 1;
+         function_tolerance >= 0 && min_images_to_refine_intrinsics >= 1 &&
+         max_distortion_uncertainty > 0;
+}
+
+void RadialEvidence::Add(double u) {
+  const double u2 = u * u;
+  double power = u2;
+  for (double& sum : sums_) {
+    sum += power;
+    power *= u2;
+  }
+}
+
+double RadialEvidence::FirstTermUncertainty() const {
+  // Columns u, u^3: Schur complement S6 - S4^2 / S2.
+  const double s2 = sums_[0], s4 = sums_[1], s6 = sums_[2];
+  if (s2 <= 0) return std::numeric_limits<double>::infinity();
+  const double information = s6 - s4 * s4 / s2;
+  return information > 0 ? 1.0 / std::sqrt(information) : std::numeric_limits<double>::infinity();
+}
+
+double RadialEvidence::SecondTermUncertainty() const {
+  // Columns u, u^3, u^5: det(G) / det(G without its last row and column).
+  Eigen::Matrix3d gram;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) gram(i, j) = sums_[i + j];
+  }
+  const double minor = gram.topLeftCorner<2, 2>().determinant();
+  if (!(minor > 0)) return std::numeric_limits<double>::infinity();
+  const double information = gram.determinant() / minor;
+  return information > 0 ? 1.0 / std::sqrt(information) : std::numeric_limits<double>::infinity();
 }
 
 BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& options,
@@ -99,6 +132,7 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   std::set<image_t> images_in_problem;
   std::unordered_set<point3D_t> points_in_problem;
   std::map<camera_t, int> camera_image_count;
+  std::map<camera_t, RadialEvidence> camera_evidence;  // See max_distortion_uncertainty.
   int num_residuals = 0;
   ceres::LossFunction* loss = CreateLoss(options);  // Shared; the problem deletes it once.
 
@@ -119,6 +153,12 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
                              pose_of(image_id), point.xyz.data(), camera.params.data());
     ++num_residuals;
     if (images_in_problem.insert(image_id).second) camera_image_count[image.camera_id]++;
+    const double half_diagonal =
+        0.5 * std::hypot(static_cast<double>(camera.width), static_cast<double>(camera.height));
+    const double radius = (image.points2D[idx].xy -
+                           Eigen::Vector2d(camera.PrincipalPointX(), camera.PrincipalPointY()))
+                              .norm();
+    camera_evidence[image.camera_id].Add(radius / half_diagonal);
     points_in_problem.insert(point3D_id);
   };
 
@@ -184,8 +224,15 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     if (!refine || !options.refine_principal_point) {
       for (int idx : CameraModelPrincipalPointIdxs(camera.model_id)) constant.push_back(idx);
     }
-    if (!refine || !options.refine_extra_params) {
-      for (int idx : CameraModelExtraIdxs(camera.model_id)) constant.push_back(idx);
+    const std::vector<int> extra = CameraModelExtraIdxs(camera.model_id);
+    const RadialEvidence& evidence = camera_evidence[camera_id];
+    for (size_t k = 0; k < extra.size(); ++k) {
+      const double uncertainty =
+          k == 0 ? evidence.FirstTermUncertainty() : evidence.SecondTermUncertainty();
+      const bool fixed_by_observations = uncertainty <= options.max_distortion_uncertainty;
+      if (!refine || !options.refine_extra_params || !fixed_by_observations) {
+        constant.push_back(extra[k]);
+      }
     }
     if (constant.size() == camera.params.size()) {
       problem.SetParameterBlockConstant(camera.params.data());

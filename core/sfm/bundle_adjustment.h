@@ -3,6 +3,7 @@
 // (calibration groups = cameras) and 3D points by minimising robustified reprojection errors
 // (Triggs et al., "Bundle Adjustment — A Modern Synthesis", 1999).
 
+#include <array>
 #include <functional>
 #include <map>
 #include <set>
@@ -22,6 +23,15 @@ struct BundleAdjustmentOptions {
   bool refine_extra_params = true;  // Distortion terms.
   // Cameras with fewer registered images in the problem than this keep their intrinsics.
   int min_images_to_refine_intrinsics = 3;
+  // Distortion is refined only where the problem holds evidence of it (see RadialEvidence):
+  // fitted from observations near the image's centre, a distortion term trades against the
+  // focal length (a wrong k1 with a wrong focal fit the centre to a fraction of a pixel) and
+  // invents distortion at the edges that nothing observed. A camera's first term (k, k1) is
+  // refined once its observations in the problem would fix the distortion it adds at the
+  // image's corner to within this fraction of the observations' noise; the further terms
+  // (k2, tangential ones) once they fix the second radial term so. Terms held keep their
+  // value (0 for a new calibration group). Infinity: always refined.
+  double max_distortion_uncertainty = 0.25;
   int max_num_iterations = 100;
   double function_tolerance = 1e-6;
   double gradient_tolerance = 1e-10;
@@ -90,6 +100,28 @@ struct BundleAdjustmentSummary {
   double initial_rms_px = 0.0;  // Root mean square reprojection error before and after
   double final_rms_px = 0.0;    // (of the robustified problem's residuals), pixels.
   double seconds = 0.0;
+};
+
+// How well a camera's observations fix its radial distortion apart from its focal length.
+// Radially, an observation at normalised radius r sits at f r (1 + k1 r^2 + k2 r^4): the
+// columns f, f k1, f k2 of that linear problem are r, r^3, r^5. Measured in u = r / R, the
+// fraction of the half-diagonal R (normalised) from the principal point, the standard
+// deviation of the distortion a term adds at the corner (u = 1), the lower terms and the
+// focal length estimated with it, is the noise over sqrt of the Schur complement of the
+// Gram matrix of u, u^3 (first term) or u, u^3, u^5 (second term): independent of the focal
+// length and of the image size. Poses and points are left out (they add freedom), so the
+// figures are a lower bound.
+class RadialEvidence {
+ public:
+  // An observation `u` half-diagonals from the principal point.
+  void Add(double u);
+  // Standard deviations at the corner, in units of the observations' noise (infinity when
+  // the observations cannot tell the term from the lower ones).
+  double FirstTermUncertainty() const;
+  double SecondTermUncertainty() const;
+
+ private:
+  std::array<double, 6> sums_{};  // Sums of u^2, u^4, ... u^12.
 };
 
 // Refines `reconstruction` in place. Point errors of the adjusted points are updated.

@@ -4,7 +4,9 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <memory>
 #include <random>
@@ -95,6 +97,195 @@ TEST(BundleAdjustmentTest, RecoversPerturbedSyntheticModel) {
   const PoseErrors errors = CompareToTruth(model, TruePoses(dataset.truth));
   EXPECT_LT(errors.max_rotation_deg, 1e-3);
   EXPECT_LT(errors.max_center_error, 1e-5 * scale);
+}
+
+// The evidence for distortion against an analytic case: n observations at half the
+// half-diagonal and n at the corner. First term: 1 / sqrt(n (S6 - S4^2 / S2)) with S2 = 1.25,
+// S4 = 1.0625, S6 = 1.015625 per pair. Two radii cannot fix a third term; one radius cannot
+// tell the first from the focal length.
+TEST(BundleAdjustmentTest, RadialEvidenceMatchesTheAnalyticCase) {
+  RadialEvidence two_radii;
+  for (int i = 0; i < 100; ++i) {
+    two_radii.Add(0.5);
+    two_radii.Add(1.0);
+  }
+  EXPECT_NEAR(two_radii.FirstTermUncertainty(),
+              1.0 / std::sqrt(100 * (1.015625 - 1.0625 * 1.0625 / 1.25)), 1e-9);
+  EXPECT_GT(two_radii.SecondTermUncertainty(), 1e3);  // Singular up to rounding.
+  RadialEvidence one_radius;
+  for (int i = 0; i < 100; ++i) one_radius.Add(0.7);
+  EXPECT_GT(one_radius.FirstTermUncertainty(), 1e3);
+  EXPECT_TRUE(std::isinf(RadialEvidence().FirstTermUncertainty()));
+  // Spread out to the corners, both terms are fixed; near the centre only, neither.
+  RadialEvidence spread, centre;
+  for (int i = 0; i <= 20000; ++i) {
+    spread.Add(i / 20000.0);
+    centre.Add(0.45 * i / 20000.0);
+  }
+  EXPECT_NEAR(spread.FirstTermUncertainty(), 0.0467, 0.001);  // As computed in Python.
+  EXPECT_NEAR(spread.SecondTermUncertainty(), 0.184, 0.002);
+  const BundleAdjustmentOptions defaults;
+  EXPECT_LT(spread.SecondTermUncertainty(), defaults.max_distortion_uncertainty);
+  EXPECT_GT(centre.FirstTermUncertainty(), defaults.max_distortion_uncertainty);
+  EXPECT_GT(centre.SecondTermUncertainty(), 5.0);
+}
+
+// The distortion tests' model: the synthetic building walk's truth with every camera's
+// distortion set to (k1, k2), the observations projected through it with 0.3 px of noise,
+// those beyond `max_radius` of the half-diagonal from the principal point taken out. The
+// start: focal lengths 3 % long, no distortion, points and poses true.
+struct DistortionScene {
+  Reconstruction truth;
+  Reconstruction start;
+  image_t first = kInvalidImageId;
+  image_t second = kInvalidImageId;
+};
+DistortionScene MakeDistortionScene(double k1, double k2, double max_radius) {
+  synthetic::SyntheticOptions options;
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 40;
+  options.num_truth_points = 8000;
+  DistortionScene scene;
+  scene.truth = synthetic::MakeSyntheticDataset(options).truth;
+  std::mt19937 rng(3);
+  std::normal_distribution<double> noise(0.0, 0.3);
+  for (const auto& [id, camera] : scene.truth.Cameras()) {
+    Camera& lens = scene.truth.GetCamera(id);
+    PZ_CHECK(lens.model_id == CameraModelId::kRadial) << "the phones' model changed";
+    lens.params[3] = k1;
+    lens.params[4] = k2;
+  }
+  std::vector<std::pair<image_t, point2D_t>> outside;
+  for (const auto& [image_id, image_const] : scene.truth.Images()) {
+    Image& image = scene.truth.GetImage(image_id);
+    const Camera& camera = scene.truth.GetCamera(image.camera_id);
+    const Eigen::Vector2d centre(camera.PrincipalPointX(), camera.PrincipalPointY());
+    const double half_diagonal =
+        0.5 * std::hypot(static_cast<double>(camera.width), static_cast<double>(camera.height));
+    for (point2D_t idx = 0; idx < image.points2D.size(); ++idx) {
+      Point2D& point2D = image.points2D[idx];
+      if (!point2D.HasPoint3D()) continue;
+      const Eigen::Vector3d in_cam =
+          image.cam_from_world * scene.truth.GetPoint3D(point2D.point3D_id).xyz;
+      point2D.xy =
+          camera.ImgFromCam(in_cam.hnormalized()) + Eigen::Vector2d(noise(rng), noise(rng));
+      if ((point2D.xy - centre).norm() > max_radius * half_diagonal) {
+        outside.emplace_back(image_id, idx);
+      }
+    }
+  }
+  for (const auto& [image_id, idx] : outside) {
+    if (scene.truth.GetImage(image_id).points2D[idx].HasPoint3D()) {
+      scene.truth.DeleteObservation(image_id, idx);
+    }
+  }
+  scene.start = scene.truth;
+  for (const auto& [id, camera] : scene.truth.Cameras()) {
+    Camera& lens = scene.start.GetCamera(id);
+    lens.params[0] *= 1.03;
+    lens.params[3] = lens.params[4] = 0.0;
+  }
+  for (const auto& [id, image] : scene.truth.Images()) {
+    if (scene.first == kInvalidImageId) {
+      scene.first = id;
+    } else if (scene.second == kInvalidImageId) {
+      scene.second = id;
+    }
+  }
+  return scene;
+}
+
+// Adjusts every image and point of `scene.start` (gauge on its first two images).
+Reconstruction AdjustDistortionScene(const DistortionScene& scene,
+                                     const BundleAdjustmentOptions& options) {
+  Reconstruction model = scene.start;
+  BundleAdjustmentConfig config;
+  for (const auto& [id, image] : model.Images()) config.AddImage(id);
+  config.FixGauge(scene.first, scene.second);
+  const BundleAdjustmentSummary summary = RunBundleAdjustment(options, config, &model);
+  PZ_CHECK(summary.usable) << summary.message;
+  return model;
+}
+
+// The evidence the scene's observations hold for its (single) camera's distortion.
+RadialEvidence EvidenceOf(const Reconstruction& model) {
+  RadialEvidence evidence;
+  for (const auto& [id, image] : model.Images()) {
+    const Camera& camera = model.GetCamera(image.camera_id);
+    const Eigen::Vector2d centre(camera.PrincipalPointX(), camera.PrincipalPointY());
+    const double half_diagonal =
+        0.5 * std::hypot(static_cast<double>(camera.width), static_cast<double>(camera.height));
+    for (const Point2D& point2D : image.points2D) {
+      if (point2D.HasPoint3D()) evidence.Add((point2D.xy - centre).norm() / half_diagonal);
+    }
+  }
+  return evidence;
+}
+
+// The displacement, pixels, that a RADIAL camera's distortion gives at the image's corner.
+double CornerDistortionPx(const Camera& camera) {
+  const double f = camera.params[0];
+  const double r =
+      0.5 * std::hypot(static_cast<double>(camera.width), static_cast<double>(camera.height)) / f;
+  const double r2 = r * r;
+  return f * r * (camera.params[3] * r2 + camera.params[4] * r2 * r2);
+}
+
+// A lens without distortion seen only near the image's centre: nothing there tells
+// distortion from focal length, so no distortion term is fitted and the focal length comes
+// out right. Refined regardless (the old behaviour), the terms take whatever trades best
+// against the noise.
+TEST(BundleAdjustmentTest, DistortionWithoutEvidenceAtTheEdgesIsHeld) {
+  const DistortionScene scene = MakeDistortionScene(0.0, 0.0, 0.45);
+  const double limit = BundleAdjustmentOptions().max_distortion_uncertainty;
+  ASSERT_GT(EvidenceOf(scene.start).FirstTermUncertainty(), limit);  // The premise.
+  const Camera& truth = scene.truth.Cameras().begin()->second;
+  BundleAdjustmentOptions options;
+  const Reconstruction held = AdjustDistortionScene(scene, options);
+  const Camera& camera = held.GetCamera(truth.camera_id);
+  options.max_distortion_uncertainty = std::numeric_limits<double>::infinity();
+  const Reconstruction refined_anyway = AdjustDistortionScene(scene, options);
+  const Camera& refined = refined_anyway.GetCamera(truth.camera_id);
+  std::printf(
+      "centre only: held f %.2f k %.4f %.4f; refined anyway f %.2f k %.4f %.4f, %.1f px at the "
+      "corner (true f %.2f, no distortion)\n",
+      camera.params[0], camera.params[3], camera.params[4], refined.params[0], refined.params[3],
+      refined.params[4], CornerDistortionPx(refined), truth.params[0]);
+  EXPECT_EQ(camera.params[3], 0.0);
+  EXPECT_EQ(camera.params[4], 0.0);
+  EXPECT_NEAR(camera.params[0] / truth.params[0], 1.0, 0.005);
+  // What holding prevents: distortion where nothing was observed.
+  EXPECT_GT(std::abs(CornerDistortionPx(refined)), 2.0);
+}
+
+// The same lens with distortion and observations to the corners: both terms are fitted.
+// Seen out to 0.7 of the half-diagonal only, k1 is fitted and k2 held.
+TEST(BundleAdjustmentTest, DistortionSeenAtTheEdgesIsFitted) {
+  const double limit = BundleAdjustmentOptions().max_distortion_uncertainty;
+  const DistortionScene full = MakeDistortionScene(-0.08, 0.02, 10.0);
+  ASSERT_LT(EvidenceOf(full.start).SecondTermUncertainty(), limit);  // The premise.
+  const Camera& truth = full.truth.Cameras().begin()->second;
+  const Camera camera =
+      AdjustDistortionScene(full, BundleAdjustmentOptions()).GetCamera(truth.camera_id);
+  std::printf("full frame: f %.2f k %.4f %.4f (true f %.2f k %.4f %.4f)\n", camera.params[0],
+              camera.params[3], camera.params[4], truth.params[0], truth.params[3],
+              truth.params[4]);
+  EXPECT_NEAR(camera.params[0] / truth.params[0], 1.0, 0.002);
+  EXPECT_NEAR(camera.params[3], -0.08, 0.01);
+  EXPECT_NEAR(camera.params[4], 0.02, 0.01);
+  EXPECT_NEAR(CornerDistortionPx(camera), CornerDistortionPx(truth), 1.0);
+
+  const DistortionScene inner = MakeDistortionScene(-0.08, 0.0, 0.7);
+  const RadialEvidence evidence = EvidenceOf(inner.start);
+  ASSERT_LT(evidence.FirstTermUncertainty(), limit);
+  ASSERT_GT(evidence.SecondTermUncertainty(), limit);
+  const Camera k1_only =
+      AdjustDistortionScene(inner, BundleAdjustmentOptions()).GetCamera(truth.camera_id);
+  std::printf("to 0.7: f %.2f k %.4f %.4f\n", k1_only.params[0], k1_only.params[3],
+              k1_only.params[4]);
+  EXPECT_NEAR(k1_only.params[0] / truth.params[0], 1.0, 0.003);
+  EXPECT_NEAR(k1_only.params[3], -0.08, 0.01);
+  EXPECT_EQ(k1_only.params[4], 0.0);
 }
 
 // The hand-written Jacobians of the reprojection residual agree with numeric
