@@ -530,7 +530,9 @@ std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from
     rejection = std::string(kRefusedByNeighbours) +
                 "ambiguous: another pose fits a comparable share of its correspondences "
                 "(repeated structure?) and no neighbour in time tells them apart";
-  } else {
+  } else if (!verdict.by_neighbour_in_time) {
+    // Under the guard a neighbour in time decides (the two-view rotations of pairs through
+    // repeated structure disagree with a right pose); without one, the pairs' rotations.
     const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id, options);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
       rejection =
@@ -866,10 +868,10 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   Camera camera_second = reconstruction_->GetCamera(image_second.camera_id);
   camera_first.SetFocalLength(std::pow(1.02, cell_first));
   camera_second.SetFocalLength(std::pow(1.02, cell_second));
-  const TwoViewGeometry geometry = EstimateTwoViewGeometry(
-      camera_first, image_first.KeypointPositions(), camera_second,
-      image_second.KeypointPositions(), graph_->Matches(first, second), /*calibrated=*/true,
-      TwoViewOptions());
+  const TwoViewGeometry geometry =
+      EstimateTwoViewGeometry(camera_first, image_first.KeypointPositions(), camera_second,
+                              image_second.KeypointPositions(), graph_->Matches(first, second),
+                              /*calibrated=*/true, TwoViewOptions());
   ++num_computed_rotations_;
   std::vector<Eigen::Quaterniond> rotations;
   // As for the stored ones: only with parallax (a pure rotation's essential matrix is
@@ -948,45 +950,49 @@ std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsisten
   std::vector<Inconsistency> inconsistent;
   for (const auto& [id, image] : reconstruction_->Images()) {
     if (!image.registered || (!among.empty() && !among.count(id))) continue;
+    if (options.guard_repeated_structure) {
+      // The frame just before it in time (or, for a sequence's first frame, just after) must
+      // still explain their verified matches once adjustments moved them: repeated structure
+      // can pull a frame away from its sequence through the copies' observations. Where there
+      // is such a frame it decides, as at registration: the two-view rotations of pairs
+      // through the copies disagree with a right pose.
+      const Image* anchor = nullptr;
+      double anchor_dt = 0.0;
+      for (const auto& [other_id, count] : graph_->Neighbours(id)) {
+        const Image& other = reconstruction_->GetImage(other_id);
+        if (!other.registered || ModelOf(other_id) != ModelOf(id) ||
+            other.device_id != image.device_id || other.session_id != image.session_id) {
+          continue;
+        }
+        const double dt = other.capture_time - image.capture_time;
+        if (std::abs(dt) > options.temporal_neighbour_max_seconds) continue;
+        // Earlier frames first, then the nearest.
+        const bool better = !anchor || (dt < 0 && anchor_dt >= 0) ||
+                            ((dt < 0) == (anchor_dt < 0) && std::abs(dt) < std::abs(anchor_dt));
+        if (better) {
+          anchor = &other;
+          anchor_dt = dt;
+        }
+      }
+      if (anchor) {
+        const double agreement =
+            PairAgreement(id, anchor->image_id, options.abs_pose_max_epipolar_error_px);
+        if (agreement < options.abs_pose_max_pair_contradiction) {
+          char text[256];
+          std::snprintf(
+              text, sizeof(text),
+              "pose no longer explains its matches with %s, its neighbour in time (%.0f %%)",
+              anchor->name.c_str(), 100.0 * agreement);
+          inconsistent.push_back({id, 180.0 * (1.0 - agreement), text});
+        }
+        continue;
+      }
+    }
     const std::optional<double> disagreement = RelativeRotationDisagreementDeg(id, options);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
       inconsistent.push_back({id, *disagreement,
                               "pose disagreed with its neighbours' two-view rotations by " +
                                   std::to_string(*disagreement) + " deg"});
-      continue;
-    }
-    if (!options.guard_repeated_structure) continue;
-    // The frame just before it in time (or, for a sequence's first frame, just after) must
-    // still explain their verified matches once adjustments moved them: repeated structure
-    // can pull a frame away from its sequence through the copies' observations.
-    const Image* anchor = nullptr;
-    double anchor_dt = 0.0;
-    for (const auto& [other_id, count] : graph_->Neighbours(id)) {
-      const Image& other = reconstruction_->GetImage(other_id);
-      if (!other.registered || ModelOf(other_id) != ModelOf(id) ||
-          other.device_id != image.device_id || other.session_id != image.session_id) {
-        continue;
-      }
-      const double dt = other.capture_time - image.capture_time;
-      if (std::abs(dt) > options.temporal_neighbour_max_seconds) continue;
-      // Earlier frames first, then the nearest.
-      const bool better = !anchor || (dt < 0 && anchor_dt >= 0) ||
-                          ((dt < 0) == (anchor_dt < 0) && std::abs(dt) < std::abs(anchor_dt));
-      if (better) {
-        anchor = &other;
-        anchor_dt = dt;
-      }
-    }
-    if (!anchor) continue;
-    const double agreement =
-        PairAgreement(id, anchor->image_id, options.abs_pose_max_epipolar_error_px);
-    if (agreement < options.abs_pose_max_pair_contradiction) {
-      char text[256];
-      std::snprintf(text, sizeof(text),
-                    "pose no longer explains its matches with %s, its neighbour in time (%.0f %%)",
-                    anchor->name.c_str(), 100.0 * agreement);
-      // Ranked after rotation disagreements, worst agreement first.
-      inconsistent.push_back({id, 180.0 * (1.0 - agreement), text});
     }
   }
   return inconsistent;
@@ -1569,6 +1575,20 @@ size_t IncrementalMapper::FilterPoints(const MapperOptions& options,
     }
   }
   return removed;
+}
+
+size_t IncrementalMapper::RemoveTwoViewPoints() {
+  std::vector<point3D_t> two_view;
+  for (const auto& [id, point] : reconstruction_->Points3D()) {
+    if (point.track.size() != 2) continue;
+    const bool single_pair =
+        std::all_of(point.track.begin(), point.track.end(), [this](const TrackElement& e) {
+          return graph_->FindCorrespondences(e.image_id, e.point2D_idx).size() == 1;
+        });
+    if (single_pair) two_view.push_back(id);
+  }
+  for (const point3D_t id : two_view) reconstruction_->DeletePoint3D(id);
+  return two_view.size();
 }
 
 }  // namespace piazza

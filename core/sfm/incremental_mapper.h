@@ -42,7 +42,9 @@ struct MapperOptions {
   double abs_pose_min_inlier_ratio = 0.2;
   // A registered pose must agree with the relative rotations that the essential matrices of
   // its verified pairs give (median over registered neighbours): guards against wrong poses
-  // from repeated structure (windows, bricks).
+  // from repeated structure (windows, bricks). Under guard_repeated_structure a frame with a
+  // neighbour in time is judged by that neighbour instead (pairs through copies of the
+  // structure give rotations that disagree with a right pose).
   double abs_pose_max_relative_rotation_deg = 15.0;
   // Pairs verified without intrinsics (no focal length given: self-calibration) have no
   // essential matrix, and without it the check above never ran on such captures: a
@@ -103,6 +105,15 @@ struct MapperOptions {
   // Filtering after adjustment.
   double filter_max_error_px = 4.0;
   double filter_min_tri_angle_deg = 1.0;
+  // The finished model (after the final adjustment) keeps no point that rests on a single
+  // pair's match: two observations whose keypoints are matched with each other only. Nothing
+  // but the epipolar constraint checks such a point (any mismatch along the epipolar line
+  // makes one), and COLMAP never triangulates them (`ignore_two_view_tracks`). The final
+  // adjustment still uses them (the pair's matches constrain the poses; measured: without
+  // them the Middlebury temple's camera centres came out 40 % further off), and while
+  // frames arrive they stay: the next frame finds its 2D-3D correspondences among the
+  // points of the last two, and that frame's match is what makes them three-view points.
+  bool finish_without_two_view_points = true;
   // Local bundle adjustment: the new image and its most connected registered images.
   int local_ba_num_images = 6;
   // Merging models: 3D-3D pairs (points of the two models linked by verified matches) that
@@ -210,6 +221,9 @@ class IncrementalMapper {
   // Removes observations with large reprojection errors and points with small triangulation
   // angles among `point3D_ids` (all points when empty). Returns observations removed.
   size_t FilterPoints(const MapperOptions& options, const std::set<point3D_t>& point3D_ids = {});
+  // Removes the points seen by two images whose keypoints are matched with each other only
+  // (see finish_without_two_view_points). Returns the points removed.
+  size_t RemoveTwoViewPoints();
 
   // Number of 2D-3D correspondences an unregistered image has (to order registrations).
   size_t NumVisibleCorrespondences(image_t image_id) const;

@@ -857,6 +857,12 @@ void StreamingReconstructor::RunFinalAdjust() {
     mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
     state_.times.global_ba += timer.ElapsedSeconds();
     mapper_.FilterPoints(options_.mapper);
+    // After the adjustment, which every match constrains: the poses keep what the pairs'
+    // matches tell, the finished model only the points a third view or match confirms.
+    if (options_.mapper.finish_without_two_view_points) {
+      const size_t removed = mapper_.RemoveTwoViewPoints();
+      spdlog::debug("finished model without {} two-view points", removed);
+    }
   }
   for (const auto& [id, point] : reconstruction_.Points3D()) {
     reconstruction_.GetPoint3D(id).color = ColorOf(point);

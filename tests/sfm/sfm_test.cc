@@ -1383,6 +1383,53 @@ TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
   EXPECT_LT(result.max_center_share, 0.15);
 }
 
+// The finished model keeps no point resting on one pair's match (two observations matched
+// with each other only): the tracks get longer and the poses stay as good. A phone's ring
+// of 24 frames around an object, no focal length given, finished with and without them.
+TEST(StreamingReconstructorTest, FinishedModelKeepsNoSinglePairPoints) {
+  synthetic::SyntheticOptions options;
+  options.preset = "object";
+  options.phones.num_phones = 1;
+  options.phones.frames_per_phone = 24;
+  options.phones.arc_degrees = 360.0;
+  const synthetic::SyntheticDataset dataset = synthetic::MakeSyntheticDataset(options);
+  const std::vector<FrameInput> frames = RenderOnePhone(dataset, 0);
+  struct Run {
+    ModelStatistics stats;
+    PoseComparison poses;
+  };
+  const auto run = [&](bool without_two_view_points) {
+    StreamingOptions streaming;
+    streaming.mapper.finish_without_two_view_points = without_two_view_points;
+    StreamingReconstructor reconstructor(streaming);
+    for (const FrameInput& frame : frames) reconstructor.AddFrame(frame);
+    reconstructor.Finish();
+    const Reconstruction model = reconstructor.Model();
+    Run result{model.Statistics(), ComparePoses(model, dataset.truth)};
+    std::printf("%s two-view points: %zu registered, %zu points, track %.2f, %.3f px, %s",
+                without_two_view_points ? "without" : "with", result.stats.num_registered_images,
+                result.stats.num_points3D, result.stats.mean_track_length,
+                result.stats.mean_reprojection_error,
+                FormatPoseComparison(result.poses, 3).c_str());
+    return result;
+  };
+  const Run with = run(false);
+  const Run without = run(true);
+  ASSERT_EQ(with.stats.num_registered_images, 24u);
+  ASSERT_EQ(without.stats.num_registered_images, 24u);
+  ASSERT_TRUE(with.poses.reference_from_model && without.poses.reference_from_model);
+  // Fewer points; most observations stay (those of points seen three times or more).
+  EXPECT_LT(without.stats.num_points3D, with.stats.num_points3D);
+  EXPECT_GT(without.stats.num_observations, with.stats.num_observations / 2);
+  EXPECT_GT(without.stats.mean_track_length, with.stats.mean_track_length + 0.5);
+  // The poses as good: the worst rotation within 0.05 deg of the other run's, both under
+  // 1 deg, and the worst centre within 0.1 % of the ring's spread of the other's.
+  EXPECT_LT(with.poses.max_rotation_deg, 1.0);
+  EXPECT_LT(without.poses.max_rotation_deg, with.poses.max_rotation_deg + 0.05);
+  EXPECT_LT(without.poses.max_center_error / without.poses.spread,
+            with.poses.max_center_error / with.poses.spread + 0.001);
+}
+
 // Real images with true cameras: the Middlebury temple sparse ring (16 views).
 // The Middlebury templeSparseRing's frames (in file order, one a second) and their true
 // poses; with the given calibration as each frame's camera, or with nothing (self-calibrated:
