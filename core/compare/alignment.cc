@@ -379,6 +379,40 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
   return result;
 }
 
+double MedianPointSpacing(const SpatialIndex& index) {
+  const std::vector<Eigen::Vector3d>& points = index.points();
+  const size_t step = std::max<size_t>(1, points.size() / 2000);
+  std::vector<double> distances;
+  std::vector<int> indices;
+  std::vector<float> squared;
+  for (size_t i = 0; i < points.size(); i += step) {
+    if (index.Nearest(points[i], 2, &indices, &squared) == 2) {
+      distances.push_back(std::sqrt(static_cast<double>(squared[1])));
+    }
+  }
+  if (distances.empty()) return 0.0;
+  std::nth_element(distances.begin(), distances.begin() + distances.size() / 2, distances.end());
+  return distances[distances.size() / 2];
+}
+
+double ShareWithin(const SpatialIndex& index, const std::vector<Eigen::Vector3d>& points,
+                   double radius) {
+  if (points.empty() || index.size() == 0) return 0.0;
+  const size_t step = std::max<size_t>(1, points.size() / 5000);
+  const double squared_radius = radius * radius;
+  size_t sampled = 0, within = 0;
+  std::vector<int> indices;
+  std::vector<float> squared;
+  for (size_t i = 0; i < points.size(); i += step) {
+    ++sampled;
+    if (index.Nearest(points[i], 1, &indices, &squared) == 1 &&
+        static_cast<double>(squared[0]) <= squared_radius) {
+      ++within;
+    }
+  }
+  return static_cast<double>(within) / static_cast<double>(sampled);
+}
+
 Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
                      const IcpOptions& options) {
   options.Check();

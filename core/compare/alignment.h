@@ -12,6 +12,7 @@
 #include <optional>
 #include <span>
 #include <string>
+#include <vector>
 
 #include "core/compare/spatial_index.h"
 #include "core/geometry/rigid3.h"
@@ -69,6 +70,22 @@ std::optional<Sim3d> AlignFromPairs(std::span<const Eigen::Vector3d> cloud_point
 // trying the four proper rotations with a short ICP each and keeping the best.
 Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
                      const IcpOptions& options);
+
+// Median distance to the nearest other point, over an even sample of up to 2000 points.
+double MedianPointSpacing(const SpatialIndex& index);
+// The share of an even sample of up to 5000 of `points` with a point of `index` within
+// `radius` (how much of a cloud another one covers).
+double ShareWithin(const SpatialIndex& index, const std::vector<Eigen::Vector3d>& points,
+                   double radius);
+// Moments place a cloud only in a reference of the same area. A cloud of a part of a larger
+// reference (one building of a site's survey) fits onto it almost anywhere after ICP, at a
+// wrong scale too (ICP with scale shrinks it onto the surface), and lies on it as closely as
+// the right fit: measured, a job's dense cloud fitted at scale 1.22 and 128 deg where pairs
+// give 1.72 and 117 deg, with the same RMS (it covered 9 % of the survey), and a corner of
+// a room fitted into the whole at scale 3.0 for 2.5, covering 46 %. Without pairs, the
+// fitted cloud must cover at least this share of the reference (a cloud of the same area
+// covers nearly all of it), or the fit is refused.
+inline constexpr double kMinCoveredShareWithoutPairs = 0.75;
 
 // ICP from `initial`. Progress is one step per iteration; cancellable.
 AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,

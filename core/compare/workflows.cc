@@ -1,5 +1,7 @@
 #include "core/compare/workflows.h"
 
+#include <algorithm>
+#include <cmath>
 #include <optional>
 
 #include "core/compare/cleanup.h"
@@ -46,6 +48,21 @@ AlignFilesOutcome AlignCloudFiles(const AlignFilesRequest& request, const Progre
     return outcome;
   }
   TransformCloud(result.reference_from_cloud, &cloud.cloud);
+  if (request.pairs.empty()) {
+    // See kMinCoveredShareWithoutPairs: a fit from moments must cover the reference.
+    const SpatialIndex moved(cloud.cloud.points, GlobalShiftFor(cloud.cloud));
+    const double radius = 3.0 * std::max(MedianPointSpacing(index), MedianPointSpacing(moved));
+    const double covered = ShareWithin(moved, reference.cloud.points, radius);
+    if (covered < kMinCoveredShareWithoutPairs) {
+      outcome.refusal =
+          "the alignment is not verified: without point pairs the fit comes from "
+          "the clouds' moments, which place a cloud only in a reference of the "
+          "same area, and the fitted cloud covers " +
+          std::to_string(std::lround(100.0 * covered)) +
+          " % of the reference; nothing written. Give point pairs";
+      return outcome;
+    }
+  }
   // The points now live in the reference's frame: a LAS output takes the reference's scale,
   // offset and coordinate system (and keeps the cloud's own point format and attributes).
   std::optional<LasHeader> header;

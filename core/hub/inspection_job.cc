@@ -52,23 +52,6 @@ std::string Reworded(const std::string& message, const fs::path& stored, const s
   return text;
 }
 
-// Median distance to the nearest other point over an even sample of up to 2000 points.
-double PointSpacing(const SpatialIndex& index) {
-  const std::vector<Eigen::Vector3d>& points = index.points();
-  const size_t step = std::max<size_t>(1, points.size() / 2000);
-  std::vector<double> distances;
-  std::vector<int> indices;
-  std::vector<float> squared;
-  for (size_t i = 0; i < points.size(); i += step) {
-    if (index.Nearest(points[i], 2, &indices, &squared) == 2) {
-      distances.push_back(std::sqrt(static_cast<double>(squared[1])));
-    }
-  }
-  if (distances.empty()) return 0.0;
-  std::nth_element(distances.begin(), distances.begin() + distances.size() / 2, distances.end());
-  return distances[distances.size() / 2];
-}
-
 // Median distance from an even sample of up to 5000 of `points` to the nearest indexed point.
 double MedianDistanceTo(const SpatialIndex& index, const std::vector<Eigen::Vector3d>& points) {
   const size_t step = std::max<size_t>(1, points.size() / 5000);
@@ -472,7 +455,8 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
     // on the survey: the median distance of its points to the survey within three point
     // spacings or 1 % of its extent. A cloud fitted into the wrong place lies off it.
     const SpatialIndex compared_index(compared.points, GlobalShiftFor(compared));
-    const double spacing = std::max(PointSpacing(survey_index), PointSpacing(compared_index));
+    const double spacing =
+        std::max(MedianPointSpacing(survey_index), MedianPointSpacing(compared_index));
     const double off_survey = MedianDistanceTo(survey_index, compared.points);
     const double allowed = std::max(3.0 * spacing, 0.01 * Diagonal(compared.points));
     if (!alignment.converged || alignment.scale_at_bound || !(off_survey <= allowed)) {
@@ -486,6 +470,18 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
                                         std::to_string(allowed)) +
                   "; " + alignment.Summary() +
                   "); no deviation map. Give 3 or more point pairs, or a smaller overlap share");
+    }
+    if (request.pairs.empty()) {
+      const double covered = ShareWithin(compared_index, survey.points, allowed);
+      if (covered < kMinCoveredShareWithoutPairs) {
+        const std::string share = std::to_string(std::lround(100.0 * covered)) + " %";
+        return fail(
+            "the alignment to the survey is not verified: without point pairs the fit "
+            "comes from the clouds' moments, which place the job's cloud only in a "
+            "survey of the same area, and the fitted cloud covers " +
+            share + " of the survey (" + alignment.Summary() +
+            "); no deviation map. Give 3 or more point pairs");
+      }
     }
     std::vector<Eigen::Vector3d> sensors;
     for (const Eigen::Vector3d& centre : input.sensors) {

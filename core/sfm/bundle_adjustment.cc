@@ -2,6 +2,7 @@
 
 #include <ceres/ceres.h>
 #include <ceres/product_manifold.h>
+#include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 
 #include <algorithm>
@@ -112,6 +113,41 @@ double RadialEvidence::SecondTermUncertainty() const {
   return information > 0 ? 1.0 / std::sqrt(information) : std::numeric_limits<double>::infinity();
 }
 
+void PrincipalPointEvidence::Add(image_t image_id, const Eigen::Vector3d& point_in_camera,
+                                 double focal_px) {
+  if (!(point_in_camera.z() > 0) || !(focal_px > 0)) return;
+  const double iz = 1.0 / point_in_camera.z();
+  const double x = point_in_camera.x() * iz, y = point_in_camera.y() * iz;
+  const double f = focal_px;
+  // Columns: small rotation (3), translation (3), principal point (2).
+  Eigen::Matrix<double, 2, 8> jacobian;
+  jacobian << f * x * y, -f * (1 + x * x), f * y, f * iz, 0, -f * x * iz, 1, 0,  //
+      f * (1 + y * y), -f * x * y, -f * x, 0, f * iz, -f * y * iz, 0, 1;
+  auto [it, added] = normal_.try_emplace(image_id);
+  if (added) it->second.setZero();
+  it->second.noalias() += jacobian.transpose() * jacobian;
+}
+
+double PrincipalPointEvidence::Uncertainty() const {
+  Eigen::Matrix2d information = Eigen::Matrix2d::Zero();
+  for (const auto& [image_id, normal] : normal_) {
+    const Eigen::Matrix<double, 6, 6> pose = normal.topLeftCorner<6, 6>();
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eigen(pose);
+    const Eigen::Matrix<double, 6, 1> values = eigen.eigenvalues();
+    // An image whose pose its observations do not fix tells nothing about the principal
+    // point either.
+    if (eigen.info() != Eigen::Success || !(values(0) > 1e-12 * values(5))) continue;
+    const Eigen::Matrix<double, 6, 2> cross = normal.topRightCorner<6, 2>();
+    const Eigen::Matrix<double, 6, 6> inverse = eigen.eigenvectors() *
+                                                values.cwiseInverse().asDiagonal() *
+                                                eigen.eigenvectors().transpose();
+    information += normal.bottomRightCorner<2, 2>() - cross.transpose() * inverse * cross;
+  }
+  const double smallest =
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(information).eigenvalues()(0);
+  return smallest > 0 ? 1.0 / std::sqrt(smallest) : std::numeric_limits<double>::infinity();
+}
+
 BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& options,
                                             const BundleAdjustmentConfig& config,
                                             Reconstruction* reconstruction) {
@@ -133,6 +169,7 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   std::unordered_set<point3D_t> points_in_problem;
   std::map<camera_t, int> camera_image_count;
   std::map<camera_t, RadialEvidence> camera_evidence;  // See max_distortion_uncertainty.
+  std::map<camera_t, PrincipalPointEvidence> principal_point_evidence;
   int num_residuals = 0;
   ceres::LossFunction* loss = CreateLoss(options);  // Shared; the problem deletes it once.
 
@@ -159,6 +196,10 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
                            Eigen::Vector2d(camera.PrincipalPointX(), camera.PrincipalPointY()))
                               .norm();
     camera_evidence[image.camera_id].Add(radius / half_diagonal);
+    if (!options.refine_principal_point && options.refine_focal_length) {
+      principal_point_evidence[image.camera_id].Add(image_id, image.cam_from_world * point.xyz,
+                                                    camera.MeanFocalLength());
+    }
     points_in_problem.insert(point3D_id);
   };
 
@@ -221,7 +262,12 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     if (!refine || !options.refine_focal_length) {
       for (int idx : CameraModelFocalIdxs(camera.model_id)) constant.push_back(idx);
     }
-    if (!refine || !options.refine_principal_point) {
+    const bool principal_point_fixed_by_observations =
+        options.refine_principal_point ||
+        (options.refine_focal_length && count >= options.min_images_to_refine_principal_point &&
+         principal_point_evidence[camera_id].Uncertainty() <=
+             options.max_principal_point_uncertainty);
+    if (!refine || !principal_point_fixed_by_observations) {
       for (int idx : CameraModelPrincipalPointIdxs(camera.model_id)) constant.push_back(idx);
     }
     const std::vector<int> extra = CameraModelExtraIdxs(camera.model_id);

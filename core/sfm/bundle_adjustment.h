@@ -19,7 +19,18 @@ struct BundleAdjustmentOptions {
   Loss loss = Loss::kCauchy;   // Robust loss on each reprojection residual.
   double loss_scale_px = 1.0;  // Pixels at which the robust loss starts to down-weight.
   bool refine_focal_length = true;
+  // The principal point is refined always with `refine_principal_point`; otherwise, with the
+  // focal length, for a camera with at least `min_images_to_refine_principal_point` images
+  // in the problem whose observations fix it, apart from each image's pose, to within
+  // `max_principal_point_uncertainty` pixels per pixel of the observations' noise (see
+  // PrincipalPointEvidence). A shift of the principal point looks like a small rotation of
+  // every camera, and only observations far from the centre of wide views tell the two
+  // apart: a narrow lens (the Middlebury temple: 2.1 to 2.8 over its 15 images) keeps its
+  // principal point at the centre, a phone's group with many frames (0.09 to 0.14 for the
+  // synthetic phones' 22 frames, 0.09 for a 36-frame ring) gets its own.
   bool refine_principal_point = false;
+  int min_images_to_refine_principal_point = 10;
+  double max_principal_point_uncertainty = 0.5;
   bool refine_extra_params = true;  // Distortion terms.
   // Cameras with fewer registered images in the problem than this keep their intrinsics.
   int min_images_to_refine_intrinsics = 3;
@@ -122,6 +133,24 @@ class RadialEvidence {
 
  private:
   std::array<double, 6> sums_{};  // Sums of u^2, u^4, ... u^12.
+};
+
+// How well a camera's observations fix its principal point apart from the poses of the images
+// that see them. Per image, the normal equations of the linearised projection in pixels
+// (rotation, translation, then the principal point), with that image's rotation and
+// translation eliminated (Schur complement); summed over the images, the information of the
+// principal point. Points are left out (they add freedom): a lower bound, as RadialEvidence.
+class PrincipalPointEvidence {
+ public:
+  // An observation by `image_id` of a point at `point_in_camera` (camera frame, in front)
+  // through a camera of focal length `focal_px`.
+  void Add(image_t image_id, const Eigen::Vector3d& point_in_camera, double focal_px);
+  // The standard deviation of the principal point along its worst-fixed direction, in
+  // pixels per pixel of noise (infinity when the observations cannot tell it from the poses).
+  double Uncertainty() const;
+
+ private:
+  std::map<image_t, Eigen::Matrix<double, 8, 8>> normal_;
 };
 
 // Refines `reconstruction` in place. Point errors of the adjusted points are updated.

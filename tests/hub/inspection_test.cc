@@ -190,6 +190,25 @@ TEST_F(InspectionJobTest, ACloudThatDoesNotFitTheSurveyGivesNoMap) {
   EXPECT_THROW(job.MapInModelFrame(), hub::HubError);
 }
 
+// A cloud of a corner of the surveyed room (a fifth of the floor, half of each wall), no
+// pairs: the moments of a part say nothing about where it lies in the whole, so whatever ICP
+// settles on is refused rather than mapped.
+TEST_F(InspectionJobTest, APartOfTheSurveyWithoutPairsIsRefused) {
+  hub::InspectionJob job(events_, 1, dir_);
+  UploadSurvey(job);
+  PointCloud corner;
+  for (const Eigen::Vector3d& p : Room(0.05, 0.002, 0.0, 2).points) {
+    const Eigen::Vector3d local = p - kOrigin;
+    if (local.x() < 1.8 && local.y() > 2.2) corner.points.push_back(p);
+  }
+  ASSERT_GT(corner.size(), 1000u);
+  job.Start(ModelFrameInput(corner), hub::InspectionRequest());
+  const hub::InspectionStatus status = WaitForRun(job);
+  EXPECT_FALSE(status.has_result);
+  EXPECT_NE(status.error.find("not verified"), std::string::npos) << status.error;
+  EXPECT_FALSE(std::filesystem::exists(job.DeviationPath()));
+}
+
 TEST_F(InspectionJobTest, BadSurveysAreRefusedWithTheReaderMessage) {
   hub::InspectionJob job(events_, 1, dir_);
   auto kind_of = [&](const std::string& name,

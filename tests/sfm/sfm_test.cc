@@ -130,6 +130,47 @@ TEST(BundleAdjustmentTest, RadialEvidenceMatchesTheAnalyticCase) {
   EXPECT_GT(centre.SecondTermUncertainty(), 5.0);
 }
 
+// The evidence for the principal point: images that each see a grid of points over a
+// `width` x `height` view (every `step` pixels, depths alternating between 1 and 1.3), with
+// focal length `focal_px`, eliminated per image. Observations near the centre of a narrow
+// view barely tell a shifted principal point from a turned camera; a phone's wide view does.
+double PrincipalPointUncertainty(int num_images, double focal_px, double width, double height,
+                                 double step, double max_radius_share = 1.0) {
+  PrincipalPointEvidence evidence;
+  for (int image = 0; image < num_images; ++image) {
+    int k = 0;
+    for (double u = step / 2; u < width; u += step) {
+      for (double v = step / 2; v < height; v += step, ++k) {
+        const Eigen::Vector2d centred(u - width / 2, v - height / 2);
+        if (centred.norm() > max_radius_share * 0.5 * std::hypot(width, height)) continue;
+        const double depth = k % 2 == 0 ? 1.0 : 1.3;
+        evidence.Add(static_cast<image_t>(image),
+                     Eigen::Vector3d(centred.x() / focal_px, centred.y() / focal_px, 1.0) * depth,
+                     focal_px);
+      }
+    }
+  }
+  return evidence.Uncertainty();
+}
+
+TEST(BundleAdjustmentTest, PrincipalPointEvidenceTellsWideViewsFromNarrowOnes) {
+  const BundleAdjustmentOptions defaults;
+  // A phone's video frame (1280 x 720, focal 0.82 x the width) and the temple's camera
+  // (640 x 480, focal 2.4 x the width), each with 20 images of about 500 points.
+  const double phone = PrincipalPointUncertainty(20, 1049.6, 1280, 720, 43);
+  const double temple = PrincipalPointUncertainty(20, 1520.4, 640, 480, 22);
+  // The phone's frames seen only within a fifth of the half-diagonal of the centre.
+  const double phone_centre = PrincipalPointUncertainty(20, 1049.6, 1280, 720, 9, 0.2);
+  std::printf("principal point uncertainty: phone %.4f, temple %.4f, phone's centre %.4f\n", phone,
+              temple, phone_centre);
+  // Twice the images, 1 / sqrt(2) the uncertainty.
+  EXPECT_NEAR(PrincipalPointUncertainty(40, 1049.6, 1280, 720, 43), phone / std::sqrt(2.0),
+              1e-6 * phone);
+  EXPECT_LT(phone, defaults.max_principal_point_uncertainty);
+  EXPECT_GT(temple, defaults.max_principal_point_uncertainty);
+  EXPECT_GT(phone_centre, defaults.max_principal_point_uncertainty);
+}
+
 // The distortion tests' model: the synthetic building walk's truth with every camera's
 // distortion set to (k1, k2), the observations projected through it with 0.3 px of noise,
 // those beyond `max_radius` of the half-diagonal from the principal point taken out. The
@@ -523,9 +564,9 @@ TEST(StreamingReconstructorTest, PlanarStartOnOneFacade) {
 // repeated facade structure are caught by the pose checks against the two-view rotations.
 TEST(StreamingReconstructorTest, ThreePhonesSelfCalibrateIntoOneAccurateModel) {
   const RenderedDataset rendered = RenderDataset(BuildingWalk(3), 0.03);
-  StreamingOptions streaming;
-  streaming.bundle_adjustment.refine_principal_point = true;
-  StreamingReconstructor reconstructor(streaming);
+  // The principal points (off centre on the virtual phones) are refined by default once a
+  // group's observations fix them (BundleAdjustmentOptions::max_principal_point_uncertainty).
+  StreamingReconstructor reconstructor;
   for (const FrameInput& frame : rendered.frames) reconstructor.AddFrame(frame);
   reconstructor.Finish();
   ASSERT_EQ(reconstructor.NumModels(), 1u);
@@ -556,6 +597,8 @@ TEST(StreamingReconstructorTest, ThreePhonesSelfCalibrateIntoOneAccurateModel) {
                   camera.params[0], truth.params[0], camera.params[1], camera.params[2],
                   truth.params[1], truth.params[2]);
       EXPECT_NEAR(camera.params[0] / truth.params[0], 1.0, 0.005) << image.name;
+      EXPECT_NEAR(camera.params[1], truth.params[1], 1.0) << image.name;
+      EXPECT_NEAR(camera.params[2], truth.params[2], 1.0) << image.name;
       break;
     }
   }
@@ -1523,6 +1566,11 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
       errors.max_rotation_deg, model.Cameras().begin()->second.MeanFocalLength());
   EXPECT_GE(stats.num_registered_images, 12u);  // `colmap`: 13.
   EXPECT_LT(errors.max_rotation_deg, 2.0);
+  // A narrow lens: its observations cannot tell a shifted principal point from turned
+  // cameras, so it stays at the image's centre.
+  const Camera& camera = model.Cameras().begin()->second;
+  EXPECT_EQ(camera.PrincipalPointX(), 320.0);
+  EXPECT_EQ(camera.PrincipalPointY(), 240.0);
 }
 
 }  // namespace
