@@ -348,12 +348,19 @@ AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
     result.reference_from_cloud = next;
     result.iterations += 1;
     progress.Advance();
-    spdlog::debug("ICP point-to-plane {}: RMS {:.6g}, scale {:.9g}, change {:.3g}", iteration,
-                  result.rms, next.scale, change);
-    // Converged, or alternating between two sets of pairs that fit equally well.
+    spdlog::debug("ICP point-to-plane {}: RMS {:.6g}, scale {:.9g}, change {:.3g}, spread {:.3g}",
+                  iteration, result.rms, next.scale, change, 0.5 * huber / moved_extent);
+    // Converged, or alternating between two sets of pairs that fit equally well. On noisy
+    // clouds the re-matched pairs keep creeping by steps far below their own spread, the
+    // scale walking past the truth (a phone's dense cloud against a noisy copy: 1e-5 to
+    // 3e-5 of the extent a step for 60 steps, called unconverged, with the residuals 4e-4
+    // of the extent off their planes): a step that moves no point by a tenth of the
+    // residuals' robust spread ends it too.
+    const double noise_tolerance = 0.1 * (0.5 * huber) / moved_extent;
+    const double tolerance = std::max(options.parameter_tolerance, noise_tolerance);
     const double cycle = ParameterChange(next, two_back, moments.centroid, extent);
     two_back = previous;
-    if (change < options.parameter_tolerance || cycle < options.parameter_tolerance) {
+    if (change < tolerance || cycle < tolerance) {
       result.converged = true;
       break;
     }

@@ -34,7 +34,8 @@ struct IcpOptions {
   double rms_tolerance = 1e-7;
   // 1e-5: 0.4 mm at a 40 m extent. Point-to-plane pairs re-matched each iteration creep
   // towards the fit linearly on noisy clouds (1e-5 a step after 30 steps on a phone's dense
-  // cloud); a tighter bound would call such a fit unconverged.
+  // cloud); a tighter bound would call such a fit unconverged. The point-to-plane stage also
+  // stops at a step under a tenth of its residuals' robust spread (noisy clouds creep on).
   double parameter_tolerance = 1e-5;
   size_t max_points = 100000;  // Of the aligned cloud used per iteration (evenly spread).
   // After the point-to-point ICP: point-to-plane iterations (with the scale too when

@@ -632,6 +632,42 @@ TEST(AlignmentTest, MomentsThenIcpRecoverAFullOverlapWithoutPairs) {
   EXPECT_LT(e.translation, 1e-3) << result.Summary();
 }
 
+// A survey of the same surface as the cloud, noisier than the cloud's spacing (every other
+// point with 0.1 % of the extent of isotropic noise, as a scanner's cloud of a phone's dense
+// area), the cloud denser in one part than elsewhere. Re-matched point-to-plane pairs then
+// creep on by steps far below the residuals' spread, the scale walking past the truth: on a
+// phone's dense cloud 1e-5 to 3e-5 of the extent a step for 60 steps against residuals 4e-4
+// of it (called unconverged); here 26 steps, the scale 2.9e-4 off where step 6 had 0.7e-4.
+// A step that moves no point by a tenth of that spread ends the refinement.
+TEST(AlignmentTest, ANoisySurveyOfTheSameSurfaceConvergesAtItsScale) {
+  PointCloud surface = TerrainPatch(0.0, 3.0, 0.015, 0.003, 31);
+  for (const Eigen::Vector3d& p : TerrainPatch(3.0, 10.0, 0.06, 0.003, 33).points) {
+    surface.points.push_back(p);
+  }
+  const double extent = 14.2;
+  std::mt19937 rng(32);
+  std::normal_distribution<double> noise(0.0, 0.001 * extent);
+  const Sim3d truth(
+      0.35, Eigen::Quaterniond(Eigen::AngleAxisd(0.5, Eigen::Vector3d::UnitZ())),
+      Eigen::Vector3d(500000.0, 5200000.0, 300.0));
+  PointCloud reference;
+  for (size_t i = 0; i < surface.size(); i += 2) {
+    const Eigen::Vector3d p =
+        surface.points[i] + Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
+    reference.points.push_back(truth * p);
+  }
+  const SpatialIndex index(reference.points, GlobalShiftFor(reference));
+  IcpOptions options;
+  const Sim3d coarse = AlignByMoments(index, surface, options);
+  const AlignmentResult result = AlignIcp(index, surface, coarse, options);
+  ASSERT_TRUE(result.converged) << result.Summary();
+  const SimilarityErrors e = Compare(result.reference_from_cloud, truth, extent);
+  EXPECT_LT(result.iterations, 15) << result.Summary();
+  EXPECT_LT(e.scale, 1.5e-4) << result.Summary();
+  EXPECT_LT(e.rotation, 1e-3) << result.Summary();
+  EXPECT_LT(e.translation, 5e-4) << result.Summary();
+}
+
 TEST(AlignmentTest, AScaleAtItsBoundIsFlaggedAndKeepsTheCloudInPlace) {
   // Georeferenced: the reference in UTM-sized coordinates, the cloud the same terrain
   // scaled by 1 / 1.7 about the UTM origin (so its own coordinates are large too).
