@@ -647,9 +647,8 @@ TEST(AlignmentTest, ANoisySurveyOfTheSameSurfaceConvergesAtItsScale) {
   const double extent = 14.2;
   std::mt19937 rng(32);
   std::normal_distribution<double> noise(0.0, 0.001 * extent);
-  const Sim3d truth(
-      0.35, Eigen::Quaterniond(Eigen::AngleAxisd(0.5, Eigen::Vector3d::UnitZ())),
-      Eigen::Vector3d(500000.0, 5200000.0, 300.0));
+  const Sim3d truth(0.35, Eigen::Quaterniond(Eigen::AngleAxisd(0.5, Eigen::Vector3d::UnitZ())),
+                    Eigen::Vector3d(500000.0, 5200000.0, 300.0));
   PointCloud reference;
   for (size_t i = 0; i < surface.size(); i += 2) {
     const Eigen::Vector3d p =
