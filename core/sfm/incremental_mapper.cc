@@ -531,13 +531,21 @@ std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from
                 "ambiguous: another pose fits a comparable share of its correspondences "
                 "(repeated structure?) and no neighbour in time tells them apart";
   } else if (!verdict.by_neighbour_in_time) {
-    // Under the guard a neighbour in time decides (the two-view rotations of pairs through
-    // repeated structure disagree with a right pose); without one, the pairs' rotations.
     const std::optional<double> disagreement = RelativeRotationDisagreementDeg(image_id, options);
     if (disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
       rejection =
           "pose disagrees with the two-view rotations by " + std::to_string(*disagreement) + " deg";
     }
+  } else if (const std::optional<double> disagreement =
+                 PairRotationDisagreementDeg(image_id, verdict.neighbour_in_time, options, true);
+             disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
+    // Under the guard a neighbour in time decides: the two-view rotations of pairs through
+    // repeated structure disagree with a right pose, its own pair's does not. Its epipolar
+    // agreement alone is a weak test (a narrow lens's pose 23 deg off explained 92 % of the
+    // matches within 8 px), so its pair's rotation must agree too.
+    rejection = std::string(kRefusedByNeighbours) + kRefusedByNeighbourInTime +
+                reconstruction_->GetImage(verdict.neighbour_in_time).name +
+                " gives a two-view rotation " + std::to_string(*disagreement) + " deg off";
   }
   if (!rejection.empty()) DeregisterImage(image_id);
   return rejection;
@@ -754,7 +762,7 @@ IncrementalMapper::NeighbourVerdict IncrementalMapper::CheckPoseAgainstNeighbour
   const Image& image = reconstruction_->GetImage(image_id);
   const model_t model = ModelOf(image_id);
   size_t total = 0, contradicting = 0;
-  const Image* temporal = nullptr;
+  const Image* temporal = NeighbourInTime(image_id, options);
   double temporal_agreement = 0.0;
   std::string worst;
   double worst_agreement = 1.0;
@@ -771,20 +779,16 @@ IncrementalMapper::NeighbourVerdict IncrementalMapper::CheckPoseAgainstNeighbour
       worst_agreement = agreement;
       worst = other.name;
     }
-    const double dt = std::abs(other.capture_time - image.capture_time);
-    if (other.device_id == image.device_id && other.session_id == image.session_id &&
-        dt <= options.temporal_neighbour_max_seconds &&
-        (!temporal || dt < std::abs(temporal->capture_time - image.capture_time))) {
-      temporal = &other;
-      temporal_agreement = agreement;
-    }
+    if (temporal && other_id == temporal->image_id) temporal_agreement = agreement;
   }
   char text[256];
   if (temporal) {
-    if (temporal_agreement >= options.abs_pose_max_pair_contradiction) return {{}, true};
+    if (temporal_agreement >= options.abs_pose_max_pair_contradiction) {
+      return {{}, true, temporal->image_id};
+    }
     std::snprintf(text, sizeof(text), "%s%s explains %.0f %% of their matches",
                   kRefusedByNeighbourInTime, temporal->name.c_str(), 100.0 * temporal_agreement);
-    return {text, true};
+    return {text, true, temporal->image_id};
   }
   for (const image_t other_id : continuity_breaks_) {
     if (other_id == image_id) continue;
@@ -883,6 +887,51 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   return orient(std::move(rotations));
 }
 
+std::optional<double> IncrementalMapper::PairRotationDisagreementDeg(image_t image_id,
+                                                                     image_t other_id,
+                                                                     const MapperOptions& options,
+                                                                     bool compute) const {
+  std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
+  if (relative.empty() && compute && options.relative_rotations_from_current_intrinsics) {
+    relative = ComputedRelativeRotations(other_id, image_id, options);
+  }
+  if (relative.empty()) return std::nullopt;
+  const Image& image = reconstruction_->GetImage(image_id);
+  const Image& other = reconstruction_->GetImage(other_id);
+  const Eigen::Quaterniond from_poses =
+      image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();
+  double disagreement = std::numeric_limits<double>::infinity();
+  for (const Eigen::Quaterniond& r : relative) {
+    disagreement = std::min(disagreement, RotationAngleDeg(from_poses, r));
+  }
+  return disagreement;
+}
+
+const Image* IncrementalMapper::NeighbourInTime(image_t image_id,
+                                                const MapperOptions& options) const {
+  const Image& image = reconstruction_->GetImage(image_id);
+  const model_t model = ModelOf(image_id);
+  const Image* anchor = nullptr;
+  double anchor_dt = 0.0;
+  for (const auto& [other_id, count] : graph_->Neighbours(image_id)) {
+    const Image& other = reconstruction_->GetImage(other_id);
+    if (!other.registered || ModelOf(other_id) != model || other.device_id != image.device_id ||
+        other.session_id != image.session_id) {
+      continue;
+    }
+    const double dt = other.capture_time - image.capture_time;
+    if (std::abs(dt) > options.temporal_neighbour_max_seconds) continue;
+    // Earlier frames first, then the nearest.
+    const bool better = !anchor || (dt < 0 && anchor_dt >= 0) ||
+                        ((dt < 0) == (anchor_dt < 0) && std::abs(dt) < std::abs(anchor_dt));
+    if (better) {
+      anchor = &other;
+      anchor_dt = dt;
+    }
+  }
+  return anchor;
+}
+
 std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
     image_t image_id, const MapperOptions& options) const {
   const Image& image = reconstruction_->GetImage(image_id);
@@ -899,21 +948,15 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
   int computed = 0;
   std::vector<double> disagreements;
   for (const auto& [count, other_id] : neighbours) {
-    const Image& other = reconstruction_->GetImage(other_id);
-    std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
-    if (relative.empty() && options.relative_rotations_from_current_intrinsics &&
-        computed < options.relative_rotation_max_neighbours) {
-      ++computed;
-      relative = ComputedRelativeRotations(other_id, image_id, options);
-    }
-    if (relative.empty()) continue;
-    const Eigen::Quaterniond from_poses =
-        image.cam_from_world.rotation * other.cam_from_world.rotation.conjugate();
-    double disagreement = std::numeric_limits<double>::infinity();
-    for (const Eigen::Quaterniond& r : relative) {
-      disagreement = std::min(disagreement, RotationAngleDeg(from_poses, r));
-    }
-    disagreements.push_back(disagreement);
+    const bool stored = !graph_->RelativeRotations(other_id, image_id).empty();
+    const bool compute = !stored && computed < options.relative_rotation_max_neighbours;
+    if (compute && options.relative_rotations_from_current_intrinsics) ++computed;
+    const std::optional<double> disagreement =
+        PairRotationDisagreementDeg(image_id, other_id, options, compute);
+    if (!disagreement) continue;
+    spdlog::trace("{} vs {}: two-view rotation {:.2f} deg from the poses' ({} matches)", image.name,
+                  reconstruction_->GetImage(other_id).name, *disagreement, count);
+    disagreements.push_back(*disagreement);
   }
   // One pair's essential matrix can be wrong (repeated structure); judge on two or more.
   if (disagreements.size() < 2) return std::nullopt;
@@ -956,24 +999,7 @@ std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsisten
       // can pull a frame away from its sequence through the copies' observations. Where there
       // is such a frame it decides, as at registration: the two-view rotations of pairs
       // through the copies disagree with a right pose.
-      const Image* anchor = nullptr;
-      double anchor_dt = 0.0;
-      for (const auto& [other_id, count] : graph_->Neighbours(id)) {
-        const Image& other = reconstruction_->GetImage(other_id);
-        if (!other.registered || ModelOf(other_id) != ModelOf(id) ||
-            other.device_id != image.device_id || other.session_id != image.session_id) {
-          continue;
-        }
-        const double dt = other.capture_time - image.capture_time;
-        if (std::abs(dt) > options.temporal_neighbour_max_seconds) continue;
-        // Earlier frames first, then the nearest.
-        const bool better = !anchor || (dt < 0 && anchor_dt >= 0) ||
-                            ((dt < 0) == (anchor_dt < 0) && std::abs(dt) < std::abs(anchor_dt));
-        if (better) {
-          anchor = &other;
-          anchor_dt = dt;
-        }
-      }
+      const Image* anchor = NeighbourInTime(id, options);
       if (anchor) {
         const double agreement =
             PairAgreement(id, anchor->image_id, options.abs_pose_max_epipolar_error_px);
@@ -984,6 +1010,13 @@ std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsisten
               "pose no longer explains its matches with %s, its neighbour in time (%.0f %%)",
               anchor->name.c_str(), 100.0 * agreement);
           inconsistent.push_back({id, 180.0 * (1.0 - agreement), text});
+        } else if (const std::optional<double> disagreement =
+                       PairRotationDisagreementDeg(id, anchor->image_id, options, true);
+                   disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
+          inconsistent.push_back({id, *disagreement,
+                                  "pose disagreed with the two-view rotation of " + anchor->name +
+                                      ", its neighbour in time, by " +
+                                      std::to_string(*disagreement) + " deg"});
         }
         continue;
       }

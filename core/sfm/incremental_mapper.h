@@ -163,6 +163,16 @@ class IncrementalMapper {
   // relative_rotations_from_current_intrinsics).
   std::optional<double> RelativeRotationDisagreementDeg(image_t image_id,
                                                         const MapperOptions& options) const;
+  // The angle (deg) between the rotation from the image's pose to the registered `other`'s
+  // and the pair's two-view rotation (stored, or computed from the current intrinsics when
+  // `compute` and the options allow); nullopt when the pair has none.
+  std::optional<double> PairRotationDisagreementDeg(image_t image_id, image_t other_id,
+                                                    const MapperOptions& options,
+                                                    bool compute) const;
+  // The image's neighbour in time: the registered image of its model, device and session
+  // with verified matches to it, at most `temporal_neighbour_max_seconds` away, earlier
+  // frames first, then the nearest; nullptr when there is none.
+  const Image* NeighbourInTime(image_t image_id, const MapperOptions& options) const;
   // Rotations computed so far for pairs verified without intrinsics (tests, profiling).
   size_t num_computed_rotations() const { return num_computed_rotations_; }
   // Whether the image's registered neighbours' verified matches refuse its current pose, and
@@ -170,6 +180,7 @@ class IncrementalMapper {
   struct NeighbourVerdict {
     std::string refusal;                // Empty when the neighbours accept the pose.
     bool by_neighbour_in_time = false;  // Decided by the neighbour in time.
+    image_t neighbour_in_time = kInvalidImageId;
   };
   NeighbourVerdict CheckPoseAgainstNeighbours(image_t image_id, const MapperOptions& options) const;
   // Fraction of the verified matches of (image1, image2) that the two images' poses and

@@ -1571,6 +1571,23 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
   const Camera& camera = model.Cameras().begin()->second;
   EXPECT_EQ(camera.PrincipalPointX(), 320.0);
   EXPECT_EQ(camera.PrincipalPointY(), 240.0);
+
+  // Under the repeated-structure guard the frame next in the file (1 s apart here) is the
+  // neighbour in time and decides. Its pair's epipolar agreement alone let a pose 23 deg off
+  // register (it explained 92 % of the matches within 8 px on this narrow lens); its pair's
+  // two-view rotation must agree too.
+  StreamingOptions guarded = options;
+  guarded.mapper.guard_repeated_structure = true;
+  StreamingReconstructor guarded_reconstructor(guarded);
+  for (const FrameInput& frame : ring.frames) guarded_reconstructor.AddFrame(frame);
+  guarded_reconstructor.Finish();
+  const Reconstruction guarded_model = guarded_reconstructor.Model();
+  const PoseErrors guarded_errors = CompareToTruth(guarded_model, ring.true_poses);
+  std::printf("temple self-calibrated, guarded: registered %zu/16, median rot %.3f deg, max %.3f\n",
+              guarded_model.Statistics().num_registered_images, guarded_errors.median_rotation_deg,
+              guarded_errors.max_rotation_deg);
+  EXPECT_GE(guarded_model.Statistics().num_registered_images, 10u);
+  EXPECT_LT(guarded_errors.max_rotation_deg, 2.0);
 }
 
 }  // namespace
