@@ -420,6 +420,63 @@ double ShareWithin(const SpatialIndex& index, const std::vector<Eigen::Vector3d>
   return static_cast<double>(within) / static_cast<double>(sampled);
 }
 
+double MedianDistanceTo(const SpatialIndex& index, const std::vector<Eigen::Vector3d>& points) {
+  const size_t step = std::max<size_t>(1, points.size() / 5000);
+  std::vector<double> distances;
+  std::vector<int> indices;
+  std::vector<float> squared;
+  for (size_t i = 0; i < points.size(); i += step) {
+    if (index.Nearest(points[i], 1, &indices, &squared) == 1) {
+      distances.push_back(std::sqrt(static_cast<double>(squared[0])));
+    }
+  }
+  if (distances.empty()) return std::numeric_limits<double>::infinity();
+  std::nth_element(distances.begin(), distances.begin() + distances.size() / 2, distances.end());
+  return distances[distances.size() / 2];
+}
+
+AlignmentVerdict VerifyAlignment(const SpatialIndex& reference, const PointCloud& moved,
+                                 const AlignmentResult& result, bool from_pairs) {
+  AlignmentVerdict verdict;
+  if (!result.converged || result.scale_at_bound) {
+    verdict.refusal = !result.converged ? "ICP did not converge" : "the scale hit a bound";
+    return verdict;
+  }
+  if (moved.points.empty()) {
+    verdict.refusal = "no point of the cloud is left to compare";
+    return verdict;
+  }
+  const SpatialIndex moved_index(moved.points, GlobalShiftFor(moved));
+  verdict.spacing = std::max(MedianPointSpacing(reference), MedianPointSpacing(moved_index));
+  verdict.off_reference = MedianDistanceTo(reference, moved.points);
+  Eigen::Vector3d low = moved.points.front(), high = moved.points.front();
+  for (const Eigen::Vector3d& p : moved.points) {
+    low = low.cwiseMin(p);
+    high = high.cwiseMax(p);
+  }
+  verdict.allowed = std::max(3.0 * verdict.spacing, 0.01 * (high - low).norm());
+  char text[256];
+  if (!(verdict.off_reference <= verdict.allowed)) {
+    std::snprintf(text, sizeof(text),
+                  "the cloud lies off the reference: median distance %.6g, allowed %.6g",
+                  verdict.off_reference, verdict.allowed);
+    verdict.refusal = text;
+    return verdict;
+  }
+  if (!from_pairs) {
+    verdict.covered = ShareWithin(moved_index, reference.points(), verdict.allowed);
+    if (verdict.covered < kMinCoveredShareWithoutPairs) {
+      std::snprintf(text, sizeof(text),
+                    "without point pairs the fit comes from the clouds' moments, which place a "
+                    "cloud only in a reference of the same area, and the fitted cloud covers "
+                    "%ld %% of the reference",
+                    std::lround(100.0 * verdict.covered));
+      verdict.refusal = text;
+    }
+  }
+  return verdict;
+}
+
 Sim3d AlignByMoments(const SpatialIndex& reference, const PointCloud& cloud,
                      const IcpOptions& options) {
   options.Check();

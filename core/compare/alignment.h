@@ -88,6 +88,28 @@ double ShareWithin(const SpatialIndex& index, const std::vector<Eigen::Vector3d>
 // covers nearly all of it), or the fit is refused.
 inline constexpr double kMinCoveredShareWithoutPairs = 0.75;
 
+// Median distance from an even sample of up to 5000 of `points` to the nearest point of
+// `index` (infinity when none has one).
+double MedianDistanceTo(const SpatialIndex& index, const std::vector<Eigen::Vector3d>& points);
+
+// Whether a fit can be trusted, judged on the moved cloud: ICP converged inside its scale
+// bounds; the moved cloud lies on the reference (the median distance of its points to it
+// within `allowed`: three point spacings of the sparser cloud, or 1 % of the moved cloud's
+// diagonal, whichever is larger; a cloud fitted into the wrong place lies off it); and,
+// for a fit from moments (no point pairs), it covers kMinCoveredShareWithoutPairs of the
+// reference within `allowed`. `refusal` says which failed, with the figures; empty when
+// verified.
+struct AlignmentVerdict {
+  std::string refusal;
+  double spacing = 0.0;        // The larger of the two clouds' median point spacings.
+  double off_reference = 0.0;  // Median distance of the moved cloud to the reference.
+  double allowed = 0.0;
+  double covered = 1.0;  // Share of the reference the moved cloud covers (without pairs).
+  bool verified() const { return refusal.empty(); }
+};
+AlignmentVerdict VerifyAlignment(const SpatialIndex& reference, const PointCloud& moved,
+                                 const AlignmentResult& result, bool from_pairs);
+
 // ICP from `initial`. Progress is one step per iteration; cancellable.
 AlignmentResult AlignIcp(const SpatialIndex& reference, const PointCloud& cloud,
                          const Sim3d& initial, const IcpOptions& options,

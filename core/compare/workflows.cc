@@ -39,29 +39,15 @@ AlignFilesOutcome AlignCloudFiles(const AlignFilesRequest& request, const Progre
   say("coarse fit from " + outcome.coarse + ": scale " + std::to_string(initial.scale));
   outcome.result = AlignIcp(index, cloud.cloud, initial, request.icp, progress);
   const AlignmentResult& result = outcome.result;
-  if (!result.converged || result.scale_at_bound) {
-    outcome.refusal =
-        "the alignment is not verified (" +
-        std::string(!result.converged ? "ICP did not converge" : "the scale hit a bound") +
-        "); nothing written. Give point pairs, a better overlap share, or more "
-        "iterations";
-    return outcome;
-  }
   TransformCloud(result.reference_from_cloud, &cloud.cloud);
-  if (request.pairs.empty()) {
-    // See kMinCoveredShareWithoutPairs: a fit from moments must cover the reference.
-    const SpatialIndex moved(cloud.cloud.points, GlobalShiftFor(cloud.cloud));
-    const double radius = 3.0 * std::max(MedianPointSpacing(index), MedianPointSpacing(moved));
-    const double covered = ShareWithin(moved, reference.cloud.points, radius);
-    if (covered < kMinCoveredShareWithoutPairs) {
-      outcome.refusal =
-          "the alignment is not verified: without point pairs the fit comes from "
-          "the clouds' moments, which place a cloud only in a reference of the "
-          "same area, and the fitted cloud covers " +
-          std::to_string(std::lround(100.0 * covered)) +
-          " % of the reference; nothing written. Give point pairs";
-      return outcome;
-    }
+  const AlignmentVerdict verdict =
+      VerifyAlignment(index, cloud.cloud, result, /*from_pairs=*/!request.pairs.empty());
+  if (!verdict.verified()) {
+    outcome.refusal = "the alignment is not verified (" + verdict.refusal + "; " +
+                      result.Summary() +
+                      "); nothing written. Give point pairs, a better overlap share, or more "
+                      "iterations";
+    return outcome;
   }
   // The points now live in the reference's frame: a LAS output takes the reference's scale,
   // offset and coordinate system (and keeps the cloud's own point format and attributes).

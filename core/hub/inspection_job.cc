@@ -52,31 +52,6 @@ std::string Reworded(const std::string& message, const fs::path& stored, const s
   return text;
 }
 
-// Median distance from an even sample of up to 5000 of `points` to the nearest indexed point.
-double MedianDistanceTo(const SpatialIndex& index, const std::vector<Eigen::Vector3d>& points) {
-  const size_t step = std::max<size_t>(1, points.size() / 5000);
-  std::vector<double> distances;
-  std::vector<int> indices;
-  std::vector<float> squared;
-  for (size_t i = 0; i < points.size(); i += step) {
-    if (index.Nearest(points[i], 1, &indices, &squared) == 1) {
-      distances.push_back(std::sqrt(static_cast<double>(squared[0])));
-    }
-  }
-  if (distances.empty()) return std::numeric_limits<double>::infinity();
-  std::nth_element(distances.begin(), distances.begin() + distances.size() / 2, distances.end());
-  return distances[distances.size() / 2];
-}
-
-double Diagonal(const std::vector<Eigen::Vector3d>& points) {
-  Eigen::Vector3d low = points.front(), high = points.front();
-  for (const Eigen::Vector3d& p : points) {
-    low = low.cwiseMin(p);
-    high = high.cwiseMax(p);
-  }
-  return (high - low).norm();
-}
-
 json SimToJson(const Sim3d& sim) {
   json matrix = json::array();
   const Eigen::Matrix4d m = sim.ToMatrix();
@@ -451,38 +426,14 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
     progress.EndStage();
     PointCloud compared = cropped;
     TransformCloud(alignment.reference_from_cloud, &compared);
-    // A fit is verified when ICP converged inside the scale bounds and the moved cloud lies
-    // on the survey: the median distance of its points to the survey within three point
-    // spacings or 1 % of its extent. A cloud fitted into the wrong place lies off it.
-    const SpatialIndex compared_index(compared.points, GlobalShiftFor(compared));
-    const double spacing =
-        std::max(MedianPointSpacing(survey_index), MedianPointSpacing(compared_index));
-    const double off_survey = MedianDistanceTo(survey_index, compared.points);
-    const double allowed = std::max(3.0 * spacing, 0.01 * Diagonal(compared.points));
-    if (!alignment.converged || alignment.scale_at_bound || !(off_survey <= allowed)) {
-      return fail("the alignment to the survey is not verified (" +
-                  std::string(!alignment.converged ? "ICP did not converge"
-                              : alignment.scale_at_bound
-                                  ? "the scale hit a bound"
-                                  : "the cloud lies off the survey: median "
-                                    "distance " +
-                                        std::to_string(off_survey) + ", allowed " +
-                                        std::to_string(allowed)) +
-                  "; " + alignment.Summary() +
+    const AlignmentVerdict verdict =
+        VerifyAlignment(survey_index, compared, alignment, !request.pairs.empty());
+    if (!verdict.verified()) {
+      return fail("the alignment to the survey is not verified (" + verdict.refusal + "; " +
+                  alignment.Summary() +
                   "); no deviation map. Give 3 or more point pairs, or a smaller overlap share");
     }
-    if (request.pairs.empty()) {
-      const double covered = ShareWithin(compared_index, survey.points, allowed);
-      if (covered < kMinCoveredShareWithoutPairs) {
-        const std::string share = std::to_string(std::lround(100.0 * covered)) + " %";
-        return fail(
-            "the alignment to the survey is not verified: without point pairs the fit "
-            "comes from the clouds' moments, which place the job's cloud only in a "
-            "survey of the same area, and the fitted cloud covers " +
-            share + " of the survey (" + alignment.Summary() +
-            "); no deviation map. Give 3 or more point pairs");
-      }
-    }
+    const double spacing = verdict.spacing;
     std::vector<Eigen::Vector3d> sensors;
     for (const Eigen::Vector3d& centre : input.sensors) {
       sensors.push_back(alignment.reference_from_cloud * centre);
@@ -539,7 +490,7 @@ void InspectionJob::Run(const InspectionInput& input, const InspectionRequest& r
                            {"coarse", coarse},
                            {"coarse_scale", initial.scale},
                            {"rms", alignment.rms},
-                           {"median_distance", off_survey},
+                           {"median_distance", verdict.off_reference},
                            {"points_compared", compared.size()},
                            {"points_outside_survey", input.cloud.size() - compared.size()},
                            {"overlap", alignment.overlap},

@@ -667,6 +667,40 @@ TEST(AlignmentTest, ANoisySurveyOfTheSameSurfaceConvergesAtItsScale) {
   EXPECT_LT(e.translation, 5e-4) << result.Summary();
 }
 
+// The one check of a fit both the hub's inspection and `piazza align` use.
+TEST(AlignmentTest, AFitIsVerifiedOnlyOnTheReferenceAndCoveringItWithoutPairs) {
+  const PointCloud reference = TerrainPatch(0.0, 10.0, 0.08, 0.002, 41);
+  const SpatialIndex index(reference.points, GlobalShiftFor(reference));
+  AlignmentResult converged;
+  converged.converged = true;
+  // The same surface sampled again lies on the reference.
+  const PointCloud same = TerrainPatch(0.0, 10.0, 0.1, 0.002, 42);
+  const AlignmentVerdict on = VerifyAlignment(index, same, converged, /*from_pairs=*/false);
+  EXPECT_TRUE(on.verified()) << on.refusal;
+  EXPECT_LT(on.off_reference, 0.05);
+  EXPECT_GT(on.covered, 0.95);
+  // Lifted by half a metre (over the 1 % of its 14 m diagonal and three spacings): off it.
+  PointCloud lifted = same;
+  for (Eigen::Vector3d& p : lifted.points) p.z() += 0.5;
+  const AlignmentVerdict off = VerifyAlignment(index, lifted, converged, /*from_pairs=*/true);
+  EXPECT_FALSE(off.verified());
+  EXPECT_NE(off.refusal.find("lies off the reference"), std::string::npos) << off.refusal;
+  // A third of the area lies on it: with pairs that is a fit of a part, from moments not.
+  const PointCloud part = TerrainPatch(0.0, 3.3, 0.1, 0.002, 43);
+  EXPECT_TRUE(VerifyAlignment(index, part, converged, /*from_pairs=*/true).verified());
+  const AlignmentVerdict unpaired = VerifyAlignment(index, part, converged, /*from_pairs=*/false);
+  EXPECT_FALSE(unpaired.verified());
+  EXPECT_LT(unpaired.covered, 0.5);
+  // Not converged, or at a scale bound: refused whatever the clouds.
+  AlignmentResult loose = converged;
+  loose.converged = false;
+  EXPECT_NE(VerifyAlignment(index, same, loose, true).refusal.find("did not converge"),
+            std::string::npos);
+  AlignmentResult bound = converged;
+  bound.scale_at_bound = true;
+  EXPECT_NE(VerifyAlignment(index, same, bound, true).refusal.find("bound"), std::string::npos);
+}
+
 TEST(AlignmentTest, AScaleAtItsBoundIsFlaggedAndKeepsTheCloudInPlace) {
   // Georeferenced: the reference in UTM-sized coordinates, the cloud the same terrain
   // scaled by 1 / 1.7 about the UTM origin (so its own coordinates are large too).
