@@ -60,7 +60,7 @@ cv::Mat DescriptorCache::Get(image_t image_id) const {
   {
     std::lock_guard lock(mutex_);
     Entry& entry = entries_.at(image_id);
-    entry.last_use = ++clock_;
+    TouchLocked(image_id, entry);
     type = entry.type;
     cols = entry.cols;
     if (entry.lost) return NoDescriptors(type, cols);
@@ -100,6 +100,7 @@ cv::Mat DescriptorCache::Get(image_t image_id) const {
       entry.in_memory = true;
       resident_ += Bytes(stored);
       evictable_ += Bytes(stored);
+      evictable_order_.emplace(entry.last_use, image_id);
       EvictLocked();
     }
   }
@@ -109,20 +110,25 @@ cv::Mat DescriptorCache::Get(image_t image_id) const {
 void DescriptorCache::SetFile(image_t image_id, std::filesystem::path file) {
   std::lock_guard lock(mutex_);
   Entry& entry = entries_.at(image_id);
-  if (entry.file.empty() && entry.in_memory) evictable_ += Bytes(entry.stored);
+  if (entry.file.empty() && entry.in_memory) {
+    evictable_ += Bytes(entry.stored);
+    evictable_order_.emplace(entry.last_use, image_id);
+  }
   entry.file = std::move(file);
   EvictLocked();
 }
 
+void DescriptorCache::TouchLocked(image_t image_id, Entry& entry) const {
+  const bool evictable = entry.in_memory && !entry.file.empty();
+  if (evictable) evictable_order_.erase({entry.last_use, image_id});
+  entry.last_use = ++clock_;
+  if (evictable) evictable_order_.emplace(entry.last_use, image_id);
+}
+
 void DescriptorCache::EvictLocked() const {
-  if (evictable_ <= budget_) return;
-  std::vector<std::pair<uint64_t, image_t>> candidates;  // By last use, oldest first.
-  for (const auto& [id, entry] : entries_) {
-    if (entry.in_memory && !entry.file.empty()) candidates.emplace_back(entry.last_use, id);
-  }
-  std::sort(candidates.begin(), candidates.end());
-  for (const auto& [last_use, id] : candidates) {
-    if (evictable_ <= budget_) break;
+  while (evictable_ > budget_ && !evictable_order_.empty()) {
+    const image_t id = evictable_order_.begin()->second;
+    evictable_order_.erase(evictable_order_.begin());
     Entry& entry = entries_.at(id);
     const size_t bytes = Bytes(entry.stored);
     resident_ -= bytes;

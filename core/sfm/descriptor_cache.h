@@ -13,6 +13,8 @@
 #include <functional>
 #include <map>
 #include <mutex>
+#include <set>
+#include <utility>
 #include <vector>
 
 #include "core/scene/types.h"
@@ -62,6 +64,8 @@ class DescriptorCache {
   };
   // Drops the least recently used entries that have a file until the budget holds.
   void EvictLocked() const;
+  // Marks the entry used now (its place in `evictable_order_` too, when it is there).
+  void TouchLocked(image_t image_id, Entry& entry) const;
 
   size_t budget_;
   Loader loader_;
@@ -70,6 +74,8 @@ class DescriptorCache {
   mutable uint64_t clock_ = 0;
   mutable size_t resident_ = 0;   // Bytes of every entry in memory.
   mutable size_t evictable_ = 0;  // Bytes of those in memory that have a file.
+  // Those entries by last use, oldest first: eviction takes from the front in O(log n).
+  mutable std::set<std::pair<uint64_t, image_t>> evictable_order_;
   mutable size_t reads_ = 0;
   mutable size_t lost_ = 0;
 };
