@@ -537,7 +537,7 @@ std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from
           "pose disagrees with the two-view rotations by " + std::to_string(*disagreement) + " deg";
     }
   } else if (const std::optional<double> disagreement =
-                 PairRotationDisagreementDeg(image_id, verdict.neighbour_in_time, options, true);
+                 PairRotationDisagreementDeg(image_id, verdict.neighbour_in_time, options);
              disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
     // Under the guard a neighbour in time decides: the two-view rotations of pairs through
     // repeated structure disagree with a right pose, its own pair's does not. Its epipolar
@@ -890,9 +890,11 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
 std::optional<double> IncrementalMapper::PairRotationDisagreementDeg(image_t image_id,
                                                                      image_t other_id,
                                                                      const MapperOptions& options,
-                                                                     bool compute) const {
+                                                                     int* computations_left) const {
   std::vector<Eigen::Quaterniond> relative = graph_->RelativeRotations(other_id, image_id);
-  if (relative.empty() && compute && options.relative_rotations_from_current_intrinsics) {
+  if (relative.empty() && options.relative_rotations_from_current_intrinsics &&
+      (!computations_left || *computations_left > 0)) {
+    if (computations_left) --*computations_left;
     relative = ComputedRelativeRotations(other_id, image_id, options);
   }
   if (relative.empty()) return std::nullopt;
@@ -945,14 +947,11 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
     neighbours.emplace_back(count, other_id);
   }
   std::sort(neighbours.rbegin(), neighbours.rend());
-  int computed = 0;
+  int computations_left = options.relative_rotation_max_neighbours;
   std::vector<double> disagreements;
   for (const auto& [count, other_id] : neighbours) {
-    const bool stored = !graph_->RelativeRotations(other_id, image_id).empty();
-    const bool compute = !stored && computed < options.relative_rotation_max_neighbours;
-    if (compute && options.relative_rotations_from_current_intrinsics) ++computed;
     const std::optional<double> disagreement =
-        PairRotationDisagreementDeg(image_id, other_id, options, compute);
+        PairRotationDisagreementDeg(image_id, other_id, options, &computations_left);
     if (!disagreement) continue;
     spdlog::trace("{} vs {}: two-view rotation {:.2f} deg from the poses' ({} matches)", image.name,
                   reconstruction_->GetImage(other_id).name, *disagreement, count);
@@ -1011,7 +1010,7 @@ std::vector<IncrementalMapper::Inconsistency> IncrementalMapper::FindInconsisten
               anchor->name.c_str(), 100.0 * agreement);
           inconsistent.push_back({id, 180.0 * (1.0 - agreement), text});
         } else if (const std::optional<double> disagreement =
-                       PairRotationDisagreementDeg(id, anchor->image_id, options, true);
+                       PairRotationDisagreementDeg(id, anchor->image_id, options);
                    disagreement && *disagreement > options.abs_pose_max_relative_rotation_deg) {
           inconsistent.push_back({id, *disagreement,
                                   "pose disagreed with the two-view rotation of " + anchor->name +

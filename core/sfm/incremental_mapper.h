@@ -60,9 +60,10 @@ struct MapperOptions {
   // neighbours: a neighbour contradicts the pose when the epipolar geometry of the two poses
   // explains fewer than `abs_pose_max_pair_contradiction` of the pair's matches (Sampson
   // distance below `abs_pose_max_epipolar_error_px`; no known intrinsics needed). The
-  // pose is refused when the image's neighbour in time (the registered neighbour of the same
-  // device and session nearest in capture time, at most `temporal_neighbour_max_seconds`
-  // away: a phone's consecutive frames overlap for real) contradicts it, or, without one,
+  // pose is refused when the image's neighbour in time (see NeighbourInTime: the registered
+  // neighbour of the same device and session at most `temporal_neighbour_max_seconds` away,
+  // earlier frames first: a phone's consecutive frames overlap for real) contradicts it or
+  // its pair's two-view rotation disagrees, or, without one,
   // when contradicting neighbours hold more than `abs_pose_max_contradicting_share` of the
   // neighbours' matches: repeated structure (identical walls, windows, tiles) gives poses
   // that agree with the copies and contradict the frames really around them. A refused pose
@@ -165,10 +166,11 @@ class IncrementalMapper {
                                                         const MapperOptions& options) const;
   // The angle (deg) between the rotation from the image's pose to the registered `other`'s
   // and the pair's two-view rotation (stored, or computed from the current intrinsics when
-  // `compute` and the options allow); nullopt when the pair has none.
+  // the options allow and `computations_left`, when given, is positive: a computation
+  // decrements it); nullopt when the pair has none.
   std::optional<double> PairRotationDisagreementDeg(image_t image_id, image_t other_id,
                                                     const MapperOptions& options,
-                                                    bool compute) const;
+                                                    int* computations_left = nullptr) const;
   // The image's neighbour in time: the registered image of its model, device and session
   // with verified matches to it, at most `temporal_neighbour_max_seconds` away, earlier
   // frames first, then the nearest; nullptr when there is none.
