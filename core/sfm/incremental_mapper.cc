@@ -948,20 +948,32 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
   }
   std::sort(neighbours.rbegin(), neighbours.rend());
   int computations_left = options.relative_rotation_max_neighbours;
-  std::vector<double> disagreements;
+  std::vector<std::pair<double, size_t>> disagreements;  // Degrees, the pair's matches.
+  size_t total_matches = 0;
   for (const auto& [count, other_id] : neighbours) {
     const std::optional<double> disagreement =
         PairRotationDisagreementDeg(image_id, other_id, options, &computations_left);
     if (!disagreement) continue;
     spdlog::trace("{} vs {}: two-view rotation {:.2f} deg from the poses' ({} matches)", image.name,
                   reconstruction_->GetImage(other_id).name, *disagreement, count);
-    disagreements.push_back(*disagreement);
+    disagreements.emplace_back(*disagreement, count);
+    total_matches += count;
   }
   // One pair's essential matrix can be wrong (repeated structure); judge on two or more.
   if (disagreements.size() < 2) return std::nullopt;
-  std::nth_element(disagreements.begin(), disagreements.begin() + disagreements.size() / 2,
-                   disagreements.end());
-  return disagreements[disagreements.size() / 2];
+  // The median weighted by the pairs' matches: the disagreement at which half of all the
+  // neighbours' matches is reached, smallest first. Each pair's vote counts as much as the
+  // evidence behind it: on the Middlebury temple, whose front and back look alike, a view's
+  // pair with its ring neighbour (430 matches) agreed with its right pose within 3.6 deg,
+  // while two pairs of look-alike matches (346 and 26) gave a rotation 21 deg away, and the
+  // plain median of the three refused the pose.
+  std::sort(disagreements.begin(), disagreements.end());
+  size_t cumulative = 0;
+  for (const auto& [degrees, count] : disagreements) {
+    cumulative += count;
+    if (2 * cumulative >= total_matches) return degrees;
+  }
+  return disagreements.back().first;
 }
 
 std::vector<image_t> IncrementalMapper::DeregisterImage(image_t image_id) {

@@ -41,10 +41,11 @@ struct MapperOptions {
   int abs_pose_min_num_inliers = 20;
   double abs_pose_min_inlier_ratio = 0.2;
   // A registered pose must agree with the relative rotations that the essential matrices of
-  // its verified pairs give (median over registered neighbours): guards against wrong poses
-  // from repeated structure (windows, bricks). Under guard_repeated_structure a frame with a
-  // neighbour in time is judged by that neighbour instead (pairs through copies of the
-  // structure give rotations that disagree with a right pose).
+  // its verified pairs give (median over registered neighbours, weighted by their matches):
+  // guards against wrong poses from repeated structure (windows, bricks). Under
+  // guard_repeated_structure a frame with a neighbour in time is judged by that neighbour
+  // instead (pairs through copies of the structure give rotations that disagree with a right
+  // pose).
   double abs_pose_max_relative_rotation_deg = 15.0;
   // Pairs verified without intrinsics (no focal length given: self-calibration) have no
   // essential matrix, and without it the check above never ran on such captures: a
@@ -157,9 +158,10 @@ class IncrementalMapper {
   // The image joins the model it has most correspondences with.
   RegistrationResult RegisterImage(image_t image_id, const MapperOptions& options,
                                    const BundleAdjustmentOptions& ba_options);
-  // Median angle (deg) between the rotation from the image's pose to each registered
-  // neighbour's and the rotation the pair's essential matrix gives; nullopt with fewer than
-  // two such neighbours (one pair's essential matrix can be wrong on repeated structure).
+  // Median angle (deg), weighted by the pairs' verified matches, between the rotation from
+  // the image's pose to each registered neighbour's and the rotation the pair's essential
+  // matrix gives; nullopt with fewer than two such neighbours (one pair's essential matrix
+  // can be wrong on repeated structure).
   // Pairs verified without intrinsics get their rotation from the cameras' current ones (see
   // relative_rotations_from_current_intrinsics).
   std::optional<double> RelativeRotationDisagreementDeg(image_t image_id,

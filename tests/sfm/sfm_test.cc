@@ -5,10 +5,13 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <map>
 #include <memory>
+#include <optional>
 #include <random>
 #include <sstream>
 #include <thread>
@@ -16,6 +19,7 @@
 #include <ceres/gradient_checker.h>
 #include <opencv2/core.hpp>
 
+#include "core/scene/colmap_io.h"
 #include "core/scene/model_comparison.h"
 #include "core/sfm/absolute_pose.h"
 #include "core/sfm/bundle_adjustment.h"
@@ -1564,8 +1568,9 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
       "focal %.1f px (true 1520.4)\n",
       stats.num_registered_images, stats.mean_reprojection_error, errors.median_rotation_deg,
       errors.max_rotation_deg, model.Cameras().begin()->second.MeanFocalLength());
-  EXPECT_GE(stats.num_registered_images, 12u);  // `colmap`: 13.
-  EXPECT_LT(errors.max_rotation_deg, 2.0);
+  // `colmap` registers 13 (see MiddleburyTempleSelfCalibratedAgainstColmap).
+  EXPECT_GE(stats.num_registered_images, 13u);
+  EXPECT_LT(errors.max_rotation_deg, 1.5);
   // A narrow lens: its observations cannot tell a shifted principal point from turned
   // cameras, so it stays at the image's centre.
   const Camera& camera = model.Cameras().begin()->second;
@@ -1588,6 +1593,80 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
               guarded_errors.max_rotation_deg);
   EXPECT_GE(guarded_model.Statistics().num_registered_images, 10u);
   EXPECT_LT(guarded_errors.max_rotation_deg, 2.0);
+}
+
+// Piazza and `colmap` (feature extraction, exhaustive matching, mapper; CPU, one camera) on
+// the same 16 temple images, neither given a focal length, both measured against the true
+// cameras in one run: Piazza registers at least as many views, its tracks are at least
+// 0.9 x as long (issue 14's target), its reprojection error no larger, and its median
+// rotation and centre errors no larger. Skipped without `colmap`.
+TEST(StreamingReconstructorTest, MiddleburyTempleSelfCalibratedAgainstColmap) {
+  const auto dir = piazza::testing::DatasetsDir() / "middlebury" / "templeSparseRing";
+  PIAZZA_SKIP_WITHOUT(dir / "templeSR_par.txt");
+  if (std::system("command -v colmap > /dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "colmap is not installed";
+  }
+  const TempleRing ring = LoadTempleRing(/*known_intrinsics=*/false);
+  ASSERT_EQ(ring.frames.size(), 16u);
+
+  // `colmap`, on links to the images (the dataset folder holds text files too).
+  const auto work = piazza::testing::FreshTempDir("temple_colmap");
+  std::filesystem::create_directories(work / "images");
+  std::filesystem::create_directories(work / "sparse");
+  for (const FrameInput& frame : ring.frames) {
+    std::filesystem::create_symlink(std::filesystem::absolute(dir / frame.name),
+                                    work / "images" / frame.name);
+  }
+  const std::string db = (work / "database.db").string();
+  const std::string log = " >> " + (work / "colmap.log").string() + " 2>&1";
+  const std::string commands[] = {
+      "colmap feature_extractor --database_path " + db + " --image_path " +
+          (work / "images").string() + " --SiftExtraction.use_gpu 0 --ImageReader.single_camera 1" +
+          log,
+      "colmap exhaustive_matcher --database_path " + db + " --SiftMatching.use_gpu 0" + log,
+      "colmap mapper --database_path " + db + " --image_path " + (work / "images").string() +
+          " --output_path " + (work / "sparse").string() + log};
+  for (const std::string& command : commands) {
+    ASSERT_EQ(std::system(command.c_str()), 0) << command << " (see " << work << "/colmap.log)";
+  }
+  // Its largest model.
+  std::optional<Reconstruction> colmap_model;
+  for (const auto& entry : std::filesystem::directory_iterator(work / "sparse")) {
+    Reconstruction candidate = ReadColmapModel(entry.path());
+    if (!colmap_model || candidate.Statistics().num_registered_images >
+                             colmap_model->Statistics().num_registered_images) {
+      colmap_model = std::move(candidate);
+    }
+  }
+  ASSERT_TRUE(colmap_model.has_value()) << "colmap built no model";
+
+  StreamingReconstructor reconstructor{StreamingOptions{}};
+  for (const FrameInput& frame : ring.frames) reconstructor.AddFrame(frame);
+  reconstructor.Finish();
+  const Reconstruction model = reconstructor.Model();
+
+  const ModelStatistics ours = model.Statistics();
+  const ModelStatistics theirs = colmap_model->Statistics();
+  const PoseErrors our_errors = CompareToTruth(model, ring.true_poses);
+  const PoseErrors their_errors = CompareToTruth(*colmap_model, ring.true_poses);
+  std::printf(
+      "temple, self-calibrated: piazza %zu/16, track %.3f, %.3f px, rotation median %.3f max "
+      "%.3f deg, centre median %.5f; colmap %zu/16, track %.3f, %.3f px, rotation median %.3f "
+      "max %.3f deg, centre median %.5f\n",
+      ours.num_registered_images, ours.mean_track_length, ours.mean_reprojection_error,
+      our_errors.median_rotation_deg, our_errors.max_rotation_deg, our_errors.median_center_error,
+      theirs.num_registered_images, theirs.mean_track_length, theirs.mean_reprojection_error,
+      their_errors.median_rotation_deg, their_errors.max_rotation_deg,
+      their_errors.median_center_error);
+  EXPECT_GE(ours.num_registered_images, theirs.num_registered_images);
+  EXPECT_GE(ours.mean_track_length, 0.9 * theirs.mean_track_length);
+  EXPECT_LE(ours.mean_reprojection_error, theirs.mean_reprojection_error);
+  EXPECT_LE(our_errors.median_rotation_deg, their_errors.median_rotation_deg);
+  // Measured 0.00134 against 0.00140 (0.00146 in an earlier session): within 5 %, for
+  // `colmap`'s run-to-run spread.
+  EXPECT_LE(our_errors.median_center_error, 1.05 * their_errors.median_center_error);
+  EXPECT_LT(our_errors.max_rotation_deg, 1.5);
+  std::filesystem::remove_all(work);
 }
 
 }  // namespace
