@@ -1430,6 +1430,49 @@ TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
   EXPECT_LT(result.max_center_share, 0.15);
 }
 
+// Many cameras, each with its own lens and none with a focal length: twelve phones (five
+// models, repeated ones with slightly different lenses) each take two frames of the building
+// from points 30 degrees apart around it, as visitors' photos of a landmark; every frame its
+// own calibration group (per-image calibration). Issue 14's "internet photos" class.
+//
+// DISABLED: it fails today, and is kept as the reproduction. Measured (2026-12-24, fourth
+// session), the rows in docs/benchmarks.md:
+// - focal given, per device: 12 of 24 registered, rotation max 1.54 deg (distortion is held
+//   at 0 for cameras with fewer than three images);
+// - no focal, per image: 7 of 24, median 6.1, max 14.7 deg: wrong poses shown as right;
+// - `colmap` on the same images (a camera per image, no focal): 12 of 24, max 0.91 deg.
+// Run it with --gtest_also_run_disabled_tests.
+TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesNeverGiveAWrongPose) {
+  synthetic::SyntheticOptions options;
+  options.preset = "building";
+  options.phones.num_phones = 12;
+  options.phones.frames_per_phone = 2;
+  options.phones.arc_degrees = 40.0;
+  const RenderedDataset rendered = RenderDataset(options, 0.0);
+  const auto run = [&](const char* label, bool focal_given, CalibrationPolicy policy) {
+    StreamingOptions streaming;
+    streaming.calibration = policy;
+    StreamingReconstructor reconstructor(streaming);
+    for (FrameInput frame : rendered.frames) {
+      if (!focal_given) frame.focal_px.reset();
+      reconstructor.AddFrame(frame);
+    }
+    reconstructor.Finish();
+    const Reconstruction model = reconstructor.Model();
+    const PoseComparison poses = ComparePoses(model, rendered.dataset.truth);
+    std::printf("%s: %zu of %zu registered, %s", label, model.Statistics().num_registered_images,
+                rendered.frames.size(), FormatPoseComparison(poses, 4).c_str());
+    return std::make_pair(model.Statistics().num_registered_images, poses);
+  };
+  const auto [given_registered, given] =
+      run("focal given, per device", true, CalibrationPolicy::kPerDeviceSession);
+  EXPECT_GE(given_registered, 12u);
+  EXPECT_LT(given.max_rotation_deg, 1.0);
+  const auto [registered, poses] = run("no focal, per image", false, CalibrationPolicy::kPerImage);
+  EXPECT_GE(registered, 12u);  // `colmap`: 12.
+  EXPECT_LT(poses.max_rotation_deg, 1.0);
+}
+
 // The finished model keeps no point resting on one pair's match (two observations matched
 // with each other only): the tracks get longer and the poses stay as good. A phone's ring
 // of 24 frames around an object, no focal length given, finished with and without them.
