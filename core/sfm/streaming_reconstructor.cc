@@ -856,6 +856,7 @@ void StreamingReconstructor::RunFinalAdjust() {
     Timer timer;
     mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
     state_.times.global_ba += timer.ElapsedSeconds();
+    DropUnverifiableModels();
     mapper_.FilterPoints(options_.mapper);
     // After the adjustment, which every match constrains: the poses keep what the pairs'
     // matches tell, the finished model only the points a third view or match confirms.
@@ -871,6 +872,42 @@ void StreamingReconstructor::RunFinalAdjust() {
 }
 
 // --- helpers --------------------------------------------------------------------------------
+
+void StreamingReconstructor::DropUnverifiableModels() {
+  // A model none of whose cameras has a given focal length or enough images for adjustment
+  // to fix one (min_images_to_refine_intrinsics) rests on guessed intrinsics that nothing
+  // checked: every focal length searched against points triangulated with other guesses.
+  // Measured on twelve phones' photos, a camera each, none with a focal length: such a model
+  // held 7 of 24 frames up to 14.6 deg off. It is not kept.
+  std::map<camera_t, size_t> images_of_camera;
+  std::vector<image_t> registered;
+  for (const auto& [id, image] : reconstruction_.Images()) {
+    if (!image.registered) continue;
+    ++images_of_camera[image.camera_id];
+    registered.push_back(id);
+  }
+  std::set<model_t> verified;
+  for (const image_t id : registered) {
+    const camera_t camera_id = reconstruction_.GetImage(id).camera_id;
+    if (camera_known_.at(id) ||
+        images_of_camera[camera_id] >=
+            static_cast<size_t>(options_.bundle_adjustment.min_images_to_refine_intrinsics)) {
+      verified.insert(mapper_.ModelOf(id));
+    }
+  }
+  const std::string reason =
+      "unregistered: no camera of its model has a known focal length or enough images to fix "
+      "one, so its poses cannot be checked (give focal lengths: EXIF, --focal-px, or calibrate "
+      "per device)";
+  for (const image_t id : registered) {
+    if (!reconstruction_.GetImage(id).registered || verified.count(mapper_.ModelOf(id))) continue;
+    for (const image_t removed : mapper_.DeregisterImage(id)) {
+      state_.pending[removed] = reason;
+      spdlog::debug("{} {}", reconstruction_.GetImage(removed).name, reason);
+    }
+    ++state_.structure_changes;
+  }
+}
 
 device_t StreamingReconstructor::DeviceFor(const Device& device) {
   const std::string key = device.StableKey();

@@ -401,6 +401,9 @@ class StreamingReconstructor {
   // worst first, re-checking after each), among `among` (all when empty); they go back to
   // the pending frames. Returns how many.
   size_t DropInconsistentImages(const std::set<image_t>& among = {});
+  // After the final adjustment: unregisters the models whose intrinsics are all unchecked
+  // guesses (see the definition).
+  void DropUnverifiableModels();
   void StartBackgroundAdjustment();
   void DiscardBackgroundAdjustment();
   void PublishSnapshot();

@@ -1433,44 +1433,81 @@ TEST(StreamingReconstructorTest, WeakTextureRingNeverGivesAWrongPose) {
 // Many cameras, each with its own lens and none with a focal length: twelve phones (five
 // models, repeated ones with slightly different lenses) each take two frames of the building
 // from points 30 degrees apart around it, as visitors' photos of a landmark; every frame its
-// own calibration group (per-image calibration). Issue 14's "internet photos" class.
-//
-// DISABLED: it fails today, and is kept as the reproduction. Measured (2026-12-24, fourth
-// session), the rows in docs/benchmarks.md:
-// - focal given, per device: 12 of 24 registered, rotation max 1.54 deg (distortion is held
-//   at 0 for cameras with fewer than three images);
-// - no focal, per image: 7 of 24, median 6.1, max 14.7 deg: wrong poses shown as right;
-// - `colmap` on the same images (a camera per image, no focal): 12 of 24, max 0.91 deg.
-// Run it with --gtest_also_run_disabled_tests.
-TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesNeverGiveAWrongPose) {
+// own calibration group unless said otherwise. Issue 14's "internet photos" class.
+synthetic::SyntheticOptions TwelveVisitorsOptions() {
   synthetic::SyntheticOptions options;
   options.preset = "building";
   options.phones.num_phones = 12;
   options.phones.frames_per_phone = 2;
   options.phones.arc_degrees = 40.0;
-  const RenderedDataset rendered = RenderDataset(options, 0.0);
-  const auto run = [&](const char* label, bool focal_given, CalibrationPolicy policy) {
-    StreamingOptions streaming;
-    streaming.calibration = policy;
-    StreamingReconstructor reconstructor(streaming);
-    for (FrameInput frame : rendered.frames) {
-      if (!focal_given) frame.focal_px.reset();
-      reconstructor.AddFrame(frame);
-    }
-    reconstructor.Finish();
+  return options;
+}
+
+struct VisitorsRun {
+  size_t registered = 0;
+  PoseComparison poses;
+  std::map<image_t, std::string> pending;
+};
+VisitorsRun ReconstructVisitors(const RenderedDataset& rendered, const char* label,
+                                bool focal_given, CalibrationPolicy policy) {
+  StreamingOptions streaming;
+  streaming.calibration = policy;
+  StreamingReconstructor reconstructor(streaming);
+  for (FrameInput frame : rendered.frames) {
+    if (!focal_given) frame.focal_px.reset();
+    reconstructor.AddFrame(frame);
+  }
+  reconstructor.Finish();
+  VisitorsRun run;
+  run.pending = reconstructor.PendingFrames();
+  if (reconstructor.NumModels() > 0) {
     const Reconstruction model = reconstructor.Model();
-    const PoseComparison poses = ComparePoses(model, rendered.dataset.truth);
-    std::printf("%s: %zu of %zu registered, %s", label, model.Statistics().num_registered_images,
-                rendered.frames.size(), FormatPoseComparison(poses, 4).c_str());
-    return std::make_pair(model.Statistics().num_registered_images, poses);
-  };
-  const auto [given_registered, given] =
-      run("focal given, per device", true, CalibrationPolicy::kPerDeviceSession);
-  EXPECT_GE(given_registered, 12u);
-  EXPECT_LT(given.max_rotation_deg, 1.0);
-  const auto [registered, poses] = run("no focal, per image", false, CalibrationPolicy::kPerImage);
-  EXPECT_GE(registered, 12u);  // `colmap`: 12.
-  EXPECT_LT(poses.max_rotation_deg, 1.0);
+    run.registered = model.Statistics().num_registered_images;
+    run.poses = ComparePoses(model, rendered.dataset.truth);
+  }
+  std::printf("%s: %zu of %zu registered, %s", label, run.registered, rendered.frames.size(),
+              FormatPoseComparison(run.poses, 4).c_str());
+  return run;
+}
+
+// Without a focal length for any camera and one camera per image, no adjustment can check a
+// guessed focal length: every one was searched against points triangulated with other
+// guesses. Such a model held 7 of the 24 frames up to 14.7 deg off (median 6.1) before it was
+// refused; `colmap` registers 12 within 0.91 deg (the target, the disabled test below). Now
+// nothing wrong is shown: every frame is either within 1 deg of the truth or refused with
+// the reason.
+TEST(StreamingReconstructorTest, ManyCamerasWithUnknownLensesGiveNoUncheckedPose) {
+  const RenderedDataset rendered = RenderDataset(TwelveVisitorsOptions(), 0.0);
+  const VisitorsRun run =
+      ReconstructVisitors(rendered, "no focal, per image", false, CalibrationPolicy::kPerImage);
+  if (run.registered > 0) {
+    EXPECT_LT(run.poses.max_rotation_deg, 1.0);
+  }
+  EXPECT_EQ(run.pending.size() + run.registered, rendered.frames.size());
+  size_t refused_as_unchecked = 0;
+  for (const auto& [id, reason] : run.pending) {
+    refused_as_unchecked += reason.find("cannot be checked") != std::string::npos;
+  }
+  EXPECT_GT(refused_as_unchecked, 0u);
+}
+
+// DISABLED: the target, not met today; kept as the reproduction. Measured (2026-12-24,
+// fourth session; docs/benchmarks.md):
+// - focal given, per device: 12 of 24 registered, rotation max 1.54 deg (distortion is held
+//   at 0 for cameras with fewer than three images);
+// - no focal, per image: 0 of 24 (refused, see the test above);
+// - `colmap` on the same images (a camera per image, no focal): 12 of 24, max 0.91 deg.
+// Run it with --gtest_also_run_disabled_tests.
+TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAsColmapDoes) {
+  const RenderedDataset rendered = RenderDataset(TwelveVisitorsOptions(), 0.0);
+  const VisitorsRun given = ReconstructVisitors(rendered, "focal given, per device", true,
+                                                CalibrationPolicy::kPerDeviceSession);
+  EXPECT_GE(given.registered, 12u);
+  EXPECT_LT(given.poses.max_rotation_deg, 1.0);
+  const VisitorsRun unknown =
+      ReconstructVisitors(rendered, "no focal, per image", false, CalibrationPolicy::kPerImage);
+  EXPECT_GE(unknown.registered, 12u);  // `colmap`: 12.
+  EXPECT_LT(unknown.poses.max_rotation_deg, 1.0);
 }
 
 // The finished model keeps no point resting on one pair's match (two observations matched
