@@ -963,10 +963,10 @@ std::optional<double> IncrementalMapper::RelativeRotationDisagreementDeg(
   if (disagreements.size() < 2) return std::nullopt;
   // The median weighted by the pairs' matches: the disagreement at which half of all the
   // neighbours' matches is reached, smallest first. Each pair's vote counts as much as the
-  // evidence behind it: on the Middlebury temple, whose front and back look alike, a view's
-  // pair with its ring neighbour (430 matches) agreed with its right pose within 3.6 deg,
-  // while two pairs of look-alike matches (346 and 26) gave a rotation 21 deg away, and the
-  // plain median of the three refused the pose.
+  // evidence behind it: on the self-calibrated Middlebury temple a view's pair with its ring
+  // neighbour (430 matches) agreed with its right pose within 3.6 deg, while two other pairs
+  // (346 and 26 matches), whose essential matrices on that narrow lens are 21 deg off, made
+  // the plain median of the three refuse the pose.
   std::sort(disagreements.begin(), disagreements.end());
   size_t cumulative = 0;
   for (const auto& [degrees, count] : disagreements) {
