@@ -1474,8 +1474,8 @@ VisitorsRun ReconstructVisitors(const RenderedDataset& rendered, const char* lab
 // guessed focal length: every one was searched against points triangulated with other
 // guesses. Such a model held 7 of the 24 frames up to 14.7 deg off (median 6.1) before it was
 // refused; `colmap` registers 12 within 0.91 deg (the target, the disabled test below). Now
-// nothing wrong is shown: every frame is either within 1 deg of the truth or refused with
-// the reason.
+// nothing wrong is shown: every frame is within 1 deg of the truth or unregistered, and the
+// refused model's frames say why.
 TEST(StreamingReconstructorTest, ManyCamerasWithUnknownLensesGiveNoUncheckedPose) {
   const RenderedDataset rendered = RenderDataset(TwelveVisitorsOptions(), 0.0);
   const VisitorsRun run =
