@@ -341,7 +341,7 @@ void StreamingReconstructor::SaveCheckpoint(const fs::path& dir, bool wait_for_a
   for (const auto& [id, device] : reconstruction_.Devices()) state.devices.push_back(device);
   for (const auto& [id, camera] : reconstruction_.Cameras()) state.cameras.push_back(camera);
   for (const auto& [id, image] : reconstruction_.Images()) {
-    ImageRecord record{image, camera_known_.at(id), std::nullopt};
+    ImageRecord record{image, mapper_.IsFocalLengthKnown(image.camera_id), std::nullopt};
     record.image.points2D.clear();
     if (const auto it = mapper_.gravity().find(id); it != mapper_.gravity().end()) {
       record.gravity = it->second;
@@ -459,7 +459,6 @@ std::unique_ptr<StreamingReconstructor> StreamingReconstructor::LoadCheckpointUn
     r.names_[image.name] = id;
     r.device_frames_[image.device_id].push_back(id);
     r.groups_.Assign(image.device_id, image.session_id, image.camera_id);
-    r.camera_known_[id] = record.camera_known;
     if (!record.camera_known) r.mapper_.SetFocalLengthUnknown(image.camera_id);
     if (record.gravity) r.mapper_.SetGravity(id, *record.gravity);
     r.descriptors_.Add(id, features.descriptors);  // On file once retrieval has them (below).

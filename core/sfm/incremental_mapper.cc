@@ -202,8 +202,8 @@ bool IncrementalMapper::InitializeFromPair(image_t image1_id, image_t image2_id,
     reconstruction_->AddPoint3D(xyz, {{image1_id, match.idx1}, {image2_id, match.idx2}});
   }
   const model_t model = next_model_++;
-  model_of_[image1_id] = model;
-  model_of_[image2_id] = model;
+  MarkRegistered(image1_id, model);
+  MarkRegistered(image2_id, model);
   initial_pairs_[model] = {image1_id, image2_id};
   return true;
 }
@@ -369,11 +369,43 @@ IncrementalMapper::AbsolutePose IncrementalMapper::SolveAbsolutePose(
   return result;
 }
 
-bool IncrementalMapper::HasRegisteredImageOf(camera_t camera_id) const {
+void IncrementalMapper::SetState(State state) {
+  model_of_ = std::move(state.model_of);
+  initial_pairs_ = std::move(state.initial_pairs);
+  next_model_ = state.next_model;
+  registered_of_camera_.clear();
   for (const auto& [id, model] : model_of_) {
-    if (reconstruction_->GetImage(id).camera_id == camera_id) return true;
+    ++registered_of_camera_[reconstruction_->GetImage(id).camera_id];
   }
-  return false;
+}
+
+void IncrementalMapper::MarkRegistered(image_t image_id, model_t model) {
+  if (model_of_.insert_or_assign(image_id, model).second) {
+    ++registered_of_camera_[reconstruction_->GetImage(image_id).camera_id];
+  }
+}
+
+void IncrementalMapper::MarkUnregistered(image_t image_id) {
+  if (model_of_.erase(image_id) == 0) return;
+  const auto it = registered_of_camera_.find(reconstruction_->GetImage(image_id).camera_id);
+  PZ_CHECK(it != registered_of_camera_.end() && it->second > 0)
+      << "no registered image counted for the camera of image " << image_id;
+  if (--it->second == 0) registered_of_camera_.erase(it);
+}
+
+bool IncrementalMapper::IsCameraChecked(camera_t camera_id, size_t min_images,
+                                        image_t except) const {
+  return IsFocalLengthKnown(camera_id) || NumRegisteredImagesOf(camera_id, except) >= min_images;
+}
+
+std::set<model_t> IncrementalMapper::CheckedModels(size_t min_images) const {
+  std::set<model_t> checked;
+  for (const auto& [id, model] : model_of_) {
+    if (IsCameraChecked(reconstruction_->GetImage(id).camera_id, min_images)) {
+      checked.insert(model);
+    }
+  }
+  return checked;
 }
 
 std::optional<double> IncrementalMapper::SearchFocalLength(
@@ -470,7 +502,7 @@ std::string IncrementalMapper::TryPose(image_t image_id, const Rigid3d& cam_from
   // Keep the inlier observations (one per 3D point) and register.
   std::map<point3D_t, std::pair<double, point2D_t>> best_per_point;
   image.registered = true;
-  model_of_[image_id] = model;
+  MarkRegistered(image_id, model);
   for (int i : inliers) {
     const auto [idx, point3D_id] = pairs[i];
     const double error = ReprojectionErrorPx(
@@ -813,9 +845,11 @@ IncrementalMapper::NeighbourVerdict IncrementalMapper::CheckPoseAgainstNeighbour
 }
 
 size_t IncrementalMapper::NumRegisteredImagesOf(camera_t camera_id, image_t except) const {
-  size_t count = 0;
-  for (const auto& [id, model] : model_of_) {
-    if (id != except && reconstruction_->GetImage(id).camera_id == camera_id) ++count;
+  const auto it = registered_of_camera_.find(camera_id);
+  size_t count = it == registered_of_camera_.end() ? 0 : it->second;
+  if (except != kInvalidImageId && model_of_.count(except) &&
+      reconstruction_->GetImage(except).camera_id == camera_id) {
+    --count;
   }
   return count;
 }
@@ -859,10 +893,9 @@ std::vector<Eigen::Quaterniond> IncrementalMapper::ComputedRelativeRotations(
   // Still the guess for a camera with few images (the image being tried counts itself
   // registered): an essential matrix from it would mislead.
   for (const image_t id : {image_id, other_id}) {
-    const camera_t camera_id = reconstruction_->GetImage(id).camera_id;
-    if (focal_unknown_.count(camera_id) &&
-        NumRegisteredImagesOf(camera_id, image_id) <
-            static_cast<size_t>(options.relative_rotation_min_images_of_camera)) {
+    if (!IsCameraChecked(reconstruction_->GetImage(id).camera_id,
+                         static_cast<size_t>(options.relative_rotation_min_images_of_camera),
+                         image_id)) {
       return {};
     }
   }
@@ -984,7 +1017,7 @@ std::vector<image_t> IncrementalMapper::DeregisterImage(image_t image_id) {
   image.registered = false;
   std::vector<image_t> removed{image_id};
   const model_t model = ModelOf(image_id);
-  model_of_.erase(image_id);
+  MarkUnregistered(image_id);
   // A model of one image has no frame left: its last image goes back too.
   const std::map<model_t, size_t> sizes = ModelSizes();
   if (model != kNoModel && !sizes.count(model)) initial_pairs_.erase(model);

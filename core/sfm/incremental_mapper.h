@@ -254,6 +254,16 @@ class IncrementalMapper {
   // A camera whose focal length is only a guess (no EXIF, no device registry, no
   // calibration): the first of its images to register searches for the focal length.
   void SetFocalLengthUnknown(camera_t camera_id) { focal_unknown_.insert(camera_id); }
+  bool IsFocalLengthKnown(camera_t camera_id) const { return !focal_unknown_.count(camera_id); }
+  // Whether the camera's intrinsics are checked: its focal length was given, or at least
+  // `min_images` of its images other than `except` are registered, so that adjustment fixes
+  // them from its own observations (the one rule behind the pose checks that need
+  // intrinsics and the refusal of models resting on guesses).
+  bool IsCameraChecked(camera_t camera_id, size_t min_images,
+                       image_t except = kInvalidImageId) const;
+  // The models with at least one registered image of a checked camera (IsCameraChecked).
+  // A model without one rests on guessed intrinsics that nothing checked.
+  std::set<model_t> CheckedModels(size_t min_images) const;
 
   // Frames whose neighbour in time refused every pose the model offered them (repeated
   // structure breaks the sequence there), and frames refused for being next to one: a frame
@@ -289,11 +299,7 @@ class IncrementalMapper {
     model_t next_model = 1;
   };
   State GetState() const { return {model_of_, initial_pairs_, next_model_}; }
-  void SetState(State state) {
-    model_of_ = std::move(state.model_of);
-    initial_pairs_ = std::move(state.initial_pairs);
-    next_model_ = state.next_model;
-  }
+  void SetState(State state);
 
  private:
   // `point3D_ids` as a list, or every point when it is empty.
@@ -342,8 +348,14 @@ class IncrementalMapper {
   std::optional<double> SearchFocalLength(image_t image_id,
                                           const std::vector<std::pair<point2D_t, point3D_t>>& pairs,
                                           const MapperOptions& options) const;
-  bool HasRegisteredImageOf(camera_t camera_id) const;
+  bool HasRegisteredImageOf(camera_t camera_id) const {
+    return NumRegisteredImagesOf(camera_id) > 0;
+  }
   size_t NumRegisteredImagesOf(camera_t camera_id, image_t except = kInvalidImageId) const;
+  // Every change of the registered set goes through these two (model_of_ and the
+  // per-camera counts stay in step).
+  void MarkRegistered(image_t image_id, model_t model);
+  void MarkUnregistered(image_t image_id);
   // For a pair verified without intrinsics: its relative rotations (cam of `image_id` from
   // cam of `other_id`) from its inlier matches and the cameras' current intrinsics, once
   // each camera with a guessed focal length has enough other registered images; empty
@@ -378,6 +390,7 @@ class IncrementalMapper {
   mutable size_t num_computed_rotations_ = 0;
   std::set<image_t> continuity_breaks_;
   std::map<image_t, model_t> model_of_;                           // Registered images.
+  std::map<camera_t, size_t> registered_of_camera_;               // Registered images per camera.
   std::map<model_t, std::pair<image_t, image_t>> initial_pairs_;  // Per model.
   model_t next_model_ = 1;
 };

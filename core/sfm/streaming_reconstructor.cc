@@ -17,6 +17,10 @@ namespace {
 constexpr uint32_t kMaxAttemptsPerFrame = 3;
 // Rounds of the final re-matching; each must place a frame or merge a model.
 constexpr uint32_t kMaxFinalRounds = 10;
+// Why the frames of a model resting on guessed intrinsics only are not shown or kept.
+constexpr char kUncheckedModel[] =
+    "no camera of its model has a known focal length or enough images to fix one, so its "
+    "poses cannot be checked (give focal lengths: EXIF, --focal-px, or calibrate per device)";
 
 PipelineTask Task(PipelineAction action, image_t image_id = kInvalidImageId, uint32_t count = 0) {
   return {action, image_id, count};
@@ -447,7 +451,6 @@ void StreamingReconstructor::RunExtract() {
   // against exactly the descriptors the uninterrupted one would.
   descriptors_.Add(image_id, features.descriptors);
   colors_[image_id] = std::move(colors);
-  camera_known_[image_id] = frame.camera.has_value() || frame.focal_px.has_value();
   if (frame.gravity && frame.gravity->norm() > 0) {
     mapper_.SetGravity(image_id, frame.gravity->normalized());
   }
@@ -879,34 +882,24 @@ void StreamingReconstructor::DropUnverifiableModels() {
   // checked: every focal length searched against points triangulated with other guesses.
   // Measured on twelve phones' photos, a camera each, none with a focal length: such a model
   // held 7 of 24 frames up to 14.6 deg off. It is not kept.
-  std::map<camera_t, size_t> images_of_camera;
+  const std::set<model_t> checked = CheckedModels();
   std::vector<image_t> registered;
   for (const auto& [id, image] : reconstruction_.Images()) {
-    if (!image.registered) continue;
-    ++images_of_camera[image.camera_id];
-    registered.push_back(id);
+    if (image.registered) registered.push_back(id);
   }
-  std::set<model_t> verified;
   for (const image_t id : registered) {
-    const camera_t camera_id = reconstruction_.GetImage(id).camera_id;
-    if (camera_known_.at(id) ||
-        images_of_camera[camera_id] >=
-            static_cast<size_t>(options_.bundle_adjustment.min_images_to_refine_intrinsics)) {
-      verified.insert(mapper_.ModelOf(id));
-    }
-  }
-  const std::string reason =
-      "unregistered: no camera of its model has a known focal length or enough images to fix "
-      "one, so its poses cannot be checked (give focal lengths: EXIF, --focal-px, or calibrate "
-      "per device)";
-  for (const image_t id : registered) {
-    if (!reconstruction_.GetImage(id).registered || verified.count(mapper_.ModelOf(id))) continue;
+    if (!reconstruction_.GetImage(id).registered || checked.count(mapper_.ModelOf(id))) continue;
     for (const image_t removed : mapper_.DeregisterImage(id)) {
-      state_.pending[removed] = reason;
-      spdlog::debug("{} {}", reconstruction_.GetImage(removed).name, reason);
+      state_.pending[removed] = std::string("unregistered: ") + kUncheckedModel;
+      spdlog::debug("{} unregistered: {}", reconstruction_.GetImage(removed).name, kUncheckedModel);
     }
     ++state_.structure_changes;
   }
+}
+
+std::set<model_t> StreamingReconstructor::CheckedModels() const {
+  return mapper_.CheckedModels(
+      static_cast<size_t>(options_.bundle_adjustment.min_images_to_refine_intrinsics));
 }
 
 device_t StreamingReconstructor::DeviceFor(const Device& device) {
@@ -964,7 +957,8 @@ size_t StreamingReconstructor::MatchAgainst(image_t image_id,
     if (static_cast<int>(results[i].matches.size()) < options_.two_view.min_num_inliers) return;
     timer.Restart();
     const Image& other = reconstruction_.GetImage(other_id);
-    const bool calibrated = camera_known_.at(image_id) && camera_known_.at(other_id);
+    const bool calibrated =
+        mapper_.IsFocalLengthKnown(image.camera_id) && mapper_.IsFocalLengthKnown(other.camera_id);
     results[i].geometry = EstimateTwoViewGeometry(
         reconstruction_.GetCamera(image.camera_id), keypoints,
         reconstruction_.GetCamera(other.camera_id), other.KeypointPositions(), results[i].matches,
@@ -1207,10 +1201,18 @@ void StreamingReconstructor::PublishSnapshot() {
   snapshot->version = ++state_.snapshot_version;
   snapshot->devices = reconstruction_.Devices();
   snapshot->num_frames = reconstruction_.Images().size();
-  // The largest model; the others (not merged yet) are only counted.
+  // The largest model whose poses can be checked (CheckedModels); the others (not merged
+  // yet, or resting on guessed intrinsics only) are only counted.
   const std::vector<model_t> models = ModelsBySize();
   snapshot->num_models = models.size();
-  const model_t shown = models.empty() ? kNoModel : models.front();
+  const std::set<model_t> checked = CheckedModels();
+  model_t shown = kNoModel;
+  for (const model_t model : models) {
+    if (checked.count(model)) {
+      shown = model;
+      break;
+    }
+  }
   for (const auto& [id, image] : reconstruction_.Images()) {
     if (!image.registered || mapper_.ModelOf(id) != shown) continue;
     snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
@@ -1281,12 +1283,19 @@ std::vector<FrameStateChange> StreamingReconstructor::FrameStateChanges() {
   const auto snapshot = LatestSnapshot();
   std::set<image_t> shown;
   for (const auto& camera : snapshot->cameras) shown.insert(camera.image_id);
+  const std::set<model_t> checked = CheckedModels();
   std::vector<FrameStateChange> changes;
   for (const auto& [id, image] : reconstruction_.Images()) {
     FrameStateChange state{id, image.name, shown.count(id) > 0, ""};
     if (!state.registered) {
       const auto it = state_.pending.find(id);
-      state.reason = it != state_.pending.end() ? it->second : "in a separate model";
+      if (it != state_.pending.end()) {
+        state.reason = it->second;
+      } else if (image.registered && !checked.count(mapper_.ModelOf(id))) {
+        state.reason = std::string("not shown: ") + kUncheckedModel;
+      } else {
+        state.reason = "in a separate model";
+      }
     }
     const auto last = reported_.find(id);
     if (last != reported_.end() && last->second == state) continue;

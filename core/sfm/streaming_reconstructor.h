@@ -404,6 +404,10 @@ class StreamingReconstructor {
   // After the final adjustment: unregisters the models whose intrinsics are all unchecked
   // guesses (see the definition).
   void DropUnverifiableModels();
+  // The models whose poses can be checked: one of their cameras has a given focal length
+  // or enough registered images for adjustment to fix it (IncrementalMapper::CheckedModels).
+  // Snapshots show the largest of them; the finished job keeps only them.
+  std::set<model_t> CheckedModels() const;
   void StartBackgroundAdjustment();
   void DiscardBackgroundAdjustment();
   void PublishSnapshot();
@@ -427,7 +431,6 @@ class StreamingReconstructor {
   // The descriptors in a checkpoint's features file (checkpoint.cc, with the format).
   static cv::Mat LoadCheckpointDescriptors(image_t image_id, const std::filesystem::path& file);
   std::map<image_t, std::vector<std::array<uint8_t, 3>>> colors_;
-  std::map<image_t, bool> camera_known_;  // Intrinsics given (not guessed) for the image.
   std::set<image_t> features_saved_;      // Feature files already in the checkpoint folder.
   std::filesystem::path checkpoint_dir_;  // That folder, once known.
   std::map<device_t, std::vector<image_t>> device_frames_;

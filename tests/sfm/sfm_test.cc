@@ -1447,18 +1447,23 @@ struct VisitorsRun {
   size_t registered = 0;
   PoseComparison poses;
   std::map<image_t, std::string> pending;
+  size_t max_shown_while_streaming = 0;  // Cameras in the snapshots taken after each frame.
 };
 VisitorsRun ReconstructVisitors(const RenderedDataset& rendered, const char* label,
                                 bool focal_given, CalibrationPolicy policy) {
   StreamingOptions streaming;
   streaming.calibration = policy;
   StreamingReconstructor reconstructor(streaming);
+  VisitorsRun run;
   for (FrameInput frame : rendered.frames) {
     if (!focal_given) frame.focal_px.reset();
     reconstructor.AddFrame(frame);
+    if (const auto snapshot = reconstructor.LatestSnapshot()) {
+      run.max_shown_while_streaming =
+          std::max(run.max_shown_while_streaming, snapshot->cameras.size());
+    }
   }
   reconstructor.Finish();
-  VisitorsRun run;
   run.pending = reconstructor.PendingFrames();
   if (reconstructor.NumModels() > 0) {
     const Reconstruction model = reconstructor.Model();
@@ -1475,7 +1480,9 @@ VisitorsRun ReconstructVisitors(const RenderedDataset& rendered, const char* lab
 // guesses. Such a model held 7 of the 24 frames up to 14.7 deg off (median 6.1) before it was
 // refused; `colmap` registers 12 within 0.91 deg (the target, the disabled test below). Now
 // nothing wrong is shown: every frame is within 1 deg of the truth or unregistered, and the
-// refused model's frames say why.
+// refused model's frames say why. Nor while the frames arrive: no camera here has a focal
+// length or three images, so no snapshot may show a model (before, they showed the one that
+// held the wrong poses).
 TEST(StreamingReconstructorTest, ManyCamerasWithUnknownLensesGiveNoUncheckedPose) {
   const RenderedDataset rendered = RenderDataset(TwelveVisitorsOptions(), 0.0);
   const VisitorsRun run =
@@ -1489,6 +1496,7 @@ TEST(StreamingReconstructorTest, ManyCamerasWithUnknownLensesGiveNoUncheckedPose
     refused_as_unchecked += reason.find("cannot be checked") != std::string::npos;
   }
   EXPECT_GT(refused_as_unchecked, 0u);
+  EXPECT_EQ(run.max_shown_while_streaming, 0u);
 }
 
 // DISABLED: the target, not met today; kept as the reproduction. Measured (2026-12-24,
@@ -1697,15 +1705,21 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSelfCalibratedAgainstColmap) {
     std::filesystem::create_symlink(std::filesystem::absolute(dir / frame.name),
                                     work / "images" / frame.name);
   }
-  const std::string db = (work / "database.db").string();
-  const std::string log = " >> " + (work / "colmap.log").string() + " 2>&1";
+  // Paths quoted for the shell (a temporary folder may hold spaces or quotes).
+  const auto quoted = [](const std::filesystem::path& path) {
+    std::string text = "'";
+    for (const char c : path.string()) text += c == '\'' ? std::string("'\\''") : std::string(1, c);
+    return text + "'";
+  };
+  const std::string db = quoted(work / "database.db");
+  const std::string images = quoted(work / "images");
+  const std::string log = " >> " + quoted(work / "colmap.log") + " 2>&1";
   const std::string commands[] = {
-      "colmap feature_extractor --database_path " + db + " --image_path " +
-          (work / "images").string() + " --SiftExtraction.use_gpu 0 --ImageReader.single_camera 1" +
-          log,
+      "colmap feature_extractor --database_path " + db + " --image_path " + images +
+          " --SiftExtraction.use_gpu 0 --ImageReader.single_camera 1" + log,
       "colmap exhaustive_matcher --database_path " + db + " --SiftMatching.use_gpu 0" + log,
-      "colmap mapper --database_path " + db + " --image_path " + (work / "images").string() +
-          " --output_path " + (work / "sparse").string() + log};
+      "colmap mapper --database_path " + db + " --image_path " + images + " --output_path " +
+          quoted(work / "sparse") + log};
   for (const std::string& command : commands) {
     ASSERT_EQ(std::system(command.c_str()), 0) << command << " (see " << work << "/colmap.log)";
   }
