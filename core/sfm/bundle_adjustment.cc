@@ -101,6 +101,20 @@ double RadialEvidence::FirstTermUncertainty() const {
   return information > 0 ? 1.0 / std::sqrt(information) : std::numeric_limits<double>::infinity();
 }
 
+double RadialEvidence::FirstTermUncertaintyFocalHeld() const {
+  // Column u^3 alone.
+  const double s6 = sums_[2];
+  return s6 > 0 ? 1.0 / std::sqrt(s6) : std::numeric_limits<double>::infinity();
+}
+
+double RadialEvidence::SecondTermUncertaintyFocalHeld() const {
+  // Columns u^3, u^5: Schur complement S10 - S8^2 / S6.
+  const double s6 = sums_[2], s8 = sums_[3], s10 = sums_[4];
+  if (!(s6 > 0)) return std::numeric_limits<double>::infinity();
+  const double information = s10 - s8 * s8 / s6;
+  return information > 0 ? 1.0 / std::sqrt(information) : std::numeric_limits<double>::infinity();
+}
+
 double RadialEvidence::SecondTermUncertainty() const {
   // Columns u, u^3, u^5: det(G) / det(G without its last row and column).
   Eigen::Matrix3d gram;
@@ -257,9 +271,10 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   for (const auto& [camera_id, count] : camera_image_count) {
     Camera& camera = reconstruction->GetCamera(camera_id);
     std::vector<int> constant;
-    const bool refine = count >= options.min_images_to_refine_intrinsics &&
-                        !config.constant_intrinsics().count(camera_id);
-    if (!refine || !options.refine_focal_length) {
+    const bool held = config.constant_intrinsics().count(camera_id) > 0;
+    const bool refine = count >= options.min_images_to_refine_intrinsics && !held;
+    const bool focal_held = !refine || !options.refine_focal_length;
+    if (focal_held) {
       for (int idx : CameraModelFocalIdxs(camera.model_id)) constant.push_back(idx);
     }
     const bool principal_point_fixed_by_observations =
@@ -272,11 +287,20 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     }
     const std::vector<int> extra = CameraModelExtraIdxs(camera.model_id);
     const RadialEvidence& evidence = camera_evidence[camera_id];
+    // A given focal length held: the distortion is told apart from it by the observations
+    // alone, so also for a camera with few images (SetFocalLengthGiven).
+    const bool given_focal_held = focal_held && config.IsFocalLengthGiven(camera_id);
+    const bool refine_distortion = !held && (refine || given_focal_held);
     for (size_t k = 0; k < extra.size(); ++k) {
-      const double uncertainty =
-          k == 0 ? evidence.FirstTermUncertainty() : evidence.SecondTermUncertainty();
+      double uncertainty = 0;
+      if (given_focal_held) {
+        uncertainty = k == 0 ? evidence.FirstTermUncertaintyFocalHeld()
+                             : evidence.SecondTermUncertaintyFocalHeld();
+      } else {
+        uncertainty = k == 0 ? evidence.FirstTermUncertainty() : evidence.SecondTermUncertainty();
+      }
       const bool fixed_by_observations = uncertainty <= options.max_distortion_uncertainty;
-      if (!refine || !options.refine_extra_params || !fixed_by_observations) {
+      if (!refine_distortion || !options.refine_extra_params || !fixed_by_observations) {
         constant.push_back(extra[k]);
       }
     }

@@ -32,7 +32,9 @@ struct BundleAdjustmentOptions {
   int min_images_to_refine_principal_point = 10;
   double max_principal_point_uncertainty = 0.5;
   bool refine_extra_params = true;  // Distortion terms.
-  // Cameras with fewer registered images in the problem than this keep their intrinsics.
+  // Cameras with fewer registered images in the problem than this keep their intrinsics,
+  // except the distortion of those whose focal length was given
+  // (BundleAdjustmentConfig::SetFocalLengthGiven).
   int min_images_to_refine_intrinsics = 3;
   // Distortion is refined only where the problem holds evidence of it (see RadialEvidence):
   // fitted from observations near the image's centre, a distortion term trades against the
@@ -65,6 +67,12 @@ class BundleAdjustmentConfig {
   void AddImage(image_t image_id) { images_.insert(image_id); }
   void SetConstantPose(image_t image_id) { constant_poses_.insert(image_id); }
   void SetConstantIntrinsics(camera_t camera_id) { constant_intrinsics_.insert(camera_id); }
+  // A camera whose focal length was given (EXIF, device registry, calibration), not guessed:
+  // with fewer images than min_images_to_refine_intrinsics it keeps its focal length and
+  // principal point, but its distortion is refined where the observations fix it with the
+  // focal length held (see RadialEvidence). A guessed focal length held would pass its error
+  // to the distortion.
+  void SetFocalLengthGiven(camera_t camera_id) { focal_given_.insert(camera_id); }
   void AddVariablePoint(point3D_t point3D_id) { variable_points_.insert(point3D_id); }
   void AddConstantPoint(point3D_t point3D_id) { constant_points_.insert(point3D_id); }
   // Fixes the gauge (similarity freedom) of a problem where every pose is variable: the
@@ -89,6 +97,7 @@ class BundleAdjustmentConfig {
   const std::set<image_t>& images() const { return images_; }
   const std::set<image_t>& constant_poses() const { return constant_poses_; }
   const std::set<camera_t>& constant_intrinsics() const { return constant_intrinsics_; }
+  bool IsFocalLengthGiven(camera_t camera_id) const { return focal_given_.count(camera_id) > 0; }
   const std::set<point3D_t>& variable_points() const { return variable_points_; }
   const std::set<point3D_t>& constant_points() const { return constant_points_; }
 
@@ -96,6 +105,7 @@ class BundleAdjustmentConfig {
   std::set<image_t> images_;
   std::set<image_t> constant_poses_;
   std::set<camera_t> constant_intrinsics_;
+  std::set<camera_t> focal_given_;
   std::set<point3D_t> variable_points_;
   std::set<point3D_t> constant_points_;
   std::map<image_t, std::pair<Eigen::Vector3d, uint32_t>> gravity_;
@@ -120,8 +130,9 @@ struct BundleAdjustmentSummary {
 // deviation of the distortion a term adds at the corner (u = 1), the lower terms and the
 // focal length estimated with it, is the noise over sqrt of the Schur complement of the
 // Gram matrix of u, u^3 (first term) or u, u^3, u^5 (second term): independent of the focal
-// length and of the image size. Poses and points are left out (they add freedom), so the
-// figures are a lower bound.
+// length and of the image size. With the focal length held, the u column drops out: u^3
+// alone (first term), u^3, u^5 (second). Poses and points are left out (they add freedom),
+// so the figures are a lower bound.
 class RadialEvidence {
  public:
   // An observation `u` half-diagonals from the principal point.
@@ -130,6 +141,9 @@ class RadialEvidence {
   // the observations cannot tell the term from the lower ones).
   double FirstTermUncertainty() const;
   double SecondTermUncertainty() const;
+  // The same with the focal length held.
+  double FirstTermUncertaintyFocalHeld() const;
+  double SecondTermUncertaintyFocalHeld() const;
 
  private:
   std::array<double, 6> sums_{};  // Sums of u^2, u^4, ... u^12.

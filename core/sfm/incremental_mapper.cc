@@ -1318,6 +1318,7 @@ BundleAdjustmentSummary IncrementalMapper::AdjustLocalBundle(
     if (point2D.HasPoint3D()) config.AddVariablePoint(point2D.point3D_id);
   }
   AddGravityPriors(&config);
+  AddGivenFocalLengths(&config);
   // Gauge: observers of the new image's points outside the local set stay fixed and anchor
   // the problem; with fewer than two, fix two images (the model's gauge pair when both are local,
   // else the two most connected neighbours), or the problem would be singular.
@@ -1349,7 +1350,14 @@ BundleAdjustmentConfig IncrementalMapper::GlobalBundleConfig() const {
     config.FixGauge(first, second);
   }
   AddGravityPriors(&config);
+  AddGivenFocalLengths(&config);
   return config;
+}
+
+void IncrementalMapper::AddGivenFocalLengths(BundleAdjustmentConfig* config) const {
+  for (const auto& [camera_id, camera] : reconstruction_->Cameras()) {
+    if (IsFocalLengthKnown(camera_id)) config->SetFocalLengthGiven(camera_id);
+  }
 }
 
 void IncrementalMapper::AddGravityPriors(BundleAdjustmentConfig* config) const {

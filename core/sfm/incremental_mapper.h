@@ -375,6 +375,8 @@ class IncrementalMapper {
   Reconstruction* reconstruction_;
   const CorrespondenceGraph* graph_;
   void AddGravityPriors(BundleAdjustmentConfig* config) const;
+  // Marks the cameras whose focal length was given (not SetFocalLengthUnknown).
+  void AddGivenFocalLengths(BundleAdjustmentConfig* config) const;
 
   std::map<image_t, Eigen::Vector3d> gravity_;
   std::set<camera_t> focal_unknown_;

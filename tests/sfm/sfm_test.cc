@@ -116,9 +116,17 @@ TEST(BundleAdjustmentTest, RadialEvidenceMatchesTheAnalyticCase) {
   EXPECT_NEAR(two_radii.FirstTermUncertainty(),
               1.0 / std::sqrt(100 * (1.015625 - 1.0625 * 1.0625 / 1.25)), 1e-9);
   EXPECT_GT(two_radii.SecondTermUncertainty(), 1e3);  // Singular up to rounding.
+  // With the focal length held, the u column drops out: 1 / sqrt(n S6) for the first term,
+  // 1 / sqrt(n (S10 - S8^2 / S6)) for the second (S8 = 1.00390625, S10 = 1.0009765625).
+  EXPECT_NEAR(two_radii.FirstTermUncertaintyFocalHeld(), 1.0 / std::sqrt(100 * 1.015625), 1e-9);
+  EXPECT_NEAR(two_radii.SecondTermUncertaintyFocalHeld(),
+              1.0 / std::sqrt(100 * (1.0009765625 - 1.00390625 * 1.00390625 / 1.015625)), 1e-9);
   RadialEvidence one_radius;
   for (int i = 0; i < 100; ++i) one_radius.Add(0.7);
   EXPECT_GT(one_radius.FirstTermUncertainty(), 1e3);
+  // One radius tells the first term from nothing else once the focal length is held.
+  EXPECT_NEAR(one_radius.FirstTermUncertaintyFocalHeld(), 1.0 / std::sqrt(100 * std::pow(0.7, 6)),
+              1e-9);
   EXPECT_TRUE(std::isinf(RadialEvidence().FirstTermUncertainty()));
   // Spread out to the corners, both terms are fixed; near the centre only, neither.
   RadialEvidence spread, centre;
@@ -1499,10 +1507,25 @@ TEST(StreamingReconstructorTest, ManyCamerasWithUnknownLensesGiveNoUncheckedPose
   EXPECT_EQ(run.max_shown_while_streaming, 0u);
 }
 
+// With focal lengths given and two frames per phone, no camera has the three images that
+// free its intrinsics: its distortion was held at 0 (the phones' k1 is -0.08 to 0.05) and
+// the poses were 1.06 deg off at the median, 1.54 at most. A given focal length held, the
+// observations alone tell the distortion apart (RadialEvidence with the focal length held):
+// measured 12 of 24 registered, 0.51 / 1.10 deg (`colmap` 12 of 24, max 0.91 deg; the
+// target below). The principal points (2 to 6 px off the centre) stay held.
+TEST(StreamingReconstructorTest, ManyCamerasWithGivenFocalLengthsFitTheirDistortion) {
+  const RenderedDataset rendered = RenderDataset(TwelveVisitorsOptions(), 0.0);
+  const VisitorsRun run = ReconstructVisitors(rendered, "focal given, per device", true,
+                                              CalibrationPolicy::kPerDeviceSession);
+  EXPECT_GE(run.registered, 12u);
+  EXPECT_LT(run.poses.median_rotation_deg, 0.6);
+  EXPECT_LT(run.poses.max_rotation_deg, 1.2);
+}
+
 // DISABLED: the target, not met today; kept as the reproduction. Measured (2026-12-24,
 // fourth session; docs/benchmarks.md):
-// - focal given, per device: 12 of 24 registered, rotation max 1.54 deg (distortion is held
-//   at 0 for cameras with fewer than three images);
+// - focal given, per device: 12 of 24 registered, rotation max 1.10 deg (1.54 before the
+//   distortion of such cameras was fitted, the test above);
 // - no focal, per image: 0 of 24 (refused, see the test above);
 // - `colmap` on the same images (a camera per image, no focal): 12 of 24, max 0.91 deg.
 // Run it with --gtest_also_run_disabled_tests.
