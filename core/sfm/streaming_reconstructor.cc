@@ -548,7 +548,7 @@ void StreamingReconstructor::RunRegister(image_t image_id) {
   // The arriving frame is shown at once with its pose from registration; the local
   // adjustment refines it and the frame's last snapshot shows that.
   if (image_id == arriving_.image_id && arriving_.seconds_to_snapshot == 0.0 &&
-      InLargestModel(image_id)) {
+      InShownModel(image_id)) {
     PublishSnapshot();
   }
   Then({Task(PipelineAction::kLocalAdjust, image_id), Task(PipelineAction::kMerge, image_id),
@@ -656,7 +656,7 @@ void StreamingReconstructor::RunMerge(image_t image_id) {
 
 void StreamingReconstructor::RunMergeAny() {
   // Models that overlap but were not merged on the way (the largest pairs first).
-  const std::vector<model_t> ranked = ModelsBySize();
+  const std::vector<model_t> ranked = RankedModels();
   for (size_t i = 0; i < ranked.size(); ++i) {
     for (size_t j = i + 1; j < ranked.size(); ++j) {
       if (MergePair(ranked[i], ranked[j])) {
@@ -807,10 +807,10 @@ void StreamingReconstructor::RunRematch() {
 }
 
 void StreamingReconstructor::RunReleaseSmallModels() {
-  // Models that could not be merged with the largest give their frames back: one by one they
-  // may join it (registering needs fewer shared points than merging); the rest form models
-  // again in the final re-matching.
-  const std::vector<model_t> models = ModelsBySize();
+  // Models that could not be merged with the first ranked (RankedModels) give their frames back:
+  // one by one they may join it (registering needs fewer shared points than merging); the rest form
+  // models again in the final re-matching.
+  const std::vector<model_t> models = RankedModels();
   for (size_t rank = 1; rank < models.size(); ++rank) {
     ReleaseModel(models[rank], "in a model that did not merge");
   }
@@ -999,10 +999,10 @@ bool StreamingReconstructor::RematchImage(image_t image_id) {
 }
 
 std::set<image_t> StreamingReconstructor::Unplaced() const {
-  // Pending frames, and frames of models other than the largest (not merged yet).
+  // Pending frames, and frames of models other than the first ranked (not merged yet).
   std::set<image_t> unplaced;
   for (const auto& [id, reason] : state_.pending) unplaced.insert(id);
-  const std::vector<model_t> models = ModelsBySize();
+  const std::vector<model_t> models = RankedModels();
   for (size_t rank = 1; rank < models.size(); ++rank) {
     for (const auto& [id, image] : reconstruction_.Images()) {
       if (mapper_.ModelOf(id) == models[rank]) unplaced.insert(id);
@@ -1116,18 +1116,22 @@ std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) con
       point, [&](image_t id) -> const auto& { return colors_.at(id); });
 }
 
-std::vector<model_t> StreamingReconstructor::ModelsBySize() const {
+std::vector<model_t> StreamingReconstructor::RankedModels() const {
   const std::map<model_t, size_t> sizes = mapper_.ModelSizes();
+  const std::set<model_t> checked = CheckedModels();
   std::vector<model_t> models;
   for (const auto& [model, size] : sizes) models.push_back(model);
-  // Largest first; the older model (smaller id) on ties.
-  std::stable_sort(models.begin(), models.end(),
-                   [&](model_t a, model_t b) { return sizes.at(a) > sizes.at(b); });
+  // Checked models first, each group largest first; the older model (smaller id) on ties.
+  std::stable_sort(models.begin(), models.end(), [&](model_t a, model_t b) {
+    const bool a_checked = checked.count(a) > 0, b_checked = checked.count(b) > 0;
+    if (a_checked != b_checked) return a_checked;
+    return sizes.at(a) > sizes.at(b);
+  });
   return models;
 }
 
 Reconstruction StreamingReconstructor::Model(size_t rank) const {
-  const std::vector<model_t> models = ModelsBySize();
+  const std::vector<model_t> models = RankedModels();
   PZ_CHECK_LT(rank, models.size()) << "there are " << models.size() << " models";
   return mapper_.ExtractModel(models[rank]);
 }
@@ -1188,11 +1192,15 @@ std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model) {
   return snapshot;
 }
 
-bool StreamingReconstructor::InLargestModel(image_t image_id) const {
+model_t StreamingReconstructor::ShownModel() const {
+  const std::vector<model_t> models = RankedModels();
+  if (models.empty() || !CheckedModels().count(models.front())) return kNoModel;
+  return models.front();
+}
+
+bool StreamingReconstructor::InShownModel(image_t image_id) const {
   const model_t model = mapper_.ModelOf(image_id);
-  if (model == kNoModel) return false;
-  const std::vector<model_t> models = ModelsBySize();
-  return model == models.front();
+  return model != kNoModel && model == ShownModel();
 }
 
 void StreamingReconstructor::PublishSnapshot() {
@@ -1203,16 +1211,8 @@ void StreamingReconstructor::PublishSnapshot() {
   snapshot->num_frames = reconstruction_.Images().size();
   // The largest model whose poses can be checked (CheckedModels); the others (not merged
   // yet, or resting on guessed intrinsics only) are only counted.
-  const std::vector<model_t> models = ModelsBySize();
-  snapshot->num_models = models.size();
-  const std::set<model_t> checked = CheckedModels();
-  model_t shown = kNoModel;
-  for (const model_t model : models) {
-    if (checked.count(model)) {
-      shown = model;
-      break;
-    }
-  }
+  snapshot->num_models = mapper_.ModelSizes().size();
+  const model_t shown = ShownModel();
   for (const auto& [id, image] : reconstruction_.Images()) {
     if (!image.registered || mapper_.ModelOf(id) != shown) continue;
     snapshot->cameras.push_back({id, image.name, image.device_id, image.session_id,
@@ -1263,7 +1263,7 @@ void StreamingReconstructor::PublishSnapshot() {
   if (arriving_.image_id != kInvalidImageId) {
     const bool registered = reconstruction_.GetImage(arriving_.image_id).registered;
     arriving_.registered = registered;
-    if (arriving_.seconds_to_snapshot == 0.0 && InLargestModel(arriving_.image_id)) {
+    if (arriving_.seconds_to_snapshot == 0.0 && InShownModel(arriving_.image_id)) {
       arriving_.seconds_to_snapshot = arrival_.ElapsedSeconds();
     }
     arriving_.seconds = arrival_.ElapsedSeconds();

@@ -122,7 +122,7 @@ struct FrameResult {
   std::string Describe() const;
   size_t num_features = 0;
   size_t num_verified_pairs = 0;
-  // From arrival to the first snapshot that shows the frame in the largest model (published
+  // From arrival to the first snapshot that shows the frame (published
   // as soon as it is registered and its points triangulated, before the local adjustment
   // refines it); 0 when no snapshot during AddFrame showed it.
   double seconds_to_snapshot = 0.0;
@@ -149,7 +149,8 @@ struct ModelSnapshot {
     float error;                    // Mean reprojection error, pixels.
   };
   uint64_t version = 0;
-  // The largest model: its registered images and points.
+  // The largest checked model (one with a camera whose focal length was given or that has
+  // enough images to fix one): its registered images and points.
   std::vector<CameraView> cameras;
   std::vector<PointView> points;
   size_t num_models = 0;  // Independent models so far (1 once everything is merged).
@@ -193,7 +194,7 @@ enum class PipelineAction : uint8_t {
   kReleaseSmallModels,  // (Finish) frames of models that did not merge go back to pending.
   kFinalRematch,        // (Finish) every unplaced frame re-matched, retried or initialised.
   kFinalAdjust,         // (Finish) the last global adjustment, filtering, point colours.
-  kPublish,             // A snapshot of the largest model.
+  kPublish,             // A snapshot of the largest checked model.
 };
 const char* PipelineActionName(PipelineAction action);
 
@@ -220,11 +221,11 @@ struct PipelineState {
   StageTimes times;
 };
 
-// A frame's state as readers see it: in the largest model, or waiting with the reason.
+// A frame's state as readers see it: in the model snapshots show, or waiting with the reason.
 struct FrameStateChange {
   image_t image_id = kInvalidImageId;
   std::string name;
-  bool registered = false;  // In the largest model (the one snapshots show).
+  bool registered = false;  // In the model snapshots show (the largest checked one).
   std::string reason;       // Why not, when not.
   bool operator==(const FrameStateChange&) const = default;
 };
@@ -333,7 +334,8 @@ class StreamingReconstructor {
   // Every frame, with the images of all models registered (each model in its own frame).
   const Reconstruction& reconstruction() const { return reconstruction_; }
   size_t NumModels() const { return mapper_.ModelSizes().size(); }
-  // Model `rank` (0 = the largest) alone: a copy in which only its images are registered.
+  // Model `rank` (see RankedModels: 0 = the shown model when one is checked) alone: a copy in
+  // which only its images are registered.
   Reconstruction Model(size_t rank = 0) const;
   const StageTimes& stage_times() const { return state_.times; }
   const PipelineState& state() const { return state_; }
@@ -411,8 +413,12 @@ class StreamingReconstructor {
   void StartBackgroundAdjustment();
   void DiscardBackgroundAdjustment();
   void PublishSnapshot();
-  bool InLargestModel(image_t image_id) const;
-  std::vector<model_t> ModelsBySize() const;  // Largest first.
+  // The model snapshots show: the largest of CheckedModels() (kNoModel when none).
+  model_t ShownModel() const;
+  bool InShownModel(image_t image_id) const;
+  // Checked models (CheckedModels) first, each group largest first: the first is the one
+  // snapshots show, the one the others merge or register into, the one kept at the end.
+  std::vector<model_t> RankedModels() const;
   std::array<uint8_t, 3> ColorOf(const Point3D& point) const;
 
   StreamingOptions options_;

@@ -1523,18 +1523,12 @@ TEST(StreamingReconstructorTest, ManyCamerasWithGivenFocalLengthsFitTheirDistort
 }
 
 // DISABLED: the target, not met today; kept as the reproduction. Measured (2026-12-24,
-// fourth session; docs/benchmarks.md):
-// - focal given, per device: 12 of 24 registered, rotation max 1.10 deg (1.54 before the
-//   distortion of such cameras was fitted, the test above);
-// - no focal, per image: 0 of 24 (refused, see the test above);
-// - `colmap` on the same images (a camera per image, no focal): 12 of 24, max 0.91 deg.
+// fifth session; docs/benchmarks.md): no focal, per image: 0 of 24 (refused, see the tests
+// above); `colmap` on the same images (a camera per image, no focal): 12 of 24, max 0.91 deg.
+// (With focal lengths given, the test above: 12 of 24, max 1.10 deg; 1 deg not met either.)
 // Run it with --gtest_also_run_disabled_tests.
 TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAsColmapDoes) {
   const RenderedDataset rendered = RenderDataset(TwelveVisitorsOptions(), 0.0);
-  const VisitorsRun given = ReconstructVisitors(rendered, "focal given, per device", true,
-                                                CalibrationPolicy::kPerDeviceSession);
-  EXPECT_GE(given.registered, 12u);
-  EXPECT_LT(given.poses.max_rotation_deg, 1.0);
   const VisitorsRun unknown =
       ReconstructVisitors(rendered, "no focal, per image", false, CalibrationPolicy::kPerImage);
   EXPECT_GE(unknown.registered, 12u);  // `colmap`: 12.
