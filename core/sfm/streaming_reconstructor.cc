@@ -1193,9 +1193,17 @@ std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model) {
 }
 
 model_t StreamingReconstructor::ShownModel() const {
-  const std::vector<model_t> models = RankedModels();
-  if (models.empty() || !CheckedModels().count(models.front())) return kNoModel;
-  return models.front();
+  // RankedModels().front() when it is checked: the largest checked model, the older on ties.
+  const std::set<model_t> checked = CheckedModels();
+  model_t shown = kNoModel;
+  size_t shown_size = 0;
+  for (const auto& [model, size] : mapper_.ModelSizes()) {
+    if (checked.count(model) && size > shown_size) {
+      shown = model;
+      shown_size = size;
+    }
+  }
+  return shown;
 }
 
 bool StreamingReconstructor::InShownModel(image_t image_id) const {
