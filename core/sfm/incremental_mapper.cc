@@ -10,9 +10,11 @@
 #include <map>
 #include <random>
 #include <tuple>
+#include <unordered_map>
 
 #include <spdlog/spdlog.h>
 
+#include "core/features/matching.h"
 #include "core/geometry/similarity.h"
 #include "core/geometry/triangulation.h"
 #include "core/sfm/absolute_pose.h"
@@ -44,10 +46,14 @@ bool MapperOptions::Check() const {
   return init_min_num_inliers > 0 && init_min_tri_angle_deg > 0 && abs_pose_max_error_px > 0 &&
          abs_pose_min_num_inliers >= 4 && tri_min_angle_deg > 0 && tri_max_error_px > 0 &&
          complete_max_error_px > 0 && merge_tracks_max_error_px > 0 && filter_max_error_px > 0 &&
-         local_ba_num_images >= 1 && merge_min_num_points >= 3 && merge_min_inlier_ratio > 0 &&
-         merge_min_inlier_ratio <= 1 && merge_max_relative_error > 0 &&
-         focal_search_min_factor > 0 && focal_search_max_factor > focal_search_min_factor &&
-         focal_search_steps >= 2 && focal_search_min_correspondences >= abs_pose_min_num_inliers &&
+         projection_min_track_length >= 2 && projection_max_error_px > 0 &&
+         projection_max_view_angle_deg > 0 && projection_max_view_angle_deg < 180 &&
+         projection_max_descriptor_distance > 0 && projection_max_hamming_distance > 0 &&
+         projection_max_ratio > 0 && projection_max_ratio <= 1 && local_ba_num_images >= 1 &&
+         merge_min_num_points >= 3 && merge_min_inlier_ratio > 0 && merge_min_inlier_ratio <= 1 &&
+         merge_max_relative_error > 0 && focal_search_min_factor > 0 &&
+         focal_search_max_factor > focal_search_min_factor && focal_search_steps >= 2 &&
+         focal_search_min_correspondences >= abs_pose_min_num_inliers &&
          abs_pose_max_epipolar_error_px > 0 && abs_pose_max_pair_contradiction >= 0 &&
          abs_pose_max_pair_contradiction <= 1 && abs_pose_max_contradicting_share >= 0 &&
          abs_pose_max_contradicting_share <= 1 && temporal_neighbour_max_seconds >= 0 &&
@@ -1210,6 +1216,165 @@ size_t IncrementalMapper::CompleteTracks(const MapperOptions& options,
       }
     }
   }
+  return added;
+}
+
+size_t IncrementalMapper::CompleteTracksByProjection(
+    const MapperOptions& options, const std::function<cv::Mat(image_t)>& descriptors_of) {
+  // Every observation's descriptor, in one matrix; each point lists its rows.
+  size_t num_observations = 0;
+  for (const auto& [image_id, model] : model_of_) {
+    num_observations += reconstruction_->GetImage(image_id).NumPoints3D();
+  }
+  if (num_observations == 0) return 0;
+  cv::Mat track_rows;
+  std::unordered_map<point3D_t, std::vector<int>> rows_of;
+  int next_row = 0;
+  for (const auto& [image_id, model] : model_of_) {
+    const Image& image = reconstruction_->GetImage(image_id);
+    if (image.NumPoints3D() == 0) continue;
+    const cv::Mat descriptors = descriptors_of(image_id);
+    PZ_CHECK(descriptors.rows == static_cast<int>(image.points2D.size()))
+        << "descriptors of " << image.name << " do not match its keypoints";
+    if (track_rows.empty()) {
+      track_rows.create(static_cast<int>(num_observations), descriptors.cols, descriptors.type());
+    }
+    PZ_CHECK(descriptors.cols == track_rows.cols && descriptors.type() == track_rows.type())
+        << "descriptors of " << image.name << " differ in length or type from the others'";
+    for (size_t idx = 0; idx < image.points2D.size(); ++idx) {
+      if (!image.points2D[idx].HasPoint3D()) continue;
+      descriptors.row(static_cast<int>(idx)).copyTo(track_rows.row(next_row));
+      rows_of[image.points2D[idx].point3D_id].push_back(next_row++);
+    }
+  }
+  const bool binary = track_rows.type() == CV_8U;
+  const int norm = binary ? cv::NORM_HAMMING : cv::NORM_L2;
+  // The window's test and the whole image's (Lowe's ratio among all its keypoints, as the
+  // matcher applies it) take the same bounds.
+  MatchOptions distinct;
+  distinct.cross_check = false;
+  distinct.max_ratio = options.projection_max_ratio;
+  distinct.max_distance = options.projection_max_descriptor_distance;
+  distinct.max_ratio_hamming = options.projection_max_ratio;
+  distinct.max_hamming_distance = options.projection_max_hamming_distance;
+  const double radius = options.projection_max_error_px;
+  const double max_distance = binary ? distinct.max_hamming_distance : distinct.max_distance;
+  const double min_cos_angle = std::cos(options.projection_max_view_angle_deg * kDegToRad);
+
+  std::map<image_t, Eigen::Vector3d> centres;
+  for (const auto& [image_id, model] : model_of_) {
+    centres[image_id] = reconstruction_->GetImage(image_id).ProjectionCenter();
+  }
+  std::vector<std::pair<point3D_t, model_t>> points;
+  points.reserve(reconstruction_->Points3D().size());
+  for (const auto& [id, point] : reconstruction_->Points3D()) {
+    points.emplace_back(id, ModelOfPoint(id));
+  }
+
+  size_t added = 0;
+  std::set<point3D_t> extended;
+  for (const auto& [image_id, model] : model_of_) {
+    const Image& image = reconstruction_->GetImage(image_id);
+    const Camera& camera = reconstruction_->GetCamera(image.camera_id);
+    // The keypoints without a point, bucketed in cells of twice the radius.
+    const double cell = 2.0 * radius;
+    const int cols = static_cast<int>(std::ceil(static_cast<double>(camera.width) / cell)) + 1;
+    const int rows = static_cast<int>(std::ceil(static_cast<double>(camera.height) / cell)) + 1;
+    std::vector<std::vector<point2D_t>> grid(static_cast<size_t>(cols * rows));
+    const auto cell_of = [&](double v, int n) {
+      return std::clamp(static_cast<int>(std::floor(v / cell)), 0, n - 1);
+    };
+    size_t free_keypoints = 0;
+    for (size_t idx = 0; idx < image.points2D.size(); ++idx) {
+      const Point2D& keypoint = image.points2D[idx];
+      if (keypoint.HasPoint3D()) continue;
+      grid[static_cast<size_t>(cell_of(keypoint.xy.y(), rows) * cols +
+                               cell_of(keypoint.xy.x(), cols))]
+          .push_back(static_cast<point2D_t>(idx));
+      ++free_keypoints;
+    }
+    if (free_keypoints == 0) continue;
+    const cv::Mat descriptors = descriptors_of(image_id);
+    const Eigen::Vector3d& centre = centres.at(image_id);
+    struct Proposal {
+      point3D_t point3D_id = kInvalidPoint3DId;
+      point2D_t point2D_idx = 0;
+      double distance = 0.0;
+      int track_row = 0;  // The track's descriptor nearest to the keypoint's.
+    };
+    std::vector<Proposal> proposals;
+    for (const auto& [point_id, point_model] : points) {
+      if (point_model != model) continue;
+      const Point3D& point = reconstruction_->GetPoint3D(point_id);
+      if (point.track.size() < static_cast<size_t>(options.projection_min_track_length)) continue;
+      const Eigen::Vector3d in_cam = image.cam_from_world * point.xyz;
+      if (in_cam.z() <= std::numeric_limits<double>::epsilon()) continue;
+      const Eigen::Vector2d xy = camera.ImgFromCam(in_cam.hnormalized());
+      if (!(xy.x() >= 0 && xy.y() >= 0 && xy.x() < static_cast<double>(camera.width) &&
+            xy.y() < static_cast<double>(camera.height))) {
+        continue;
+      }
+      bool observed = false;
+      double best_cos = -1.0;
+      const Eigen::Vector3d ray = (point.xyz - centre).normalized();
+      for (const TrackElement& e : point.track) {
+        observed |= e.image_id == image_id;
+        best_cos = std::max(best_cos, ray.dot((point.xyz - centres.at(e.image_id)).normalized()));
+      }
+      if (observed || best_cos < min_cos_angle) continue;
+      const auto track = rows_of.find(point_id);
+      if (track == rows_of.end()) continue;
+      Proposal best{point_id, 0, std::numeric_limits<double>::infinity(), 0};
+      double second = best.distance;
+      const int cx = cell_of(xy.x(), cols);
+      const int cy = cell_of(xy.y(), rows);
+      for (int y = std::max(0, cy - 1); y <= std::min(rows - 1, cy + 1); ++y) {
+        for (int x = std::max(0, cx - 1); x <= std::min(cols - 1, cx + 1); ++x) {
+          for (const point2D_t idx : grid[static_cast<size_t>(y * cols + x)]) {
+            if ((image.points2D[idx].xy - xy).norm() > radius) continue;
+            for (const int row : track->second) {
+              const double distance =
+                  cv::norm(descriptors.row(static_cast<int>(idx)), track_rows.row(row), norm);
+              if (distance < best.distance) {
+                if (idx != best.point2D_idx) second = best.distance;
+                best = {point_id, idx, distance, row};
+              } else if (idx != best.point2D_idx) {
+                second = std::min(second, distance);
+              }
+            }
+          }
+        }
+      }
+      if (best.distance > max_distance || best.distance >= distinct.max_ratio * second) continue;
+      proposals.push_back(best);
+    }
+    if (proposals.empty()) continue;
+    // The keypoint must also be the track descriptor's match among all the image's keypoints
+    // (weak or repeated texture gives near keypoints of similar look; measured on the
+    // Middlebury temple, the window's test alone took in enough of them to turn its poses
+    // from 0.7 to 2.2 deg).
+    std::vector<bool> distinctive(proposals.size(), false);
+    cv::Mat queries(static_cast<int>(proposals.size()), track_rows.cols, track_rows.type());
+    for (size_t i = 0; i < proposals.size(); ++i) {
+      track_rows.row(proposals[i].track_row).copyTo(queries.row(static_cast<int>(i)));
+    }
+    for (const FeatureMatch& match : MatchFeatures(queries, descriptors, distinct)) {
+      distinctive[match.idx1] = match.idx2 == proposals[match.idx1].point2D_idx;
+    }
+    // The nearest point for each keypoint.
+    std::map<point2D_t, const Proposal*> chosen;
+    for (size_t i = 0; i < proposals.size(); ++i) {
+      if (!distinctive[i]) continue;
+      const Proposal*& slot = chosen[proposals[i].point2D_idx];
+      if (slot == nullptr || proposals[i].distance < slot->distance) slot = &proposals[i];
+    }
+    for (const auto& [idx, proposal] : chosen) {
+      reconstruction_->AddObservation(proposal->point3D_id, {image_id, idx});
+      extended.insert(proposal->point3D_id);
+      ++added;
+    }
+  }
+  if (!extended.empty()) CompleteAndMergeTracks(options, extended);
   return added;
 }
 

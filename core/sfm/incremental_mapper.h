@@ -10,8 +10,10 @@
 // group of frames that cannot join the first starts a second); tracks never cross models.
 // MergeModels() brings two into one frame once they share enough points.
 
+#include <opencv2/core.hpp>
 #include <opencv2/core/types.hpp>
 
+#include <functional>
 #include <map>
 #include <optional>
 #include <set>
@@ -104,6 +106,23 @@ struct MapperOptions {
   // by matches become one when one position explains every observation of both.
   double complete_max_error_px = 4.0;
   double merge_tracks_max_error_px = 4.0;
+  // Completion by projection (CompleteTracksByProjection, when the model is finished): a track
+  // of at least projection_min_track_length observations (a third view has confirmed it)
+  // takes in a keypoint no verified match linked it to, in a registered image of its model
+  // that sees the point within projection_max_view_angle_deg of an observer's view, when the
+  // keypoint lies within projection_max_error_px of the point's projection and its descriptor
+  // passes Lowe's test against the track's nearest descriptor twice: among the keypoints of
+  // that window and among all the image's keypoints (distance below
+  // projection_max_descriptor_distance for unit float descriptors, Hamming bits below
+  // projection_max_hamming_distance for binary ones; below projection_max_ratio times the
+  // next keypoint's).
+  bool complete_tracks_by_projection = true;
+  int projection_min_track_length = 3;
+  double projection_max_error_px = 2.0;
+  double projection_max_view_angle_deg = 45.0;
+  double projection_max_descriptor_distance = 0.7;
+  int projection_max_hamming_distance = 64;
+  double projection_max_ratio = 0.8;
   // Filtering after adjustment.
   double filter_max_error_px = 4.0;
   double filter_min_tri_angle_deg = 1.0;
@@ -223,6 +242,16 @@ class IncrementalMapper {
   // observe in the same model, when their track-weighted mean position reprojects onto every
   // observation of both and no image sees both. Returns the number of merges.
   size_t MergeTracks(const MapperOptions& options, const std::set<point3D_t>& point3D_ids = {});
+  // Extends every confirmed track (projection_min_track_length) into the registered images of
+  // its model that see the point but whose keypoint there no verified match links to the
+  // track: matching looks at a few candidate pairs per image (retrieval), so a point seen all
+  // round an object is otherwise cut into pieces where the candidates break. The keypoint is
+  // found by the point's projection and confirmed by its descriptor (see
+  // complete_tracks_by_projection); `descriptors_of` gives an image's descriptors, one row per
+  // keypoint. Then completes and merges the extended tracks. Returns the number of
+  // observations added by projection.
+  size_t CompleteTracksByProjection(const MapperOptions& options,
+                                    const std::function<cv::Mat(image_t)>& descriptors_of);
   // Completion, then merging, then completion of the merged points.
   size_t CompleteAndMergeTracks(const MapperOptions& options,
                                 const std::set<point3D_t>& point3D_ids = {});

@@ -857,6 +857,16 @@ void StreamingReconstructor::RunFinalRematch(uint32_t round) {
 void StreamingReconstructor::RunFinalAdjust() {
   if (HasModel()) {
     Timer timer;
+    // The poses are adjusted (the forced global adjustment before): tracks are extended into
+    // the views that see their points but were never matched with their observers, and the
+    // adjustment takes the longer tracks in.
+    if (options_.mapper.complete_tracks_by_projection) {
+      const size_t added = mapper_.CompleteTracksByProjection(
+          options_.mapper, [this](image_t id) { return Descriptors(id); });
+      state_.times.triangulation += timer.ElapsedSeconds();
+      spdlog::debug("final track completion by projection: {} observations", added);
+      timer.Restart();
+    }
     mapper_.AdjustGlobalBundle(options_.bundle_adjustment);
     state_.times.global_ba += timer.ElapsedSeconds();
     DropUnverifiableModels();

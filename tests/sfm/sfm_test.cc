@@ -24,9 +24,11 @@
 #include "core/sfm/absolute_pose.h"
 #include "core/sfm/bundle_adjustment.h"
 #include "core/sfm/descriptor_cache.h"
+#include "core/sfm/incremental_mapper.h"
 #include "core/sfm/reprojection_cost.h"
 #include "core/sfm/streaming_reconstructor.h"
 #include "core/synthetic/dataset.h"
+#include "core/synthetic/phones.h"
 #include "core/util/check.h"
 #include "core/util/file.h"
 #include "core/util/logging.h"
@@ -1533,6 +1535,124 @@ TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAs
       ReconstructVisitors(rendered, "no focal, per image", false, CalibrationPolicy::kPerImage);
   EXPECT_GE(unknown.registered, 12u);  // `colmap`: 12.
   EXPECT_LT(unknown.poses.max_rotation_deg, 1.0);
+}
+
+// Completion by projection, on a model whose truth is known keypoint by keypoint: five views
+// observe 200 points (their matches linked them); a sixth view, 8 deg further on, has a
+// keypoint at each point's projection that no match linked. What it may take in and what not:
+//  - points 150-199: the keypoint is alone and looks like the track (a descriptor near the
+//    track's): taken in, at the right keypoint;
+//  - points 0-49: a second keypoint of the same look 1 px away (ambiguous): refused;
+//  - points 50-99: a keypoint of the same look elsewhere in the image (repeated texture, out of
+//    the window): refused by the test over the whole image;
+//  - points 100-149: the keypoint there looks different (the point is hidden): refused;
+//  - points 200-219, seen by two views only (no third view confirms them): never extended;
+//  - a seventh view 58 deg from every observer: nothing taken in.
+TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKeypoints) {
+  std::mt19937 random(7);
+  std::normal_distribution<float> gauss(0.0f, 1.0f);
+  std::uniform_real_distribution<double> uniform(-1.0, 1.0);
+  const auto unit = [](cv::Mat row) {
+    cv::normalize(row, row);
+    return row;
+  };
+  const auto random_descriptor = [&] {
+    cv::Mat row(1, 128, CV_32F);
+    for (int c = 0; c < 128; ++c) row.at<float>(0, c) = std::abs(gauss(random));
+    return unit(row);
+  };
+  const auto noisy = [&](const cv::Mat& row, float sigma) {
+    cv::Mat out = row.clone();
+    for (int c = 0; c < 128; ++c) out.at<float>(0, c) += sigma * gauss(random);
+    return unit(out);
+  };
+  constexpr int kPoints = 220;
+  std::vector<Eigen::Vector3d> xyz;
+  std::vector<cv::Mat> looks;
+  for (int p = 0; p < kPoints; ++p) {
+    xyz.emplace_back(uniform(random), uniform(random), 0.5 * uniform(random));
+    looks.push_back(random_descriptor());
+  }
+  Reconstruction reconstruction;
+  Camera camera = Camera::Create(1, CameraModelId::kSimplePinhole, 500.0, 640, 480);
+  reconstruction.AddCamera(camera);
+  // Views 1-6 on an arc 8 deg apart; view 7 at 90 deg (58 deg from view 5, the nearest).
+  const std::vector<double> angles_deg = {0, 8, 16, 24, 32, 40, 98};
+  std::map<image_t, cv::Mat> descriptors;
+  // Per view and point, the keypoint at its projection.
+  std::map<image_t, std::vector<point2D_t>> keypoint_of;
+  for (size_t v = 0; v < angles_deg.size(); ++v) {
+    const double a = angles_deg[v] * M_PI / 180.0;
+    Image image;
+    image.image_id = static_cast<image_t>(v + 1);
+    image.name = "view" + std::to_string(v + 1);
+    image.camera_id = 1;
+    image.cam_from_world = synthetic::LookAt(
+        Eigen::Vector3d(6.0 * std::cos(a), 6.0 * std::sin(a), 0.5), Eigen::Vector3d::Zero());
+    image.registered = true;
+    cv::Mat rows;
+    const auto add_keypoint = [&](const Eigen::Vector2d& at, const cv::Mat& look) {
+      image.points2D.push_back({at, kInvalidPoint3DId});
+      rows.push_back(look);
+      return static_cast<point2D_t>(image.points2D.size() - 1);
+    };
+    const bool sixth = v == 5;
+    for (int p = 0; p < kPoints; ++p) {
+      const Eigen::Vector3d in_cam = image.cam_from_world * xyz[p];
+      ASSERT_GT(in_cam.z(), 0.0);
+      const Eigen::Vector2d at = camera.ImgFromCam(in_cam.hnormalized());
+      ASSERT_TRUE(at.x() > 20 && at.y() > 20 && at.x() < 620 && at.y() < 460) << at.transpose();
+      const bool hidden = sixth && p >= 100 && p < 150;
+      keypoint_of[image.image_id].push_back(
+          add_keypoint(at, hidden ? random_descriptor() : noisy(looks[p], 0.01f)));
+      if (sixth && p < 50) add_keypoint(at + Eigen::Vector2d(1.0, 0.0), noisy(looks[p], 0.01f));
+      if (sixth && p >= 50 && p < 100) {
+        add_keypoint(Eigen::Vector2d(at.x() > 320 ? at.x() - 200 : at.x() + 200, at.y()),
+                     noisy(looks[p], 0.01f));
+      }
+    }
+    descriptors[image.image_id] = rows;
+    reconstruction.AddImage(std::move(image));
+  }
+  // The tracks the matches gave: views 1-5 (points 200-219: views 1-2 only).
+  for (int p = 0; p < kPoints; ++p) {
+    std::vector<TrackElement> track;
+    for (image_t v = 1; v <= (p >= 200 ? 2u : 5u); ++v) track.push_back({v, keypoint_of[v][p]});
+    reconstruction.AddPoint3D(xyz[p], track);
+  }
+  CorrespondenceGraph graph;
+  for (const auto& [id, image] : reconstruction.Images()) graph.AddImage(id, image.points2D.size());
+  IncrementalMapper mapper(&reconstruction, &graph);
+  IncrementalMapper::State state;
+  for (image_t v = 1; v <= angles_deg.size(); ++v) state.model_of[v] = 1;
+  state.initial_pairs[1] = {1, 2};
+  state.next_model = 2;
+  mapper.SetState(state);
+
+  const MapperOptions options;
+  const size_t added =
+      mapper.CompleteTracksByProjection(options, [&](image_t id) { return descriptors.at(id); });
+  EXPECT_EQ(added, 50u);
+  std::map<int, int> taken;  // Point index -> keypoint taken in the sixth view (-1: none).
+  for (int p = 0; p < kPoints; ++p) {
+    const point2D_t idx = keypoint_of[1][p];
+    const Point3D& point =
+        reconstruction.GetPoint3D(reconstruction.GetImage(1).points2D[idx].point3D_id);
+    taken[p] = -1;
+    for (const TrackElement& e : point.track) {
+      EXPECT_NE(e.image_id, 7u) << "point " << p << " taken in 58 deg away";
+      if (e.image_id == 6) taken[p] = static_cast<int>(e.point2D_idx);
+    }
+  }
+  for (int p = 0; p < kPoints; ++p) {
+    SCOPED_TRACE(p);
+    if (p >= 150 && p < 200) {
+      EXPECT_EQ(taken[p], static_cast<int>(keypoint_of[6][p]));
+    } else {
+      EXPECT_EQ(taken[p], -1);
+    }
+  }
+  reconstruction.CheckConsistency();
 }
 
 // The finished model keeps no point resting on one pair's match (two observations matched
