@@ -1296,6 +1296,7 @@ size_t IncrementalMapper::CompleteTracksByProjection(
     if (free_keypoints == 0) continue;
     const cv::Mat descriptors = descriptors_of(image_id);
     const Eigen::Vector3d& centre = centres.at(image_id);
+    const std::map<image_t, size_t>& pairs = graph_->Neighbours(image_id);
     struct Proposal {
       point3D_t point3D_id = kInvalidPoint3DId;
       point2D_t point2D_idx = 0;
@@ -1322,6 +1323,13 @@ size_t IncrementalMapper::CompleteTracksByProjection(
         best_cos = std::max(best_cos, ray.dot((point.xyz - centres.at(e.image_id)).normalized()));
       }
       if (observed || best_cos < min_cos_angle) continue;
+      // Only where matching never looked: a view matched with an observer had this keypoint
+      // refused by the matcher (its ratio test, cross-check and geometric verification).
+      bool matched_with_observer = false;
+      for (const TrackElement& e : point.track) {
+        matched_with_observer |= pairs.count(e.image_id) > 0;
+      }
+      if (matched_with_observer) continue;
       const auto track = rows_of.find(point_id);
       if (track == rows_of.end()) continue;
       Proposal best{point_id, 0, std::numeric_limits<double>::infinity(), 0};

@@ -1558,8 +1558,9 @@ TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAs
 }
 
 // Completion by projection, on a model whose truth is known keypoint by keypoint: five views
-// observe 200 points (their matches linked them); a sixth view, 8 deg further on, has a
-// keypoint at each point's projection that no match linked. What it may take in and what not:
+// observe 200 points (their matches linked them); a sixth view, 8 deg further on and never
+// matched with them, has a keypoint at each point's projection. What it may take in and what
+// not:
 //  - points 150-199: the keypoint is alone and looks like the track (a descriptor near the
 //    track's): taken in, at the right keypoint;
 //  - points 0-49: a second keypoint of the same look 1 px away (ambiguous): refused;
@@ -1567,7 +1568,9 @@ TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAs
 //    the window): refused by the test over the whole image;
 //  - points 100-149: the keypoint there looks different (the point is hidden): refused;
 //  - points 200-219, seen by two views only (no third view confirms them): never extended;
-//  - a seventh view 58 deg from every observer: nothing taken in.
+//  - a seventh view 58 deg from every observer: nothing taken in;
+//  - an eighth view, 16 deg from view 5, a clean keypoint at each projection, but matched
+//    with view 5 (the matcher looked there and linked none of them): nothing taken in.
 TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKeypoints) {
   std::mt19937 random(7);
   std::normal_distribution<float> gauss(0.0f, 1.0f);
@@ -1596,8 +1599,9 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
   Reconstruction reconstruction;
   Camera camera = Camera::Create(1, CameraModelId::kSimplePinhole, 500.0, 640, 480);
   reconstruction.AddCamera(camera);
-  // Views 1-6 on an arc 8 deg apart; view 7 at 90 deg (58 deg from view 5, the nearest).
-  const std::vector<double> angles_deg = {0, 8, 16, 24, 32, 40, 98};
+  // Views 1-6 on an arc 8 deg apart; view 7 at 90 deg (58 deg from view 5, the nearest); view 8
+  // at 48 deg.
+  const std::vector<double> angles_deg = {0, 8, 16, 24, 32, 40, 98, 48};
   std::map<image_t, cv::Mat> descriptors;
   // Per view and point, the keypoint at its projection.
   std::map<image_t, std::vector<point2D_t>> keypoint_of;
@@ -1642,6 +1646,9 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
   }
   CorrespondenceGraph graph;
   for (const auto& [id, image] : reconstruction.Images()) graph.AddImage(id, image.points2D.size());
+  std::vector<FeatureMatch> pair_matches;
+  for (int p = 200; p < 220; ++p) pair_matches.push_back({keypoint_of[5][p], keypoint_of[8][p]});
+  graph.AddPair(5, 8, pair_matches);
   IncrementalMapper mapper(&reconstruction, &graph);
   IncrementalMapper::State state;
   for (image_t v = 1; v <= angles_deg.size(); ++v) state.model_of[v] = 1;
@@ -1661,6 +1668,7 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
     taken[p] = -1;
     for (const TrackElement& e : point.track) {
       EXPECT_NE(e.image_id, 7u) << "point " << p << " taken in 58 deg away";
+      EXPECT_NE(e.image_id, 8u) << "point " << p << " taken in where matching refused it";
       if (e.image_id == 6) taken[p] = static_cast<int>(e.point2D_idx);
     }
   }
