@@ -102,8 +102,7 @@ void RegisterReconstructCommand(CLI::App& app) {
                     "(repeated walls, windows, tiles); may refuse more frames");
   command
       ->add_option("--max-features", args->max_features,
-                   "Features per image (default 3000, or 8192 for photos: images of 4 MP or more, "
-                   "or whose EXIF gives a focal length)")
+                   "Features per image (default 3000, or 8192 for images of 4 MP or more)")
       ->check(CLI::Range(50, 100000));
   command
       ->add_option("--features", args->features,

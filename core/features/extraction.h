@@ -34,8 +34,7 @@ struct FeatureOptions {
   // Keypoints kept, the strongest by detector response: `max_num_features` for video frames
   // and small photos, `max_num_features_photo` for images of `photo_min_pixels` or more
   // (6-12 MP photos lose views with the video budget: e.g. south_building 14 of 20 at 3000,
-  // 20 of 20 at 8192, COLMAP's default). The pipeline also gives the photo budget to any
-  // frame it knows to be a still photo (FrameInput::still_photo).
+  // 20 of 20 at 8192, COLMAP's default).
   int max_num_features = 3000;
   int max_num_features_photo = 8192;
   int photo_min_pixels = 4000000;

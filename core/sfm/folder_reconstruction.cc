@@ -168,7 +168,6 @@ FolderReconstructionSummary ReconstructFolders(
       } else if (exif_focal) {
         frame.focal_px = exif_focal;
       }
-      frame.still_photo = exif_focal.has_value();
       exif_focals[frame.name] = exif_focal;
       return frame;
     }

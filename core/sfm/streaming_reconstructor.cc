@@ -261,9 +261,7 @@ void StreamingReconstructor::Submit(FrameInput frame) {
       << "frame " << frame.name << " was already added";
   Submitted submitted;
   if (!extractor_) extractor_ = std::make_unique<ThreadPool>(1);
-  FeatureOptions feature_options = options_.features;
-  if (frame.still_photo) feature_options.photo_min_pixels = 1;
-  submitted.features = extractor_->Submit([image = frame.image, options = feature_options] {
+  submitted.features = extractor_->Submit([image = frame.image, options = options_.features] {
     Timer timer;
     FeatureSet features = ExtractFeatures(image, options);
     return std::pair{std::move(features), timer.ElapsedSeconds()};

@@ -97,10 +97,6 @@ struct FrameInput {
   session_t session = 1;
   double capture_time = 0.0;
   std::optional<double> focal_px;  // From EXIF or the device registry.
-  // A still photo (its EXIF names the camera's focal length), not a video frame: photos are
-  // taken far apart and get the photo feature budget (FeatureOptions::max_num_features_photo)
-  // whatever their size.
-  bool still_photo = false;
   // Full intrinsics when known (e.g. a calibrated camera); overrides focal_px.
   std::optional<Camera> camera;
   // Gravity in the camera frame (COLMAP axes: x right, y down, z forward), pointing down: the

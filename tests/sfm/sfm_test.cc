@@ -540,26 +540,6 @@ TEST(StreamingReconstructorTest, OnePhoneAroundTheBuilding) {
   EXPECT_EQ(snapshot->points.size(), stats.num_points3D);
 }
 
-// A still photo (EXIF gives its focal length) gets the photo feature budget whatever its size:
-// photos are taken far apart, and a 1.9 MP phone photo set lost a view with the video budget
-// (phone_object_miku: 96 of 97 at 3000 features, 97 of 97 at 8192). A video frame of the same
-// size keeps the video budget.
-TEST(StreamingReconstructorTest, StillPhotosGetThePhotoFeatureBudget) {
-  const RenderedDataset rendered = RenderDataset(BuildingWalk(1), 0.0, /*known_cameras=*/true);
-  StreamingOptions options = FixedIntrinsics();
-  options.features.max_num_features = 500;
-  options.features.max_num_features_photo = 1500;
-  StreamingReconstructor reconstructor(options);
-  FrameInput video = rendered.frames[0];
-  FrameInput photo = rendered.frames[0];
-  photo.name += ".photo";
-  photo.still_photo = true;
-  ASSERT_LT(static_cast<int64_t>(video.image.cols) * video.image.rows,
-            options.features.photo_min_pixels);
-  EXPECT_EQ(reconstructor.AddFrame(video).num_features, 500u);
-  EXPECT_EQ(reconstructor.AddFrame(photo).num_features, 1500u);
-}
-
 // One phone filming one facade of the building from 14 frames over 120 degrees, no gravity:
 // the first pairs are planar (a homography explains every match), so the model starts from
 // the homography's decompositions, the third view choosing between the two that remain.
