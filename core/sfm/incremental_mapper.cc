@@ -1221,36 +1221,56 @@ size_t IncrementalMapper::CompleteTracks(const MapperOptions& options,
 
 size_t IncrementalMapper::CompleteTracksByProjection(
     const MapperOptions& options, const std::function<cv::Mat(image_t)>& descriptors_of) {
-  // Every observation's descriptor, in one matrix; each point lists its rows.
+  const size_t min_track = static_cast<size_t>(options.projection_min_track_length);
+  const auto confirmed = [&](const Point2D& keypoint) {
+    return keypoint.HasPoint3D() &&
+           reconstruction_->GetPoint3D(keypoint.point3D_id).track.size() >= min_track;
+  };
+  // The descriptors of every observation of a confirmed track, in one matrix; each point lists
+  // its rows. An image whose descriptors are lost (a feature file that cannot be read back
+  // gives none) or do not fit its keypoints lends none and takes none.
   size_t num_observations = 0;
   for (const auto& [image_id, model] : model_of_) {
-    num_observations += reconstruction_->GetImage(image_id).NumPoints3D();
+    for (const Point2D& keypoint : reconstruction_->GetImage(image_id).points2D) {
+      num_observations += confirmed(keypoint) ? 1 : 0;
+    }
   }
   if (num_observations == 0) return 0;
   cv::Mat track_rows;
+  const auto usable = [&](const Image& image, const cv::Mat& descriptors) {
+    const bool fits =
+        descriptors.rows == static_cast<int>(image.points2D.size()) && descriptors.rows > 0 &&
+        (track_rows.empty() ||
+         (descriptors.cols == track_rows.cols && descriptors.type() == track_rows.type()));
+    if (!fits) {
+      spdlog::warn(
+          "track completion by projection leaves out {}: its descriptors ({} x {}) do "
+          "not fit its {} keypoints or the others' descriptors",
+          image.name, descriptors.rows, descriptors.cols, image.points2D.size());
+    }
+    return fits;
+  };
   std::unordered_map<point3D_t, std::vector<int>> rows_of;
   int next_row = 0;
   for (const auto& [image_id, model] : model_of_) {
     const Image& image = reconstruction_->GetImage(image_id);
-    if (image.NumPoints3D() == 0) continue;
+    if (std::none_of(image.points2D.begin(), image.points2D.end(), confirmed)) continue;
     const cv::Mat descriptors = descriptors_of(image_id);
-    PZ_CHECK(descriptors.rows == static_cast<int>(image.points2D.size()))
-        << "descriptors of " << image.name << " do not match its keypoints";
+    if (!usable(image, descriptors)) continue;
     if (track_rows.empty()) {
       track_rows.create(static_cast<int>(num_observations), descriptors.cols, descriptors.type());
     }
-    PZ_CHECK(descriptors.cols == track_rows.cols && descriptors.type() == track_rows.type())
-        << "descriptors of " << image.name << " differ in length or type from the others'";
     for (size_t idx = 0; idx < image.points2D.size(); ++idx) {
-      if (!image.points2D[idx].HasPoint3D()) continue;
+      if (!confirmed(image.points2D[idx])) continue;
       descriptors.row(static_cast<int>(idx)).copyTo(track_rows.row(next_row));
       rows_of[image.points2D[idx].point3D_id].push_back(next_row++);
     }
   }
+  if (next_row == 0) return 0;
   const bool binary = track_rows.type() == CV_8U;
   const int norm = binary ? cv::NORM_HAMMING : cv::NORM_L2;
-  // The window's test and the whole image's (Lowe's ratio among all its keypoints, as the
-  // matcher applies it) take the same bounds.
+  // The window's test and the whole image's (Lowe's ratio among all its keypoints) take the
+  // same bounds, for float and binary descriptors alike.
   MatchOptions distinct;
   distinct.cross_check = false;
   distinct.max_ratio = options.projection_max_ratio;
@@ -1271,13 +1291,14 @@ size_t IncrementalMapper::CompleteTracksByProjection(
     points.emplace_back(id, ModelOfPoint(id));
   }
 
-  size_t added = 0;
-  std::set<point3D_t> extended;
+  // Every image is searched against the tracks as they were (what one image takes in does not
+  // steer the next); the additions are applied at the end.
+  std::vector<std::pair<point3D_t, TrackElement>> additions;
   for (const auto& [image_id, model] : model_of_) {
     const Image& image = reconstruction_->GetImage(image_id);
     const Camera& camera = reconstruction_->GetCamera(image.camera_id);
-    // The keypoints without a point, bucketed in cells of twice the radius.
-    const double cell = 2.0 * radius;
+    // The keypoints without a point, bucketed in cells of at least twice the radius.
+    const double cell = std::max(2.0 * radius, 1.0);  // Twice the radius covers it, +-1 cell.
     const int cols = static_cast<int>(std::ceil(static_cast<double>(camera.width) / cell)) + 1;
     const int rows = static_cast<int>(std::ceil(static_cast<double>(camera.height) / cell)) + 1;
     std::vector<std::vector<point2D_t>> grid(static_cast<size_t>(cols * rows));
@@ -1295,6 +1316,7 @@ size_t IncrementalMapper::CompleteTracksByProjection(
     }
     if (free_keypoints == 0) continue;
     const cv::Mat descriptors = descriptors_of(image_id);
+    if (!usable(image, descriptors)) continue;
     const Eigen::Vector3d& centre = centres.at(image_id);
     const std::map<image_t, size_t>& pairs = graph_->Neighbours(image_id);
     struct Proposal {
@@ -1323,8 +1345,8 @@ size_t IncrementalMapper::CompleteTracksByProjection(
         best_cos = std::max(best_cos, ray.dot((point.xyz - centres.at(e.image_id)).normalized()));
       }
       if (observed || best_cos < min_cos_angle) continue;
-      // Only where matching never looked: a view matched with an observer had this keypoint
-      // refused by the matcher (its ratio test, cross-check and geometric verification).
+      // Only where no verified pair links the view to an observer: in a verified pair the
+      // matcher (ratio test, cross-check, geometric verification) already refused this keypoint.
       bool matched_with_observer = false;
       for (const TrackElement& e : point.track) {
         matched_with_observer |= pairs.count(e.image_id) > 0;
@@ -1377,13 +1399,16 @@ size_t IncrementalMapper::CompleteTracksByProjection(
       if (slot == nullptr || proposals[i].distance < slot->distance) slot = &proposals[i];
     }
     for (const auto& [idx, proposal] : chosen) {
-      reconstruction_->AddObservation(proposal->point3D_id, {image_id, idx});
-      extended.insert(proposal->point3D_id);
-      ++added;
+      additions.push_back({proposal->point3D_id, {image_id, idx}});
     }
   }
+  std::set<point3D_t> extended;
+  for (const auto& [point3D_id, element] : additions) {
+    reconstruction_->AddObservation(point3D_id, element);
+    extended.insert(point3D_id);
+  }
   if (!extended.empty()) CompleteAndMergeTracks(options, extended);
-  return added;
+  return additions.size();
 }
 
 size_t IncrementalMapper::MergeTracks(const MapperOptions& options,

@@ -108,17 +108,17 @@ struct MapperOptions {
   double merge_tracks_max_error_px = 4.0;
   // Completion by projection (CompleteTracksByProjection, when the model is finished): a track
   // of at least projection_min_track_length observations (a third view has confirmed it)
-  // takes in a keypoint of a registered image of its model that was never matched with any of
-  // its observers (a matched pair's matcher already refused the keypoint; measured on the
-  // Middlebury temple, taking such keypoints in as well moved its self-calibrated camera
-  // centres from 0.25 to 0.29 % of the ring, to colmap's level) and that sees the point within
-  // projection_max_view_angle_deg of an observer's view, when the
+  // takes in a keypoint without a point of a registered image of its model that no verified
+  // pair links to any of its observers (in such a pair the matcher already refused the
+  // keypoint; measured on the Middlebury temple, taking such keypoints in as well moved its
+  // self-calibrated camera centres from 0.25 to 0.29 % of the ring, to colmap's level), that
+  // sees the point within projection_max_view_angle_deg of an observer's view, when the
   // keypoint lies within projection_max_error_px of the point's projection and its descriptor
   // passes Lowe's test against the track's nearest descriptor twice: among the keypoints of
-  // that window and among all the image's keypoints (distance below
-  // projection_max_descriptor_distance for unit float descriptors, Hamming bits below
-  // projection_max_hamming_distance for binary ones; below projection_max_ratio times the
-  // next keypoint's).
+  // that window and among all the image's keypoints (distance at most
+  // projection_max_descriptor_distance for unit float descriptors, Hamming bits at most
+  // projection_max_hamming_distance for binary ones, and below projection_max_ratio times the
+  // next keypoint's). A keypoint wanted by several points goes to the nearest by descriptor.
   bool complete_tracks_by_projection = true;
   int projection_min_track_length = 3;
   double projection_max_error_px = 2.0;
@@ -246,7 +246,7 @@ class IncrementalMapper {
   // observation of both and no image sees both. Returns the number of merges.
   size_t MergeTracks(const MapperOptions& options, const std::set<point3D_t>& point3D_ids = {});
   // Extends every confirmed track (projection_min_track_length) into the registered images of
-  // its model that see the point but were never matched with its observers: matching looks at
+  // its model that see the point but have no verified pair with its observers: matching looks at
   // a few candidate pairs per image (retrieval), so a point seen all round an object is
   // otherwise cut into pieces where the candidates break. The keypoint is
   // found by the point's projection and confirmed by its descriptor (see

@@ -857,9 +857,9 @@ void StreamingReconstructor::RunFinalRematch(uint32_t round) {
 void StreamingReconstructor::RunFinalAdjust() {
   if (HasModel()) {
     Timer timer;
-    // The poses are adjusted (the forced global adjustment before): tracks are extended into
-    // the views that see their points but were never matched with their observers, and the
-    // adjustment takes the longer tracks in.
+    // After the forced global adjustment (and its retriangulation): tracks are extended into
+    // the views that see their points but have no verified pair with their observers, and
+    // this adjustment takes the longer tracks in.
     if (options_.mapper.complete_tracks_by_projection) {
       const size_t added = mapper_.CompleteTracksByProjection(
           options_.mapper, [this](image_t id) { return Descriptors(id); });

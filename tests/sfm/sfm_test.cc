@@ -1548,7 +1548,7 @@ TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAs
 //    the window): refused by the test over the whole image;
 //  - points 100-149: the keypoint there looks different (the point is hidden): refused;
 //  - points 200-219, seen by two views only (no third view confirms them): never extended;
-//  - a seventh view 58 deg from every observer: nothing taken in;
+//  - a seventh view 58 deg from the nearest view (the sixth, 66 from the fifth): nothing taken in;
 //  - an eighth view, 16 deg from view 5, a clean keypoint at each projection, but matched
 //    with view 5 (the matcher looked there and linked none of them): nothing taken in.
 TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKeypoints) {
@@ -1579,7 +1579,7 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
   Reconstruction reconstruction;
   Camera camera = Camera::Create(1, CameraModelId::kSimplePinhole, 500.0, 640, 480);
   reconstruction.AddCamera(camera);
-  // Views 1-6 on an arc 8 deg apart; view 7 at 90 deg (58 deg from view 5, the nearest); view 8
+  // Views 1-6 on an arc 8 deg apart; view 7 at 98 deg (58 deg from view 6, the nearest); view 8
   // at 48 deg.
   const std::vector<double> angles_deg = {0, 8, 16, 24, 32, 40, 98, 48};
   std::map<image_t, cv::Mat> descriptors;
@@ -1660,6 +1660,14 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
       EXPECT_EQ(taken[p], -1);
     }
   }
+  reconstruction.CheckConsistency();
+  // A view whose descriptors are lost (a feature file that could not be read back gives none)
+  // lends and takes nothing, and the completion goes on without it.
+  size_t again = 1;
+  EXPECT_NO_THROW(again = mapper.CompleteTracksByProjection(options, [&](image_t id) {
+    return id == 3 ? cv::Mat() : descriptors.at(id);
+  }));
+  EXPECT_EQ(again, 0u);
   reconstruction.CheckConsistency();
 }
 
