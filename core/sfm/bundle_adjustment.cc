@@ -4,6 +4,7 @@
 #include <ceres/product_manifold.h>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
+#include <Eigen/Cholesky>
 
 #include <algorithm>
 #include <array>
@@ -76,6 +77,60 @@ class StopCallback final : public ceres::IterationCallback {
   const std::function<bool()>& should_stop_;
 };
 
+// Images at most taken into the principal point's evidence (evenly spread over the problem's
+// images by id): fewer only take information away, and the dense reduced system grows with
+// the cube of their number.
+constexpr size_t kMaxPrincipalPointEvidenceImages = 120;
+
+// The principal point's uncertainty (PrincipalPointEvidence) of each camera that could have
+// it refined: focal length refined, enough images, intrinsics not held.
+std::map<camera_t, double> PrincipalPointUncertainties(
+    const BundleAdjustmentOptions& options, const BundleAdjustmentConfig& config,
+    const std::set<image_t>& images_in_problem, const std::map<camera_t, int>& camera_image_count,
+    const Reconstruction& reconstruction) {
+  if (options.refine_principal_point || !options.refine_focal_length) return {};
+  std::vector<camera_t> cameras;
+  for (const auto& [camera_id, count] : camera_image_count) {
+    if (count >= options.min_images_to_refine_principal_point &&
+        count >= options.min_images_to_refine_intrinsics &&
+        !config.constant_intrinsics().count(camera_id)) {
+      cameras.push_back(camera_id);
+    }
+  }
+  if (cameras.empty()) return {};
+  std::vector<image_t> images;
+  const size_t stride = (images_in_problem.size() + kMaxPrincipalPointEvidenceImages - 1) /
+                        kMaxPrincipalPointEvidenceImages;
+  size_t index = 0;
+  for (image_t image_id : images_in_problem) {
+    if (index++ % stride == 0) images.push_back(image_id);
+  }
+  const std::set<image_t> chosen(images.begin(), images.end());
+  PrincipalPointEvidence evidence(images, cameras, /*focal_length_free=*/true);
+  std::unordered_set<point3D_t> done;
+  std::vector<PrincipalPointEvidence::View> views;
+  for (image_t image_id : images) {
+    for (const Point2D& point2D : reconstruction.GetImage(image_id).points2D) {
+      if (!point2D.HasPoint3D() || !done.insert(point2D.point3D_id).second) continue;
+      const Point3D& point = reconstruction.GetPoint3D(point2D.point3D_id);
+      views.clear();
+      for (const TrackElement& element : point.track) {
+        if (!chosen.count(element.image_id)) continue;
+        const Image& image = reconstruction.GetImage(element.image_id);
+        const Camera& camera = reconstruction.GetCamera(image.camera_id);
+        PrincipalPointEvidence::View& view = views.emplace_back();
+        view.image_id = element.image_id;
+        view.camera_id = image.camera_id;
+        view.rotation = image.cam_from_world.rotation.toRotationMatrix();
+        view.point_in_camera = image.cam_from_world * point.xyz;
+        view.focal_px = camera.MeanFocalLength();
+      }
+      evidence.AddPoint(views);
+    }
+  }
+  return evidence.Uncertainties();
+}
+
 }  // namespace
 
 bool BundleAdjustmentOptions::Check() const {
@@ -127,39 +182,115 @@ double RadialEvidence::SecondTermUncertainty() const {
   return information > 0 ? 1.0 / std::sqrt(information) : std::numeric_limits<double>::infinity();
 }
 
-void PrincipalPointEvidence::Add(image_t image_id, const Eigen::Vector3d& point_in_camera,
-                                 double focal_px) {
-  if (!(point_in_camera.z() > 0) || !(focal_px > 0)) return;
-  const double iz = 1.0 / point_in_camera.z();
-  const double x = point_in_camera.x() * iz, y = point_in_camera.y() * iz;
-  const double f = focal_px;
-  // Columns: small rotation (3), translation (3), principal point (2).
-  Eigen::Matrix<double, 2, 8> jacobian;
-  jacobian << f * x * y, -f * (1 + x * x), f * y, f * iz, 0, -f * x * iz, 1, 0,  //
-      f * (1 + y * y), -f * x * y, -f * x, 0, f * iz, -f * y * iz, 0, 1;
-  auto [it, added] = normal_.try_emplace(image_id);
-  if (added) it->second.setZero();
-  it->second.noalias() += jacobian.transpose() * jacobian;
+PrincipalPointEvidence::PrincipalPointEvidence(const std::vector<image_t>& images,
+                                               const std::vector<camera_t>& cameras,
+                                               bool focal_length_free)
+    : intrinsics_size_(focal_length_free ? 3 : 2) {
+  int column = 0;
+  for (image_t image_id : images) {
+    if (image_column_.emplace(image_id, column).second) column += 6;
+  }
+  for (camera_t camera_id : cameras) {
+    if (camera_column_.emplace(camera_id, column).second) column += intrinsics_size_;
+  }
+  information_.setZero(column, column);
 }
 
-double PrincipalPointEvidence::Uncertainty() const {
-  Eigen::Matrix2d information = Eigen::Matrix2d::Zero();
-  for (const auto& [image_id, normal] : normal_) {
-    const Eigen::Matrix<double, 6, 6> pose = normal.topLeftCorner<6, 6>();
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eigen(pose);
-    const Eigen::Matrix<double, 6, 1> values = eigen.eigenvalues();
-    // An image whose pose its observations do not fix tells nothing about the principal
-    // point either.
-    if (eigen.info() != Eigen::Success || !(values(0) > 1e-12 * values(5))) continue;
-    const Eigen::Matrix<double, 6, 2> cross = normal.topRightCorner<6, 2>();
-    const Eigen::Matrix<double, 6, 6> inverse = eigen.eigenvectors() *
-                                                values.cwiseInverse().asDiagonal() *
-                                                eigen.eigenvectors().transpose();
-    information += normal.bottomRightCorner<2, 2>() - cross.transpose() * inverse * cross;
+void PrincipalPointEvidence::AddPoint(const std::vector<View>& views) {
+  // Per view: the Jacobian of its pixel with respect to its image's pose (a small turn w,
+  // X' = X + w x X, then the translation), the point (world frame) and the camera's
+  // principal point (and focal length).
+  struct Rows {
+    int pose_column;
+    int camera_column;
+    Eigen::Matrix<double, 2, 6> pose;
+    Eigen::Matrix<double, 2, 3> point;
+    Eigen::Matrix<double, 2, 3> intrinsics;
+  };
+  std::vector<Rows> rows;
+  rows.reserve(views.size());
+  for (const View& view : views) {
+    const auto image = image_column_.find(view.image_id);
+    const auto camera = camera_column_.find(view.camera_id);
+    const Eigen::Vector3d& p = view.point_in_camera;
+    if (image == image_column_.end() || !(p.z() > 0) || !(view.focal_px > 0)) continue;
+    const double iz = 1.0 / p.z(), x = p.x() * iz, y = p.y() * iz, f = view.focal_px;
+    Rows& r = rows.emplace_back();
+    r.pose_column = image->second;
+    r.camera_column = camera == camera_column_.end() ? -1 : camera->second;
+    Eigen::Matrix<double, 2, 3> projection;
+    projection << f * iz, 0, -f * x * iz, 0, f * iz, -f * y * iz;
+    r.pose << -f * x * y, f * (1 + x * x), -f * y, projection.row(0),  //
+        -f * (1 + y * y), f * x * y, f * x, projection.row(1);
+    r.point = projection * view.rotation;
+    r.intrinsics << 1, 0, x, 0, 1, y;
   }
-  const double smallest =
-      Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(information).eigenvalues()(0);
-  return smallest > 0 ? 1.0 / std::sqrt(smallest) : std::numeric_limits<double>::infinity();
+  if (rows.size() < 2) return;
+  // The blocks a view touches: its pose, and its camera's intrinsics when they are listed.
+  auto add = [&](int row_column, int col_column, const Eigen::MatrixXd& block) {
+    information_.block(row_column, col_column, block.rows(), block.cols()) += block;
+  };
+  const int k = intrinsics_size_;
+  Eigen::Matrix3d point_information = Eigen::Matrix3d::Zero();
+  for (const Rows& r : rows) point_information.noalias() += r.point.transpose() * r.point;
+  // A point whose position the views do not fix (rays near parallel) is left out altogether,
+  // which only takes information away.
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen(point_information);
+  const Eigen::Vector3d values = eigen.eigenvalues();
+  if (eigen.info() != Eigen::Success || !(values(0) > 1e-9 * values(2))) return;
+  for (const Rows& r : rows) {
+    add(r.pose_column, r.pose_column, r.pose.transpose() * r.pose);
+    if (r.camera_column < 0) continue;
+    const Eigen::MatrixXd intrinsics = r.intrinsics.leftCols(k);
+    const Eigen::MatrixXd cross = r.pose.transpose() * intrinsics;
+    add(r.pose_column, r.camera_column, cross);
+    add(r.camera_column, r.pose_column, cross.transpose());
+    add(r.camera_column, r.camera_column, intrinsics.transpose() * intrinsics);
+  }
+  // Eliminate the point: subtract W' P^-1 W over every pair of blocks it touches.
+  const Eigen::Matrix3d inverse =
+      eigen.eigenvectors() * values.cwiseInverse().asDiagonal() * eigen.eigenvectors().transpose();
+  // W blocks (3 x size) per touched block; a block touched by several views sums them.
+  std::map<int, Eigen::MatrixXd> w;
+  for (const Rows& r : rows) {
+    auto [pose, added_pose] = w.try_emplace(r.pose_column, Eigen::MatrixXd::Zero(3, 6));
+    pose->second += r.point.transpose() * r.pose;
+    if (r.camera_column < 0) continue;
+    auto [camera, added_camera] = w.try_emplace(r.camera_column, Eigen::MatrixXd::Zero(3, k));
+    camera->second += r.point.transpose() * r.intrinsics.leftCols(k);
+  }
+  for (const auto& [a, wa] : w) {
+    const Eigen::MatrixXd left = wa.transpose() * inverse;
+    for (const auto& [b, wb] : w) add(a, b, -(left * wb));
+  }
+}
+
+std::map<camera_t, double> PrincipalPointEvidence::Uncertainties() const {
+  std::map<camera_t, double> result;
+  if (camera_column_.empty()) return result;
+  Eigen::MatrixXd damped = information_;
+  // The gauge: 7 directions of the poses (and points, eliminated) that no observation sees.
+  for (const auto& [image_id, column] : image_column_) {
+    for (int i = column; i < column + 6; ++i) damped(i, i) += 1e-9 * damped(i, i) + 1e-12;
+  }
+  for (const auto& [camera_id, column] : camera_column_) {
+    for (int i = column; i < column + intrinsics_size_; ++i) damped(i, i) += 1e-12;
+  }
+  const Eigen::LDLT<Eigen::MatrixXd> ldlt(damped);
+  for (const auto& [camera_id, column] : camera_column_) {
+    Eigen::MatrixXd unit = Eigen::MatrixXd::Zero(damped.rows(), 2);
+    unit(column, 0) = 1.0;
+    unit(column + 1, 1) = 1.0;
+    const Eigen::MatrixXd solved = ldlt.solve(unit);
+    Eigen::Matrix2d covariance = solved.middleRows(column, 2);
+    covariance = 0.5 * (covariance + covariance.transpose()).eval();
+    const double largest =
+        Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(covariance).eigenvalues()(1);
+    result[camera_id] = ldlt.info() == Eigen::Success && std::isfinite(largest) && largest > 0
+                            ? std::sqrt(largest)
+                            : std::numeric_limits<double>::infinity();
+  }
+  return result;
 }
 
 BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& options,
@@ -183,7 +314,6 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   std::unordered_set<point3D_t> points_in_problem;
   std::map<camera_t, int> camera_image_count;
   std::map<camera_t, RadialEvidence> camera_evidence;  // See max_distortion_uncertainty.
-  std::map<camera_t, PrincipalPointEvidence> principal_point_evidence;
   int num_residuals = 0;
   ceres::LossFunction* loss = CreateLoss(options);  // Shared; the problem deletes it once.
 
@@ -210,10 +340,6 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
                            Eigen::Vector2d(camera.PrincipalPointX(), camera.PrincipalPointY()))
                               .norm();
     camera_evidence[image.camera_id].Add(radius / half_diagonal);
-    if (!options.refine_principal_point && options.refine_focal_length) {
-      principal_point_evidence[image.camera_id].Add(image_id, image.cam_from_world * point.xyz,
-                                                    camera.MeanFocalLength());
-    }
     points_in_problem.insert(point3D_id);
   };
 
@@ -268,6 +394,9 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     }
   }
   // Intrinsics: shared by every image of a calibration group (camera).
+  const std::map<camera_t, double> principal_point_uncertainty =
+      PrincipalPointUncertainties(options, config, images_in_problem, camera_image_count,
+                                  *reconstruction);
   for (const auto& [camera_id, count] : camera_image_count) {
     Camera& camera = reconstruction->GetCamera(camera_id);
     std::vector<int> constant;
@@ -279,9 +408,8 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     }
     const bool principal_point_fixed_by_observations =
         options.refine_principal_point ||
-        (options.refine_focal_length && count >= options.min_images_to_refine_principal_point &&
-         principal_point_evidence[camera_id].Uncertainty() <=
-             options.max_principal_point_uncertainty);
+        (principal_point_uncertainty.count(camera_id) > 0 &&
+         principal_point_uncertainty.at(camera_id) <= options.max_principal_point_uncertainty);
     if (!refine || !principal_point_fixed_by_observations) {
       for (int idx : CameraModelPrincipalPointIdxs(camera.model_id)) constant.push_back(idx);
     }

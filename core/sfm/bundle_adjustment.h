@@ -9,6 +9,9 @@
 #include <set>
 #include <string>
 #include <utility>
+#include <vector>
+
+#include <Eigen/Core>
 
 #include "core/scene/reconstruction.h"
 
@@ -21,16 +24,18 @@ struct BundleAdjustmentOptions {
   bool refine_focal_length = true;
   // The principal point is refined always with `refine_principal_point`; otherwise, with the
   // focal length, for a camera with at least `min_images_to_refine_principal_point` images
-  // in the problem whose observations fix it, apart from each image's pose, to within
-  // `max_principal_point_uncertainty` pixels per pixel of the observations' noise (see
-  // PrincipalPointEvidence). A shift of the principal point looks like a small rotation of
-  // every camera, and only observations far from the centre of wide views tell the two
-  // apart: a narrow lens (the Middlebury temple: 2.1 to 2.8 over its 15 images) keeps its
-  // principal point at the centre, a phone's group with many frames (0.09 to 0.14 for the
-  // synthetic phones' 22 frames, 0.09 for a 36-frame ring) gets its own.
+  // in the problem whose observations fix it, apart from the poses, the points and the focal
+  // length, to within `max_principal_point_uncertainty` pixels per pixel of the
+  // observations' noise (see PrincipalPointEvidence). A shift of the principal point looks
+  // like a small turn of every camera, and the points follow; only the perspective of views
+  // that differ in more than one turn tells the two apart. Measured: a ring or arc of views
+  // turned about one axis at one height (a critical motion for self-calibration) gives
+  // thousands, the synthetic phones' walks 0.7 to 3, the Middlebury temple's narrow lens 4 to
+  // 7.6 (refined, its poses are 0.19 deg off the truth at the median against 0.71 held), a
+  // real phone's 97 photos around an object 0.5 to 0.6.
   bool refine_principal_point = false;
   int min_images_to_refine_principal_point = 10;
-  double max_principal_point_uncertainty = 0.5;
+  double max_principal_point_uncertainty = 10.0;
   bool refine_extra_params = true;  // Distortion terms.
   // Cameras with fewer registered images in the problem than this keep their intrinsics,
   // except the distortion of those whose focal length was given
@@ -149,22 +154,40 @@ class RadialEvidence {
   std::array<double, 6> sums_{};  // Sums of u^2, u^4, ... u^12.
 };
 
-// How well a camera's observations fix its principal point apart from the poses of the images
-// that see them. Per image, the normal equations of the linearised projection in pixels
-// (rotation, translation, then the principal point), with that image's rotation and
-// translation eliminated (Schur complement); summed over the images, the information of the
-// principal point. Points are left out (they add freedom): a lower bound, as RadialEvidence.
+// How well the observations fix each camera's principal point apart from everything else an
+// adjustment frees: the poses of the images, the points they see and, when it is refined, the
+// focal length. A shift of the principal point looks like a small turn of every camera of its
+// group, and the points move with them; only the perspective of wide views tells the two
+// apart. The Gauss-Newton information of the linearised projection (pixels) over the images
+// given, each point eliminated as it is added (Schur complement), the gauge (the similarity
+// freedom of the model, which moves no principal point) damped by a ridge relative to each
+// pose's diagonal; the principal point's covariance is read from the inverse. Distortion is
+// left out (the figure is a lower bound where it is refined too).
 class PrincipalPointEvidence {
  public:
-  // An observation by `image_id` of a point at `point_in_camera` (camera frame, in front)
-  // through a camera of focal length `focal_px`.
-  void Add(image_t image_id, const Eigen::Vector3d& point_in_camera, double focal_px);
-  // The standard deviation of the principal point along its worst-fixed direction, in
-  // pixels per pixel of noise (infinity when the observations cannot tell it from the poses).
-  double Uncertainty() const;
+  PrincipalPointEvidence(const std::vector<image_t>& images, const std::vector<camera_t>& cameras,
+                         bool focal_length_free);
+  // One observation of a point: by `image_id` (rotation cam_from_world `rotation`) through
+  // camera `camera_id` of focal length `focal_px`, at `point_in_camera` (camera frame).
+  struct View {
+    image_t image_id = kInvalidImageId;
+    camera_t camera_id = kInvalidCameraId;
+    Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
+    Eigen::Vector3d point_in_camera = Eigen::Vector3d::Zero();
+    double focal_px = 0.0;
+  };
+  // A point and its views; views of images or cameras not given, or behind the camera, are
+  // left out, and a point with fewer than two views left tells nothing.
+  void AddPoint(const std::vector<View>& views);
+  // The standard deviation of each camera's principal point along its worst-fixed direction,
+  // in pixels per pixel of noise (infinity when the observations cannot tell it apart).
+  std::map<camera_t, double> Uncertainties() const;
 
  private:
-  std::map<image_t, Eigen::Matrix<double, 8, 8>> normal_;
+  int intrinsics_size_ = 2;  // Principal point (2), then the focal length when free.
+  std::map<image_t, int> image_column_;
+  std::map<camera_t, int> camera_column_;
+  Eigen::MatrixXd information_;
 };
 
 // Refines `reconstruction` in place. Point errors of the adjusted points are updated.

@@ -1328,8 +1328,18 @@ size_t IncrementalMapper::CompleteTracksByProjection(
     std::vector<Proposal> proposals;
     for (const auto& [point_id, point_model] : points) {
       if (point_model != model) continue;
+      // Confirmed tracks only (those have descriptor rows), cheapest tests first.
+      const auto track = rows_of.find(point_id);
+      if (track == rows_of.end()) continue;
       const Point3D& point = reconstruction_->GetPoint3D(point_id);
-      if (point.track.size() < static_cast<size_t>(options.projection_min_track_length)) continue;
+      // Not where the view observes the point already, nor where a verified pair links the
+      // view to an observer: in a verified pair the matcher (ratio test, cross-check,
+      // geometric verification) already refused this keypoint.
+      const bool observed_or_matched =
+          std::any_of(point.track.begin(), point.track.end(), [&](const TrackElement& e) {
+            return e.image_id == image_id || pairs.count(e.image_id) > 0;
+          });
+      if (observed_or_matched) continue;
       const Eigen::Vector3d in_cam = image.cam_from_world * point.xyz;
       if (in_cam.z() <= std::numeric_limits<double>::epsilon()) continue;
       const Eigen::Vector2d xy = camera.ImgFromCam(in_cam.hnormalized());
@@ -1337,23 +1347,12 @@ size_t IncrementalMapper::CompleteTracksByProjection(
             xy.y() < static_cast<double>(camera.height))) {
         continue;
       }
-      bool observed = false;
-      double best_cos = -1.0;
       const Eigen::Vector3d ray = (point.xyz - centre).normalized();
-      for (const TrackElement& e : point.track) {
-        observed |= e.image_id == image_id;
-        best_cos = std::max(best_cos, ray.dot((point.xyz - centres.at(e.image_id)).normalized()));
-      }
-      if (observed || best_cos < min_cos_angle) continue;
-      // Only where no verified pair links the view to an observer: in a verified pair the
-      // matcher (ratio test, cross-check, geometric verification) already refused this keypoint.
-      bool matched_with_observer = false;
-      for (const TrackElement& e : point.track) {
-        matched_with_observer |= pairs.count(e.image_id) > 0;
-      }
-      if (matched_with_observer) continue;
-      const auto track = rows_of.find(point_id);
-      if (track == rows_of.end()) continue;
+      const bool near_an_observer =
+          std::any_of(point.track.begin(), point.track.end(), [&](const TrackElement& e) {
+            return ray.dot((point.xyz - centres.at(e.image_id)).normalized()) >= min_cos_angle;
+          });
+      if (!near_an_observer) continue;
       Proposal best{point_id, 0, std::numeric_limits<double>::infinity(), 0};
       double second = best.distance;
       const int cx = cell_of(xy.x(), cols);

@@ -144,45 +144,97 @@ TEST(BundleAdjustmentTest, RadialEvidenceMatchesTheAnalyticCase) {
   EXPECT_GT(centre.SecondTermUncertainty(), 5.0);
 }
 
-// The evidence for the principal point: images that each see a grid of points over a
-// `width` x `height` view (every `step` pixels, depths alternating between 1 and 1.3), with
-// focal length `focal_px`, eliminated per image. Observations near the centre of a narrow
-// view barely tell a shifted principal point from a turned camera; a phone's wide view does.
+// The evidence for the principal point: `num_images` cameras on an arc of `arc_deg` around a
+// cloud of 800 points (distance 10, the cloud filling the view), each looking at its
+// centre through a `width` x `height` view with focal length `focal_px`; a camera sees the
+// points that fall in its view within `max_radius_share` of the half-diagonal. `copies`
+// independent such scenes (own cameras, own points, one calibration group) are summed.
+// Poses, points and the focal length are eliminated. Observations near the centre of a
+// narrow view barely tell a shifted principal point from a turn of every camera; a phone's
+// wide view does.
 double PrincipalPointUncertainty(int num_images, double focal_px, double width, double height,
-                                 double step, double max_radius_share = 1.0) {
-  PrincipalPointEvidence evidence;
-  for (int image = 0; image < num_images; ++image) {
-    int k = 0;
-    for (double u = step / 2; u < width; u += step) {
-      for (double v = step / 2; v < height; v += step, ++k) {
-        const Eigen::Vector2d centred(u - width / 2, v - height / 2);
-        if (centred.norm() > max_radius_share * 0.5 * std::hypot(width, height)) continue;
-        const double depth = k % 2 == 0 ? 1.0 : 1.3;
-        evidence.Add(static_cast<image_t>(image),
-                     Eigen::Vector3d(centred.x() / focal_px, centred.y() / focal_px, 1.0) * depth,
-                     focal_px);
+                                 double max_radius_share = 1.0, double arc_deg = 40.0,
+                                 double elevation_deg = 10.0, int copies = 1) {
+  std::vector<image_t> images;
+  for (int i = 0; i < num_images * copies; ++i) images.push_back(static_cast<image_t>(i));
+  PrincipalPointEvidence evidence(images, {1}, /*focal_length_free=*/true);
+  const double distance = 10.0;
+  const double half_size = 0.5 * distance * width / focal_px;
+  std::mt19937 random(7);
+  std::uniform_real_distribution<double> coordinate(-half_size, half_size);
+  std::vector<Eigen::Vector3d> points(800);
+  for (Eigen::Vector3d& point : points) {
+    point = Eigen::Vector3d(coordinate(random), coordinate(random), coordinate(random));
+  }
+  struct Pose {
+    Eigen::Matrix3d rotation;
+    Eigen::Vector3d centre;
+  };
+  std::vector<Pose> poses;
+  for (int i = 0; i < num_images; ++i) {
+    const double angle =
+        (num_images == 1 ? 0.0 : arc_deg * (i / (num_images - 1.0) - 0.5)) * M_PI / 180.0;
+    const double elevation = (i % 2 == 0 ? 1.0 : -1.0) * elevation_deg * M_PI / 180.0;
+    const Eigen::Vector3d centre =
+        distance * Eigen::Vector3d(std::sin(angle) * std::cos(elevation), std::sin(elevation),
+                                   -std::cos(angle) * std::cos(elevation));
+    const Eigen::Vector3d z = -centre.normalized();
+    const Eigen::Vector3d x = Eigen::Vector3d::UnitY().cross(z).normalized();
+    Pose& pose = poses.emplace_back();
+    pose.rotation.row(0) = x;
+    pose.rotation.row(1) = z.cross(x);
+    pose.rotation.row(2) = z;
+    pose.centre = centre;
+  }
+  const double max_radius = max_radius_share * 0.5 * std::hypot(width, height);
+  std::vector<PrincipalPointEvidence::View> views;
+  for (int copy = 0; copy < copies; ++copy) {
+    for (const Eigen::Vector3d& point : points) {
+      views.clear();
+      for (int i = 0; i < num_images; ++i) {
+        const Eigen::Vector3d in_camera = poses[i].rotation * (point - poses[i].centre);
+        const Eigen::Vector2d centred = focal_px * in_camera.head<2>() / in_camera.z();
+        if (std::abs(centred.x()) > width / 2 || std::abs(centred.y()) > height / 2 ||
+            centred.norm() > max_radius) {
+          continue;
+        }
+        PrincipalPointEvidence::View& view = views.emplace_back();
+        view.image_id = static_cast<image_t>(copy * num_images + i);
+        view.camera_id = 1;
+        view.rotation = poses[i].rotation;
+        view.point_in_camera = in_camera;
+        view.focal_px = focal_px;
       }
+      evidence.AddPoint(views);
     }
   }
-  return evidence.Uncertainty();
+  return evidence.Uncertainties().at(1);
 }
 
 TEST(BundleAdjustmentTest, PrincipalPointEvidenceTellsWideViewsFromNarrowOnes) {
   const BundleAdjustmentOptions defaults;
   // A phone's video frame (1280 x 720, focal 0.82 x the width) and the temple's camera
-  // (640 x 480, focal 2.4 x the width), each with 20 images of about 500 points.
-  const double phone = PrincipalPointUncertainty(20, 1049.6, 1280, 720, 43);
-  const double temple = PrincipalPointUncertainty(20, 1520.4, 640, 480, 22);
+  // (640 x 480, focal 2.4 x the width), each with 20 images on a 40 deg arc, at heights
+  // alternating +-10 deg.
+  const double phone = PrincipalPointUncertainty(20, 1049.6, 1280, 720);
+  const double temple = PrincipalPointUncertainty(20, 1520.4, 640, 480);
   // The phone's frames seen only within a fifth of the half-diagonal of the centre.
-  const double phone_centre = PrincipalPointUncertainty(20, 1049.6, 1280, 720, 9, 0.2);
-  std::printf("principal point uncertainty: phone %.4f, temple %.4f, phone's centre %.4f\n", phone,
-              temple, phone_centre);
-  // Twice the images, 1 / sqrt(2) the uncertainty.
-  EXPECT_NEAR(PrincipalPointUncertainty(40, 1049.6, 1280, 720, 43), phone / std::sqrt(2.0),
-              1e-6 * phone);
+  const double phone_centre = PrincipalPointUncertainty(20, 1049.6, 1280, 720, 0.2);
+  // Every camera at one height, turned about one axis (a critical motion for
+  // self-calibration: the points move with the principal point and the turns).
+  const double phone_one_axis = PrincipalPointUncertainty(20, 1049.6, 1280, 720, 1.0, 40.0, 0.0);
+  std::printf(
+      "principal point uncertainty: phone %.4f, temple %.4f, phone's centre %.4f, phone about "
+      "one axis %.4f\n",
+      phone, temple, phone_centre, phone_one_axis);
+  // Twice the scene, 1 / sqrt(2) the uncertainty (the gauge of each copy damped alike).
+  EXPECT_NEAR(PrincipalPointUncertainty(20, 1049.6, 1280, 720, 1.0, 40.0, 10.0, 2),
+              phone / std::sqrt(2.0), 1e-3 * phone);
   EXPECT_LT(phone, defaults.max_principal_point_uncertainty);
-  EXPECT_GT(temple, defaults.max_principal_point_uncertainty);
+  EXPECT_LT(temple, defaults.max_principal_point_uncertainty);
+  EXPECT_GT(temple, 2.0 * phone);
   EXPECT_GT(phone_centre, defaults.max_principal_point_uncertainty);
+  EXPECT_GT(phone_one_axis, 10.0 * defaults.max_principal_point_uncertainty);
 }
 
 // The distortion tests' model: the synthetic building walk's truth with every camera's
@@ -1788,8 +1840,10 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRing) {
 // 1.2 x guess, half the true 1520 px). Its pairs are verified without intrinsics, so the
 // check of a new pose against the pairs' rotations needs them computed with the adjusted
 // intrinsics; without that, view 13 registered 23 deg off (12 of 16 registered). Every
-// registered view must be right: the principal point stays at the image centre, about 18 px
-// from the truth's, which alone costs up to about a degree.
+// registered view must be right. The principal point, about 18 px from the image's centre
+// (which alone costs up to about a degree when held there), is refined: the ring's views
+// differ in height and roll as well as in their turn, and fix it (PrincipalPointEvidence 4
+// to 7.6 px per px of noise; measured 0.19 / 0.42 deg median / max, 0.71 / 0.91 held).
 TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
   PIAZZA_SKIP_WITHOUT(piazza::testing::DatasetsDir() / "middlebury" / "templeSparseRing" /
                       "templeSR_par.txt");
@@ -1806,17 +1860,18 @@ TEST(StreamingReconstructorTest, MiddleburyTempleSparseRingSelfCalibrated) {
   const PoseErrors errors = CompareToTruth(model, ring.true_poses);
   std::printf(
       "temple self-calibrated: registered %zu/16, error %.3f px, median rot %.3f deg, max %.3f, "
-      "focal %.1f px (true 1520.4)\n",
+      "focal %.1f px (true 1520.4), principal point %.1f %.1f (true 302.3 246.9)\n",
       stats.num_registered_images, stats.mean_reprojection_error, errors.median_rotation_deg,
-      errors.max_rotation_deg, model.Cameras().begin()->second.MeanFocalLength());
+      errors.max_rotation_deg, model.Cameras().begin()->second.MeanFocalLength(),
+      model.Cameras().begin()->second.PrincipalPointX(),
+      model.Cameras().begin()->second.PrincipalPointY());
   // `colmap` registers 13 (see MiddleburyTempleSelfCalibratedAgainstColmap).
   EXPECT_GE(stats.num_registered_images, 13u);
-  EXPECT_LT(errors.max_rotation_deg, 1.5);
-  // A narrow lens: its observations cannot tell a shifted principal point from turned
-  // cameras, so it stays at the image's centre.
+  EXPECT_LT(errors.median_rotation_deg, 0.4);
+  EXPECT_LT(errors.max_rotation_deg, 0.75);
+  // The true principal point (302.32, 246.87), 18.6 px from the centre, to within 6 px.
   const Camera& camera = model.Cameras().begin()->second;
-  EXPECT_EQ(camera.PrincipalPointX(), 320.0);
-  EXPECT_EQ(camera.PrincipalPointY(), 240.0);
+  EXPECT_LT(std::hypot(camera.PrincipalPointX() - 302.32, camera.PrincipalPointY() - 246.87), 6.0);
 
   // Under the repeated-structure guard the frame next in the file (1 s apart here) is the
   // neighbour in time and decides. Its pair's epipolar agreement alone let a pose 23 deg off
