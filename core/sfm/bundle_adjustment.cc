@@ -2,9 +2,9 @@
 
 #include <ceres/ceres.h>
 #include <ceres/product_manifold.h>
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
-#include <Eigen/Cholesky>
 
 #include <algorithm>
 #include <array>
@@ -199,16 +199,17 @@ PrincipalPointEvidence::PrincipalPointEvidence(const std::vector<image_t>& image
 void PrincipalPointEvidence::AddPoint(const std::vector<View>& views) {
   // Per view: the Jacobian of its pixel with respect to its image's pose (a small turn w,
   // X' = X + w x X, then the translation), the point (world frame) and the camera's
-  // principal point (and focal length).
+  // principal point (and focal length); the intrinsics' unused third column stays 0.
   struct Rows {
     int pose_column;
-    int camera_column;
+    int camera_column;  // -1: a camera not listed.
     Eigen::Matrix<double, 2, 6> pose;
     Eigen::Matrix<double, 2, 3> point;
     Eigen::Matrix<double, 2, 3> intrinsics;
   };
-  std::vector<Rows> rows;
-  rows.reserve(views.size());
+  thread_local std::vector<Rows> rows;
+  rows.clear();
+  const int k = intrinsics_size_;
   for (const View& view : views) {
     const auto image = image_column_.find(view.image_id);
     const auto camera = camera_column_.find(view.camera_id);
@@ -224,51 +225,60 @@ void PrincipalPointEvidence::AddPoint(const std::vector<View>& views) {
         -f * (1 + y * y), f * x * y, f * x, projection.row(1);
     r.point = projection * view.rotation;
     r.intrinsics << 1, 0, x, 0, 1, y;
+    if (k < 3) r.intrinsics.col(2).setZero();
   }
   if (rows.size() < 2) return;
-  // The blocks a view touches: its pose, and its camera's intrinsics when they are listed.
-  auto add = [&](int row_column, int col_column, const Eigen::MatrixXd& block) {
-    information_.block(row_column, col_column, block.rows(), block.cols()) += block;
-  };
-  const int k = intrinsics_size_;
   Eigen::Matrix3d point_information = Eigen::Matrix3d::Zero();
   for (const Rows& r : rows) point_information.noalias() += r.point.transpose() * r.point;
   // A point whose position the views do not fix (rays near parallel) is left out altogether,
   // which only takes information away.
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen(point_information);
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen;
+  eigen.computeDirect(point_information);
   const Eigen::Vector3d values = eigen.eigenvalues();
   if (eigen.info() != Eigen::Success || !(values(0) > 1e-9 * values(2))) return;
-  for (const Rows& r : rows) {
-    add(r.pose_column, r.pose_column, r.pose.transpose() * r.pose);
-    if (r.camera_column < 0) continue;
-    const Eigen::MatrixXd intrinsics = r.intrinsics.leftCols(k);
-    const Eigen::MatrixXd cross = r.pose.transpose() * intrinsics;
-    add(r.pose_column, r.camera_column, cross);
-    add(r.camera_column, r.pose_column, cross.transpose());
-    add(r.camera_column, r.camera_column, intrinsics.transpose() * intrinsics);
-  }
-  // Eliminate the point: subtract W' P^-1 W over every pair of blocks it touches.
   const Eigen::Matrix3d inverse =
       eigen.eigenvectors() * values.cwiseInverse().asDiagonal() * eigen.eigenvectors().transpose();
-  // W blocks (3 x size) per touched block; a block touched by several views sums them.
-  std::map<int, Eigen::MatrixXd> w;
+  // The blocks the point touches (its views' poses and listed cameras), each with its
+  // Jacobian rows stacked: J' J of the views, minus W' P^-1 W with W = J_point' J_block,
+  // over every pair of touched blocks (the point eliminated).
+  struct Block {
+    int column;
+    int width;
+    Eigen::Matrix<double, 3, 6> w;  // J_point' J_block, the first `width` columns used.
+  };
+  thread_local std::vector<Block> blocks;
+  blocks.clear();
+  const auto block_of = [&](int column, int width) -> Block& {
+    for (Block& b : blocks) {
+      if (b.column == column) return b;
+    }
+    return blocks.emplace_back(Block{column, width, Eigen::Matrix<double, 3, 6>::Zero()});
+  };
   for (const Rows& r : rows) {
-    auto [pose, added_pose] = w.try_emplace(r.pose_column, Eigen::MatrixXd::Zero(3, 6));
-    pose->second += r.point.transpose() * r.pose;
+    information_.block<6, 6>(r.pose_column, r.pose_column).noalias() += r.pose.transpose() * r.pose;
+    block_of(r.pose_column, 6).w.noalias() += r.point.transpose() * r.pose;
     if (r.camera_column < 0) continue;
-    auto [camera, added_camera] = w.try_emplace(r.camera_column, Eigen::MatrixXd::Zero(3, k));
-    camera->second += r.point.transpose() * r.intrinsics.leftCols(k);
+    // Only the upper triangle is kept (cameras' columns follow every image's).
+    const Eigen::Matrix<double, 6, 3> cross = r.pose.transpose() * r.intrinsics;
+    information_.block(r.pose_column, r.camera_column, 6, k) += cross.leftCols(k);
+    information_.block(r.camera_column, r.camera_column, k, k) +=
+        (r.intrinsics.transpose() * r.intrinsics).topLeftCorner(k, k);
+    block_of(r.camera_column, k).w.leftCols<3>().noalias() += r.point.transpose() * r.intrinsics;
   }
-  for (const auto& [a, wa] : w) {
-    const Eigen::MatrixXd left = wa.transpose() * inverse;
-    for (const auto& [b, wb] : w) add(a, b, -(left * wb));
+  for (const Block& a : blocks) {
+    const Eigen::Matrix<double, 6, 3> left = a.w.transpose() * inverse;
+    for (const Block& b : blocks) {
+      if (b.column < a.column) continue;  // The upper triangle only.
+      information_.block(a.column, b.column, a.width, b.width).noalias() -=
+          (left * b.w).topLeftCorner(a.width, b.width);
+    }
   }
 }
 
 std::map<camera_t, double> PrincipalPointEvidence::Uncertainties() const {
   std::map<camera_t, double> result;
   if (camera_column_.empty()) return result;
-  Eigen::MatrixXd damped = information_;
+  Eigen::MatrixXd damped = information_.selfadjointView<Eigen::Upper>();
   // The gauge: 7 directions of the poses (and points, eliminated) that no observation sees.
   for (const auto& [image_id, column] : image_column_) {
     for (int i = column; i < column + 6; ++i) damped(i, i) += 1e-9 * damped(i, i) + 1e-12;
@@ -276,7 +286,7 @@ std::map<camera_t, double> PrincipalPointEvidence::Uncertainties() const {
   for (const auto& [camera_id, column] : camera_column_) {
     for (int i = column; i < column + intrinsics_size_; ++i) damped(i, i) += 1e-12;
   }
-  const Eigen::LDLT<Eigen::MatrixXd> ldlt(damped);
+  const Eigen::LLT<Eigen::MatrixXd> ldlt(damped);
   for (const auto& [camera_id, column] : camera_column_) {
     Eigen::MatrixXd unit = Eigen::MatrixXd::Zero(damped.rows(), 2);
     unit(column, 0) = 1.0;
@@ -394,9 +404,8 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
     }
   }
   // Intrinsics: shared by every image of a calibration group (camera).
-  const std::map<camera_t, double> principal_point_uncertainty =
-      PrincipalPointUncertainties(options, config, images_in_problem, camera_image_count,
-                                  *reconstruction);
+  const std::map<camera_t, double> principal_point_uncertainty = PrincipalPointUncertainties(
+      options, config, images_in_problem, camera_image_count, *reconstruction);
   for (const auto& [camera_id, count] : camera_image_count) {
     Camera& camera = reconstruction->GetCamera(camera_id);
     std::vector<int> constant;
