@@ -1126,17 +1126,27 @@ std::array<uint8_t, 3> StreamingReconstructor::ColorOf(const Point3D& point) con
       point, [&](image_t id) -> const auto& { return colors_.at(id); });
 }
 
+namespace {
+
+// The models' order (RankedModels, ShownModel): checked models first, each group largest
+// first, the older model (smaller id) on ties.
+bool RanksBefore(model_t a, model_t b, const std::map<model_t, size_t>& sizes,
+                 const std::set<model_t>& checked) {
+  const bool a_checked = checked.count(a) > 0, b_checked = checked.count(b) > 0;
+  if (a_checked != b_checked) return a_checked;
+  if (sizes.at(a) != sizes.at(b)) return sizes.at(a) > sizes.at(b);
+  return a < b;
+}
+
+}  // namespace
+
 std::vector<model_t> StreamingReconstructor::RankedModels() const {
   const std::map<model_t, size_t> sizes = mapper_.ModelSizes();
   const std::set<model_t> checked = CheckedModels();
   std::vector<model_t> models;
   for (const auto& [model, size] : sizes) models.push_back(model);
-  // Checked models first, each group largest first; the older model (smaller id) on ties.
-  std::stable_sort(models.begin(), models.end(), [&](model_t a, model_t b) {
-    const bool a_checked = checked.count(a) > 0, b_checked = checked.count(b) > 0;
-    if (a_checked != b_checked) return a_checked;
-    return sizes.at(a) > sizes.at(b);
-  });
+  std::sort(models.begin(), models.end(),
+            [&](model_t a, model_t b) { return RanksBefore(a, b, sizes, checked); });
   return models;
 }
 
@@ -1203,14 +1213,13 @@ std::shared_ptr<ModelSnapshot> SnapshotOfModel(const Reconstruction& model) {
 }
 
 model_t StreamingReconstructor::ShownModel() const {
-  // RankedModels().front() when it is checked: the largest checked model, the older on ties.
+  // RankedModels().front() when it is checked, found in one pass.
+  const std::map<model_t, size_t> sizes = mapper_.ModelSizes();
   const std::set<model_t> checked = CheckedModels();
   model_t shown = kNoModel;
-  size_t shown_size = 0;
-  for (const auto& [model, size] : mapper_.ModelSizes()) {
-    if (checked.count(model) && size > shown_size) {
+  for (const model_t model : checked) {
+    if (sizes.count(model) && (shown == kNoModel || RanksBefore(model, shown, sizes, checked))) {
       shown = model;
-      shown_size = size;
     }
   }
   return shown;

@@ -1603,7 +1603,9 @@ TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAs
 //  - a seventh view 58 deg from the nearest view (the sixth, 66 from the fifth): nothing taken in;
 //  - an eighth view, 16 deg from view 5, a clean keypoint at each projection, but matched
 //    with view 5 (the matcher looked there and linked none of them): nothing taken in.
-TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKeypoints) {
+// With SIFT's float descriptors or ORB's binary ones (`binary`: 256 bits, a keypoint of the
+// same look differs in 20 of them, as ORB keypoints of one point typically do).
+void CheckProjectionCompletion(bool binary) {
   std::mt19937 random(7);
   std::normal_distribution<float> gauss(0.0f, 1.0f);
   std::uniform_real_distribution<double> uniform(-1.0, 1.0);
@@ -1612,12 +1614,24 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
     return row;
   };
   const auto random_descriptor = [&] {
+    if (binary) {
+      cv::Mat row(1, 32, CV_8U);
+      for (int c = 0; c < 32; ++c) row.at<uint8_t>(0, c) = static_cast<uint8_t>(random() & 0xff);
+      return row;
+    }
     cv::Mat row(1, 128, CV_32F);
     for (int c = 0; c < 128; ++c) row.at<float>(0, c) = std::abs(gauss(random));
     return unit(row);
   };
   const auto noisy = [&](const cv::Mat& row, float sigma) {
     cv::Mat out = row.clone();
+    if (binary) {
+      for (int flip = 0; flip < 20; ++flip) {
+        const unsigned bit = random() % 256;
+        out.at<uint8_t>(0, static_cast<int>(bit / 8)) ^= static_cast<uint8_t>(1u << (bit % 8));
+      }
+      return out;
+    }
     for (int c = 0; c < 128; ++c) out.at<float>(0, c) += sigma * gauss(random);
     return unit(out);
   };
@@ -1691,7 +1705,12 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
   const MapperOptions options;
   const size_t added =
       mapper.CompleteTracksByProjection(options, [&](image_t id) { return descriptors.at(id); });
-  EXPECT_EQ(added, 50u);
+  // Binary descriptors' distances are coarse: a look-alike elsewhere in the image passes the
+  // whole image's ratio test now and then (measured 2 of 50), and the keypoint at the
+  // projection is then taken in: the right one, never the look-alike.
+  const size_t max_repeated_taken = binary ? 5 : 0;
+  EXPECT_GE(added, 50u);
+  EXPECT_LE(added, 50u + max_repeated_taken);
   std::map<int, int> taken;  // Point index -> keypoint taken in the sixth view (-1: none).
   for (int p = 0; p < kPoints; ++p) {
     const point2D_t idx = keypoint_of[1][p];
@@ -1704,14 +1723,19 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
       if (e.image_id == 6) taken[p] = static_cast<int>(e.point2D_idx);
     }
   }
+  size_t repeated_taken = 0;
   for (int p = 0; p < kPoints; ++p) {
     SCOPED_TRACE(p);
     if (p >= 150 && p < 200) {
       EXPECT_EQ(taken[p], static_cast<int>(keypoint_of[6][p]));
+    } else if (p >= 50 && p < 100 && taken[p] != -1) {
+      EXPECT_EQ(taken[p], static_cast<int>(keypoint_of[6][p]));
+      ++repeated_taken;
     } else {
       EXPECT_EQ(taken[p], -1);
     }
   }
+  EXPECT_LE(repeated_taken, max_repeated_taken);
   reconstruction.CheckConsistency();
   // A view whose descriptors are lost (a feature file that could not be read back gives none)
   // lends and takes nothing, and the completion goes on without it.
@@ -1719,8 +1743,16 @@ TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKe
   EXPECT_NO_THROW(again = mapper.CompleteTracksByProjection(options, [&](image_t id) {
     return id == 3 ? cv::Mat() : descriptors.at(id);
   }));
-  EXPECT_EQ(again, 0u);
+  EXPECT_LE(again, max_repeated_taken);
   reconstruction.CheckConsistency();
+}
+
+TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightKeypoints) {
+  CheckProjectionCompletion(/*binary=*/false);
+}
+
+TEST(IncrementalMapperTest, ProjectionCompletesConfirmedTracksOnlyWithTheRightOrbKeypoints) {
+  CheckProjectionCompletion(/*binary=*/true);
 }
 
 // The finished model keeps no point resting on one pair's match (two observations matched
