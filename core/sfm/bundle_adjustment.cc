@@ -78,8 +78,9 @@ class StopCallback final : public ceres::IterationCallback {
 };
 
 // Images at most taken into the principal point's evidence (evenly spread over the problem's
-// images by id): fewer only take information away, and the dense reduced system grows with
-// the cube of their number.
+// images by id, not per camera): fewer only take information away, and the dense reduced
+// system grows with the cube of their number. Beyond it the figure is pessimistic: a track
+// counts only where two chosen images see it, and a small group among many images gets few.
 constexpr size_t kMaxPrincipalPointEvidenceImages = 120;
 
 // The principal point's uncertainty (PrincipalPointEvidence) of each camera that could have
@@ -87,7 +88,7 @@ constexpr size_t kMaxPrincipalPointEvidenceImages = 120;
 std::map<camera_t, double> PrincipalPointUncertainties(
     const BundleAdjustmentOptions& options, const BundleAdjustmentConfig& config,
     const std::set<image_t>& images_in_problem, const std::map<camera_t, int>& camera_image_count,
-    const Reconstruction& reconstruction) {
+    const std::unordered_set<point3D_t>& points_in_problem, const Reconstruction& reconstruction) {
   if (options.refine_principal_point || !options.refine_focal_length) return {};
   std::vector<camera_t> cameras;
   for (const auto& [camera_id, count] : camera_image_count) {
@@ -111,7 +112,12 @@ std::map<camera_t, double> PrincipalPointUncertainties(
   std::vector<PrincipalPointEvidence::View> views;
   for (image_t image_id : images) {
     for (const Point2D& point2D : reconstruction.GetImage(image_id).points2D) {
-      if (!point2D.HasPoint3D() || !done.insert(point2D.point3D_id).second) continue;
+      // Points of the problem only (an image whose pose is held brings only the variable
+      // points it sees).
+      if (!point2D.HasPoint3D() || !points_in_problem.count(point2D.point3D_id) ||
+          !done.insert(point2D.point3D_id).second) {
+        continue;
+      }
       const Point3D& point = reconstruction.GetPoint3D(point2D.point3D_id);
       views.clear();
       for (const TrackElement& element : point.track) {
@@ -235,7 +241,7 @@ void PrincipalPointEvidence::AddPoint(const std::vector<View>& views) {
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen;
   eigen.computeDirect(point_information);
   const Eigen::Vector3d values = eigen.eigenvalues();
-  if (eigen.info() != Eigen::Success || !(values(0) > 1e-9 * values(2))) return;
+  if (eigen.info() != Eigen::Success || !(values(0) > 1e-6 * values(2))) return;
   const Eigen::Matrix3d inverse =
       eigen.eigenvectors() * values.cwiseInverse().asDiagonal() * eigen.eigenvectors().transpose();
   // The blocks the point touches (its views' poses and listed cameras), each with its
@@ -280,23 +286,26 @@ std::map<camera_t, double> PrincipalPointEvidence::Uncertainties() const {
   if (camera_column_.empty()) return result;
   Eigen::MatrixXd damped = information_.selfadjointView<Eigen::Upper>();
   // The gauge: 7 directions of the poses (and points, eliminated) that no observation sees.
+  // The intrinsics get the same relative ridge: a direction of a camera that nothing fixes
+  // then comes out uncertain instead of failing the factorisation for every camera.
   for (const auto& [image_id, column] : image_column_) {
     for (int i = column; i < column + 6; ++i) damped(i, i) += 1e-9 * damped(i, i) + 1e-12;
   }
   for (const auto& [camera_id, column] : camera_column_) {
-    for (int i = column; i < column + intrinsics_size_; ++i) damped(i, i) += 1e-12;
+    for (int i = column; i < column + intrinsics_size_; ++i)
+      damped(i, i) += 1e-9 * damped(i, i) + 1e-12;
   }
-  const Eigen::LLT<Eigen::MatrixXd> ldlt(damped);
+  const Eigen::LLT<Eigen::MatrixXd> llt(damped);
   for (const auto& [camera_id, column] : camera_column_) {
     Eigen::MatrixXd unit = Eigen::MatrixXd::Zero(damped.rows(), 2);
     unit(column, 0) = 1.0;
     unit(column + 1, 1) = 1.0;
-    const Eigen::MatrixXd solved = ldlt.solve(unit);
+    const Eigen::MatrixXd solved = llt.solve(unit);
     Eigen::Matrix2d covariance = solved.middleRows(column, 2);
     covariance = 0.5 * (covariance + covariance.transpose()).eval();
     const double largest =
         Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(covariance).eigenvalues()(1);
-    result[camera_id] = ldlt.info() == Eigen::Success && std::isfinite(largest) && largest > 0
+    result[camera_id] = llt.info() == Eigen::Success && std::isfinite(largest) && largest > 0
                             ? std::sqrt(largest)
                             : std::numeric_limits<double>::infinity();
   }
@@ -405,7 +414,7 @@ BundleAdjustmentSummary RunBundleAdjustment(const BundleAdjustmentOptions& optio
   }
   // Intrinsics: shared by every image of a calibration group (camera).
   const std::map<camera_t, double> principal_point_uncertainty = PrincipalPointUncertainties(
-      options, config, images_in_problem, camera_image_count, *reconstruction);
+      options, config, images_in_problem, camera_image_count, points_in_problem, *reconstruction);
   for (const auto& [camera_id, count] : camera_image_count) {
     Camera& camera = reconstruction->GetCamera(camera_id);
     std::vector<int> constant;

@@ -1600,6 +1600,9 @@ TEST(StreamingReconstructorTest, DISABLED_ManyCamerasWithUnknownLensesRegisterAs
 //    the window): refused by the test over the whole image;
 //  - points 100-149: the keypoint there looks different (the point is hidden): refused;
 //  - points 200-219, seen by two views only (no third view confirms them): never extended;
+//  - points 220 and 221, 0.1 px apart in every view, look alike (221 a little less like the
+//    sixth view's one keypoint there): both pass the tests, the keypoint goes to the nearer
+//    look (220) only;
 //  - a seventh view 58 deg from the nearest view (the sixth, 66 from the fifth): nothing taken in;
 //  - an eighth view, 16 deg from view 5, a clean keypoint at each projection, but matched
 //    with view 5 (the matcher looked there and linked none of them): nothing taken in.
@@ -1623,10 +1626,10 @@ void CheckProjectionCompletion(bool binary) {
     for (int c = 0; c < 128; ++c) row.at<float>(0, c) = std::abs(gauss(random));
     return unit(row);
   };
-  const auto noisy = [&](const cv::Mat& row, float sigma) {
+  const auto noisy = [&](const cv::Mat& row, float sigma, int flips = 20) {
     cv::Mat out = row.clone();
     if (binary) {
-      for (int flip = 0; flip < 20; ++flip) {
+      for (int flip = 0; flip < flips; ++flip) {
         const unsigned bit = random() % 256;
         out.at<uint8_t>(0, static_cast<int>(bit / 8)) ^= static_cast<uint8_t>(1u << (bit % 8));
       }
@@ -1635,13 +1638,15 @@ void CheckProjectionCompletion(bool binary) {
     for (int c = 0; c < 128; ++c) out.at<float>(0, c) += sigma * gauss(random);
     return unit(out);
   };
-  constexpr int kPoints = 220;
+  constexpr int kPoints = 222;
   std::vector<Eigen::Vector3d> xyz;
   std::vector<cv::Mat> looks;
-  for (int p = 0; p < kPoints; ++p) {
+  for (int p = 0; p < 221; ++p) {
     xyz.emplace_back(uniform(random), uniform(random), 0.5 * uniform(random));
     looks.push_back(random_descriptor());
   }
+  xyz.push_back(xyz[220] + Eigen::Vector3d(0.001, 0.001, 0.0));
+  looks.push_back(noisy(looks[220], 0.03f, 8));
   Reconstruction reconstruction;
   Camera camera = Camera::Create(1, CameraModelId::kSimplePinhole, 500.0, 640, 480);
   reconstruction.AddCamera(camera);
@@ -1673,6 +1678,10 @@ void CheckProjectionCompletion(bool binary) {
       const Eigen::Vector2d at = camera.ImgFromCam(in_cam.hnormalized());
       ASSERT_TRUE(at.x() > 20 && at.y() > 20 && at.x() < 620 && at.y() < 460) << at.transpose();
       const bool hidden = sixth && p >= 100 && p < 150;
+      if (sixth && p == 221) {  // 220's keypoint is the one there.
+        keypoint_of[image.image_id].push_back(keypoint_of[image.image_id][220]);
+        continue;
+      }
       keypoint_of[image.image_id].push_back(
           add_keypoint(at, hidden ? random_descriptor() : noisy(looks[p], 0.01f)));
       if (sixth && p < 50) add_keypoint(at + Eigen::Vector2d(1.0, 0.0), noisy(looks[p], 0.01f));
@@ -1687,7 +1696,8 @@ void CheckProjectionCompletion(bool binary) {
   // The tracks the matches gave: views 1-5 (points 200-219: views 1-2 only).
   for (int p = 0; p < kPoints; ++p) {
     std::vector<TrackElement> track;
-    for (image_t v = 1; v <= (p >= 200 ? 2u : 5u); ++v) track.push_back({v, keypoint_of[v][p]});
+    const bool two_views = p >= 200 && p < 220;
+    for (image_t v = 1; v <= (two_views ? 2u : 5u); ++v) track.push_back({v, keypoint_of[v][p]});
     reconstruction.AddPoint3D(xyz[p], track);
   }
   CorrespondenceGraph graph;
@@ -1705,12 +1715,13 @@ void CheckProjectionCompletion(bool binary) {
   const MapperOptions options;
   const size_t added =
       mapper.CompleteTracksByProjection(options, [&](image_t id) { return descriptors.at(id); });
-  // Binary descriptors' distances are coarse: a look-alike elsewhere in the image passes the
-  // whole image's ratio test now and then (measured 2 of 50), and the keypoint at the
-  // projection is then taken in: the right one, never the look-alike.
+  // Binary descriptors' distances are coarse: with a look-alike 1 px away or elsewhere in the
+  // image, the ratio tests pass now and then (measured 2 of 100, twice, with different
+  // draws), and the keypoint at the projection is then taken in: the right one, never the
+  // look-alike.
   const size_t max_repeated_taken = binary ? 5 : 0;
-  EXPECT_GE(added, 50u);
-  EXPECT_LE(added, 50u + max_repeated_taken);
+  EXPECT_GE(added, 51u);
+  EXPECT_LE(added, 51u + max_repeated_taken);
   std::map<int, int> taken;  // Point index -> keypoint taken in the sixth view (-1: none).
   for (int p = 0; p < kPoints; ++p) {
     const point2D_t idx = keypoint_of[1][p];
@@ -1723,12 +1734,12 @@ void CheckProjectionCompletion(bool binary) {
       if (e.image_id == 6) taken[p] = static_cast<int>(e.point2D_idx);
     }
   }
-  size_t repeated_taken = 0;
+  size_t repeated_taken = 0;  // Of points 0-99.
   for (int p = 0; p < kPoints; ++p) {
     SCOPED_TRACE(p);
-    if (p >= 150 && p < 200) {
+    if ((p >= 150 && p < 200) || p == 220) {
       EXPECT_EQ(taken[p], static_cast<int>(keypoint_of[6][p]));
-    } else if (p >= 50 && p < 100 && taken[p] != -1) {
+    } else if (p < 100 && taken[p] != -1) {
       EXPECT_EQ(taken[p], static_cast<int>(keypoint_of[6][p]));
       ++repeated_taken;
     } else {
