@@ -1319,6 +1319,7 @@ size_t IncrementalMapper::CompleteTracksByProjection(
     if (!usable(image, descriptors)) continue;
     const Eigen::Vector3d& centre = centres.at(image_id);
     const std::map<image_t, size_t>& pairs = graph_->Neighbours(image_id);
+    const image_t view_id = image_id;  // A structured binding cannot be captured (C++17/20).
     struct Proposal {
       point3D_t point3D_id = kInvalidPoint3DId;
       point2D_t point2D_idx = 0;
@@ -1337,7 +1338,7 @@ size_t IncrementalMapper::CompleteTracksByProjection(
       // geometric verification) already refused this keypoint.
       const bool observed_or_matched =
           std::any_of(point.track.begin(), point.track.end(), [&](const TrackElement& e) {
-            return e.image_id == image_id || pairs.count(e.image_id) > 0;
+            return e.image_id == view_id || pairs.count(e.image_id) > 0;
           });
       if (observed_or_matched) continue;
       const Eigen::Vector3d in_cam = image.cam_from_world * point.xyz;
