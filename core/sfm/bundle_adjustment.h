@@ -176,8 +176,9 @@ class PrincipalPointEvidence {
     Eigen::Vector3d point_in_camera = Eigen::Vector3d::Zero();
     double focal_px = 0.0;
   };
-  // A point and its views; views of images or cameras not given, or behind the camera, are
-  // left out, and a point with fewer than two views left tells nothing.
+  // A point and its views; views of images not given, or behind the camera, are left out
+  // (a view through a camera not given counts with that camera's intrinsics held), and a
+  // point with fewer than two views left tells nothing.
   void AddPoint(const std::vector<View>& views);
   // The standard deviation of each camera's principal point along its worst-fixed direction,
   // in pixels per pixel of noise (infinity when the observations cannot tell it apart).
