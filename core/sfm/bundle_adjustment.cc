@@ -12,6 +12,7 @@
 #include <limits>
 #include <map>
 #include <thread>
+#include <unordered_map>
 #include <unordered_set>
 
 #include "core/sfm/reprojection_cost.h"
@@ -106,7 +107,19 @@ std::map<camera_t, double> PrincipalPointUncertainties(
   for (image_t image_id : images_in_problem) {
     if (index++ % stride == 0) images.push_back(image_id);
   }
-  const std::set<image_t> chosen(images.begin(), images.end());
+  // What each chosen image lends every view of it: its pose (the rotation as a matrix once),
+  // its camera and that camera's focal length.
+  struct ChosenImage {
+    const Image* image = nullptr;
+    Eigen::Matrix3d rotation;
+    double focal_px = 0.0;
+  };
+  std::unordered_map<image_t, ChosenImage> chosen;
+  for (image_t image_id : images) {
+    const Image& image = reconstruction.GetImage(image_id);
+    chosen[image_id] = {&image, image.cam_from_world.rotation.toRotationMatrix(),
+                        reconstruction.GetCamera(image.camera_id).MeanFocalLength()};
+  }
   PrincipalPointEvidence evidence(images, cameras, /*focal_length_free=*/true);
   std::unordered_set<point3D_t> done;
   std::vector<PrincipalPointEvidence::View> views;
@@ -121,15 +134,15 @@ std::map<camera_t, double> PrincipalPointUncertainties(
       const Point3D& point = reconstruction.GetPoint3D(point2D.point3D_id);
       views.clear();
       for (const TrackElement& element : point.track) {
-        if (!chosen.count(element.image_id)) continue;
-        const Image& image = reconstruction.GetImage(element.image_id);
-        const Camera& camera = reconstruction.GetCamera(image.camera_id);
+        const auto it = chosen.find(element.image_id);
+        if (it == chosen.end()) continue;
+        const ChosenImage& source = it->second;
         PrincipalPointEvidence::View& view = views.emplace_back();
         view.image_id = element.image_id;
-        view.camera_id = image.camera_id;
-        view.rotation = image.cam_from_world.rotation.toRotationMatrix();
-        view.point_in_camera = image.cam_from_world * point.xyz;
-        view.focal_px = camera.MeanFocalLength();
+        view.camera_id = source.image->camera_id;
+        view.rotation = source.rotation;
+        view.point_in_camera = source.image->cam_from_world * point.xyz;
+        view.focal_px = source.focal_px;
       }
       evidence.AddPoint(views);
     }

@@ -1237,12 +1237,13 @@ size_t IncrementalMapper::CompleteTracksByProjection(
   }
   if (num_observations == 0) return 0;
   cv::Mat track_rows;
+  std::set<image_t> left_out;  // Warned about once.
   const auto usable = [&](const Image& image, const cv::Mat& descriptors) {
     const bool fits =
         descriptors.rows == static_cast<int>(image.points2D.size()) && descriptors.rows > 0 &&
         (track_rows.empty() ||
          (descriptors.cols == track_rows.cols && descriptors.type() == track_rows.type()));
-    if (!fits) {
+    if (!fits && left_out.insert(image.image_id).second) {
       spdlog::warn(
           "track completion by projection leaves out {}: its descriptors ({} x {}) do "
           "not fit its {} keypoints or the others' descriptors",
@@ -1285,10 +1286,18 @@ size_t IncrementalMapper::CompleteTracksByProjection(
   for (const auto& [image_id, model] : model_of_) {
     centres[image_id] = reconstruction_->GetImage(image_id).ProjectionCenter();
   }
-  std::vector<std::pair<point3D_t, model_t>> points;
-  points.reserve(reconstruction_->Points3D().size());
+  // The confirmed tracks that have descriptor rows, in the model's point order (the order
+  // proposals are made in, which settles ties), with their model and rows.
+  struct Candidate {
+    point3D_t point3D_id = kInvalidPoint3DId;
+    model_t model = kNoModel;
+    const std::vector<int>* rows = nullptr;
+  };
+  std::vector<Candidate> candidates;
+  candidates.reserve(rows_of.size());
   for (const auto& [id, point] : reconstruction_->Points3D()) {
-    points.emplace_back(id, ModelOfPoint(id));
+    const auto rows = rows_of.find(id);
+    if (rows != rows_of.end()) candidates.push_back({id, ModelOfPoint(id), &rows->second});
   }
 
   // Every image is searched against the tracks as they were (what one image takes in does not
@@ -1327,11 +1336,10 @@ size_t IncrementalMapper::CompleteTracksByProjection(
       int track_row = 0;  // The track's descriptor nearest to the keypoint's.
     };
     std::vector<Proposal> proposals;
-    for (const auto& [point_id, point_model] : points) {
-      if (point_model != model) continue;
-      // Confirmed tracks only (those have descriptor rows), cheapest tests first.
-      const auto track = rows_of.find(point_id);
-      if (track == rows_of.end()) continue;
+    for (const Candidate& candidate : candidates) {
+      // The cheapest tests first.
+      if (candidate.model != model) continue;
+      const point3D_t point_id = candidate.point3D_id;
       const Point3D& point = reconstruction_->GetPoint3D(point_id);
       // Not where the view observes the point already, nor where a verified pair links the
       // view to an observer: in a verified pair the matcher (ratio test, cross-check,
@@ -1362,7 +1370,7 @@ size_t IncrementalMapper::CompleteTracksByProjection(
         for (int x = std::max(0, cx - 1); x <= std::min(cols - 1, cx + 1); ++x) {
           for (const point2D_t idx : grid[static_cast<size_t>(y * cols + x)]) {
             if ((image.points2D[idx].xy - xy).norm() > radius) continue;
-            for (const int row : track->second) {
+            for (const int row : *candidate.rows) {
               const double distance =
                   cv::norm(descriptors.row(static_cast<int>(idx)), track_rows.row(row), norm);
               if (distance < best.distance) {
