@@ -22,12 +22,6 @@ bool StrongerKeypoint(const cv::KeyPoint& a, const cv::KeyPoint& b) {
          std::make_tuple(-b.response, b.pt.y, b.pt.x, -b.size, b.angle, b.octave);
 }
 
-// Largest scale first, then strongest; the same tie-breaks.
-bool LargerKeypoint(const cv::KeyPoint& a, const cv::KeyPoint& b) {
-  return std::make_tuple(-a.size, -a.response, a.pt.y, a.pt.x, a.angle, a.octave) <
-         std::make_tuple(-b.size, -b.response, b.pt.y, b.pt.x, b.angle, b.octave);
-}
-
 cv::Mat ToGrey(const cv::Mat& image) {
   PZ_CHECK(!image.empty()) << "feature extraction: empty image";
   PZ_CHECK_EQ(image.depth(), CV_8U) << "feature extraction: the image must be 8-bit";
@@ -121,18 +115,18 @@ FeatureSet ExtractSiftFeatures(const cv::Mat& image, const FeatureOptions& optio
   const cv::Mat& detect_image = prepared.detect;
 
   const int budget = options.FeatureBudget(image.cols, image.rows);
-  // Every keypoint is detected and described (OpenCV's own nfeatures limit keeps the
-  // strongest), then the budget keeps the largest scales (see FeatureOptions).
   const cv::Ptr<cv::SIFT> sift =
-      cv::SIFT::create(/*nfeatures=*/0, /*nOctaveLayers=*/3, options.contrast_threshold);
+      cv::SIFT::create(budget, /*nOctaveLayers=*/3, options.contrast_threshold);
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat raw_descriptors;
   sift->detectAndCompute(detect_image, cv::noArray(), keypoints, raw_descriptors);
   PZ_CHECK_EQ(static_cast<size_t>(raw_descriptors.rows), keypoints.size());
+  // SIFT's own nfeatures limit keeps ties (a location with several orientations shares one
+  // response), so sort and truncate here.
   std::vector<size_t> order(keypoints.size());
   std::iota(order.begin(), order.end(), size_t{0});
   std::sort(order.begin(), order.end(),
-            [&](size_t a, size_t b) { return LargerKeypoint(keypoints[a], keypoints[b]); });
+            [&](size_t a, size_t b) { return StrongerKeypoint(keypoints[a], keypoints[b]); });
   if (order.size() > static_cast<size_t>(budget)) {
     order.resize(budget);
   }

@@ -31,14 +31,10 @@ struct FeatureOptions {
   FeatureType type = FeatureType::kSift;
   // Longer image side, pixels; larger images are downscaled first (INTER_AREA).
   int max_image_size = 1600;
-  // Keypoints kept: `max_num_features` for video frames and small photos,
-  // `max_num_features_photo` for images of `photo_min_pixels` or more (6-12 MP photos lose
-  // views with the video budget: e.g. south_building 14 of 20 at 3000, 20 of 20 at 8192,
-  // COLMAP's default). SIFT keeps the largest scales (as COLMAP keeps its coarsest DoG
-  // levels): they are found again from further away and across a change of scale, where the
-  // finest details of high contrast that the detector's response favours are not; measured,
-  // 3000 by scale register all 97 of a phone's photos around an object (96 by response) with
-  // longer tracks. ORB keeps the strongest corners of a grid (below).
+  // Keypoints kept, the strongest by detector response: `max_num_features` for video frames
+  // and small photos, `max_num_features_photo` for images of `photo_min_pixels` or more
+  // (6-12 MP photos lose views with the video budget: e.g. south_building 14 of 20 at 3000,
+  // 20 of 20 at 8192, COLMAP's default).
   int max_num_features = 3000;
   int max_num_features_photo = 8192;
   int photo_min_pixels = 4000000;
@@ -59,8 +55,7 @@ struct FeatureSet {
   size_t width = 0;   // Width of the original image, pixels.
   size_t height = 0;  // Height of the original image, pixels.
   // Keypoint positions in the original image in COLMAP's convention (the centre of the
-  // top-left pixel is (0.5, 0.5)), pixels. SIFT: ordered by decreasing scale (then
-  // response); ORB: by decreasing detector response.
+  // top-left pixel is (0.5, 0.5)), pixels. Ordered by decreasing detector response.
   std::vector<Eigen::Vector2d> keypoints;
   std::vector<float> scales;  // Keypoint diameter (cv::KeyPoint::size), original pixels.
   // One row per keypoint. SIFT: CV_32F, 128 columns, unit L2 norm (RootSIFT when asked).

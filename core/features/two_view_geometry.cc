@@ -1,7 +1,5 @@
 #include "core/features/two_view_geometry.h"
 
-#include <Eigen/Cholesky>
-#include <Eigen/Geometry>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
 
@@ -18,9 +16,6 @@ constexpr uint64_t kRansacSeed = 0x7770'0001ULL;
 // recoverPose drops points farther than this many baselines as if at infinity (COLMAP's
 // cheirality test uses the same bound).
 constexpr double kMaxDepthInBaselines = 1000.0;
-// The relative pose is refined on its inliers when their rays meet at this median angle or
-// more (degrees): below, the pair is close to a turn on the spot.
-constexpr double kMinRefinementAngleDeg = 1.0;
 
 // E and F by MAGSAC++ in OpenCV's USAC framework. On a pair dominated by one plane the
 // classic cv::RANSAC path picks a wrong E among the planar ambiguities (8 degrees of rotation
@@ -134,108 +129,6 @@ double Median(std::vector<double> values) {
   return *middle;
 }
 
-Eigen::Matrix3d Skew(const Eigen::Vector3d& v) {
-  Eigen::Matrix3d m;
-  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
-  return m;
-}
-
-// Sampson distance of a correspondence (normalised coordinates) under E: first-order
-// geometric distance to the epipolar constraint, signed.
-double SampsonDistance(const Eigen::Matrix3d& e, const cv::Point2d& p1, const cv::Point2d& p2) {
-  const Eigen::Vector3d x1(p1.x, p1.y, 1.0), x2(p2.x, p2.y, 1.0);
-  const Eigen::Vector3d ex1 = e * x1, etx2 = e.transpose() * x2;
-  const double denominator = ex1.head<2>().squaredNorm() + etx2.head<2>().squaredNorm();
-  return denominator > 0 ? x2.dot(ex1) / std::sqrt(denominator) : 0.0;
-}
-
-// Refines the relative pose chosen by the robust estimate on its inliers: Levenberg-Marquardt
-// on the Sampson distances (Cauchy-weighted at the inlier threshold), rotation and the
-// translation's direction (five degrees of freedom). The robust estimate comes from minimal
-// samples and a consensus score, so its pose carries the noise of a few matches; the
-// refinement takes every inlier's evidence (as COLMAP refines its relative pose).
-Rigid3d RefineRelativePose(const Rigid3d& start, const std::vector<cv::Point2d>& points1,
-                           const std::vector<cv::Point2d>& points2,
-                           const std::vector<size_t>& inliers, double threshold) {
-  if (inliers.size() < 6) return start;
-  Eigen::Quaterniond rotation = start.rotation;
-  Eigen::Vector3d translation = start.translation.normalized();
-  // The pose a step (rotation increment, two tangent directions of the translation) away.
-  const auto moved = [](const Eigen::Quaterniond& r, const Eigen::Vector3d& t,
-                        const Eigen::Matrix<double, 5, 1>& step) {
-    const Eigen::Vector3d w = step.head<3>();
-    const double angle = w.norm();
-    const Eigen::Quaterniond dr = angle > 0
-                                      ? Eigen::Quaterniond(Eigen::AngleAxisd(angle, w / angle))
-                                      : Eigen::Quaterniond::Identity();
-    Eigen::Vector3d b1 = t.unitOrthogonal();
-    const Eigen::Vector3d b2 = t.cross(b1);
-    return std::pair{(dr * r).normalized(), (t + step(3) * b1 + step(4) * b2).normalized()};
-  };
-  const auto residuals = [&](const Eigen::Quaterniond& r, const Eigen::Vector3d& t) {
-    const Eigen::Matrix3d e = Skew(t) * r.toRotationMatrix();
-    Eigen::VectorXd out(static_cast<Eigen::Index>(inliers.size()));
-    for (size_t k = 0; k < inliers.size(); ++k) {
-      out(static_cast<Eigen::Index>(k)) =
-          SampsonDistance(e, points1[inliers[k]], points2[inliers[k]]);
-    }
-    return out;
-  };
-  const auto cost = [&](const Eigen::VectorXd& r) {
-    double sum = 0;
-    for (Eigen::Index k = 0; k < r.size(); ++k)
-      sum += std::log1p(r(k) * r(k) / (threshold * threshold));
-    return sum;
-  };
-  Eigen::VectorXd current = residuals(rotation, translation);
-  double current_cost = cost(current);
-  double lambda = 1e-3;
-  constexpr double kStep = 1e-7;
-  for (int iteration = 0; iteration < 30; ++iteration) {
-    Eigen::MatrixXd jacobian(current.size(), 5);
-    for (int j = 0; j < 5; ++j) {
-      Eigen::Matrix<double, 5, 1> step = Eigen::Matrix<double, 5, 1>::Zero();
-      step(j) = kStep;
-      const auto [r_plus, t_plus] = moved(rotation, translation, step);
-      step(j) = -kStep;
-      const auto [r_minus, t_minus] = moved(rotation, translation, step);
-      jacobian.col(j) = (residuals(r_plus, t_plus) - residuals(r_minus, t_minus)) / (2 * kStep);
-    }
-    // Cauchy weights (iteratively reweighted least squares).
-    Eigen::VectorXd weights(current.size());
-    for (Eigen::Index k = 0; k < current.size(); ++k) {
-      weights(k) = 1.0 / (1.0 + current(k) * current(k) / (threshold * threshold));
-    }
-    const Eigen::Matrix<double, 5, 5> normal =
-        jacobian.transpose() * weights.asDiagonal() * jacobian;
-    const Eigen::Matrix<double, 5, 1> gradient =
-        jacobian.transpose() * weights.asDiagonal() * current;
-    bool improved = false;
-    while (lambda < 1e8) {
-      Eigen::Matrix<double, 5, 5> damped = normal;
-      damped.diagonal() *= 1.0 + lambda;
-      damped.diagonal().array() += 1e-12;
-      const Eigen::Matrix<double, 5, 1> step = damped.ldlt().solve(-gradient);
-      const auto [r_new, t_new] = moved(rotation, translation, step);
-      const Eigen::VectorXd candidate = residuals(r_new, t_new);
-      const double candidate_cost = cost(candidate);
-      if (std::isfinite(candidate_cost) && candidate_cost < current_cost) {
-        const double reduction = current_cost - candidate_cost;
-        rotation = r_new;
-        translation = t_new;
-        current = candidate;
-        current_cost = candidate_cost;
-        lambda = std::max(lambda / 10.0, 1e-9);
-        improved = reduction > 1e-10 * (1.0 + current_cost);
-        break;
-      }
-      lambda *= 10.0;
-    }
-    if (!improved) break;
-  }
-  return Rigid3d(rotation, translation);
-}
-
 }  // namespace
 
 bool TwoViewOptions::Check() const {
@@ -304,32 +197,18 @@ TwoViewGeometry EstimateTwoViewGeometry(const Camera& camera1,
     homography_inliers =
         FitHomography(undistorted1, undistorted2, options.max_error_px, options, &geometry.H);
 
-    // Median triangulation angle of the pose inliers, degrees.
-    const auto median_angle = [&](const Rigid3d& cam2_from_cam1) {
-      const Matrix3x4d cam1 = Rigid3d().ToMatrix();
-      const Matrix3x4d cam2 = cam2_from_cam1.ToMatrix();
-      const Eigen::Vector3d center2 = ProjectionCenter(cam2_from_cam1);
-      std::vector<double> angles;
-      for (const size_t i : inliers) {
-        const std::optional<Eigen::Vector3d> point = TriangulatePoint(
-            cam1, cam2, {normalised1[i].x, normalised1[i].y}, {normalised2[i].x, normalised2[i].y});
-        if (!point || !HasPositiveDepth(cam1, *point) || !HasPositiveDepth(cam2, *point)) continue;
-        angles.push_back(TriangulationAngle(Eigen::Vector3d::Zero(), center2, *point) * 180.0 /
-                         M_PI);
-      }
-      return Median(std::move(angles));
-    };
-    geometry.median_triangulation_angle_deg = median_angle(geometry.cam2_from_cam1);
-    // With parallax, the pose is refined on every inlier; without (a turn on the spot), the
-    // translation's direction is not observed and would only fit the noise, turning the
-    // rotation with it.
-    if (geometry.median_triangulation_angle_deg >= kMinRefinementAngleDeg) {
-      geometry.cam2_from_cam1 =
-          RefineRelativePose(geometry.cam2_from_cam1, normalised1, normalised2, inliers, threshold);
-      geometry.E = Skew(geometry.cam2_from_cam1.translation) *
-                   geometry.cam2_from_cam1.rotation.toRotationMatrix();
-      geometry.median_triangulation_angle_deg = median_angle(geometry.cam2_from_cam1);
+    // Triangulation angles of the pose inliers.
+    const Matrix3x4d cam1 = Rigid3d().ToMatrix();
+    const Matrix3x4d cam2 = geometry.cam2_from_cam1.ToMatrix();
+    const Eigen::Vector3d center2 = ProjectionCenter(geometry.cam2_from_cam1);
+    std::vector<double> angles;
+    for (const size_t i : inliers) {
+      const std::optional<Eigen::Vector3d> point = TriangulatePoint(
+          cam1, cam2, {normalised1[i].x, normalised1[i].y}, {normalised2[i].x, normalised2[i].y});
+      if (!point || !HasPositiveDepth(cam1, *point) || !HasPositiveDepth(cam2, *point)) continue;
+      angles.push_back(TriangulationAngle(Eigen::Vector3d::Zero(), center2, *point) * 180.0 / M_PI);
     }
+    geometry.median_triangulation_angle_deg = Median(std::move(angles));
   } else {
     std::vector<cv::Point2d> pixels1(n), pixels2(n);
     for (size_t i = 0; i < n; ++i) {

@@ -8,7 +8,6 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
-#include <functional>
 #include <map>
 #include <numeric>
 #include <random>
@@ -154,35 +153,34 @@ TEST(FeatureExtractionTest, ManyUnitNormFeaturesInsideTheImage) {
   }
 }
 
-TEST(FeatureExtractionTest, DeterministicAndLimitedToTheLargestScales) {
+TEST(FeatureExtractionTest, DeterministicAndLimitedToTheStrongest) {
   const cv::Mat& image = GetView(ViewId::kFrame10).image;
   const FeatureSet& original = Features(ViewId::kFrame10);
   const FeatureSet again = ExtractSiftFeatures(image, {});
   ASSERT_EQ(again.size(), original.size());
   EXPECT_EQ(again.keypoints, original.keypoints);
   EXPECT_EQ(cv::norm(again.descriptors, original.descriptors, cv::NORM_INF), 0.0);
-  // Largest scale first.
-  ASSERT_EQ(original.scales.size(), original.size());
-  EXPECT_TRUE(std::is_sorted(original.scales.begin(), original.scales.end(), std::greater<>()));
 
-  // A smaller budget keeps the largest of the same detections: the first 300 of the full set.
   FeatureOptions few;
   few.max_num_features = 300;
-  const FeatureSet largest = ExtractSiftFeatures(image, few);
-  ASSERT_EQ(largest.size(), 300u);
-  EXPECT_TRUE(
-      std::equal(largest.keypoints.begin(), largest.keypoints.end(), original.keypoints.begin()));
-  EXPECT_EQ(cv::norm(largest.descriptors, original.descriptors.rowRange(0, 300), cv::NORM_INF),
-            0.0);
-  // They are the coarse ones: a fine detail's keypoint is a few pixels across.
-  EXPECT_GT(largest.scales.back(), 2.0 * original.scales.back());
-  FeatureOptions plain;
-  plain.max_num_features = 300;
-  plain.root_sift = false;
-  const FeatureSet unrooted = ExtractSiftFeatures(image, plain);
-  for (int i = 0; i < unrooted.descriptors.rows; ++i) {
-    EXPECT_NEAR(cv::norm(unrooted.descriptors.row(i), cv::NORM_L2), 1.0, 1e-5);
+  few.root_sift = false;
+  const FeatureSet strongest = ExtractSiftFeatures(image, few);
+  EXPECT_EQ(strongest.size(), 300u);
+  for (int i = 0; i < strongest.descriptors.rows; ++i) {
+    EXPECT_NEAR(cv::norm(strongest.descriptors.row(i), cv::NORM_L2), 1.0, 1e-5);
   }
+  // The strongest 300 are among the keypoints of the full set (a keypoint that is strong in
+  // the full set stays strong); allow for a few that moved by less than a pixel.
+  size_t found = 0;
+  for (const Eigen::Vector2d& x : strongest.keypoints) {
+    for (const Eigen::Vector2d& y : original.keypoints) {
+      if ((x - y).norm() < 0.5) {
+        ++found;
+        break;
+      }
+    }
+  }
+  EXPECT_GT(found, 290u);
 }
 
 TEST(FeatureExtractionTest, DownscaledImageGivesKeypointsInOriginalPixels) {
